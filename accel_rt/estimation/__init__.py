@@ -1,0 +1,20 @@
+"""Pure estimation math (no I/O): METHOD.md §3–5 and the extensions of §7.
+
+    from accel_rt.estimation import WindowEstimator, WhiteNoise, AR1Noise, AutocovarianceNoise
+"""
+
+from .design import Design
+from .noise import AR1Noise, AutocovarianceNoise, NoiseModel, SumNoise, WhiteNoise
+from .window import COMPENSATIONS, WindowEstimate, WindowEstimator
+
+__all__ = [
+    "WindowEstimator",
+    "WindowEstimate",
+    "COMPENSATIONS",
+    "Design",
+    "NoiseModel",
+    "WhiteNoise",
+    "AR1Noise",
+    "AutocovarianceNoise",
+    "SumNoise",
+]

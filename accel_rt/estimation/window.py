@@ -1,0 +1,357 @@
+"""The precomputed-weight window estimator: eqs. (8)–(10) and the compensation of §5."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft as sfft
+import scipy.linalg as sla
+
+from .compensation import PaperCompensation, RefinedCompensation
+from .design import BASES, Design
+from .noise import NoiseModel, WhiteNoise
+
+__all__ = ["WindowEstimator", "WindowEstimate", "COMPENSATIONS"]
+
+COMPENSATIONS = ("none", "paper", "refined")
+
+# Residual weight mass below this fraction of a row's ℓ1 norm is rounding, not structure.
+_TAP_MASS = 1e-12
+# The sliding-sum path handles up to this many leftover taps; beyond, FFT overlap-save.
+_MAX_TAPS = 16
+
+
+@dataclass(frozen=True)
+class WindowEstimate:
+    """Estimates for one window (floats) or for every window of a stream (arrays).
+
+    alpha_h, alpha_c, alpha_s — Ẑ = D·α* (eq. 9); amplitude, phase — Â, φ̂ (§5 step 4);
+    delta_alpha_h — Δα_H; alpha_0h = α̂_H − Δα_H; acceleration = K_α·α̂_0H;
+    sigma_alpha_h — √cov(ΔZ)₀₀ (eq. 10); sigma_acceleration = |K_α|·sigma_alpha_h.
+    """
+
+    alpha_h: float | np.ndarray
+    alpha_c: float | np.ndarray
+    alpha_s: float | np.ndarray
+    amplitude: float | np.ndarray
+    phase: float | np.ndarray
+    delta_alpha_h: float | np.ndarray
+    alpha_0h: float | np.ndarray
+    acceleration: float | np.ndarray
+    sigma_alpha_h: float | np.ndarray
+    sigma_acceleration: float | np.ndarray
+
+
+def _check_positive(name, value):
+    if not (isinstance(value, int | float | np.floating | np.integer) and np.isfinite(value)
+            and value > 0):
+        raise ValueError(f"{name} = {value!r}: must be a finite number > 0")
+
+
+class WindowEstimator:
+    """Maximum-likelihood (GLS) estimator of Z = (α_H, α_C, α_S) over a K-sample window.
+
+    Parameters follow METHOD.md: ``omega`` ω (rad/s), ``delta0`` δ0 (s), ``window`` K,
+    ``noise`` the error model R (eq. 5), ``xi`` damping ξ, ``basis`` "linear" (model 2)
+    or "damped", ``compensation`` "none" | "paper" (eq. 17) | "refined", ``delta_omega``
+    Δω (true small-swing frequency minus ``omega``), ``k_alpha`` K_α. ``nuisance_hz`` and
+    ``drift`` add nuisance columns that the state rows annihilate; ``max_amplitude`` is the
+    swing range (rad) the refined compensation is built for.
+
+    All weights are computed once here; ``estimate`` and ``process`` only apply them.
+    """
+
+    def __init__(
+        self,
+        omega: float,
+        delta0: float,
+        window: int,
+        noise: NoiseModel | None = None,
+        xi: float = 0.0,
+        basis: str = "linear",
+        compensation: str = "paper",
+        delta_omega: float = 0.0,
+        k_alpha: float = 1.0,
+        nuisance_hz: tuple[float, ...] = (),
+        drift: bool = False,
+        max_amplitude: float = float(np.deg2rad(2.5)),
+    ):
+        _check_positive("omega", omega)
+        _check_positive("delta0", delta0)
+        if isinstance(window, bool) or not isinstance(window, int | np.integer):
+            raise ValueError(f"window = {window!r}: must be an integer number of samples")
+        if window < 4:
+            raise ValueError(
+                f"window = {window}: need at least 4 samples to identify 3 unknowns"
+            )
+        if omega * delta0 >= np.pi:
+            raise ValueError(
+                f"omega·delta0 = {omega * delta0:.4g} ≥ π: the swing is above the Nyquist "
+                "frequency of the sampling"
+            )
+        if noise is None:
+            noise = WhiteNoise(1.0)
+        if not isinstance(noise, NoiseModel):
+            raise ValueError(f"noise = {noise!r}: must be a noise model such as WhiteNoise(σ)")
+        if not (np.isfinite(xi) and 0.0 <= xi < 1.0):
+            raise ValueError(f"xi = {xi!r}: damping must satisfy 0 ≤ ξ < 1")
+        if basis not in BASES:
+            raise ValueError(f"basis = {basis!r}: unknown basis, choose one of {BASES}")
+        if compensation not in COMPENSATIONS:
+            raise ValueError(
+                f"compensation = {compensation!r}: unknown mode, choose one of {COMPENSATIONS}"
+            )
+        if not np.isfinite(delta_omega):
+            raise ValueError(f"delta_omega = {delta_omega!r}: must be finite")
+        if not (np.isfinite(k_alpha) and k_alpha != 0):
+            raise ValueError(f"k_alpha = {k_alpha!r}: must be a finite, non-zero scale factor")
+        nuisance_hz = tuple(float(f) for f in np.atleast_1d(nuisance_hz))
+        for f in nuisance_hz:
+            if not (np.isfinite(f) and 0 < f * delta0 < 0.5):
+                raise ValueError(
+                    f"nuisance_hz contains {f!r}: each frequency must lie in (0, 1/(2·δ0)) "
+                    f"= (0, {0.5 / delta0:g}) Hz"
+                )
+        _check_positive("max_amplitude", max_amplitude)
+
+        self.omega = float(omega)
+        self.delta0 = float(delta0)
+        self.window = int(window)
+        self.noise = noise
+        self.xi = float(xi)
+        self.basis = basis
+        self.compensation = compensation
+        self.delta_omega = float(delta_omega)
+        self.k_alpha = float(k_alpha)
+        self.design = Design(self.omega, self.delta0, self.window, self.xi, basis,
+                             nuisance_hz, bool(drift))
+
+        H = self.design.matrix()
+        RiH = noise.solve(H)  # R⁻¹H by a structured solve, never by inverting R
+        B = H.T @ RiH  # eq. (8)
+        B = 0.5 * (B + B.T)
+        try:
+            chol = sla.cho_factor(B)
+        except np.linalg.LinAlgError:
+            raise ValueError(
+                f"window = {self.window} with omega = {self.omega:g}, nuisance_hz = "
+                f"{nuisance_hz}, drift = {drift}: the model columns are not identifiable "
+                "over this window (Hᵀ R⁻¹ H is singular); lengthen the window or drop a "
+                "nuisance term that aliases the swing"
+            ) from None
+        D_full = sla.cho_solve(chol, RiH.T)  # (p, K): D = B⁻¹ Hᵀ R⁻¹
+        cov_full = sla.cho_solve(chol, np.eye(B.shape[0]))
+        self._D = np.ascontiguousarray(D_full[:3])
+        self._cov = cov_full[:3, :3].copy()
+        if not np.all(np.diag(self._cov) > 0):
+            raise ValueError(f"noise = {noise!r}: the estimate covariance is not positive")
+        self._D.setflags(write=False)
+        self._cov.setflags(write=False)
+        self.sigma_alpha_h = float(np.sqrt(self._cov[0, 0]))
+
+        t = self.design.time
+        if compensation == "paper":
+            self._compensate = PaperCompensation(
+                self._D[0], t, self.omega, self.xi, self.delta_omega,
+                include_xi=(basis == "linear"),
+            )
+        elif compensation == "refined":
+            self._compensate = RefinedCompensation(
+                self._D, self.delta0, self.omega + self.delta_omega, self.xi, max_amplitude
+            )
+        else:
+            self._compensate = None
+        self._plan = _ProcessPlan(self._D, self.design, H)
+
+    # -- eq. (9), (10) -------------------------------------------------------------------
+    @property
+    def weights(self) -> np.ndarray:
+        """D (3×K): rows d_H, d_C, d_S of eq. (9)."""
+        return self._D
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """cov(ΔZ) = (Hᵀ R⁻¹ H)⁻¹ of the state (3×3), eq. (10); the CRLB of the model."""
+        return self._cov
+
+    @property
+    def refined_fit_error(self) -> float | None:
+        """Worst misfit (rad) of the refined bias map over its training swings."""
+        return getattr(self._compensate, "fit_error", None)
+
+    def _finish(self, alpha_h, alpha_c, alpha_s, sigma):
+        amplitude = np.hypot(alpha_c, alpha_s)
+        phase = np.arctan2(alpha_s, alpha_c)
+        if self._compensate is None:
+            delta = np.zeros_like(alpha_h)
+        else:
+            delta = self._compensate(alpha_c, alpha_s)
+        alpha_0h = alpha_h - delta
+        return WindowEstimate(
+            alpha_h=alpha_h, alpha_c=alpha_c, alpha_s=alpha_s, amplitude=amplitude,
+            phase=phase, delta_alpha_h=delta, alpha_0h=alpha_0h,
+            acceleration=self.k_alpha * alpha_0h, sigma_alpha_h=sigma,
+            sigma_acceleration=abs(self.k_alpha) * sigma,
+        )
+
+    def estimate(self, x) -> WindowEstimate:
+        """Estimate one window x of exactly K samples (§5 steps 3–5)."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.window,):
+            raise ValueError(f"x has shape {x.shape}: estimate() needs one window of shape "
+                             f"({self.window},)")
+        _check_finite(x)
+        z = self._D @ x
+        r = self._finish(z[0:1], z[1:2], z[2:3], self.sigma_alpha_h)
+        return WindowEstimate(**{k: float(np.asarray(v).reshape(-1)[0])
+                                 for k, v in r.__dict__.items()})
+
+    def process(self, x) -> WindowEstimate:
+        """Estimates of every complete window of the stream x (N ≥ K): N − K + 1 of them.
+
+        Element j belongs to the window x[j : j+K]. Vectorized: sliding projections on
+        the model's shift-invariant columns (or FFT overlap-save), compensation in closed
+        form; equal to ``estimate`` window by window to rounding.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.ndim != 1:
+            raise ValueError(f"x has shape {x.shape}: process() needs a 1-D stream of samples")
+        if x.size < self.window:
+            raise ValueError(
+                f"x has {x.size} samples: process() needs at least window = {self.window}"
+            )
+        _check_finite(x)
+        z = self._plan.apply(x)
+        return self._finish(z[0], z[1], z[2], np.full(z.shape[1], self.sigma_alpha_h))
+
+
+def _check_finite(x):
+    if not np.all(np.isfinite(x)):
+        bad = int(np.argmin(np.isfinite(x)))
+        raise ValueError(
+            f"x[{bad}] = {x[bad]!r}: samples must be finite (mask or drop missing samples "
+            "before estimating)"
+        )
+
+
+class _ProcessPlan:
+    """How to apply the 3×K weights to every window of a long stream, precomputed.
+
+    Each row is split as d_r = H·c_r + e_r: a combination of the model's own columns plus
+    a residual. Sliding projections of the stream on a shift-invariant column family cost
+    O(1) per window (prefix sums), and for white or AR(1) noise the residual is a few edge
+    taps. When the residual is not sparse (general noise), rows go through FFT
+    overlap-save with their spectra precomputed and one forward transform for all rows.
+    """
+
+    def __init__(self, D, design: Design, H):
+        K = D.shape[1]
+        self.K = K
+        self.D = D
+        self.dsum = D.sum(axis=1)
+        mid = slice(K // 4, K - K // 4)
+        coef, *_ = np.linalg.lstsq(H[mid], D[:, mid].T, rcond=None)
+        resid = D - (H @ coef).T
+        # Drop the smallest residual entries while their total stays below _TAP_MASS of the
+        # row's ℓ1 norm: that changes any output by at most _TAP_MASS·Σ|d_r|·max|x|.
+        mag = np.abs(resid)
+        order = np.argsort(mag, axis=1)
+        cum = np.cumsum(np.take_along_axis(mag, order, axis=1), axis=1)
+        keep = np.zeros_like(mag, dtype=bool)
+        budget = _TAP_MASS * np.abs(D).sum(axis=1, keepdims=True)
+        np.put_along_axis(keep, order, cum > budget, axis=1)
+        taps = np.nonzero(np.any(keep, axis=0))[0]
+        self.sliding = taps.size <= _MAX_TAPS and K >= 8
+        if self.sliding:
+            self.coef = np.ascontiguousarray(coef.T)  # (3, p)
+            self.taps = taps
+            self.tap_w = resid[:, taps].copy()  # (3, ntaps)
+            self.families = design.families()
+            self.delta0 = design.delta0
+            decay = max([-f.lam.real for f in self.families if f.kind == "exp"] + [0.0])
+            # Prefix sums of a decaying exponential lose e^(decay·n) digits over n samples.
+            limit = int(3.0 / decay) if decay > 0 else 1 << 30
+            self.chunk = max(64, min(max(4 * K, 16384), limit))
+            self._tables = {}
+        else:
+            self.nfft = int(2 ** np.ceil(np.log2(8 * K)))
+            self.spectra = sfft.rfft(D[:, ::-1], self.nfft, axis=1)
+
+    def apply(self, x):
+        n_out = x.size - self.K + 1
+        out = np.empty((3, n_out))
+        if not self.sliding:
+            self._fft(x, out)
+            return out
+        for start in range(0, n_out, self.chunk):
+            stop = min(start + self.chunk, n_out)
+            self._chunk(x[start:stop + self.K - 1], out[:, start:stop])
+        return out
+
+    def _table(self, fam, n_in, n_out):
+        key = (fam.columns, n_in)
+        tab = self._tables.get(key)
+        if tab is None:
+            z = np.exp(fam.lam)
+            zpow = np.exp(fam.lam * np.arange(n_in))  # z^m
+            zback = z * np.exp(-fam.lam * np.arange(n_out))  # z^(1−j)
+            tab = self._tables[key] = (zpow, zback)
+        return tab
+
+    def _chunk(self, xc, out):
+        K = self.K
+        n_out = out.shape[1]
+        n_in = xc.size
+        x0 = xc[0]
+        y = xc - x0  # take out the level so prefix sums see only the variation
+        proj = np.empty((self.coef.shape[1], n_out))
+        P = np.empty(n_in + 1)
+        P[0] = 0.0
+        np.cumsum(y, out=P[1:])
+        s0 = P[K:K + n_out] - P[:n_out]
+        for fam in self.families:
+            if fam.kind == "const":
+                proj[fam.columns[0]] = s0
+            elif fam.kind == "exp":
+                zpow, zback = self._table(fam, n_in, n_out)
+                Pc = np.empty(n_in + 1, dtype=complex)
+                Pc[0] = 0.0
+                np.cumsum(y * zpow, out=Pc[1:])
+                e = (Pc[K:K + n_out] - Pc[:n_out]) * zback[:n_out]
+                proj[fam.columns[0]] = e.imag
+                proj[fam.columns[1]] = e.real
+            else:  # line: Σ_i y[j+i−1]·(i − c0)·δ0
+                Q = np.empty(n_in + 1)
+                Q[0] = 0.0
+                np.cumsum(y * np.arange(n_in), out=Q[1:])
+                j = np.arange(n_out)
+                c0 = (K + 1) / 2.0
+                proj[fam.columns[0]] = self.delta0 * (
+                    (Q[K:K + n_out] - Q[:n_out]) - (j - 1 + c0) * s0
+                )
+        np.matmul(self.coef, proj, out=out)
+        for k, tap in enumerate(self.taps):
+            out += self.tap_w[:, k:k + 1] * y[tap:tap + n_out]
+        out += x0 * self.dsum[:, None]
+
+    def _fft(self, x, out):
+        K, nfft = self.K, self.nfft
+        step = nfft - K + 1
+        n_out = out.shape[1]
+        n_blocks = -(-n_out // step)
+        padded = np.zeros(n_blocks * step + K - 1)
+        padded[:x.size] = x
+        blocks = np.lib.stride_tricks.as_strided(
+            padded, (n_blocks, nfft), (step * padded.itemsize, padded.itemsize),
+            writeable=False,
+        )
+        # Blocks in groups so the spectra stay in cache-sized pieces.
+        group = max(1, (1 << 21) // nfft)
+        for g in range(0, n_blocks, group):
+            spec = sfft.rfft(blocks[g:g + group], axis=1)
+            for r in range(3):
+                y = sfft.irfft(spec * self.spectra[r], nfft, axis=1)[:, K - 1:]
+                lo = g * step
+                seg = y.reshape(-1)[: max(0, min(n_out - lo, y.size))]
+                out[r, lo:lo + seg.size] = seg
