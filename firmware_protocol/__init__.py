@@ -1,0 +1,151 @@
+"""accel-rt wire protocol, defined once: frames, CRCs, serial framing, CAN mapping.
+
+The format itself is specified in ``SPEC.md`` (next to this file); ``accel_rt.dbc``,
+``vectors.json`` and the C reference ``c/accel_rt_proto.h`` all follow from this package.
+
+Frames (frozen dataclasses, transport-independent)
+    ``DeviceInfo``, ``SampleBlock``, ``Output``, ``Health``, ``Request`` (``UnknownFrame``
+    for well-formed serial frames of a type this version does not know), with the flag
+    and enum types ``SampleStatus``, ``InfoFlags``, ``OutputFlags``, ``HealthState``,
+    ``RequestCommand``, ``FrameType``, ``SampleFormat``.
+
+Serial
+    ``encode_serial(frame) -> bytes``;
+    ``SerialDecoder(policy).feed(data) -> iterator of frames / DecodeError``, ``.flush()``,
+    ``.stats`` (DecoderStats), ``.bytes_needed``;
+    ``SerialReader(stream, policy=..., chunk_size=4096)``: iterate ``(raw, item)`` over
+    anything with ``read(n)`` (pyserial port, file).
+
+CAN / CAN FD
+    ``CanLayout(base_id=0x100, extended_id=False)``;
+    ``encode_can(frame, counter, layout, fd) -> list[CanFrame]`` (stateless) and
+    ``CanEncoder(layout, fd).encode(frame)`` (keeps the E2E counters);
+    ``CanFrame(arbitration_id, data, is_fd, is_extended_id)``, ``to_can_message``,
+    ``from_can_message``; ``CanDecoder(layout, policy).feed(message) -> iterator``.
+    ``CAN_MESSAGES`` is the message/signal table; ``build_dbc(layout)`` renders the DBC.
+
+Errors
+    ``ErrorPolicy.IGNORE | COUNT (default) | RAISE``; ``DecodeError(reason, nbytes,
+    detail)`` events; ``ProtocolError`` and its subclasses ``CrcError``, ``HeaderError``,
+    ``LengthError``, ``TruncatedError``, ``UnknownTypeError``, ``SkippedBytesError``,
+    ``CounterError``, ``IncompleteError``. Under the default policy no input raises.
+
+Counters
+    ``SampleIndexTracker(bits)`` unwraps 32-bit (serial) or 16-bit (CAN) sample indices
+    and counts gaps, lost samples and duplicates.
+
+CRCs
+    ``crc16_ccitt_false``, ``crc32c``, ``crc8_autosar`` (crcmod C extension), with
+    ``CRC_CHECK_VALUES`` and ``crc_extension_in_use()``.
+
+Example::
+
+    from firmware_protocol import SampleBlock, SerialDecoder, encode_serial
+    wire = encode_serial(SampleBlock(first_index=0, angles=(1, -2, 3)))
+    for item in SerialDecoder().feed(wire):
+        print(item)
+"""
+
+from pathlib import Path
+
+from .can_codec import (
+    CAN_MESSAGES,
+    DEFAULT_BASE_ID,
+    DEFAULT_LAYOUT,
+    CanDecoder,
+    CanEncoder,
+    CanFrame,
+    CanLayout,
+    CanMessageSpec,
+    CanSignal,
+    e2e_crc,
+    encode_can,
+    from_can_message,
+    to_can_message,
+)
+from .crc import (
+    CRC_CHECK_INPUT,
+    CRC_CHECK_VALUES,
+    crc8_autosar,
+    crc16_ccitt_false,
+    crc32c,
+    crc_extension_in_use,
+)
+from .dbc import DBC_PATH, build_dbc
+from .errors import (
+    CanDecoderStats,
+    CounterError,
+    CrcError,
+    DecodeError,
+    DecoderStats,
+    ErrorPolicy,
+    ErrorReason,
+    HeaderError,
+    IncompleteError,
+    LengthError,
+    ProtocolError,
+    SkippedBytesError,
+    TruncatedError,
+    UnknownTypeError,
+)
+from .frames import (
+    CAN_FD_SAMPLES,
+    DEFAULT_ANGLE_LSB_FRAD,
+    DEFAULT_SAMPLE_INTERVAL_NS,
+    MAX_SERIAL_SAMPLES,
+    PROTOCOL_MAJOR,
+    PROTOCOL_MINOR,
+    DeviceInfo,
+    Frame,
+    FrameType,
+    Health,
+    HealthState,
+    InfoFlags,
+    Output,
+    OutputFlags,
+    Request,
+    RequestCommand,
+    SampleBlock,
+    SampleFormat,
+    SampleStatus,
+    UnknownFrame,
+)
+from .sequence import IndexUpdate, SampleIndexTracker
+from .serial_codec import (
+    HEADER_LEN,
+    MAX_FRAME_LEN,
+    MAX_PAYLOAD_LEN,
+    SYNC,
+    SerialDecoder,
+    SerialReader,
+    encode_serial,
+)
+
+PACKAGE_DIR = Path(__file__).parent
+SPEC_PATH = PACKAGE_DIR / "SPEC.md"
+VECTORS_PATH = PACKAGE_DIR / "vectors.json"
+C_HEADER_PATH = PACKAGE_DIR / "c" / "accel_rt_proto.h"
+
+__all__ = [
+    # frames
+    "DeviceInfo", "SampleBlock", "Output", "Health", "Request", "UnknownFrame", "Frame",
+    "FrameType", "SampleFormat", "SampleStatus", "InfoFlags", "OutputFlags", "HealthState",
+    "RequestCommand", "PROTOCOL_MAJOR", "PROTOCOL_MINOR", "DEFAULT_ANGLE_LSB_FRAD",
+    "DEFAULT_SAMPLE_INTERVAL_NS", "MAX_SERIAL_SAMPLES", "CAN_FD_SAMPLES",
+    # serial
+    "encode_serial", "SerialDecoder", "SerialReader", "SYNC", "HEADER_LEN",
+    "MAX_PAYLOAD_LEN", "MAX_FRAME_LEN",
+    # CAN
+    "CanLayout", "DEFAULT_LAYOUT", "DEFAULT_BASE_ID", "CanFrame", "CanEncoder", "CanDecoder",
+    "encode_can", "to_can_message", "from_can_message", "e2e_crc", "CAN_MESSAGES",
+    "CanMessageSpec", "CanSignal", "build_dbc", "DBC_PATH",
+    # errors and counters
+    "ErrorPolicy", "ErrorReason", "DecodeError", "ProtocolError", "CrcError", "HeaderError",
+    "LengthError", "TruncatedError", "UnknownTypeError", "SkippedBytesError", "CounterError",
+    "IncompleteError", "DecoderStats", "CanDecoderStats", "SampleIndexTracker", "IndexUpdate",
+    # CRCs
+    "crc16_ccitt_false", "crc32c", "crc8_autosar", "CRC_CHECK_INPUT", "CRC_CHECK_VALUES",
+    "crc_extension_in_use",
+    # files
+    "PACKAGE_DIR", "SPEC_PATH", "VECTORS_PATH", "C_HEADER_PATH",
+]  # fmt: skip

@@ -1,0 +1,577 @@
+"""CAN and CAN FD mapping: message table, E2E protection, encoder and decoder.
+
+Every CAN message is little-endian (DBC "Intel") and starts with the E2E header::
+
+    byte 0      CRC-8/AUTOSAR over DataID || bytes 1..n-1   (DataID = id offset, one byte)
+    byte 1 b0-3 E2E counter, +1 (mod 16) per logical frame on that id
+    byte 1 b4-7 message-specific flags
+
+Identifiers are ``base_id + offset``. Logical frames that do not fit 8 bytes (DeviceInfo,
+Output, Health) are split over several classic messages sent back to back in offset
+order with the same counter; the decoder reassembles them. Samples go one per classic
+message or CAN_FD_SAMPLES per 64-byte FD message. The table ``CAN_MESSAGES`` is the single
+source of the layouts: the codec, the DBC file and SPEC.md's tables come from it.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+from .crc import crc8_autosar
+from .errors import (
+    EXCEPTION_BY_REASON,
+    CanDecoderStats,
+    DecodeError,
+    ErrorPolicy,
+    ErrorReason,
+)
+from .frames import (
+    CAN_FD_SAMPLES,
+    DeviceInfo,
+    Frame,
+    Health,
+    Output,
+    Request,
+    SampleBlock,
+)
+
+__all__ = [
+    "DEFAULT_BASE_ID",
+    "DEFAULT_LAYOUT",
+    "CanSignal",
+    "CanMessageSpec",
+    "CAN_MESSAGES",
+    "CanLayout",
+    "CanFrame",
+    "CanEncoder",
+    "CanDecoder",
+    "encode_can",
+    "to_can_message",
+    "from_can_message",
+    "e2e_crc",
+]
+
+DEFAULT_BASE_ID = 0x100
+
+
+@dataclass(frozen=True, slots=True)
+class CanSignal:
+    """One DBC signal: Intel bit position, width, raw type, scale and unit."""
+
+    name: str
+    start: int
+    length: int
+    signed: bool = False
+    is_float: bool = False
+    scale: float = 1
+    unit: str = ""
+    comment: str = ""
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+
+@dataclass(frozen=True, slots=True)
+class CanMessageSpec:
+    """One CAN message: id offset, payload length, FD or classic, sender, signals."""
+
+    name: str
+    offset: int
+    length: int
+    is_fd: bool
+    sender: str
+    signals: tuple[CanSignal, ...]
+    comment: str = ""
+
+    def signal(self, name: str) -> CanSignal:
+        return next(s for s in self.signals if s.name == name)
+
+
+_E2E = (
+    CanSignal("E2E_CRC", 0, 8, comment="CRC-8/AUTOSAR over DataID (id offset) and bytes 1..n-1"),
+    CanSignal("E2E_Counter", 8, 4, comment="+1 mod 16 per logical frame"),
+)
+_STATUS = (
+    CanSignal("Valid", 12, 1, comment="samples are valid"),
+    CanSignal("Saturated", 13, 1, comment="sensor saturated"),
+    CanSignal("SensorFault", 14, 1, comment="sensor fault"),
+    CanSignal("FirstSampleIndex", 16, 16, comment="low 16 bits of the first sample's index"),
+)
+
+
+def _angle(k: int, start: int) -> CanSignal:
+    return CanSignal(
+        f"Angle{k}", start, 32, signed=True, scale=1e-9, unit="rad",
+        comment="angle counts; scale assumes the default 1 nrad LSB (see DeviceInfo)",
+    )  # fmt: skip
+
+
+SAMPLES = CanMessageSpec(
+    "ART_Samples", 0x00, 8, False, "SENSOR", _E2E + _STATUS + (_angle(0, 32),),
+    "One angle sample (classic CAN).",
+)  # fmt: skip
+SAMPLES_FD = CanMessageSpec(
+    "ART_SamplesFd", 0x01, 64, True, "SENSOR",
+    _E2E + _STATUS
+    + (CanSignal("SampleCount", 32, 8, comment="used angle slots, 1..14"),)
+    + tuple(_angle(k, 64 + 32 * k) for k in range(CAN_FD_SAMPLES)),
+    "Up to 14 consecutive angle samples (CAN FD, 64 bytes).",
+)  # fmt: skip
+OUTPUT_ACCEL = CanMessageSpec(
+    "ART_OutputAccel", 0x02, 8, False, "HOST",
+    _E2E + (
+        CanSignal("WarmingUp", 12, 1), CanSignal("Tracking", 13, 1),
+        CanSignal("GapDegraded", 14, 1), CanSignal("Fault", 15, 1),
+        CanSignal("Acceleration", 16, 48, signed=True, scale=1e-9, unit="m/s^2"),
+    ),
+    "Compensated output, part 1 of 3.",
+)  # fmt: skip
+OUTPUT_QUALITY = CanMessageSpec(
+    "ART_OutputQuality", 0x03, 8, False, "HOST",
+    _E2E + (
+        CanSignal("Sigma", 16, 32, is_float=True, unit="m/s^2", comment="1-sigma uncertainty"),
+        CanSignal("OutputSequence", 48, 16, comment="low 16 bits of the output counter"),
+    ),
+    "Compensated output, part 2 of 3.",
+)  # fmt: skip
+OUTPUT_SWING = CanMessageSpec(
+    "ART_OutputSwing", 0x04, 8, False, "HOST",
+    _E2E + (
+        CanSignal("Amplitude", 16, 32, is_float=True, unit="rad", comment="swing amplitude"),
+        CanSignal("SampleIndex", 48, 16, comment="low 16 bits of the estimate's sample index"),
+    ),
+    "Compensated output, part 3 of 3.",
+)  # fmt: skip
+INFO_IDENTITY = CanMessageSpec(
+    "ART_InfoIdentity", 0x05, 8, False, "SENSOR",
+    _E2E + (
+        CanSignal("Boot", 12, 1, comment="first DeviceInfo since reset"),
+        CanSignal("Reply", 13, 1, comment="answer to a Request"),
+        CanSignal("ProtocolMajor", 16, 8), CanSignal("ProtocolMinor", 24, 8),
+        CanSignal("DeviceSerial", 32, 32),
+    ),
+    "Device info, part 1 of 3.",
+)  # fmt: skip
+INFO_TIMING = CanMessageSpec(
+    "ART_InfoTiming", 0x06, 8, False, "SENSOR",
+    _E2E + (
+        CanSignal("SampleFormat", 12, 4),
+        CanSignal("SampleInterval", 16, 32, unit="ns", comment="delta_0"),
+        CanSignal("NextSampleIndex", 48, 16, comment="low 16 bits"),
+    ),
+    "Device info, part 2 of 3.",
+)  # fmt: skip
+INFO_SCALE = CanMessageSpec(
+    "ART_InfoScale", 0x07, 8, False, "SENSOR",
+    _E2E + (CanSignal("AngleLsb", 16, 32, scale=1e-15, unit="rad", comment="rad per count"),),
+    "Device info, part 3 of 3.",
+)  # fmt: skip
+HEALTH_LINK = CanMessageSpec(
+    "ART_HealthLink", 0x08, 8, False, "HOST",
+    _E2E + (
+        CanSignal("State", 12, 4, comment="HealthState"),
+        CanSignal("FramesOk", 16, 16), CanSignal("CrcFailures", 32, 16),
+        CanSignal("Resyncs", 48, 16),
+    ),
+    "Health, part 1 of 2 (counters mod 2^16).",
+)  # fmt: skip
+HEALTH_SAMPLES = CanMessageSpec(
+    "ART_HealthSamples", 0x09, 8, False, "HOST",
+    _E2E + (
+        CanSignal("Gaps", 16, 16), CanSignal("SamplesLost", 32, 16),
+        CanSignal("Duplicates", 48, 8), CanSignal("Resets", 56, 8),
+    ),
+    "Health, part 2 of 2 (counters mod 2^16, duplicates and resets mod 2^8).",
+)  # fmt: skip
+REQUEST = CanMessageSpec(
+    "ART_Request", 0x0A, 8, False, "HOST",
+    _E2E + (CanSignal("Command", 16, 8, comment="1 = send device info"),),
+    "Host request to the device.",
+)  # fmt: skip
+
+#: Every CAN message of the protocol, in id order.
+CAN_MESSAGES: tuple[CanMessageSpec, ...] = (
+    SAMPLES, SAMPLES_FD, OUTPUT_ACCEL, OUTPUT_QUALITY, OUTPUT_SWING,
+    INFO_IDENTITY, INFO_TIMING, INFO_SCALE, HEALTH_LINK, HEALTH_SAMPLES, REQUEST,
+)  # fmt: skip
+_BY_OFFSET = {m.offset: m for m in CAN_MESSAGES}
+#: Offsets 0x00-0x0F are reserved for this protocol.
+OFFSET_SPAN = 0x10
+
+# Multi-part logical frames: group key = first part's offset.
+_GROUPS = {
+    OUTPUT_ACCEL.offset: (OUTPUT_ACCEL, OUTPUT_QUALITY, OUTPUT_SWING),
+    INFO_IDENTITY.offset: (INFO_IDENTITY, INFO_TIMING, INFO_SCALE),
+    HEALTH_LINK.offset: (HEALTH_LINK, HEALTH_SAMPLES),
+    REQUEST.offset: (REQUEST,),
+}
+_GROUP_OF = {spec.offset: key for key, parts in _GROUPS.items() for spec in parts}
+
+_F32 = struct.Struct("<f")
+_U32 = struct.Struct("<I")
+# Fast paths for samples: one struct call per message.
+_CLASSIC = struct.Struct("<BBHi")
+_FD = struct.Struct(f"<BBHB3x{CAN_FD_SAMPLES}i")
+
+
+def e2e_crc(offset: int, data: bytes | bytearray) -> int:
+    """E2E CRC-8/AUTOSAR of a payload: DataID byte (the id offset), then bytes 1..n-1."""
+    return crc8_autosar(bytes((offset,)) + bytes(data[1:]))
+
+
+def _finish(offset: int, body: bytearray) -> bytes:
+    body[0] = crc8_autosar(bytes((offset,)) + body[1:])
+    return bytes(body)
+
+
+def pack_signals(spec: CanMessageSpec, raw: dict[str, int | float], counter: int) -> bytes:
+    """Payload of ``spec`` from raw signal values (floats for float signals), CRC filled."""
+    acc = counter & 0x0F
+    acc <<= 8
+    for sig in spec.signals[2:]:
+        value = raw.get(sig.name, 0)
+        if sig.is_float:
+            value = _U32.unpack(_F32.pack(value))[0]
+        elif sig.signed:
+            half = 1 << (sig.length - 1)
+            if not -half <= value < half:
+                raise ValueError(f"{spec.name}.{sig.name} = {value} does not fit int{sig.length}")
+            value &= sig.mask
+        elif not 0 <= value <= sig.mask:
+            raise ValueError(f"{spec.name}.{sig.name} = {value} does not fit uint{sig.length}")
+        acc |= int(value) << sig.start
+    return _finish(spec.offset, bytearray(acc.to_bytes(spec.length, "little")))
+
+
+def unpack_signals(spec: CanMessageSpec, data: bytes | bytearray) -> dict[str, int | float]:
+    """Raw signal values of a payload (no CRC check)."""
+    acc = int.from_bytes(data, "little")
+    out: dict[str, int | float] = {}
+    for sig in spec.signals:
+        value = (acc >> sig.start) & sig.mask
+        if sig.is_float:
+            out[sig.name] = _F32.unpack(_U32.pack(value))[0]
+            continue
+        if sig.signed and value >> (sig.length - 1):
+            value -= 1 << sig.length
+        out[sig.name] = value
+    return out
+
+
+class CanLayout(NamedTuple):
+    """Where the protocol lives on a bus: ``base_id + offset``, standard or extended ids."""
+
+    base_id: int = DEFAULT_BASE_ID
+    extended_id: bool = False
+
+    def arbitration_id(self, spec: CanMessageSpec) -> int:
+        limit = (1 << 29) if self.extended_id else (1 << 11)
+        if not 0 <= self.base_id <= limit - OFFSET_SPAN:
+            raise ValueError(f"base_id 0x{self.base_id:X} leaves no room for 16 ids")
+        return self.base_id + spec.offset
+
+    def spec_for(self, arbitration_id: int, is_extended_id: bool | None = None) -> Any:
+        """The message spec of an id, or None for a foreign id."""
+        if is_extended_id is not None and is_extended_id != self.extended_id:
+            return None
+        return _BY_OFFSET.get(arbitration_id - self.base_id)
+
+
+#: base id 0x100, standard 11-bit ids.
+DEFAULT_LAYOUT = CanLayout()
+
+
+class CanFrame(NamedTuple):
+    """One CAN message as data: what python-can's Message carries."""
+
+    arbitration_id: int
+    data: bytes
+    is_fd: bool = False
+    is_extended_id: bool = False
+
+    def to_message(self) -> Any:
+        return to_can_message(self)
+
+
+def to_can_message(frame: CanFrame, **kwargs: Any) -> Any:
+    """A python-can ``can.Message`` for ``frame`` (extra kwargs, e.g. channel, pass on)."""
+    import can  # only needed for this convenience
+
+    return can.Message(
+        arbitration_id=frame.arbitration_id,
+        data=frame.data,
+        is_fd=frame.is_fd,
+        is_extended_id=frame.is_extended_id,
+        bitrate_switch=frame.is_fd,
+        **kwargs,
+    )
+
+
+def from_can_message(message: Any) -> CanFrame:
+    """CanFrame from a can.Message-like object (arbitration_id, data, is_fd, ...)."""
+    return CanFrame(
+        message.arbitration_id,
+        bytes(message.data),
+        bool(getattr(message, "is_fd", False)),
+        bool(getattr(message, "is_extended_id", False)),
+    )
+
+
+def _frame_parts(frame: Frame) -> list[tuple[CanMessageSpec, dict[str, Any]]]:
+    if type(frame) is Output:
+        f = frame.flags
+        return [
+            (OUTPUT_ACCEL, {
+                "WarmingUp": f & 1, "Tracking": f >> 1 & 1, "GapDegraded": f >> 2 & 1,
+                "Fault": f >> 3 & 1, "Acceleration": frame.acceleration_nms2,
+            }),
+            (OUTPUT_QUALITY, {"Sigma": frame.sigma, "OutputSequence": frame.sequence & 0xFFFF}),
+            (OUTPUT_SWING, {"Amplitude": frame.amplitude,
+                            "SampleIndex": frame.sample_index & 0xFFFF}),
+        ]  # fmt: skip
+    if type(frame) is DeviceInfo:
+        if frame.sample_format > 0x0F:
+            raise ValueError(f"sample_format {frame.sample_format} does not fit CAN's 4 bits")
+        return [
+            (INFO_IDENTITY, {
+                "Boot": frame.flags & 1, "Reply": frame.flags >> 1 & 1,
+                "ProtocolMajor": frame.protocol_major, "ProtocolMinor": frame.protocol_minor,
+                "DeviceSerial": frame.device_serial,
+            }),
+            (INFO_TIMING, {
+                "SampleFormat": frame.sample_format, "SampleInterval": frame.sample_interval_ns,
+                "NextSampleIndex": frame.next_sample_index & 0xFFFF,
+            }),
+            (INFO_SCALE, {"AngleLsb": frame.angle_lsb_frad}),
+        ]  # fmt: skip
+    if type(frame) is Health:
+        return [
+            (HEALTH_LINK, {
+                "State": frame.state, "FramesOk": frame.frames_ok & 0xFFFF,
+                "CrcFailures": frame.crc_failures & 0xFFFF, "Resyncs": frame.resyncs & 0xFFFF,
+            }),
+            (HEALTH_SAMPLES, {
+                "Gaps": frame.gaps & 0xFFFF, "SamplesLost": frame.samples_lost & 0xFFFF,
+                "Duplicates": frame.duplicates & 0xFF, "Resets": frame.resets & 0xFF,
+            }),
+        ]  # fmt: skip
+    if type(frame) is Request:
+        return [(REQUEST, {"Command": frame.command})]
+    raise TypeError(f"not a protocol frame: {frame!r}")
+
+
+def _from_parts(key: int, raw: dict[int, dict[str, Any]]) -> Frame:
+    if key == OUTPUT_ACCEL.offset:
+        a, q, s = raw[OUTPUT_ACCEL.offset], raw[OUTPUT_QUALITY.offset], raw[OUTPUT_SWING.offset]
+        flags = a["WarmingUp"] | a["Tracking"] << 1 | a["GapDegraded"] << 2 | a["Fault"] << 3
+        return Output(
+            q["OutputSequence"], s["SampleIndex"], a["Acceleration"], q["Sigma"],
+            s["Amplitude"], flags,
+        )  # fmt: skip
+    if key == INFO_IDENTITY.offset:
+        i, t, c = raw[INFO_IDENTITY.offset], raw[INFO_TIMING.offset], raw[INFO_SCALE.offset]
+        return DeviceInfo(
+            i["DeviceSerial"], t["SampleInterval"], c["AngleLsb"], t["SampleFormat"],
+            i["Boot"] | i["Reply"] << 1, t["NextSampleIndex"], i["ProtocolMajor"],
+            i["ProtocolMinor"],
+        )  # fmt: skip
+    if key == HEALTH_LINK.offset:
+        h, s = raw[HEALTH_LINK.offset], raw[HEALTH_SAMPLES.offset]
+        return Health(
+            h["State"], h["FramesOk"], h["CrcFailures"], h["Resyncs"], s["Gaps"],
+            s["SamplesLost"], s["Duplicates"], s["Resets"],
+        )  # fmt: skip
+    return Request(raw[REQUEST.offset]["Command"])
+
+
+def encode_can(
+    frame: Frame, counter: int = 0, layout: CanLayout = DEFAULT_LAYOUT, fd: bool = False
+) -> list[CanFrame]:
+    """Encode one frame as CAN messages with E2E counter ``counter`` (stateless).
+
+    SampleBlocks become one classic message per sample, or (fd=True) 64-byte FD messages
+    of up to CAN_FD_SAMPLES samples; the counter advances by one per message. Other frames
+    become their parts, all carrying ``counter``. Indices are truncated to 16 bits.
+    """
+    ext = layout.extended_id
+    if type(frame) is SampleBlock:
+        head = frame.status << 4
+        index = frame.first_index
+        angles = frame.angles
+        out = []
+        try:
+            if fd:
+                can_id = layout.arbitration_id(SAMPLES_FD)
+                for k in range(0, len(angles), CAN_FD_SAMPLES):
+                    chunk = angles[k : k + CAN_FD_SAMPLES]
+                    pad = (0,) * (CAN_FD_SAMPLES - len(chunk))
+                    body = bytearray(
+                        _FD.pack(0, head | (counter & 0x0F), (index + k) & 0xFFFF, len(chunk),
+                                 *chunk, *pad)
+                    )  # fmt: skip
+                    out.append(CanFrame(can_id, _finish(SAMPLES_FD.offset, body), True, ext))
+                    counter += 1
+            else:
+                can_id = layout.arbitration_id(SAMPLES)
+                for k, angle in enumerate(angles):
+                    body = bytearray(
+                        _CLASSIC.pack(0, head | (counter & 0x0F), (index + k) & 0xFFFF, angle)
+                    )
+                    out.append(CanFrame(can_id, _finish(SAMPLES.offset, body), False, ext))
+                    counter += 1
+        except struct.error as exc:
+            raise ValueError(f"SampleBlock: {exc}") from exc
+        return out
+    return [
+        CanFrame(layout.arbitration_id(spec), pack_signals(spec, values, counter), spec.is_fd, ext)
+        for spec, values in _frame_parts(frame)
+    ]
+
+
+class CanEncoder:
+    """Stateful encoder: keeps the E2E counter of every message id (sensor or host side).
+
+    ``fd`` selects FD sample messages (only sample frames differ between classic and FD).
+    """
+
+    def __init__(self, layout: CanLayout = DEFAULT_LAYOUT, fd: bool = False) -> None:
+        self.layout = layout
+        self.fd = fd
+        self._counters: dict[int, int] = {}
+
+    def encode(self, frame: Frame) -> list[CanFrame]:
+        if type(frame) is SampleBlock:
+            key = SAMPLES_FD.offset if self.fd else SAMPLES.offset
+        else:
+            key = _frame_parts(frame)[0][0].offset
+        counter = self._counters.get(key, 0)
+        frames = encode_can(frame, counter, self.layout, self.fd)
+        step = len(frames) if type(frame) is SampleBlock else 1
+        self._counters[key] = (counter + step) & 0x0F
+        return frames
+
+    def encode_messages(self, frame: Frame) -> list[Any]:
+        """Like encode(), as python-can Messages."""
+        return [to_can_message(f) for f in self.encode(frame)]
+
+
+class CanDecoder:
+    """Decoder for CAN messages of one layout (python-can Message-like input).
+
+    ``feed(message)`` takes anything with ``arbitration_id`` and ``data`` (optionally
+    ``is_extended_id``, ``is_remote_frame``, ``is_error_frame``) and returns an iterator of
+    frames and, under ErrorPolicy.COUNT, DecodeError events. Ids outside the layout are
+    counted as foreign and skipped silently (a shared bus is normal). Counter jumps are
+    reported after the frame they precede has been delivered.
+    """
+
+    def __init__(
+        self, layout: CanLayout = DEFAULT_LAYOUT, policy: ErrorPolicy = ErrorPolicy.COUNT
+    ) -> None:
+        self.layout = layout
+        self.policy = policy
+        self.stats = CanDecoderStats()
+        self._last_counter: dict[int, int] = {}
+        self._pending: dict[int, tuple[int, dict[int, dict[str, Any]]]] = {}
+
+    def reset(self) -> None:
+        """Forget counters and partial frames (e.g. after the device rebooted)."""
+        self._last_counter.clear()
+        self._pending.clear()
+
+    def _event(self, reason: ErrorReason, nbytes: int, detail: str) -> Any:
+        if self.policy is ErrorPolicy.IGNORE:
+            return None
+        event = DecodeError(reason, nbytes, detail)
+        if self.policy is ErrorPolicy.RAISE:
+            raise EXCEPTION_BY_REASON[reason](event)
+        return event
+
+    def feed(self, message: Any) -> Iterator[Any]:
+        """Decode one CAN message (can.Message, CanFrame or similar)."""
+        if getattr(message, "is_remote_frame", False) or getattr(message, "is_error_frame", False):
+            self.stats.messages_in += 1
+            self.stats.foreign_ids += 1
+            return iter(())
+        return self.feed_frame(
+            message.arbitration_id, message.data, getattr(message, "is_extended_id", None)
+        )
+
+    def feed_frame(
+        self, arbitration_id: int, data: bytes | bytearray, is_extended_id: bool | None = None
+    ) -> Iterator[Any]:
+        """Decode one CAN message given as id and payload."""
+        stats = self.stats
+        stats.messages_in += 1
+        spec = self.layout.spec_for(arbitration_id, is_extended_id)
+        if spec is None:
+            stats.foreign_ids += 1
+            return
+        offset = spec.offset
+        n = len(data)
+        if n != spec.length:
+            stats.bad_length += 1
+            ev = self._event(ErrorReason.BAD_LENGTH, n, f"{spec.name}: {n} bytes")
+            if ev is not None:
+                yield ev
+            return
+        if crc8_autosar(bytes((offset,)) + bytes(data[1:])) != data[0]:
+            stats.bad_crc += 1
+            ev = self._event(ErrorReason.BAD_CRC, n, f"{spec.name}: E2E CRC")
+            if ev is not None:
+                yield ev
+            return
+        counter = data[1] & 0x0F
+        last = self._last_counter.get(offset)
+        self._last_counter[offset] = counter
+        jump = 0
+        if last is not None:
+            jump = (counter - last - 1) & 0x0F
+            if jump == 0x0F:
+                stats.counter_repeats += 1
+                jump = 0
+            elif jump:
+                stats.counter_jumps += 1
+        if offset == SAMPLES.offset or offset == SAMPLES_FD.offset:
+            if offset == SAMPLES.offset:
+                _, head, index, angle = _CLASSIC.unpack(data)
+                angles: tuple[int, ...] = (angle,)
+            else:
+                _, head, index, count, *slots = _FD.unpack(data)
+                if not 1 <= count <= CAN_FD_SAMPLES:
+                    stats.unknown_type += 1
+                    ev = self._event(ErrorReason.UNKNOWN_TYPE, n, f"SampleCount {count}")
+                    if ev is not None:
+                        yield ev
+                    return
+                angles = tuple(slots[:count])
+            stats.frames_ok += 1
+            stats.samples_ok += len(angles)
+            yield SampleBlock(index, angles, (head >> 4) & 0x07)
+        else:
+            key = _GROUP_OF[offset]
+            parts = _GROUPS[key]
+            pending = self._pending.get(key)
+            if pending is not None and pending[0] != counter:
+                stats.incomplete += 1
+                del self._pending[key]
+                pending = None
+                ev = self._event(ErrorReason.INCOMPLETE, 0, f"{parts[0].name}: part missing")
+                if ev is not None:
+                    yield ev
+            if pending is None:
+                pending = (counter, {})
+                self._pending[key] = pending
+            pending[1][offset] = unpack_signals(spec, data)
+            if len(pending[1]) == len(parts):
+                del self._pending[key]
+                stats.frames_ok += 1
+                yield _from_parts(key, pending[1])
+        if jump:
+            ev = self._event(ErrorReason.COUNTER_JUMP, n, f"{spec.name}: {jump} lost")
+            if ev is not None:
+                yield ev

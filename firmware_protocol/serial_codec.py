@@ -1,0 +1,423 @@
+"""Serial framing: encoder, push decoder and stream reader.
+
+Frame = header (8) + payload (0..MAX_PAYLOAD_LEN) + CRC-32C (4), all little-endian::
+
+    0  2  sync 0xA5 0x5A
+    2  1  frame type (FrameType)
+    3  1  reserved, sent 0, ignored
+    4  2  payload length L
+    6  2  CRC-16/CCITT-FALSE over bytes 0..5
+    8  L  payload
+    8+L 4 CRC-32C over bytes 0..7+L
+
+The header CRC rejects a corrupted length at once, so a bad length never makes the decoder
+wait for bytes that are not coming; the frame CRC covers everything. After any rejection
+the decoder rescans from the next possible sync, so every intact frame is recovered.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from typing import Any, Protocol
+
+from .crc import crc16_ccitt_false, crc32c
+from .errors import (
+    EXCEPTION_BY_REASON,
+    DecodeError,
+    DecoderStats,
+    ErrorPolicy,
+    ErrorReason,
+)
+from .frames import (
+    MAX_SERIAL_SAMPLES,
+    DeviceInfo,
+    Frame,
+    FrameType,
+    Health,
+    Output,
+    Request,
+    SampleBlock,
+    SampleFormat,
+    UnknownFrame,
+)
+
+__all__ = [
+    "SYNC",
+    "HEADER_LEN",
+    "CRC_LEN",
+    "MAX_PAYLOAD_LEN",
+    "MAX_FRAME_LEN",
+    "encode_serial",
+    "SerialDecoder",
+    "SerialReader",
+]
+
+SYNC = b"\xa5\x5a"
+HEADER_LEN = 8
+CRC_LEN = 4
+SAMPLES_HEADER_LEN = 12
+MAX_PAYLOAD_LEN = SAMPLES_HEADER_LEN + 4 * MAX_SERIAL_SAMPLES  # 1036
+MAX_FRAME_LEN = HEADER_LEN + MAX_PAYLOAD_LEN + CRC_LEN  # 1048
+
+#: Serial-only status bit: device_time_us is meaningful.
+STATUS_TIME_VALID = 0x08
+
+_SYNC0 = SYNC[0]
+_HEAD6 = struct.Struct("<2sBBH")
+_HEADER = struct.Struct("<2sBBHH")
+_U32 = struct.Struct("<I")
+_INFO = struct.Struct("<BBBBIIII")  # 20 bytes
+_SAMPLES_HDR = struct.Struct("<BBHII")  # 12 bytes
+_OUTPUT = struct.Struct("<IIqffB3x")  # 28 bytes
+_HEALTH = struct.Struct("<B3x7I")  # 32 bytes
+_REQUEST = struct.Struct("<B3x")  # 4 bytes
+
+#: Smallest valid payload per known type. Longer payloads of fixed-layout types are
+#: accepted and their tail ignored (a later minor version may append fields).
+MIN_PAYLOAD_LEN = {
+    FrameType.DEVICE_INFO: _INFO.size,
+    FrameType.SAMPLES: SAMPLES_HEADER_LEN + 4,
+    FrameType.OUTPUT: _OUTPUT.size,
+    FrameType.HEALTH: _HEALTH.size,
+    FrameType.REQUEST: _REQUEST.size,
+}
+_MIN_LEN = {int(k): v for k, v in MIN_PAYLOAD_LEN.items()}
+
+# One precompiled Struct per sample count: unpacking a block is a single C call.
+_ANGLES = [struct.Struct(f"<{n}i") for n in range(MAX_SERIAL_SAMPLES + 1)]
+
+
+def _frame(frame_type: int, payload: bytes) -> bytes:
+    head = _HEAD6.pack(SYNC, frame_type, 0, len(payload))
+    head += crc16_ccitt_false(head).to_bytes(2, "little")
+    body = head + payload
+    return body + crc32c(body).to_bytes(4, "little")
+
+
+def encode_serial(frame: Frame) -> bytes:
+    """Encode one frame as a complete serial frame (sync to CRC).
+
+    Raises ValueError when a field does not fit its wire type (e.g. more than
+    MAX_SERIAL_SAMPLES samples, an angle outside int32).
+    """
+    try:
+        if type(frame) is SampleBlock:
+            n = len(frame.angles)
+            if n > MAX_SERIAL_SAMPLES:
+                raise ValueError(f"{n} samples > MAX_SERIAL_SAMPLES = {MAX_SERIAL_SAMPLES}")
+            status = frame.status
+            time_us = 0
+            if frame.device_time_us is not None:
+                status |= STATUS_TIME_VALID
+                time_us = frame.device_time_us
+            payload = _SAMPLES_HDR.pack(SampleFormat.I32, status, n, frame.first_index, time_us)
+            return _frame(FrameType.SAMPLES, payload + _ANGLES[n].pack(*frame.angles))
+        if type(frame) is DeviceInfo:
+            payload = _INFO.pack(
+                frame.protocol_major,
+                frame.protocol_minor,
+                frame.sample_format,
+                frame.flags,
+                frame.device_serial,
+                frame.sample_interval_ns,
+                frame.angle_lsb_frad,
+                frame.next_sample_index,
+            )
+            return _frame(FrameType.DEVICE_INFO, payload)
+        if type(frame) is Output:
+            payload = _OUTPUT.pack(
+                frame.sequence,
+                frame.sample_index,
+                frame.acceleration_nms2,
+                frame.sigma,
+                frame.amplitude,
+                frame.flags,
+            )
+            return _frame(FrameType.OUTPUT, payload)
+        if type(frame) is Health:
+            payload = _HEALTH.pack(
+                frame.state,
+                frame.frames_ok,
+                frame.crc_failures,
+                frame.resyncs,
+                frame.gaps,
+                frame.samples_lost,
+                frame.duplicates,
+                frame.resets,
+            )
+            return _frame(FrameType.HEALTH, payload)
+        if type(frame) is Request:
+            return _frame(FrameType.REQUEST, _REQUEST.pack(frame.command))
+    except struct.error as exc:
+        raise ValueError(f"{type(frame).__name__}: {exc}") from exc
+    raise TypeError(f"not a protocol frame: {frame!r}")
+
+
+def _parse_payload(ftype: int, buf: bytearray, start: int, length: int) -> Any:
+    """Payload -> frame, or (ErrorReason, detail) when the payload is unusable."""
+    if ftype == FrameType.SAMPLES:
+        fmt, status, count, first, time_us = _SAMPLES_HDR.unpack_from(buf, start)
+        if fmt != SampleFormat.I32:
+            return ErrorReason.UNKNOWN_TYPE, f"sample format {fmt}"
+        if count == 0 or count > MAX_SERIAL_SAMPLES or length != SAMPLES_HEADER_LEN + 4 * count:
+            return ErrorReason.BAD_LENGTH, f"{count} samples in a {length}-byte payload"
+        angles = _ANGLES[count].unpack_from(buf, start + SAMPLES_HEADER_LEN)
+        return SampleBlock(
+            first, angles, status & 0x07, time_us if status & STATUS_TIME_VALID else None
+        )
+    if ftype == FrameType.DEVICE_INFO:
+        major, minor, fmt, flags, serial, interval, lsb, next_index = _INFO.unpack_from(buf, start)
+        if interval == 0 or lsb == 0:
+            return ErrorReason.BAD_LENGTH, "zero sample interval or angle LSB"
+        return DeviceInfo(serial, interval, lsb, fmt, flags, next_index, major, minor)
+    if ftype == FrameType.OUTPUT:
+        seq, index, accel, sigma, amplitude, flags = _OUTPUT.unpack_from(buf, start)
+        return Output(seq, index, accel, sigma, amplitude, flags & 0x0F)
+    if ftype == FrameType.HEALTH:
+        state, *counters = _HEALTH.unpack_from(buf, start)
+        return Health(state & 0x0F, *counters)
+    if ftype == FrameType.REQUEST:
+        return Request(_REQUEST.unpack_from(buf, start)[0])
+    return UnknownFrame(ftype, bytes(buf[start : start + length]))
+
+
+_NEED_MORE = -2
+
+
+class SerialDecoder:
+    """Push decoder for the serial byte stream (pymavlink style).
+
+    ``feed(data)`` appends bytes and returns an iterator over the frames completed so far
+    (``DeviceInfo``, ``SampleBlock``, ``Output``, ``Health``, ``Request``, ``UnknownFrame``)
+    and, under ``ErrorPolicy.COUNT``, ``DecodeError`` events. Iterate it fully before the
+    next call. ``flush()`` ends the stream: buffered bytes are reported as truncated.
+
+    Memory is bounded: the buffer never holds more than MAX_FRAME_LEN - 1 bytes between
+    calls, plus the chunk being fed. Counters are in ``stats`` (DecoderStats).
+    """
+
+    def __init__(self, policy: ErrorPolicy = ErrorPolicy.COUNT) -> None:
+        self.policy = policy
+        self.stats = DecoderStats()
+        self._buf = bytearray()
+        self._pos = 0
+        self._aligned = True
+        self._needed = HEADER_LEN
+
+    @property
+    def buffered(self) -> int:
+        """Bytes held for an incomplete frame."""
+        return len(self._buf) - self._pos
+
+    @property
+    def bytes_needed(self) -> int:
+        """Bytes still missing for the frame in progress (at least 1)."""
+        return max(1, self._needed)
+
+    def reset(self) -> None:
+        """Drop buffered bytes (counted as skipped) and keep the counters."""
+        dropped = self.buffered
+        self.stats.bytes_discarded += dropped
+        self.stats.bytes_skipped += dropped
+        self._buf.clear()
+        self._pos = 0
+        self._needed = HEADER_LEN
+
+    def feed(self, data: bytes | bytearray | memoryview) -> Iterator[Any]:
+        """Add bytes; yield decoded frames and (policy COUNT) DecodeError events."""
+        return self._decode(data, want_raw=False, final=False)
+
+    def flush(self) -> Iterator[Any]:
+        """End of stream: decode what is complete, report the rest as truncated."""
+        return self._decode(b"", want_raw=False, final=True)
+
+    def _reject(self, reason: ErrorReason, nbytes: int, detail: str, resync: bool) -> Any:
+        stats = self.stats
+        stats.bytes_discarded += nbytes
+        if reason is ErrorReason.SKIPPED:
+            stats.bytes_skipped += nbytes
+        elif reason is ErrorReason.BAD_CRC:
+            stats.bad_crc += 1
+        elif reason is ErrorReason.BAD_HEADER:
+            stats.bad_header += 1
+        elif reason is ErrorReason.BAD_LENGTH:
+            stats.bad_length += 1
+        elif reason is ErrorReason.TRUNCATED:
+            stats.truncated += 1
+        elif reason is ErrorReason.UNKNOWN_TYPE:
+            stats.unknown_type += 1
+        if resync and self._aligned:
+            stats.resyncs += 1
+            self._aligned = False
+        if self.policy is ErrorPolicy.IGNORE:
+            return None
+        event = DecodeError(reason, nbytes, detail)
+        if self.policy is ErrorPolicy.RAISE:
+            raise EXCEPTION_BY_REASON[reason](event)
+        return event
+
+    def _inner_header(self, start: int, end: int, final: bool) -> int:
+        """Offset of the first valid header starting in [start, end), -1 if none,
+        _NEED_MORE if a candidate's header is not complete yet."""
+        buf = self._buf
+        n = len(buf)
+        while True:
+            q = buf.find(SYNC, start, end + 1)
+            if q < 0:
+                return -1
+            if q + HEADER_LEN > n:
+                return q if final else _NEED_MORE
+            if crc16_ccitt_false(buf[q : q + 6]) == _HEADER.unpack_from(buf, q)[4]:
+                return q
+            start = q + 1
+
+    def _decode(self, data: Any, want_raw: bool, final: bool) -> Iterator[Any]:
+        buf = self._buf
+        if data:
+            buf += data
+            self.stats.bytes_in += len(data)
+        stats = self.stats
+        policy_yields = self.policy is not ErrorPolicy.IGNORE
+        while True:
+            pos = self._pos
+            n = len(buf)
+            idx = buf.find(SYNC, pos)
+            if idx < 0:
+                # Keep a trailing first sync byte: its partner may arrive next.
+                end = n - 1 if (not final and n > pos and buf[n - 1] == _SYNC0) else n
+                self._needed = HEADER_LEN
+                if end > pos:
+                    self._pos = end
+                    ev = self._reject(ErrorReason.SKIPPED, end - pos, "no sync", True)
+                    if policy_yields:
+                        yield (bytes(buf[pos:end]), ev) if want_raw else ev
+                break
+            if idx > pos:
+                self._pos = idx
+                ev = self._reject(ErrorReason.SKIPPED, idx - pos, "bytes before sync", True)
+                if policy_yields:
+                    yield (bytes(buf[pos:idx]), ev) if want_raw else ev
+                pos = idx
+            if n - pos < HEADER_LEN:
+                if final:
+                    self._pos = n
+                    ev = self._reject(ErrorReason.TRUNCATED, n - pos, "partial header", True)
+                    if policy_yields:
+                        yield (bytes(buf[pos:n]), ev) if want_raw else ev
+                    continue
+                self._needed = HEADER_LEN - (n - pos)
+                break
+            _, ftype, _, length, header_crc = _HEADER.unpack_from(buf, pos)
+            if crc16_ccitt_false(buf[pos : pos + 6]) != header_crc:
+                self._pos = pos + 2
+                ev = self._reject(ErrorReason.BAD_HEADER, 2, "header CRC", True)
+                if policy_yields:
+                    yield (bytes(buf[pos : pos + 2]), ev) if want_raw else ev
+                continue
+            if length > MAX_PAYLOAD_LEN or length < _MIN_LEN.get(ftype, 0):
+                self._pos = pos + HEADER_LEN
+                ev = self._reject(
+                    ErrorReason.BAD_LENGTH, HEADER_LEN, f"type {ftype} length {length}", True
+                )
+                if policy_yields:
+                    yield (bytes(buf[pos : pos + HEADER_LEN]), ev) if want_raw else ev
+                continue
+            end = pos + HEADER_LEN + length + CRC_LEN
+            if end > n:
+                if final:
+                    self._pos = n
+                    ev = self._reject(ErrorReason.TRUNCATED, n - pos, "end of stream", True)
+                    if policy_yields:
+                        yield (bytes(buf[pos:n]), ev) if want_raw else ev
+                    continue
+                self._needed = end - n
+                break
+            crc_at = end - CRC_LEN
+            if crc32c(buf[pos:crc_at]) != _U32.unpack_from(buf, crc_at)[0]:
+                q = self._inner_header(pos + 1, end, final)
+                if q == _NEED_MORE:
+                    self._needed = 1
+                    break
+                if q >= 0:
+                    reason, stop, detail = ErrorReason.TRUNCATED, q, "cut by next frame"
+                else:
+                    reason, stop, detail = ErrorReason.BAD_CRC, end, f"type {ftype} CRC-32C"
+                self._pos = stop
+                ev = self._reject(reason, stop - pos, detail, True)
+                if policy_yields:
+                    yield (bytes(buf[pos:stop]), ev) if want_raw else ev
+                continue
+            item = _parse_payload(ftype, buf, pos + HEADER_LEN, length)
+            self._pos = end
+            if type(item) is tuple:
+                reason, detail = item
+                if reason is ErrorReason.UNKNOWN_TYPE:
+                    stats.bytes_accepted += end - pos
+                    stats.bytes_discarded -= end - pos  # _reject adds it back: net accepted
+                ev = self._reject(reason, end - pos, detail, False)
+                if policy_yields:
+                    yield (bytes(buf[pos:end]), ev) if want_raw else ev
+                continue
+            stats.bytes_accepted += end - pos
+            self._aligned = True
+            if type(item) is UnknownFrame:
+                ev = self._reject(ErrorReason.UNKNOWN_TYPE, 0, f"frame type {ftype}", False)
+                if self.policy is ErrorPolicy.IGNORE:
+                    continue
+            else:
+                stats.frames_ok += 1
+                if type(item) is SampleBlock:
+                    stats.samples_ok += len(item.angles)
+            yield (bytes(buf[pos:end]), item) if want_raw else item
+        if self._pos:
+            del buf[: self._pos]
+            self._pos = 0
+
+
+class _Readable(Protocol):
+    def read(self, size: int = ..., /) -> bytes: ...
+
+
+class SerialReader:
+    """Iterate over (raw_bytes, item) read from anything with ``read(n)`` (pyubx2 style).
+
+    ``stream`` can be a pyserial port, a file opened "rb", a socket file, io.BytesIO.
+    ``item`` is a frame or, under ErrorPolicy.COUNT, a DecodeError for the discarded
+    ``raw_bytes``. Iteration ends when ``read`` returns no bytes (end of file, or a serial
+    timeout) unless ``stop_at_eof`` is False. For ports exposing ``in_waiting`` it reads
+    only what is waiting or needed, so it never blocks longer than necessary.
+    """
+
+    def __init__(
+        self,
+        stream: _Readable,
+        *,
+        policy: ErrorPolicy = ErrorPolicy.COUNT,
+        chunk_size: int = 4096,
+        stop_at_eof: bool = True,
+    ) -> None:
+        self.stream = stream
+        self.decoder = SerialDecoder(policy)
+        self.chunk_size = chunk_size
+        self.stop_at_eof = stop_at_eof
+
+    @property
+    def stats(self) -> DecoderStats:
+        return self.decoder.stats
+
+    def __iter__(self) -> Iterator[tuple[bytes, Any]]:
+        decoder = self.decoder
+        has_in_waiting = hasattr(self.stream, "in_waiting")
+        while True:
+            size = self.chunk_size
+            if has_in_waiting:
+                waiting = self.stream.in_waiting  # type: ignore[attr-defined]
+                size = max(1, min(self.chunk_size, max(decoder.bytes_needed, waiting)))
+            data = self.stream.read(size)
+            if not data:
+                if self.stop_at_eof:
+                    yield from decoder._decode(b"", want_raw=True, final=True)
+                    return
+                continue
+            yield from decoder._decode(data, want_raw=True, final=False)
