@@ -1,0 +1,416 @@
+/*
+ * accel_rt_proto.h - accel-rt wire protocol 1.0, C99 reference (header-only, no malloc).
+ *
+ * The sensor side: encode device-info and sample frames for the serial link and for
+ * CAN / CAN FD, decode the host's output, health and request frames, and the three CRCs.
+ * Every multi-byte field is little-endian; floats are IEEE-754 binary32.
+ * The specification is firmware_protocol/SPEC.md; the golden vectors in
+ * firmware_protocol/vectors.json are reproduced byte for byte by test_vectors.c.
+ *
+ * Usage: #include "accel_rt_proto.h" in any number of files (all functions are static).
+ */
+#ifndef ACCEL_RT_PROTO_H
+#define ACCEL_RT_PROTO_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#define ART_PROTOCOL_MAJOR 1u
+#define ART_PROTOCOL_MINOR 0u
+
+/* ---- serial framing ------------------------------------------------------------- */
+#define ART_SYNC0 0xA5u
+#define ART_SYNC1 0x5Au
+#define ART_HEADER_LEN 8u
+#define ART_CRC_LEN 4u
+#define ART_MAX_SERIAL_SAMPLES 256u
+#define ART_SAMPLES_HEADER_LEN 12u
+#define ART_MAX_PAYLOAD_LEN (ART_SAMPLES_HEADER_LEN + 4u * ART_MAX_SERIAL_SAMPLES) /* 1036 */
+#define ART_MAX_FRAME_LEN (ART_HEADER_LEN + ART_MAX_PAYLOAD_LEN + ART_CRC_LEN)     /* 1048 */
+
+enum art_frame_type {
+    ART_FRAME_DEVICE_INFO = 0x01,
+    ART_FRAME_SAMPLES = 0x02,
+    ART_FRAME_OUTPUT = 0x03,
+    ART_FRAME_HEALTH = 0x04,
+    ART_FRAME_REQUEST = 0x05
+};
+
+#define ART_DEVICE_INFO_LEN 20u
+#define ART_OUTPUT_LEN 28u
+#define ART_HEALTH_LEN 32u
+#define ART_REQUEST_LEN 4u
+
+/* sample status bits (per frame; start a new frame when the status changes) */
+#define ART_STATUS_VALID 0x01u
+#define ART_STATUS_SATURATED 0x02u
+#define ART_STATUS_SENSOR_FAULT 0x04u
+#define ART_STATUS_TIME_VALID 0x08u /* serial only: device_time_us is meaningful */
+
+#define ART_INFO_BOOT 0x01u  /* first device info since reset */
+#define ART_INFO_REPLY 0x02u /* answer to a request */
+
+#define ART_OUT_WARMING_UP 0x01u
+#define ART_OUT_TRACKING 0x02u
+#define ART_OUT_GAP_DEGRADED 0x04u
+#define ART_OUT_FAULT 0x08u
+
+#define ART_SAMPLE_FORMAT_I32 1u
+#define ART_DEFAULT_ANGLE_LSB_FRAD 1000000u /* 1 nrad per count */
+#define ART_REQUEST_SEND_DEVICE_INFO 1u
+
+/* ---- CAN ----------------------------------------------------------------------------- */
+#define ART_CAN_DEFAULT_BASE_ID 0x100u
+enum art_can_offset {
+    ART_CAN_SAMPLES = 0x00,        /* 8 bytes, 1 sample */
+    ART_CAN_SAMPLES_FD = 0x01,     /* 64 bytes, up to 14 samples */
+    ART_CAN_OUTPUT_ACCEL = 0x02,
+    ART_CAN_OUTPUT_QUALITY = 0x03,
+    ART_CAN_OUTPUT_SWING = 0x04,
+    ART_CAN_INFO_IDENTITY = 0x05,
+    ART_CAN_INFO_TIMING = 0x06,
+    ART_CAN_INFO_SCALE = 0x07,
+    ART_CAN_HEALTH_LINK = 0x08,
+    ART_CAN_HEALTH_SAMPLES = 0x09,
+    ART_CAN_REQUEST = 0x0A
+};
+#define ART_CAN_FD_SAMPLES 14u
+
+/* ---- results -------------------------------------------------------------------------- */
+enum art_result {
+    ART_OK = 0,
+    ART_E_SHORT = -1,      /* fewer bytes than the frame needs */
+    ART_E_SYNC = -2,       /* no sync bytes at the start */
+    ART_E_HEADER_CRC = -3, /* CRC-16 of the serial header */
+    ART_E_LENGTH = -4,     /* length field out of range for the type */
+    ART_E_CRC = -5,        /* CRC-32C (serial) or E2E CRC-8 (CAN) */
+    ART_E_TYPE = -6,       /* not the expected frame type */
+    ART_E_COUNTER = -7     /* CAN parts of one frame carry different counters */
+};
+
+typedef struct {
+    uint8_t protocol_major;
+    uint8_t protocol_minor;
+    uint8_t sample_format;
+    uint8_t flags;
+    uint32_t device_serial;
+    uint32_t sample_interval_ns;
+    uint32_t angle_lsb_frad;
+    uint32_t next_sample_index;
+} art_device_info_t;
+
+typedef struct {
+    uint32_t sequence;     /* CAN: low 16 bits */
+    uint32_t sample_index; /* CAN: low 16 bits */
+    int64_t acceleration_nms2;
+    float sigma;     /* m/s^2 */
+    float amplitude; /* rad */
+    uint8_t flags;
+} art_output_t;
+
+typedef struct {
+    uint8_t state;
+    uint32_t frames_ok, crc_failures, resyncs, gaps, samples_lost, duplicates, resets;
+} art_health_t;
+
+/* ---- little-endian helpers -------------------------------------------------------- */
+static inline void art_put_u16(uint8_t *p, uint16_t v) {
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+}
+static inline void art_put_u32(uint8_t *p, uint32_t v) {
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+    p[2] = (uint8_t)(v >> 16);
+    p[3] = (uint8_t)(v >> 24);
+}
+static inline void art_put_u64(uint8_t *p, uint64_t v) {
+    art_put_u32(p, (uint32_t)v);
+    art_put_u32(p + 4, (uint32_t)(v >> 32));
+}
+static inline uint16_t art_get_u16(const uint8_t *p) {
+    return (uint16_t)(p[0] | (uint16_t)p[1] << 8);
+}
+static inline uint32_t art_get_u32(const uint8_t *p) {
+    return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+}
+static inline uint64_t art_get_u64(const uint8_t *p) {
+    return (uint64_t)art_get_u32(p) | (uint64_t)art_get_u32(p + 4) << 32;
+}
+/* unsigned -> signed without implementation-defined conversions */
+static inline int64_t art_i64(uint64_t u) {
+    return (u >> 63) ? -(int64_t)(~u) - 1 : (int64_t)u;
+}
+static inline float art_get_f32(const uint8_t *p) {
+    uint32_t u = art_get_u32(p);
+    float f;
+    memcpy(&f, &u, sizeof f);
+    return f;
+}
+
+/* ---- CRCs (bitwise: small code, no tables) --------------------------------------- */
+/* CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, xorout 0; check 0x29B1 */
+static inline uint16_t art_crc16_ccitt_false(const uint8_t *p, size_t n) {
+    uint16_t crc = 0xFFFFu;
+    while (n--) {
+        crc ^= (uint16_t)(*p++) << 8;
+        for (int k = 0; k < 8; k++)
+            crc = (crc & 0x8000u) ? (uint16_t)((crc << 1) ^ 0x1021u) : (uint16_t)(crc << 1);
+    }
+    return crc;
+}
+/* CRC-32C: poly 0x1EDC6F41 (reflected 0x82F63B78), init/xorout 0xFFFFFFFF; check 0xE3069283 */
+static inline uint32_t art_crc32c_update(uint32_t crc, const uint8_t *p, size_t n) {
+    while (n--) {
+        crc ^= *p++;
+        for (int k = 0; k < 8; k++) crc = (crc & 1u) ? (crc >> 1) ^ 0x82F63B78u : crc >> 1;
+    }
+    return crc;
+}
+static inline uint32_t art_crc32c(const uint8_t *p, size_t n) {
+    return art_crc32c_update(0xFFFFFFFFu, p, n) ^ 0xFFFFFFFFu;
+}
+/* CRC-8/AUTOSAR: poly 0x2F, init 0xFF, no reflection, xorout 0xFF; check 0xDF */
+static inline uint8_t art_crc8_autosar_update(uint8_t crc, const uint8_t *p, size_t n) {
+    while (n--) {
+        crc ^= *p++;
+        for (int k = 0; k < 8; k++)
+            crc = (crc & 0x80u) ? (uint8_t)((crc << 1) ^ 0x2Fu) : (uint8_t)(crc << 1);
+    }
+    return crc;
+}
+static inline uint8_t art_crc8_autosar(const uint8_t *p, size_t n) {
+    return art_crc8_autosar_update(0xFFu, p, n) ^ 0xFFu;
+}
+/* E2E CRC of a CAN payload: DataID (the id offset) then payload bytes 1..len-1 */
+static inline uint8_t art_e2e_crc(uint8_t offset, const uint8_t *data, size_t len) {
+    uint8_t crc = art_crc8_autosar_update(0xFFu, &offset, 1);
+    return art_crc8_autosar_update(crc, data + 1, len - 1) ^ 0xFFu;
+}
+
+/* ---- serial encode ------------------------------------------------------------------- */
+/* Writes header and trailing CRC around a payload already placed at out + 8. */
+static inline size_t art_serial_finish(uint8_t *out, uint8_t type, uint16_t payload_len) {
+    out[0] = ART_SYNC0;
+    out[1] = ART_SYNC1;
+    out[2] = type;
+    out[3] = 0; /* reserved */
+    art_put_u16(out + 4, payload_len);
+    art_put_u16(out + 6, art_crc16_ccitt_false(out, 6));
+    size_t body = ART_HEADER_LEN + payload_len;
+    art_put_u32(out + body, art_crc32c(out, body));
+    return body + ART_CRC_LEN;
+}
+
+/* Returns the frame length, or 0 if cap is too small. */
+static inline size_t art_serial_encode_device_info(uint8_t *out, size_t cap,
+                                                   const art_device_info_t *info) {
+    if (cap < ART_HEADER_LEN + ART_DEVICE_INFO_LEN + ART_CRC_LEN) return 0;
+    uint8_t *p = out + ART_HEADER_LEN;
+    p[0] = info->protocol_major;
+    p[1] = info->protocol_minor;
+    p[2] = info->sample_format;
+    p[3] = info->flags;
+    art_put_u32(p + 4, info->device_serial);
+    art_put_u32(p + 8, info->sample_interval_ns);
+    art_put_u32(p + 12, info->angle_lsb_frad);
+    art_put_u32(p + 16, info->next_sample_index);
+    return art_serial_finish(out, ART_FRAME_DEVICE_INFO, ART_DEVICE_INFO_LEN);
+}
+
+/* n = 1..ART_MAX_SERIAL_SAMPLES angles; status = ART_STATUS_* bits (TIME_VALID is set
+ * from time_valid). Returns the frame length, or 0 if n or cap is out of range. */
+static inline size_t art_serial_encode_samples(uint8_t *out, size_t cap, uint32_t first_index,
+                                               uint8_t status, int time_valid, uint32_t time_us,
+                                               const int32_t *angles, uint16_t n) {
+    if (n == 0 || n > ART_MAX_SERIAL_SAMPLES) return 0;
+    uint16_t len = (uint16_t)(ART_SAMPLES_HEADER_LEN + 4u * n);
+    if (cap < (size_t)ART_HEADER_LEN + len + ART_CRC_LEN) return 0;
+    uint8_t *p = out + ART_HEADER_LEN;
+    p[0] = ART_SAMPLE_FORMAT_I32;
+    p[1] = (uint8_t)((status & 0x07u) | (time_valid ? ART_STATUS_TIME_VALID : 0u));
+    art_put_u16(p + 2, n);
+    art_put_u32(p + 4, first_index);
+    art_put_u32(p + 8, time_valid ? time_us : 0u);
+    for (uint16_t k = 0; k < n; k++) art_put_u32(p + 12 + 4u * k, (uint32_t)angles[k]);
+    return art_serial_finish(out, ART_FRAME_SAMPLES, len);
+}
+
+/* ---- serial decode -------------------------------------------------------------------- */
+/* Validate one complete frame at frame[0..len). On ART_OK sets type, payload, payload_len. */
+static inline int art_serial_check(const uint8_t *frame, size_t len, uint8_t *type,
+                                   const uint8_t **payload, uint16_t *payload_len) {
+    if (len < ART_HEADER_LEN) return ART_E_SHORT;
+    if (frame[0] != ART_SYNC0 || frame[1] != ART_SYNC1) return ART_E_SYNC;
+    if (art_crc16_ccitt_false(frame, 6) != art_get_u16(frame + 6)) return ART_E_HEADER_CRC;
+    uint16_t n = art_get_u16(frame + 4);
+    if (n > ART_MAX_PAYLOAD_LEN) return ART_E_LENGTH;
+    if (len < (size_t)ART_HEADER_LEN + n + ART_CRC_LEN) return ART_E_SHORT;
+    if (art_crc32c(frame, ART_HEADER_LEN + n) != art_get_u32(frame + ART_HEADER_LEN + n))
+        return ART_E_CRC;
+    *type = frame[2];
+    *payload = frame + ART_HEADER_LEN;
+    *payload_len = n;
+    return ART_OK;
+}
+
+/* Find the first valid frame in buf[0..len): returns its offset and sets *frame_len, or
+ * returns -1 if none is complete (keep the bytes from the last sync and read more). */
+static inline long art_serial_find(const uint8_t *buf, size_t len, size_t *frame_len) {
+    for (size_t i = 0; i + 1 < len; i++) {
+        uint8_t type;
+        const uint8_t *payload;
+        uint16_t n;
+        if (buf[i] != ART_SYNC0 || buf[i + 1] != ART_SYNC1) continue;
+        if (art_serial_check(buf + i, len - i, &type, &payload, &n) == ART_OK) {
+            *frame_len = (size_t)ART_HEADER_LEN + n + ART_CRC_LEN;
+            return (long)i;
+        }
+    }
+    return -1;
+}
+
+static inline int art_serial_payload(const uint8_t *frame, size_t len, uint8_t want,
+                                     uint16_t min_len, const uint8_t **p) {
+    uint8_t type;
+    uint16_t n;
+    int r = art_serial_check(frame, len, &type, p, &n);
+    if (r != ART_OK) return r;
+    if (type != want) return ART_E_TYPE;
+    if (n < min_len) return ART_E_LENGTH; /* longer is fine: newer minor versions append */
+    return ART_OK;
+}
+
+static inline int art_serial_decode_output(const uint8_t *frame, size_t len, art_output_t *o) {
+    const uint8_t *p;
+    int r = art_serial_payload(frame, len, ART_FRAME_OUTPUT, ART_OUTPUT_LEN, &p);
+    if (r != ART_OK) return r;
+    o->sequence = art_get_u32(p);
+    o->sample_index = art_get_u32(p + 4);
+    o->acceleration_nms2 = art_i64(art_get_u64(p + 8));
+    o->sigma = art_get_f32(p + 16);
+    o->amplitude = art_get_f32(p + 20);
+    o->flags = p[24] & 0x0Fu;
+    return ART_OK;
+}
+
+static inline int art_serial_decode_health(const uint8_t *frame, size_t len, art_health_t *h) {
+    const uint8_t *p;
+    int r = art_serial_payload(frame, len, ART_FRAME_HEALTH, ART_HEALTH_LEN, &p);
+    if (r != ART_OK) return r;
+    h->state = p[0] & 0x0Fu;
+    h->frames_ok = art_get_u32(p + 4);
+    h->crc_failures = art_get_u32(p + 8);
+    h->resyncs = art_get_u32(p + 12);
+    h->gaps = art_get_u32(p + 16);
+    h->samples_lost = art_get_u32(p + 20);
+    h->duplicates = art_get_u32(p + 24);
+    h->resets = art_get_u32(p + 28);
+    return ART_OK;
+}
+
+static inline int art_serial_decode_request(const uint8_t *frame, size_t len, uint8_t *command) {
+    const uint8_t *p;
+    int r = art_serial_payload(frame, len, ART_FRAME_REQUEST, ART_REQUEST_LEN, &p);
+    if (r != ART_OK) return r;
+    *command = p[0];
+    return ART_OK;
+}
+
+/* ---- CAN encode (payload only; the id is base_id + offset) --------------------------- */
+/* Classic: one sample per 8-byte message. counter = E2E counter (+1 per message). */
+static inline void art_can_encode_sample(uint8_t data[8], uint8_t counter, uint16_t index16,
+                                         uint8_t status, int32_t angle) {
+    data[1] = (uint8_t)((counter & 0x0Fu) | (status & 0x07u) << 4);
+    art_put_u16(data + 2, index16);
+    art_put_u32(data + 4, (uint32_t)angle);
+    data[0] = art_e2e_crc(ART_CAN_SAMPLES, data, 8);
+}
+
+/* FD: up to 14 samples per 64-byte message; returns the number of samples used. */
+static inline uint8_t art_can_encode_samples_fd(uint8_t data[64], uint8_t counter,
+                                                uint16_t index16, uint8_t status,
+                                                const int32_t *angles, uint8_t n) {
+    if (n > ART_CAN_FD_SAMPLES) n = ART_CAN_FD_SAMPLES;
+    memset(data, 0, 64);
+    data[1] = (uint8_t)((counter & 0x0Fu) | (status & 0x07u) << 4);
+    art_put_u16(data + 2, index16);
+    data[4] = n;
+    for (uint8_t k = 0; k < n; k++) art_put_u32(data + 8 + 4u * k, (uint32_t)angles[k]);
+    data[0] = art_e2e_crc(ART_CAN_SAMPLES_FD, data, 64);
+    return n;
+}
+
+/* Device info = three classic messages, sent back to back with the same counter. */
+static inline void art_can_encode_device_info(uint8_t identity[8], uint8_t timing[8],
+                                              uint8_t scale[8], uint8_t counter,
+                                              const art_device_info_t *info) {
+    counter &= 0x0Fu;
+    identity[1] = (uint8_t)(counter | (info->flags & 0x03u) << 4);
+    identity[2] = info->protocol_major;
+    identity[3] = info->protocol_minor;
+    art_put_u32(identity + 4, info->device_serial);
+    identity[0] = art_e2e_crc(ART_CAN_INFO_IDENTITY, identity, 8);
+
+    timing[1] = (uint8_t)(counter | (info->sample_format & 0x0Fu) << 4);
+    art_put_u32(timing + 2, info->sample_interval_ns);
+    art_put_u16(timing + 6, (uint16_t)info->next_sample_index);
+    timing[0] = art_e2e_crc(ART_CAN_INFO_TIMING, timing, 8);
+
+    memset(scale, 0, 8);
+    scale[1] = counter;
+    art_put_u32(scale + 2, info->angle_lsb_frad);
+    scale[0] = art_e2e_crc(ART_CAN_INFO_SCALE, scale, 8);
+}
+
+/* ---- CAN decode ------------------------------------------------------------------------ */
+static inline int art_can_check(uint8_t offset, const uint8_t *data, size_t len) {
+    size_t want = offset == ART_CAN_SAMPLES_FD ? 64u : 8u;
+    if (len != want) return ART_E_LENGTH;
+    return art_e2e_crc(offset, data, len) == data[0] ? ART_OK : ART_E_CRC;
+}
+
+static inline int art_can_decode_output(const uint8_t accel[8], const uint8_t quality[8],
+                                        const uint8_t swing[8], art_output_t *o) {
+    if (art_can_check(ART_CAN_OUTPUT_ACCEL, accel, 8) || art_can_check(ART_CAN_OUTPUT_QUALITY,
+        quality, 8) || art_can_check(ART_CAN_OUTPUT_SWING, swing, 8))
+        return ART_E_CRC;
+    if ((accel[1] & 0x0Fu) != (quality[1] & 0x0Fu) || (accel[1] & 0x0Fu) != (swing[1] & 0x0Fu))
+        return ART_E_COUNTER;
+    uint64_t raw = art_get_u64(accel) >> 16; /* bits 16..63: int48 */
+    if (raw & (1ull << 47)) raw |= 0xFFFF000000000000ull;
+    o->acceleration_nms2 = art_i64(raw);
+    o->flags = accel[1] >> 4;
+    o->sigma = art_get_f32(quality + 2);
+    o->sequence = art_get_u16(quality + 6);
+    o->amplitude = art_get_f32(swing + 2);
+    o->sample_index = art_get_u16(swing + 6);
+    return ART_OK;
+}
+
+static inline int art_can_decode_health(const uint8_t link[8], const uint8_t samples[8],
+                                        art_health_t *h) {
+    if (art_can_check(ART_CAN_HEALTH_LINK, link, 8) ||
+        art_can_check(ART_CAN_HEALTH_SAMPLES, samples, 8))
+        return ART_E_CRC;
+    if ((link[1] & 0x0Fu) != (samples[1] & 0x0Fu)) return ART_E_COUNTER;
+    h->state = link[1] >> 4;
+    h->frames_ok = art_get_u16(link + 2);
+    h->crc_failures = art_get_u16(link + 4);
+    h->resyncs = art_get_u16(link + 6);
+    h->gaps = art_get_u16(samples + 2);
+    h->samples_lost = art_get_u16(samples + 4);
+    h->duplicates = samples[6];
+    h->resets = samples[7];
+    return ART_OK;
+}
+
+static inline int art_can_decode_request(const uint8_t data[8], uint8_t *command) {
+    int r = art_can_check(ART_CAN_REQUEST, data, 8);
+    if (r != ART_OK) return r;
+    *command = data[2];
+    return ART_OK;
+}
+
+#endif /* ACCEL_RT_PROTO_H */

@@ -1,0 +1,161 @@
+"""Golden vectors: frames and their exact bytes, generated from this package.
+
+``build_vectors()`` is the source of ``vectors.json`` (written by
+``tools/gen_protocol_vectors.py``). Each vector names a frame kind, its fields (the
+dataclass fields; floats are float32 values) and the bytes: ``hex`` for a serial frame,
+``frames`` (id, data, fd) for CAN. Tests decode the bytes back to the fields, re-encode
+the fields to the bytes, and let the C reference do both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import struct
+from pathlib import Path
+from typing import Any
+
+from .can_codec import CanLayout, encode_can
+from .crc import CRC_CHECK_VALUES, crc8_autosar, crc16_ccitt_false, crc32c
+from .frames import (
+    CAN_FD_SAMPLES,
+    MAX_SERIAL_SAMPLES,
+    DeviceInfo,
+    Frame,
+    Health,
+    HealthState,
+    InfoFlags,
+    Output,
+    OutputFlags,
+    Request,
+    SampleBlock,
+    SampleStatus,
+)
+from .serial_codec import encode_serial
+
+__all__ = ["VECTORS_FILE", "KINDS", "build_vectors", "frame_from_vector", "load_vectors"]
+
+VECTORS_FILE = Path(__file__).with_name("vectors.json")
+KINDS: dict[str, type] = {
+    "device_info": DeviceInfo,
+    "samples": SampleBlock,
+    "output": Output,
+    "health": Health,
+    "request": Request,
+}
+_KIND_OF = {cls: kind for kind, cls in KINDS.items()}
+
+_F32 = struct.Struct("<f")
+I32_MIN, I32_MAX = -(2**31), 2**31 - 1
+V, SAT, FAULT = SampleStatus.VALID, SampleStatus.SATURATED, SampleStatus.SENSOR_FAULT
+
+
+def _fields(frame: Frame) -> dict[str, Any]:
+    out = {}
+    for f in dataclasses.fields(frame):
+        value = getattr(frame, f.name)
+        out[f.name] = list(value) if isinstance(value, tuple) else value
+        if isinstance(value, int) and not isinstance(value, bool):
+            out[f.name] = int(value)  # IntFlag -> plain int for JSON
+        elif isinstance(value, float):
+            out[f.name] = _F32.unpack(_F32.pack(value))[0]  # the value the wire carries
+    return out
+
+
+def frame_from_vector(vector: dict[str, Any]) -> Frame:
+    """The frame object a vector describes."""
+    fields = dict(vector["fields"])
+    if "angles" in fields:
+        fields["angles"] = tuple(fields["angles"])
+    return KINDS[vector["kind"]](**fields)
+
+
+def _serial_frames() -> list[tuple[str, Frame]]:
+    ramp = tuple((k * 7_919_993) % (2**32) - 2**31 for k in range(MAX_SERIAL_SAMPLES))
+    return [
+        ("info_default_boot", DeviceInfo(0x00C0FFEE, flags=InfoFlags.BOOT)),
+        ("info_extremes", DeviceInfo(0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF, 0xFF,
+                                     InfoFlags.REPLY, 0xFFFFFFFF, 0xFF, 0xFF)),  # fmt: skip
+        ("samples_one_timed", SampleBlock(0, (1,), V, device_time_us=123_456_789)),
+        ("samples_extremes", SampleBlock(0xFFFFFFF0, (I32_MIN, I32_MAX, 0, -1), V | SAT)),
+        ("samples_fault", SampleBlock(42, (1000, -1000, 2_000_000_000), FAULT, 0xFFFFFFFF)),
+        ("samples_densest", SampleBlock(1_000_000, ramp, V, device_time_us=100)),
+        ("output_tracking", Output(7, 123_456, 9_806_650_123, 2.5e-8, 0.0125,
+                                   OutputFlags.TRACKING)),
+        ("output_extremes", Output(0xFFFFFFFF, 0xFFFFFFFF, -(2**63), -0.0, 3.4028234663852886e38,
+                                   OutputFlags.FAULT | OutputFlags.GAP_DEGRADED)),  # fmt: skip
+        ("output_warming", Output(0, 0, 0, 1.0, 0.0, OutputFlags.WARMING_UP)),
+        ("health_tracking", Health(HealthState.TRACKING, 3600, 2, 1, 3, 17, 1, 0)),
+        ("health_max", Health(HealthState.FAULT, *([0xFFFFFFFF] * 7))),
+        ("request_info", Request()),
+    ]  # fmt: skip
+
+
+def _can_cases() -> list[tuple[str, Frame, int, bool, CanLayout]]:
+    std, ext = CanLayout(), CanLayout(0x18FF_0000, extended_id=True)
+    return [
+        ("can_sample_classic", SampleBlock(65535, (-123_456_789,), V), 5, False, std),
+        ("can_samples_classic_x3", SampleBlock(65534, (1, -1, I32_MAX), V | SAT), 14, False, std),
+        ("can_samples_fd_full", SampleBlock(0xFFFF, tuple(range(-7, 7)), V), 15, True, std),
+        ("can_samples_fd_partial", SampleBlock(300, (I32_MIN, 5, 6, 7, I32_MAX), FAULT), 0, True,
+         std),
+        ("can_samples_fd_x2", SampleBlock(10, tuple(range(1, CAN_FD_SAMPLES + 4)), V), 3, True,
+         std),
+        ("can_info_boot", DeviceInfo(0x00C0FFEE, flags=InfoFlags.BOOT, next_sample_index=70000),
+         9, False, std),
+        ("can_output_tracking", Output(7, 123_456, 9_806_650_123, 2.5e-8, 0.0125,
+                                       OutputFlags.TRACKING), 1, False, std),
+        ("can_output_extremes", Output(0xFFFF, 0xFFFF, -(2**47), 1.0, 2.0,
+                                       OutputFlags.WARMING_UP | OutputFlags.FAULT), 15, False,
+         std),
+        ("can_output_extended_id", Output(1, 2, 2**47 - 1, 0.5, 0.25, 0), 2, False, ext),
+        ("can_health", Health(HealthState.DEGRADED, 65535, 2, 3, 4, 5, 255, 1), 6, False, std),
+        ("can_request", Request(), 0, False, std),
+    ]  # fmt: skip
+
+
+def build_vectors() -> dict[str, Any]:
+    """All golden vectors as a JSON-ready dict."""
+    check = CRC_CHECK_VALUES
+    crc_inputs = [b"123456789", b"", b"\x00", b"\xff" * 4, bytes(range(64))]
+    crc = [
+        {
+            "input_hex": data.hex(),
+            "crc16_ccitt_false": crc16_ccitt_false(data),
+            "crc32c": crc32c(data),
+            "crc8_autosar": crc8_autosar(data),
+        }
+        for data in crc_inputs
+    ]
+    serial = [
+        {"name": name, "kind": _KIND_OF[type(f)], "fields": _fields(f),
+         "hex": encode_serial(f).hex()}
+        for name, f in _serial_frames()
+    ]  # fmt: skip
+    can = []
+    for name, frame, counter, fd, layout in _can_cases():
+        frames = encode_can(frame, counter, layout, fd)
+        can.append({
+            "name": name, "kind": _KIND_OF[type(frame)], "fields": _fields(frame),
+            "counter": counter, "fd": fd, "base_id": layout.base_id,
+            "extended_id": layout.extended_id,
+            "frames": [{"id": f.arbitration_id, "data": f.data.hex(), "fd": f.is_fd}
+                       for f in frames],
+        })  # fmt: skip
+    return {
+        "protocol": "1.0",
+        "note": "generated by tools/gen_protocol_vectors.py from firmware_protocol; do not edit",
+        "crc_check_values": {name: value for name, (_, value) in check.items()},
+        "crc": crc,
+        "serial": serial,
+        "can": can,
+    }
+
+
+def dump_vectors(vectors: dict[str, Any]) -> str:
+    return json.dumps(vectors, indent=1) + "\n"
+
+
+def load_vectors() -> dict[str, Any]:
+    """The committed vectors.json."""
+    return json.loads(VECTORS_FILE.read_text())
