@@ -4,7 +4,9 @@
 ``tools/gen_protocol_vectors.py``). Each vector names a frame kind, its fields (the
 dataclass fields; floats are float32 values) and the bytes: ``hex`` for a serial frame,
 ``frames`` (id, data, fd) for CAN. Tests decode the bytes back to the fields, re-encode
-the fields to the bytes, and let the C reference do both.
+the fields to the bytes, and let the C reference do both. CAN vectors also list
+``decoded``: the frames a receiver reconstructs (indices and counters truncated to their CAN
+width, one SampleBlock per CAN message).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import struct
 from pathlib import Path
 from typing import Any
 
-from .can_codec import CanLayout, encode_can
+from .can_codec import CanDecoder, CanLayout, encode_can
 from .crc import CRC_CHECK_VALUES, crc8_autosar, crc16_ccitt_false, crc32c
 from .frames import (
     CAN_FD_SAMPLES,
@@ -135,12 +137,15 @@ def build_vectors() -> dict[str, Any]:
     can = []
     for name, frame, counter, fd, layout in _can_cases():
         frames = encode_can(frame, counter, layout, fd)
+        decoder = CanDecoder(layout)
+        decoded = [item for f in frames for item in decoder.feed(f)]
         can.append({
             "name": name, "kind": _KIND_OF[type(frame)], "fields": _fields(frame),
             "counter": counter, "fd": fd, "base_id": layout.base_id,
             "extended_id": layout.extended_id,
             "frames": [{"id": f.arbitration_id, "data": f.data.hex(), "fd": f.is_fd}
                        for f in frames],
+            "decoded": [_fields(item) for item in decoded],
         })  # fmt: skip
     return {
         "protocol": "1.0",

@@ -1,0 +1,126 @@
+"""The C reference header reproduces every golden vector and decodes them back."""
+
+import shutil
+import struct
+import subprocess
+
+import pytest
+
+from firmware_protocol import C_HEADER_PATH
+from firmware_protocol.vectors import load_vectors
+
+VECTORS = load_vectors()
+C_DIR = C_HEADER_PATH.parent
+CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+
+
+def f32_bits(x):
+    return f"{struct.unpack('<I', struct.pack('<f', x))[0]:08x}"
+
+
+@pytest.fixture(scope="module")
+def c_driver(tmp_path_factory):
+    if CC is None:
+        pytest.skip("no C compiler (cc/gcc/clang) on PATH: C reference not checked")
+    exe = tmp_path_factory.mktemp("c") / "test_vectors"
+    cmd = [CC, "-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O1",
+           f"-I{C_DIR}", str(C_DIR / "test_vectors.c"), "-o", str(exe)]  # fmt: skip
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+
+    def run(lines):
+        out = subprocess.run(
+            [str(exe)], input="\n".join(lines) + "\n", capture_output=True, text=True,
+            check=True, timeout=30,
+        )  # fmt: skip
+        result = out.stdout.splitlines()
+        assert len(result) == len(lines)
+        return result
+
+    return run
+
+
+def info_args(f):
+    return (f"{f['protocol_major']} {f['protocol_minor']} {f['sample_format']} {f['flags']} "
+            f"{f['device_serial']} {f['sample_interval_ns']} {f['angle_lsb_frad']} "
+            f"{f['next_sample_index']}")  # fmt: skip
+
+
+def output_line(f):
+    return (f"{f['sequence']} {f['sample_index']} {f['acceleration_nms2']} "
+            f"{f32_bits(f['sigma'])} {f32_bits(f['amplitude'])} {f['flags']}")  # fmt: skip
+
+
+def health_line(f):
+    keys = ("state", "frames_ok", "crc_failures", "resyncs", "gaps", "samples_lost",
+            "duplicates", "resets")  # fmt: skip
+    return " ".join(str(f[k]) for k in keys)
+
+
+def test_c_crcs(c_driver):
+    lines = [f"crc {v['input_hex'] or '-'}" for v in VECTORS["crc"]]
+    expect = [f"{v['crc16_ccitt_false']:04x} {v['crc32c']:08x} {v['crc8_autosar']:02x}"
+              for v in VECTORS["crc"]]  # fmt: skip
+    assert c_driver(lines) == expect
+
+
+def serial_cases():
+    """(command line, expected output) for every serial vector."""
+    for v in VECTORS["serial"]:
+        f = v["fields"]
+        if v["kind"] == "device_info":
+            yield v["name"], f"s_info {info_args(f)}", v["hex"]
+        elif v["kind"] == "samples":
+            t = f["device_time_us"]
+            cmd = (f"s_samples {f['first_index']} {f['status']} {int(t is not None)} {t or 0} "
+                   f"{len(f['angles'])} " + " ".join(map(str, f["angles"])))  # fmt: skip
+            yield v["name"], cmd, v["hex"]
+        elif v["kind"] == "output":
+            yield v["name"], f"s_output {v['hex']}", output_line(f)
+        elif v["kind"] == "health":
+            yield v["name"], f"s_health {v['hex']}", health_line(f)
+        elif v["kind"] == "request":
+            yield v["name"], f"s_request {v['hex']}", str(f["command"])
+
+
+def can_cases():
+    for v in VECTORS["can"]:
+        f, data = v["fields"], [fr["data"] for fr in v["frames"]]
+        decoded = v["decoded"]
+        if v["kind"] == "samples":
+            # one C call per CAN message: counter advances by one per message
+            for k, d in enumerate(decoded):
+                counter = (v["counter"] + k) & 0x0F
+                if v["fd"]:
+                    cmd = (f"c_samples_fd {counter} {d['first_index']} {d['status']} "
+                           f"{len(d['angles'])} " + " ".join(map(str, d["angles"])))  # fmt: skip
+                else:
+                    cmd = f"c_sample {counter} {d['first_index']} {d['status']} {d['angles'][0]}"
+                yield f"{v['name']}[{k}]", cmd, data[k]
+        elif v["kind"] == "device_info":
+            yield v["name"], f"c_info {v['counter']} {info_args(f)}", " ".join(data)
+        elif v["kind"] == "output":
+            yield v["name"], "c_output " + " ".join(data), output_line(decoded[0])
+        elif v["kind"] == "health":
+            yield v["name"], "c_health " + " ".join(data), health_line(decoded[0])
+        elif v["kind"] == "request":
+            yield v["name"], "c_request " + data[0], str(decoded[0]["command"])
+
+
+@pytest.mark.parametrize("cases", [serial_cases, can_cases], ids=["serial", "can"])
+def test_c_reproduces_every_vector(c_driver, cases):
+    names, lines, expect = zip(*cases(), strict=True)
+    got = c_driver(list(lines))
+    mismatches = [(n, g, e) for n, g, e in zip(names, got, expect, strict=True) if g != e]
+    assert not mismatches
+    assert len(names) >= 12
+
+
+def test_c_rejects_corrupted_output(c_driver):
+    v = next(v for v in VECTORS["serial"] if v["kind"] == "output")
+    raw = bytearray.fromhex(v["hex"])
+    raw[12] ^= 0x01
+    cv = next(v for v in VECTORS["can"] if v["kind"] == "output")
+    parts = [bytearray.fromhex(fr["data"]) for fr in cv["frames"]]
+    parts[1][3] ^= 0x80
+    got = c_driver([f"s_output {raw.hex()}", "c_output " + " ".join(p.hex() for p in parts)])
+    assert got == ["ERR -5", "ERR -5"]
