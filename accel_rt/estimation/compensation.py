@@ -1,8 +1,13 @@
 """Linearization-error compensation Δα_H (METHOD.md §4–5 and past it, §7).
 
-Both modes reduce to a closed form in the linear fit's (α̂_C, α̂_S), evaluated for every
-window with a few array operations; everything that depends only on the settings is
-precomputed here.
+Both modes reduce to the same closed form, an odd polynomial in the linear fit's
+(c, s) = (α̂_C, α̂_S):
+
+    Δα_H = c·F(c², s²) + s·G(c², s²)
+
+with F, G small polynomials whose coefficients depend only on the settings. They are
+computed here, once; per window the cost is a dozen array operations (nested Horner),
+with c², s² shared with the amplitude.
 
 * ``PaperCompensation`` — eq. (17) exactly: Δα_H = d_H·h, with h built from Â, φ̂ of the
   linear fit. Each term of h is sin/cos of φ̂ times a fixed sequence, so d_H·h is four
@@ -23,66 +28,86 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.integrate import solve_ivp
 
-__all__ = ["PaperCompensation", "RefinedCompensation", "odd_features"]
+__all__ = ["OddPolynomial", "paper_compensation", "RefinedCompensation"]
 
 
-class PaperCompensation:
-    """Eq. (17): h_i = (A³/192) sin 3θ_i − (A³/16) ω t_i cos θ_i − A ξ ω t_i sin θ_i
-    + A Δω t_i cos θ_i, θ_i = ω t_i + φ̂; Δα_H = Σ d_H,i h_i.
+class OddPolynomial:
+    """Δα_H = c·F(c², s²) + s·G(c², s²); F, G of total degree ≤ L in (c², s²).
 
-    With the damped basis the ξ term is left out (the basis already models the decay).
+    ``f[a, b]``, ``g[a, b]`` multiply (c²)^a (s²)^b, a + b ≤ L (entries beyond are zero).
     """
 
-    def __init__(self, d_h, t, omega, xi, delta_omega, include_xi=True):
-        wt = omega * t
-        self.s3 = d_h @ np.sin(3 * wt)
-        self.c3 = d_h @ np.cos(3 * wt)
-        self.tc = d_h @ (t * np.cos(wt))
-        self.ts = d_h @ (t * np.sin(wt))
-        self.omega = omega
-        self.xi_omega = xi * omega if include_xi else 0.0
-        self.delta_omega = delta_omega
+    def __init__(self, f, g):
+        self.f = np.asarray(f, dtype=float)
+        self.g = np.asarray(g, dtype=float)
+        self.order = self.f.shape[0] - 1
 
-    def __call__(self, alpha_c, alpha_s):
-        c, s = alpha_c, alpha_s
-        a2 = c * c + s * s
-        # A³cos3φ = Re z³, A³sin3φ = Im z³ with z = α̂_C + iα̂_S = A e^{iφ}.
-        re3 = c * (c * c - 3 * s * s)
-        im3 = s * (3 * c * c - s * s)
-        out = (re3 * self.s3 + im3 * self.c3) / 192.0
-        out += (self.delta_omega - a2 * (self.omega / 16.0)) * (c * self.tc - s * self.ts)
-        if self.xi_omega:
-            out -= self.xi_omega * (c * self.ts + s * self.tc)
+    @staticmethod
+    def features(c, s, order):
+        """Design rows for fitting: c·c2^a·s2^b then s·c2^a·s2^b, a + b ≤ order."""
+        c2, s2 = c * c, s * s
+        mono = [c2**a * s2**b for a in range(order + 1) for b in range(order + 1 - a)]
+        return np.stack([c * m for m in mono] + [s * m for m in mono])
+
+    @classmethod
+    def from_vector(cls, coef, order):
+        idx = [(a, b) for a in range(order + 1) for b in range(order + 1 - a)]
+        f = np.zeros((order + 1, order + 1))
+        g = np.zeros((order + 1, order + 1))
+        n = len(idx)
+        for k, (a, b) in enumerate(idx):
+            f[a, b] = coef[k]
+            g[a, b] = coef[n + k]
+        return cls(f, g)
+
+    @staticmethod
+    def _horner(coef, c2, s2, order):
+        acc = None
+        for a in range(order, -1, -1):
+            q = coef[a, order - a]
+            for b in range(order - a - 1, -1, -1):
+                q = q * s2 + coef[a, b]
+            acc = q if acc is None else acc * c2 + q
+        return acc
+
+    def __call__(self, c, s, c2=None, s2=None, out=None):
+        c = np.asarray(c, dtype=float)
+        s = np.asarray(s, dtype=float)
+        if c2 is None:
+            c2, s2 = c * c, s * s
+        F = self._horner(self.f, c2, s2, self.order)
+        G = self._horner(self.g, c2, s2, self.order)
+        if out is None:
+            return c * F + s * G
+        np.multiply(c, F, out=out)
+        out += s * G
         return out
 
 
-def _odd_terms(degree):
-    """(m, q) pairs of the terms z^m·|z|^(2q) with m odd and m + 2q ≤ degree."""
-    return [(m, q) for m in range(1, degree + 1, 2) for q in range((degree - m) // 2 + 1)]
+def paper_compensation(d_h, t, omega, xi, delta_omega, include_xi=True) -> OddPolynomial:
+    """Eq. (17): h_i = (A³/192) sin 3θ_i − (A³/16) ω t_i cos θ_i − A ξ ω t_i sin θ_i
+    + A Δω t_i cos θ_i, θ_i = ω t_i + φ̂; Δα_H = Σ d_H,i h_i, Â, φ̂ from the linear fit.
 
+    Every term is sin/cos of φ̂ times a fixed sequence, so d_H·h needs four dot products:
+    s3 = d_H·sin 3ωt, c3 = d_H·cos 3ωt, tc = d_H·(t cos ωt), ts = d_H·(t sin ωt). With
+    A cos φ = c, A sin φ = s (A³cos 3φ = c³ − 3cs², A³sin 3φ = 3c²s − s³) this is exactly
 
-def _harmonics(u, v, degree):
-    """Re and Im of z^m for odd m ≤ degree, z = u + iv, by real recurrences."""
-    x2 = u * u - v * v
-    y2 = 2.0 * u * v
-    re, im = {1: u}, {1: v}
-    for m in range(3, degree + 1, 2):
-        re[m] = re[m - 2] * x2 - im[m - 2] * y2
-        im[m] = re[m - 2] * y2 + im[m - 2] * x2
-    return re, im
+        F = tc·Δω − ξω·ts + c²(s3/192 − ω·tc/16) + s²(−3·s3/192 − ω·tc/16)
+        G = −ts·Δω − ξω·tc + c²(3·c3/192 + ω·ts/16) + s²(−c3/192 + ω·ts/16)
 
-
-def odd_features(u, v, degree):
-    """Real basis of the odd polynomials in (u, v) of degree ≤ degree: rows Re/Im(z^m)|z|^2q."""
-    u = np.asarray(u, dtype=float)
-    v = np.asarray(v, dtype=float)
-    r2 = u * u + v * v
-    re, im = _harmonics(u, v, degree)
-    rows = []
-    for m, q in _odd_terms(degree):
-        rows.append(re[m] * r2**q)
-        rows.append(im[m] * r2**q)
-    return np.stack(rows)
+    With the damped basis the ξ term is left out (the basis already models the decay).
+    """
+    wt = omega * t
+    s3 = d_h @ np.sin(3 * wt)
+    c3 = d_h @ np.cos(3 * wt)
+    tc = d_h @ (t * np.cos(wt))
+    ts = d_h @ (t * np.sin(wt))
+    xw = xi * omega if include_xi else 0.0
+    f = np.array([[tc * delta_omega - xw * ts, -3 * s3 / 192 - omega * tc / 16],
+                  [s3 / 192 - omega * tc / 16, 0.0]])
+    g = np.array([[-ts * delta_omega - xw * tc, -c3 / 192 + omega * ts / 16],
+                  [3 * c3 / 192 + omega * ts / 16, 0.0]])
+    return OddPolynomial(f, g)
 
 
 def _pendulum_swings(amplitudes, omega, xi, t):
@@ -102,10 +127,18 @@ def _pendulum_swings(amplitudes, omega, xi, t):
     return sol.y[:n]
 
 
-class RefinedCompensation:
-    """Δα_H as an odd polynomial in (α̂_C, α̂_S)/A_max, fitted to exact pendulum swings."""
+class RefinedCompensation(OddPolynomial):
+    """Δα_H fitted to the estimator's own response to exact swings of eq. (1).
 
-    def __init__(self, weights, delta0, omega_true, xi, max_amplitude, degree=7, levels=10):
+    Eq. (1) is autonomous in the 2-D state (α_v, α_v'), so the bias of a window depends
+    only on the state at its start, equivalently on (α̂_C, α̂_S); swings released from rest
+    at ``levels`` amplitudes, each viewed through windows sliding over one full period,
+    sample that function over the whole range. The odd polynomial of the lowest order
+    that fits them to ``tolerance`` is kept; ``fit_error`` is its worst misfit.
+    """
+
+    def __init__(self, weights, delta0, omega_true, xi, max_amplitude, levels=10,
+                 tolerance=1e-11):
         K = weights.shape[1]
         period = int(np.ceil(2 * np.pi / (omega_true * delta0)))
         shifts = max(period, 64)
@@ -116,32 +149,23 @@ class RefinedCompensation:
         windows = sliding_window_view(swings, K, axis=1)  # (L, shifts+1, K)
         z = windows @ weights.T  # (L, shifts+1, 3): true α_H = 0, so α̂_H is the bias
         bias = z[..., 0].ravel()
-        self.scale = float(max_amplitude)
-        self.degree = degree
-        basis = odd_features(z[..., 1].ravel() / self.scale, z[..., 2].ravel() / self.scale,
-                             degree)
-        coef, *_ = np.linalg.lstsq(basis.T, bias, rcond=None)
-        self.coef = coef
-        resid = bias - coef @ basis
+        scale = float(max_amplitude)
+        u = z[..., 1].ravel() / scale
+        v = z[..., 2].ravel() / scale
+        # Terms fall off as A²: order 2 (degree 5) is usually enough, 4 is the cap.
+        for order in (1, 2, 3, 4):
+            basis = self.features(u, v, order)
+            coef, *_ = np.linalg.lstsq(basis.T, bias, rcond=None)
+            fit_error = float(np.max(np.abs(bias - coef @ basis)))
+            if fit_error <= tolerance:
+                break
+        # Undo the scaling: a term c^(2a+1)·s^(2b) was fitted in u = c/scale.
+        n = len(coef) // 2
+        idx = [(a, b) for a in range(order + 1) for b in range(order + 1 - a)]
+        for k, (a, b) in enumerate(idx):
+            coef[k] /= scale ** (2 * (a + b) + 1)
+            coef[n + k] /= scale ** (2 * (a + b) + 1)
+        poly = OddPolynomial.from_vector(coef, order)
+        super().__init__(poly.f, poly.g)
         #: worst misfit of the bias map over the training swings (rad): the mode's own floor
-        self.fit_error = float(np.max(np.abs(resid)))
-
-    def __call__(self, alpha_c, alpha_s):
-        u = np.asarray(alpha_c, dtype=float) / self.scale
-        v = np.asarray(alpha_s, dtype=float) / self.scale
-        r2 = u * u + v * v
-        re, im = _harmonics(u, v, self.degree)
-        # Σ_m Re(z^m)·Pr_m(|z|²) + Im(z^m)·Pi_m(|z|²), each P_m by Horner in |z|².
-        out = 0.0
-        k = 0
-        for m in range(1, self.degree + 1, 2):
-            nq = (self.degree - m) // 2 + 1
-            cr = self.coef[k:k + 2 * nq:2]
-            ci = self.coef[k + 1:k + 2 * nq:2]
-            k += 2 * nq
-            pr, pi = cr[-1], ci[-1]
-            for q in range(nq - 2, -1, -1):
-                pr = pr * r2 + cr[q]
-                pi = pi * r2 + ci[q]
-            out = out + re[m] * pr + im[m] * pi
-        return out
+        self.fit_error = fit_error

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.fft as sfft
 import scipy.linalg as sla
 
-from .compensation import PaperCompensation, RefinedCompensation
+from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
 from .noise import NoiseModel, WhiteNoise
 
@@ -20,6 +20,8 @@ COMPENSATIONS = ("none", "paper", "refined")
 _TAP_MASS = 1e-12
 # The sliding-sum path handles up to this many leftover taps; beyond, FFT overlap-save.
 _MAX_TAPS = 16
+# Outputs finished per step in process(): keeps the compensation's temporaries in cache.
+_FINISH_CHUNK = 16384
 
 
 @dataclass(frozen=True)
@@ -152,7 +154,7 @@ class WindowEstimator:
 
         t = self.design.time
         if compensation == "paper":
-            self._compensate = PaperCompensation(
+            self._compensate = paper_compensation(
                 self._D[0], t, self.omega, self.xi, self.delta_omega,
                 include_xi=(basis == "linear"),
             )
@@ -181,7 +183,7 @@ class WindowEstimator:
         return getattr(self._compensate, "fit_error", None)
 
     def _finish(self, alpha_h, alpha_c, alpha_s, sigma):
-        amplitude = np.hypot(alpha_c, alpha_s)
+        amplitude = np.sqrt(alpha_c * alpha_c + alpha_s * alpha_s)
         phase = np.arctan2(alpha_s, alpha_c)
         if self._compensate is None:
             delta = np.zeros_like(alpha_h)
@@ -222,8 +224,33 @@ class WindowEstimator:
                 f"x has {x.size} samples: process() needs at least window = {self.window}"
             )
         _check_finite(x)
-        z = self._plan.apply(x)
-        return self._finish(z[0], z[1], z[2], np.full(z.shape[1], self.sigma_alpha_h))
+        n = x.size - self.window + 1
+        z = np.empty((3, n))
+        amplitude = np.empty(n)
+        phase = np.empty(n)
+        delta = np.zeros(n)
+        alpha_0h = np.empty(n)
+        acceleration = np.empty(n)
+        # Weights and compensation are applied piece by piece so that each piece's
+        # temporaries stay in cache between the two steps.
+        for lo, hi in self._plan.pieces(x, z):
+            for a in range(lo, hi, _FINISH_CHUNK):
+                b = min(a + _FINISH_CHUNK, hi)
+                c, s = z[1, a:b], z[2, a:b]
+                c2, s2 = c * c, s * s
+                np.sqrt(c2 + s2, out=amplitude[a:b])
+                np.arctan2(s, c, out=phase[a:b])
+                if self._compensate is not None:
+                    self._compensate(c, s, c2, s2, out=delta[a:b])
+                np.subtract(z[0, a:b], delta[a:b], out=alpha_0h[a:b])
+                np.multiply(alpha_0h[a:b], self.k_alpha, out=acceleration[a:b])
+        return WindowEstimate(
+            alpha_h=z[0], alpha_c=z[1], alpha_s=z[2], amplitude=amplitude, phase=phase,
+            delta_alpha_h=delta, alpha_0h=alpha_0h, acceleration=acceleration,
+            # σ is the same for every window: read-only broadcast views, no copies.
+            sigma_alpha_h=np.broadcast_to(self.sigma_alpha_h, (n,)),
+            sigma_acceleration=np.broadcast_to(abs(self.k_alpha) * self.sigma_alpha_h, (n,)),
+        )
 
 
 def _check_finite(x):
@@ -267,36 +294,48 @@ class _ProcessPlan:
             self.coef = np.ascontiguousarray(coef.T)  # (3, p)
             self.taps = taps
             self.tap_w = resid[:, taps].copy()  # (3, ntaps)
-            self.families = design.families()
+            families = design.families()
+            self.exp_families = [f for f in families if f.kind == "exp"]
+            lines = [f.columns[0] for f in families if f.kind == "line"]
+            self.line_column = lines[0] if lines else None
             self.delta0 = design.delta0
-            decay = max([-f.lam.real for f in self.families if f.kind == "exp"] + [0.0])
+            decay = max([-f.lam.real for f in self.exp_families] + [0.0])
             # Prefix sums of a decaying exponential lose e^(decay·n) digits over n samples.
             limit = int(3.0 / decay) if decay > 0 else 1 << 30
-            self.chunk = max(64, min(max(4 * K, 16384), limit))
+            self.chunk = max(64, min(max(2 * K, 32768), limit))
+            self._ramp = np.arange(self.chunk + K, dtype=float)
+            self._line_offset = np.arange(self.chunk) - 1 + (K + 1) / 2.0
             self._tables = {}
         else:
             self.nfft = int(2 ** np.ceil(np.log2(8 * K)))
             self.spectra = sfft.rfft(D[:, ::-1], self.nfft, axis=1)
 
     def apply(self, x):
-        n_out = x.size - self.K + 1
-        out = np.empty((3, n_out))
+        """Ẑ for every window of x: array (3, N − K + 1)."""
+        out = np.empty((3, x.size - self.K + 1))
+        for _ in self.pieces(x, out):
+            pass
+        return out
+
+    def pieces(self, x, out):
+        """Fill out (3, N−K+1) piece by piece, yielding each finished (lo, hi) range."""
+        n_out = out.shape[1]
         if not self.sliding:
             self._fft(x, out)
-            return out
+            yield 0, n_out
+            return
         for start in range(0, n_out, self.chunk):
             stop = min(start + self.chunk, n_out)
             self._chunk(x[start:stop + self.K - 1], out[:, start:stop])
-        return out
+            yield start, stop
 
-    def _table(self, fam, n_in, n_out):
-        key = (fam.columns, n_in)
-        tab = self._tables.get(key)
+    def _table(self, fam):
+        """z^m (m < chunk + K) and z^(1−j) (j < chunk) for an exponential family."""
+        tab = self._tables.get(fam.columns)
         if tab is None:
-            z = np.exp(fam.lam)
-            zpow = np.exp(fam.lam * np.arange(n_in))  # z^m
-            zback = z * np.exp(-fam.lam * np.arange(n_out))  # z^(1−j)
-            tab = self._tables[key] = (zpow, zback)
+            zpow = np.exp(fam.lam * np.arange(self.chunk + self.K))
+            zback = np.exp(fam.lam) * np.exp(-fam.lam * np.arange(self.chunk))
+            tab = self._tables[fam.columns] = (zpow, zback)
         return tab
 
     def _chunk(self, xc, out):
@@ -306,30 +345,30 @@ class _ProcessPlan:
         x0 = xc[0]
         y = xc - x0  # take out the level so prefix sums see only the variation
         proj = np.empty((self.coef.shape[1], n_out))
-        P = np.empty(n_in + 1)
+        # Prefix sums are sequential in numpy (≈4 ns a step here), and a complex cumsum
+        # costs what a real one does: so real sequences travel in pairs as one complex.
+        P = np.empty(n_in + 1, dtype=complex)
         P[0] = 0.0
-        np.cumsum(y, out=P[1:])
-        s0 = P[K:K + n_out] - P[:n_out]
-        for fam in self.families:
-            if fam.kind == "const":
-                proj[fam.columns[0]] = s0
-            elif fam.kind == "exp":
-                zpow, zback = self._table(fam, n_in, n_out)
-                Pc = np.empty(n_in + 1, dtype=complex)
-                Pc[0] = 0.0
-                np.cumsum(y * zpow, out=Pc[1:])
-                e = (Pc[K:K + n_out] - Pc[:n_out]) * zback[:n_out]
-                proj[fam.columns[0]] = e.imag
-                proj[fam.columns[1]] = e.real
-            else:  # line: Σ_i y[j+i−1]·(i − c0)·δ0
-                Q = np.empty(n_in + 1)
-                Q[0] = 0.0
-                np.cumsum(y * np.arange(n_in), out=Q[1:])
-                j = np.arange(n_out)
-                c0 = (K + 1) / 2.0
-                proj[fam.columns[0]] = self.delta0 * (
-                    (Q[K:K + n_out] - Q[:n_out]) - (j - 1 + c0) * s0
-                )
+        line = self.line_column
+        if line is None:
+            np.cumsum(y, out=P.real[1:])
+            proj[0] = P.real[K:K + n_out] - P.real[:n_out]
+        else:
+            u = np.empty(n_in, dtype=complex)
+            u.real = y
+            np.multiply(y, self._ramp[:n_in], out=u.imag)
+            np.cumsum(u, out=P[1:])
+            sums = P[K:K + n_out] - P[:n_out]
+            proj[0] = sums.real
+            # Σ_i y[j+i−1]·(i − c0)·δ0 = δ0·(Σ m·y_m − (j − 1 + c0)·Σ y_m)
+            proj[line] = self.delta0 * (sums.imag - self._line_offset[:n_out] * proj[0])
+        for fam in self.exp_families:
+            # E(j) = z^(1−j)·Σ_{m=j}^{j+K−1} y_m z^m: Im → sin column, Re → cos column.
+            zpow, zback = self._table(fam)
+            np.cumsum(np.multiply(y, zpow[:n_in]), out=P[1:])
+            e = (P[K:K + n_out] - P[:n_out]) * zback[:n_out]
+            proj[fam.columns[0]] = e.imag
+            proj[fam.columns[1]] = e.real
         np.matmul(self.coef, proj, out=out)
         for k, tap in enumerate(self.taps):
             out += self.tap_w[:, k:k + 1] * y[tap:tap + n_out]
