@@ -265,6 +265,9 @@ class SerialDecoder:
         while True:
             q = buf.find(SYNC, start, end + 1)
             if q < 0:
+                # a first sync byte as the last byte so far may be the next frame's start
+                if not final and end + 1 >= n and n - 1 >= start and buf[n - 1] == _SYNC0:
+                    return _NEED_MORE
                 return -1
             if q + HEADER_LEN > n:
                 return q if final else _NEED_MORE
@@ -326,10 +329,14 @@ class SerialDecoder:
             end = pos + HEADER_LEN + length + CRC_LEN
             if end > n:
                 if final:
-                    self._pos = n
-                    ev = self._reject(ErrorReason.TRUNCATED, n - pos, "end of stream", True)
+                    # Cut by the end of the stream; frames that start inside its declared
+                    # span are still recovered.
+                    q = self._inner_header(pos + 1, n, final)
+                    stop = q if q >= 0 else n
+                    self._pos = stop
+                    ev = self._reject(ErrorReason.TRUNCATED, stop - pos, "end of stream", True)
                     if policy_yields:
-                        yield (bytes(buf[pos:n]), ev) if want_raw else ev
+                        yield (bytes(buf[pos:stop]), ev) if want_raw else ev
                     continue
                 self._needed = end - n
                 break

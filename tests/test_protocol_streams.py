@@ -54,7 +54,7 @@ def test_every_frame_recovered_and_every_fault_counted(seed, chunk):
 
 @pytest.mark.parametrize("kind", FAULT_KINDS)
 def test_each_fault_kind_alone(kind):
-    stream = corrupted_stream(random.Random(hash(kind) & 0xFFFF), 120, 0.5, kinds=(kind,))
+    stream = corrupted_stream(random.Random(FAULT_KINDS.index(kind)), 120, 0.5, kinds=(kind,))
     assert stream.faults[kind] > 20
     decoder = SerialDecoder()
     assert frames_of(decode_all(decoder, stream.data, 1000)) == stream.frames
@@ -193,3 +193,18 @@ def test_reader_over_a_file(tmp_path):
     with path.open("rb") as f:
         got = frames_of([item for _, item in SerialReader(f, policy=ErrorPolicy.IGNORE)])
     assert got == stream.frames
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_chunk_boundaries_do_not_change_the_result(seed):
+    rng = random.Random(1000 + seed)
+    stream = corrupted_stream(rng, 40, fault_rate=0.5)
+    decoder = SerialDecoder()
+    items, k = [], 0
+    while k < len(stream.data):
+        size = rng.choice((1, 2, 3, 5, 8, 13, 40, 300))
+        items += decoder.feed(stream.data[k : k + size])
+        k += size
+    items += decoder.flush()
+    assert frames_of(items) == stream.frames
+    assert decoder.stats.as_dict() == {k: stream.expected[k] for k in decoder.stats.as_dict()}
