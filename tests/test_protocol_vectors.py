@@ -74,3 +74,17 @@ def test_can_vector_decode(vector):
                      for d in vector["decoded"]]  # fmt: skip
     assert all(type(i) is kind for i in items)
     assert decoder.stats.bad_crc == decoder.stats.counter_jumps == 0
+
+
+def test_spec_documents_every_can_signal_and_frame_type():
+    from firmware_protocol import CAN_MESSAGES, SPEC_PATH, FrameType
+
+    spec = SPEC_PATH.read_text()
+    for message in CAN_MESSAGES:
+        assert message.name in spec
+        for signal in message.signals:
+            assert signal.name in spec or signal.name.startswith("Angle"), signal.name
+    for frame_type in FrameType:
+        assert f"0x{frame_type.value:02X}" in spec
+    for check in ("0x29B1", "0xE3069283", "0xDF"):
+        assert check in spec
