@@ -21,7 +21,7 @@ CAN / CAN FD
     ``encode_can(frame, counter, layout, fd) -> list[CanFrame]`` (stateless) and
     ``CanEncoder(layout, fd).encode(frame)`` (keeps the E2E counters);
     ``CanFrame(arbitration_id, data, is_fd, is_extended_id)``, ``to_can_message``,
-    ``from_can_message``; ``CanDecoder(layout, policy).feed(message) -> iterator``.
+    ``from_can_message``; ``CanDecoder(layout, policy).feed(message) -> list``.
     ``CAN_MESSAGES`` is the message/signal table; ``build_dbc(layout)`` renders the DBC.
 
 Errors

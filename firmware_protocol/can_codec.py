@@ -16,7 +16,6 @@ source of the layouts: the codec, the DBC file and SPEC.md's tables come from it
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -463,7 +462,7 @@ class CanDecoder:
     """Decoder for CAN messages of one layout (python-can Message-like input).
 
     ``feed(message)`` takes anything with ``arbitration_id`` and ``data`` (optionally
-    ``is_extended_id``, ``is_remote_frame``, ``is_error_frame``) and returns an iterator of
+    ``is_extended_id``, ``is_remote_frame``, ``is_error_frame``) and returns a list of
     frames and, under ErrorPolicy.COUNT, DecodeError events. Ids outside the layout are
     counted as foreign and skipped silently (a shared bus is normal). Counter jumps are
     reported after the frame they precede has been delivered.
@@ -483,48 +482,51 @@ class CanDecoder:
         self._last_counter.clear()
         self._pending.clear()
 
-    def _event(self, reason: ErrorReason, nbytes: int, detail: str) -> Any:
+    def _event(self, out: list[Any], reason: ErrorReason, nbytes: int, detail: str) -> None:
         if self.policy is ErrorPolicy.IGNORE:
-            return None
+            return
         event = DecodeError(reason, nbytes, detail)
         if self.policy is ErrorPolicy.RAISE:
-            raise EXCEPTION_BY_REASON[reason](event)
-        return event
+            exc = EXCEPTION_BY_REASON[reason](event)
+            exc.frames = tuple(out)  # frames this message completed before the error
+            raise exc
+        out.append(event)
 
-    def feed(self, message: Any) -> Iterator[Any]:
+    def feed(self, message: Any) -> list[Any]:
         """Decode one CAN message (can.Message, CanFrame or similar)."""
         if getattr(message, "is_remote_frame", False) or getattr(message, "is_error_frame", False):
             self.stats.messages_in += 1
             self.stats.foreign_ids += 1
-            return iter(())
+            return []
         return self.feed_frame(
             message.arbitration_id, message.data, getattr(message, "is_extended_id", None)
         )
 
     def feed_frame(
         self, arbitration_id: int, data: bytes | bytearray, is_extended_id: bool | None = None
-    ) -> Iterator[Any]:
-        """Decode one CAN message given as id and payload."""
+    ) -> list[Any]:
+        """Decode one CAN message given as id and payload; returns frames and events.
+
+        Under ErrorPolicy.RAISE the exception's ``frames`` holds any frame this message
+        completed (a counter jump is reported after the frame it precedes).
+        """
         stats = self.stats
         stats.messages_in += 1
+        out: list[Any] = []
         spec = self.layout.spec_for(arbitration_id, is_extended_id)
         if spec is None:
             stats.foreign_ids += 1
-            return
+            return out
         offset = spec.offset
         n = len(data)
         if n != spec.length:
             stats.bad_length += 1
-            ev = self._event(ErrorReason.BAD_LENGTH, n, f"{spec.name}: {n} bytes")
-            if ev is not None:
-                yield ev
-            return
+            self._event(out, ErrorReason.BAD_LENGTH, n, f"{spec.name}: {n} bytes")
+            return out
         if crc8_autosar(bytes((offset,)) + bytes(data[1:])) != data[0]:
             stats.bad_crc += 1
-            ev = self._event(ErrorReason.BAD_CRC, n, f"{spec.name}: E2E CRC")
-            if ev is not None:
-                yield ev
-            return
+            self._event(out, ErrorReason.BAD_CRC, n, f"{spec.name}: E2E CRC")
+            return out
         counter = data[1] & 0x0F
         last = self._last_counter.get(offset)
         self._last_counter[offset] = counter
@@ -544,34 +546,28 @@ class CanDecoder:
                 _, head, index, count, *slots = _FD.unpack(data)
                 if not 1 <= count <= CAN_FD_SAMPLES:
                     stats.unknown_type += 1
-                    ev = self._event(ErrorReason.UNKNOWN_TYPE, n, f"SampleCount {count}")
-                    if ev is not None:
-                        yield ev
-                    return
+                    self._event(out, ErrorReason.UNKNOWN_TYPE, n, f"SampleCount {count}")
+                    return out
                 angles = tuple(slots[:count])
             stats.frames_ok += 1
             stats.samples_ok += len(angles)
-            yield SampleBlock(index, angles, (head >> 4) & 0x07)
+            out.append(SampleBlock(index, angles, (head >> 4) & 0x07))
         else:
             key = _GROUP_OF[offset]
             parts = _GROUPS[key]
             pending = self._pending.get(key)
-            if pending is not None and pending[0] != counter:
-                stats.incomplete += 1
-                del self._pending[key]
-                pending = None
-                ev = self._event(ErrorReason.INCOMPLETE, 0, f"{parts[0].name}: part missing")
-                if ev is not None:
-                    yield ev
-            if pending is None:
+            abandoned = pending is not None and pending[0] != counter
+            if pending is None or abandoned:
                 pending = (counter, {})
                 self._pending[key] = pending
             pending[1][offset] = unpack_signals(spec, data)
+            if abandoned:
+                stats.incomplete += 1
+                self._event(out, ErrorReason.INCOMPLETE, 0, f"{parts[0].name}: part missing")
             if len(pending[1]) == len(parts):
                 del self._pending[key]
                 stats.frames_ok += 1
-                yield _from_parts(key, pending[1])
+                out.append(_from_parts(key, pending[1]))
         if jump:
-            ev = self._event(ErrorReason.COUNTER_JUMP, n, f"{spec.name}: {jump} lost")
-            if ev is not None:
-                yield ev
+            self._event(out, ErrorReason.COUNTER_JUMP, n, f"{spec.name}: {jump} lost")
+        return out

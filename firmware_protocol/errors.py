@@ -71,6 +71,7 @@ class ProtocolError(Exception):
     def __init__(self, event: DecodeError) -> None:
         super().__init__(f"{event.reason.value}: {event.detail} ({event.nbytes} bytes)")
         self.event = event
+        self.frames: tuple = ()  # CAN: frames the offending message still completed
 
 
 class SkippedBytesError(ProtocolError):

@@ -225,12 +225,22 @@ class SerialDecoder:
         self._needed = HEADER_LEN
 
     def feed(self, data: bytes | bytearray | memoryview) -> Iterator[Any]:
-        """Add bytes; yield decoded frames and (policy COUNT) DecodeError events."""
-        return self._decode(data, want_raw=False, final=False)
+        """Add bytes; yield decoded frames and (policy COUNT) DecodeError events.
+
+        The bytes are buffered at once; decoding happens as the iterator is consumed, and
+        whatever is not consumed is decoded by the next call.
+        """
+        self._append(data)
+        return self._drain(want_raw=False, final=False)
 
     def flush(self) -> Iterator[Any]:
         """End of stream: decode what is complete, report the rest as truncated."""
-        return self._decode(b"", want_raw=False, final=True)
+        return self._drain(want_raw=False, final=True)
+
+    def _append(self, data: Any) -> None:
+        if data:
+            self._buf += data
+            self.stats.bytes_in += len(data)
 
     def _reject(self, reason: ErrorReason, nbytes: int, detail: str, resync: bool) -> Any:
         stats = self.stats
@@ -275,11 +285,8 @@ class SerialDecoder:
                 return q
             start = q + 1
 
-    def _decode(self, data: Any, want_raw: bool, final: bool) -> Iterator[Any]:
+    def _drain(self, want_raw: bool, final: bool) -> Iterator[Any]:
         buf = self._buf
-        if data:
-            buf += data
-            self.stats.bytes_in += len(data)
         stats = self.stats
         policy_yields = self.policy is not ErrorPolicy.IGNORE
         while True:
@@ -424,7 +431,8 @@ class SerialReader:
             data = self.stream.read(size)
             if not data:
                 if self.stop_at_eof:
-                    yield from decoder._decode(b"", want_raw=True, final=True)
+                    yield from decoder._drain(want_raw=True, final=True)
                     return
                 continue
-            yield from decoder._decode(data, want_raw=True, final=False)
+            decoder._append(data)
+            yield from decoder._drain(want_raw=True, final=False)

@@ -140,3 +140,15 @@ def test_fd_sample_count_out_of_range():
     assert [x.reason for x in decoder.feed(msg._replace(data=bytes(data)))] == [
         ErrorReason.UNKNOWN_TYPE
     ]
+
+
+def test_raise_on_counter_jump_keeps_the_frame():
+    from firmware_protocol import CounterError
+
+    encoder = CanEncoder()
+    msgs = [encoder.encode(SampleBlock(k, (k,)))[0] for k in range(3)]
+    decoder = CanDecoder(policy=ErrorPolicy.RAISE)
+    decoder.feed(msgs[0])
+    with pytest.raises(CounterError) as info:
+        decoder.feed(msgs[2])
+    assert info.value.frames == (SampleBlock(2, (2,)),)

@@ -208,3 +208,10 @@ def test_chunk_boundaries_do_not_change_the_result(seed):
     items += decoder.flush()
     assert frames_of(items) == stream.frames
     assert decoder.stats.as_dict() == {k: stream.expected[k] for k in decoder.stats.as_dict()}
+
+
+def test_feed_buffers_even_if_the_iterator_is_not_consumed():
+    a, b = SampleBlock(1, (1,)), SampleBlock(2, (2,))
+    decoder = SerialDecoder()
+    decoder.feed(encode_serial(a))  # result dropped
+    assert list(decoder.feed(encode_serial(b))) == [a, b]
