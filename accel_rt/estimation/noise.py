@@ -122,7 +122,9 @@ class AutocovarianceNoise(NoiseModel):
     def __post_init__(self):
         acov = np.array(self.acov, dtype=float).ravel()
         if acov.size == 0 or not np.all(np.isfinite(acov)):
-            raise ValueError("AutocovarianceNoise acov: need a non-empty sequence of finite numbers")
+            raise ValueError(
+                "AutocovarianceNoise acov: need a non-empty sequence of finite numbers"
+            )
         if acov[0] <= 0:
             raise ValueError(f"AutocovarianceNoise acov[0] = {acov[0]!r}: the variance must be > 0")
         if np.any(np.abs(acov[1:]) > acov[0]):

@@ -257,7 +257,7 @@ def _check_finite(x):
     if not np.all(np.isfinite(x)):
         bad = int(np.argmin(np.isfinite(x)))
         raise ValueError(
-            f"x[{bad}] = {x[bad]!r}: samples must be finite (mask or drop missing samples "
+            f"x[{bad}] = {float(x[bad])}: samples must be finite (mask or drop missing samples "
             "before estimating)"
         )
 
