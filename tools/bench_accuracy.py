@@ -31,6 +31,10 @@ shows the worst |bias| over the phases. Methods:
                 α_H, A, φ and the a-priori ω, ξ. The accuracy ceiling; it is expensive, so
                 it runs on a stated subset of the phases (``--nls-phases``).
 
+All methods above are given the true ω and ξ (``sine4`` and ``ode-nls`` start from them and
+estimate their own). A last table repeats one configuration with a slightly wrong a-priori
+ξ or ω, to show what that exactness is worth.
+
 Run: python tools/bench_accuracy.py           (full grid, a few minutes)
      python tools/bench_accuracy.py --quick   (small subset, < 1 min)
 """
@@ -230,11 +234,62 @@ def run(cfg, nls_phases, verbose=True):
     return rows, precompute, nls_times, nls_nfev, eq17_err
 
 
+# -- sensitivity to the a-priori ω, ξ ------------------------------------------------------
+SENS_METHODS = ("none", "paper", "ref-lin", "ref-damp", "sine4", "ode-nls")
+# (true ξ, a-priori ξ given to the estimators, relative error of the a-priori ω)
+SENS_CASES = ((1e-2, 1e-2, 0.0), (1e-2, 0.99e-2, 0.0), (1e-3, 0.99e-3, 0.0),
+              (0.0, 0.0, 1e-4), (1e-2, 1e-2, 1e-4))
+
+
+def sensitivity(nls_phases, f=5.0, K=1234, A_deg=2.0):
+    """Same windows, but the estimators are given a slightly wrong ξ or ω (Δω not told)."""
+    phases = np.arange(N_PHASES) * 2 * np.pi / N_PHASES
+    nls_idx = np.linspace(0, N_PHASES, nls_phases, endpoint=False).astype(int)
+    t = np.arange(1, K + 1) * DELTA0
+    A = np.deg2rad(A_deg)
+    omega_e = 2 * np.pi * f  # what the estimators are told
+    rows = []
+    for xi_t, xi_e, eps in SENS_CASES:
+        omega_t = omega_e * (1.0 + eps)
+        mk = dict(noise=WhiteNoise(1e-6), xi=xi_e)
+        lin = WindowEstimator(omega_e, DELTA0, K, basis="linear", compensation="paper", **mk)
+        rl = WindowEstimator(omega_e, DELTA0, K, basis="linear", compensation="refined", **mk)
+        rd = WindowEstimator(omega_e, DELTA0, K, basis="damped", compensation="refined", **mk)
+        dn = WindowEstimator(omega_e, DELTA0, K, basis="damped", compensation="none", **mk)
+        bias = {m: [] for m in SENS_METHODS}
+        for k, p in enumerate(phases):
+            x = ALPHA_H + sim.swing(t, A, p, omega_t, xi_t)
+            r = lin.estimate(x)
+            bias["none"].append(r.alpha_h - ALPHA_H)
+            bias["paper"].append(r.alpha_0h - ALPHA_H)
+            bias["ref-lin"].append(rl.estimate(x).alpha_0h - ALPHA_H)
+            bias["ref-damp"].append(rd.estimate(x).alpha_0h - ALPHA_H)
+            bias["sine4"].append(sine_fit_4param(x, t, omega_e)[0] - ALPHA_H)
+            if k in nls_idx:
+                r0 = dn.estimate(x)
+                pz, _ = OdeSwingFit(t, x).fit((r0.alpha_h, r0.amplitude, r0.phase, omega_e, xi_e))
+                bias["ode-nls"].append(pz[0] - ALPHA_H)
+        rows.append((xi_t, xi_e, eps, {m: float(np.max(np.abs(v))) for m, v in bias.items()}))
+    return rows
+
+
+def print_sensitivity(rows, f=5.0, K=1234, A_deg=2.0):
+    print()
+    print(f"Sensitivity to the a-priori parameters (f = {f:g} Hz, K = {K}, A = {A_deg:g}°, "
+          "worst over the phases as above; Δω not told to the estimators):")
+    print()
+    print("| true ξ | a-priori ξ | ω error | " + " | ".join(SENS_METHODS) + " |")
+    print("|" + "---|" * (3 + len(SENS_METHODS)))
+    for xi_t, xi_e, eps, worst in rows:
+        print(f"| {xi_t:g} | {xi_e:g} | {eps:g} | "
+              + " | ".join(fmt(worst[m]) for m in SENS_METHODS) + " |")
+
+
 def fmt(v):
     return f"{v:.1e}"
 
 
-def print_report(rows, precompute, nls_times, nls_nfev, eq17_err, nls_phases, cfg, elapsed):
+def print_report(rows, precompute, nls_times, nls_nfev, eq17_err, nls_phases, cfg):
     print()
     print(f"Worst |bias of α̂_H| (rad) over {N_PHASES} phases φ = k·2π/12; δ0 = 1 ms, "
           f"α_H = {ALPHA_H} rad, noise-free.")
@@ -288,7 +343,6 @@ def print_report(rows, precompute, nls_times, nls_nfev, eq17_err, nls_phases, cf
     print()
     print(f"refined precompute: median {np.median(tp):.3f} s, max {tp.max():.3f} s "
           f"over {tp.size} estimators")
-    print(f"total runtime {elapsed:.0f} s")
 
 
 def main(argv=None):
@@ -306,7 +360,11 @@ def main(argv=None):
         ap.error(f"--nls-phases = {nls_phases}: must be in 1..{N_PHASES}")
     t0 = time.perf_counter()
     out = run(cfg, nls_phases, verbose=not args.quiet)
-    print_report(*out, nls_phases, cfg, time.perf_counter() - t0)
+    sens = sensitivity(nls_phases)
+    print_report(*out, nls_phases, cfg)
+    print_sensitivity(sens)
+    print()
+    print(f"total runtime {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":
