@@ -197,6 +197,13 @@ class WindowEstimator:
             sigma_acceleration=abs(self.k_alpha) * sigma,
         )
 
+    def finish(self, alpha_h, alpha_c, alpha_s) -> WindowEstimate:
+        """Amplitude, phase and compensation for given linear-fit states (arrays or
+        floats), e.g. computed by a streaming runtime from the weights: the same
+        closed form ``process`` applies; σ is the full-window value."""
+        a = [np.asarray(v, dtype=float) for v in (alpha_h, alpha_c, alpha_s)]
+        return self._finish(a[0], a[1], a[2], np.broadcast_to(self.sigma_alpha_h, a[0].shape))
+
     def estimate(self, x) -> WindowEstimate:
         """Estimate one window x of exactly K samples (§5 steps 3–5)."""
         x = np.asarray(x, dtype=float)

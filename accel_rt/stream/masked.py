@@ -1,0 +1,115 @@
+"""Exact GLS on the samples present: windows with missing samples.
+
+A window of K samples with the samples at positions M (|M| = g) missing is estimated by
+GLS on the samples present, with R restricted to them. That equals GLS on the full
+window with one indicator column per missing sample, for any R, and the block
+(Schur/Woodbury) form of that augmented fit needs only precomputed full-window
+quantities plus g columns of R⁻¹:
+
+    P = R⁻¹ − R⁻¹H (HᵀR⁻¹H)⁻¹ HᵀR⁻¹            (residual precision)
+    β̂_M = D x − D[:, M] · P_MM⁻¹ · (P x)_M
+    cov_M = cov + D[:, M] · P_MM⁻¹ · D[:, M]ᵀ
+
+with D = (HᵀR⁻¹H)⁻¹HᵀR⁻¹ the full-window weights (all p columns), P_MM = (R⁻¹)_MM −
+(R⁻¹H)_M D[:, M] and (P x)_M = (R⁻¹x)_M − (R⁻¹H)_M D x. The weights on the missing
+samples come out exactly zero, so their stored values never matter. Cost per window:
+O(K·(p + g)) for the products with x and O(g³) for the small solve; the columns R⁻¹e_k
+come from O(K) structured solves and are cached by position (a gap slides through
+consecutive windows one position at a time, so each window needs one new column).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import scipy.linalg as sla
+
+from ..estimation import AR1Noise, WhiteNoise, WindowEstimator
+
+__all__ = ["MaskedSolver"]
+
+
+class MaskedSolver:
+    """Masked-window GLS for one ``WindowEstimator`` (its design, noise and K)."""
+
+    def __init__(self, est: WindowEstimator, cache_columns: int = 256) -> None:
+        self.K = K = est.window
+        H = est.design.matrix()
+        self._noise = est.noise
+        comps = est.noise.components()
+        n_ar1 = sum(isinstance(c, AR1Noise) for c in comps)
+        structured = all(isinstance(c, WhiteNoise | AR1Noise) for c in comps) and n_ar1 <= 1
+        self._factor = None
+        if not structured and K <= 3000:
+            # a general Toeplitz R: factor once here instead of once per solve
+            self._factor = sla.cho_factor(est.noise.covariance(K), check_finite=False)
+        A = self._solve(H)  # R⁻¹H (K, p)
+        B = H.T @ A
+        B = 0.5 * (B + B.T)
+        chol = sla.cho_factor(B)
+        self.D = np.ascontiguousarray(sla.cho_solve(chol, A.T))  # (p, K)
+        self.cov = sla.cho_solve(chol, np.eye(B.shape[0]))  # (p, p)
+        self.A = A
+        self.p = H.shape[1]
+        self._cols: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._cache_columns = int(cache_columns)
+        self._eye = None
+
+    def _solve(self, rhs: np.ndarray) -> np.ndarray:
+        if self._factor is not None:
+            return sla.cho_solve(self._factor, rhs, check_finite=False)
+        return self._noise.solve(rhs)
+
+    def rinv_columns(self, positions) -> np.ndarray:
+        """R⁻¹e_k for the given window positions: array (K, g)."""
+        positions = [int(k) for k in positions]
+        missing = [k for k in positions if k not in self._cols]
+        if missing:
+            E = np.zeros((self.K, len(missing)))
+            E[missing, np.arange(len(missing))] = 1.0
+            cols = self._solve(E)
+            for j, k in enumerate(missing):
+                self._cols[k] = np.ascontiguousarray(cols[:, j])
+        out = np.empty((self.K, len(positions)))
+        for j, k in enumerate(positions):
+            col = self._cols[k]
+            self._cols.move_to_end(k)
+            out[:, j] = col
+        while len(self._cols) > max(self._cache_columns, len(positions)):
+            self._cols.popitem(last=False)
+        return out
+
+    def estimate(self, x: np.ndarray, missing: np.ndarray):
+        """(α̂_H, α̂_C, α̂_S) and σ(α̂_H) of window x with the samples at ``missing``
+        (window positions) left out. Returns (z (3,), sigma_alpha_h) or None when the
+        samples present do not identify the model."""
+        D, A = self.D, self.A
+        M = np.asarray(missing, dtype=np.intp)
+        bf = D @ x
+        if M.size == 0:
+            return bf[:3].copy(), float(np.sqrt(self.cov[0, 0]))
+        RiE = self.rinv_columns(M)  # (K, g)
+        DM = D[:, M]  # (p, g)
+        AM = A[M]  # (g, p)
+        Q = RiE[M] - AM @ DM
+        Q = 0.5 * (Q + Q.T)
+        u = RiE.T @ x - AM @ bf
+        try:
+            chol = sla.cho_factor(Q, check_finite=False)
+        except np.linalg.LinAlgError:
+            return None
+        y = sla.cho_solve(chol, u, check_finite=False)
+        z = bf[:3] - DM[:3] @ y
+        d0 = DM[0]
+        var = self.cov[0, 0] + d0 @ sla.cho_solve(chol, d0, check_finite=False)
+        return z, float(np.sqrt(var))
+
+    def weights(self, missing) -> np.ndarray:
+        """Masked weights (3, K) for a window with ``missing`` positions (zero there)."""
+        eye = np.eye(self.K)
+        out = np.empty((3, self.K))
+        for k in range(self.K):
+            r = self.estimate(eye[k], missing)
+            out[:, k] = r[0]
+        return out

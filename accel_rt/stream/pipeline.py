@@ -1,0 +1,470 @@
+"""The pipeline: decoded frames in, window estimates and output/health frames out.
+
+``Pipeline.feed(items, t_host)`` takes what a decoder produced from one read (sample
+blocks, device-info frames, decode-error events, anything else) and returns the
+estimates those samples complete, in one vectorized step. Policy (SPEC.md §5–§7):
+
+* samples are discarded until a DeviceInfo has given δ0 and the angle LSB (unless the
+  source has no DeviceInfo, ``require_info=False``: DBC sensors);
+* the sample index drives everything (``firmware_protocol.SampleIndexTracker``): a gap
+  of up to ``max_gap`` samples keeps the window and the missing samples are masked
+  (exact GLS on the samples present, outputs flagged GAP_DEGRADED); a longer gap, a run of
+  more than ``max_gap`` invalid samples, a counter reset (a jump backwards beyond the
+  duplicate window), a DeviceInfo with BOOT or with changed timing/scale, a reconnect or a
+  silence beyond the index's unambiguous range restart the window;
+* duplicates and out-of-order (late) blocks are dropped and counted; an overlapping
+  block keeps its new tail;
+* samples whose frame status lacks VALID or has SATURATED / SENSOR_FAULT, and non-finite
+  values, are missing samples.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from firmware_protocol import (
+    DecodeError,
+    DeviceInfo,
+    Health,
+    HealthState,
+    InfoFlags,
+    Output,
+    OutputFlags,
+    SampleBlock,
+    SampleIndexTracker,
+    SampleStatus,
+)
+
+from ..estimation import WindowEstimator
+from .sliding import Estimates, SlidingEstimator
+
+__all__ = ["PipelineStats", "Pipeline", "Samples"]
+
+_U32 = 0xFFFF_FFFF
+_BAD_STATUS = int(SampleStatus.SATURATED | SampleStatus.SENSOR_FAULT)
+
+
+@dataclass
+class Samples:
+    """Samples already in radians (e.g. from a DBC-described third-party frame).
+
+    ``first_index`` is the wire index (``bits`` wide as configured for the pipeline), or
+    None when the source has no counter (the pipeline numbers them contiguously).
+    """
+
+    first_index: int | None
+    values: np.ndarray
+    valid: np.ndarray | bool = True
+
+
+@dataclass
+class PipelineStats:
+    """Pipeline counters (monotonic, since start)."""
+
+    blocks: int = 0  # sample blocks received
+    samples_in: int = 0  # samples received (all blocks, before any dropping)
+    samples_used: int = 0  # samples written into the window (valid or masked)
+    samples_invalid: int = 0  # samples flagged invalid/saturated/fault or non-finite
+    samples_before_info: int = 0  # discarded while waiting for DeviceInfo
+    samples_behind: int = 0  # dropped from estimation because the estimator fell behind
+    duplicates: int = 0  # blocks dropped as duplicates
+    out_of_order: int = 0  # blocks dropped because they arrived after their gap
+    overlap_samples: int = 0  # already-seen samples cut from overlapping blocks
+    gaps: int = 0
+    samples_lost: int = 0
+    gaps_masked: int = 0  # gaps kept in the window (≤ max_gap)
+    resets: int = 0  # sample-counter resets (device restart, long silence)
+    restarts: int = 0  # window restarts (any reason)
+    restarts_gap: int = 0
+    restarts_invalid: int = 0
+    restarts_reset: int = 0
+    restarts_info: int = 0
+    restarts_link: int = 0
+    info_frames: int = 0
+    info_mismatch: int = 0  # DeviceInfo δ0 differing from the configured estimator
+    other_frames: int = 0  # well-formed frames that are not for us (e.g. Output echoes)
+    decode_errors: int = 0  # DecodeError events seen
+    windows: int = 0  # estimates produced
+    windows_degraded: int = 0  # estimates with masked samples
+    windows_skipped: int = 0  # windows whose samples present did not identify the model
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class Pipeline:
+    """Frames → index/gap policy → ``SlidingEstimator`` → estimates, plus health.
+
+    ``index_bits``: 32 (serial) or 16 (CAN). ``dup_window``: how far back (samples) a
+    block may start and still be a duplicate rather than a counter reset (default: the
+    ring capacity). ``angle_lsb``/``delta0`` are used until a DeviceInfo supplies them
+    (``require_info=False`` only).
+    """
+
+    def __init__(
+        self,
+        est: WindowEstimator,
+        *,
+        hop: int = 1,
+        max_gap: int = 50,
+        index_bits: int = 32,
+        require_info: bool = True,
+        angle_lsb: float = 1e-9,
+        dup_window: int | None = None,
+        no_data_timeout: float | None = None,
+        clock=time.monotonic,
+    ) -> None:
+        self.est = est
+        self.sliding = SlidingEstimator(est, hop=hop)
+        self.max_gap = int(max_gap)
+        self.bits = int(index_bits)
+        self.tracker = SampleIndexTracker(self.bits)
+        self._mask = (1 << self.bits) - 1
+        self._half = 1 << (self.bits - 1)
+        self.dup_window = int(dup_window or self.sliding.ring.capacity)
+        self.require_info = require_info
+        self.info: DeviceInfo | None = None
+        self.angle_lsb = float(angle_lsb)
+        self.delta0 = est.delta0
+        self.stats = PipelineStats()
+        self.clock = clock
+        self._run = 0  # trailing run of missing samples in the window
+        self._recent_gaps: deque[tuple[int, int]] = deque(maxlen=64)
+        self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self._sequence = 0
+        self.fault = False  # sensor reports SENSOR_FAULT (latest block)
+        self.linked = True
+        self.last_data = None  # host time of the latest frame
+        self._auto_index = 0
+        # health period: achieved rate and δ0 jitter (host clock vs device counter)
+        self._p_t0 = None
+        self._p_samples = 0
+        self._p_prev = None  # (t_host, unwrapped end index) of the previous block
+        self._p_sq = 0.0
+        self._p_n = 0
+        self._p_max = 0.0
+        self.rate_hz = math.nan
+        self.jitter_rms = math.nan
+        self.jitter_max = math.nan
+        self.no_data_timeout = no_data_timeout
+        self.last_reason = ""
+
+    # -- state -------------------------------------------------------------------------
+    @property
+    def state(self) -> HealthState:
+        if not self.linked or self._silent():
+            return HealthState.NO_DATA
+        if self.require_info and self.info is None:
+            return HealthState.INIT
+        if self.fault or self._mismatch:
+            return HealthState.FAULT
+        if self.sliding.warming_up:
+            return HealthState.WARMING_UP
+        if self.sliding.window_missing():
+            return HealthState.DEGRADED
+        return HealthState.TRACKING
+
+    def _silent(self) -> bool:
+        if self.last_data is None:
+            return False
+        timeout = self.no_data_timeout
+        if timeout is None:
+            timeout = max(0.1, 3 * 256 * self.delta0)  # SPEC §6.5: 3 frame periods, ≥ 100 ms
+        return self.clock() - self.last_data > timeout
+
+    _mismatch = False
+
+    # -- input -------------------------------------------------------------------------
+    def feed(self, items, t_host: float | None = None) -> Estimates:
+        """Process the items of one read; return the estimates they complete."""
+        if t_host is None:
+            t_host = self.clock()
+        out: list[Estimates] = []
+        for item in items:
+            if type(item) is SampleBlock:
+                self._block(item.first_index, item.angles, item.status, t_host, out)
+            elif type(item) is Samples:
+                self._samples(item, t_host, out)
+            elif type(item) is DeviceInfo:
+                self._info(item, t_host, out)
+            elif type(item) is DecodeError:
+                self.stats.decode_errors += 1
+            else:
+                self.stats.other_frames += 1
+        self._flush(out)
+        return Estimates.concat(out)
+
+    def skip(self, items, t_host: float | None = None) -> None:
+        """Account for items the estimator cannot keep up with: the index tracker and
+        counters see them, the window does not (it restarts after them)."""
+        n = 0
+        for item in items:
+            if type(item) is SampleBlock:
+                if self.require_info and self.info is None:
+                    continue
+                upd = self.tracker.update(item.first_index & self._mask, len(item.angles))
+                if not upd.duplicate:
+                    n += upd.new_samples
+            elif type(item) is DeviceInfo:
+                self._info(item, t_host or self.clock(), [])
+        if n:
+            self.stats.samples_behind += n
+            self.stats.samples_in += n
+            self._restart("behind", [])
+
+    def link_lost(self) -> None:
+        """The transport went away (port unplugged, bus error)."""
+        self.linked = False
+
+    def link_restored(self) -> None:
+        """Reconnected: the window restarts, the index is re-learned."""
+        self.linked = True
+        self.tracker.reset(count=False)
+        self._restart("link", [])
+
+    def tick(self, now: float | None = None) -> None:
+        """Housekeeping without data: the index's unambiguous range after a silence."""
+        now = self.clock() if now is None else now
+        if self.last_data is not None and self.tracker.next_index is not None:
+            limit = 0.9 * self._half * self.delta0
+            if now - self.last_data > limit:
+                self.tracker.reset(count=True)
+                self.stats.resets += 1
+                self._restart("reset", [])
+
+    def _info(self, info: DeviceInfo, t_host: float, out) -> None:
+        self.stats.info_frames += 1
+        self.last_data = t_host
+        prev = self.info
+        self.info = info
+        restart = prev is None or bool(info.flags & InfoFlags.BOOT) or (
+            prev.sample_interval_ns != info.sample_interval_ns
+            or prev.angle_lsb_frad != info.angle_lsb_frad)
+        nxt = self.tracker.next_index
+        if not restart and nxt is not None:
+            back = (nxt - info.next_sample_index) & self._mask
+            if 0 < back < self._half and back > self.dup_window:
+                restart = True  # the device's counter went backwards: it restarted
+        self.angle_lsb = info.angle_lsb_rad
+        d0 = info.sample_interval_s
+        self._mismatch = abs(d0 - self.est.delta0) > 1e-6 * self.est.delta0
+        if self._mismatch and (prev is None or prev.sample_interval_ns != info.sample_interval_ns):
+            self.stats.info_mismatch += 1
+        self.delta0 = d0
+        if restart:
+            if prev is not None and nxt is not None:
+                self.tracker.reset(count=True)
+                self.stats.resets += 1
+            else:
+                self.tracker.reset(count=False)
+            self._restart("info", out)
+
+    def _samples(self, s: Samples, t_host: float, out) -> None:
+        vals = np.asarray(s.values, dtype=float)
+        first = s.first_index
+        if first is None:
+            first = self._auto_index & self._mask
+        self._auto_index = first + vals.size
+        ok = np.broadcast_to(np.asarray(s.valid, dtype=bool), vals.shape)
+        self._accept(first, vals, ok, t_host, out)
+
+    def _block(self, first: int, angles, status: int, t_host: float, out) -> None:
+        n = len(angles)
+        if self.require_info and self.info is None:
+            self.stats.blocks += 1
+            self.stats.samples_in += n
+            self.stats.samples_before_info += n
+            self.last_data = t_host
+            return
+        vals = np.asarray(angles, dtype=float)
+        vals *= self.angle_lsb
+        good = bool(status & SampleStatus.VALID) and not (status & _BAD_STATUS)
+        self.fault = bool(status & SampleStatus.SENSOR_FAULT)
+        self._accept(first, vals, good, t_host, out)
+
+    def _accept(self, first: int, vals: np.ndarray, ok, t_host: float, out) -> None:
+        st = self.stats
+        n = vals.size
+        st.blocks += 1
+        st.samples_in += n
+        self.last_data = t_host
+        tracker = self.tracker
+        wire = first & self._mask
+        nxt = tracker.next_index
+        if nxt is not None:
+            back = (nxt - wire) & self._mask
+            if self._half <= (wire - nxt) & self._mask and back > self.dup_window:
+                # far in the past: the device restarted without telling us
+                tracker.reset(count=True)
+                st.resets += 1
+                self._restart("reset", out)
+        upd = tracker.update(wire, n)
+        if upd.duplicate:
+            lo, hi = upd.first_index, upd.first_index + n
+            if any(g_lo < hi and lo < g_hi for g_lo, g_hi in self._recent_gaps):
+                st.out_of_order += 1
+            else:
+                st.duplicates += 1
+            return
+        if upd.new_samples < n:
+            cut = n - upd.new_samples
+            st.overlap_samples += cut
+            vals = vals[cut:]
+            ok = ok[cut:] if np.ndim(ok) else ok
+            n = vals.size
+        start = tracker.next_index - n  # unwrapped index of the block's first new sample
+        okarr = np.isfinite(vals)
+        okarr &= np.broadcast_to(np.asarray(ok, dtype=bool), (n,))
+        n_bad = int(n - np.count_nonzero(okarr))
+        st.samples_invalid += n_bad
+        self._jitter(t_host, tracker.next_index)
+        gap = upd.gap
+        if gap:
+            st.gaps += 1
+            st.samples_lost += gap
+            self._recent_gaps.append((start - gap, start))
+            if self.sliding.filled == 0 and not self._pending:
+                pass  # nothing to keep: the window starts at this block
+            elif gap <= self.max_gap and self._run + gap <= self.max_gap:
+                st.gaps_masked += 1
+                self._queue(start - gap, np.zeros(gap), np.zeros(gap, dtype=bool))
+                self._run += gap
+            else:
+                self._restart("gap", out)
+        # leading run of invalid samples continues the trailing run of the window
+        if n_bad == n:
+            lead = n
+        elif n_bad == 0:
+            lead = 0
+        else:
+            lead = int(np.argmax(okarr))
+        if self._run + lead > self.max_gap:
+            if lead == n:
+                if self.sliding.filled or self._pending:
+                    self._restart("invalid", out)
+                self._run += n
+                return  # no valid sample to start a window on
+            if self.sliding.filled or self._pending:
+                self._restart("invalid", out)
+            self._run = 0
+            start, vals, okarr = start + lead, vals[lead:], okarr[lead:]
+            n = vals.size
+        elif self.sliding.filled == 0 and not self._pending and lead:
+            if lead == n:
+                self._run += n
+                return
+            start, vals, okarr = start + lead, vals[lead:], okarr[lead:]
+            n = vals.size
+        self._queue(start, vals, okarr)
+        if n_bad == 0:
+            self._run = 0
+        else:
+            trail = int(np.argmax(okarr[::-1])) if okarr.any() else n
+            self._run = trail if okarr.any() else self._run + n
+
+    def _queue(self, start: int, vals: np.ndarray, ok: np.ndarray) -> None:
+        if self._pending:
+            p_start, p_vals, p_ok = self._pending[-1]
+            if p_start + p_vals.size != start:  # not contiguous: cannot happen, be safe
+                self._pending.append((start, vals, ok))
+                return
+        self._pending.append((start, vals, ok))
+
+    def _flush(self, out) -> None:
+        if not self._pending:
+            return
+        start = self._pending[0][0]
+        if len(self._pending) == 1:
+            _, vals, ok = self._pending[0]
+        else:
+            vals = np.concatenate([p[1] for p in self._pending])
+            ok = np.concatenate([p[2] for p in self._pending])
+        self._pending.clear()
+        self.stats.samples_used += vals.size
+        r = self.sliding.push(start, vals, ok)
+        self.stats.windows_skipped = self.sliding.unidentifiable
+        if len(r):
+            self.stats.windows += len(r)
+            self.stats.windows_degraded += int(np.count_nonzero(r.missing))
+            out.append(r)
+
+    def _restart(self, reason: str, out) -> None:
+        self._flush(out)
+        self.stats.restarts += 1
+        name = f"restarts_{reason}"
+        if hasattr(self.stats, name):
+            setattr(self.stats, name, getattr(self.stats, name) + 1)
+        self.last_reason = reason
+        self.sliding.restart()
+        self._run = 0
+        self._p_prev = None
+
+    # -- rate and jitter ---------------------------------------------------------------
+    def _jitter(self, t: float, end_index: int) -> None:
+        if self._p_t0 is None:
+            self._p_t0 = t
+        self._p_samples += 0 if self._p_prev is None else end_index - self._p_prev[1]
+        if self._p_prev is not None:
+            t0, i0 = self._p_prev
+            d = (t - t0) - (end_index - i0) * self.delta0
+            self._p_sq += d * d
+            self._p_n += 1
+            self._p_max = max(self._p_max, abs(d))
+        self._p_prev = (t, end_index)
+
+    def end_period(self, now: float | None = None) -> None:
+        """Close a health period: achieved input rate and δ0 jitter since the last call."""
+        now = self.clock() if now is None else now
+        if self._p_t0 is not None and now > self._p_t0 and self._p_samples:
+            self.rate_hz = self._p_samples / (now - self._p_t0)
+        else:
+            self.rate_hz = 0.0 if self._p_t0 is not None else math.nan
+        self.jitter_rms = math.sqrt(self._p_sq / self._p_n) if self._p_n else math.nan
+        self.jitter_max = self._p_max if self._p_n else math.nan
+        self._p_t0 = now if self._p_t0 is not None else None
+        self._p_samples = 0
+        self._p_sq = 0.0
+        self._p_n = 0
+        self._p_max = 0.0
+
+    # -- output ------------------------------------------------------------------------
+    def outputs(self, r: Estimates) -> list[Output]:
+        """Output frames for a batch of estimates (sequence numbers advance)."""
+        frames = []
+        base = OutputFlags.FAULT if (self.fault or self._mismatch) else 0
+        acc = np.rint(r.acceleration * 1e9)
+        seq = self._sequence
+        for k in range(len(r)):
+            flags = base | (OutputFlags.GAP_DEGRADED if r.missing[k] else OutputFlags.TRACKING)
+            a = acc[k]
+            a = int(a) if math.isfinite(a) else 0
+            frames.append(Output(seq, int(r.index[k]) & _U32, a,
+                                 float(r.sigma_acceleration[k]), float(r.amplitude[k]),
+                                 int(flags)))
+            seq = (seq + 1) & _U32
+        self._sequence = seq
+        return frames
+
+    def health(self, link: dict | None = None) -> Health:
+        """A Health frame: link counters (decoder) and sample counters (pipeline)."""
+        link = link or {}
+        t = self.tracker
+        st = self.stats
+
+        def u32(v):
+            return int(v) & _U32
+
+        return Health(
+            int(self.state),
+            frames_ok=u32(link.get("frames_ok", 0)),
+            crc_failures=u32(link.get("crc_failures", 0)),
+            resyncs=u32(link.get("resyncs", 0)),
+            gaps=u32(t.gaps), samples_lost=u32(t.samples_lost),
+            duplicates=u32(st.duplicates + st.out_of_order),
+            resets=u32(st.resets),
+        )

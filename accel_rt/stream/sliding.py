@@ -1,0 +1,206 @@
+"""Sliding-window estimator over a ring buffer: blocks in, one estimate per window out.
+
+Each call to ``push`` takes a block of consecutive samples (any length, invalid ones
+flagged) and returns the estimates of every window that the block completes, or every
+``hop``-th of them, in one vectorized step (micro-batching: a burst costs one numpy
+call, not one per sample). Clean windows apply the precomputed weights D exactly as
+``WindowEstimator.process`` does (equal to it to rounding, tested to 1e-12); windows
+holding missing samples are estimated by exact GLS on the samples present
+(``MaskedSolver``) and flagged degraded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from ..estimation import WindowEstimator
+from .masked import MaskedSolver
+from .ring import RingBuffer
+
+__all__ = ["Estimates", "SlidingEstimator"]
+
+# Up to this many new windows per step, direct dot products (a few µs); beyond, the
+# estimator's own vectorized process() (fixed cost of an FFT or prefix sums, O(1) a window).
+_DIRECT_MAX = 32
+
+
+@dataclass
+class Estimates:
+    """A batch of window estimates (arrays of equal length, oldest first).
+
+    ``index`` is the unwrapped sample index of each window's newest sample (the
+    estimate "belongs" to it); ``missing`` the number of missing samples in the window
+    (0: clean; > 0: masked GLS, degraded).
+    """
+
+    index: np.ndarray
+    alpha_h: np.ndarray
+    alpha_c: np.ndarray
+    alpha_s: np.ndarray
+    amplitude: np.ndarray
+    delta_alpha_h: np.ndarray
+    alpha_0h: np.ndarray
+    acceleration: np.ndarray
+    sigma_acceleration: np.ndarray
+    missing: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+    @property
+    def degraded(self) -> np.ndarray:
+        return self.missing > 0
+
+    @classmethod
+    def empty(cls) -> Estimates:
+        f = np.empty(0)
+        return cls(np.empty(0, dtype=np.int64), f, f, f, f, f, f, f, f,
+                   np.empty(0, dtype=np.int64))
+
+    @classmethod
+    def concat(cls, parts: list[Estimates]) -> Estimates:
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return cls.empty()
+        if len(parts) == 1:
+            return parts[0]
+        return cls(*(np.concatenate([getattr(p, f) for p in parts])
+                     for f in cls.__dataclass_fields__))
+
+
+class SlidingEstimator:
+    """Streams samples through a ``WindowEstimator``'s precomputed weights.
+
+    ``hop``: emit the windows whose position since the last restart is a multiple of
+    hop (window 0 ends at the K-th sample). ``capacity`` of the ring buffer (≥ 2K).
+    ``restart()`` empties the window (warm-up until K samples again).
+    """
+
+    def __init__(self, est: WindowEstimator, hop: int = 1, capacity: int | None = None,
+                 masked: MaskedSolver | None = None) -> None:
+        if hop < 1:
+            raise ValueError(f"hop = {hop}: must be ≥ 1")
+        self.est = est
+        self.K = K = est.window
+        self.hop = int(hop)
+        cap = max(2 * K, K + 4096) if capacity is None else int(capacity)
+        if cap < 2 * K:
+            raise ValueError(f"capacity = {cap}: must be ≥ 2K = {2 * K}")
+        self.ring = RingBuffer(cap)
+        self._D = est.weights
+        self._sigma = est.sigma_alpha_h
+        self._masked = masked
+        self._missing_in_ring = 0  # invalid samples written since restart (any position)
+        self.windows = 0  # windows computed since construction (emitted ones)
+        self.masked_windows = 0
+        self.unidentifiable = 0  # windows whose samples present could not be fitted
+
+    @property
+    def masked_solver(self) -> MaskedSolver:
+        if self._masked is None:
+            self._masked = MaskedSolver(self.est)
+        return self._masked
+
+    @property
+    def filled(self) -> int:
+        """Samples since the last restart (≥ K: tracking)."""
+        return self.ring.count
+
+    @property
+    def warming_up(self) -> bool:
+        return self.ring.count < self.K
+
+    def window_missing(self) -> int:
+        """Missing samples in the current window."""
+        n = min(self.ring.count, self.K)
+        if n == 0:
+            return 0
+        _, ok, _ = self.ring.tail(n)
+        return int(n - np.count_nonzero(ok))
+
+    def restart(self) -> None:
+        self.ring.clear()
+        self._missing_in_ring = 0
+
+    def push(self, first_index: int, values, valid=True) -> Estimates:
+        """Append consecutive samples (unwrapped indices from ``first_index``); return
+        the estimates of the windows they complete."""
+        values = np.asarray(values, dtype=float)
+        valid = np.broadcast_to(np.asarray(valid, dtype=bool), values.shape)
+        step = self.ring.capacity - self.K + 1  # new windows one ring tail can hold
+        parts = []
+        for a in range(0, values.size, step):
+            b = min(a + step, values.size)
+            self.ring.write(values[a:b], valid[a:b], first_index + a)
+            parts.append(self._windows(b - a))
+        return Estimates.concat(parts)
+
+    def _windows(self, n_new: int) -> Estimates:
+        K, hop = self.K, self.hop
+        count = self.ring.count
+        if count < K:
+            return Estimates.empty()
+        j_lo = max(0, count - n_new - K + 1)  # first new window position
+        j_hi = count - K  # last, inclusive
+        j0 = j_lo + (-j_lo) % hop  # first emitted
+        if j0 > j_hi:
+            return Estimates.empty()
+        n_tail = K - 1 + (j_hi - j_lo + 1)
+        x, ok, idx = self.ring.tail(n_tail)
+        sel = np.arange(j0 - j_lo, j_hi - j_lo + 1, hop)  # window starts within the tail
+        n = sel.size
+        if ok.all():
+            missing = np.zeros(n, dtype=np.int64)
+        else:
+            bad = np.concatenate(([0], np.cumsum(~ok)))
+            missing = (bad[sel + K] - bad[sel]).astype(np.int64)
+        if n <= _DIRECT_MAX:
+            W = np.ascontiguousarray(sliding_window_view(x, K)[sel])
+            z = (W @ self._D.T).T  # (3, n)
+            r = self.est.finish(z[0], z[1], z[2])
+        else:
+            r = self.est.process(x)
+            if hop > 1:
+                r = _take(r, sel)
+        alpha_h, alpha_c, alpha_s = r.alpha_h, r.alpha_c, r.alpha_s
+        sigma = np.full(n, self._sigma)
+        deg = np.flatnonzero(missing)
+        keep = np.ones(n, dtype=bool)
+        if deg.size:
+            alpha_h, alpha_c, alpha_s = alpha_h.copy(), alpha_c.copy(), alpha_s.copy()
+            solver = self.masked_solver
+            for k in deg:
+                s = sel[k]
+                w_ok = ok[s:s + K]
+                res = solver.estimate(x[s:s + K], np.flatnonzero(~w_ok))
+                if res is None:
+                    keep[k] = False
+                    self.unidentifiable += 1
+                    continue
+                z, sig = res
+                alpha_h[k], alpha_c[k], alpha_s[k] = z
+                sigma[k] = sig
+            self.masked_windows += int(deg.size)
+            r = self.est.finish(alpha_h, alpha_c, alpha_s)
+        self.windows += n
+        out = Estimates(
+            index=idx[sel + K - 1].copy(), alpha_h=np.asarray(r.alpha_h, float),
+            alpha_c=np.asarray(r.alpha_c, float), alpha_s=np.asarray(r.alpha_s, float),
+            amplitude=np.asarray(r.amplitude, float),
+            delta_alpha_h=np.asarray(r.delta_alpha_h, float),
+            alpha_0h=np.asarray(r.alpha_0h, float),
+            acceleration=np.asarray(r.acceleration, float),
+            sigma_acceleration=abs(self.est.k_alpha) * sigma, missing=missing,
+        )
+        if not keep.all():
+            out = Estimates(*(getattr(out, f)[keep] for f in Estimates.__dataclass_fields__))
+        return out
+
+
+def _take(r, sel):
+    from ..estimation import WindowEstimate
+
+    return WindowEstimate(**{k: np.asarray(v)[sel] for k, v in r.__dict__.items()})
