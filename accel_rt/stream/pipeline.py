@@ -182,9 +182,17 @@ class Pipeline:
     # -- input -------------------------------------------------------------------------
     def feed(self, items, t_host: float | None = None) -> Estimates:
         """Process the items of one read; return the estimates they complete."""
-        if t_host is None:
-            t_host = self.clock()
+        return self.feed_many([(self.clock() if t_host is None else t_host, items)])
+
+    def feed_many(self, batches) -> Estimates:
+        """Process several reads [(t_host, items), …] in one vectorized step."""
         out: list[Estimates] = []
+        for t_host, items in batches:
+            self._feed(items, t_host, out)
+        self._flush(out)
+        return Estimates.concat(out)
+
+    def _feed(self, items, t_host, out) -> None:
         for item in items:
             if type(item) is SampleBlock:
                 self._block(item.first_index, item.angles, item.status, t_host, out)
@@ -196,8 +204,6 @@ class Pipeline:
                 self.stats.decode_errors += 1
             else:
                 self.stats.other_frames += 1
-        self._flush(out)
-        return Estimates.concat(out)
 
     def skip(self, items, t_host: float | None = None) -> None:
         """Account for items the estimator cannot keep up with: the index tracker and

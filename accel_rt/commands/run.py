@@ -1,0 +1,228 @@
+"""``accel-rt run``: attach to a sensor and publish compensated acceleration in real time.
+
+Source: ``--serial URL`` (any pyserial URL: /dev/ttyUSB0, spy://…, socket://host:port,
+rfc2217://…) or a CAN bus with python-can's own options (``-i IFACE -c CHANNEL
+[-b BITRATE] [--fd] [--bus-kwargs …]``); with ``--dbc FILE --dbc-message M --dbc-angle S``
+a third-party sensor's DBC-described frame. Outputs: ``--publish serial`` (back on the
+same port), ``serial:URL`` (another port), ``can`` (the CAN bus given by -i/-c); ``--csv``,
+``--jsonl``; a status line on a TTY. ``--capture F`` records the raw input losslessly
+(serial: .artcap, see accel_rt.drivers.capture; CAN: .blf/.asc/.log). SIGINT/SIGTERM end
+the run cleanly: capture and sinks are flushed and a summary of the counters printed.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+
+import can
+import can.cli
+import serial
+
+from firmware_protocol import CanEncoder, CanLayout
+
+from ..config import load_config
+from ..drivers import (
+    CanPublisher,
+    CanSource,
+    CsvSink,
+    DbcSource,
+    JsonLinesSink,
+    LinkError,
+    SerialPublisher,
+    SerialSource,
+    StatusLine,
+    open_capture,
+)
+from ..stream import Pipeline
+from ..stream.runtime import Runtime
+
+NAME = "run"
+HELP = "attach to a sensor (serial or CAN) and publish compensated acceleration"
+
+
+def add_arguments(p):
+    src = p.add_argument_group("source")
+    src.add_argument("--serial", metavar="URL", help="serial port or pyserial URL")
+    src.add_argument("--baud", type=int, default=921600, help="serial baud rate (921600)")
+    can.cli.add_bus_arguments(p, group_title="CAN bus (python-can conventions)")
+    src.add_argument("--dbc", metavar="FILE", help="third-party sensor described by a DBC")
+    src.add_argument("--dbc-message", metavar="NAME", help="DBC message (name or id)")
+    src.add_argument("--dbc-angle", metavar="SIGNAL", help="DBC signal with the angle")
+    src.add_argument("--dbc-counter", metavar="SIGNAL", help="DBC signal with a sample counter")
+    src.add_argument("--dbc-unit", metavar="UNIT", help="angle unit if the DBC has none")
+    p.add_argument("--config", metavar="F", help="instrument TOML (default: built-in)")
+    p.add_argument("--hop", type=int, help="emit every N-th window (config estimator.hop)")
+    p.add_argument("--max-gap", type=int, help="mask gaps up to N samples (config)")
+    out = p.add_argument_group("outputs")
+    out.add_argument("--publish", action="append", default=[], metavar="serial[:URL]|can",
+                     help="output/health frames: serial (same port), serial:URL, can")
+    out.add_argument("--csv", metavar="F", help="write every estimate to a CSV file")
+    out.add_argument("--jsonl", metavar="F", help="estimates and health as JSON lines")
+    out.add_argument("--capture", metavar="F", help="record the raw input (lossless)")
+    out.add_argument("--capture-max-bytes", type=int, metavar="N",
+                     help="rotate the capture file at N bytes")
+    out.add_argument("--status", action=__import__("argparse").BooleanOptionalAction,
+                     default=None, help="live status line (default: on a TTY)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--health-period", type=float, default=1.0, metavar="S",
+                   help="health frames and status every S seconds (1)")
+    p.add_argument("--max-lag", type=float, default=2.0, metavar="S",
+                   help="input older than S seconds is captured but not estimated (2)")
+    p.add_argument("--summary-json", metavar="F", help="write the final summary as JSON")
+
+
+def _bus_config(args) -> dict | None:
+    cfg = {}
+    for key in ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing"):
+        if key in args and getattr(args, key) is not None:
+            cfg[key] = getattr(args, key)
+    if "bus_kwargs" in args and args.bus_kwargs:
+        cfg.update(args.bus_kwargs)
+    if "interface" not in cfg and "channel" not in cfg:
+        return None
+    return cfg
+
+
+def _bus_factory(cfg: dict):
+    def make():
+        try:
+            return can.Bus(**cfg)
+        except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
+            raise LinkError(f"cannot open CAN bus {cfg}: {exc}") from None
+
+    return make
+
+
+class _BusWriter:
+    """Publishing on a CAN bus that is not the source."""
+
+    def __init__(self, bus, layout, fd):
+        self.bus = bus
+        self.encoder = CanEncoder(layout, fd)
+
+    def send_frame(self, frame):
+        for m in self.encoder.encode_messages(frame):
+            self.bus.send(m, timeout=0.1)
+
+    def close(self):
+        self.bus.shutdown()
+
+
+def run(args) -> int:
+    cfg = load_config(args.config)
+    hop = args.hop if args.hop is not None else cfg.estimator.hop
+    max_gap = args.max_gap if args.max_gap is not None else cfg.estimator.max_gap
+    if hop < 1:
+        raise ValueError(f"--hop {hop}: must be ≥ 1")
+    if max_gap < 0:
+        raise ValueError(f"--max-gap {max_gap}: must be ≥ 0")
+    if args.duration is not None and args.duration <= 0:
+        raise ValueError(f"--duration {args.duration}: must be > 0 seconds")
+    bus_cfg = _bus_config(args)
+    layout = CanLayout(cfg.protocol.can_base_id, cfg.protocol.can_extended_id)
+    fd = bool(bus_cfg and bus_cfg.get("fd")) or cfg.protocol.can_fd
+    if args.serial and args.dbc:
+        raise ValueError("--dbc reads a CAN bus; give -i/-c instead of --serial")
+    if args.serial:
+        source = SerialSource(args.serial, baudrate=args.baud)
+    elif bus_cfg is not None:
+        desc = f"CAN bus {bus_cfg.get('interface', '')}:{bus_cfg.get('channel', '')}"
+        if args.dbc:
+            if not (args.dbc_message and args.dbc_angle):
+                raise ValueError("--dbc needs --dbc-message and --dbc-angle")
+            source = DbcSource(_bus_factory(bus_cfg), args.dbc, args.dbc_message,
+                               args.dbc_angle, args.dbc_counter, args.dbc_unit,
+                               describe=desc)
+        else:
+            source = CanSource(_bus_factory(bus_cfg), layout, fd, describe=desc)
+    else:
+        raise ValueError("no source: give --serial URL or a CAN bus with -i IFACE -c CHANNEL")
+
+    est = cfg.build_estimator()
+    pipeline = Pipeline(est, hop=hop, max_gap=max_gap, index_bits=source.index_bits,
+                        require_info=source.kind != "dbc", angle_lsb=cfg.instrument.angle_lsb)
+    sinks, extra = [], []
+    try:
+        for spec in args.publish:
+            if spec == "serial":
+                if not isinstance(source, SerialSource):
+                    raise ValueError("--publish serial answers on the serial source; use "
+                                     "serial:URL for another port")
+                sinks.append(SerialPublisher(source))
+            elif spec.startswith("serial:"):
+                url = spec[len("serial:"):]
+                try:
+                    port = serial.serial_for_url(url, baudrate=args.baud, timeout=0.1,
+                                                 write_timeout=1.0)
+                except (serial.SerialException, OSError, ValueError) as exc:
+                    raise ValueError(f"--publish {spec}: cannot open {url} ({exc})") from None
+                sinks.append(SerialPublisher(port, owns=True))
+            elif spec == "can":
+                if isinstance(source, CanSource):
+                    sinks.append(CanPublisher(source))
+                elif bus_cfg is None:
+                    raise ValueError("--publish can needs a CAN bus (-i IFACE -c CHANNEL)")
+                else:
+                    w = _BusWriter(_bus_factory(bus_cfg)(), layout, fd)
+                    extra.append(w)
+                    sinks.append(CanPublisher(w))
+            else:
+                raise ValueError(f"--publish {spec!r}: use serial, serial:URL or can")
+        if args.csv:
+            sinks.append(CsvSink(args.csv))
+        if args.jsonl:
+            sinks.append(JsonLinesSink(args.jsonl))
+        status = StatusLine(sys.stderr, force=bool(args.status))
+        if args.status is False:
+            status.enabled = False
+        sinks.append(status)
+        capture = None
+        if args.capture:
+            capture = open_capture(args.capture, source.kind if source.kind == "serial"
+                                   else "can", args.capture_max_bytes)
+    except (ValueError, LinkError):
+        for s in sinks:
+            s.close()
+        for w in extra:
+            w.close()
+        raise
+
+    rt = Runtime(source, pipeline, sinks, capture, health_period=args.health_period,
+                 duration=args.duration, max_lag=args.max_lag)
+    old = {s: signal.signal(s, rt.stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    sys.setswitchinterval(0.0005)  # the reader thread gets the GIL back quickly
+    try:
+        summary = rt.run()
+    except LinkError as exc:
+        for s in sinks:
+            s.close()
+        if capture is not None:
+            capture.close()
+        print(f"accel-rt run: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        for w in extra:
+            w.close()
+    _print_summary(summary)
+    if args.summary_json:
+        with open(args.summary_json, "w", encoding="utf-8") as f:
+            json.dump(summary, f, indent=1, default=float)
+    return 0
+
+
+def _print_summary(d: dict) -> None:
+    keys = ("state", "elapsed_s", "frames_ok", "crc_failures", "resyncs", "samples_in",
+            "samples_used", "samples_invalid", "samples_before_info", "samples_behind",
+            "gaps", "samples_lost", "gaps_masked", "duplicates", "out_of_order", "resets",
+            "restarts", "windows", "windows_degraded", "outputs", "reconnects",
+            "publish_errors", "capture_records", "rate_hz", "jitter_rms_s")
+    parts = []
+    for k in keys:
+        if k in d:
+            v = d[k]
+            parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
+    print("accel-rt run summary: " + " ".join(parts), file=sys.stderr, flush=True)

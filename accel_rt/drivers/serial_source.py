@@ -1,0 +1,92 @@
+"""Serial source: any pyserial URL (device path, ``spy://``, ``socket://``, ``rfc2217://``)."""
+
+from __future__ import annotations
+
+import serial
+
+from firmware_protocol import Request, SerialDecoder, encode_serial
+
+__all__ = ["SerialSource", "LinkError"]
+
+
+class LinkError(Exception):
+    """The transport failed (port gone, bus error); the runtime reconnects."""
+
+
+class SerialSource:
+    """Reads whatever is waiting (``read(in_waiting or 1)``, short timeout): the pipeline
+    is never blocked waiting for a full frame. ``decode(chunk)`` returns the frames and
+    decode-error events of one chunk (SerialDecoder, 32-bit sample indices)."""
+
+    index_bits = 32
+    kind = "serial"
+
+    def __init__(self, url: str, baudrate: int = 921600, timeout: float = 0.02) -> None:
+        self.url = url
+        self.baudrate = baudrate
+        self.timeout = timeout
+        self.port = None
+        self.decoder = SerialDecoder()
+        self.bytes_in = 0
+
+    def open(self) -> None:
+        try:
+            self.port = serial.serial_for_url(self.url, baudrate=self.baudrate,
+                                              timeout=self.timeout, write_timeout=1.0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise LinkError(f"cannot open serial port {self.url}: {_reason(exc)}") from None
+
+    def close(self) -> None:
+        port, self.port = self.port, None
+        if port is not None:
+            try:
+                port.close()
+            except Exception:  # noqa: BLE001 - closing a dead port may fail any way
+                pass
+
+    def read(self) -> bytes:
+        port = self.port
+        if port is None:
+            raise LinkError("port closed")
+        try:
+            return port.read(port.in_waiting or 1)
+        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+            raise LinkError(f"serial port {self.url} lost: {_reason(exc)}") from None
+
+    def decode(self, chunk: bytes) -> list:
+        return list(self.decoder.feed(chunk))
+
+    def flush_decoder(self) -> list:
+        """After a silence: a frame cut off by it is dropped (counted as truncated)."""
+        return list(self.decoder.flush())
+
+    def reset_decoder(self) -> None:
+        self.decoder.reset()
+
+    def write(self, data: bytes) -> None:
+        port = self.port
+        if port is None:
+            raise LinkError("port closed")
+        try:
+            port.write(data)
+        except (serial.SerialException, OSError) as exc:
+            raise LinkError(f"serial write to {self.url} failed: {_reason(exc)}") from None
+
+    def request_info(self) -> None:
+        try:
+            self.write(encode_serial(Request()))
+        except LinkError:
+            pass
+
+    def link_stats(self) -> dict:
+        s = self.decoder.stats
+        return {"frames_ok": s.frames_ok, "crc_failures": s.bad_crc + s.bad_header,
+                "resyncs": s.resyncs}
+
+    def decoder_stats(self) -> dict:
+        return self.decoder.stats.as_dict()
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    return text.rstrip(".")
