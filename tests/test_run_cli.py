@@ -1,0 +1,166 @@
+"""`accel-rt run` end to end over a pty: CLI, sinks, capture, SIGTERM, clean errors."""
+
+import csv
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tty
+
+import numpy as np
+
+from accel_rt.cli import main
+from accel_rt.drivers import read_capture
+from firmware_protocol import (
+    DeviceInfo,
+    Health,
+    InfoFlags,
+    Output,
+    Request,
+    SampleBlock,
+    SerialDecoder,
+    encode_serial,
+)
+
+K = 200
+TOML = f"""
+[estimator]
+window = {K}
+compensation = "paper"
+max_gap = 20
+"""
+
+
+def make_pty():
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    return master, slave, os.ttyname(slave)
+
+
+def stream(n):
+    t = np.arange(n) * 1e-3
+    x = np.rint((0.098 + 0.03 * np.sin(2 * np.pi * 5 * t)) / 1e-9).astype(np.int64)
+    chunks = [encode_serial(DeviceInfo(1, 1_000_000, flags=InfoFlags.BOOT))]
+    chunks += [encode_serial(SampleBlock(i, tuple(int(c) for c in x[i:i + 10])))
+               for i in range(0, n, 10)]
+    return chunks
+
+
+def collect(master, stop):
+    dec, frames = SerialDecoder(), []
+
+    def loop():
+        while not stop.is_set():
+            if select.select([master], [], [], 0.05)[0]:
+                try:
+                    frames.extend(dec.feed(os.read(master, 65536)))
+                except OSError:
+                    return
+
+    th = threading.Thread(target=loop, daemon=True)
+    th.start()
+    return frames, th
+
+
+def wait_request(frames, timeout=30):
+    end = time.monotonic() + timeout
+    while not any(isinstance(f, Request) for f in frames) and time.monotonic() < end:
+        time.sleep(0.01)
+
+
+def test_run_cli_sinks_capture_and_health(tmp_path):
+    cfg = tmp_path / "inst.toml"
+    cfg.write_text(TOML)
+    master, slave, name = make_pty()
+    chunks = stream(1000)
+    del chunks[51]  # a lost frame: 10-sample gap, masked
+    chunks.insert(70, chunks[68])  # a duplicate
+    stop = threading.Event()
+    frames, th = collect(master, stop)
+
+    def device():
+        wait_request(frames)  # bytes written before the host opens the port are flushed
+        for c in chunks:
+            os.write(master, c)
+            time.sleep(0.0003)
+
+    threading.Thread(target=device, daemon=True).start()
+    rc = main(["run", "--serial", name, "--config", str(cfg), "--duration", "2",
+               "--publish", "serial", "--csv", str(tmp_path / "o.csv"),
+               "--jsonl", str(tmp_path / "o.jsonl"), "--capture", str(tmp_path / "c.artcap"),
+               "--health-period", "0.25", "--summary-json", str(tmp_path / "s.json")])
+    stop.set()
+    th.join(1)
+    assert rc == 0
+    outs = [f for f in frames if isinstance(f, Output)]
+    assert len(outs) == 1000 - K + 1
+    rows = list(csv.DictReader(open(tmp_path / "o.csv")))
+    assert len(rows) == len(outs)
+    assert sum(int(r["missing"]) > 0 for r in rows) == K + 10 - 1
+    recs = [json.loads(line) for line in open(tmp_path / "o.jsonl")]
+    health = [r for r in recs if r["type"] == "health"]
+    assert health[-1]["gaps"] == 1 and health[-1]["duplicates"] == 1
+    hs = [f for f in frames if isinstance(f, Health)]
+    assert (hs[-1].gaps, hs[-1].samples_lost, hs[-1].duplicates) == (1, 10, 1)
+    states = [h.state for h in hs]
+    assert states[-1] == 4 and 2 in states  # TRACKING while fed, NO_DATA once silent
+    assert b"".join(d for _, d in read_capture(tmp_path / "c.artcap")) == b"".join(chunks)
+    summary = json.load(open(tmp_path / "s.json"))
+    assert summary["outputs"] == len(outs) and summary["gaps_masked"] == 1
+    os.close(master)
+    os.close(slave)
+
+
+def test_run_sigterm_clean_shutdown_with_summary(tmp_path):
+    master, slave, name = make_pty()
+    cfg = tmp_path / "inst.toml"
+    cfg.write_text(TOML)
+    stop = threading.Event()
+    frames, th = collect(master, stop)
+    p = subprocess.Popen([sys.executable, "-m", "accel_rt.cli", "run", "--serial", name,
+                          "--config", str(cfg), "--publish", "serial", "--capture",
+                          str(tmp_path / "c.artcap")],
+                         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        wait_request(frames)
+        for c in stream(600):
+            os.write(master, c)
+        end = time.monotonic() + 30
+        while sum(isinstance(f, Output) for f in frames) < 401 and time.monotonic() < end:
+            time.sleep(0.05)
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        stop.set()
+        th.join(1)
+    assert p.returncode == 0, err
+    assert "Traceback" not in err
+    assert "accel-rt run summary:" in err and "outputs=401" in err
+    assert b"".join(d for _, d in read_capture(tmp_path / "c.artcap")) == \
+        b"".join(stream(600))
+    os.close(master)
+    os.close(slave)
+
+
+def test_run_errors_are_one_sentence(tmp_path, capsys):
+    assert main(["run", "--serial", str(tmp_path / "no-such-port"), "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot open serial port" in err
+    assert main(["run"]) == 2
+    assert "no source" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[estimator]\nwindow = 3\n")
+    assert main(["run", "--serial", "loop://", "--config", str(bad)]) == 2
+    assert "estimator.window = 3" in capsys.readouterr().err
+    assert main(["run", "--serial", "loop://", "--hop", "0"]) == 2
+    assert main(["run", "--serial", "loop://", "--publish", "bogus", "--duration", "1"]) == 2
+    assert "--publish 'bogus'" in capsys.readouterr().err
+    assert main(["run", "-i", "virtual", "-c", "x", "--capture", str(tmp_path / "a.db")]) == 2
+    assert ".db capture is not supported" in capsys.readouterr().err
