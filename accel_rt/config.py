@@ -9,6 +9,7 @@ instrument) applies. A file only needs the keys it changes::
     delta0 = 1e-3             # sample interval δ0, s
     k_alpha = 100.0           # K_α, m/s² per rad (a = K_α·α_0H)
     angle_lsb = 1e-9          # rad per count of the angle sensor
+    device_serial = 1         # DeviceInfo serial number (uint32) of the device
 
     [noise]                   # R = σ_AS²·I + σ_d²·ρ^|i−j| (eq. 5)
     sigma_white = 1e-6        # σ_AS, rad
@@ -67,6 +68,7 @@ class Instrument:
     delta0: float = 1e-3
     k_alpha: float = 100.0
     angle_lsb: float = 1e-9
+    device_serial: int = 1
 
     @property
     def omega(self) -> float:
@@ -194,6 +196,8 @@ def _validate(cfg: Config) -> Config:
         (0 <= i.xi < 1, "instrument.xi", i.xi, "damping must satisfy 0 ≤ ξ < 1"),
         (i.k_alpha != 0, "instrument.k_alpha", i.k_alpha, "must be a non-zero scale factor"),
         (i.angle_lsb > 0, "instrument.angle_lsb", i.angle_lsb, "must be > 0 (rad per count)"),
+        (0 <= i.device_serial < 2**32, "instrument.device_serial", i.device_serial,
+         "must fit the protocol's uint32 serial number"),
         (n.sigma_white >= 0, "noise.sigma_white", n.sigma_white, "must be ≥ 0"),
         (n.sigma_ar1 >= 0, "noise.sigma_ar1", n.sigma_ar1, "must be ≥ 0"),
         (-1 < n.rho < 1, "noise.rho", n.rho, "must lie strictly between −1 and 1"),
