@@ -62,6 +62,7 @@ class OddPolynomial:
 
     @staticmethod
     def _horner(coef, c2, s2, order):
+        """Σ_a (c²)^a Σ_b coef[a, b] (s²)^b by nested Horner (fewest operations measured)."""
         acc = None
         for a in range(order, -1, -1):
             q = coef[a, order - a]
