@@ -24,6 +24,7 @@ instrument) applies. A file only needs the keys it changes::
     delta_omega = 0.0         # Δω used by "paper", rad/s
     nuisance_hz = []          # known disturbance frequencies
     drift = false
+    robust = true             # absorb first-order errors in ω and ξ (≈0.7 % more noise)
     hop = 1                   # emit every hop-th window
     max_gap = 50              # gaps up to this many samples are masked, longer restart
 
@@ -99,6 +100,7 @@ class Estimator:
     delta_omega: float = 0.0
     nuisance_hz: tuple[float, ...] = ()
     drift: bool = False
+    robust: bool = True
     hop: int = 1
     max_gap: int = 50
 
@@ -124,7 +126,7 @@ class Config:
         kwargs = dict(
             omega=i.omega, delta0=i.delta0, window=e.window, noise=self.noise.model(),
             xi=i.xi, basis=e.basis, compensation=e.compensation, delta_omega=e.delta_omega,
-            k_alpha=i.k_alpha, nuisance_hz=e.nuisance_hz, drift=e.drift,
+            k_alpha=i.k_alpha, nuisance_hz=e.nuisance_hz, drift=e.drift, robust=e.robust,
         )
         kwargs.update(overrides)
         return WindowEstimator(**kwargs)

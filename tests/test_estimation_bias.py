@@ -127,6 +127,22 @@ def test_refined_with_noise_is_unbiased_to_well_below_sigma():
     assert errs.std() == pytest.approx(est.sigma_alpha_h, rel=0.35)
 
 
+@pytest.mark.parametrize("xi,omega_err,xi_err", [(0.0, 1e-4, 0.0), (1e-2, 0.0, 1e-2),
+                                                 (1e-2, 1e-5, 1e-3)])
+def test_robust_columns_absorb_errors_in_the_a_priori_omega_and_xi(xi, omega_err, xi_err):
+    # The physics runs at ω(1+ε_ω), ξ(1+ε_ξ); the estimator only knows ω, ξ.
+    omega, K, A = 2 * np.pi * 5, 1234, np.deg2rad(2.0)
+    X = truth_windows(K, A, xi * (1 + xi_err), omega * (1 + omega_err))
+    plain = WindowEstimator(omega, DELTA0, K, xi=xi, basis="damped", compensation="refined")
+    robust = WindowEstimator(omega, DELTA0, K, xi=xi, basis="damped", compensation="refined",
+                             robust=True)
+    b_plain = max(abs(plain.estimate(x).alpha_0h - ALPHA_H) for x in X)
+    b_robust = max(abs(robust.estimate(x).alpha_0h - ALPHA_H) for x in X)
+    assert b_plain > 2e-7  # a calibration error of this size ruins the plain estimate ...
+    assert b_robust < 3e-9  # ... and is absorbed by the ω/ξ sensitivity columns
+    assert robust.sigma_alpha_h < 1.02 * plain.sigma_alpha_h  # for < 2 % more noise
+
+
 # -- process ≡ estimate --------------------------------------------------------------------
 
 CASES = {
@@ -135,6 +151,8 @@ CASES = {
     "white+ar1-fft": dict(noise=WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95)),
     "nuisance-drift": dict(noise=WhiteNoise(1e-6), nuisance_hz=(50.0,), drift=True),
     "acov": dict(noise=AutocovarianceNoise(1e-12 * 0.5 ** np.arange(8))),
+    "robust-damped": dict(noise=AR1Noise(1e-6, 0.9), basis="damped", xi=0.01, robust=True),
+    "robust-drift": dict(noise=WhiteNoise(1e-6), robust=True, drift=True),
 }
 
 

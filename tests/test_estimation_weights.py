@@ -33,14 +33,16 @@ def dense_weights(H, R):
 
 
 @pytest.mark.parametrize("noise", NOISES.values(), ids=NOISES.keys())
-@pytest.mark.parametrize("basis,xi", [("linear", 0.0), ("damped", 0.01)])
-def test_weights_reproduce_the_model_columns(noise, basis, xi):
+@pytest.mark.parametrize("basis,xi,robust", [("linear", 0.0, False), ("damped", 0.01, False),
+                                             ("damped", 0.01, True)])
+def test_weights_reproduce_the_model_columns(noise, basis, xi, robust):
     K = 1234  # not a whole number of periods
-    est = WindowEstimator(OMEGA, DELTA0, K, noise=noise, xi=xi, basis=basis,
+    est = WindowEstimator(OMEGA, DELTA0, K, noise=noise, xi=xi, basis=basis, robust=robust,
                           compensation="none")
     H = est.design.matrix()
-    # D·H = I: d_H·1 = 1, d_H annihilates sin/cos, d_C and d_S reproduce their own column.
-    np.testing.assert_allclose(est.weights @ H, np.eye(3), atol=1e-10)
+    # D·H = I: d_H·1 = 1, d_H annihilates sin/cos, d_C and d_S reproduce their own column
+    # (and every nuisance column is annihilated by all three rows).
+    np.testing.assert_allclose(est.weights @ H, np.eye(3, H.shape[1]), atol=1e-10)
 
 
 @pytest.mark.parametrize("noise", NOISES.values(), ids=NOISES.keys())

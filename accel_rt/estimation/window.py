@@ -57,8 +57,10 @@ class WindowEstimator:
     Parameters follow METHOD.md: ``omega`` ω (rad/s), ``delta0`` δ0 (s), ``window`` K,
     ``noise`` the error model R (eq. 5), ``xi`` damping ξ, ``basis`` "linear" (model 2)
     or "damped", ``compensation`` "none" | "paper" (eq. 17) | "refined", ``delta_omega``
-    Δω (true small-swing frequency minus ``omega``), ``k_alpha`` K_α. ``nuisance_hz`` and
-    ``drift`` add nuisance columns that the state rows annihilate; ``max_amplitude`` is the
+    Δω (true small-swing frequency minus ``omega``), ``k_alpha`` K_α. ``nuisance_hz``,
+    ``drift`` and ``robust`` add nuisance columns that the state rows annihilate (see
+    :class:`~accel_rt.estimation.design.Design`; ``robust`` makes α_H insensitive to
+    first-order errors in ω and ξ at a small cost in variance); ``max_amplitude`` is the
     swing range (rad) the refined compensation is built for.
 
     All weights are computed once here; ``estimate`` and ``process`` only apply them.
@@ -77,7 +79,9 @@ class WindowEstimator:
         k_alpha: float = 1.0,
         nuisance_hz: tuple[float, ...] = (),
         drift: bool = False,
+        robust: bool = False,
         max_amplitude: float = float(np.deg2rad(2.5)),
+        refined_tolerance: float = 1e-11,
     ):
         _check_positive("omega", omega)
         _check_positive("delta0", delta0)
@@ -127,7 +131,7 @@ class WindowEstimator:
         self.delta_omega = float(delta_omega)
         self.k_alpha = float(k_alpha)
         self.design = Design(self.omega, self.delta0, self.window, self.xi, basis,
-                             nuisance_hz, bool(drift))
+                             nuisance_hz, bool(drift), bool(robust))
 
         H = self.design.matrix()
         RiH = noise.solve(H)  # R⁻¹H by a structured solve, never by inverting R
@@ -160,7 +164,8 @@ class WindowEstimator:
             )
         elif compensation == "refined":
             self._compensate = RefinedCompensation(
-                self._D, self.delta0, self.omega + self.delta_omega, self.xi, max_amplitude
+                self._D, self.delta0, self.omega + self.delta_omega, self.xi, max_amplitude,
+                tolerance=refined_tolerance,
             )
         else:
             self._compensate = None
@@ -303,13 +308,16 @@ class _ProcessPlan:
             self.tap_w = resid[:, taps].copy()  # (3, ntaps)
             families = design.families()
             self.exp_families = [f for f in families if f.kind == "exp"]
+            self.texp_families = [f for f in families if f.kind == "texp"]
             lines = [f.columns[0] for f in families if f.kind == "line"]
             self.line_column = lines[0] if lines else None
             self.delta0 = design.delta0
             decay = max([-f.lam.real for f in self.exp_families] + [0.0])
             # Prefix sums of a decaying exponential lose e^(decay·n) digits over n samples.
             limit = int(3.0 / decay) if decay > 0 else 1 << 30
-            self.chunk = max(64, min(max(2 * K, 32768), limit))
+            # Ramp-weighted prefix sums (drift, robust) lose digits as chunk²: keep them short.
+            longest = 8192 if (self.texp_families or self.line_column is not None) else 32768
+            self.chunk = max(64, min(max(2 * K, longest), limit))
             self._ramp = np.arange(self.chunk + K, dtype=float)
             self._line_offset = np.arange(self.chunk) - 1 + (K + 1) / 2.0
             self._tables = {}
@@ -369,11 +377,22 @@ class _ProcessPlan:
             proj[0] = sums.real
             # Σ_i y[j+i−1]·(i − c0)·δ0 = δ0·(Σ m·y_m − (j − 1 + c0)·Σ y_m)
             proj[line] = self.delta0 * (sums.imag - self._line_offset[:n_out] * proj[0])
+        diffs = {}
         for fam in self.exp_families:
             # E(j) = z^(1−j)·Σ_{m=j}^{j+K−1} y_m z^m: Im → sin column, Re → cos column.
             zpow, zback = self._table(fam)
             np.cumsum(np.multiply(y, zpow[:n_in]), out=P[1:])
-            e = (P[K:K + n_out] - P[:n_out]) * zback[:n_out]
+            d = diffs[fam.lam] = P[K:K + n_out] - P[:n_out]
+            e = d * zback[:n_out]
+            proj[fam.columns[0]] = e.imag
+            proj[fam.columns[1]] = e.real
+        for fam in self.texp_families:
+            # Σ_i y_(j+i−1)·(i − c0)/K·z^i = z^(1−j)/K·(Σ m·y_m z^m − (j − 1 + c0)·Σ y_m z^m)
+            zpow, zback = self._table(fam)
+            np.cumsum(np.multiply(y * self._ramp[:n_in], zpow[:n_in]), out=P[1:])
+            e = (P[K:K + n_out] - P[:n_out]) - self._line_offset[:n_out] * diffs[fam.lam]
+            e *= zback[:n_out]
+            e /= K
             proj[fam.columns[0]] = e.imag
             proj[fam.columns[1]] = e.real
         np.matmul(self.coef, proj, out=out)
