@@ -19,6 +19,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from dataclasses import replace
 
 from ..config import load_config
@@ -47,6 +48,9 @@ def add_arguments(p):
     p.add_argument("--link", metavar="PATH", help="keep a symlink to the current pty here")
     p.add_argument("--no-wait", action="store_true",
                    help="start sampling at once instead of when the host opens the port")
+    p.add_argument("--linger", type=float, default=0.0, metavar="S",
+                   help="keep the port open S seconds after the last frame (prints 'end' "
+                   "first), so a host can drain it before the pty closes")
     p.add_argument("--quiet", action="store_true", help="print only the path line")
 
 
@@ -82,7 +86,10 @@ def run(args) -> int:
                   wait_for_host=0 if args.no_wait else 3600.0)
     stop = threading.Event()
 
+    stop_external = threading.Event()
+
     def _stop(*_):
+        stop_external.set()
         stop.set()
 
     old = signal.signal(signal.SIGTERM, _stop)
@@ -93,6 +100,9 @@ def run(args) -> int:
         rep = em.report
     finally:
         signal.signal(signal.SIGTERM, old)
+        if args.linger > 0 and not stop_external.is_set():
+            print("end", flush=True)
+            time.sleep(args.linger)
         tr.close()
         if args.transport == "can":
             bus.shutdown()

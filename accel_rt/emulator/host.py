@@ -287,7 +287,6 @@ def _serial_loop(path, host, stop, on_tick, tick_period, open_timeout):
             try:
                 port = serial.Serial(path, timeout=0.01)
                 port.write(encode_serial(Request(1)))  # ask for DeviceInfo at once
-                decoder = SerialDecoder()
             except (serial.SerialException, OSError):
                 port = None
                 if time.monotonic() > deadline and host.info is None:
@@ -300,6 +299,7 @@ def _serial_loop(path, host, stop, on_tick, tick_period, open_timeout):
             now = time.monotonic()
             host.link_lost(now)
             _add(total, decoder.stats.as_dict())
+            decoder = SerialDecoder()
             with contextlib.suppress(Exception):
                 port.close()
             port = None
@@ -335,7 +335,6 @@ def _can_loop(endpoint, host, stop, on_tick, tick_period, open_timeout, config):
         if bus is None:
             try:
                 bus = can.Bus(interface="slcan", channel=endpoint[1], sleep_after_open=0)
-                decoder = CanDecoder(layout)
                 sent_request = False
             except errors:
                 bus = None
@@ -352,6 +351,7 @@ def _can_loop(endpoint, host, stop, on_tick, tick_period, open_timeout, config):
         except errors:
             host.link_lost(time.monotonic())
             _add(total, decoder.stats.as_dict())
+            decoder = CanDecoder(layout)
             with contextlib.suppress(Exception):
                 bus.shutdown()
             bus = None

@@ -6,6 +6,7 @@ A scenario is a TOML file; every table and key is optional (defaults in brackets
     name = "acceleration steps"
     duration = 20.0            # s of device time [10]
     seed = 1                   # every random choice derives from it [1]
+    transport = "serial-pty"   # the HIL bench's default: serial-pty | slcan-pty
 
     [config]                   # overlay on the instrument config (same sections/keys as
     instrument = { xi = 0.01 } #   accel_rt.config); applied to device and host alike
@@ -154,6 +155,7 @@ class Scenario:
     faults: tuple[FaultSpec, ...] = ()
     phases: tuple[Phase, ...] = ()
     source: str = "<built-in>"
+    transport: str = "serial-pty"  # the bench's default transport for this scenario
 
     @property
     def device_serial(self) -> int:
@@ -240,7 +242,11 @@ def scenario_from_dict(data: dict, source: str = "<dict>", base_dir: Path | None
     for k in data:
         if k not in top:
             raise ConfigError(f"{k}: unknown section in {source} (known: {', '.join(sorted(top))})")
-    s = _table("scenario", data.get("scenario", {}), ("name", "description", "duration", "seed"))
+    s = _table("scenario", data.get("scenario", {}),
+               ("name", "description", "duration", "seed", "transport"))
+    transport = s.get("transport", "serial-pty")
+    if transport not in ("serial-pty", "slcan-pty"):
+        raise _err("scenario.transport", transport, "choose serial-pty or slcan-pty")
     name = s.get("name", Path(source).stem if source.endswith(".toml") else "default")
     duration = _num("scenario.duration", s.get("duration", 10.0), lo=0, lo_open=True)
     seed = _num("scenario.seed", s.get("seed", 1), lo=0, integer=True)
@@ -333,7 +339,7 @@ def scenario_from_dict(data: dict, source: str = "<dict>", base_dir: Path | None
             raise _err(f"phases[{k}].end", end, f"must be > start = {start:g}")
         phases.append(Phase(str(item.get("name", f"phase {k + 1}")), start, end))
     scen = Scenario(str(name), str(s.get("description", "")), duration, seed, config, dev, prof,
-                    swing, noise, tuple(faults), tuple(phases), source)
+                    swing, noise, tuple(faults), tuple(phases), source, transport)
     _check_device(scen)
     return scen
 
