@@ -235,7 +235,7 @@ def run(cfg, nls_phases, verbose=True):
 
 
 # -- sensitivity to the a-priori ω, ξ ------------------------------------------------------
-SENS_METHODS = ("none", "paper", "ref-lin", "ref-damp", "sine4", "ode-nls")
+SENS_METHODS = ("none", "paper", "ref-lin", "ref-damp", "ref-robust", "sine4", "ode-nls")
 # (true ξ, a-priori ξ given to the estimators, relative error of the a-priori ω)
 SENS_CASES = ((1e-2, 1e-2, 0.0), (1e-2, 0.99e-2, 0.0), (1e-3, 0.99e-3, 0.0),
               (0.0, 0.0, 1e-4), (1e-2, 1e-2, 1e-4))
@@ -255,6 +255,8 @@ def sensitivity(nls_phases, f=5.0, K=1234, A_deg=2.0):
         lin = WindowEstimator(omega_e, DELTA0, K, basis="linear", compensation="paper", **mk)
         rl = WindowEstimator(omega_e, DELTA0, K, basis="linear", compensation="refined", **mk)
         rd = WindowEstimator(omega_e, DELTA0, K, basis="damped", compensation="refined", **mk)
+        rr = WindowEstimator(omega_e, DELTA0, K, basis="damped", compensation="refined",
+                             robust=True, **mk)
         dn = WindowEstimator(omega_e, DELTA0, K, basis="damped", compensation="none", **mk)
         bias = {m: [] for m in SENS_METHODS}
         for k, p in enumerate(phases):
@@ -264,6 +266,7 @@ def sensitivity(nls_phases, f=5.0, K=1234, A_deg=2.0):
             bias["paper"].append(r.alpha_0h - ALPHA_H)
             bias["ref-lin"].append(rl.estimate(x).alpha_0h - ALPHA_H)
             bias["ref-damp"].append(rd.estimate(x).alpha_0h - ALPHA_H)
+            bias["ref-robust"].append(rr.estimate(x).alpha_0h - ALPHA_H)
             bias["sine4"].append(sine_fit_4param(x, t, omega_e)[0] - ALPHA_H)
             if k in nls_idx:
                 r0 = dn.estimate(x)
@@ -353,12 +356,17 @@ def main(argv=None):
     ap.add_argument("--nls-phases", type=int, default=None,
                     help="phases per configuration for ode-nls (default 2; 1 with --quick)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    ap.add_argument("--sensitivity-only", action="store_true",
+                    help="only the table of sensitivity to the a-priori ω, ξ")
     args = ap.parse_args(argv)
     cfg = QUICK if args.quick else FULL
     nls_phases = args.nls_phases or (1 if args.quick else 2)
     if not 1 <= nls_phases <= N_PHASES:
         ap.error(f"--nls-phases = {nls_phases}: must be in 1..{N_PHASES}")
     t0 = time.perf_counter()
+    if args.sensitivity_only:
+        print_sensitivity(sensitivity(nls_phases))
+        return
     out = run(cfg, nls_phases, verbose=not args.quiet)
     sens = sensitivity(nls_phases)
     print_report(*out, nls_phases, cfg)
