@@ -150,3 +150,25 @@ def test_sliding_with_missing_samples_uses_masked_gls():
         z_ref, sig_ref, _ = _dense_masked(est, x[j:j + 150], M)
         assert abs(r.alpha_h[k] - z_ref[0]) < 1e-12
         assert abs(r.sigma_acceleration[k] - 100.0 * sig_ref) < 1e-9 * 100.0 * sig_ref
+
+
+def test_masked_column_cache_path_for_long_windows(monkeypatch):
+    import accel_rt.stream.masked as masked
+
+    est = _est(120, WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95))
+    x = _stream(120)
+    full_inv = MaskedSolver(est)
+    monkeypatch.setattr(masked, "FULL_INVERSE_MAX_K", 0)
+    cols = MaskedSolver(est, cache_columns=4)
+    assert cols.rinv is None
+    M = np.array([3, 50, 51, 52, 118])
+    for solver in (full_inv, cols):
+        z, sig = solver.estimate(np.where(np.isin(np.arange(120), M), 0.0, x), M)
+        Z, S, ok = solver.estimate_many(np.stack([x, x]), [M, M[:2]])
+        z_ref, sig_ref, _ = _dense_masked(est, x, M)
+        np.testing.assert_allclose(z, z_ref, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(Z[0], z_ref, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(S[0], sig_ref, rtol=1e-9)
+        np.testing.assert_allclose(Z[1], _dense_masked(est, x, M[:2])[0], atol=1e-12, rtol=0)
+        assert ok.all()
+    assert len(cols._cols) <= 5

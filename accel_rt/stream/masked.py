@@ -14,8 +14,9 @@ with D = (HᵀR⁻¹H)⁻¹HᵀR⁻¹ the full-window weights (all p columns), P
 (R⁻¹H)_M D[:, M] and (P x)_M = (R⁻¹x)_M − (R⁻¹H)_M D x. The weights on the missing
 samples come out exactly zero, so their stored values never matter. Cost per window:
 O(K·(p + g)) for the products with x and O(g³) for the small solve; the columns R⁻¹e_k
-come from O(K) structured solves and are cached by position (a gap slides through
-consecutive windows one position at a time, so each window needs one new column).
+come from one structured solve: for K ≤ FULL_INVERSE_MAX_K the whole R⁻¹ is built once on
+the first gap (a gap slides through every position), beyond that columns are solved
+and cached by position.
 """
 
 from __future__ import annotations
@@ -27,7 +28,10 @@ import scipy.linalg as sla
 
 from ..estimation import AR1Noise, WhiteNoise, WindowEstimator
 
-__all__ = ["MaskedSolver"]
+__all__ = ["MaskedSolver", "FULL_INVERSE_MAX_K"]
+
+#: Up to this window length the full R⁻¹ is kept (K²·8 bytes: 32 MB at K = 2000).
+FULL_INVERSE_MAX_K = 4096
 
 
 class MaskedSolver:
@@ -54,7 +58,7 @@ class MaskedSolver:
         self.p = H.shape[1]
         self._cols: OrderedDict[int, np.ndarray] = OrderedDict()
         self._cache_columns = int(cache_columns)
-        self._eye = None
+        self._rinv = None
 
     def _solve(self, rhs: np.ndarray) -> np.ndarray:
         if self._factor is not None:
@@ -80,6 +84,77 @@ class MaskedSolver:
             self._cols.popitem(last=False)
         return out
 
+    @property
+    def rinv(self) -> np.ndarray | None:
+        """The full R⁻¹ (K×K), built on first use when K ≤ FULL_INVERSE_MAX_K (a gap
+        slides through every window position, so every column is needed eventually:
+        one O(K²) structured solve once beats a column solve per window)."""
+        if self._rinv is None and self.K <= FULL_INVERSE_MAX_K:
+            Ri = self._solve(np.eye(self.K))
+            self._rinv = np.ascontiguousarray(0.5 * (Ri + Ri.T))
+        return self._rinv
+
+    def rinv_block(self, positions) -> np.ndarray:
+        """(R⁻¹)_MM for window positions M: array (g, g)."""
+        M = np.asarray(positions, dtype=np.intp)
+        Ri = self.rinv
+        if Ri is not None:
+            return Ri[np.ix_(M, M)]
+        todo = [int(k) for k in M if int(k) not in self._cols]
+        if todo:
+            E = np.zeros((self.K, len(todo)))
+            E[todo, np.arange(len(todo))] = 1.0
+            cols = self._solve(E)
+            for j, k in enumerate(todo):
+                self._cols[k] = np.ascontiguousarray(cols[:, j])
+        out = np.empty((M.size, M.size))
+        cols = self._cols
+        for j, k in enumerate(M.tolist()):
+            out[j] = cols[k][M]
+            cols.move_to_end(k)
+        while len(cols) > max(self._cache_columns, M.size):
+            cols.popitem(last=False)
+        return out
+
+    def estimate_many(self, X: np.ndarray, missing: list):
+        """Masked estimates of the windows X (n, K), each with its own missing positions.
+
+        Vectorized over the windows: D·x and R⁻¹x for all of them in one product and one
+        structured solve; per window only the g×g system. Returns (Z (n, 3), sigma (n,),
+        ok (n,) bool — False where the samples present do not identify the model)."""
+        D, A = self.D, self.A
+        n = X.shape[0]
+        BF = X @ D.T  # (n, p)
+        Ri = self.rinv
+        Y = None if Ri is not None else self._solve(np.ascontiguousarray(X.T))  # (K, n)
+        Z = np.empty((n, 3))
+        sig = np.empty(n)
+        ok = np.ones(n, dtype=bool)
+        c00 = self.cov[0, 0]
+        for j in range(n):
+            M = np.asarray(missing[j], dtype=np.intp)
+            if M.size == 0:
+                Z[j] = BF[j, :3]
+                sig[j] = np.sqrt(c00)
+                continue
+            DM = D[:, M]
+            AM = A[M]
+            Q = self.rinv_block(M) - AM @ DM
+            Q = 0.5 * (Q + Q.T)
+            try:
+                chol = sla.cho_factor(Q, check_finite=False)
+            except np.linalg.LinAlgError:
+                ok[j] = False
+                Z[j] = np.nan
+                sig[j] = np.nan
+                continue
+            u = (Ri[M] @ X[j] if Y is None else Y[M, j]) - AM @ BF[j]
+            y = sla.cho_solve(chol, u, check_finite=False)
+            Z[j] = BF[j, :3] - DM[:3] @ y
+            d0 = DM[0]
+            sig[j] = np.sqrt(c00 + d0 @ sla.cho_solve(chol, d0, check_finite=False))
+        return Z, sig, ok
+
     def estimate(self, x: np.ndarray, missing: np.ndarray):
         """(α̂_H, α̂_C, α̂_S) and σ(α̂_H) of window x with the samples at ``missing``
         (window positions) left out. Returns (z (3,), sigma_alpha_h) or None when the
@@ -89,7 +164,8 @@ class MaskedSolver:
         bf = D @ x
         if M.size == 0:
             return bf[:3].copy(), float(np.sqrt(self.cov[0, 0]))
-        RiE = self.rinv_columns(M)  # (K, g)
+        Ri = self.rinv
+        RiE = Ri[:, M] if Ri is not None else self.rinv_columns(M)  # (K, g)
         DM = D[:, M]  # (p, g)
         AM = A[M]  # (g, p)
         Q = RiE[M] - AM @ DM

@@ -276,7 +276,7 @@ class Pipeline:
         if first is None:
             first = self._auto_index & self._mask
         self._auto_index = first + vals.size
-        ok = np.broadcast_to(np.asarray(s.valid, dtype=bool), vals.shape)
+        ok = s.valid if isinstance(s.valid, bool | np.bool_) else np.asarray(s.valid, bool)
         self._accept(first, vals, ok, t_host, out)
 
     def _block(self, first: int, angles, status: int, t_host: float, out) -> None:
@@ -325,7 +325,11 @@ class Pipeline:
             n = vals.size
         start = tracker.next_index - n  # unwrapped index of the block's first new sample
         okarr = np.isfinite(vals)
-        okarr &= np.broadcast_to(np.asarray(ok, dtype=bool), (n,))
+        if isinstance(ok, bool | np.bool_):
+            if not ok:
+                okarr[:] = False
+        else:
+            okarr &= ok
         n_bad = int(n - np.count_nonzero(okarr))
         st.samples_invalid += n_bad
         self._jitter(t_host, tracker.next_index)

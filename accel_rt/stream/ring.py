@@ -53,7 +53,20 @@ class RingBuffer:
         if m == 0:
             return
         C = self.capacity
-        valid = np.broadcast_to(np.asarray(valid, dtype=bool), (m,))
+        if m == 1:  # the 1 kHz single-sample case: scalar stores only
+            h = self._head
+            ok = bool(np.all(valid))
+            v = float(values[0]) if ok else 0.0
+            self._x[h] = self._x[h + C] = v
+            self._ok[h] = self._ok[h + C] = ok
+            self._idx[h] = self._idx[h + C] = first_index
+            self._head = (h + 1) % C
+            self.count += 1
+            return
+        if isinstance(valid, bool | np.bool_):
+            valid = np.full(m, bool(valid))
+        else:
+            valid = np.broadcast_to(np.asarray(valid, dtype=bool), (m,))
         if m > C:  # only the newest C samples can be kept
             skip = m - C
             self._head = (self._head + skip) % C

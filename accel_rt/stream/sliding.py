@@ -25,6 +25,8 @@ __all__ = ["Estimates", "SlidingEstimator"]
 # Up to this many new windows per step, direct dot products (a few µs); beyond, the
 # estimator's own vectorized process() (fixed cost of an FFT or prefix sums, O(1) a window).
 _DIRECT_MAX = 32
+# Degraded windows estimated per vectorized masked-GLS call (bounds the (n, K) copy).
+_MASK_CHUNK = 128
 
 
 @dataclass
@@ -129,8 +131,11 @@ class SlidingEstimator:
         """Append consecutive samples (unwrapped indices from ``first_index``); return
         the estimates of the windows they complete."""
         values = np.asarray(values, dtype=float)
-        valid = np.broadcast_to(np.asarray(valid, dtype=bool), values.shape)
         step = self.ring.capacity - self.K + 1  # new windows one ring tail can hold
+        if values.size <= step:
+            self.ring.write(values, valid, first_index)
+            return self._windows(values.size)
+        valid = np.broadcast_to(np.asarray(valid, dtype=bool), values.shape)
         parts = []
         for a in range(0, values.size, step):
             b = min(a + step, values.size)
@@ -157,7 +162,10 @@ class SlidingEstimator:
         else:
             bad = np.concatenate(([0], np.cumsum(~ok)))
             missing = (bad[sel + K] - bad[sel]).astype(np.int64)
-        if n <= _DIRECT_MAX:
+        if n == 1:
+            z = (self._D @ x[sel[0]:sel[0] + K])[:, None]  # (3, 1)
+            r = self.est.finish(z[0], z[1], z[2])
+        elif n <= _DIRECT_MAX:
             W = np.ascontiguousarray(sliding_window_view(x, K)[sel])
             z = (W @ self._D.T).T  # (3, n)
             r = self.est.finish(z[0], z[1], z[2])
@@ -172,17 +180,21 @@ class SlidingEstimator:
         if deg.size:
             alpha_h, alpha_c, alpha_s = alpha_h.copy(), alpha_c.copy(), alpha_s.copy()
             solver = self.masked_solver
-            for k in deg:
-                s = sel[k]
-                w_ok = ok[s:s + K]
-                res = solver.estimate(x[s:s + K], np.flatnonzero(~w_ok))
-                if res is None:
-                    keep[k] = False
-                    self.unidentifiable += 1
-                    continue
-                z, sig = res
-                alpha_h[k], alpha_c[k], alpha_s[k] = z
-                sigma[k] = sig
+            view = sliding_window_view(x, K)
+            bad_pos = np.flatnonzero(~ok)
+            for c in range(0, deg.size, _MASK_CHUNK):
+                ks = deg[c:c + _MASK_CHUNK]
+                starts = sel[ks]
+                X = np.ascontiguousarray(view[starts])
+                lo = np.searchsorted(bad_pos, starts)
+                hi = np.searchsorted(bad_pos, starts + K)
+                masks = [bad_pos[a:b] - s0 for a, b, s0 in zip(lo, hi, starts, strict=True)]
+                Z, sg, good = solver.estimate_many(X, masks)
+                alpha_h[ks], alpha_c[ks], alpha_s[ks] = Z[:, 0], Z[:, 1], Z[:, 2]
+                sigma[ks] = sg
+                if not good.all():
+                    keep[ks[~good]] = False
+                    self.unidentifiable += int(np.count_nonzero(~good))
             self.masked_windows += int(deg.size)
             r = self.est.finish(alpha_h, alpha_c, alpha_s)
         self.windows += n
