@@ -55,6 +55,27 @@ class NoiseModel:
             return NotImplemented
         return SumNoise(self.components() + other.components())
 
+    def edge_roots(self) -> tuple[float, ...]:
+        """Roots r of the boundary transients of R⁻¹ applied to the model columns.
+
+        For white + AR(1) noise, R⁻¹ = (I + s²P)⁻¹P and (I + s²P) is tridiagonal Toeplitz
+        but for its corners, so R⁻¹ maps a sinusoid to a sinusoid plus a·r^i + b·r^(K−1−i)
+        exactly, r the root inside the unit circle of −ρc·z² + (1 + (1+ρ²)c)·z − ρc with
+        c = s²/(σ²(1−ρ²)). The weights are then sliding sums plus two one-pole filters.
+        Other models give () (none, or no such structure).
+        """
+        white, ar1, other = _split(self.components())
+        s2 = sum(c.sigma**2 for c in white)
+        if other or len(ar1) != 1 or s2 == 0 or ar1[0].rho == 0:
+            return ()
+        a = ar1[0]
+        c = s2 / (a.sigma**2 * (1.0 - a.rho**2))
+        d = 1.0 + (1.0 + a.rho**2) * c
+        off = a.rho * c
+        # Smaller root of off·z² − d·z + off = 0, written to avoid cancellation.
+        r = 2.0 * off / (d + np.sqrt(d * d - 4.0 * off * off))
+        return (float(r),)
+
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """R⁻¹·rhs for rhs of shape (K,) or (K, p). Raises ValueError if R is not PD."""
         rhs = np.asarray(rhs, dtype=float)

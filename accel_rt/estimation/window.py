@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft as sfft
 import scipy.linalg as sla
+from scipy.signal import lfilter
 
 from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
@@ -169,7 +170,7 @@ class WindowEstimator:
             )
         else:
             self._compensate = None
-        self._plan = _ProcessPlan(self._D, self.design, H)
+        self._plan = _ProcessPlan(self._D, self.design, H, noise.edge_roots())
 
     # -- eq. (9), (10) -------------------------------------------------------------------
     @property
@@ -279,19 +280,31 @@ class _ProcessPlan:
 
     Each row is split as d_r = H·c_r + e_r: a combination of the model's own columns plus
     a residual. Sliding projections of the stream on a shift-invariant column family cost
-    O(1) per window (prefix sums), and for white or AR(1) noise the residual is a few edge
-    taps. When the residual is not sparse (general noise), rows go through FFT
-    overlap-save with their spectra precomputed and one forward transform for all rows.
+    O(1) per window (prefix sums); for white or AR(1) noise the residual is a few edge
+    taps, for white + AR(1) two geometric edge transients r^i, r^(K−1−i) (one-pole filters,
+    see ``NoiseModel.edge_roots``). When the residual is not sparse (general noise), rows go
+    through FFT overlap-save with their spectra precomputed and one forward transform.
     """
 
-    def __init__(self, D, design: Design, H):
+    def __init__(self, D, design: Design, H, edge_roots=()):
         K = D.shape[1]
         self.K = K
         self.D = D
         self.dsum = D.sum(axis=1)
-        mid = slice(K // 4, K - K // 4)
-        coef, *_ = np.linalg.lstsq(H[mid], D[:, mid].T, rcond=None)
-        resid = D - (H @ coef).T
+        i = np.arange(K)
+        self.edge_roots = tuple(edge_roots)
+        edges = [c for r in self.edge_roots for c in (r**i, r ** (K - 1 - i))]
+        if edges:
+            # The structure is exact over the whole window: fit everything at once.
+            G = np.column_stack([H, *edges])
+            coef, *_ = np.linalg.lstsq(G, D.T, rcond=None)
+            self.edge_w = np.ascontiguousarray(coef[H.shape[1]:].T)  # (3, 2·n_roots)
+            coef = coef[:H.shape[1]]
+            resid = D - (G @ np.vstack([coef, self.edge_w.T])).T
+        else:
+            mid = slice(K // 4, K - K // 4)
+            coef, *_ = np.linalg.lstsq(H[mid], D[:, mid].T, rcond=None)
+            resid = D - (H @ coef).T
         # Drop the smallest residual entries while their total stays below _TAP_MASS of the
         # row's ℓ1 norm: that changes any output by at most _TAP_MASS·Σ|d_r|·max|x|.
         mag = np.abs(resid)
@@ -312,6 +325,7 @@ class _ProcessPlan:
             lines = [f.columns[0] for f in families if f.kind == "line"]
             self.line_column = lines[0] if lines else None
             self.delta0 = design.delta0
+            self._one = np.ones(1)
             decay = max([-f.lam.real for f in self.exp_families] + [0.0])
             # Prefix sums of a decaying exponential lose e^(decay·n) digits over n samples.
             limit = int(3.0 / decay) if decay > 0 else 1 << 30
@@ -398,6 +412,20 @@ class _ProcessPlan:
         np.matmul(self.coef, proj, out=out)
         for k, tap in enumerate(self.taps):
             out += self.tap_w[:, k:k + 1] * y[tap:tap + n_out]
+        for k, r in enumerate(self.edge_roots):
+            # head(j) = Σ_{i<K} r^i y_(j+i), tail(j) = Σ_{i<K} r^(K−1−i) y_(j+i), from the
+            # anti-causal and causal one-pole filters of y minus their terms past K.
+            rK = r**K
+            g = np.empty(n_in + 1)
+            g[0] = 0.0
+            g[1:] = lfilter(self._one, (1.0, -r), y)
+            h = np.empty(n_in + 1)
+            h[-1] = 0.0
+            h[:-1] = lfilter(self._one, (1.0, -r), y[::-1])[::-1]
+            head = h[:n_out] - rK * h[K:K + n_out]
+            tail = g[K:K + n_out] - rK * g[:n_out]
+            out += self.edge_w[:, 2 * k:2 * k + 1] * head
+            out += self.edge_w[:, 2 * k + 1:2 * k + 2] * tail
         out += x0 * self.dsum[:, None]
 
     def _fft(self, x, out):
