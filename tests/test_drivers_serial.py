@@ -195,10 +195,14 @@ def test_serial_source_reads_what_is_waiting():
     src.open()
     frame = encode_serial(SampleBlock(0, (1, 2, 3)))
     os.write(master, frame[:5])
+    time.sleep(0.02)
     t0 = time.monotonic()
     got = src.read()
-    assert got == frame[:5] and time.monotonic() - t0 < 0.05  # never waits for the frame
+    assert got == frame[:5]  # what was waiting, not a whole frame
+    assert time.monotonic() - t0 < 0.04  # no wait for the rest of the frame
     assert src.decode(got) == []
+    t0 = time.monotonic()
+    assert src.read() == b"" and time.monotonic() - t0 < 0.5  # short timeout when idle
     os.write(master, frame[5:])
     time.sleep(0.02)
     assert src.decode(src.read()) == [SampleBlock(0, (1, 2, 3))]

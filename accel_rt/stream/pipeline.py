@@ -174,10 +174,12 @@ class Pipeline:
             return False
         timeout = self.no_data_timeout
         if timeout is None:
-            timeout = max(0.1, 3 * 256 * self.delta0)  # SPEC §6.5: 3 frame periods, ≥ 100 ms
+            # SPEC §6.5: 3 × the expected frame period (the latest block's), ≥ 100 ms
+            timeout = max(0.1, 3 * self._last_block * self.delta0)
         return self.clock() - self.last_data > timeout
 
     _mismatch = False
+    _last_block = 10
 
     # -- input -------------------------------------------------------------------------
     def feed(self, items, t_host: float | None = None) -> Estimates:
@@ -299,6 +301,7 @@ class Pipeline:
         st.blocks += 1
         st.samples_in += n
         self.last_data = t_host
+        self._last_block = n
         tracker = self.tracker
         wire = first & self._mask
         nxt = tracker.next_index

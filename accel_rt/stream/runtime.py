@@ -51,6 +51,7 @@ class Runtime:
         self.reconnects = 0
         self.link_failures = 0
         self.outputs = 0
+        self.sink_errors = 0
         self.chunks = 0
         self.started = None
         self.last_health = None
@@ -194,7 +195,10 @@ class Runtime:
         frames = self.pipeline.outputs(est)
         self.outputs += len(frames)
         for s in self.sinks:
-            s.publish(frames, est, t_host)
+            try:
+                s.publish(frames, est, t_host)
+            except Exception as exc:  # noqa: BLE001 - a sink never stops the pipeline
+                self._sink_error(s, exc)
 
     def info(self) -> dict:
         """Everything the status line, the JSON health records and the summary show."""
@@ -211,6 +215,7 @@ class Runtime:
             d["capture_records"] = self.capture.records
             d["capture_backlog"] = self.capture.backlog
         d["publish_errors"] = sum(getattr(s, "errors", 0) for s in self.sinks)
+        d["sink_errors"] = self.sink_errors
         return d
 
     def _health(self, now: float) -> None:
@@ -221,9 +226,17 @@ class Runtime:
         frame = pipe.health(self.source.link_stats())
         info = self.info()
         for s in self.sinks:
-            s.health(frame, info)
+            try:
+                s.health(frame, info)
+            except Exception as exc:  # noqa: BLE001
+                self._sink_error(s, exc)
         if pipe.state == HealthState.INIT and hasattr(self.source, "request_info"):
             self.source.request_info()
+
+    def _sink_error(self, sink, exc) -> None:
+        self.sink_errors += 1
+        if self.sink_errors <= 3:
+            self.log(f"{type(sink).__name__} failed: {exc}")
 
     def summary(self) -> dict:
         d = self.info()

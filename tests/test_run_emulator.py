@@ -1,0 +1,86 @@
+"""End to end with the emulator (accel_rt.emulator) on a real pty: every fault it can
+inject is survived, counted and visible in the health frames; outputs track the truth."""
+
+import threading
+import time
+
+import numpy as np
+
+from accel_rt.drivers import SerialPublisher, SerialSource
+from accel_rt.emulator import Emulator, SerialPty, Truth
+from accel_rt.emulator.scenario import FAULT_KINDS, scenario_from_dict
+from accel_rt.stream import Pipeline
+from accel_rt.stream.runtime import Runtime
+from firmware_protocol import HealthState
+
+FAULTS = {
+    "bit_flip": {"probability": 0.01},
+    "dropped_bytes": {"at": [1.2]},
+    "drop_frame": {"at": [1.6]},
+    "duplicate_frame": {"at": [2.0]},
+    "garbage": {"at": [2.3, 2.4]},
+    "reboot": {"at": [2.8]},
+    "stall": {"at": [3.6], "duration": 0.4},
+    "disconnect": {"at": [4.4], "duration": 0.4},
+}
+
+
+class Recorder:
+    def __init__(self):
+        self.healths, self.info, self.est = [], [], []
+
+    def publish(self, frames, est, t):
+        self.est.append(est)
+
+    def health(self, frame, info):
+        self.healths.append(frame)
+        self.info.append(info)
+
+    def close(self):
+        pass
+
+
+def test_every_emulator_fault_is_survived_counted_and_reported(tmp_path):
+    assert set(FAULTS) == set(FAULT_KINDS)
+    sc = scenario_from_dict({
+        "scenario": {"duration": 6.0, "seed": 5},
+        "config": {"estimator": {"window": 200, "compensation": "paper", "max_gap": 30}},
+        "faults": FAULTS,
+    })
+    link = tmp_path / "sensor"
+    tr = SerialPty(link=str(link))
+    em = Emulator(sc, tr, pacing="realtime", truth=Truth(sc))
+    stop = threading.Event()
+    em_thread = threading.Thread(target=em.run, args=(stop,), daemon=True)
+    em_thread.start()
+    est = sc.config.build_estimator()
+    src = SerialSource(str(link), timeout=0.01)
+    rec = Recorder()
+    pipe = Pipeline(est, max_gap=sc.config.estimator.max_gap)
+    rt = Runtime(src, pipe, [SerialPublisher(src), rec], health_period=0.05,
+                 backoff=(0.02, 0.2), log=lambda m: None)
+    rt_thread = threading.Thread(target=rt.run, daemon=True)
+    rt_thread.start()
+    em_thread.join(20)
+    time.sleep(0.3)
+    rt.stop()
+    rt_thread.join(5)
+    stop.set()
+    last = rec.healths[-1]
+    info = rec.info[-1]
+    # bit flips, dropped bytes, garbage: CRC failures and resyncs
+    assert last.crc_failures >= 1 and last.resyncs >= 2
+    # dropped frame (and frames broken by faults): gaps with exact lost-sample counts
+    assert last.gaps >= 1 and last.samples_lost >= 10
+    assert last.duplicates >= 1  # the duplicated frame
+    assert last.resets >= 1  # the reboot (DeviceInfo with BOOT)
+    states = {h.state for h in rec.healths}
+    assert HealthState.NO_DATA in states  # stall and disconnect are visible
+    assert HealthState.TRACKING in states
+    assert rt.reconnects >= 1 and info["restarts_link"] >= 1  # the disconnect
+    assert info["restarts_info"] >= 2  # first info and the reboot
+    # and the pipeline kept producing sensible outputs after all of it
+    tail = rec.est[-1]
+    assert len(tail) and np.all(np.abs(tail.acceleration - 9.80665) < 0.05)
+    total = sum(len(e) for e in rec.est)
+    assert total > 3000
