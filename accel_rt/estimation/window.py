@@ -188,27 +188,44 @@ class WindowEstimator:
         """Worst misfit (rad) of the refined bias map over its training swings."""
         return getattr(self._compensate, "fit_error", None)
 
-    def _finish(self, alpha_h, alpha_c, alpha_s, sigma):
-        amplitude = np.sqrt(alpha_c * alpha_c + alpha_s * alpha_s)
-        phase = np.arctan2(alpha_s, alpha_c)
-        if self._compensate is None:
-            delta = np.zeros_like(alpha_h)
-        else:
-            delta = self._compensate(alpha_c, alpha_s)
-        alpha_0h = alpha_h - delta
+    def _empty_result(self, z) -> WindowEstimate:
+        """Output arrays for the states z (3, n); filled by ``_finish_range``."""
+        n = z.shape[1]
         return WindowEstimate(
-            alpha_h=alpha_h, alpha_c=alpha_c, alpha_s=alpha_s, amplitude=amplitude,
-            phase=phase, delta_alpha_h=delta, alpha_0h=alpha_0h,
-            acceleration=self.k_alpha * alpha_0h, sigma_alpha_h=sigma,
-            sigma_acceleration=abs(self.k_alpha) * sigma,
+            alpha_h=z[0], alpha_c=z[1], alpha_s=z[2], amplitude=np.empty(n),
+            phase=np.empty(n), delta_alpha_h=np.zeros(n), alpha_0h=np.empty(n),
+            acceleration=np.empty(n),
+            # σ is the same for every window: read-only broadcast views, no copies.
+            sigma_alpha_h=np.broadcast_to(self.sigma_alpha_h, (n,)),
+            sigma_acceleration=np.broadcast_to(abs(self.k_alpha) * self.sigma_alpha_h, (n,)),
         )
+
+    def _finish_range(self, r: WindowEstimate, lo: int, hi: int) -> None:
+        """§5 steps 4–5 for windows lo..hi of r, in cache-sized pieces."""
+        for a in range(lo, hi, _FINISH_CHUNK):
+            b = min(a + _FINISH_CHUNK, hi)
+            c, s = r.alpha_c[a:b], r.alpha_s[a:b]
+            c2, s2 = c * c, s * s
+            np.sqrt(c2 + s2, out=r.amplitude[a:b])
+            np.arctan2(s, c, out=r.phase[a:b])
+            if self._compensate is not None:
+                self._compensate(c, s, c2, s2, out=r.delta_alpha_h[a:b])
+            np.subtract(r.alpha_h[a:b], r.delta_alpha_h[a:b], out=r.alpha_0h[a:b])
+            np.multiply(r.alpha_0h[a:b], self.k_alpha, out=r.acceleration[a:b])
 
     def finish(self, alpha_h, alpha_c, alpha_s) -> WindowEstimate:
         """Amplitude, phase and compensation for given linear-fit states (arrays or
         floats), e.g. computed by a streaming runtime from the weights: the same
         closed form ``process`` applies; σ is the full-window value."""
-        a = [np.asarray(v, dtype=float) for v in (alpha_h, alpha_c, alpha_s)]
-        return self._finish(a[0], a[1], a[2], np.broadcast_to(self.sigma_alpha_h, a[0].shape))
+        shape = np.broadcast(alpha_h, alpha_c, alpha_s).shape
+        z = np.empty((3, int(np.prod(shape))))
+        for k, v in enumerate((alpha_h, alpha_c, alpha_s)):
+            z[k] = np.broadcast_to(np.asarray(v, dtype=float), shape).ravel()
+        r = self._empty_result(z)
+        self._finish_range(r, 0, z.shape[1])
+        if shape == ():
+            return WindowEstimate(**{k: float(v[0]) for k, v in r.__dict__.items()})
+        return WindowEstimate(**{k: v.reshape(shape) for k, v in r.__dict__.items()})
 
     def estimate(self, x) -> WindowEstimate:
         """Estimate one window x of exactly K samples (§5 steps 3–5)."""
@@ -218,9 +235,7 @@ class WindowEstimator:
                              f"({self.window},)")
         _check_finite(x)
         z = self._D @ x
-        r = self._finish(z[0:1], z[1:2], z[2:3], self.sigma_alpha_h)
-        return WindowEstimate(**{k: float(np.asarray(v).reshape(-1)[0])
-                                 for k, v in r.__dict__.items()})
+        return self.finish(z[0], z[1], z[2])
 
     def process(self, x) -> WindowEstimate:
         """Estimates of every complete window of the stream x (N ≥ K): N − K + 1 of them.
@@ -237,33 +252,13 @@ class WindowEstimator:
                 f"x has {x.size} samples: process() needs at least window = {self.window}"
             )
         _check_finite(x)
-        n = x.size - self.window + 1
-        z = np.empty((3, n))
-        amplitude = np.empty(n)
-        phase = np.empty(n)
-        delta = np.zeros(n)
-        alpha_0h = np.empty(n)
-        acceleration = np.empty(n)
+        z = np.empty((3, x.size - self.window + 1))
+        r = self._empty_result(z)
         # Weights and compensation are applied piece by piece so that each piece's
         # temporaries stay in cache between the two steps.
         for lo, hi in self._plan.pieces(x, z):
-            for a in range(lo, hi, _FINISH_CHUNK):
-                b = min(a + _FINISH_CHUNK, hi)
-                c, s = z[1, a:b], z[2, a:b]
-                c2, s2 = c * c, s * s
-                np.sqrt(c2 + s2, out=amplitude[a:b])
-                np.arctan2(s, c, out=phase[a:b])
-                if self._compensate is not None:
-                    self._compensate(c, s, c2, s2, out=delta[a:b])
-                np.subtract(z[0, a:b], delta[a:b], out=alpha_0h[a:b])
-                np.multiply(alpha_0h[a:b], self.k_alpha, out=acceleration[a:b])
-        return WindowEstimate(
-            alpha_h=z[0], alpha_c=z[1], alpha_s=z[2], amplitude=amplitude, phase=phase,
-            delta_alpha_h=delta, alpha_0h=alpha_0h, acceleration=acceleration,
-            # σ is the same for every window: read-only broadcast views, no copies.
-            sigma_alpha_h=np.broadcast_to(self.sigma_alpha_h, (n,)),
-            sigma_acceleration=np.broadcast_to(abs(self.k_alpha) * self.sigma_alpha_h, (n,)),
-        )
+            self._finish_range(r, lo, hi)
+        return r
 
 
 def _check_finite(x):
