@@ -84,15 +84,15 @@ def test_run_cli_sinks_capture_and_health(tmp_path):
 
     def device():
         wait_request(frames)  # bytes written before the host opens the port are flushed
-        for c in chunks:
+        for c in chunks:  # 2 × real time: 10 samples per 5 ms
             os.write(master, c)
-            time.sleep(0.0003)
+            time.sleep(0.005)
 
     threading.Thread(target=device, daemon=True).start()
     rc = main(["run", "--serial", name, "--config", str(cfg), "--duration", "2",
                "--publish", "serial", "--csv", str(tmp_path / "o.csv"),
                "--jsonl", str(tmp_path / "o.jsonl"), "--capture", str(tmp_path / "c.artcap"),
-               "--health-period", "0.25", "--summary-json", str(tmp_path / "s.json")])
+               "--health-period", "0.1", "--summary-json", str(tmp_path / "s.json")])
     stop.set()
     th.join(1)
     assert rc == 0
