@@ -96,7 +96,8 @@ class Device:
         self.rng = np.random.default_rng([scenario.seed, 1])  # faults: own stream
         self.physics = Physics(scenario, np.random.default_rng([scenario.seed, 0]))
         self.dt = self.physics.delta0_true
-        self.block = block or max(self.per, int(round(0.05 / self.dt)))
+        # physics blocks hold whole frames, so frames are cut only by a status change
+        self.block = block or self.per * max(1, math.ceil(0.05 / self.dt / self.per))
         self.tail_guard = tail_guard
         self.lsb = self.inst.angle_lsb
         self.serial = scenario.device_serial

@@ -107,6 +107,9 @@ class Physics:
         self.sigma_white, self.sigma_ar1, self.rho = nz.sigma_white, nz.sigma_ar1, nz.rho
         self.harmonics = nz.harmonics
         self._ar1_last: float | None = None
+        # one stream per noise term: the samples do not depend on the block sizes
+        self._rng_white = np.random.default_rng([scenario.seed, 10])
+        self._rng_ar1 = np.random.default_rng([scenario.seed, 11])
         # Static events (breakpoints, scheduled kicks) and lazily drawn random kicks;
         # kicks carry Δθ'.
         events: list[tuple[float, str, float]] = [(t, "break", 0.0)
@@ -214,19 +217,15 @@ class Physics:
     # -- noise -------------------------------------------------------------------------
     def _noise(self, t: np.ndarray) -> np.ndarray:
         n = t.size
-        rng = self.rng
         out = np.zeros(n)
         if self.sigma_white:
-            out += self.sigma_white * rng.standard_normal(n)
+            out += self.sigma_white * self._rng_white.standard_normal(n)
         if self.sigma_ar1:
             rho, s = self.rho, self.sigma_ar1
-            e = rng.standard_normal(n) * s * math.sqrt(1.0 - rho * rho)
-            if self._ar1_last is None:
-                e[0] = s * rng.standard_normal()
-                prev = 0.0
-            else:
-                prev = self._ar1_last
-            ar, _ = lfilter([1.0], [1.0, -rho], e, zi=[rho * prev])
+            if self._ar1_last is None:  # x[-1] drawn from the stationary law
+                self._ar1_last = s * self._rng_ar1.standard_normal()
+            e = self._rng_ar1.standard_normal(n) * s * math.sqrt(1.0 - rho * rho)
+            ar, _ = lfilter([1.0], [1.0, -rho], e, zi=[rho * self._ar1_last])
             self._ar1_last = float(ar[-1])
             out += ar
         if self.harmonics:

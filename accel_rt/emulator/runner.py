@@ -353,8 +353,13 @@ class Emulator:
             if producer.is_alive():
                 producer.join(timeout=2.0)
             with contextlib.suppress(Exception):
-                if hasattr(tr, "pty"):
+                if hasattr(tr, "pty"):  # let the host read the tail before anyone closes
                     tr.pty.flush(block=True, timeout=1.0)
+                    t_drain = time.monotonic() + 1.0
+                    quiet = 0  # two empty looks in a row, 20 ms apart
+                    while quiet < 2 and tr.pty.slave_open() and time.monotonic() < t_drain:
+                        time.sleep(0.02)
+                        quiet = quiet + 1 if tr.pty.pending_bytes() == 0 else 0
         rep.wall_time = time.monotonic() - mono0
         rep.lateness = np.asarray(late)
         if first_send is not None and last_send > first_send:

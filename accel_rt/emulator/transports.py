@@ -87,12 +87,14 @@ def parse_slcan_frame(line: str) -> CanFrame | None:
 class _Pty:
     """A pty master with an optional stable symlink; tracks whether a host is attached."""
 
-    def __init__(self, link: str | Path | None = None) -> None:
+    def __init__(self, link: str | Path | None = None, settle: float = 0.0) -> None:
         self.link = Path(link) if link else None
+        self.settle = settle
         self.master = -1
         self.path = ""
         self._backlog = bytearray()
         self.overflow_bytes = 0
+        self._open_since: float | None = None
         self._open()
 
     def _open(self) -> None:
@@ -102,6 +104,7 @@ class _Pty:
         os.close(slave)
         os.set_blocking(master, False)
         self.master = master
+        self._open_since = None
         self._poll = select.poll()
         self._poll.register(master, select.POLLIN | select.POLLHUP)
         if self.link is not None:
@@ -122,7 +125,13 @@ class _Pty:
     def slave_open(self) -> bool:
         if self.master < 0:
             return False
-        return not any(ev & select.POLLHUP for _, ev in self._poll.poll(0))
+        if any(ev & select.POLLHUP for _, ev in self._poll.poll(0)):
+            self._open_since = None
+            return False
+        now = time.monotonic()
+        if self._open_since is None:
+            self._open_since = now
+        return now - self._open_since >= self.settle
 
     def read_input(self, timeout: float) -> bytes:
         """Bytes from the host, waiting up to timeout s (sleeps if no host is attached)."""
@@ -169,7 +178,11 @@ class _Pty:
                 return
 
     def pending_bytes(self) -> int:
-        """Bytes written but not yet read by the host (our backlog + the tty's queue)."""
+        """Bytes written but not yet read by the host (our backlog + the tty's queue).
+
+        Bytes just written sit in the pty's flip buffer for a moment before the slave's
+        queue counts them: wait 5 ms first."""
+        time.sleep(0.005)
         n = len(self._backlog)
         if self.master >= 0 and self.path:
             try:
@@ -223,7 +236,9 @@ class SerialPty:
     max_per_unit = MAX_SERIAL_SAMPLES
 
     def __init__(self, link: str | Path | None = None) -> None:
-        self.pty = _Pty(link)
+        # A host counts as attached 50 ms after it opened the slave: pyserial's open()
+        # ends by flushing its input queue, which would eat the first frames.
+        self.pty = _Pty(link, settle=0.05)
         self._decoder = SerialDecoder()
 
     @property
@@ -292,6 +307,7 @@ class SlcanPty:
         self.commands: list[str] = []  # every command line received, in order
         self.host_frames: list[CanFrame] = []
         self._line = bytearray()
+        self._stash: list = []
 
     @property
     def path(self) -> str:
@@ -307,7 +323,7 @@ class SlcanPty:
     def wait_for_host(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            self.service(0.005)
+            self._stash += self.service(0.005)  # a Request sent right after opening
             if self.host_attached():
                 return True
         return False
@@ -372,9 +388,9 @@ class SlcanPty:
         return out
 
     def service(self, timeout: float) -> list:
+        out, self._stash = self._stash, []
         self.pty.flush()
-        data = self.pty.read_input(timeout)
-        out: list = []
+        data = self.pty.read_input(0.0 if out else timeout)
         for b in data:
             if b == 0x0D:
                 out += self._command(self._line.decode("ascii", "replace"))
