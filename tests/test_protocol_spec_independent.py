@@ -206,7 +206,7 @@ def test_can_e2e_header_of_every_vector_message(case):
         assert len(data) == (64 if fr["fd"] else 8)
         offset = fr["id"] - case["base_id"]
         assert 0 <= offset <= 0x0F
-        assert (fr["id"] > 0x7FF) == case["extended_id"] or fr["id"] <= 0x7FF
+        assert fr["id"] < (1 << 29 if case["extended_id"] else 1 << 11)
         assert ref.e2e_crc(offset, data[1:]) == data[0]
         step = k if case["kind"] == "samples" else 0
         assert data[1] & 0x0F == (case["counter"] + step) % 16
