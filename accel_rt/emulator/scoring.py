@@ -177,8 +177,10 @@ def account_faults(truth: TruthData, host, scenario) -> dict:
             if is_can and kind == "dropped_bytes":
                 row["host_counter"] = {"bad_length": dec.get("bad_length", 0)}
         elif kind == "duplicate_frame":
-            row["accounted"] = min(len(evs), c.get("duplicates", 0))
-            row["how"] = f"host duplicates = {c.get('duplicates', 0)}"
+            # a duplicated frame that was also damaged or dropped shows no duplicate
+            want = sum(1 for e in evs if not (_frame_damage(kinds, e) - {"duplicate_frame"}))
+            row["accounted"] = len(evs) if c.get("duplicates", 0) == want else 0
+            row["how"] = f"host duplicates = {c.get('duplicates', 0)} (expected {want})"
         elif kind == "garbage":
             if is_can:
                 msgs = sum(e.get("messages", 0) for e in evs)
@@ -186,10 +188,15 @@ def account_faults(truth: TruthData, host, scenario) -> dict:
                 row["how"] = f"foreign_ids = {dec.get('foreign_ids', 0)} ≥ {msgs} messages"
             else:
                 junk = sum(e.get("wire_bytes", 0) for e in evs)
-                bad = sum(e.get("wire_bytes", 0) for e in truth.events
-                          if e["kind"] in ("bit_flip", "dropped_bytes")
-                          and e.get("delivered") is not False and e["slot"] >= first_recv
-                          and not _also(truth.events, e, "drop_frame"))
+                frames: dict = {}
+                for k2 in ("bit_flip", "dropped_bytes"):
+                    for e in kinds.get(k2, []):
+                        frames[(e["epoch"], e["slot"])] = e  # dropped_bytes comes last
+                bad = 0
+                for e in frames.values():
+                    dmg = _frame_damage(kinds, e)
+                    if "drop_frame" not in dmg:
+                        bad += e.get("wire_bytes", 0) * (2 if "duplicate_frame" in dmg else 1)
                 disc = dec.get("bytes_discarded", 0)
                 row["accounted"] = len(evs) if disc == junk + bad else 0
                 row["how"] = (f"bytes discarded {disc} = garbage {junk} + damaged frames {bad}")
@@ -221,9 +228,11 @@ def account_faults(truth: TruthData, host, scenario) -> dict:
     return out
 
 
-def _also(events, e, kind) -> bool:
-    return any(x["kind"] == kind and x["slot"] == e["slot"] and x["epoch"] == e["epoch"]
-               for x in events)
+def _frame_damage(kinds: dict, e: dict) -> set:
+    """The frame-fault kinds that hit the same frame as event e."""
+    key = (e["epoch"], e["slot"])
+    return {k for k in ("bit_flip", "dropped_bytes", "drop_frame", "duplicate_frame")
+            for x in kinds.get(k, []) if (x["epoch"], x["slot"]) == key}
 
 
 def format_report(r: dict, unit: str = "m/s²") -> str:
