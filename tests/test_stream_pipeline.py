@@ -191,3 +191,23 @@ def test_rate_and_jitter(est, counts):
     p.end_period(t[0])
     assert p.rate_hz == pytest.approx(1000.0, rel=0.05)
     assert p.jitter_rms == pytest.approx(0.002, rel=0.05)  # ±2 ms arrival alternation
+
+
+def test_single_sample_frames_scalar_path_equals_batch_k2000():
+    from accel_rt.config import DEFAULT
+
+    est = DEFAULT.build_estimator()  # K = 2000, white + AR(1), refined compensation
+    rec = sim.simulate(3000, 1e-3, DEFAULT.instrument.omega, amplitude=np.deg2rad(2),
+                       phase=0.3, xi=1e-3, acceleration=9.80665, k_alpha=100.0,
+                       sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95, lsb=1e-9, seed=8)
+    counts = np.rint(rec.angle / 1e-9).astype(np.int64)
+    p = Pipeline(est)
+    assert p.sliding._py_poly is not None  # the float finishing reproduces est.finish
+    parts = [p.feed([INFO])]
+    parts += [p.feed([SampleBlock(i, (int(counts[i]),))]) for i in range(counts.size)]
+    acc = np.concatenate([r.acceleration for r in parts if len(r)])
+    full = est.process(counts * 1e-9)
+    np.testing.assert_allclose(acc, full.acceleration, rtol=0, atol=1e-12)
+    r = parts[-1]
+    np.testing.assert_allclose(r.delta_alpha_h, full.delta_alpha_h[-1:], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(r.amplitude, full.amplitude[-1:], rtol=0, atol=1e-15)

@@ -49,7 +49,15 @@ class SerialSource:
         if port is None:
             raise LinkError("port closed")
         try:
-            return port.read(port.in_waiting or 1)
+            n = port.in_waiting
+            data = port.read(n or 1)
+            if not n and data:
+                # woke on the first byte of a frame: take the rest that came with it, so
+                # one frame is one chunk (one hand-off, one decode), not two
+                n = port.in_waiting
+                if n:
+                    data += port.read(n)
+            return data
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             raise LinkError(f"serial port {self.url} lost: {_reason(exc)}") from None
 

@@ -47,6 +47,7 @@ __all__ = ["PipelineStats", "Pipeline", "Samples"]
 
 _U32 = 0xFFFF_FFFF
 _BAD_STATUS = int(SampleStatus.SATURATED | SampleStatus.SENSOR_FAULT)
+_VALID = int(SampleStatus.VALID)
 
 
 @dataclass
@@ -283,6 +284,26 @@ class Pipeline:
 
     def _block(self, first: int, angles, status: int, t_host: float, out) -> None:
         n = len(angles)
+        if n == 1 and not self._pending and not self._run and status == _VALID:
+            nxt = self.tracker.next_index
+            if nxt is not None and self.info is not None and not (first - nxt) & self._mask:
+                # contiguous valid single sample: the scalar path
+                st = self.stats
+                st.blocks += 1
+                st.samples_in += 1
+                st.samples_used += 1
+                self.last_data = t_host
+                self._last_block = 1
+                self.fault = False
+                upd = self.tracker.update(first & self._mask, 1)
+                self._jitter(t_host, upd.first_index + 1)
+                r = self.sliding.push_one(upd.first_index, angles[0] * self.angle_lsb)
+                if len(r):
+                    st.windows += 1
+                    if r.missing[0]:
+                        st.windows_degraded += 1
+                    out.append(r)
+                return
         if self.require_info and self.info is None:
             self.stats.blocks += 1
             self.stats.samples_in += n
@@ -449,16 +470,16 @@ class Pipeline:
     def outputs(self, r: Estimates) -> list[Output]:
         """Output frames for a batch of estimates (sequence numbers advance)."""
         frames = []
-        base = OutputFlags.FAULT if (self.fault or self._mismatch) else 0
-        acc = np.rint(r.acceleration * 1e9)
+        base = int(OutputFlags.FAULT) if (self.fault or self._mismatch) else 0
+        degraded = base | int(OutputFlags.GAP_DEGRADED)
+        tracking = base | int(OutputFlags.TRACKING)
         seq = self._sequence
-        for k in range(len(r)):
-            flags = base | (OutputFlags.GAP_DEGRADED if r.missing[k] else OutputFlags.TRACKING)
-            a = acc[k]
-            a = int(a) if math.isfinite(a) else 0
-            frames.append(Output(seq, int(r.index[k]) & _U32, a,
-                                 float(r.sigma_acceleration[k]), float(r.amplitude[k]),
-                                 int(flags)))
+        for idx, acc, sig, amp, miss in zip(
+                r.index.tolist(), r.acceleration.tolist(), r.sigma_acceleration.tolist(),
+                r.amplitude.tolist(), r.missing.tolist(), strict=True):
+            a = acc * 1e9
+            a = round(a) if math.isfinite(a) else 0  # half to even, as np.rint
+            frames.append(Output(seq, idx & _U32, a, sig, amp, degraded if miss else tracking))
             seq = (seq + 1) & _U32
         self._sequence = seq
         return frames

@@ -55,7 +55,7 @@ class RingBuffer:
         C = self.capacity
         if m == 1:  # the 1 kHz single-sample case: scalar stores only
             h = self._head
-            ok = bool(np.all(valid))
+            ok = bool(valid) if np.ndim(valid) == 0 else bool(valid[0])
             v = float(values[0]) if ok else 0.0
             self._x[h] = self._x[h + C] = v
             self._ok[h] = self._ok[h + C] = ok
@@ -89,6 +89,21 @@ class RingBuffer:
             self._x[bad + C] = 0.0
         self._head = (h + m) % C
         self.count += m
+
+    def write_one(self, value: float, index: int) -> None:
+        """Append one valid sample (scalar stores only)."""
+        h = self._head
+        C = self.capacity
+        self._x[h] = self._x[h + C] = value
+        self._ok[h] = self._ok[h + C] = True
+        self._idx[h] = self._idx[h + C] = index
+        self._head = (h + 1) % C
+        self.count += 1
+
+    def tail_values(self, n: int):
+        """View of the newest ``n`` ≤ len values (no checks: the hot path)."""
+        end = self._head + self.capacity
+        return self._x[end - n:end]
 
     def tail(self, n: int):
         """Views of the newest ``n`` samples: (values, valid, indices), oldest first."""

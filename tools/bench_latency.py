@@ -1,0 +1,339 @@
+"""Latency of `accel-rt run`: sample frame written by the device → output frame readable.
+
+    python tools/bench_latency.py [--seconds 30] [--transport serial slcan] [--window 2000]
+
+The device side runs in this process: the emulator's physics (accel_rt.emulator.Physics,
+default scenario: 1 g, 2° swing, white + AR(1) noise) quantized to counts, one sample per
+frame at 1 kHz, paced against absolute deadlines, each frame's write time recorded. The
+host is a separate process, ``accel-rt run`` with the default instrument (K = 2000,
+refined compensation, hop 1), on
+
+* serial: pty A carries samples to the host, which publishes Output frames on pty B
+  (``--publish serial:B``); the bench reads B;
+* slcan: python-can's slcan interface on pty A (``-i slcan -c A``), Output frames go back
+  on the same bus (``--publish can``, 3 classic messages per output); the bench reads A.
+
+The floor is a bare echo process on the same topology (read(in_waiting or 1) from A,
+write to B, or back to A), measured in the same run with the same frames. CPU share: the
+host process's user + system time over the measured interval (/proc/PID/stat). Prints a
+Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import select
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tty
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from accel_rt.config import DEFAULT, replace  # noqa: E402
+from firmware_protocol import (  # noqa: E402
+    CanDecoder,
+    CanEncoder,
+    DeviceInfo,
+    InfoFlags,
+    Output,
+    Request,
+    SampleBlock,
+    SerialDecoder,
+    encode_serial,
+)
+
+ECHO = r"""
+import sys, serial
+a = serial.serial_for_url(sys.argv[1], timeout=0.02)
+b = serial.serial_for_url(sys.argv[2], timeout=0.02) if sys.argv[2] != "-" else a
+sys.stdout.write("ready\n"); sys.stdout.flush()
+while True:
+    d = a.read(a.in_waiting or 1)
+    if d:
+        b.write(d)
+"""
+
+
+def make_pty():
+    m, s = os.openpty()
+    tty.setraw(s)
+    return m, s, os.ttyname(s)
+
+
+def slcan_line(frame) -> bytes:
+    return f"t{frame.arbitration_id:03X}{len(frame.data)}{frame.data.hex().upper()}\r".encode()
+
+
+class SlcanParser:
+    def __init__(self):
+        self.buf = b""
+        self.dec = CanDecoder()
+
+    def feed(self, data):
+        self.buf += data
+        out = []
+        *lines, self.buf = self.buf.split(b"\r")
+        for ln in lines:
+            if ln[:1] != b"t" or len(ln) < 5:
+                continue
+            try:
+                cid, n = int(ln[1:4], 16), int(ln[4:5])
+                payload = bytes.fromhex(ln[5:5 + 2 * n].decode())
+            except ValueError:
+                continue
+            out += self.dec.feed_frame(cid, payload, False)
+        return out
+
+
+def angles(n, cfg):
+    from accel_rt.emulator import Physics, load_scenario
+
+    sc = load_scenario(None, cfg)
+    blk = Physics(sc).block(n)
+    return np.rint(blk.angle / cfg.instrument.angle_lsb).astype(np.int64)
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        parts = f.read().rsplit(")", 1)[1].split()
+    return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def rss_kib(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
+class Device:
+    """Writes frames at absolute deadlines; records each frame's write time."""
+
+    def __init__(self, fd, frames, period, keys):
+        self.fd, self.frames, self.period, self.keys = fd, frames, period, keys
+        self.t_write = {}
+        self.late = []
+        self.stop = threading.Event()
+        self.done = threading.Event()
+
+    def run(self, start_at):
+        t0 = start_at
+        for k, (key, data) in enumerate(zip(self.keys, self.frames, strict=True)):
+            if self.stop.is_set():
+                break
+            target = t0 + k * self.period
+            while True:
+                d = target - time.monotonic()
+                if d <= 0:
+                    break
+                time.sleep(d if d < 0.002 else d - 0.001)
+            os.write(self.fd, data)
+            t = time.monotonic()
+            if key is not None:
+                self.t_write[key] = t
+            self.late.append(t - target)
+        self.done.set()
+
+
+class Reader:
+    """Collects (key, receive time) of what comes back, via a decode function."""
+
+    def __init__(self, fd, decode):
+        self.fd, self.decode = fd, decode
+        self.got = []
+        self.requests = 0
+        self.stop = threading.Event()
+        self.th = threading.Thread(target=self._loop, daemon=True)
+        self.th.start()
+
+    def _loop(self):
+        while not self.stop.is_set():
+            if not select.select([self.fd], [], [], 0.05)[0]:
+                continue
+            try:
+                data = os.read(self.fd, 65536)
+            except OSError:
+                return
+            t = time.monotonic()
+            for key in self.decode(data):
+                if key == "request":
+                    self.requests += 1
+                else:
+                    self.got.append((key, t))
+
+
+def serial_keys(dec, kind):
+    def f(data):
+        out = []
+        for fr in dec.feed(data):
+            if isinstance(fr, Request):
+                out.append("request")
+            elif kind == "output" and isinstance(fr, Output):
+                out.append(fr.sample_index)
+            elif kind == "echo" and isinstance(fr, SampleBlock):
+                out.append(fr.first_index)
+        return out
+    return f
+
+
+def can_keys(parser, kind):
+    def f(data):
+        out = []
+        for fr in parser.feed(data):
+            if isinstance(fr, Request):
+                out.append("request")
+            elif kind == "output" and isinstance(fr, Output):
+                out.append(fr.sample_index)  # low 16 bits
+            elif kind == "echo" and isinstance(fr, SampleBlock):
+                out.append(fr.first_index)
+        return out
+    return f
+
+
+def build_frames(transport, x):
+    if transport == "serial":
+        info = encode_serial(DeviceInfo(1, 1_000_000, flags=InfoFlags.BOOT))
+        frames = [encode_serial(SampleBlock(i, (int(x[i]),))) for i in range(x.size)]
+        keys = list(range(x.size))
+    else:
+        enc = CanEncoder()
+        info = b"".join(slcan_line(f) for f in enc.encode(DeviceInfo(1, 1_000_000,
+                                                                      flags=InfoFlags.BOOT)))
+        frames = [b"".join(slcan_line(f) for f in enc.encode(SampleBlock(i & 0xFFFF,
+                                                                          (int(x[i]),))))
+                  for i in range(x.size)]
+        keys = [i & 0xFFFF for i in range(x.size)]
+    return info, frames, keys
+
+
+def latencies(dev, reader, lo_key_index, wrap):
+    lat = []
+    n_keys = len(dev.keys)
+    for key, t in reader.got:
+        tw = dev.t_write.get(key)
+        if tw is None:
+            continue
+        lat.append(t - tw)
+    del n_keys, lo_key_index, wrap
+    return np.asarray(lat)
+
+
+def measure(transport, mode, cfg_path, x, seconds, warm):
+    a_m, a_s, a_name = make_pty()
+    b_m = b_s = None
+    if transport == "serial":
+        b_m, b_s, b_name = make_pty()
+    info, frames, keys = build_frames(transport, x)
+    if transport == "slcan":
+        # 16-bit keys repeat every 65.5 s; keep the measured span inside one cycle
+        pass
+    if mode == "echo":
+        cmd = [sys.executable, "-c", ECHO, a_name, b_name if transport == "serial" else "-"]
+    elif transport == "serial":
+        cmd = [sys.executable, "-m", "accel_rt.cli", "run", "--serial", a_name, "--publish",
+               f"serial:{b_name}", "--config", str(cfg_path), "--no-status"]
+    else:
+        cmd = [sys.executable, "-m", "accel_rt.cli", "run", "-i", "slcan", "-c", a_name,
+               "--bus-kwargs", "sleep_after_open=0", "--publish", "can", "--config",
+               str(cfg_path), "--no-status"]
+    out_fd = b_m if transport == "serial" else a_m
+    kind = "echo" if mode == "echo" else "output"
+    decode = (serial_keys(SerialDecoder(), kind) if transport == "serial"
+              else can_keys(SlcanParser(), kind))
+    reader = Reader(out_fd, decode)
+    req_reader = None
+    if transport == "serial" and mode != "echo":
+        req_reader = Reader(a_m, serial_keys(SerialDecoder(), "none"))
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        # wait for the far side to have the port open
+        end = time.monotonic() + 60
+        if mode == "echo":
+            proc.stdout.readline()
+        else:
+            rr = req_reader or reader
+            while rr.requests == 0 and time.monotonic() < end:
+                time.sleep(0.01)
+        os.write(a_m, info)
+        time.sleep(0.05)
+        dev = Device(a_m, frames, 1e-3, keys)
+        t_start = time.monotonic() + 0.05
+        th = threading.Thread(target=dev.run, args=(t_start,), daemon=True)
+        th.start()
+        time.sleep(warm)
+        cpu0, w0 = cpu_seconds(proc.pid), time.monotonic()
+        n0 = len(reader.got)
+        dev.done.wait(seconds + warm + 30)
+        time.sleep(0.2)
+        cpu1, w1 = cpu_seconds(proc.pid), time.monotonic()
+        got = reader.got[n0:]
+        reader.got = got
+        lat = latencies(dev, reader, 0, 0)
+        cpu = (cpu1 - cpu0) / (w1 - w0)
+        late = np.asarray(dev.late)
+        return lat, cpu, late, len(frames)
+    finally:
+        reader.stop.set()
+        if req_reader:
+            req_reader.stop.set()
+        proc.terminate()
+        try:
+            proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        for fd in (a_m, a_s, b_m, b_s):
+            if fd is not None:
+                os.close(fd)
+
+
+def fmt(lat):
+    ms = lat * 1e3
+    return (f"{np.percentile(ms, 50):.3f} | {np.percentile(ms, 99):.3f} | "
+            f"{ms.max():.3f}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=30.0, help="measured seconds per case")
+    ap.add_argument("--window", type=int, default=2000)
+    ap.add_argument("--transport", nargs="+", default=["serial", "slcan"],
+                    choices=["serial", "slcan"])
+    a = ap.parse_args()
+    cfg = replace(DEFAULT, estimator=replace(DEFAULT.estimator, window=a.window))
+    warm = a.window * cfg.instrument.delta0 + 1.0  # window full, then measure
+    n = int((warm + a.seconds) / cfg.instrument.delta0)
+    x = angles(n, cfg)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg_path = Path(tmp) / "inst.toml"
+        cfg_path.write_text(cfg.to_toml())
+        print(f"python {platform.python_version()}, {os.cpu_count()} cores, load "
+              f"{os.getloadavg()[0]:.2f}; 1 kHz single-sample frames, K = {a.window}, "
+              f"compensation {cfg.estimator.compensation}, hop 1, {a.seconds:g} s measured "
+              f"after {warm:g} s warm-up\n")
+        print("| transport | path | outputs | p50 ms | p99 ms | max ms | host CPU | "
+              "device lateness p99 ms |")
+        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+        for tr in a.transport:
+            for mode in ("echo", "host"):
+                lat, cpu, late, _ = measure(tr, mode, cfg_path, x, a.seconds, warm)
+                name = "bare echo (floor)" if mode == "echo" else "accel-rt run"
+                if lat.size == 0:
+                    print(f"| {tr} | {name} | 0 | — | — | — | {cpu:.1%} | — |")
+                    continue
+                print(f"| {tr} | {name} | {lat.size} | {fmt(lat)} | {cpu:.1%} | "
+                      f"{np.percentile(late, 99) * 1e3:.3f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
