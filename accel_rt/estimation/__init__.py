@@ -3,6 +3,15 @@
     from accel_rt.estimation import WindowEstimator, WhiteNoise, AR1Noise, AutocovarianceNoise
 """
 
+from .calibration import (
+    AllanResult,
+    FrequencyCheck,
+    NoiseResult,
+    RingdownResult,
+    allan_deviation,
+    fit_noise,
+    fit_ringdown,
+)
 from .design import Design
 from .noise import AR1Noise, AutocovarianceNoise, NoiseModel, SumNoise, WhiteNoise
 from .window import COMPENSATIONS, WindowEstimate, WindowEstimator
@@ -17,4 +26,11 @@ __all__ = [
     "AR1Noise",
     "AutocovarianceNoise",
     "SumNoise",
+    "fit_ringdown",
+    "fit_noise",
+    "allan_deviation",
+    "RingdownResult",
+    "FrequencyCheck",
+    "NoiseResult",
+    "AllanResult",
 ]
