@@ -671,7 +671,7 @@ _FLICKER = 2.0 * math.log(2.0) / math.pi  # Allan variance of bias instability B
 
 def _allan_basis(tau, delta0, correlation_time):
     m = np.maximum(np.rint(np.asarray(tau) / delta0), 1)
-    cols = [delta0 / (m * delta0), np.full(m.shape, _FLICKER), m * delta0 / 3.0]
+    cols = [1.0 / (m * delta0), np.full(m.shape, _FLICKER), m * delta0 / 3.0]
     if correlation_time:
         rho = math.exp(-delta0 / correlation_time)
         cols.append(_ar1_allan(m, rho))

@@ -1,0 +1,568 @@
+"""``accel-rt calibrate ringdown|noise FILE --out cfg.toml``: ω, ξ and R measured from data.
+
+``ringdown``: a record of a free swing decaying after a kick → ``[instrument]``
+frequency_hz (ω/2π, the small-swing frequency) and xi, with their standard uncertainties,
+the residual and the check of the frequency's amplitude dependence against ω(1 − A²/16).
+``noise``: a static record (constant acceleration, no swing) → ``[noise]`` sigma_white,
+sigma_ar1, rho (white + AR(1), eq. 5), optionally the measured autocovariance
+(``--keep-autocovariance``), and the overlapping Allan deviation with its IEEE-952 reading.
+
+The output is a TOML fragment with the calibrated keys (plus instrument.delta0 and
+instrument.angle_lsb when the file states them), or with ``--config BASE`` the full
+configuration BASE with those keys replaced; either loads with ``--config`` in ``run``,
+``replay`` and ``demo``.
+
+Inputs (by content and suffix): a CSV/TXT of samples (one column of angles in rad, or
+``time,angle``; a header line is skipped), NPZ (``angle`` [+ ``t`` or ``delta0``]) or NPY,
+a raw serial byte stream of accel-rt frames or an ``accel-rt run --capture`` file
+(.artcap), and any CAN log python-can reads (.asc, .blf, .log, .trc, .csv, .mf4, .db;
+our frames, CAN ids from the config's ``[protocol]``). ``--start``/``--stop`` cut the
+record (seconds from its first sample), e.g. to drop a saturated kick.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ConfigError, from_dict, load_config
+from ..estimation import fit_noise, fit_ringdown
+
+NAME = "calibrate"
+HELP = "measure ω, ξ (ring-down record) or the noise model (static record) from a file"
+
+_CAN_SUFFIXES = {".asc", ".blf", ".log", ".trc", ".mf4", ".db"}
+
+
+def add_arguments(p):
+    p.add_argument("kind", choices=("ringdown", "noise"),
+                   help="ringdown: free swing after a kick; noise: static record")
+    p.add_argument("file", metavar="FILE", help="record (CSV, NPZ/NPY, serial stream or "
+                   "capture, CAN log)")
+    p.add_argument("--out", "-o", metavar="CFG", required=True,
+                   help="write the calibrated configuration (TOML) here")
+    p.add_argument("--config", metavar="BASE", help="base instrument TOML: write the full "
+                   "configuration with the calibrated keys replaced (also supplies δ0, the "
+                   "angle LSB and the CAN ids)")
+    p.add_argument("--delta0", type=float, metavar="S",
+                   help="sample interval, s (for files that do not state it)")
+    p.add_argument("--start", type=float, metavar="S", help="use samples from S seconds on")
+    p.add_argument("--stop", type=float, metavar="S", help="use samples before S seconds")
+    p.add_argument("--plot", metavar="F.png", help="plot the fit (needs matplotlib: "
+                   "pip install 'accel-rt[plot]')")
+    p.add_argument("--keep-autocovariance", nargs="?", type=int, const=0, metavar="LAGS",
+                   help="noise: write the measured (Bartlett-tapered) autocovariance as "
+                   "noise.autocovariance (LAGS lags; default 20 correlation times)")
+    p.add_argument("--allow-lines", action="store_true",
+                   help="noise: leave spectral lines (vibration) out of the fit instead of "
+                   "refusing the record")
+    p.add_argument("--detrend", choices=("constant", "linear"), default="constant",
+                   help="noise: remove the mean (default) or also a linear drift")
+    p.add_argument("--progress", action=__import__("argparse").BooleanOptionalAction,
+                   default=None, help="progress line (default: on a TTY)")
+
+
+# --------------------------------------------------------------------------------------
+# reading records (one function, to be swapped for the replay module's reader)
+
+
+@dataclass
+class Samples:
+    """Angle samples read from a file: ``angle`` (rad) at integer sample ``index``
+    (gaps where it jumps); ``delta0``/``angle_lsb`` when the file states them."""
+
+    angle: np.ndarray
+    index: np.ndarray
+    delta0: float | None
+    angle_lsb: float | None
+    source: str
+    saturated: np.ndarray | None = None  # bool per sample: flagged SATURATED by the sensor
+    notes: list = field(default_factory=list)
+
+
+class _Progress:
+    def __init__(self, enabled: bool, label: str):
+        self.enabled = enabled
+        self.label = label
+        self.last = 0.0
+        self.width = 0
+
+    def __call__(self, text: str, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not force and now - self.last < 0.2:
+            return
+        self.last = now
+        line = f"{self.label}: {text}"
+        sys.stderr.write("\r" + line + " " * max(0, self.width - len(line)))
+        sys.stderr.flush()
+        self.width = len(line)
+
+    def done(self) -> None:
+        if self.enabled and self.width:
+            sys.stderr.write("\r" + " " * self.width + "\r")
+            sys.stderr.flush()
+
+
+def read_samples(path, *, layout=None, progress=None) -> Samples:
+    """Read angle samples from any supported file (see the module docstring)."""
+    import can  # noqa: F401 - python-can is a dependency; imported lazily (slow import)
+
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"{path}: no such file")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a directory, give one record file")
+    suffixes = [s.lower() for s in path.suffixes]
+    suffix = suffixes[-1] if suffixes else ""
+    if suffix == ".gz" and len(suffixes) >= 2 and suffixes[-2] in _CAN_SUFFIXES:
+        return _read_can(path, layout, progress)
+    if suffix == ".npz":
+        return _read_npz(path)
+    if suffix == ".npy":
+        return _read_array(np.load(path, allow_pickle=False), str(path), None)
+    if suffix in (".csv", ".txt", ".tsv", ".dat"):
+        with open(path, encoding="utf-8", errors="replace") as f:
+            head = f.readline()
+        if "arbitration_id" in head:
+            return _read_can(path, layout, progress)
+        return _read_text(path)
+    if suffix in _CAN_SUFFIXES:
+        return _read_can(path, layout, progress)
+    return _read_serial(path, progress)
+
+
+def _read_array(a, source, delta0):
+    a = np.asarray(a, dtype=float)
+    if a.ndim == 1:
+        return Samples(a, np.arange(a.size), delta0, None, source)
+    if a.ndim == 2 and a.shape[1] == 2:
+        return _from_times(a[:, 0], a[:, 1], source)
+    raise ValueError(f"{source}: expected one column of angles or two (time, angle), got an "
+                     f"array of shape {a.shape}")
+
+
+def _from_times(t, angle, source):
+    if t.size < 2:
+        raise ValueError(f"{source}: too few samples ({t.size})")
+    dt = np.diff(t)
+    if np.any(dt <= 0) or not np.all(np.isfinite(t)):
+        raise ValueError(f"{source}: the time column must increase strictly")
+    d0 = float(f"{np.median(dt):.12g}")
+    idx = np.rint((t - t[0]) / d0).astype(np.int64)
+    if np.any(np.diff(idx) <= 0) or np.max(np.abs(t - t[0] - idx * d0)) > 0.25 * d0:
+        raise ValueError(f"{source}: the sample times are not on a regular grid of "
+                         f"δ0 = {d0:.6g} s (jitter above a quarter sample)")
+    return Samples(np.asarray(angle, dtype=float), idx, d0, None, source)
+
+
+def _read_npz(path):
+    with np.load(path, allow_pickle=False) as z:
+        keys = list(z.keys())
+        name = next((k for k in ("angle", "angles", "alpha") if k in keys), None)
+        if name is None:
+            if len(keys) == 1:
+                return _read_array(z[keys[0]], str(path), None)
+            raise ValueError(f"{path}: no 'angle' array (arrays: {', '.join(keys)})")
+        angle = np.asarray(z[name], dtype=float).ravel()
+        tkey = next((k for k in ("t", "time") if k in keys), None)
+        if tkey is not None:
+            s = _from_times(np.asarray(z[tkey], dtype=float).ravel(), angle, str(path))
+        else:
+            d0 = float(z["delta0"]) if "delta0" in keys else None
+            s = Samples(angle, np.arange(angle.size), d0, None, str(path))
+        if "index" in keys:
+            s.index = np.asarray(z["index"], dtype=np.int64).ravel()
+        return s
+
+
+def _read_text(path):
+    text = path.read_text(encoding="utf-8", errors="replace")
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise ValueError(f"{path}: the file holds no samples")
+    delim = "," if "," in lines[-1] else (";" if ";" in lines[-1] else None)
+    start = 0
+    try:
+        [float(v) for v in lines[0].split(delim)]
+    except ValueError:
+        start = 1  # header line
+    try:
+        a = np.loadtxt(io.StringIO("\n".join(lines[start:])), delimiter=delim, ndmin=2)
+    except ValueError as exc:
+        raise ValueError(f"{path}: not a table of numbers ({exc})") from None
+    if a.shape[1] == 1:
+        a = a[:, 0]
+    return _read_array(a, str(path), None)
+
+
+class _FrameCollector:
+    """SampleBlocks → angle counts at unwrapped indices, per boot epoch."""
+
+    def __init__(self, bits, source):
+        from firmware_protocol import SampleIndexTracker
+
+        self.bits = bits
+        self.source = source
+        self.tracker = SampleIndexTracker(bits)
+        self.info = None
+        self.epochs = [[]]  # per epoch: list of (index array, counts array, saturated bool)
+        self.frames = 0
+        self.invalid = 0
+        self.before_info = 0
+        self.lsb_changed = False
+
+    def feed(self, item):
+        from firmware_protocol import DeviceInfo, InfoFlags, SampleBlock, SampleStatus
+
+        if isinstance(item, DeviceInfo):
+            if self.info is not None and (
+                    item.sample_interval_ns != self.info.sample_interval_ns
+                    or item.angle_lsb_frad != self.info.angle_lsb_frad):
+                self.lsb_changed = True
+            if item.flags & InfoFlags.BOOT and self.epochs[-1]:
+                self.epochs.append([])
+                self.tracker.reset()
+            self.info = item
+        elif isinstance(item, SampleBlock):
+            self.frames += 1
+            if self.info is None:
+                self.before_info += item.count
+            up = self.tracker.update(item.first_index, item.count)
+            if up.duplicate or not up.new_samples:
+                return
+            status = item.status
+            if not status & SampleStatus.VALID or status & SampleStatus.SENSOR_FAULT:
+                self.invalid += up.new_samples
+                return
+            k0 = item.count - up.new_samples
+            idx = up.first_index + k0 + np.arange(up.new_samples, dtype=np.int64)
+            counts = np.asarray(item.angles[k0:], dtype=np.int64)
+            self.epochs[-1].append((idx, counts, bool(status & SampleStatus.SATURATED)))
+
+    def result(self, kind):
+        epochs = [e for e in self.epochs if e]
+        if not epochs:
+            raise ValueError(f"{self.source}: no accel-rt sample frames found ({kind}; "
+                             f"{self.frames} sample frames decoded)")
+        notes = []
+        best = max(epochs, key=lambda e: sum(c.size for _, c, _ in e))
+        if len(epochs) > 1:
+            notes.append(f"the device rebooted {len(epochs) - 1}× in the record; using the "
+                         "longest stretch between boots")
+        if self.invalid:
+            notes.append(f"{self.invalid} samples flagged invalid or faulty were dropped")
+        if self.lsb_changed:
+            notes.append("DeviceInfo changed δ0 or the angle LSB during the record; the "
+                         "last values are used")
+        idx = np.concatenate([i for i, _, _ in best])
+        counts = np.concatenate([c for _, c, _ in best])
+        sat = np.concatenate([np.full(c.size, s) for _, c, s in best])
+        idx = idx - idx[0]
+        lsb = d0 = None
+        if self.info is not None:
+            lsb, d0 = self.info.angle_lsb_rad, self.info.sample_interval_s
+        s = Samples(counts.astype(float), idx, d0, lsb, self.source, sat, notes)
+        return s
+
+
+def _read_serial(path, progress):
+    from firmware_protocol import SerialDecoder
+    from firmware_protocol.errors import DecodeError
+
+    from ..drivers.capture import CAPTURE_MAGIC, read_capture
+
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        magic = f.read(len(CAPTURE_MAGIC))
+    col = _FrameCollector(32, str(path))
+    dec = SerialDecoder()
+    done = 0
+
+    def chunks():
+        if magic == CAPTURE_MAGIC:
+            for _, data in read_capture(path):
+                yield data
+        else:
+            with open(path, "rb") as f:
+                while data := f.read(1 << 16):
+                    yield data
+
+    for data in chunks():
+        for item in dec.feed(data):
+            if not isinstance(item, DecodeError):
+                col.feed(item)
+        done += len(data)
+        if progress:
+            progress(f"reading {100 * done / max(size, 1):.0f} %")
+    for item in dec.flush():
+        if not isinstance(item, DecodeError):
+            col.feed(item)
+    if col.frames == 0:
+        raise ValueError(f"{path}: no accel-rt frames found in {size} bytes (not a serial "
+                         "stream or capture; CSV, NPZ and CAN logs are recognised by suffix)")
+    s = col.result("serial stream")
+    bad = getattr(dec.stats, "bad_crc", 0)
+    if bad:
+        s.notes.append(f"{bad} frames failed their CRC and were skipped")
+    return s
+
+
+def _read_can(path, layout, progress):
+    import can
+
+    from firmware_protocol import CanDecoder
+    from firmware_protocol.errors import DecodeError
+
+    col = _FrameCollector(16, str(path))
+    dec = CanDecoder(layout) if layout is not None else CanDecoder()
+    try:
+        reader = can.LogReader(str(path))
+    except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
+        raise ValueError(f"{path}: python-can cannot read this log ({exc})") from None
+    n = 0
+    try:
+        for msg in reader:
+            n += 1
+            for item in dec.feed(msg):
+                if not isinstance(item, DecodeError):
+                    col.feed(item)
+            if progress and n % 4096 == 0:
+                progress(f"reading {n} CAN messages")
+    except Exception as exc:  # noqa: BLE001 - truncated/corrupt logs
+        raise ValueError(f"{path}: the CAN log is unreadable after {n} messages ({exc})") \
+            from None
+    finally:
+        stop = getattr(reader, "stop", None)
+        if stop:
+            stop()
+    if col.frames == 0:
+        raise ValueError(f"{path}: no accel-rt sample frames among {n} CAN messages (ids "
+                         f"from protocol.can_base_id; foreign ids: {dec.stats.foreign_ids})")
+    return col.result("CAN log")
+
+
+# --------------------------------------------------------------------------------------
+
+
+def _select(s: Samples, delta0, start, stop):
+    if delta0 is None:
+        raise ValueError(f"{s.source}: the file does not state the sample interval; give "
+                         "--delta0 S (or --config with instrument.delta0)")
+    t = s.index * delta0
+    keep = np.ones(t.size, dtype=bool)
+    if start is not None:
+        keep &= t >= start
+    if stop is not None:
+        keep &= t < stop
+    if not np.any(keep):
+        raise ValueError(f"--start/--stop leave no samples (the record spans 0 … "
+                         f"{t[-1] + delta0:.6g} s)")
+    angle, index = s.angle[keep], s.index[keep]
+    if s.saturated is not None and np.any(s.saturated[keep]):
+        sat = s.saturated[keep]
+        first = float(index[np.argmax(sat)] * delta0)
+        last = float(index[len(sat) - 1 - np.argmax(sat[::-1])] * delta0)
+        raise ValueError(
+            f"the record saturates: {int(sat.sum())} samples are flagged SATURATED by the "
+            f"sensor, between {first:.6g} s and {last:.6g} s; cut them off with --start / "
+            "--stop")
+    return angle, index
+
+
+def _fmt(v, e):
+    return f"{v:.10g} ± {e:.2g}"
+
+
+def run(args) -> int:
+    base = load_config(args.config) if args.config else None
+    cfg0 = base if base is not None else load_config(None)
+    if args.delta0 is not None and not (math.isfinite(args.delta0) and args.delta0 > 0):
+        raise ValueError(f"--delta0 {args.delta0}: must be a number of seconds > 0")
+    if args.plot:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise ValueError("--plot needs matplotlib, which is not installed: "
+                             "pip install 'accel-rt[plot]'") from None
+    show = args.progress if args.progress is not None else sys.stderr.isatty()
+    progress = _Progress(bool(show), f"accel-rt calibrate {args.kind}")
+    from firmware_protocol import CanLayout
+
+    layout = CanLayout(cfg0.protocol.can_base_id, cfg0.protocol.can_extended_id)
+    s = read_samples(args.file, layout=layout, progress=progress)
+    lsb = s.angle_lsb
+    if s.saturated is not None:  # frames: counts → rad
+        if lsb is None:
+            lsb = cfg0.instrument.angle_lsb
+            s.notes.append(f"no DeviceInfo in the record; angle LSB {lsb:g} rad from the "
+                           "configuration")
+        s.angle = s.angle * lsb
+    delta0 = args.delta0 if args.delta0 is not None else s.delta0
+    if delta0 is None and base is not None:
+        delta0 = base.instrument.delta0
+    angle, index = _select(s, delta0, args.start, args.stop)
+    for note in s.notes:
+        print(f"note: {note}", file=sys.stderr)
+    instrument = {}
+    if s.delta0 is not None or args.delta0 is not None:
+        instrument["delta0"] = float(delta0)
+    if s.angle_lsb is not None:
+        instrument["angle_lsb"] = float(s.angle_lsb)
+    lines = [f"# accel-rt calibrate {args.kind} {Path(args.file).name}: "
+             f"{angle.size} samples, δ0 = {delta0:.6g} s"]
+    try:
+        if args.kind == "ringdown":
+            res = fit_ringdown(angle, delta0, t=index * delta0, progress=progress)
+            data = {"instrument": {"frequency_hz": res.frequency_hz, "xi": res.xi,
+                                   **instrument}}
+            summary = _ringdown_summary(res)
+        else:
+            res = fit_noise(angle, delta0, index=index, detrend=args.detrend,
+                            allow_lines=args.allow_lines, progress=progress)
+            noise = {"sigma_white": res.sigma_white, "sigma_ar1": res.sigma_ar1,
+                     "rho": res.rho}
+            if args.keep_autocovariance is not None:
+                lags = args.keep_autocovariance or None
+                noise["autocovariance"] = [float(v) for v in res.measured_autocovariance(lags)]
+            data = {"noise": noise}
+            if instrument:
+                data["instrument"] = instrument
+            summary = _noise_summary(res)
+    finally:
+        progress.done()
+    lines += ["# " + ln for ln in summary]
+    try:
+        cfg = from_dict(data, args.out, base=base if base is not None else cfg0)
+    except ConfigError as exc:
+        raise ValueError(f"the calibrated values do not make a valid configuration: {exc}") \
+            from None
+    if base is not None:
+        body = cfg.to_toml()
+    else:
+        body = _fragment(data)
+    out = Path(args.out)
+    try:
+        out.write_text("\n".join(lines) + "\n\n" + body, encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"cannot write {out}: {exc.strerror}") from None
+    load_config(out)  # what we wrote must load unchanged
+    for ln in summary:
+        print(ln)
+    print(f"wrote {out}" + (f" (full configuration from {args.config})" if base else ""))
+    if args.plot:
+        _plot(args.kind, res, angle, index * delta0, args.plot)
+        print(f"plot: {args.plot}")
+    return 0
+
+
+def _fragment(data):
+    """TOML for {section: {key: float or list of floats}} (repr keeps every digit)."""
+    out = []
+    for section, values in data.items():
+        out.append(f"[{section}]")
+        for k, v in values.items():
+            if isinstance(v, list):
+                text = "[" + ", ".join(repr(float(x)) for x in v) + "]"
+            else:
+                text = repr(float(v))
+            out.append(f"{k} = {text}")
+        out.append("")
+    return "\n".join(out)
+
+
+def _ringdown_summary(r):
+    out = [f"f = ω/2π = {_fmt(r.frequency_hz, r.frequency_hz_stderr)} Hz  "
+           f"(ω = {_fmt(r.omega, r.omega_stderr)} rad/s)",
+           f"ξ = {_fmt(r.xi, r.xi_stderr)}",
+           f"α_H = {_fmt(r.alpha_h, r.alpha_h_stderr)} rad, amplitude {r.amplitude:.4g} → "
+           f"{r.final_amplitude:.4g} rad over {r.duration:.4g} s",
+           f"residual RMS {r.residual_rms:.3g} rad ({r.n_samples} samples)"]
+    c = r.frequency_check
+    if c is None:
+        out.append("frequency vs amplitude: too few periods for the sub-window check")
+    else:
+        out.append(f"frequency vs amplitude: ω_j = Ω(1 − c·A²) over {c.times.size} "
+                   f"sub-windows, c = {c.coefficient:.5g} ± {c.coefficient_stderr:.2g} "
+                   f"(1/16 = 0.0625; exact pendulum over these amplitudes {c.exact:.5g}; "
+                   f"{c.deviation_sigma:+.1f} σ)")
+    return out
+
+
+def _noise_summary(r):
+    out = [f"σ_AS = {_fmt(r.sigma_white, r.sigma_white_stderr)} rad",
+           f"σ_d = {_fmt(r.sigma_ar1, r.sigma_ar1_stderr)} rad, ρ = {_fmt(r.rho, r.rho_stderr)}"
+           f" (correlation time {r.correlation_time:.3g} s)",
+           f"{r.n_samples} samples in {r.n_segments} gap-free piece(s), mean "
+           f"{r.mean:.6g} rad"]
+    a = r.allan
+    if a is not None:
+        b = "≤ " if a.bias_instability_bounded else ""
+        out.append(f"Allan deviation: white noise N = {a.white_noise:.3g} rad·√s, bias "
+                   f"instability B {b}{a.bias_instability:.3g} rad (at τ = "
+                   f"{a.bias_instability_tau:.3g} s), random walk K = {a.random_walk:.3g} "
+                   "rad/√s")
+    return out
+
+
+def _plot(kind, res, angle, t, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if kind == "ringdown":
+        fig, ax = plt.subplots(3, 1, figsize=(9, 9), constrained_layout=True)
+        step = max(1, angle.size // 20000)
+        ax[0].plot(t[::step], angle[::step], ".", ms=1, label="data")
+        ax[0].plot(t[::step], res.model(t)[::step], "-", lw=0.6, label="fit")
+        ax[0].set(ylabel="angle, rad", title=f"ring-down: f = {res.frequency_hz:.8g} Hz, "
+                  f"ξ = {res.xi:.4g}")
+        ax[0].legend(loc="upper right")
+        ax[1].plot(t[::step], res.residuals[::step], ".", ms=1)
+        ax[1].set(ylabel="residual, rad", xlabel="t, s",
+                  title=f"residual RMS {res.residual_rms:.3g} rad")
+        c = res.frequency_check
+        if c is not None:
+            a2 = c.amplitudes**2
+            ax[2].errorbar(a2, c.frequencies / (2 * np.pi), c.frequencies_stderr / (2 * np.pi),
+                           fmt="o", ms=3, label="sub-window fits")
+            xs = np.linspace(0, a2.max() * 1.05, 50)
+            wd = res.omega * math.sqrt(1 - res.xi**2)
+            ax[2].plot(xs, wd * (1 - xs / 16) / (2 * np.pi), "-", label="ω_d(1 − A²/16)")
+            ax[2].plot(xs, c.omega * math.sqrt(1 - res.xi**2) * (1 - c.coefficient * xs)
+                       / (2 * np.pi), "--", label=f"fit c = {c.coefficient:.4g}")
+            ax[2].set(xlabel="A², rad²", ylabel="frequency, Hz")
+            ax[2].legend()
+        else:
+            ax[2].set_axis_off()
+    else:
+        fig, ax = plt.subplots(3, 1, figsize=(9, 10), constrained_layout=True)
+        ax[0].loglog(res.frequencies, res.periodogram, ".", ms=3, label="periodogram")
+        ax[0].loglog(res.frequencies, res.spectrum, "-", label="white + AR(1) fit")
+        ax[0].set(xlabel="f, Hz", ylabel="PSD, rad²/Hz",
+                  title=f"σ_AS = {res.sigma_white:.4g} rad, σ_d = {res.sigma_ar1:.4g} rad, "
+                  f"ρ = {res.rho:.4f}")
+        ax[0].legend()
+        L = min(res.autocovariance.size, max(int(10 * res.correlation_time / res.delta0), 50))
+        lag = np.arange(L)
+        ax[1].plot(lag * res.delta0, res.autocovariance[:L], ".", ms=3, label="sample")
+        ax[1].plot(lag * res.delta0, res.model_autocovariance(L), "-", label="model")
+        ax[1].set(xlabel="lag, s", ylabel="autocovariance, rad²")
+        ax[1].legend()
+        a = res.allan
+        if a is not None:
+            ax[2].errorbar(a.tau, a.adev, a.adev_err, fmt="o", ms=3, label="overlapping ADEV")
+            ax[2].loglog(a.tau, a.model(), "-", label="IEEE-952 terms fit")
+            ax[2].loglog(a.tau, a.white_noise / np.sqrt(a.tau), ":", label="N/√τ")
+            ax[2].set(xscale="log", yscale="log", xlabel="τ, s", ylabel="Allan deviation, rad")
+            ax[2].legend()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
