@@ -126,13 +126,7 @@ class Physics:
         self.kicks: list[tuple[float, float]] = []  # (t, ±amplitude rad) as applied
         self._next_event = 0
         # Initial state: the swing of amplitude A and phase φ about α_H(0).
-        A = math.radians(sw.amplitude_deg)
-        if A > 0:
-            w0 = sim.nonlinear_frequency(A, self.omega)
-            th, dth = sim._exact_undamped(np.array([(sw.phase - np.pi / 2) / w0]), A, self.omega)
-            v0, dv0 = float(th[0]), float(dth[0])
-        else:
-            v0 = dv0 = 0.0
+        v0, dv0 = sim.swing_state(math.radians(sw.amplitude_deg), sw.phase, self.omega)
         ah0 = float(self.profile.value_at(0.0)) / self.k_alpha
         self._t = 0.0
         self._y = np.array([ah0 + v0, self.profile.slope_at(0.0) / self.k_alpha + dv0])

@@ -26,6 +26,7 @@ from scipy.special import ellipj, ellipk
 
 __all__ = [
     "nonlinear_frequency",
+    "swing_state",
     "swing",
     "acceleration_profile",
     "white_noise",
@@ -55,6 +56,15 @@ def _exact_undamped(t, amplitude, omega):
     return theta, dtheta
 
 
+def swing_state(amplitude: float, phase: float, omega: float) -> tuple[float, float]:
+    """(α_v, α_v') at t = 0 of the undamped swing of peak A at phase φ (see :func:`swing`)."""
+    if amplitude == 0:
+        return 0.0, 0.0
+    w0 = nonlinear_frequency(abs(amplitude), omega)
+    th, v = _exact_undamped(np.array([(phase - np.pi / 2.0) / w0]), amplitude, omega)
+    return float(th[0]), float(v[0])
+
+
 def swing(t, amplitude: float, phase: float, omega: float, xi: float = 0.0,
           rtol: float = 1e-12) -> np.ndarray:
     """α_v(t) of eq. (1) for amplitude A (rad), phase φ (rad) at t = 0, ω (rad/s), ξ."""
@@ -66,7 +76,7 @@ def swing(t, amplitude: float, phase: float, omega: float, xi: float = 0.0,
     shift = (phase - np.pi / 2.0) / w0
     if xi == 0:
         return _exact_undamped(t + shift, amplitude, omega)[0]
-    th0, v0 = _exact_undamped(np.array([shift]), amplitude, omega)
+    th0, v0 = swing_state(amplitude, phase, omega)
     t0 = min(0.0, float(t.min()))
     if t0 < 0:
         raise ValueError("swing with damping needs t ≥ 0 (initial state is set at t = 0)")
@@ -75,7 +85,7 @@ def swing(t, amplitude: float, phase: float, omega: float, xi: float = 0.0,
         return [y[1], -2.0 * xi * omega * y[1] - omega * omega * np.sin(y[0])]
 
     order = np.argsort(t)
-    sol = solve_ivp(rhs, (0.0, float(t.max())), [th0[0], v0[0]], method="DOP853",
+    sol = solve_ivp(rhs, (0.0, float(t.max())), [th0, v0], method="DOP853",
                     t_eval=t[order], rtol=rtol, atol=1e-16)
     if not sol.success:  # pragma: no cover
         raise RuntimeError(f"pendulum integration failed: {sol.message}")
