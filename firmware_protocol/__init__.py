@@ -28,7 +28,9 @@ Errors
     ``ErrorPolicy.IGNORE | COUNT (default) | RAISE``; ``DecodeError(reason, nbytes,
     detail)`` events; ``ProtocolError`` and its subclasses ``CrcError``, ``HeaderError``,
     ``LengthError``, ``TruncatedError``, ``UnknownTypeError``, ``SkippedBytesError``,
-    ``CounterError``, ``IncompleteError``. Under the default policy no input raises.
+    ``CounterError``, ``IncompleteError``, ``VersionError`` (a DeviceInfo of an unknown
+    protocol major version: dropped, counted as ``unsupported_version``). Under the default
+    policy no input raises.
 
 Counters
     ``SampleIndexTracker(bits)`` unwraps 32-bit (serial) or 16-bit (CAN) sample indices
@@ -87,6 +89,7 @@ from .errors import (
     SkippedBytesError,
     TruncatedError,
     UnknownTypeError,
+    VersionError,
 )
 from .frames import (
     CAN_FD_SAMPLES,
@@ -142,7 +145,8 @@ __all__ = [
     # errors and counters
     "ErrorPolicy", "ErrorReason", "DecodeError", "ProtocolError", "CrcError", "HeaderError",
     "LengthError", "TruncatedError", "UnknownTypeError", "SkippedBytesError", "CounterError",
-    "IncompleteError", "DecoderStats", "CanDecoderStats", "SampleIndexTracker", "IndexUpdate",
+    "IncompleteError", "VersionError", "DecoderStats", "CanDecoderStats", "SampleIndexTracker",
+    "IndexUpdate",
     # CRCs
     "crc16_ccitt_false", "crc32c", "crc8_autosar", "CRC_CHECK_INPUT", "CRC_CHECK_VALUES",
     "crc_extension_in_use",

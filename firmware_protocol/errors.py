@@ -19,6 +19,7 @@ __all__ = [
     "SkippedBytesError",
     "CounterError",
     "IncompleteError",
+    "VersionError",
     "DecoderStats",
     "CanDecoderStats",
 ]
@@ -49,6 +50,7 @@ class ErrorReason(enum.Enum):
     UNKNOWN_TYPE = "unknown_type"  # well-formed frame of an unknown type or sample format
     COUNTER_JUMP = "counter_jump"  # CAN E2E counter did not advance by one
     INCOMPLETE = "incomplete"  # CAN multi-part frame missing a part
+    UNSUPPORTED_VERSION = "unsupported_version"  # DeviceInfo of an unknown protocol major
 
 
 class DecodeError(NamedTuple):
@@ -106,6 +108,10 @@ class IncompleteError(ProtocolError):
     reason = ErrorReason.INCOMPLETE
 
 
+class VersionError(ProtocolError):
+    reason = ErrorReason.UNSUPPORTED_VERSION
+
+
 EXCEPTION_BY_REASON: dict[ErrorReason, type[ProtocolError]] = {
     cls.reason: cls
     for cls in (
@@ -117,6 +123,7 @@ EXCEPTION_BY_REASON: dict[ErrorReason, type[ProtocolError]] = {
         UnknownTypeError,
         CounterError,
         IncompleteError,
+        VersionError,
     )
 }
 
@@ -146,6 +153,7 @@ class DecoderStats(_Counters):
     bad_crc: int = 0
     truncated: int = 0
     unknown_type: int = 0
+    unsupported_version: int = 0  # DeviceInfo frames of an unknown protocol major (dropped)
     bytes_skipped: int = 0
     resyncs: int = 0
 
@@ -163,4 +171,5 @@ class CanDecoderStats(_Counters):
     counter_jumps: int = 0  # E2E counter advanced by more than one (messages lost)
     counter_repeats: int = 0  # E2E counter did not advance (message repeated)
     incomplete: int = 0  # multi-part frames abandoned for a missing part
-    unknown_type: int = 0  # sample frames with an unsupported sample count/format
+    unknown_type: int = 0  # reserved for frames of an unknown kind (not counted in 1.0)
+    unsupported_version: int = 0  # DeviceInfo of an unknown protocol major (dropped)

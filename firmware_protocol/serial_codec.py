@@ -31,6 +31,7 @@ from .errors import (
 )
 from .frames import (
     MAX_SERIAL_SAMPLES,
+    PROTOCOL_MAJOR,
     DeviceInfo,
     Frame,
     FrameType,
@@ -168,6 +169,8 @@ def _parse_payload(ftype: int, buf: bytearray, start: int, length: int) -> Any:
         )
     if ftype == FrameType.DEVICE_INFO:
         major, minor, fmt, flags, serial, interval, lsb, next_index = _INFO.unpack_from(buf, start)
+        if major != PROTOCOL_MAJOR:
+            return ErrorReason.UNSUPPORTED_VERSION, f"protocol major {major}"
         if interval == 0 or lsb == 0:
             return ErrorReason.BAD_LENGTH, "zero sample interval or angle LSB"
         return DeviceInfo(serial, interval, lsb, fmt, flags, next_index, major, minor)
@@ -257,6 +260,8 @@ class SerialDecoder:
             stats.truncated += 1
         elif reason is ErrorReason.UNKNOWN_TYPE:
             stats.unknown_type += 1
+        elif reason is ErrorReason.UNSUPPORTED_VERSION:
+            stats.unsupported_version += 1
         if resync and self._aligned:
             stats.resyncs += 1
             self._aligned = False
@@ -366,7 +371,8 @@ class SerialDecoder:
             self._pos = end
             if type(item) is tuple:
                 reason, detail = item
-                if reason is ErrorReason.UNKNOWN_TYPE:
+                if reason is ErrorReason.UNKNOWN_TYPE or reason is ErrorReason.UNSUPPORTED_VERSION:
+                    # well-formed, just not for this version: the stream stays in sync
                     stats.bytes_accepted += end - pos
                     stats.bytes_discarded -= end - pos  # _reject adds it back: net accepted
                 ev = self._reject(reason, end - pos, detail, False)

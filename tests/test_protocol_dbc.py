@@ -168,7 +168,8 @@ def test_cantools_encode_then_our_decoder():
         # integer-valued physical signals with a scale must round-trip exactly
         if isinstance(frame, DeviceInfo):
             frame = DeviceInfo(**{**{f: getattr(frame, f) for f in frame.__slots__},
-                                  "angle_lsb_frad": rng.randrange(1, 2**20)})  # fmt: skip
+                                  "angle_lsb_frad": rng.randrange(1, 2**20),
+                                  "protocol_major": 1})  # fmt: skip
         if isinstance(frame, Output):
             frame = Output(frame.sequence, frame.sample_index, rng.randrange(-(2**40), 2**40),
                            frame.sigma, frame.amplitude, frame.flags)  # fmt: skip

@@ -30,8 +30,9 @@ serial_samples = st.builds(
     SampleBlock, u32, st.lists(i32, min_size=1, max_size=MAX_SERIAL_SAMPLES).map(tuple),
     st.integers(0, 7), st.none() | u32,
 )  # fmt: skip
+# protocol major 1 only: a DeviceInfo of another major is dropped (SPEC §8, tested apart)
 device_info = st.builds(DeviceInfo, u32, st.integers(1, 2**32 - 1), st.integers(1, 2**32 - 1),
-                        u8, u8, u32, u8, u8)  # fmt: skip
+                        u8, u8, u32, st.just(1), u8)  # fmt: skip
 output = st.builds(Output, u32, u32, st.integers(-(2**63), 2**63 - 1), f32, f32,
                    st.integers(0, 15))  # fmt: skip
 health = st.builds(Health, st.integers(0, 15), u32, u32, u32, u32, u32, u32, u32)
@@ -80,7 +81,7 @@ def can_view(frame):
 can_output = st.builds(Output, u32, u32, st.integers(-(2**47), 2**47 - 1), f32, f32,
                        st.integers(0, 15))  # fmt: skip
 can_info = st.builds(DeviceInfo, u32, st.integers(1, 2**32 - 1), st.integers(1, 2**32 - 1),
-                     st.integers(0, 15), st.integers(0, 3), u32, u8, u8)  # fmt: skip
+                     st.integers(0, 15), st.integers(0, 3), u32, st.just(1), u8)  # fmt: skip
 can_samples = st.builds(SampleBlock, u32, st.lists(i32, min_size=1, max_size=40).map(tuple),
                         st.integers(0, 7))  # fmt: skip
 

@@ -153,6 +153,27 @@ def test_unknown_type_is_skipped_in_sync():
     assert decoder.stats.unknown_type == 1 and decoder.stats.resyncs == 0
 
 
+def test_unknown_protocol_major_is_dropped_in_sync():
+    """SPEC §8: hosts reject a major version they do not know (reported, counted)."""
+    from firmware_protocol import DeviceInfo, VersionError
+
+    v2 = encode_serial(DeviceInfo(1, protocol_major=2))
+    decoder = SerialDecoder()
+    items = list(decoder.feed(v2 + encode_serial(SampleBlock(1, (1,)))))
+    assert [getattr(x, "reason", x) for x in items] == [
+        ErrorReason.UNSUPPORTED_VERSION,
+        SampleBlock(1, (1,)),
+    ]
+    s = decoder.stats
+    assert s.unsupported_version == 1 and s.resyncs == 0 and s.frames_ok == 1
+    assert s.bytes_accepted == s.bytes_in and s.bytes_discarded == 0
+    assert list(SerialDecoder().feed(encode_serial(DeviceInfo(1, protocol_minor=9)))) == [
+        DeviceInfo(1, protocol_minor=9)
+    ]
+    with pytest.raises(VersionError):
+        list(SerialDecoder(ErrorPolicy.RAISE).feed(v2))
+
+
 def test_longer_fixed_payload_is_accepted_for_extension():
     from firmware_protocol import Output, crc32c
     from firmware_protocol.testing import _header
