@@ -2,14 +2,16 @@
 
 Every CAN message is little-endian (DBC "Intel") and starts with the E2E header::
 
-    byte 0      CRC-8/AUTOSAR over DataID || bytes 1..n-1   (DataID = id offset, one byte)
-    byte 1 b0-3 E2E counter, +1 (mod 16) per logical frame on that id
+    byte 0      CRC-8/AUTOSAR over DataID || bytes 1..len-1 (DataID = id offset, one byte)
+    byte 1 b0-3 E2E counter, +1 (mod 16) per logical frame on that id (every sample
+                message is a logical frame of its own), 0 after the sender's reset
     byte 1 b4-7 message-specific flags
 
 Identifiers are ``base_id + offset``. Logical frames that do not fit 8 bytes (DeviceInfo,
 Output, Health) are split over several classic messages sent back to back in offset
 order with the same counter; the decoder reassembles them. Samples go one per classic
-message or CAN_FD_SAMPLES per 64-byte FD message. The table ``CAN_MESSAGES`` is the single
+message or 1..CAN_FD_SAMPLES per 64-byte FD message. An Output acceleration outside
+int48 is sent saturated, with the Fault flag set. The table ``CAN_MESSAGES`` is the single
 source of the layouts: the codec, the DBC file and SPEC.md's tables come from it.
 """
 
@@ -29,10 +31,12 @@ from .errors import (
 )
 from .frames import (
     CAN_FD_SAMPLES,
+    PROTOCOL_MAJOR,
     DeviceInfo,
     Frame,
     Health,
     Output,
+    OutputFlags,
     Request,
     SampleBlock,
 )
@@ -91,7 +95,7 @@ class CanMessageSpec:
 
 
 _E2E = (
-    CanSignal("E2E_CRC", 0, 8, comment="CRC-8/AUTOSAR over DataID (id offset) and bytes 1..n-1"),
+    CanSignal("E2E_CRC", 0, 8, comment="CRC-8/AUTOSAR over DataID (id offset) and bytes 1..len-1"),
     CanSignal("E2E_Counter", 8, 4, comment="+1 mod 16 per logical frame"),
 )
 _STATUS = (
@@ -200,6 +204,12 @@ CAN_MESSAGES: tuple[CanMessageSpec, ...] = (
 _BY_OFFSET = {m.offset: m for m in CAN_MESSAGES}
 #: Offsets 0x00-0x0F are reserved for this protocol.
 OFFSET_SPAN = 0x10
+#: Ids the sensor sends: their E2E counters restart at 0 when it reboots.
+_SENSOR_OFFSETS = tuple(m.offset for m in CAN_MESSAGES if m.sender == "SENSOR")
+#: Bit of payload byte 1 that carries ART_InfoIdentity.Boot (signal bit 12).
+_BOOT_BIT = 1 << (INFO_IDENTITY.signal("Boot").start - 8)
+#: Range of the int48 Acceleration signal.
+ACCEL_MIN, ACCEL_MAX = -(2**47), 2**47 - 1
 
 # Multi-part logical frames: group key = first part's offset.
 _GROUPS = {
@@ -323,10 +333,15 @@ def from_can_message(message: Any) -> CanFrame:
 def _frame_parts(frame: Frame) -> list[tuple[CanMessageSpec, dict[str, Any]]]:
     if type(frame) is Output:
         f = frame.flags
+        accel = frame.acceleration_nms2
+        if not ACCEL_MIN <= accel <= ACCEL_MAX:
+            # SPEC §4: saturate to int48 and flag the estimate as unusable, never fail
+            accel = min(max(accel, ACCEL_MIN), ACCEL_MAX)
+            f |= OutputFlags.FAULT
         return [
             (OUTPUT_ACCEL, {
                 "WarmingUp": f & 1, "Tracking": f >> 1 & 1, "GapDegraded": f >> 2 & 1,
-                "Fault": f >> 3 & 1, "Acceleration": frame.acceleration_nms2,
+                "Fault": f >> 3 & 1, "Acceleration": accel,
             }),
             (OUTPUT_QUALITY, {"Sigma": frame.sigma, "OutputSequence": frame.sequence & 0xFFFF}),
             (OUTPUT_SWING, {"Amplitude": frame.amplitude,
@@ -387,6 +402,17 @@ def _from_parts(key: int, raw: dict[int, dict[str, Any]]) -> Frame:
     return Request(raw[REQUEST.offset]["Command"])
 
 
+def _check_parts(key: int, raw: dict[int, dict[str, Any]]) -> tuple | None:
+    """Why a complete multi-part frame is unusable ((reason, nbytes, detail)), or None."""
+    if key == INFO_IDENTITY.offset:
+        major = raw[INFO_IDENTITY.offset]["ProtocolMajor"]
+        if major != PROTOCOL_MAJOR:
+            return ErrorReason.UNSUPPORTED_VERSION, 24, f"DeviceInfo: protocol major {major}"
+        if not raw[INFO_TIMING.offset]["SampleInterval"] or not raw[INFO_SCALE.offset]["AngleLsb"]:
+            return ErrorReason.BAD_LENGTH, 24, "DeviceInfo: zero sample interval or angle LSB"
+    return None
+
+
 def encode_can(
     frame: Frame, counter: int = 0, layout: CanLayout = DEFAULT_LAYOUT, fd: bool = False
 ) -> list[CanFrame]:
@@ -394,7 +420,9 @@ def encode_can(
 
     SampleBlocks become one classic message per sample, or (fd=True) 64-byte FD messages
     of up to CAN_FD_SAMPLES samples; the counter advances by one per message. Other frames
-    become their parts, all carrying ``counter``. Indices are truncated to 16 bits.
+    become their parts, all carrying ``counter``. Indices are truncated to 16 bits. An
+    Output acceleration outside int48 is saturated and the FAULT flag set; a DeviceInfo
+    sample format >= 16 (4 bits on CAN) raises ValueError.
     """
     ext = layout.extended_id
     if type(frame) is SampleBlock:
@@ -465,7 +493,10 @@ class CanDecoder:
     ``is_extended_id``, ``is_remote_frame``, ``is_error_frame``) and returns a list of
     frames and, under ErrorPolicy.COUNT, DecodeError events. Ids outside the layout are
     counted as foreign and skipped silently (a shared bus is normal). Counter jumps are
-    reported after the frame they precede has been delivered.
+    reported after the frame they precede has been delivered. The first message on an id
+    is not counter-checked, nor is any sensor message after an ART_InfoIdentity with Boot
+    (the device restarted its counters at 0). A DeviceInfo whose protocol major is not
+    PROTOCOL_MAJOR is dropped and reported as UNSUPPORTED_VERSION.
     """
 
     def __init__(
@@ -478,7 +509,8 @@ class CanDecoder:
         self._pending: dict[int, tuple[int, dict[int, dict[str, Any]]]] = {}
 
     def reset(self) -> None:
-        """Forget counters and partial frames (e.g. after the device rebooted)."""
+        """Forget counters and partial frames (e.g. after a reconnect). A device reboot
+        announced by DeviceInfo with BOOT needs no reset: the decoder handles it."""
         self._last_counter.clear()
         self._pending.clear()
 
@@ -528,6 +560,10 @@ class CanDecoder:
             self._event(out, ErrorReason.BAD_CRC, n, f"{spec.name}: E2E CRC")
             return out
         counter = data[1] & 0x0F
+        if offset == INFO_IDENTITY.offset and data[1] & _BOOT_BIT:
+            # the sensor rebooted: its counters restarted at 0, nothing to compare with
+            for sensor_offset in _SENSOR_OFFSETS:
+                self._last_counter.pop(sensor_offset, None)
         last = self._last_counter.get(offset)
         self._last_counter[offset] = counter
         jump = 0
@@ -545,8 +581,8 @@ class CanDecoder:
             else:
                 _, head, index, count, *slots = _FD.unpack(data)
                 if not 1 <= count <= CAN_FD_SAMPLES:
-                    stats.unknown_type += 1
-                    self._event(out, ErrorReason.UNKNOWN_TYPE, n, f"SampleCount {count}")
+                    stats.bad_length += 1
+                    self._event(out, ErrorReason.BAD_LENGTH, n, f"SampleCount {count}")
                     return out
                 angles = tuple(slots[:count])
             stats.frames_ok += 1
@@ -566,8 +602,16 @@ class CanDecoder:
                 self._event(out, ErrorReason.INCOMPLETE, 0, f"{parts[0].name}: part missing")
             if len(pending[1]) == len(parts):
                 del self._pending[key]
-                stats.frames_ok += 1
-                out.append(_from_parts(key, pending[1]))
+                problem = _check_parts(key, pending[1])
+                if problem is None:
+                    stats.frames_ok += 1
+                    out.append(_from_parts(key, pending[1]))
+                elif problem[0] is ErrorReason.UNSUPPORTED_VERSION:
+                    stats.unsupported_version += 1
+                    self._event(out, *problem)
+                else:
+                    stats.bad_length += 1
+                    self._event(out, *problem)
         if jump:
             self._event(out, ErrorReason.COUNTER_JUMP, n, f"{spec.name}: {jump} lost")
         return out

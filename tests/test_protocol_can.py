@@ -129,17 +129,89 @@ def test_raise_policy_and_remote_frames():
     assert list(decoder.feed(remote)) == [] and decoder.stats.foreign_ids == 1
 
 
-def test_fd_sample_count_out_of_range():
+@pytest.mark.parametrize("count", [0, 15, 255])
+def test_fd_sample_count_out_of_range(count):
+    """SPEC §4/§7: SampleCount must be 1..14, otherwise the message is dropped (bad_length)."""
     msg = encode_can(SampleBlock(1, (1, 2)), fd=True)[0]
     data = bytearray(msg.data)
-    data[4] = 15
+    data[4] = count
     from firmware_protocol import e2e_crc
 
     data[0] = e2e_crc(1, data)
     decoder = CanDecoder()
     assert [x.reason for x in decoder.feed(msg._replace(data=bytes(data)))] == [
-        ErrorReason.UNKNOWN_TYPE
+        ErrorReason.BAD_LENGTH
     ]
+    assert decoder.stats.bad_length == 1 and decoder.stats.frames_ok == 0
+
+
+def test_boot_device_info_restarts_the_sensor_counters():
+    """SPEC §4: the device's E2E counters restart at 0 after reset; the receiver does not
+    evaluate the first message after a DeviceInfo with BOOT."""
+    from firmware_protocol import DeviceInfo, InfoFlags
+
+    decoder = CanDecoder()
+    before = CanEncoder()
+    for k in range(5):
+        decoder.feed(before.encode(SampleBlock(k, (k,)))[0])
+    before.encode(DeviceInfo(1))  # its counter is 0 … 4 messages of history on 0x05-0x07
+    for m in before.encode(DeviceInfo(1)) + before.encode(DeviceInfo(1)):
+        decoder.feed(m)
+    after = CanEncoder()  # rebooted: every counter 0 again
+    items = [x for m in after.encode(DeviceInfo(1, flags=InfoFlags.BOOT)) for x in decoder.feed(m)]
+    items += decoder.feed(after.encode(SampleBlock(0, (7,)))[0])
+    assert items == [DeviceInfo(1, flags=InfoFlags.BOOT), SampleBlock(0, (7,))]
+    assert decoder.stats.counter_jumps == decoder.stats.counter_repeats == 0
+    # without BOOT the same restart is a counter jump
+    assert decoder.feed(after.encode(SampleBlock(1, (8,)))[0]) == [SampleBlock(1, (8,))]
+    assert len(decoder.feed(CanEncoder().encode(SampleBlock(0, (9,)))[0])) == 2
+
+
+def test_unknown_protocol_major_is_dropped_and_counted():
+    """SPEC §8: a DeviceInfo of an unknown major version is reported, counted, not used."""
+    from firmware_protocol import DeviceInfo, VersionError
+
+    decoder = CanDecoder()
+    got = [x for m in encode_can(DeviceInfo(1, protocol_major=2), 3) for x in decoder.feed(m)]
+    assert [x.reason for x in got] == [ErrorReason.UNSUPPORTED_VERSION]
+    assert decoder.stats.unsupported_version == 1 and decoder.stats.frames_ok == 0
+    newer_minor = DeviceInfo(1, protocol_minor=7)
+    assert [x for m in encode_can(newer_minor, 4) for x in decoder.feed(m)] == [newer_minor]
+    strict = CanDecoder(policy=ErrorPolicy.RAISE)
+    msgs = encode_can(DeviceInfo(1, protocol_major=0))
+    strict.feed(msgs[0])
+    strict.feed(msgs[1])
+    with pytest.raises(VersionError):
+        strict.feed(msgs[2])
+
+
+def test_zero_interval_device_info_is_dropped_not_raised():
+    from firmware_protocol import DeviceInfo, e2e_crc
+
+    msgs = encode_can(DeviceInfo(1))
+    timing = bytearray(msgs[1].data)
+    timing[2:6] = bytes(4)  # SampleInterval 0
+    timing[0] = e2e_crc(6, timing)
+    msgs[1] = msgs[1]._replace(data=bytes(timing))
+    decoder = CanDecoder()
+    got = [x for m in msgs for x in decoder.feed(m)]
+    assert [x.reason for x in got] == [ErrorReason.BAD_LENGTH] and decoder.stats.bad_length == 1
+
+
+def test_acceleration_outside_int48_saturates_with_fault():
+    """SPEC §4: an absurd estimate never makes the host's encoder fail."""
+    from firmware_protocol import OutputFlags
+
+    for accel, sent in ((2**47, 2**47 - 1), (2**63 - 1, 2**47 - 1), (-(2**47) - 1, -(2**47))):
+        msgs = encode_can(Output(1, 2, accel, 0.5, 0.25, OutputFlags.TRACKING))
+        decoder = CanDecoder()
+        (out,) = [x for m in msgs for x in decoder.feed(m)]
+        assert out.acceleration_nms2 == sent
+        assert out.flags == OutputFlags.TRACKING | OutputFlags.FAULT
+    msgs = encode_can(Output(1, 2, 2**47 - 1, 0.5, 0.25, OutputFlags.TRACKING))
+    decoder = CanDecoder()
+    (out,) = [x for m in msgs for x in decoder.feed(m)]
+    assert out.flags == OutputFlags.TRACKING
 
 
 def test_raise_on_counter_jump_keeps_the_frame():
