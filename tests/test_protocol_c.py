@@ -124,3 +124,19 @@ def test_c_rejects_corrupted_output(c_driver):
     parts[1][3] ^= 0x80
     got = c_driver([f"s_output {raw.hex()}", "c_output " + " ".join(p.hex() for p in parts)])
     assert got == ["ERR -5", "ERR -5"]
+
+
+def test_c_encoders_reject_what_can_cannot_carry(c_driver):
+    """SPEC §4: SampleFormat has 4 bits on CAN (formats >= 16 cannot be sent: ART_E_RANGE);
+    an FD sample message needs SampleCount 1..14 (n = 0 encodes nothing, n > 14 uses 14)."""
+    fourteen = " ".join(str(k) for k in range(15))
+    got = c_driver([
+        "c_info 0 1 0 16 0 1 100000 1000000 0",
+        "c_info 0 1 0 15 0 1 100000 1000000 0",
+        "c_samples_fd 0 0 1 0",
+        f"c_samples_fd 0 0 1 15 {fourteen}",
+    ])  # fmt: skip
+    assert got[0] == "ERR -8"
+    assert not got[1].startswith("ERR")
+    assert got[2] == "ERR 0"
+    assert bytes.fromhex(got[3])[4] == 14

@@ -86,7 +86,8 @@ enum art_result {
     ART_E_LENGTH = -4,     /* length field out of range for the type */
     ART_E_CRC = -5,        /* CRC-32C (serial) or E2E CRC-8 (CAN) */
     ART_E_TYPE = -6,       /* not the expected frame type */
-    ART_E_COUNTER = -7     /* CAN parts of one frame carry different counters */
+    ART_E_COUNTER = -7,    /* CAN parts of one frame carry different counters */
+    ART_E_RANGE = -8       /* a field does not fit its wire type (encoders) */
 };
 
 typedef struct {
@@ -319,6 +320,9 @@ static inline int art_serial_decode_request(const uint8_t *frame, size_t len, ui
 }
 
 /* ---- CAN encode (payload only; the id is base_id + offset) --------------------------- */
+/* E2E counters: one per id, 0 after reset, +1 (mod 16) per logical frame; every sample
+ * message is a logical frame of its own. TIME_VALID and the device time are not carried
+ * on CAN; reserved bits are sent as 0. */
 /* Classic: one sample per 8-byte message. counter = E2E counter (+1 per message). */
 static inline void art_can_encode_sample(uint8_t data[8], uint8_t counter, uint16_t index16,
                                          uint8_t status, int32_t angle) {
@@ -328,10 +332,13 @@ static inline void art_can_encode_sample(uint8_t data[8], uint8_t counter, uint1
     data[0] = art_e2e_crc(ART_CAN_SAMPLES, data, 8);
 }
 
-/* FD: up to 14 samples per 64-byte message; returns the number of samples used. */
+/* FD: 1..14 samples per 64-byte message. Returns the number of samples used (n, or 14 if
+ * n > 14: send the rest in the next message), or 0 if n == 0: then nothing is encoded and
+ * nothing must be sent (a receiver drops SampleCount 0). */
 static inline uint8_t art_can_encode_samples_fd(uint8_t data[64], uint8_t counter,
                                                 uint16_t index16, uint8_t status,
                                                 const int32_t *angles, uint8_t n) {
+    if (n == 0) return 0;
     if (n > ART_CAN_FD_SAMPLES) n = ART_CAN_FD_SAMPLES;
     memset(data, 0, 64);
     data[1] = (uint8_t)((counter & 0x0Fu) | (status & 0x07u) << 4);
@@ -342,10 +349,13 @@ static inline uint8_t art_can_encode_samples_fd(uint8_t data[64], uint8_t counte
     return n;
 }
 
-/* Device info = three classic messages, sent back to back with the same counter. */
-static inline void art_can_encode_device_info(uint8_t identity[8], uint8_t timing[8],
-                                              uint8_t scale[8], uint8_t counter,
-                                              const art_device_info_t *info) {
+/* Device info = three classic messages, sent back to back with the same counter.
+ * Returns ART_OK, or ART_E_RANGE (nothing encoded) if sample_format >= 16: SampleFormat
+ * has 4 bits on CAN, so such formats cannot be sent on CAN. */
+static inline int art_can_encode_device_info(uint8_t identity[8], uint8_t timing[8],
+                                             uint8_t scale[8], uint8_t counter,
+                                             const art_device_info_t *info) {
+    if (info->sample_format > 0x0Fu) return ART_E_RANGE;
     counter &= 0x0Fu;
     identity[1] = (uint8_t)(counter | (info->flags & 0x03u) << 4);
     identity[2] = info->protocol_major;
@@ -362,6 +372,7 @@ static inline void art_can_encode_device_info(uint8_t identity[8], uint8_t timin
     scale[1] = counter;
     art_put_u32(scale + 2, info->angle_lsb_frad);
     scale[0] = art_e2e_crc(ART_CAN_INFO_SCALE, scale, 8);
+    return ART_OK;
 }
 
 /* ---- CAN decode ------------------------------------------------------------------------ */

@@ -7,8 +7,8 @@
  *   s_info MAJ MIN FMT FLAGS SERIAL DT LSB NEXT  -> frame hex
  *   s_samples FIRST STATUS TVALID TIME N A...     -> frame hex
  *   c_sample COUNTER INDEX STATUS ANGLE          -> payload hex
- *   c_samples_fd COUNTER INDEX STATUS N A...     -> payload hex
- *   c_info COUNTER MAJ MIN FMT FLAGS SERIAL DT LSB NEXT -> 3 payloads hex
+ *   c_samples_fd COUNTER INDEX STATUS N A...     -> payload hex ("ERR 0" if N = 0)
+ *   c_info COUNTER MAJ MIN FMT FLAGS SERIAL DT LSB NEXT -> 3 payloads hex (or ERR code)
  *   s_output HEX | c_output HEX HEX HEX          -> SEQ INDEX ACCEL SIGMA_BITS AMPL_BITS FLAGS
  *   s_health HEX | c_health HEX HEX              -> STATE and 7 counters
  *   s_request HEX | c_request HEX                -> COMMAND
@@ -118,14 +118,21 @@ int main(void) {
             uint8_t status = (uint8_t)num();
             uint8_t n = (uint8_t)num();
             for (uint8_t k = 0; k < n && k < ART_CAN_FD_SAMPLES; k++) angles[k] = (int32_t)num();
-            art_can_encode_samples_fd(parts[0], counter, index, status, angles, n);
+            if (!art_can_encode_samples_fd(parts[0], counter, index, status, angles, n)) {
+                printf("ERR 0\n"); /* n == 0: nothing to send */
+                continue;
+            }
             put_hex(parts[0], 64);
             printf("\n");
         } else if (!strcmp(cmd, "c_info")) {
             uint8_t counter = (uint8_t)num();
             art_device_info_t info;
             read_info(&info);
-            art_can_encode_device_info(parts[0], parts[1], parts[2], counter, &info);
+            int r = art_can_encode_device_info(parts[0], parts[1], parts[2], counter, &info);
+            if (r != ART_OK) {
+                printf("ERR %d\n", r);
+                continue;
+            }
             for (int k = 0; k < 3; k++) {
                 put_hex(parts[k], 8);
                 printf(k < 2 ? " " : "\n");
