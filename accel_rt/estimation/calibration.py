@@ -478,7 +478,7 @@ def _local_frequency(t, x, theta, env):
     ``theta`` and ``env`` are the global fit's phase and envelope on the window: only
     their curvature is used (a decay-dependent chirp), the frequency ω at the window
     centre t_c and the amplitude √(a² + b²) there are fitted freely.
-    Returns t_c, ω, σ_ω (white-residual formula), amplitude.
+    Returns t_c, ω, σ_ω (HAC sandwich, valid for coloured noise), amplitude.
     """
     ic = t.size // 2
     tc = t[ic]
@@ -497,9 +497,7 @@ def _local_frequency(t, x, theta, env):
     coef = np.linalg.lstsq(H, x, rcond=None)[0]
     sol = sopt.least_squares(resid, np.r_[coef, slope], method="lm", x_scale="jac",
                              xtol=1e-14, ftol=1e-14)
-    J = sol.jac
-    s2 = float(sol.fun @ sol.fun) / max(t.size - 4, 1)
-    cov = np.linalg.pinv(J.T @ J) * s2
+    cov = _hac_covariance(sol.jac, sol.fun)
     return tc, float(sol.x[3]), math.sqrt(max(cov[3, 3], 0.0)), float(np.hypot(*sol.x[1:3]))
 
 
