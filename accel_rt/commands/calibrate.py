@@ -409,7 +409,8 @@ def run(args) -> int:
     if delta0 is None and base is not None:
         delta0 = base.instrument.delta0
     angle, index = _select(s, delta0, args.start, args.stop)
-    for note in s.notes:
+    notes_printed = list(s.notes)
+    for note in notes_printed:
         print(f"note: {note}", file=sys.stderr)
     instrument = {}
     if s.delta0 is not None or args.delta0 is not None:
@@ -421,8 +422,16 @@ def run(args) -> int:
     try:
         if args.kind == "ringdown":
             res = fit_ringdown(angle, delta0, t=index * delta0, progress=progress)
-            data = {"instrument": {"frequency_hz": res.frequency_hz, "xi": res.xi,
-                                   **instrument}}
+            xi = res.xi
+            if xi < 0:
+                if xi < -3 * res.xi_stderr:
+                    raise ValueError(
+                        f"the fitted damping is negative (ξ = {xi:.3g} ± {res.xi_stderr:.2g}): "
+                        "the swing grows, so this is not a free ring-down")
+                xi = 0.0
+                s.notes.append(f"ξ = {res.xi:.3g} ± {res.xi_stderr:.2g} is consistent with 0; "
+                               "writing xi = 0")
+            data = {"instrument": {"frequency_hz": res.frequency_hz, "xi": xi, **instrument}}
             summary = _ringdown_summary(res)
         else:
             res = fit_noise(angle, delta0, index=index, detrend=args.detrend,
@@ -438,6 +447,8 @@ def run(args) -> int:
             summary = _noise_summary(res)
     finally:
         progress.done()
+    for note in s.notes[len(notes_printed):]:
+        print(f"note: {note}", file=sys.stderr)
     lines += ["# " + ln for ln in summary]
     try:
         cfg = from_dict(data, args.out, base=base if base is not None else cfg0)
