@@ -35,7 +35,7 @@ __all__ = [
 
 PROTOCOL_MAJOR = 1
 PROTOCOL_MINOR = 0
-#: Angle LSB is carried in femtoradians per count; 1_000_000 fr = 1 nrad (the default).
+#: Angle LSB is carried in femtoradians per count; 1_000_000 frad = 1 nrad (the default).
 DEFAULT_ANGLE_LSB_FRAD = 1_000_000
 #: 10 kHz sampling.
 DEFAULT_SAMPLE_INTERVAL_NS = 100_000
@@ -85,7 +85,8 @@ class InfoFlags(enum.IntFlag):
 
 
 class OutputFlags(enum.IntFlag):
-    """Quality flags of a compensated output."""
+    """Quality flags of a compensated output: exactly one of WARMING_UP, TRACKING,
+    GAP_DEGRADED, optionally with FAULT (SPEC.md §3.3)."""
 
     WARMING_UP = 0x01  # estimator window not yet full
     TRACKING = 0x02  # estimate is valid and the estimator is locked
@@ -191,8 +192,9 @@ class Output:
 
     ``acceleration_nms2`` is in 1e-9 m/s^2 (int64 on serial, int48 on CAN); ``sigma`` (1-sigma
     uncertainty, m/s^2) and ``amplitude`` (swing amplitude, rad) are float32 on the wire.
-    ``sequence`` counts outputs; ``sample_index`` is the index of the sample the estimate
-    belongs to. On CAN both are carried as their low 16 bits.
+    ``sequence`` counts outputs; ``sample_index`` is the index of the newest sample in the
+    estimator window (mod 2**32). On CAN both are carried as their low 16 bits, and an
+    acceleration outside int48 is sent saturated with FAULT set.
     """
 
     sequence: int

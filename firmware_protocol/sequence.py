@@ -10,8 +10,11 @@ modulo 2**bits. A receiver compares each block's index with the index it expects
   overlap, whose new tail is kept).
 
 So a gap is measured exactly as long as it is shorter than 2**(bits-1) samples (3.3 s at
-10 kHz on CAN, 2.5 days on serial); a host that sees no frames for longer than that must
-treat the stream as restarted (call ``reset``), as it must after a DeviceInfo with BOOT.
+10 kHz on CAN, 2.5 days on serial). The tracker has no duplicate window: the host adds
+one (W, SPEC.md §5) and calls ``reset`` when the device restarted — a DeviceInfo with
+BOOT or new δ0/LSB, a block or a DeviceInfo next index more than W samples in the past,
+or a silence longer than 0.9 * 2**(bits-1) * δ0. The first block after construction or
+``reset`` sets the expected index.
 """
 
 from __future__ import annotations

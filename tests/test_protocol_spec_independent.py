@@ -378,13 +378,6 @@ def test_fd_table_is_consistent_with_its_own_bit_counts():
     assert not bad
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="SPEC §10 CAN FD: '17 (SOF…BRS) + 13 (CRC delimiter, ACK, EOF, IFS) = 30 worst case "
-    "incl. 4 stuff bits (26 without)' — 17 + 13 = 30 is already without stuff bits; nominal "
-    "arbitration-rate bits are 30, worst case 34, so frame times are 139.8 … 169.6 µs "
-    "(1M/5M) and 334.5 … 407.0 µs (500k/2M), not 135.8 … 165.6 and 326.5 … 399.0",
-)
 def test_fd_bus_load_table_matches_iso_bit_count():
     sec = _fd_section()
     assert ref.fd_bits(64, False) == (30, 549) and ref.fd_bits(64, True) == (34, 678)
