@@ -114,11 +114,13 @@ class SlidingEstimator:
         (amplitude, compensation Δα_H, α_0H, K_α·α_0H) without its per-call overhead
         (~100 µs for one window): the 1 kHz single-sample path. Self-checked against
         ``est.finish`` at construction; on any mismatch ``est.finish`` is used."""
-        h, c, s = z[0:1], z[1:2], z[2:3]
+        z = np.asarray(z, dtype=float).reshape(3, -1)
+        h, c, s = z[0], z[1], z[2]
         c2, s2 = c * c, s * s
         amp = np.sqrt(c2 + s2)
         comp = self._comp
-        delta = comp(c, s, c2, s2, out=np.empty(1)) if comp is not None else np.zeros(1)
+        n = h.size
+        delta = comp(c, s, c2, s2, out=np.empty(n)) if comp is not None else np.zeros(n)
         a0 = h - delta
         return _One(h, c, s, amp, delta, a0, a0 * self.est.k_alpha)
 
@@ -182,7 +184,11 @@ class SlidingEstimator:
             return _EMPTY
         if self._last_bad >= j or self._py_poly is None:
             return self._windows(1)
-        h, c, s = (self._D @ ring.tail_values(K)).tolist()
+        return self._clean_one(ring.tail_values(K), index)
+
+    def _clean_one(self, window, index: int) -> Estimates:
+        """Estimate of one clean window, finishing in floats (see ``push_one``)."""
+        h, c, s = (self._D @ window).tolist()
         c2, s2 = c * c, s * s
         amp = math.sqrt(c2 + s2)
         delta = self._py_comp(c, s, c2, s2)
@@ -265,6 +271,9 @@ class SlidingEstimator:
         x, ok, idx = self.ring.tail(n_tail)
         sel = np.arange(j0 - j_lo, j_hi - j_lo + 1, hop)  # window starts within the tail
         n = sel.size
+        if n == 1 and self._py_poly is not None and self._last_bad < j0:  # clean window
+            s0 = int(sel[0])
+            return self._clean_one(x[s0:s0 + K], int(idx[s0 + K - 1]))
         if ok.all():
             missing = np.zeros(n, dtype=np.int64)
         else:
@@ -279,7 +288,7 @@ class SlidingEstimator:
         elif n <= _DIRECT_MAX:
             W = np.ascontiguousarray(sliding_window_view(x, K)[sel])
             z = (W @ self._D.T).T  # (3, n)
-            r = self.est.finish(z[0], z[1], z[2])
+            r = self._finish_one(z) if self._fast_finish else self.est.finish(z[0], z[1], z[2])
         else:
             r = self.est.process(x)
             if hop > 1:
@@ -307,7 +316,10 @@ class SlidingEstimator:
                     keep[ks[~good]] = False
                     self.unidentifiable += int(np.count_nonzero(~good))
             self.masked_windows += int(deg.size)
-            r = self.est.finish(alpha_h, alpha_c, alpha_s)
+            if self._fast_finish:
+                r = self._finish_one(np.stack((alpha_h, alpha_c, alpha_s)))
+            else:
+                r = self.est.finish(alpha_h, alpha_c, alpha_s)
         self.windows += n
         out = Estimates(
             index=idx[sel + K - 1].copy(), alpha_h=np.asarray(r.alpha_h, float),
