@@ -1,0 +1,172 @@
+"""Vectorized decode paths for replay: whole files of frames to sample arrays.
+
+The live decoders (``firmware_protocol.SerialDecoder``, ``CanDecoder``) handle one read
+at a time in Python. Replay has the whole file, so the common case — well-formed sample
+frames — is decoded here in bulk (one ``np.frombuffer`` per frame on serial, a handful of
+numpy operations per 1024 messages on CAN), and everything else (DeviceInfo, Output
+echoes, garbage, CRC failures, cut-off frames) goes through the live decoders
+themselves, so their counters and events are the live ones. ``tests/test_replay_decode.py``
+checks both paths frame for frame against the live decoders.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+from firmware_protocol import (
+    DecodeError,
+    ErrorReason,
+    SampleBlock,
+    SerialDecoder,
+    crc8_autosar,
+    crc16_ccitt_false,
+    crc32c,
+)
+from firmware_protocol.errors import DecoderStats
+
+__all__ = ["make_block", "SerialBulkDecoder", "crc8_table", "crc8_rows"]
+
+_SYNC = b"\xa5\x5a"
+_HDR = struct.Struct("<2sBBHH")
+_SHDR = struct.Struct("<BBHII")
+_U32 = struct.Struct("<I")
+_SAMPLES = 0x02
+_MAX_PAYLOAD = 1036
+_TIME_VALID = 0x08
+
+
+def make_block(first_index: int, angles, status: int, device_time_us=None) -> SampleBlock:
+    """A SampleBlock whose ``angles`` is a numpy array (the pipeline takes any sequence;
+    the dataclass's own check ``not angles`` does not accept arrays)."""
+    b = object.__new__(SampleBlock)
+    object.__setattr__(b, "first_index", first_index)
+    object.__setattr__(b, "angles", angles)
+    object.__setattr__(b, "status", status)
+    object.__setattr__(b, "device_time_us", device_time_us)
+    return b
+
+
+class SerialBulkDecoder:
+    """Decodes a serial byte stream split in records (the captured reads).
+
+    ``decode(stream, rec_end)`` returns ``[(record, item), …]``: each item tagged with the
+    record in which its last byte arrived, as the live decoder would have produced it
+    while being fed record by record. Sample frames with valid CRCs are parsed here;
+    from anything else on, the bytes of that record and of the following ones go through
+    one ``SerialDecoder`` until it holds no partial frame at a record boundary.
+    """
+
+    def __init__(self) -> None:
+        self.dec = SerialDecoder()
+        self.fast = DecoderStats()
+        self.fast_frames = 0
+        self.slow_records = 0
+
+    def stats(self) -> dict:
+        a, b = self.fast, self.dec.stats
+        return {k: getattr(a, k) + getattr(b, k) for k in a.as_dict()}
+
+    def decode(self, stream: bytes, rec_end: np.ndarray) -> list:
+        out: list = []
+        app = out.append
+        L = len(stream)
+        ends = rec_end.tolist()
+        nrec = len(ends)
+        r = 0  # record holding byte `pos`
+        pos = 0
+        hdr = _HDR.unpack_from
+        shdr = _SHDR.unpack_from
+        u32 = _U32.unpack_from
+        mv = memoryview(stream)
+        fast = self.fast
+        frombuffer = np.frombuffer
+        i4 = np.dtype("<i4")
+        while pos < L:
+            while r < nrec and ends[r] <= pos:
+                r += 1
+            ok = False
+            if pos + 8 <= L:
+                sync, ftype, _res, plen, hcrc = hdr(stream, pos)
+                if (sync == _SYNC and ftype == _SAMPLES and 16 <= plen <= _MAX_PAYLOAD
+                        and pos + 12 + plen <= L
+                        and crc16_ccitt_false(mv[pos:pos + 6]) == hcrc):
+                    end = pos + 12 + plen
+                    fmt, status, count, first, time_us = shdr(stream, pos + 8)
+                    if (fmt == 1 and plen == 12 + 4 * count and 1 <= count <= 256
+                            and crc32c(mv[pos:end - 4]) == u32(stream, end - 4)[0]):
+                        ok = True
+            if ok:
+                rr = r
+                while ends[rr] < end:
+                    rr += 1
+                angles = frombuffer(stream, i4, count, pos + 20)
+                app((rr, make_block(first, angles, status & 0x07,
+                                    time_us if status & _TIME_VALID else None)))
+                fast.frames_ok += 1
+                fast.samples_ok += count
+                fast.bytes_accepted += end - pos
+                fast.bytes_in += end - pos
+                self.fast_frames += 1
+                pos = end
+                continue
+            # anything else: the live decoder, from here to a clean record boundary
+            dec = self.dec
+            lo = pos
+            while r < nrec:
+                hi = ends[r]
+                for item in dec.feed(mv[lo:hi]):
+                    app((r, item))
+                self.slow_records += 1
+                lo = hi
+                r += 1
+                if dec.buffered == 0:
+                    break
+            pos = lo
+        return out
+
+    def flush(self) -> list:
+        return list(self.dec.flush())
+
+
+# -- CAN: CRC-8/AUTOSAR over many payloads at once ---------------------------------------
+
+def crc8_table() -> np.ndarray:
+    """The 256-entry table of CRC-8/AUTOSAR (poly 0x2F, MSB first)."""
+    t = np.zeros(256, dtype=np.uint8)
+    for b in range(256):
+        c = b
+        for _ in range(8):
+            c = ((c << 1) ^ 0x2F) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        t[b] = c
+    return t
+
+
+_T8 = crc8_table()
+# self-check against the protocol's own CRC (crcmod): the table must reproduce it
+_probe = bytes(range(1, 8))
+
+
+def crc8_rows(offset: int, rows: np.ndarray) -> np.ndarray:
+    """E2E CRC of each payload row (DataID = ``offset``, then bytes 1..n-1)."""
+    crc = np.full(rows.shape[0], 0xFF ^ offset, dtype=np.uint8)
+    crc = _T8[crc]
+    for j in range(1, rows.shape[1]):
+        crc = _T8[crc ^ rows[:, j]]
+    return crc ^ np.uint8(0xFF)
+
+
+def _check_table() -> None:
+    rows = np.frombuffer(b"\x00" + _probe, dtype=np.uint8).reshape(1, 8)
+    for off in (0, 1, 5):
+        want = crc8_autosar(bytes((off,)) + _probe)
+        if int(crc8_rows(off, rows)[0]) != want:  # pragma: no cover - table bug
+            raise RuntimeError("CRC-8/AUTOSAR table does not match firmware_protocol")
+
+
+_check_table()
+
+
+def counter_events(n: int, reason: ErrorReason = ErrorReason.COUNTER_JUMP) -> list:
+    return [DecodeError(reason, 8, "E2E counter jump")] * n

@@ -1,0 +1,547 @@
+"""Replay one file through the live pipeline; several files in parallel.
+
+The pipeline is built exactly as ``accel-rt run`` builds it (same config, estimator,
+``Pipeline`` arguments); only the source (a file) and the sinks (arrays, files) differ.
+
+Two ways to drive it:
+
+* ``exact=True`` — the live loop itself: every captured read (serial record; CAN/DBC:
+  every message, as a live read of one message) goes through ``Runtime``'s own batch
+  handler, with health ticks and the silence flush at the recorded times. This is the
+  live run's arithmetic step for step: replaying a capture of ``accel-rt run --capture``
+  gives the live estimates bit for bit, whenever the live loop handled each read on its
+  own (it does while it keeps up; see docs/REPLAY.md).
+* default (fast) — bulk decode, runs of contiguous valid sample frames merged into one
+  block, one ``Pipeline.feed_many`` per run (a larger ring so a run is a few vectorized
+  steps). Same pipeline policy (gaps, masking, restarts, resets, counters); estimates
+  equal to the exact path to rounding (≈1e-16 relative), flags and indices identical.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from firmware_protocol import (
+    CanLayout,
+    DeviceInfo,
+    OutputFlags,
+    SampleBlock,
+    SerialDecoder,
+)
+
+from ..config import load_config
+from ..stream import Pipeline, Samples
+from ..stream.runtime import Runtime
+from ..stream.sliding import Estimates, SlidingEstimator
+from .decode import make_block
+from .sources import (
+    CanLogInput,
+    DbcLogInput,
+    ReplayInputError,
+    SerialCaptureInput,
+    input_kind,
+)
+
+__all__ = ["ReplayOptions", "ReplayResult", "NothingUsable", "replay_file", "replay_files",
+           "COLUMNS", "expand_inputs"]
+
+COLUMNS = ("sample_index", "time", "alpha_h", "alpha_0h", "acceleration",
+           "sigma_acceleration", "amplitude", "phase", "flags", "missing", "delta_alpha_h")
+_GOOD = 1  # SampleStatus.VALID alone
+_FAULT = int(OutputFlags.FAULT)
+_TRACKING = int(OutputFlags.TRACKING)
+_DEGRADED = int(OutputFlags.GAP_DEGRADED)
+_FAST_RING = 1 << 20
+
+
+class NothingUsable(ValueError):
+    """The file was read but held nothing the pipeline could use."""
+
+
+@dataclass
+class ReplayOptions:
+    config: str | None = None
+    hop: int | None = None
+    max_gap: int | None = None
+    exact: bool = False
+    dbc: str | None = None
+    dbc_message: str | None = None
+    dbc_angle: str | None = None
+    dbc_counter: str | None = None
+    dbc_unit: str | None = None
+    keep_outputs: bool = False  # Output frames (for a CAN log / publishing)
+    progress: bool = False
+
+
+@dataclass
+class ReplayResult:
+    path: str
+    kind: str
+    columns: dict
+    summary: dict
+    delta0: float
+    outputs: list = field(default_factory=list)  # [(time, Output)] with keep_outputs
+
+    def __len__(self) -> int:
+        return int(self.columns["sample_index"].size)
+
+
+def expand_inputs(paths) -> list[Path]:
+    """Files as given; a directory gives its files (sorted, non-recursive)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            kids = sorted(q for q in p.iterdir() if q.is_file() and not q.name.startswith(".")
+                          and q.suffix.lower() not in (".md", ".txt", ".toml", ".dbc"))
+            if not kids:
+                raise ReplayInputError(f"{p}: the directory holds no log files")
+            out += kids
+        else:
+            out.append(p)
+    return out
+
+
+# --------------------------------------------------------------------------------------
+
+class _Collector:
+    """A runtime sink keeping every estimate with its flags and time."""
+
+    errors = 0
+
+    def __init__(self, keep_outputs: bool) -> None:
+        self.parts: list = []
+        self.keep = keep_outputs
+        self.outputs: list = []
+
+    def publish(self, frames, est, t_host) -> None:
+        flags = np.fromiter((f.flags for f in frames), dtype=np.int64, count=len(frames))
+        self.parts.append((est, flags, np.full(len(est), t_host)))
+        if self.keep:
+            self.outputs += [(t_host, f) for f in frames]
+
+    def health(self, frame, info) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class _Adapter:
+    """The replay input as a runtime source (decode only; the file is the link)."""
+
+    def __init__(self, inp, decode) -> None:
+        self.inp = inp
+        self.decode = decode
+        self.index_bits = inp.index_bits
+        self.kind = inp.kind
+
+    def link_stats(self) -> dict:
+        s = self.inp.decoder_stats()
+        return {"frames_ok": s.get("frames_ok", 0),
+                "crc_failures": s.get("bad_crc", s.get("decode_failures", 0)),
+                "resyncs": s.get("resyncs", s.get("counter_jumps", 0))}
+
+    def decoder_stats(self) -> dict:
+        return self.inp.decoder_stats()
+
+
+def _open_input(path: Path, opt: ReplayOptions, cfg):
+    kind = input_kind(path)
+    if opt.dbc:
+        if kind != "can":
+            raise ReplayInputError(f"{path.name}: --dbc reads CAN logs, not a serial capture")
+        if not (opt.dbc_message and opt.dbc_angle):
+            raise ReplayInputError("--dbc needs --dbc-message and --dbc-angle")
+        return DbcLogInput(path, opt.dbc, opt.dbc_message, opt.dbc_angle, opt.dbc_counter,
+                           opt.dbc_unit)
+    if kind == "serial":
+        return SerialCaptureInput(path)
+    layout = CanLayout(cfg.protocol.can_base_id, cfg.protocol.can_extended_id)
+    return CanLogInput(path, layout)
+
+
+def _pipeline(cfg, opt: ReplayOptions, inp, clock):
+    hop = opt.hop if opt.hop is not None else cfg.estimator.hop
+    max_gap = opt.max_gap if opt.max_gap is not None else cfg.estimator.max_gap
+    if hop < 1:
+        raise ValueError(f"--hop {hop}: must be ≥ 1")
+    if max_gap < 0:
+        raise ValueError(f"--max-gap {max_gap}: must be ≥ 0")
+    est = cfg.build_estimator()
+    # exactly as accel_rt.commands.run builds it
+    pipe = Pipeline(est, hop=hop, max_gap=max_gap, index_bits=inp.index_bits,
+                    require_info=inp.kind != "dbc", angle_lsb=cfg.instrument.angle_lsb,
+                    clock=clock)
+    return pipe, hop
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def replay_file(path, opt: ReplayOptions | None = None) -> ReplayResult:
+    """Replay one capture or log; raises ReplayInputError / NothingUsable / ValueError."""
+    opt = opt or ReplayOptions()
+    path = Path(path)
+    cfg = load_config(opt.config)
+    inp = _open_input(path, opt, cfg)
+    clock = _Clock()
+    pipe, hop = _pipeline(cfg, opt, inp, clock)
+    t0 = time.perf_counter()
+    timing = _Timing(inp.index_bits)
+    if opt.exact:
+        cols, outputs = _run_exact(inp, pipe, clock, opt, timing)
+    else:
+        cols, outputs = _run_fast(inp, pipe, clock, opt, timing)
+    elapsed = time.perf_counter() - t0
+    summary = _summary(path, inp, pipe, cols, timing, elapsed, hop, opt)
+    if pipe.stats.samples_in == 0:
+        raise NothingUsable(_nothing_message(path, inp, cfg))
+    if pipe.require_info and pipe.info is None:
+        raise NothingUsable(f"{path.name}: {pipe.stats.samples_in} accel-rt samples but no "
+                            "DeviceInfo frame, so their sample interval and scale are unknown")
+    return ReplayResult(str(path), inp.kind, cols, summary, pipe.delta0, outputs)
+
+
+_LABEL = {"error_frame": "error frames", "remote_frame": "remote frames",
+          "fd_foreign": "CAN FD frames not ours", "foreign_id": "frames of other ids"}
+
+
+def _nothing_message(path: Path, inp, cfg) -> str:
+    if inp.kind == "serial":
+        st = inp.decoder_stats()
+        return (f"no accel-rt sample frames in {path.name} ({inp.bytes} bytes, "
+                f"{st.get('frames_ok', 0)} valid frames)")
+    if not inp.ids_seen:
+        return f"{path.name}: the log holds no CAN messages"
+    seen = inp.data_ids()
+    ids = ", ".join(seen[:12]) + (", …" if len(seen) > 12 else "")
+    skipped = ", ".join(f"{v} {_LABEL.get(k, k)}" for k, v in sorted(inp.skipped.items()))
+    extra = f"; skipped: {skipped}" if skipped else ""
+    if inp.kind == "dbc":
+        fid = inp.fid
+        if inp.data_frames_with(fid, inp.ext) == 0:
+            return (f"no frames with id 0x{fid:X} ({inp.src.message.name}) in {path.name} "
+                    f"(ids seen: {ids or 'none'}{extra})")
+        st = inp.decoder_stats()
+        return (f"{path.name}: {inp.ids_seen[fid]} frames with id 0x{fid:X}, none decoded "
+                f"with DBC message {inp.src.message.name} ({st['decode_failures']} failures)")
+    sid, fid = inp.sid, inp.fid
+    st = inp.decoder_stats()
+    if inp.data_frames_with(sid, inp.ext) or inp.data_frames_with(fid, inp.ext):
+        return (f"no valid accel-rt sample frames in {path.name}: the frames with id "
+                f"0x{sid:X}/0x{fid:X} fail the protocol checks ({st['bad_crc']} bad E2E "
+                f"CRC, {st['bad_length']} bad length; ids seen: {ids})")
+    return (f"no frames with id 0x{sid:X} or 0x{fid:X} (accel-rt samples, base "
+            f"0x{cfg.protocol.can_base_id:X}) in {path.name} (ids seen: {ids or 'none'}"
+            f"{extra})")
+
+
+# -- exact: the live loop ---------------------------------------------------------------
+
+def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
+    if inp.kind == "serial":
+        dec = SerialDecoder()
+        inp.decoder_stats = lambda: dec.stats.as_dict()
+        decode = lambda chunk: list(dec.feed(chunk))  # noqa: E731
+    else:
+        decode = inp.decode_live
+        dec = None
+
+    def timed(chunk):
+        items = decode(chunk)
+        if items:
+            timing.add(np.full(len(items), clock.now), items,
+                       [type(it) is SampleBlock for it in items])
+        return items
+
+    src = _Adapter(inp, timed)
+    if dec is not None:
+        src.flush_decoder = lambda: list(dec.flush())
+    sink = _Collector(opt.keep_outputs)
+    rt = Runtime(src, pipe, [sink], None, health_period=1.0, log=lambda m: None)
+    first = True
+    for t, chunk in _progress(inp.chunks(), opt.progress, inp.path.name):
+        clock.now = t
+        if first:
+            rt.last_health = t
+            first = False
+        elif dec is not None and dec.buffered and pipe._silent():
+            pipe.feed(src.flush_decoder(), t)  # SPEC §7: a frame cut off by silence
+        if t - rt.last_health >= rt.health_period:
+            rt._health(t)
+        rt._handle([("data", t, chunk)], final=True)
+    if dec is not None:
+        pipe.feed(list(dec.flush()), clock.now)
+    _timing_from_pipeline(timing, pipe)
+    return _columns(sink.parts), sink.outputs
+
+
+# -- fast: bulk decode, merged runs ------------------------------------------------------
+
+def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
+    pipe.sliding = SlidingEstimator(pipe.est, hop=pipe.sliding.hop,
+                                    capacity=pipe.est.window + _FAST_RING)
+    parts: list = []
+    outputs: list = []
+    mask = (1 << inp.index_bits) - 1
+    last_t = None
+    for times, items in _progress(inp.batches(), opt.progress, inp.path.name):
+        n_items = len(items)
+        is_block = [type(it) is SampleBlock for it in items]
+        good = [b and it.status == _GOOD for b, it in zip(is_block, items, strict=True)]
+        timing.add(times, items, is_block)
+        k = 0
+        tl = times.tolist()
+        while k < n_items:
+            t = tl[k]
+            if last_t is not None and t - last_t >= 1.0:
+                clock.now = t
+                pipe.tick(t)
+            if good[k]:
+                # a run of contiguous valid blocks: one merged block, one pipeline step
+                j = k + 1
+                nxt = (items[k].first_index + len(items[k].angles)) & mask
+                while j < n_items and good[j] and items[j].first_index == nxt:
+                    nxt = (nxt + len(items[j].angles)) & mask
+                    j += 1
+                run = items[k:j]
+                t_run = times[k:j]
+                if j - k == 1:
+                    blk = run[0]
+                    sizes = np.array([len(blk.angles)])
+                else:
+                    sizes = np.fromiter((len(b.angles) for b in run), np.int64, j - k)
+                    blk = make_block(run[0].first_index,
+                                     np.concatenate([np.asarray(b.angles) for b in run]), _GOOD)
+                clock.now = tl[j - 1]
+                r = pipe.feed_many([(tl[j - 1], [blk])])
+                if len(r):
+                    pos = int(sizes.sum()) - 1 - (pipe.tracker.next_index - 1 - r.index)
+                    where = np.searchsorted(np.cumsum(sizes), pos, side="right")
+                    t_est = t_run[np.minimum(where, j - k - 1)]
+                    parts.append(_emit(pipe, r, t_est, opt.keep_outputs, outputs))
+                last_t = tl[j - 1]
+                k = j
+                continue
+            clock.now = t
+            it = items[k]
+            if type(it) is Samples and it.first_index is None and it.valid is True:
+                j = k + 1
+                while j < n_items and type(items[j]) is Samples and \
+                        items[j].first_index is None and items[j].valid is True:
+                    j += 1
+                vals = np.concatenate([np.asarray(s.values, float) for s in items[k:j]])
+                sizes = np.fromiter((np.size(s.values) for s in items[k:j]), np.int64, j - k)
+                clock.now = tl[j - 1]
+                r = pipe.feed_many([(tl[j - 1], [Samples(None, vals, True)])])
+                if len(r):
+                    n = int(sizes.sum())
+                    pos = n - 1 - (pipe.tracker.next_index - 1 - r.index)
+                    where = np.searchsorted(np.cumsum(sizes), pos, side="right")
+                    parts.append(_emit(pipe, r, times[k:j][np.minimum(where, j - k - 1)],
+                                       opt.keep_outputs, outputs))
+                last_t = tl[j - 1]
+                k = j
+                continue
+            r = pipe.feed_many([(t, [it])])
+            if len(r):
+                parts.append(_emit(pipe, r, np.full(len(r), t), opt.keep_outputs, outputs))
+            last_t = t
+            k += 1
+    _timing_from_pipeline(timing, pipe)
+    return _columns(parts), outputs
+
+
+def _emit(pipe: Pipeline, r: Estimates, t_est, keep: bool, outputs: list):
+    """Flags as ``Pipeline.outputs`` sets them, for a whole batch at once."""
+    if keep:
+        frames = pipe.outputs(r)
+        outputs += list(zip(np.asarray(t_est).tolist(), frames, strict=True))
+        flags = np.fromiter((f.flags for f in frames), np.int64, len(frames))
+    else:
+        base = _FAULT if (pipe.fault or pipe._mismatch) else 0
+        flags = np.where(r.missing > 0, base | _DEGRADED, base | _TRACKING).astype(np.int64)
+        pipe._sequence = (pipe._sequence + len(r)) & 0xFFFF_FFFF
+    return r, flags, np.asarray(t_est, float)
+
+
+def _columns(parts) -> dict:
+    if parts:
+        est = Estimates.concat([p[0] for p in parts])
+        flags = np.concatenate([p[1] for p in parts])
+        t = np.concatenate([p[2] for p in parts])
+    else:
+        est, flags, t = Estimates.empty(), np.empty(0, np.int64), np.empty(0)
+    return {
+        "sample_index": est.index, "time": t, "alpha_h": est.alpha_h,
+        "alpha_0h": est.alpha_0h, "acceleration": est.acceleration,
+        "sigma_acceleration": est.sigma_acceleration, "amplitude": est.amplitude,
+        "phase": np.arctan2(est.alpha_s, est.alpha_c), "flags": flags,
+        "missing": est.missing, "delta_alpha_h": est.delta_alpha_h,
+    }
+
+
+# -- timing: receive-time jitter and gaps ------------------------------------------------
+
+class _Timing:
+    """Receive times against sample indices: jitter of (Δt − Δindex·δ0) between
+    consecutive frames, and silences (Δt > 1.5 × the median frame interval)."""
+
+    def __init__(self, bits: int) -> None:
+        self.bits = bits
+        self.t: list = []
+        self.first: list = []
+        self.n: list = []
+        self.delta0 = None
+
+    def add(self, times, items, is_block) -> None:
+        for t, it, b in zip(times.tolist(), items, is_block, strict=True):
+            if b:
+                self.t.append(t)
+                self.first.append(it.first_index)
+                self.n.append(len(it.angles))
+            elif type(it) is Samples:
+                self.t.append(t)
+                self.first.append(-1)
+                self.n.append(np.size(it.values))
+
+    def stats(self, delta0: float, arrays=None) -> dict:
+        if arrays is not None:
+            self.t, self.first, self.n = arrays
+        t = np.asarray(self.t, float)
+        out = {"frames_timed": int(t.size)}
+        if t.size < 3:
+            return out
+        dt = np.diff(t)
+        med = float(np.median(dt))
+        first = np.asarray(self.first, np.int64)
+        n = np.asarray(self.n, np.int64)
+        mod = 1 << self.bits
+        if (first >= 0).all():
+            d = (first[1:] - first[:-1]) % mod
+            ok = (d > 0) & (d < mod // 2)
+            dev = dt[ok] - d[ok] * delta0
+        else:
+            dev = dt - n[1:] * delta0
+        dev = dev - np.median(dev) if dev.size else dev
+        out.update(
+            duration_s=float(t[-1] - t[0]), interval_median_s=med,
+            interval_mean_s=float(dt.mean()), interval_std_s=float(dt.std()),
+            interval_max_s=float(dt.max()),
+            jitter_rms_s=float(np.sqrt(np.mean(dev**2))) if dev.size else math.nan,
+            jitter_max_s=float(np.abs(dev).max()) if dev.size else math.nan,
+        )
+        if med > 0:
+            long = dt > 1.5 * med
+            out["time_gaps"] = int(np.count_nonzero(long))
+            out["time_gap_missing_frames"] = int(np.sum(np.rint(dt[long] / med) - 1))
+            out["time_gap_max_s"] = float(dt[long].max()) if long.any() else 0.0
+        return out
+
+
+def _timing_from_pipeline(timing: _Timing, pipe: Pipeline) -> None:
+    timing.delta0 = pipe.delta0
+
+
+def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elapsed: float,
+             hop: int, opt: ReplayOptions) -> dict:
+    st = pipe.stats.as_dict()
+    dec = inp.decoder_stats()
+    d: dict = {"file": path.name, "kind": inp.kind, "mode": "exact" if opt.exact else "fast"}
+    if inp.kind == "serial":
+        d.update(records=inp.records, bytes=inp.bytes)
+    else:
+        d.update(messages=inp.messages)
+    frames_used = dec.get("frames_ok", 0)
+    d["frames_read"] = inp.records if inp.kind == "serial" else inp.messages
+    d["frames_used"] = frames_used
+    skipped = dict(sorted(inp.skipped.items()))
+    for k in ("bad_crc", "bad_length", "bad_header", "truncated", "unknown_type",
+              "unsupported_version", "incomplete", "decode_failures"):
+        if dec.get(k):
+            skipped[k] = dec[k]
+    d["skipped"] = skipped
+    d["decoder"] = dec
+    if isinstance(pipe.info, DeviceInfo):
+        d["device_info"] = {"serial": pipe.info.device_serial,
+                            "delta0_s": pipe.info.sample_interval_s,
+                            "angle_lsb_rad": pipe.info.angle_lsb_rad}
+    d["pipeline"] = st
+    d.update(gaps=pipe.tracker.gaps, samples_lost=pipe.tracker.samples_lost,
+             resets=st["resets"], restarts=st["restarts"],
+             duplicates=st["duplicates"] + st["out_of_order"])
+    n = len(cols["sample_index"])
+    d["estimates"] = n
+    d["hop"] = hop
+    if n:
+        a = cols["acceleration"]
+        f = cols["flags"]
+        fin = np.isfinite(a)
+        d["acceleration"] = {
+            "mean": float(np.mean(a[fin])), "std": float(np.std(a[fin])),
+            "min": float(np.min(a[fin])), "max": float(np.max(a[fin])),
+            "sigma_median": float(np.median(cols["sigma_acceleration"])),
+            "amplitude_median": float(np.median(cols["amplitude"])),
+        }
+        d["flags"] = {"tracking": int(np.count_nonzero(f & _TRACKING)),
+                      "gap_degraded": int(np.count_nonzero(f & _DEGRADED)),
+                      "fault": int(np.count_nonzero(f & _FAULT))}
+    arrays = inp.timing_arrays() if hasattr(inp, "timing_arrays") else None
+    d["timing"] = timing.stats(pipe.delta0, arrays)
+    d["delta0_s"] = pipe.delta0
+    d["elapsed_s"] = elapsed
+    d["samples_per_s"] = st["samples_in"] / elapsed if elapsed > 0 else math.nan
+    return d
+
+
+def _progress(it, show: bool, name: str):
+    if not show:
+        return it
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return it
+    return tqdm(it, desc=name, unit=" batch", leave=False)
+
+
+# -- several files -----------------------------------------------------------------------
+
+def _one(args):
+    path, opt, writer = args
+    try:
+        res = replay_file(path, opt)
+    except (ValueError, OSError) as exc:  # ReplayInputError, NothingUsable, config errors
+        return str(path), None, f"{exc}", isinstance(exc, NothingUsable)
+    extra = writer(res) if writer is not None else None
+    res.columns = {} if writer is not None else res.columns  # written: keep the reply small
+    return str(path), res, extra, False
+
+
+def replay_files(paths, opt: ReplayOptions | None = None, *, jobs: int | None = None,
+                 writer=None) -> list:
+    """Replay each file independently, in parallel (processes) when there are several.
+
+    Returns ``[(path, ReplayResult | None, error_or_writer_result, nothing_usable)]`` in
+    the order given, whatever order the workers finish in. ``writer(result)``, if given,
+    runs in the worker (outputs are written there; the arrays are not sent back).
+    """
+    opt = opt or ReplayOptions()
+    paths = [str(p) for p in paths]
+    jobs = jobs or min(2, os.cpu_count() or 1)
+    work = [(p, opt, writer) for p in paths]
+    if len(paths) <= 1 or jobs <= 1:
+        return [_one(w) for w in work]
+    with ProcessPoolExecutor(max_workers=min(jobs, len(paths))) as ex:
+        return list(ex.map(_one, work))

@@ -1,0 +1,526 @@
+"""Replay inputs: accel-rt serial captures and every bus log python-can reads.
+
+Each reader yields *batches*: ``(times, items)`` where ``items`` are what a live source's
+``decode`` returns (SampleBlock, DeviceInfo, Samples, DecodeError, …) and ``times[k]``
+is the receive time of item k (capture record time, log message timestamp). Messages
+that are not ours are skipped and counted by reason (``skipped``): error frames, remote
+frames, CAN FD frames with a foreign id, foreign ids.
+"""
+
+from __future__ import annotations
+
+import gzip
+import struct
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from firmware_protocol import CanDecoder, CanLayout, DecodeError, ErrorReason
+from firmware_protocol.can_codec import _BOOT_BIT, INFO_IDENTITY, SAMPLES, SAMPLES_FD
+
+from ..drivers.capture import CAPTURE_MAGIC
+from .decode import SerialBulkDecoder, crc8_rows, make_block
+
+__all__ = ["CAN_SUFFIXES", "input_kind", "SerialCaptureInput", "CanLogInput", "DbcLogInput",
+           "ReplayInputError"]
+
+CAN_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv", ".mf4", ".db")
+_REC = struct.Struct("<dI")
+_HEADER_LEN = len(CAPTURE_MAGIC) + 4
+
+
+class ReplayInputError(ValueError):
+    """The input cannot be replayed (one sentence, for the user)."""
+
+
+def input_kind(path: Path) -> str:
+    """'serial' (accel-rt capture), 'can' (python-can log) or raise ReplayInputError."""
+    name = path.name.lower()
+    if not path.exists():
+        raise ReplayInputError(f"{path}: no such file")
+    if path.is_dir():
+        raise ReplayInputError(f"{path}: is a directory")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(CAPTURE_MAGIC))
+    except OSError as exc:
+        raise ReplayInputError(f"{path}: cannot read ({exc.strerror})") from None
+    if head == CAPTURE_MAGIC:
+        return "serial"
+    if name.endswith(".artcap"):
+        raise ReplayInputError(f"{path.name}: not an accel-rt serial capture (bad header)")
+    base = name[:-3] if name.endswith(".gz") else name
+    suffix = Path(base).suffix
+    if suffix in CAN_SUFFIXES:
+        if name.endswith(".gz") and suffix in (".mf4", ".db"):
+            raise ReplayInputError(f"{path.name}: python-can cannot read a gzip-compressed "
+                                   f"{suffix} file")
+        return "can"
+    raise ReplayInputError(
+        f"{path.name}: unknown log format {Path(name).suffix or '(no suffix)'!r} (replay "
+        f"reads accel-rt captures (.artcap) and python-can logs: "
+        f"{', '.join(CAN_SUFFIXES)}, optionally .gz)")
+
+
+# -- accel-rt serial capture -----------------------------------------------------------
+
+class SerialCaptureInput:
+    """``accel-rt run --capture`` files: records of (host time, bytes as read)."""
+
+    kind = "serial"
+    index_bits = 32
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.skipped: Counter = Counter()
+        self.bulk = SerialBulkDecoder()
+        self.records = 0
+        self.bytes = 0
+
+    def _records(self):
+        data = self.path.read_bytes()
+        if data[:len(CAPTURE_MAGIC)] != CAPTURE_MAGIC or len(data) < _HEADER_LEN:
+            raise ReplayInputError(f"{self.path.name}: not an accel-rt serial capture")
+        version = struct.unpack_from("<H", data, len(CAPTURE_MAGIC))[0]
+        if version != 1:
+            raise ReplayInputError(f"{self.path.name}: capture format version {version} is "
+                                   "not supported (this accel-rt reads version 1)")
+        pos, L = _HEADER_LEN, len(data)
+        times, offs, lens = [], [], []
+        unpack = _REC.unpack_from
+        rs = _REC.size
+        while pos + rs <= L:
+            t, n = unpack(data, pos)
+            if pos + rs + n > L:
+                self.skipped["truncated_record"] += 1
+                break
+            times.append(t)
+            offs.append(pos + rs)
+            lens.append(n)
+            pos += rs + n
+        else:
+            if pos != L:
+                self.skipped["truncated_record"] += 1
+        return data, np.asarray(times, float), offs, lens
+
+    def chunks(self):
+        """Raw records as the live source read them: [(t, bytes)] (exact mode)."""
+        data, times, offs, lens = self._records()
+        self.records = len(offs)
+        mv = memoryview(data)
+        for t, o, n in zip(times.tolist(), offs, lens, strict=True):
+            self.bytes += n
+            yield t, bytes(mv[o:o + n])
+
+    def batches(self):
+        data, times, offs, lens = self._records()
+        self.records = len(offs)
+        mv = memoryview(data)
+        stream = b"".join(mv[o:o + n] for o, n in zip(offs, lens, strict=True))
+        self.bytes = len(stream)
+        rec_end = np.cumsum(np.asarray(lens, dtype=np.int64))
+        tagged = self.bulk.decode(stream, rec_end)
+        tail = self.bulk.flush()
+        if not tagged and not tail:
+            return
+        recs = np.fromiter((r for r, _ in tagged), dtype=np.int64, count=len(tagged))
+        t_items = times[np.minimum(recs, len(times) - 1)] if len(times) else recs * 0.0
+        items = [it for _, it in tagged]
+        if tail:
+            t_end = float(times[-1]) if len(times) else 0.0
+            items += tail
+            t_items = np.concatenate([t_items, np.full(len(tail), t_end)])
+        yield t_items, items
+
+    def decoder_stats(self) -> dict:
+        return self.bulk.stats()
+
+
+# -- python-can logs -------------------------------------------------------------------
+
+def open_log(path: Path):
+    """``can.LogReader`` with file errors turned into one sentence."""
+    import can
+
+    try:
+        if path.name.lower().endswith(".gz"):
+            with gzip.open(path, "rb") as f:
+                f.read(1)  # a damaged gzip fails here, not deep inside the reader
+        return can.LogReader(str(path))
+    except (OSError, EOFError, gzip.BadGzipFile) as exc:
+        raise ReplayInputError(f"{path.name}: cannot read ({_reason(exc)})") from None
+    except ImportError as exc:
+        raise ReplayInputError(f"{path.name}: python-can needs an optional package for this "
+                               f"format ({exc.name or exc})") from None
+    except Exception as exc:  # noqa: BLE001 - python-can raises many kinds on bad headers
+        raise ReplayInputError(f"{path.name}: not a readable {path.suffix} log "
+                               f"({_reason(exc)})") from None
+
+
+def _reason(exc: BaseException) -> str:
+    text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+    return text.rstrip(".")
+
+
+def iter_log(path: Path, chunk: int = 1024):
+    """Lists of up to ``chunk`` messages from python-can's reader; a reader failure
+    part-way (a truncated or damaged file) is one ReplayInputError."""
+    reader = open_log(path)
+    buf: list = []
+    app = buf.append
+    n = 0
+    try:
+        it = iter(reader)
+        while True:
+            try:
+                for m in it:
+                    app(m)
+                    if len(buf) >= chunk:
+                        n += len(buf)
+                        yield buf
+                        buf = []
+                        app = buf.append
+                break
+            except StopIteration:
+                break
+            except Exception as exc:  # noqa: BLE001 - struct.error, BLFParseError, …
+                what = "truncated or damaged" if n + len(buf) else "not a readable"
+                raise ReplayInputError(
+                    f"{path.name}: {what} {_suffix(path)} file after {n + len(buf)} "
+                    f"messages ({_reason(exc)})") from None
+        if buf:
+            yield buf
+    finally:
+        stop = getattr(reader, "stop", None)
+        if stop is not None:
+            try:
+                stop()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def _suffix(path: Path) -> str:
+    name = path.name.lower()
+    base = name[:-3] if name.endswith(".gz") else name
+    return Path(base).suffix.lstrip(".").upper() or "log"
+
+
+def _blf_truncated(path: Path, messages: int) -> str | None:
+    """python-can's BLF reader stops silently at a cut-off object: compare with the
+    object count of the file header."""
+    if not path.name.lower().endswith(".blf"):
+        return None
+    try:
+        with open(path, "rb") as f:
+            head = f.read(144)
+        if head[:4] != b"LOGG":
+            return None
+        # FILE_HEADER: signature, header size, app id/version…, file size (Q @ 16),
+        # uncompressed size (Q @ 24), object count (L @ 32)
+        file_size, = struct.unpack_from("<Q", head, 16)
+        actual = path.stat().st_size
+        if file_size and actual < file_size:
+            return (f"{path.name}: truncated BLF file ({actual} of {file_size} bytes, "
+                    f"{messages} messages readable)")
+    except (OSError, struct.error):
+        return None
+    return None
+
+
+class _Skips:
+    """Classifies the messages that are not for the decoder, counting by reason."""
+
+    def __init__(self) -> None:
+        self.skipped: Counter = Counter()
+        self.ids_seen: Counter = Counter()  # arbitration ids of every message
+        self.odd: Counter = Counter()  # (id, extended, reason) of the skipped ones
+
+    def skip_reason(self, m, ours: bool) -> str | None:
+        if m.is_error_frame:
+            reason = "error_frame"
+        elif m.is_remote_frame:
+            reason = "remote_frame"
+        elif ours:
+            return None
+        else:
+            reason = "fd_foreign" if m.is_fd else "foreign_id"
+        self.odd[(m.arbitration_id, bool(m.is_extended_id), reason)] += 1
+        return reason
+
+    def data_ids(self) -> list[str]:
+        """The data frames' ids seen, as text (29-bit ids with 8 hex digits)."""
+        n = Counter(self.ids_seen)
+        ext = set()
+        for (aid, is_ext, reason), k in self.odd.items():
+            if reason in ("error_frame", "remote_frame"):
+                n[aid] -= k
+            elif is_ext:
+                ext.add(aid)
+        return [f"0x{a:08X}" if (a in ext or a > 0x7FF) else f"0x{a:X}"
+                for a in sorted(a for a, k in n.items() if k > 0)]
+
+    def data_frames_with(self, aid: int, extended: bool) -> int:
+        n = self.ids_seen.get(aid, 0)
+        for (a, is_ext, reason), k in self.odd.items():
+            if a == aid and (reason in ("error_frame", "remote_frame") or is_ext != extended):
+                n -= k
+        return n
+
+
+class CanLogInput(_Skips):
+    """Our protocol's frames in a python-can log (live decoder semantics, bulk path for
+    sample messages)."""
+
+    kind = "can"
+    index_bits = 16
+
+    def __init__(self, path: Path, layout: CanLayout, chunk: int = 1024) -> None:
+        super().__init__()
+        self.path = path
+        self.layout = layout
+        self.dec = CanDecoder(layout)
+        self.chunk = chunk
+        self.sid = layout.arbitration_id(SAMPLES)
+        self.fid = layout.arbitration_id(SAMPLES_FD)
+        self.ours = {layout.arbitration_id(m) for m in
+                     __import__("firmware_protocol").CAN_MESSAGES}
+        self.ext = layout.extended_id
+        self.messages = 0
+        self.fast = Counter()  # bulk-path counters, merged into decoder_stats
+        self._last = {SAMPLES.offset: None, SAMPLES_FD.offset: None}
+        self._timed: list = []  # (times, first index, counts) of the sample messages
+
+    def chunks(self):
+        """[(t, [message])] one message per read (exact mode)."""
+        for buf in iter_log(self.path, self.chunk):
+            for m in buf:
+                self.messages += 1
+                self.ids_seen[m.arbitration_id] += 1
+                yield m.timestamp, [m]
+        self._check_truncation()
+
+    def decode_live(self, messages) -> list:
+        """What ``CanSource.decode`` does, with skips counted by reason."""
+        out = []
+        for m in messages:
+            aid = m.arbitration_id
+            ours = aid in self.ours and bool(m.is_extended_id) == self.ext
+            reason = self.skip_reason(m, ours)
+            if reason is not None:
+                self.skipped[reason] += 1
+            out += self.dec.feed(m)
+        return out
+
+    def _check_truncation(self) -> None:
+        msg = _blf_truncated(self.path, self.messages)
+        if msg:
+            raise ReplayInputError(msg)
+
+    def batches(self):
+        sid, ext = self.sid, self.ext
+        ids_seen = self.ids_seen
+        for buf in iter_log(self.path, self.chunk):
+            self.messages += len(buf)
+            ids = [m.arbitration_id for m in buf]
+            ids_seen.update(ids)
+            good = [a == sid and len(m.data) == 8 and not (m.is_error_frame or m.is_remote_frame)
+                    and m.is_extended_id == ext for a, m in zip(ids, buf, strict=True)]
+            times: list = []
+            items: list = []
+            if all(good):
+                self._classic(buf, times, items)
+            else:
+                run: list = []
+                for g, m, a in zip(good, buf, ids, strict=True):
+                    if g:
+                        run.append(m)
+                        continue
+                    if run:
+                        self._classic(run, times, items)
+                        run = []
+                    self._slow(m, a, times, items)
+                if run:
+                    self._classic(run, times, items)
+            if items:
+                yield np.asarray(times, float), items
+        self._check_truncation()
+
+    def _slow(self, m, aid, times, items) -> None:
+        ours = aid in self.ours and bool(m.is_extended_id) == self.ext
+        reason = self.skip_reason(m, ours)
+        if reason is not None:
+            self.skipped[reason] += 1
+            self.dec.stats.messages_in += 1
+            self.dec.stats.foreign_ids += 1
+            return
+        data = m.data
+        if (aid == self.fid and len(data) == 64 and 1 <= data[4] <= 14
+                and crc8_rows(SAMPLES_FD.offset, np.frombuffer(bytes(data), np.uint8)[None])[0]
+                == data[0]):
+            self._samples(SAMPLES_FD.offset, [m], times, items)
+            return
+        if aid == self.layout.arbitration_id(INFO_IDENTITY) and len(data) == 8 \
+                and data[1] & _BOOT_BIT:
+            self._last = {k: None for k in self._last}
+        out = self.dec.feed(m)
+        times.extend([m.timestamp] * len(out))
+        items.extend(out)
+
+    def _classic(self, msgs, times, items) -> None:
+        self._samples(SAMPLES.offset, msgs, times, items)
+
+    def _samples(self, offset: int, msgs, times, items) -> None:
+        n = len(msgs)
+        width = 8 if offset == SAMPLES.offset else 64
+        rows = np.frombuffer(b"".join([m.data for m in msgs]), np.uint8).reshape(n, width)
+        ts = [m.timestamp for m in msgs]
+        ok = crc8_rows(offset, rows) == rows[:, 0]
+        st = self.dec.stats
+        st.messages_in += n
+        if not ok.all():
+            bad = np.flatnonzero(~ok)
+            st.bad_crc += bad.size
+            # keep order: the bad ones become events where they were
+            keep = ok
+        else:
+            keep = None
+        ctr = (rows[:, 1] & 0x0F).astype(np.int64)
+        if keep is not None:
+            ctr_k = ctr[keep]
+        else:
+            ctr_k = ctr
+        # E2E counter continuity (as CanDecoder: first message per id is not checked)
+        jumps_at = np.zeros(n, dtype=bool)
+        if ctr_k.size:
+            last = self._last[offset]
+            prev = np.concatenate(([ctr_k[0] if last is None else last], ctr_k[:-1]))
+            d = (ctr_k - prev - 1) & 0x0F
+            if last is None:
+                d[0] = 0
+            st.counter_repeats += int(np.count_nonzero(d == 0x0F))
+            jmp = (d != 0) & (d != 0x0F)
+            st.counter_jumps += int(np.count_nonzero(jmp))
+            self._last[offset] = int(ctr_k[-1])
+            idx_k = np.flatnonzero(keep) if keep is not None else np.arange(n)
+            jumps_at[idx_k[jmp]] = True
+        head = rows[:, 1]
+        index = rows[:, 2].astype(np.int64) | (rows[:, 3].astype(np.int64) << 8)
+        status = (head >> 4) & 0x07
+        if offset == SAMPLES.offset:
+            angles = rows[:, 4:8].copy().view("<i4").reshape(n)
+            counts = np.ones(n, dtype=np.int64)
+        else:
+            counts = rows[:, 4].astype(np.int64)
+            bad_count = (counts < 1) | (counts > 14)
+            if bad_count.any():
+                ok &= ~bad_count
+                st.bad_length += int(np.count_nonzero(bad_count & ok))
+            angles = rows[:, 8:64].copy().view("<i4").reshape(n, 14)
+        self._timed.append((np.asarray(ts, float)[ok], index[ok], counts[ok]))
+        st.frames_ok += int(np.count_nonzero(ok))
+        st.samples_ok += int(counts[ok].sum())
+        # one SampleBlock per message, merged later by the engine; angles as arrays
+        if offset == SAMPLES.offset:
+            # runs of contiguous good messages of equal status become one block here
+            self._runs(ok, index, status, angles, ts, jumps_at, counts, times, items)
+        else:
+            for k in range(n):
+                if not ok[k]:
+                    times.append(ts[k])
+                    items.append(DecodeError(ErrorReason.BAD_CRC, 64, "ART_SamplesFd: E2E CRC"))
+                    continue
+                c = int(counts[k])
+                times.append(ts[k])
+                items.append(make_block(int(index[k]), angles[k, :c].astype(np.int64),
+                                        int(status[k])))
+                if jumps_at[k]:
+                    times.append(ts[k])
+                    items.append(DecodeError(ErrorReason.COUNTER_JUMP, 64, "counter"))
+
+    def _runs(self, ok, index, status, angles, ts, jumps_at, counts, times, items) -> None:
+        n = index.size
+        # a new block starts where the index is not contiguous, the status changes, a
+        # message is bad or a counter event must be placed after its frame
+        brk = np.ones(n, dtype=bool)
+        if n > 1:
+            brk[1:] = ((index[1:] != ((index[:-1] + 1) & 0xFFFF)) | (status[1:] != status[:-1])
+                       | ~ok[1:] | ~ok[:-1] | jumps_at[:-1])
+        starts = np.flatnonzero(brk).tolist()
+        ends = starts[1:] + [n]
+        okl = ok.tolist()
+        for a, b in zip(starts, ends, strict=True):
+            if not okl[a]:
+                times.append(ts[a])
+                items.append(DecodeError(ErrorReason.BAD_CRC, 8, "ART_Samples: E2E CRC"))
+                continue
+            times.append(ts[b - 1])
+            items.append(make_block(int(index[a]), angles[a:b], int(status[a])))
+            if jumps_at[b - 1]:
+                times.append(ts[b - 1])
+                items.append(DecodeError(ErrorReason.COUNTER_JUMP, 8, "counter"))
+
+    def timing_arrays(self):
+        if not self._timed:
+            return None
+        return tuple(np.concatenate([p[k] for p in self._timed]) for k in range(3))
+
+    def decoder_stats(self) -> dict:
+        d = self.dec.stats.as_dict()
+        d["receive_errors"] = self.skipped.get("error_frame", 0)
+        return d
+
+
+class DbcLogInput(_Skips):
+    """A third-party signal described by a DBC (the runtime's ``DbcSource`` decoding)."""
+
+    kind = "dbc"
+
+    def __init__(self, path: Path, dbc: str, message: str, angle: str,
+                 counter: str | None = None, unit: str | None = None) -> None:
+        from ..drivers import DbcSource
+
+        super().__init__()
+        self.path = path
+        self.src = DbcSource(lambda: None, dbc, message, angle, counter, unit)
+        self.index_bits = self.src.index_bits
+        self.fid = self.src.message.frame_id
+        self.ext = self.src.message.is_extended_frame
+        self.messages = 0
+        self.timestamps: list = []  # receive times of the frames decoded
+
+    def _filter(self, buf):
+        mine = []
+        for m in buf:
+            self.ids_seen[m.arbitration_id] += 1
+            ours = m.arbitration_id == self.fid and bool(m.is_extended_id) == self.ext
+            reason = self.skip_reason(m, ours)
+            if reason is None:
+                mine.append(m)
+            else:
+                self.skipped[reason] += 1
+        return mine
+
+    def chunks(self):
+        for buf in iter_log(self.path):
+            self.messages += len(buf)
+            for m in self._filter(buf):
+                yield m.timestamp, [m]
+        msg = _blf_truncated(self.path, self.messages)
+        if msg:
+            raise ReplayInputError(msg)
+
+    def decode_live(self, messages) -> list:
+        out = self.src.decode(messages)
+        if out:
+            self.timestamps.extend(m.timestamp for m in messages[-len(out):])
+        return out
+
+    def batches(self):
+        for t, msgs in self.chunks():
+            out = self.decode_live(msgs)
+            if out:
+                yield np.full(len(out), t), out
+
+    def decoder_stats(self) -> dict:
+        return self.src.decoder_stats()
