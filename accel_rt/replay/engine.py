@@ -329,8 +329,14 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 r = pipe.feed_many([(tl[j - 1], [blk])])
                 if len(r):
                     pos = int(sizes.sum()) - 1 - (pipe.tracker.next_index - 1 - r.index)
-                    where = np.searchsorted(np.cumsum(sizes), pos, side="right")
-                    t_est = t_run[np.minimum(where, j - k - 1)]
+                    t_samples = np.repeat(t_run, sizes)
+                    st = getattr(inp, "stimes", None)
+                    if st:
+                        at = np.concatenate(([0], np.cumsum(sizes)))
+                        for q in range(k, j):
+                            if q in st:
+                                t_samples[at[q - k]:at[q - k + 1]] = st[q]
+                    t_est = t_samples[np.clip(pos, 0, t_samples.size - 1)]
                     parts.append(_emit(pipe, r, t_est, opt.keep_outputs, outputs))
                 last_t = tl[j - 1]
                 k = j
@@ -357,7 +363,14 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 continue
             r = pipe.feed_many([(t, [it])])
             if len(r):
-                parts.append(_emit(pipe, r, np.full(len(r), t), opt.keep_outputs, outputs))
+                t_est = np.full(len(r), t)
+                st = getattr(inp, "stimes", None)
+                if st and k in st and pipe.tracker.next_index is not None:
+                    ts = st[k]
+                    pos = ts.size - 1 - (pipe.tracker.next_index - 1 - r.index)
+                    inside = pos >= 0
+                    t_est[inside] = ts[pos[inside]]
+                parts.append(_emit(pipe, r, t_est, opt.keep_outputs, outputs))
             last_t = t
             k += 1
     _timing_from_pipeline(timing, pipe)

@@ -290,6 +290,7 @@ class CanLogInput(_Skips):
         self.fast = Counter()  # bulk-path counters, merged into decoder_stats
         self._last = {SAMPLES.offset: None, SAMPLES_FD.offset: None}
         self._timed: list = []  # (times, first index, counts) of the sample messages
+        self.stimes: dict = {}  # item number → per-sample receive times (merged runs)
 
     def chunks(self):
         """[(t, [message])] one message per read (exact mode)."""
@@ -328,6 +329,7 @@ class CanLogInput(_Skips):
                     and m.is_extended_id == ext for a, m in zip(ids, buf, strict=True)]
             times: list = []
             items: list = []
+            self.stimes = {}
             if all(good):
                 self._classic(buf, times, items)
             else:
@@ -344,6 +346,7 @@ class CanLogInput(_Skips):
                     self._classic(run, times, items)
             if items:
                 yield np.asarray(times, float), items
+                self.stimes = {}
         self._check_truncation()
 
     def _slow(self, m, aid, times, items) -> None:
@@ -455,6 +458,8 @@ class CanLogInput(_Skips):
                 items.append(DecodeError(ErrorReason.BAD_CRC, 8, "ART_Samples: E2E CRC"))
                 continue
             times.append(ts[b - 1])
+            if b - a > 1:
+                self.stimes[len(items)] = np.asarray(ts[a:b], float)
             items.append(make_block(int(index[a]), angles[a:b], int(status[a])))
             if jumps_at[b - 1]:
                 times.append(ts[b - 1])

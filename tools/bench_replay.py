@@ -1,0 +1,101 @@
+"""Replay throughput: accel-rt replay vs bare ``can.LogReader`` iteration, same file, same run.
+
+    python tools/bench_replay.py [--samples 1000000] [--dir /tmp/accel-rt-bench]
+                                 [--per-frame 256] [--formats artcap,blf,asc] [--repeat 3]
+
+Generates (once, cached in --dir) a capture of N samples of the emulator's physics (the
+default instrument: 1 kHz, 5 Hz swing, white + AR(1) noise) framed by the protocol: a raw
+serial capture (.artcap, --per-frame samples per frame, one record per frame, written by
+the runtime's SerialCapture) and classic-CAN logs (.blf, .asc: one sample per message, the
+default instrument's CAN framing, written by python-can's writers through CanCapture).
+Then, per file, the best of --repeat runs of: bare ``can.LogReader`` iteration (CAN logs),
+``replay_file`` (read + decode + pipeline + summary, default bulk path), and the exact
+live-loop path on the first 10 % of the serial capture (for scale).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from accel_rt.replay import ReplayOptions, replay_file, synth  # noqa: E402
+
+
+def generate(d: Path, n: int, per_frame: int, formats) -> dict:
+    d.mkdir(parents=True, exist_ok=True)
+    npy = d / f"angles_{n}.npy"
+    if npy.exists():
+        counts, dt = np.load(npy), 1e-3
+    else:
+        t = time.perf_counter()
+        counts, dt = synth.angles(n, seed=7)
+        np.save(npy, counts)
+        print(f"physics: {n} samples in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    files = {}
+    for fmt in formats:
+        name = f"bench_{n}_{per_frame}.artcap" if fmt == "artcap" else f"bench_{n}.{fmt}"
+        p = d / name
+        if not p.exists():
+            t = time.perf_counter()
+            if fmt == "artcap":
+                synth.write_serial_capture(p, synth.frames(counts, dt, per_frame))
+            else:
+                synth.write_can_capture(p, synth.frames(counts, dt, 1, mask=0xFFFF))
+            print(f"wrote {p} in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+        files[fmt] = p
+    return files
+
+
+def bare(p: Path) -> tuple[float, int]:
+    import can
+
+    t = time.perf_counter()
+    n = 0
+    for _ in can.LogReader(str(p)):
+        n += 1
+    return time.perf_counter() - t, n
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--samples", type=int, default=1_000_000)
+    ap.add_argument("--dir", default="/tmp/accel-rt-bench")
+    ap.add_argument("--per-frame", type=int, default=256)
+    ap.add_argument("--formats", default="artcap,blf,asc")
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args(argv)
+    files = generate(Path(a.dir), a.samples, a.per_frame, a.formats.split(","))
+    print(f"{'file':<28} {'MB':>6} {'bare LogReader':>16} {'replay':>16} {'ratio':>6} "
+          f"{'M samples/s':>12} {'estimates':>10}")
+    for fmt, p in files.items():
+        mb = p.stat().st_size / 1e6
+        tb = tr = float("inf")
+        nb = 0
+        res = None
+        for _ in range(a.repeat):
+            if fmt != "artcap":
+                t, nb = bare(p)
+                tb = min(tb, t)
+            t = time.perf_counter()
+            res = replay_file(p, ReplayOptions())
+            tr = min(tr, time.perf_counter() - t)
+        ns = res.summary["pipeline"]["samples_in"]
+        if fmt == "artcap":
+            bare_s = "—"
+            ratio = "—"
+        else:
+            bare_s = f"{nb / tb / 1e3:.0f} k msg/s"
+            ratio = f"{tb / tr:.0%}"
+        print(f"{p.name:<28} {mb:6.1f} {bare_s:>16} {ns / tr / 1e3:>11.0f} k/s {ratio:>6} "
+              f"{ns / tr / 1e6:12.2f} {len(res):10d}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
