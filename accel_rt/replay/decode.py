@@ -18,13 +18,16 @@ import numpy as np
 from firmware_protocol import (
     DecodeError,
     ErrorReason,
+    FrameType,
     SampleBlock,
     SerialDecoder,
+    UnknownFrame,
     crc8_autosar,
     crc16_ccitt_false,
     crc32c,
 )
 from firmware_protocol.errors import DecoderStats
+from firmware_protocol.serial_codec import _parse_payload
 
 __all__ = ["make_block", "SerialBulkDecoder", "crc8_table", "crc8_rows"]
 
@@ -35,6 +38,9 @@ _U32 = struct.Struct("<I")
 _SAMPLES = 0x02
 _MAX_PAYLOAD = 1036
 _TIME_VALID = 0x08
+# minimum payload lengths (SPEC §3.2) of the other frame types
+_MIN_LEN = {int(FrameType.DEVICE_INFO): 20, int(FrameType.OUTPUT): 28,
+            int(FrameType.HEALTH): 32, int(FrameType.REQUEST): 4}
 
 
 def make_block(first_index: int, angles, status: int, device_time_us=None) -> SampleBlock:
@@ -63,6 +69,7 @@ class SerialBulkDecoder:
         self.fast = DecoderStats()
         self.fast_frames = 0
         self.slow_records = 0
+        self._synced = False
 
     def stats(self) -> dict:
         a, b = self.fast, self.dec.stats
@@ -87,16 +94,33 @@ class SerialBulkDecoder:
             while r < nrec and ends[r] <= pos:
                 r += 1
             ok = False
+            other = None
             if pos + 8 <= L:
                 sync, ftype, _res, plen, hcrc = hdr(stream, pos)
-                if (sync == _SYNC and ftype == _SAMPLES and 16 <= plen <= _MAX_PAYLOAD
-                        and pos + 12 + plen <= L
+                if (sync == _SYNC and plen <= _MAX_PAYLOAD and pos + 12 + plen <= L
                         and crc16_ccitt_false(mv[pos:pos + 6]) == hcrc):
                     end = pos + 12 + plen
-                    fmt, status, count, first, time_us = shdr(stream, pos + 8)
-                    if (fmt == 1 and plen == 12 + 4 * count and 1 <= count <= 256
-                            and crc32c(mv[pos:end - 4]) == u32(stream, end - 4)[0]):
-                        ok = True
+                    if ftype == _SAMPLES and plen >= 16:
+                        fmt, status, count, first, time_us = shdr(stream, pos + 8)
+                        if (fmt == 1 and plen == 12 + 4 * count and 1 <= count <= 256
+                                and crc32c(mv[pos:end - 4]) == u32(stream, end - 4)[0]):
+                            ok = True
+                    elif (plen >= _MIN_LEN.get(ftype, _MAX_PAYLOAD + 1)
+                          and crc32c(mv[pos:end - 4]) == u32(stream, end - 4)[0]):
+                        item = _parse_payload(ftype, stream, pos + 8, plen)
+                        if type(item) is not tuple and type(item) is not UnknownFrame:
+                            other = item
+            if other is not None:
+                rr = r
+                while ends[rr] < end:
+                    rr += 1
+                app((rr, other))
+                fast.frames_ok += 1
+                fast.bytes_accepted += end - pos
+                fast.bytes_in += end - pos
+                self._synced = True
+                pos = end
+                continue
             if ok:
                 rr = r
                 while ends[rr] < end:
@@ -109,10 +133,14 @@ class SerialBulkDecoder:
                 fast.bytes_accepted += end - pos
                 fast.bytes_in += end - pos
                 self.fast_frames += 1
+                self._synced = True
                 pos = end
                 continue
             # anything else: the live decoder, from here to a clean record boundary
             dec = self.dec
+            if self._synced:
+                dec._aligned = True  # as the live decoder after a good frame
+                self._synced = False
             lo = pos
             while r < nrec:
                 hi = ends[r]

@@ -19,6 +19,7 @@ Two ways to drive it:
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -30,7 +31,9 @@ import numpy as np
 
 from firmware_protocol import (
     CanLayout,
+    DecodeError,
     DeviceInfo,
+    InfoFlags,
     OutputFlags,
     SampleBlock,
     SerialDecoder,
@@ -174,12 +177,19 @@ def _pipeline(cfg, opt: ReplayOptions, inp, clock):
         raise ValueError(f"--hop {hop}: must be ≥ 1")
     if max_gap < 0:
         raise ValueError(f"--max-gap {max_gap}: must be ≥ 0")
-    est = cfg.build_estimator()
+    est = _estimator(cfg)
     # exactly as accel_rt.commands.run builds it
     pipe = Pipeline(est, hop=hop, max_gap=max_gap, index_bits=inp.index_bits,
                     require_info=inp.kind != "dbc", angle_lsb=cfg.instrument.angle_lsb,
                     clock=clock)
     return pipe, hop
+
+
+@functools.lru_cache(maxsize=4)
+def _estimator(cfg):
+    """``cfg.build_estimator()``, built once per configuration and process (the refined
+    compensation's fit at construction costs ~0.1 s; replaying many files reuses it)."""
+    return cfg.build_estimator()
 
 
 class _Clock:
@@ -313,29 +323,43 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 # a run of contiguous valid blocks: one merged block, one pipeline step
                 j = k + 1
                 nxt = (items[k].first_index + len(items[k].angles)) & mask
-                while j < n_items and good[j] and items[j].first_index == nxt:
-                    nxt = (nxt + len(items[j].angles)) & mask
+                hoisted = []  # items that change nothing but counters: fed first
+                sel = [k]
+                while j < n_items:
+                    if good[j]:
+                        if items[j].first_index != nxt:
+                            break
+                        nxt = (nxt + len(items[j].angles)) & mask
+                        sel.append(j)
+                    elif _transparent(items[j], pipe.info, nxt):
+                        hoisted.append((tl[j], [items[j]]))
+                    else:
+                        break
                     j += 1
-                run = items[k:j]
-                t_run = times[k:j]
-                if j - k == 1:
+                if len(sel) != j - k:
+                    while not good[j - 1]:  # a run ends on a block
+                        hoisted.pop()
+                        j -= 1
+                run = [items[q] for q in sel] if len(sel) != j - k else items[k:j]
+                t_run = times[sel] if len(sel) != j - k else times[k:j]
+                if len(run) == 1:
                     blk = run[0]
                     sizes = np.array([len(blk.angles)])
                 else:
-                    sizes = np.fromiter((len(b.angles) for b in run), np.int64, j - k)
+                    sizes = np.fromiter((len(b.angles) for b in run), np.int64, len(run))
                     blk = make_block(run[0].first_index,
                                      np.concatenate([np.asarray(b.angles) for b in run]), _GOOD)
                 clock.now = tl[j - 1]
-                r = pipe.feed_many([(tl[j - 1], [blk])])
+                r = pipe.feed_many([*hoisted, (tl[j - 1], [blk])])
                 if len(r):
                     pos = int(sizes.sum()) - 1 - (pipe.tracker.next_index - 1 - r.index)
                     t_samples = np.repeat(t_run, sizes)
                     st = getattr(inp, "stimes", None)
                     if st:
                         at = np.concatenate(([0], np.cumsum(sizes)))
-                        for q in range(k, j):
+                        for w, q in enumerate(sel):
                             if q in st:
-                                t_samples[at[q - k]:at[q - k + 1]] = st[q]
+                                t_samples[at[w]:at[w + 1]] = st[q]
                     t_est = t_samples[np.clip(pos, 0, t_samples.size - 1)]
                     parts.append(_emit(pipe, r, t_est, opt.keep_outputs, outputs))
                 last_t = tl[j - 1]
@@ -375,6 +399,19 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
             k += 1
     _timing_from_pipeline(timing, pipe)
     return _columns(parts), outputs
+
+
+def _transparent(item, info, nxt: int) -> bool:
+    """True for an item that only counts (a repeated DeviceInfo announcing the index
+    expected next, with unchanged timing and scale; a decode error event; a frame not for
+    us): feeding it before the run it sits in changes no estimate, flag or state."""
+    tp = type(item)
+    if tp is DeviceInfo:
+        return (info is not None and not item.flags & InfoFlags.BOOT
+                and item.sample_interval_ns == info.sample_interval_ns
+                and item.angle_lsb_frad == info.angle_lsb_frad
+                and item.next_sample_index == nxt)
+    return tp is DecodeError
 
 
 def _emit(pipe: Pipeline, r: Estimates, t_est, keep: bool, outputs: list):
