@@ -45,14 +45,14 @@ def write_csv(res: ReplayResult, path) -> None:
     except OSError as exc:
         raise ValueError(f"cannot write {path}: {exc.strerror}") from None
     with f:
+        f.write(",".join(COLUMNS) + "\n")
         if have_pyarrow():
             import pyarrow.csv as pacsv
 
-            f.close()
-            pacsv.write_csv(_table(res), str(path),
-                            pacsv.WriteOptions(quoting_style="none"))
+            f.flush()
+            pacsv.write_csv(_table(res), f.buffer,
+                            pacsv.WriteOptions(include_header=False, quoting_style="none"))
             return
-        f.write(",".join(COLUMNS) + "\n")
         c = res.columns
         cols = [np.asarray(c[k]).tolist() for k in COLUMNS]
         step = 65536
