@@ -84,3 +84,49 @@ def test_every_emulator_fault_is_survived_counted_and_reported(tmp_path):
     assert len(tail) and np.all(np.abs(tail.acceleration - 9.80665) < 0.05)
     total = sum(len(e) for e in rec.est)
     assert total > 3000
+
+
+def test_every_emulator_fault_over_slcan_on_pty(tmp_path):
+    import can
+
+    from accel_rt.drivers import CanPublisher, CanSource
+    from accel_rt.emulator import SlcanPty
+    from firmware_protocol import CanLayout
+
+    sc = scenario_from_dict({
+        "scenario": {"duration": 6.0, "seed": 6, "transport": "slcan-pty"},
+        "config": {"estimator": {"window": 200, "compensation": "paper", "max_gap": 30}},
+        "faults": FAULTS,
+    })
+    link = tmp_path / "slcan"
+    tr = SlcanPty(link=str(link))
+    em = Emulator(sc, tr, pacing="realtime", truth=Truth(sc))
+    stop = threading.Event()
+    em_thread = threading.Thread(target=em.run, args=(stop,), daemon=True)
+    em_thread.start()
+    est = sc.config.build_estimator()
+    p = sc.config.protocol
+    src = CanSource(lambda: can.Bus(interface="slcan", channel=str(link), sleep_after_open=0),
+                    CanLayout(p.can_base_id, p.can_extended_id), timeout=0.01)
+    rec = Recorder()
+    pipe = Pipeline(est, max_gap=sc.config.estimator.max_gap, index_bits=16)
+    rt = Runtime(src, pipe, [CanPublisher(src), rec], health_period=0.05,
+                 backoff=(0.02, 0.2), log=lambda m: None)
+    rt_thread = threading.Thread(target=rt.run, daemon=True)
+    rt_thread.start()
+    em_thread.join(20)
+    time.sleep(0.3)
+    rt.stop()
+    rt_thread.join(5)
+    stop.set()
+    last = rec.healths[-1]
+    info = rec.info[-1]
+    assert last.crc_failures >= 1  # bit flips and dropped bytes: E2E CRC-8 failures
+    assert last.gaps >= 1 and last.samples_lost >= 1
+    assert last.duplicates >= 1
+    assert last.resets >= 1
+    states = {h.state for h in rec.healths}
+    assert HealthState.NO_DATA in states and HealthState.TRACKING in states
+    assert rt.reconnects >= 1 and info["restarts_link"] >= 1
+    tail = rec.est[-1]
+    assert len(tail) and np.all(np.abs(tail.acceleration - 9.80665) < 0.05)

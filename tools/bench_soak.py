@@ -126,7 +126,7 @@ def main():
         "host_gaps": s.get("gaps"), "host_samples_lost": s.get("samples_lost"),
         "host_crc_failures": s.get("crc_failures"), "host_samples_behind": s.get("samples_behind"),
         "host_outputs": s.get("outputs"), "host_restarts": s.get("restarts"),
-        "host_rate_hz": s.get("rate_hz"), "host_jitter_rms_s": s.get("jitter_rms_s"),
+        "host_rate_hz": s.get("mean_rate_hz"), "host_jitter_rms_s": s.get("jitter_rms_s"),
         "capture_files": len(files), "capture_bytes": cap_bytes, "capture_samples": cap_samples,
         "capture_frames": cap_blocks, "capture_in_order": in_order,
         "rss_start_kib": int(rss[i1]) if rss.size else None,

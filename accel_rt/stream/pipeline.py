@@ -141,6 +141,7 @@ class Pipeline:
         self.fault = False  # sensor reports SENSOR_FAULT (latest block)
         self.linked = True
         self.last_data = None  # host time of the latest frame
+        self.first_data = None  # host time of the first sample block
         self._auto_index = 0
         # health period: achieved rate and δ0 jitter (host clock vs device counter)
         self._p_t0 = None
@@ -322,6 +323,8 @@ class Pipeline:
         st.blocks += 1
         st.samples_in += n
         self.last_data = t_host
+        if self.first_data is None:
+            self.first_data = t_host
         self._last_block = n
         tracker = self.tracker
         wire = first & self._mask
@@ -450,6 +453,14 @@ class Pipeline:
             self._p_n += 1
             self._p_max = max(self._p_max, abs(d))
         self._p_prev = (t, end_index)
+
+    @property
+    def mean_rate_hz(self) -> float:
+        """Samples received per second of host time, first block to latest."""
+        if self.first_data is None or self.last_data is None or \
+                self.last_data <= self.first_data:
+            return math.nan
+        return self.stats.samples_in / (self.last_data - self.first_data)
 
     def end_period(self, now: float | None = None) -> None:
         """Close a health period: achieved input rate and δ0 jitter since the last call."""

@@ -207,7 +207,8 @@ class Runtime:
         d.update(self.source.link_stats())
         d.update(gaps=pipe.tracker.gaps, samples_lost=pipe.tracker.samples_lost)
         d.update(pipe.stats.as_dict())
-        d.update(rate_hz=pipe.rate_hz, jitter_rms_s=pipe.jitter_rms,
+        d.update(rate_hz=pipe.rate_hz, mean_rate_hz=pipe.mean_rate_hz,
+                 jitter_rms_s=pipe.jitter_rms,
                  jitter_max_s=pipe.jitter_max, outputs=self.outputs,
                  reconnects=self.reconnects, link_failures=self.link_failures)
         d["decoder"] = self.source.decoder_stats()
