@@ -9,9 +9,11 @@ frames, CAN FD frames with a foreign id, foreign ids.
 
 from __future__ import annotations
 
+import gc
 import gzip
 import struct
 from collections import Counter
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
@@ -165,33 +167,30 @@ def _reason(exc: BaseException) -> str:
 
 def iter_log(path: Path, chunk: int = 1024):
     """Lists of up to ``chunk`` messages from python-can's reader; a reader failure
-    part-way (a truncated or damaged file) is one ReplayInputError."""
+    part-way (a truncated or damaged file) is one ReplayInputError. The cyclic garbage
+    collector is paused meanwhile: messages are acyclic, and its passes over the chunk
+    held in memory otherwise cost a tenth of the reading time."""
     reader = open_log(path)
-    buf: list = []
-    app = buf.append
     n = 0
+    was = gc.isenabled()
+    gc.disable()
     try:
         it = iter(reader)
         while True:
             try:
-                for m in it:
-                    app(m)
-                    if len(buf) >= chunk:
-                        n += len(buf)
-                        yield buf
-                        buf = []
-                        app = buf.append
-                break
-            except StopIteration:
-                break
+                buf = list(islice(it, chunk))
             except Exception as exc:  # noqa: BLE001 - struct.error, BLFParseError, …
-                what = "truncated or damaged" if n + len(buf) else "not a readable"
+                what = "truncated or damaged" if n else "not a readable"
                 raise ReplayInputError(
-                    f"{path.name}: {what} {_suffix(path)} file after {n + len(buf)} "
+                    f"{path.name}: {what} {_suffix(path)} file after about {n} "
                     f"messages ({_reason(exc)})") from None
-        if buf:
+            if not buf:
+                return
+            n += len(buf)
             yield buf
     finally:
+        if was:
+            gc.enable()
         stop = getattr(reader, "stop", None)
         if stop is not None:
             try:
@@ -321,32 +320,46 @@ class CanLogInput(_Skips):
     def batches(self):
         sid, ext = self.sid, self.ext
         ids_seen = self.ids_seen
+        times: list = []
+        items: list = []
+        self.stimes = {}
         for buf in iter_log(self.path, self.chunk):
-            self.messages += len(buf)
+            n = len(buf)
+            self.messages += n
             ids = [m.arbitration_id for m in buf]
-            ids_seen.update(ids)
-            good = [a == sid and len(m.data) == 8 and not (m.is_error_frame or m.is_remote_frame)
-                    and m.is_extended_id == ext for a, m in zip(ids, buf, strict=True)]
-            times: list = []
-            items: list = []
-            self.stimes = {}
-            if all(good):
-                self._classic(buf, times, items)
+            datas = [m.data for m in buf]
+            if ext:
+                odd = [m.is_error_frame or m.is_remote_frame or not m.is_extended_id
+                       for m in buf]
             else:
-                run: list = []
-                for g, m, a in zip(good, buf, ids, strict=True):
-                    if g:
-                        run.append(m)
-                        continue
-                    if run:
-                        self._classic(run, times, items)
-                        run = []
-                    self._slow(m, a, times, items)
-                if run:
-                    self._classic(run, times, items)
-            if items:
+                odd = [m.is_error_frame or m.is_remote_frame or m.is_extended_id for m in buf]
+            if (ids.count(sid) == n and not any(odd)
+                    and len(blob := b"".join(datas)) == 8 * n
+                    and all(len(d) == 8 for d in datas)):
+                # the common case: a chunk of our classic sample messages only
+                ids_seen[sid] += n
+                rows = np.frombuffer(blob, np.uint8).reshape(n, 8)
+                self._samples(SAMPLES.offset, rows, [m.timestamp for m in buf], times, items)
+            else:
+                ids_seen.update(ids)
+                ok = ((np.asarray(ids) == sid) & ~np.asarray(odd, dtype=bool)
+                      & (np.fromiter(map(len, datas), np.int64, n) == 8))
+                bad = np.flatnonzero(~ok).tolist()
+                a = 0
+                for q in [*bad, n]:
+                    if q > a:  # a segment of our classic sample messages
+                        rows = np.frombuffer(b"".join(datas[a:q]), np.uint8).reshape(q - a, 8)
+                        self._samples(SAMPLES.offset, rows, [m.timestamp for m in buf[a:q]],
+                                      times, items)
+                    if q < n:
+                        self._slow(buf[q], ids[q], times, items)
+                    a = q + 1
+            if len(times) >= 64:  # a few vectorized pipeline steps per yield, not one per chunk
                 yield np.asarray(times, float), items
+                times, items = [], []
                 self.stimes = {}
+        if items:
+            yield np.asarray(times, float), items
         self._check_truncation()
 
     def _slow(self, m, aid, times, items) -> None:
@@ -361,7 +374,7 @@ class CanLogInput(_Skips):
         if (aid == self.fid and len(data) == 64 and 1 <= data[4] <= 14
                 and crc8_rows(SAMPLES_FD.offset, np.frombuffer(bytes(data), np.uint8)[None])[0]
                 == data[0]):
-            self._samples(SAMPLES_FD.offset, [m], times, items)
+            self._rows(SAMPLES_FD.offset, [m], times, items)
             return
         if aid == self.layout.arbitration_id(INFO_IDENTITY) and len(data) == 8 \
                 and data[1] & _BOOT_BIT:
@@ -371,13 +384,15 @@ class CanLogInput(_Skips):
         items.extend(out)
 
     def _classic(self, msgs, times, items) -> None:
-        self._samples(SAMPLES.offset, msgs, times, items)
+        self._rows(SAMPLES.offset, msgs, times, items)
 
-    def _samples(self, offset: int, msgs, times, items) -> None:
-        n = len(msgs)
+    def _rows(self, offset: int, msgs, times, items) -> None:
         width = 8 if offset == SAMPLES.offset else 64
-        rows = np.frombuffer(b"".join([m.data for m in msgs]), np.uint8).reshape(n, width)
-        ts = [m.timestamp for m in msgs]
+        rows = np.frombuffer(b"".join([m.data for m in msgs]), np.uint8).reshape(-1, width)
+        self._samples(offset, rows, [m.timestamp for m in msgs], times, items)
+
+    def _samples(self, offset: int, rows, ts, times, items) -> None:
+        n = rows.shape[0]
         ok = crc8_rows(offset, rows) == rows[:, 0]
         st = self.dec.stats
         st.messages_in += n
