@@ -202,7 +202,7 @@ def test_single_sample_frames_scalar_path_equals_batch_k2000():
                        sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95, lsb=1e-9, seed=8)
     counts = np.rint(rec.angle / 1e-9).astype(np.int64)
     p = Pipeline(est)
-    assert p.sliding._py_poly is not None  # the float finishing reproduces est.finish
+
     parts = [p.feed([INFO])]
     parts += [p.feed([SampleBlock(i, (int(counts[i]),))]) for i in range(counts.size)]
     acc = np.concatenate([r.acceleration for r in parts if len(r)])

@@ -65,11 +65,22 @@ class OddPolynomial:
         """Σ_a (c²)^a Σ_b coef[a, b] (s²)^b by nested Horner (fewest operations measured)."""
         acc = None
         for a in range(order, -1, -1):
-            q = coef[a, order - a]
+            row = coef[a]
+            q = row[order - a]
             for b in range(order - a - 1, -1, -1):
-                q = q * s2 + coef[a, b]
+                q = q * s2 + row[b]
             acc = q if acc is None else acc * c2 + q
         return acc
+
+    def scalar(self, c: float, s: float) -> float:
+        """The same polynomial for one window in Python floats (no numpy call overhead:
+        the 1-sample-per-frame hot path); the operations are those of ``__call__``."""
+        fl = self.__dict__.get("_float_coef")
+        if fl is None:
+            fl = self._float_coef = (self.f.tolist(), self.g.tolist())
+        c2, s2 = c * c, s * s
+        return (c * self._horner(fl[0], c2, s2, self.order)
+                + s * self._horner(fl[1], c2, s2, self.order))
 
     def __call__(self, c, s, c2=None, s2=None, out=None):
         c = np.asarray(c, dtype=float)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -213,18 +214,37 @@ class WindowEstimator:
             np.subtract(r.alpha_h[a:b], r.delta_alpha_h[a:b], out=r.alpha_0h[a:b])
             np.multiply(r.alpha_0h[a:b], self.k_alpha, out=r.acceleration[a:b])
 
+    def compensate(self, alpha_c, alpha_s):
+        """Δα_H for linear-fit states (α̂_C, α̂_S): floats (fast, pure Python) or arrays."""
+        if np.ndim(alpha_c) == 0 and np.ndim(alpha_s) == 0:
+            if self._compensate is None:
+                return 0.0
+            return self._compensate.scalar(float(alpha_c), float(alpha_s))
+        if self._compensate is None:
+            return np.zeros(np.broadcast(alpha_c, alpha_s).shape)
+        return self._compensate(alpha_c, alpha_s)
+
     def finish(self, alpha_h, alpha_c, alpha_s) -> WindowEstimate:
         """Amplitude, phase and compensation for given linear-fit states (arrays or
         floats), e.g. computed by a streaming runtime from the weights: the same
-        closed form ``process`` applies; σ is the full-window value."""
+        closed form ``process`` applies; σ is the full-window value. Floats take a
+        pure-Python path (a few µs) and give floats."""
+        if np.ndim(alpha_h) == np.ndim(alpha_c) == np.ndim(alpha_s) == 0:
+            h, c, s = float(alpha_h), float(alpha_c), float(alpha_s)
+            delta = self.compensate(c, s)
+            a0 = h - delta
+            return WindowEstimate(
+                alpha_h=h, alpha_c=c, alpha_s=s, amplitude=math.sqrt(c * c + s * s),
+                phase=math.atan2(s, c), delta_alpha_h=delta, alpha_0h=a0,
+                acceleration=self.k_alpha * a0, sigma_alpha_h=self.sigma_alpha_h,
+                sigma_acceleration=abs(self.k_alpha) * self.sigma_alpha_h,
+            )
         shape = np.broadcast(alpha_h, alpha_c, alpha_s).shape
         z = np.empty((3, int(np.prod(shape))))
         for k, v in enumerate((alpha_h, alpha_c, alpha_s)):
             z[k] = np.broadcast_to(np.asarray(v, dtype=float), shape).ravel()
         r = self._empty_result(z)
         self._finish_range(r, 0, z.shape[1])
-        if shape == ():
-            return WindowEstimate(**{k: float(v[0]) for k, v in r.__dict__.items()})
         return WindowEstimate(**{k: v.reshape(shape) for k, v in r.__dict__.items()})
 
     def estimate(self, x) -> WindowEstimate:
@@ -234,8 +254,8 @@ class WindowEstimator:
             raise ValueError(f"x has shape {x.shape}: estimate() needs one window of shape "
                              f"({self.window},)")
         _check_finite(x)
-        z = self._D @ x
-        return self.finish(z[0], z[1], z[2])
+        h, c, s = (self._D @ x).tolist()
+        return self.finish(h, c, s)
 
     def process(self, x) -> WindowEstimate:
         """Estimates of every complete window of the stream x (N ≥ K): N − K + 1 of them.

@@ -11,7 +11,6 @@ holding missing samples are estimated by exact GLS on the samples present
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,43 +104,8 @@ class SlidingEstimator:
         self.windows = 0  # windows computed since construction (emitted ones)
         self.masked_windows = 0
         self.unidentifiable = 0  # windows whose samples present could not be fitted
-        self._fast_finish = self._check_fast_finish()
         self._last_bad = -1  # ring position (since restart) of the newest missing sample
-        self._setup_scalar_path()
-
-    def _finish_one(self, z):
-        """One window's finishing, the closed form ``WindowEstimator.process`` applies
-        (amplitude, compensation Δα_H, α_0H, K_α·α_0H) without its per-call overhead
-        (~100 µs for one window): the 1 kHz single-sample path. Self-checked against
-        ``est.finish`` at construction; on any mismatch ``est.finish`` is used."""
-        z = np.asarray(z, dtype=float).reshape(3, -1)
-        h, c, s = z[0], z[1], z[2]
-        c2, s2 = c * c, s * s
-        amp = np.sqrt(c2 + s2)
-        comp = self._comp
-        n = h.size
-        delta = comp(c, s, c2, s2, out=np.empty(n)) if comp is not None else np.zeros(n)
-        a0 = h - delta
-        return _One(h, c, s, amp, delta, a0, a0 * self.est.k_alpha)
-
-    def _check_fast_finish(self) -> bool:
-        est = self.est
-        self._comp = getattr(est, "_compensate", None)
-        if self._comp is not None and not callable(self._comp):
-            return False
-        try:
-            for z in ((0.098, 0.03, -0.01), (-0.2, 1e-3, 0.04), (0.0, 0.0, 0.0)):
-                z = np.array(z)
-                ref = est.finish(z[0:1], z[1:2], z[2:3])
-                got = self._finish_one(z)
-                for f in ("alpha_h", "amplitude", "delta_alpha_h", "alpha_0h",
-                          "acceleration"):
-                    if not np.array_equal(np.asarray(getattr(ref, f), float).ravel(),
-                                          getattr(got, f)):
-                        return False
-        except Exception:  # noqa: BLE001 - any incompatibility: use est.finish
-            return False
-        return True
+        self._sigma_acc = abs(est.k_alpha) * self._sigma
 
     @property
     def masked_solver(self) -> MaskedSolver:
@@ -182,59 +146,21 @@ class SlidingEstimator:
         j = count - K
         if j < 0 or j % self.hop:
             return _EMPTY
-        if self._last_bad >= j or self._py_poly is None:
+        if self._last_bad >= j:
             return self._windows(1)
         return self._clean_one(ring.tail_values(K), index)
 
     def _clean_one(self, window, index: int) -> Estimates:
-        """Estimate of one clean window, finishing in floats (see ``push_one``)."""
+        """Estimate of one clean window: one dot product and the estimator's float
+        finishing (``WindowEstimator.finish`` on floats, no numpy call overhead)."""
         h, c, s = (self._D @ window).tolist()
-        c2, s2 = c * c, s * s
-        amp = math.sqrt(c2 + s2)
-        delta = self._py_comp(c, s, c2, s2)
-        a0 = h - delta
+        r = self.est.finish(h, c, s)
         self.windows += 1
-        vals = np.array((h, c, s, amp, delta, a0, a0 * self._k_alpha, self._sigma_acc))
+        vals = np.array((h, c, s, r.amplitude, r.delta_alpha_h, r.alpha_0h, r.acceleration,
+                         self._sigma_acc))
         return Estimates(np.array((index,), dtype=np.int64), vals[0:1], vals[1:2],
                          vals[2:3], vals[3:4], vals[4:5], vals[5:6], vals[6:7], vals[7:8],
                          _ZERO1)
-
-    def _py_comp(self, c, s, c2, s2):
-        poly = self._py_poly
-        if poly is False:
-            return 0.0
-        f, g, order = poly
-        return c * _horner(f, c2, s2, order) + s * _horner(g, c2, s2, order)
-
-    def _setup_scalar_path(self) -> None:
-        """Python-float copy of the compensation (an odd polynomial); kept only if it
-        reproduces ``est.finish`` bit for bit."""
-        self._k_alpha = self.est.k_alpha
-        self._sigma_acc = abs(self.est.k_alpha) * self._sigma
-        comp = getattr(self.est, "_compensate", None)
-        self._py_poly = None
-        if comp is None:
-            poly = False
-        elif hasattr(comp, "f") and hasattr(comp, "g") and hasattr(comp, "order"):
-            poly = (np.asarray(comp.f).tolist(), np.asarray(comp.g).tolist(), int(comp.order))
-        else:
-            return
-        self._py_poly = poly
-        try:
-            for z in ((0.098, 0.03, -0.01), (-0.2, 1e-3, 0.04), (0.0, 0.0, 0.0),
-                      (0.1, -0.04, 0.035)):
-                ref = self.est.finish(np.array(z[0:1]), np.array(z[1:2]), np.array(z[2:3]))
-                h, c, s = z
-                c2, s2 = c * c, s * s
-                d = self._py_comp(c, s, c2, s2)
-                got = (math.sqrt(c2 + s2), d, h - d, (h - d) * self._k_alpha)
-                want = tuple(float(np.asarray(getattr(ref, f)).ravel()[0]) for f in
-                             ("amplitude", "delta_alpha_h", "alpha_0h", "acceleration"))
-                if got != want:
-                    self._py_poly = None
-                    return
-        except Exception:  # noqa: BLE001 - anything unexpected: the generic path
-            self._py_poly = None
 
     def push(self, first_index: int, values, valid=True) -> Estimates:
         """Append consecutive samples (unwrapped indices from ``first_index``); return
@@ -271,7 +197,7 @@ class SlidingEstimator:
         x, ok, idx = self.ring.tail(n_tail)
         sel = np.arange(j0 - j_lo, j_hi - j_lo + 1, hop)  # window starts within the tail
         n = sel.size
-        if n == 1 and self._py_poly is not None and self._last_bad < j0:  # clean window
+        if n == 1 and self._last_bad < j0:  # clean window
             s0 = int(sel[0])
             return self._clean_one(x[s0:s0 + K], int(idx[s0 + K - 1]))
         if ok.all():
@@ -279,16 +205,10 @@ class SlidingEstimator:
         else:
             bad = np.concatenate(([0], np.cumsum(~ok)))
             missing = (bad[sel + K] - bad[sel]).astype(np.int64)
-        if n == 1 and self._fast_finish:
-            z = self._D @ x[sel[0]:sel[0] + K]  # (3,)
-            r = self._finish_one(z)
-        elif n == 1:
-            z = (self._D @ x[sel[0]:sel[0] + K])[:, None]  # (3, 1)
-            r = self.est.finish(z[0], z[1], z[2])
-        elif n <= _DIRECT_MAX:
+        if n <= _DIRECT_MAX:
             W = np.ascontiguousarray(sliding_window_view(x, K)[sel])
             z = (W @ self._D.T).T  # (3, n)
-            r = self._finish_one(z) if self._fast_finish else self.est.finish(z[0], z[1], z[2])
+            r = self.est.finish(z[0], z[1], z[2])
         else:
             r = self.est.process(x)
             if hop > 1:
@@ -316,10 +236,7 @@ class SlidingEstimator:
                     keep[ks[~good]] = False
                     self.unidentifiable += int(np.count_nonzero(~good))
             self.masked_windows += int(deg.size)
-            if self._fast_finish:
-                r = self._finish_one(np.stack((alpha_h, alpha_c, alpha_s)))
-            else:
-                r = self.est.finish(alpha_h, alpha_c, alpha_s)
+            r = self.est.finish(alpha_h, alpha_c, alpha_s)
         self.windows += n
         out = Estimates(
             index=idx[sel + K - 1].copy(), alpha_h=np.asarray(r.alpha_h, float),
@@ -333,26 +250,6 @@ class SlidingEstimator:
         if not keep.all():
             out = Estimates(*(getattr(out, f)[keep] for f in Estimates.__dataclass_fields__))
         return out
-
-
-def _horner(coef, c2, s2, order):
-    acc = None
-    for a in range(order, -1, -1):
-        row = coef[a]
-        q = row[order - a]
-        for b in range(order - a - 1, -1, -1):
-            q = q * s2 + row[b]
-        acc = q if acc is None else acc * c2 + q
-    return acc
-
-
-class _One:
-    __slots__ = ("alpha_h", "alpha_c", "alpha_s", "amplitude", "delta_alpha_h", "alpha_0h",
-                 "acceleration")
-
-    def __init__(self, *values):
-        for k, v in zip(self.__slots__, values, strict=True):
-            setattr(self, k, v)
 
 
 def _take(r, sel):
