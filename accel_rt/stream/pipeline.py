@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections import deque
 from dataclasses import asdict, dataclass
 
@@ -30,6 +31,7 @@ import numpy as np
 from firmware_protocol import (
     DecodeError,
     DeviceInfo,
+    ErrorReason,
     Health,
     HealthState,
     InfoFlags,
@@ -48,6 +50,9 @@ __all__ = ["PipelineStats", "Pipeline", "Samples"]
 _U32 = 0xFFFF_FFFF
 _BAD_STATUS = int(SampleStatus.SATURATED | SampleStatus.SENSOR_FAULT)
 _VALID = int(SampleStatus.VALID)
+_I64_MIN, _I64_MAX = -(2**63), 2**63 - 1
+_FAULT = int(OutputFlags.FAULT)
+_warned_dup_window = False
 
 
 @dataclass
@@ -90,6 +95,8 @@ class PipelineStats:
     info_mismatch: int = 0  # DeviceInfo δ0 differing from the configured estimator
     other_frames: int = 0  # well-formed frames that are not for us (e.g. Output echoes)
     decode_errors: int = 0  # DecodeError events seen
+    unsupported_version: int = 0  # frames of a protocol version we do not speak (→ INIT)
+    outputs_clamped: int = 0  # non-finite or out-of-range estimates sent clamped with FAULT
     windows: int = 0  # estimates produced
     windows_degraded: int = 0  # estimates with masked samples
     windows_skipped: int = 0  # windows whose samples present did not identify the model
@@ -128,6 +135,7 @@ class Pipeline:
         self._mask = (1 << self.bits) - 1
         self._half = 1 << (self.bits - 1)
         self.dup_window = int(dup_window or self.sliding.ring.capacity)
+        _warn_dup_window(self.bits, self.dup_window)
         self.require_info = require_info
         self.info: DeviceInfo | None = None
         self.angle_lsb = float(angle_lsb)
@@ -206,6 +214,8 @@ class Pipeline:
                 self._info(item, t_host, out)
             elif type(item) is DecodeError:
                 self.stats.decode_errors += 1
+                if item.reason == ErrorReason.UNSUPPORTED_VERSION:
+                    self._unsupported_version(out)
             else:
                 self.stats.other_frames += 1
 
@@ -272,6 +282,17 @@ class Pipeline:
                 self.stats.resets += 1
             else:
                 self.tracker.reset(count=False)
+            self._restart("info", out)
+
+    def _unsupported_version(self, out) -> None:
+        """A frame of a protocol version we do not speak: the device was swapped or
+        reflashed, so its stored DeviceInfo (δ0, LSB) can no longer be trusted — forget it
+        and wait for a new one (state INIT; samples are discarded until then)."""
+        self.stats.unsupported_version += 1
+        if self.info is not None:
+            self.info = None
+            self._mismatch = False
+            self.tracker.reset(count=False)
             self._restart("info", out)
 
     def _samples(self, s: Samples, t_host: float, out) -> None:
@@ -489,8 +510,18 @@ class Pipeline:
                 r.index.tolist(), r.acceleration.tolist(), r.sigma_acceleration.tolist(),
                 r.amplitude.tolist(), r.missing.tolist(), strict=True):
             a = acc * 1e9
-            a = round(a) if math.isfinite(a) else 0  # half to even, as np.rint
-            frames.append(Output(seq, idx & _U32, a, sig, amp, degraded if miss else tracking))
+            fl = degraded if miss else tracking
+            if not math.isfinite(a):
+                a = 0
+                fl |= _FAULT
+                self.stats.outputs_clamped += 1
+            elif not _I64_MIN <= a <= _I64_MAX - 1024:  # 2**63 - 1 is not a float
+                a = _I64_MAX if a > 0 else _I64_MIN
+                fl |= _FAULT
+                self.stats.outputs_clamped += 1
+            else:
+                a = round(a)  # half to even, as np.rint
+            frames.append(Output(seq, idx & _U32, a, sig, amp, fl))
             seq = (seq + 1) & _U32
         self._sequence = seq
         return frames
@@ -513,3 +544,18 @@ class Pipeline:
             duplicates=u32(st.duplicates + st.out_of_order),
             resets=u32(st.resets),
         )
+
+
+def _warn_dup_window(bits: int, dup_window: int) -> None:
+    """Once per process: on 16-bit (CAN) indices a duplicate window of half the index
+    range or more hides device restarts."""
+    global _warned_dup_window
+    half = 1 << (bits - 1)
+    if dup_window >= half and not _warned_dup_window:
+        _warned_dup_window = True
+        warnings.warn(
+            f"duplicate window {dup_window} samples ≥ {half} with {bits}-bit sample indices "
+            f"(CAN): a block that jumps back by less than the window is taken as a duplicate, "
+            f"so a device restart can no longer be seen from the index alone; use a smaller "
+            f"window (ring capacity / dup_window < {half}) or rely on DeviceInfo with BOOT",
+            RuntimeWarning, stacklevel=3)
