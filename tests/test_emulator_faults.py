@@ -1,7 +1,8 @@
-"""Every fault kind injected by the emulator is seen by a host, with matching counts.
+"""Every fault kind injected by the emulator is seen by the host, with matching counts.
 
-Deterministic, in memory and as fast as possible (pacing "fast"); the pty, slcan and
-real-time paths are covered in test_emulator_transports.py.
+The host is the streaming runtime's ``Pipeline`` fed in memory (deterministic, as fast as
+possible, pacing "fast"); the pty, slcan and real-time paths, with the whole runtime, are
+covered in test_emulator_transports.py and test_emulator_cli.py.
 """
 
 import numpy as np
@@ -10,14 +11,15 @@ import pytest
 from accel_rt.emulator import (
     LOST,
     Emulator,
-    InterimHost,
+    HostRecord,
     MemoryCan,
     MemorySerial,
     account_faults,
     scenario_from_dict,
     score,
 )
-from firmware_protocol import CanDecoder, SerialDecoder
+from accel_rt.stream import Pipeline
+from firmware_protocol import CanDecoder, SerialDecoder, encode_serial
 
 SMALL = {"estimator": {"window": 400}}
 
@@ -30,23 +32,39 @@ def _run(faults, transport, duration=4.0, seed=3, **extra):
     return sc, em
 
 
+def _host(sc, batches, bits, decoder):
+    """The runtime's pipeline on decoded items; a HostRecord as the runtime would give."""
+    cfg = sc.config
+    pipe = Pipeline(cfg.build_estimator(), hop=10, max_gap=cfg.estimator.max_gap,
+                    index_bits=bits, angle_lsb=cfg.instrument.angle_lsb)
+    wire, n = [], 0
+    for items in batches:
+        frames = pipe.outputs(pipe.feed(items, 0.0))
+        wire += [encode_serial(f) for f in frames]
+        n += len(frames)
+    c = pipe.stats.as_dict()
+    c.update(gaps=pipe.tracker.gaps, samples_lost=pipe.tracker.samples_lost, outputs=n)
+    return HostRecord(b"".join(wire), np.zeros(n), [], c, decoder.stats.as_dict(), bits)
+
+
 def _host_serial(sc, tr):
-    host = InterimHost(sc.config)
     dec = SerialDecoder()
-    for item in dec.feed(bytes(tr.data)):
-        host.feed(item, 0.0)
-    return host.result(dec.stats.as_dict())
+    data = bytes(tr.data)
+    return _host(sc, (dec.feed(data[i:i + 4096]) for i in range(0, len(data), 4096)), 32,
+                 dec)
 
 
 def _host_can(sc, tr):
-    host = InterimHost(sc.config)
     dec = CanDecoder()
-    for f in tr.frames:
-        for item in dec.feed_frame(f.arbitration_id, f.data, f.is_extended_id):
-            host.feed(item, 0.0)
-            if type(item).__name__ == "DeviceInfo" and item.flags & 1:
+
+    def batches():
+        for f in tr.frames:
+            items = dec.feed_frame(f.arbitration_id, f.data, f.is_extended_id)
+            yield items
+            if any(type(i).__name__ == "DeviceInfo" and i.flags & 1 for i in items):
                 dec.reset()
-    return host.result(dec.stats.as_dict())
+
+    return _host(sc, batches(), 16, dec)
 
 
 SERIAL_FAULTS = {
@@ -74,7 +92,7 @@ def test_serial_frame_faults_are_all_accounted_for():
     assert res.counters["resets"] == 1
     # byte accounting (garbage row): discarded = garbage + damaged frames, exactly
     dec = res.decoder
-    assert "bytes discarded" in acc["garbage"]["how"]
+    assert "discarded" in acc["garbage"]["how"]
     assert dec["bytes_discarded"] >= sum(e["wire_bytes"] for e in truth.events_of("garbage"))
     assert dec["bad_length"] == 0
 

@@ -15,7 +15,6 @@ from accel_rt.emulator import (
     SerialPty,
     SlcanPty,
     Truth,
-    run_host,
     scenario_from_dict,
 )
 from accel_rt.emulator.transports import parse_slcan_frame, slcan_line
@@ -170,28 +169,30 @@ def test_python_can_virtual_bus_transport():
     assert n == 500 and dec.stats.bad_crc == 0
 
 
-def test_disconnect_closes_the_pty_and_the_host_reopens_the_link(tmp_path):
+def test_disconnect_closes_the_pty_and_the_runtime_reopens_the_link(tmp_path):
+    from accel_rt.drivers import SerialSource
+    from accel_rt.emulator import RecordingSink, account_faults
+    from accel_rt.stream import Pipeline
+    from accel_rt.stream.runtime import Runtime
+
     sc = _scenario(3.0, faults={"disconnect": {"at": [1.0], "duration": 0.5}})
     link = tmp_path / "sensor"
     tr = SerialPty(link=link)
     em = Emulator(sc, tr, truth=Truth(sc))
     th, _ = _start(em)
-    stop = threading.Event()
-    box = {}
-    ht = threading.Thread(target=lambda: box.update(h=run_host(("serial", str(link)),
-                                                              sc.config, stop)))
-    ht.start()
-    th.join(10)
-    time.sleep(0.2)
-    stop.set()
-    ht.join(5)
+    cfg = sc.config
+    sink = RecordingSink()
+    rt = Runtime(SerialSource(str(link)),
+                 Pipeline(cfg.build_estimator(), hop=10, max_gap=cfg.estimator.max_gap,
+                          angle_lsb=cfg.instrument.angle_lsb),
+                 [sink], health_period=0.1, log=lambda m: None)
+    threading.Thread(target=lambda: (th.join(10), time.sleep(0.3), rt.stop()),
+                     daemon=True).start()
+    summary = rt.run()
     assert str(link.resolve()) == tr.device_path  # the kernel may or may not reuse the number
     tr.close()
-    h = box["h"]
-    assert h.counters["link_losses"] >= 1
-    assert h.counters["gaps"] == 1 and h.counters["resets"] == 0
-    from accel_rt.emulator import account_faults
-
-    acc = account_faults(em.truth.data(), h, sc)
+    assert summary["link_failures"] >= 1 and summary["reconnects"] >= 1
+    assert summary["resets"] == 0
+    acc = account_faults(em.truth.data(), sink.record(summary, 32), sc)
     assert acc["lost_samples"]["ok"], acc["lost_samples"]
     assert acc["disconnect"]["ok"]

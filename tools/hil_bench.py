@@ -1,13 +1,16 @@
 #!/usr/bin/env python3
-"""HIL bench: a scenario end to end, emulator and host in separate processes, scored.
+"""HIL bench: a scenario end to end, the emulator and ``accel-rt run`` in separate processes.
 
 For each scenario file the bench starts ``accel-rt emulate`` in its own process on a pty
-(serial) or slcan-on-pty, behind a ``--link`` symlink so that the host can reopen it after
-a disconnect, with ``--truth``; the host side (``accel_rt.emulator.run_host`` — the interim
-host until this bench is switched to ``accel-rt run``) opens the link with pyserial or
-python-can's stock slcan interface and publishes Output frames. When the emulator exits,
-the bench decodes the Output frames with ``firmware_protocol`` and scores them against the
-truth: accuracy per phase, latency, degraded outputs, and the fault accounting.
+(serial) or slcan-on-pty, behind a ``--link`` symlink (so the host can reopen it after a
+disconnect), with ``--truth``; then the host, ``accel-rt run`` in its own process, on that
+link (``--serial LINK``, or ``-i slcan -c LINK`` for CAN scenarios), publishing its Output
+and Health frames on a second pty the bench holds (``--publish serial:PTY``) and writing
+``--summary-json``. The bench reads the publish pty (decoding with ``firmware_protocol``,
+each frame stamped with its arrival time), stops the host with SIGINT once the emulator
+is done, and scores the outputs against the truth: accuracy per phase, latency (sample →
+output frame readable by the bench), degraded outputs, and the accounting of every
+injected fault against the host's counters (summary JSON and Health frames).
 
     python tools/hil_bench.py tools/scenarios/steps.toml
     python tools/hil_bench.py --all --duration 10 --json /tmp/bench.json
@@ -20,11 +23,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import select
+import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+import tty
 from dataclasses import replace
 from pathlib import Path
 
@@ -32,9 +39,48 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from accel_rt.config import load_config  # noqa: E402
-from accel_rt.emulator import format_report, load_scenario, load_truth, run_host, score  # noqa: E402
+from accel_rt.emulator import load_scenario, load_truth  # noqa: E402
+from accel_rt.emulator.scoring import (  # noqa: E402
+    HostRecord,
+    faults_accounted,
+    format_report,
+    score,
+)
 
 SCENARIOS = ROOT / "tools" / "scenarios"
+
+
+class _PublishPty:
+    """A pty the host publishes on: its slave path for ``--publish serial:PATH``, the
+    master read here on a thread, every chunk stamped with time.monotonic()."""
+
+    def __init__(self) -> None:
+        self.master, slave = os.openpty()
+        tty.setraw(slave)
+        self.path = os.ttyname(slave)
+        self._slave = slave  # kept open: the master never sees EOF/EIO between host opens
+        self.chunks: list[tuple[float, bytes]] = []
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._loop, daemon=True)
+        self._th.start()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            r, _, _ = select.select([self.master], [], [], 0.05)
+            if r:
+                try:
+                    data = os.read(self.master, 65536)
+                except OSError:
+                    break
+                if data:
+                    self.chunks.append((time.monotonic(), data))
+
+    def close(self) -> None:
+        time.sleep(0.1)
+        self._stop.set()
+        self._th.join(timeout=2)
+        os.close(self.master)
+        os.close(self._slave)
 
 
 def run_scenario(path: Path, transport: str | None, duration: float | None, config: str | None,
@@ -46,47 +92,63 @@ def run_scenario(path: Path, transport: str | None, duration: float | None, conf
     transport = transport or sc.transport
     link = workdir / f"{sc.name}.pty"
     truth_path = workdir / f"{sc.name}.truth.npz"
+    summary_path = workdir / f"{sc.name}.summary.json"
+    host_cfg = workdir / f"{sc.name}.config.toml"  # the scenario's instrument, for the host
+    host_cfg.write_text(sc.config.to_toml())
     cmd = [sys.executable, "-m", "accel_rt.cli", "emulate", "--scenario", str(path),
            "--transport", transport, "--link", str(link), "--truth", str(truth_path),
            "--duration", str(sc.duration), "--linger", "1.0"]
     if config:
         cmd += ["--config", config]
+    delta0 = sc.config.instrument.delta0
+    hop = max(1, round(0.01 / delta0))  # 100 outputs/s
     t0 = time.monotonic()
     emu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                            cwd=ROOT)
     first = emu.stdout.readline()
     if not first:
         raise RuntimeError(f"emulator failed: {emu.stderr.read()}")
-    stop = threading.Event()
-    result = {}
-    kind = "serial" if transport == "serial-pty" else "slcan"
-
-    def host():
-        result["host"] = run_host((kind, str(link)), sc.config, stop)
-
-    th = threading.Thread(target=host, daemon=True)
-    th.start()
+    pub = _PublishPty()
+    src = ["--serial", str(link)] if transport == "serial-pty" else \
+        ["-i", "slcan", "-c", str(link), "--bus-kwargs", "sleep_after_open=0"]
+    host_cmd = [sys.executable, "-m", "accel_rt.cli", "run", *src, "--hop", str(hop),
+                "--max-gap", str(sc.config.estimator.max_gap),
+                "--publish", f"serial:{pub.path}", "--summary-json", str(summary_path),
+                "--health-period", "0.1", "--no-status"]
+    host_cmd += ["--config", str(host_cfg)]
+    host = subprocess.Popen(host_cmd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
     deadline = time.monotonic() + sc.duration + 60
     while time.monotonic() < deadline:  # "end": the device is done, the port still open
         line = emu.stdout.readline()
         if not line or line.strip() == "end":
             break
     time.sleep(0.3)  # the host drains the last bytes
-    stop.set()
-    th.join(timeout=10)
+    host.send_signal(signal.SIGINT)
+    try:
+        _, host_err = host.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        host.kill()
+        _, host_err = host.communicate()
     _, err = emu.communicate(timeout=30)
+    pub.close()
     wall = time.monotonic() - t0
     if emu.returncode != 0:
         raise RuntimeError(f"emulator exited {emu.returncode}: {err}")
+    if host.returncode != 0 or not summary_path.exists():
+        raise RuntimeError(f"accel-rt run exited {host.returncode}: {host_err}")
+    summary = json.loads(summary_path.read_text())
     truth = load_truth(truth_path)
-    rep = score(truth, result["host"], sc, sc.config.estimator.window)
+    bits = 32 if transport == "serial-pty" else 16
+    rec = HostRecord.from_chunks(pub.chunks, summary, bits)
+    rep = score(truth, rec, sc, sc.config.estimator.window)
     rep["transport"] = transport
     rep["wall_s"] = wall
     rep["pacing"] = truth.meta.get("pacing", {})
     rep["emulator_log"] = err.strip().splitlines()[-1] if err.strip() else ""
-    ok = rep["faults"]["lost_samples"]["ok"] and all(
-        row["ok"] for k, row in rep["faults"].items() if k != "lost_samples")
-    rep["faults_accounted"] = bool(ok)
+    rep["host_log"] = host_err.strip().splitlines()[-1] if host_err.strip() else ""
+    rep["host_command"] = " ".join(host_cmd[2:])
+    rep["faults_accounted"] = faults_accounted(rep)
     return rep
 
 
@@ -119,6 +181,7 @@ def main(argv=None) -> int:
                       f"{pc.get('p50', 0) * 1e6:.0f} µs, p99 {pc.get('p99', 0) * 1e6:.0f} µs, "
                       f"max {pc.get('max', 0) * 1e6:.0f} µs ({rep['transport']})")
             print(f"  faults accounted: {'yes' if rep['faults_accounted'] else 'NO'}\n")
+            print(f"  host: {rep['host_log']}")
             if not rep["faults_accounted"]:
                 failed.append(rep["scenario"])
     if args.json:

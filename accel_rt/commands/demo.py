@@ -1,30 +1,39 @@
-"""``accel-rt demo``: the emulated instrument and the estimator, end to end, in one process.
+"""``accel-rt demo``: the emulated instrument and the streaming runtime, end to end.
 
-No hardware, no arguments needed. The emulator (``accel_rt.emulator``) plays the sensor —
-the exact nonlinear damped pendulum with a 2° swing, white + AR(1) sensor noise, an
-acceleration step and a kick, and a few line faults — and writes real serial frames
-(``firmware_protocol``) into a pseudo-terminal (or slcan on a pty, ``--transport
-slcan-pty``). The host side opens that pty with pyserial (or python-can's stock ``slcan``
-interface), decodes the frames, runs the estimator and publishes Output frames; a live line
-shows samples/s, acceleration ± σ, swing amplitude, gaps and CRC errors once a second.
-The run ends with the estimated vs true acceleration (bias, RMS, max) and every counter.
-
-The host side is one call, ``accel_rt.emulator.run_host`` (the interim host until the
-demo is switched to the streaming runtime of ``accel-rt run``).
+No hardware, no arguments needed. The emulator (``accel_rt.emulator``, on a thread) plays
+the sensor — the exact nonlinear damped pendulum with a 2° swing, white + AR(1) sensor
+noise, an acceleration step and a kick, and a few line faults — and writes real serial
+frames (``firmware_protocol``) into a pseudo-terminal (or slcan on a pty, ``--transport
+slcan-pty``). The host side is the streaming runtime of ``accel-rt run``
+(``accel_rt.stream.Runtime`` on the main thread, with the same ``SerialSource`` /
+``CanSource`` driver and ``Pipeline``): it opens that pty with pyserial (or python-can's
+stock ``slcan`` interface), decodes, estimates and publishes Output frames at 100 Hz; a
+live line shows samples/s, acceleration ± σ, swing amplitude, gaps and CRC errors once a
+second. The run ends with the published vs true acceleration (bias, RMS, max per phase),
+latency, every counter, and the accounting of every injected fault.
 """
 
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import threading
+import time
 from dataclasses import replace
+
+import can
+
+from firmware_protocol import CanLayout, HealthState
 
 from .. import __version__
 from ..config import from_dict, load_config
-from ..emulator import Emulator, SerialPty, SlcanPty, Truth, load_scenario, run_host
+from ..drivers import CanSource, LinkError, SerialSource
+from ..emulator import Emulator, SerialPty, SlcanPty, Truth, load_scenario
 from ..emulator.scenario import FaultSpec, Profile, Swing
-from ..emulator.scoring import format_report, score
+from ..emulator.scoring import RecordingSink, faults_accounted, format_report, score
+from ..stream import Pipeline
+from ..stream.runtime import Runtime
 
 G = 9.80665
 NAME = "demo"
@@ -76,6 +85,21 @@ def _scenario(args):
                    faults=faults)
 
 
+def _source(kind: str, path: str, cfg):
+    if kind == "serial":
+        return SerialSource(path)
+    p = cfg.protocol
+    layout = CanLayout(p.can_base_id, p.can_extended_id)
+
+    def bus():
+        try:
+            return can.Bus(interface="slcan", channel=path, sleep_after_open=0)
+        except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
+            raise LinkError(f"cannot open slcan adapter {path}: {exc}") from None
+
+    return CanSource(bus, layout, False, describe=f"slcan {path}")
+
+
 def run(args) -> int:
     if not args.duration > 0:
         raise ValueError(f"--duration {args.duration}: must be > 0 seconds")
@@ -92,60 +116,68 @@ def run(args) -> int:
     em = Emulator(sc, tr, pacing="fast" if args.fast else "realtime", truth=truth,
                   wait_for_host=10.0)
     i = cfg.instrument
+    hop = max(1, round(0.01 / delta0))  # 100 outputs/s
     print(f"accel-rt {__version__} demo: emulated instrument on {tr.path} ({args.transport}), "
           f"f = {i.frequency_hz:g} Hz, δ0 = {delta0 * 1e3:g} ms, K = {K}, ξ = {i.xi:g}, "
           f"swing {sc.swing.amplitude_deg:g}°, compensation = {cfg.estimator.compensation}, "
-          f"{len(sc.faults)} fault kinds", flush=True)
-    stop = threading.Event()
+          f"{len(sc.faults)} fault kinds; host: the streaming runtime (accel-rt run), "
+          f"hop {hop}", flush=True)
+    source = _source(kind, tr.path, cfg)
+    pipeline = Pipeline(cfg.build_estimator(), hop=hop, max_gap=cfg.estimator.max_gap,
+                        index_bits=source.index_bits, angle_lsb=i.angle_lsb)
+
+    def live(frame, info, sink):
+        rate = info.get("rate_hz", math.nan)
+        est = sink.last
+        if pipeline.sliding.warming_up or est is None or not len(est):
+            have = min(pipeline.sliding.filled, K)
+            a = f"{HealthState(frame.state).name.lower().replace('_', ' ')} " \
+                f"({have}/{K} samples)"
+        else:
+            a = f"a = {est.acceleration[-1]:.7f} ± {est.sigma_acceleration[-1]:.1e} m/s²  " \
+                f"swing {math.degrees(est.amplitude[-1]):.3f}°"
+        rate_s = f"{rate:7.0f}" if math.isfinite(rate) else "      —"
+        print(f"  {rate_s} samples/s  {a}  gaps {info.get('gaps', 0)}  CRC errors "
+              f"{info.get('crc_failures', 0)}  resets {info.get('resets', 0)}", flush=True)
+
+    sink = RecordingSink(on_health=live)
+    rt = Runtime(source, pipeline, [sink], health_period=1.0, max_lag=2.0,
+                 log=lambda m: print(f"  host: {m}", flush=True))
     pacing = {}
     dev_stop = threading.Event()
-    dev = threading.Thread(target=lambda: pacing.update(r=em.run(dev_stop)), name="emulator",
-                           daemon=True)
-    last = {"samples": 0, "t": None}
 
-    def live(host):
-        c = host.c
-        now = host.last_arrival or 0.0
-        rate = 0.0
-        if last["t"] is not None and now > last["t"]:
-            rate = (c["samples_ok"] - last["samples"]) / (now - last["t"])
-        last.update(samples=c["samples_ok"], t=now)
-        o = host.out
-        if o["accel"] and math.isfinite(o["sigma"][-1]):
-            a = f"a = {o['accel'][-1]:.7f} ± {o['sigma'][-1]:.1e} m/s²  swing " \
-                f"{math.degrees(o['amp'][-1]):.3f}°"
-        else:
-            have = min(host.buf.size, K)
-            a = f"warming up ({have}/{K} samples)"
-        print(f"  {rate:7.0f} samples/s  {a}  gaps {c['gaps']}  CRC errors "
-              f"{c['crc_failures']}  resets {c['resets']}", flush=True)
+    def device():
+        try:
+            pacing["r"] = em.run(dev_stop)
+        finally:
+            time.sleep(0.5)  # the runtime drains the last frames
+            rt.stop()
 
-    dev.start()
-    host_result = {}
+    dev = threading.Thread(target=device, name="emulator", daemon=True)
 
-    def host_side():
-        host_result["h"] = run_host((kind, tr.path), cfg, stop, on_tick=live)
-
-    ht = threading.Thread(target=host_side, name="host", daemon=True)
-    ht.start()
-    try:
-        while dev.is_alive():
-            dev.join(timeout=0.2)
-    except KeyboardInterrupt:
+    def interrupt(*_):
         dev_stop.set()
-        dev.join(timeout=2.0)
-    stop.set()
-    ht.join(timeout=5.0)
-    tr.close()
-    if "h" not in host_result:
-        print("accel-rt demo: the host side did not finish", file=sys.stderr)
+        rt.stop()
+
+    old = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)  # as accel-rt run: the reader thread gets the GIL quickly
+    dev.start()
+    try:
+        summary = rt.run()
+    except LinkError as exc:
+        print(f"accel-rt demo: the host could not open the device: {exc}", file=sys.stderr)
         return 1
-    h = host_result["h"]
-    rep = score(truth.data(), h, sc, K)
+    finally:
+        dev_stop.set()
+        dev.join(timeout=5.0)
+        sys.setswitchinterval(switch)
+        for s, h in old.items():
+            signal.signal(s, h)
+        tr.close()
+    rep = score(truth.data(), sink.record(summary, source.index_bits), sc, K)
     print(format_report(rep))
     if "r" in pacing:
         print(f"  device: {pacing['r'].summary()}")
-    ok = rep["faults"]["lost_samples"]["ok"] and all(
-        row.get("ok", True) for k, row in rep["faults"].items() if k != "lost_samples")
-    print(f"  every injected fault accounted for: {'yes' if ok else 'NO'}")
+    print(f"  every injected fault accounted for: {'yes' if faults_accounted(rep) else 'NO'}")
     return 0

@@ -16,9 +16,10 @@ API
     PacingReport`` (achieved rate, lateness percentiles);
     ``Truth`` / ``load_truth(path) -> TruthData`` (NPZ or CSV).
 
-HIL support (the *host* side, until the streaming runtime of issue 5 replaces it)
-    ``run_host(endpoint, config, stop) -> HostResult`` — the one host function of the demo
-    and the bench; ``score(truth, host, scenario, window)`` and ``format_report``.
+Scoring (the host is the streaming runtime, ``accel_rt.stream``)
+    ``HostRecord`` (the runtime's published frames, their times, its summary);
+    ``score(truth, record, scenario, window)``, ``format_report``, ``faults_accounted``;
+    the demo (``accel-rt demo``) and the HIL bench (``tools/hil_bench.py``) use them.
 
 Example::
 
@@ -30,7 +31,6 @@ Example::
 """
 
 from .device import LOST, Device, Unit
-from .host import HostResult, InterimHost, run_host
 from .physics import Physics, PhysicsBlock
 from .runner import CanLink, Emulator, PacingReport, SerialLink
 from .scenario import (
@@ -42,12 +42,22 @@ from .scenario import (
     load_scenario,
     scenario_from_dict,
 )
-from .scoring import account_faults, decode_outputs, format_report, score
+from .scoring import (
+    HostRecord,
+    RecordingSink,
+    account_faults,
+    decode_outputs,
+    faults_accounted,
+    format_report,
+    map_slots,
+    score,
+)
 from .transports import CanBusTransport, MemoryCan, MemorySerial, SerialPty, SlcanPty
 from .truth import Truth, TruthData, load_truth
 
 __all__ = [
-    "LOST", "Device", "Unit", "HostResult", "InterimHost", "run_host", "Physics",
+    "LOST", "Device", "Unit", "HostRecord", "RecordingSink", "faults_accounted", "map_slots",
+    "Physics",
     "PhysicsBlock", "CanLink", "Emulator", "PacingReport", "SerialLink", "FAULT_KINDS",
     "FRAME_FAULTS", "FaultSpec", "Phase", "Scenario", "load_scenario", "scenario_from_dict",
     "account_faults", "decode_outputs", "format_report", "score", "CanBusTransport",
