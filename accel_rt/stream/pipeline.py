@@ -511,11 +511,11 @@ class Pipeline:
                 r.amplitude.tolist(), r.missing.tolist(), strict=True):
             a = acc * 1e9
             fl = degraded if miss else tracking
-            if not math.isfinite(a):
+            if a != a:  # NaN: no value to clamp to
                 a = 0
                 fl |= _FAULT
                 self.stats.outputs_clamped += 1
-            elif not _I64_MIN <= a <= _I64_MAX - 1024:  # 2**63 - 1 is not a float
+            elif not _I64_MIN <= a <= _I64_MAX - 1024:  # ±inf too; 2**63 - 1 is not a float
                 a = _I64_MAX if a > 0 else _I64_MIN
                 fl |= _FAULT
                 self.stats.outputs_clamped += 1
