@@ -64,3 +64,25 @@ def test_emulate_reports_a_bad_scenario_in_one_sentence(tmp_path, capsys):
     assert cli.main(["emulate", "--scenario", str(bad), "--duration", "1"]) == 2
     err = capsys.readouterr().err
     assert "faults.stall.probability = 0.5" in err and "Traceback" not in err
+
+
+def test_hil_bench_drives_accel_rt_run_and_accounts_every_fault(tmp_path):
+    """The bench: emulator and ``accel-rt run`` as separate processes (a few seconds)."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    spec = importlib.util.spec_from_file_location("hil_bench", root / "tools" / "hil_bench.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "bench.json"
+    rc = bench.main([str(root / "tools" / "scenarios" / "dropped_frames.toml"), "--duration",
+                     "4", "--json", str(out)])
+    (rep,) = json.loads(out.read_text())
+    assert rc == 0 and rep["faults_accounted"], rep["faults"]
+    assert rep["host_command"].startswith("accel-rt run --serial ")
+    assert "--publish serial:" in rep["host_command"]
+    assert rep["outputs"] > 50 and rep["output_frames_match"]
+    assert rep["faults"]["drop_frame"]["injected"] > 0
+    assert rep["latency"]["p50"] < 0.5  # loose: a shared machine

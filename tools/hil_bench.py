@@ -147,7 +147,7 @@ def run_scenario(path: Path, transport: str | None, duration: float | None, conf
     rep["pacing"] = truth.meta.get("pacing", {})
     rep["emulator_log"] = err.strip().splitlines()[-1] if err.strip() else ""
     rep["host_log"] = host_err.strip().splitlines()[-1] if host_err.strip() else ""
-    rep["host_command"] = " ".join(host_cmd[2:])
+    rep["host_command"] = "accel-rt " + " ".join(host_cmd[3:])
     rep["faults_accounted"] = faults_accounted(rep)
     return rep
 
