@@ -219,7 +219,8 @@ def _print_summary(d: dict) -> None:
             "samples_used", "samples_invalid", "samples_before_info", "samples_behind",
             "gaps", "samples_lost", "gaps_masked", "duplicates", "out_of_order", "resets",
             "restarts", "windows", "windows_degraded", "outputs", "reconnects",
-            "publish_errors", "capture_records", "mean_rate_hz", "jitter_rms_s")
+            "publish_errors", "capture_records", "unsupported_version", "outputs_clamped",
+            "mean_rate_hz", "jitter_rms_s")
     parts = []
     for k in keys:
         if k in d:
