@@ -29,6 +29,7 @@ from ..replay import (
     format_summary,
     replay_files,
 )
+from ._common import add_estimator_arguments, bus_config
 
 NAME = "replay"
 HELP = "replay captures and bus logs through the pipeline: CSV/Parquet, plots, summary"
@@ -38,9 +39,7 @@ def add_arguments(p):
     import can.cli
 
     p.add_argument("inputs", nargs="+", metavar="FILE|DIR", help="captures, logs, folders")
-    p.add_argument("--config", metavar="F", help="instrument TOML (default: built-in)")
-    p.add_argument("--hop", type=int, help="emit every N-th window (config estimator.hop)")
-    p.add_argument("--max-gap", type=int, help="mask gaps up to N samples (config)")
+    add_estimator_arguments(p)
     p.add_argument("--exact", action="store_true",
                    help="read by read through the live loop (bit-identical to the live run)")
     src = p.add_argument_group("third-party sensor (DBC)")
@@ -112,16 +111,6 @@ class _Writer:
         return None
 
 
-def _bus_config(args) -> dict | None:
-    cfg = {}
-    for key in ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing"):
-        if key in args and getattr(args, key) is not None:
-            cfg[key] = getattr(args, key)
-    if "bus_kwargs" in args and args.bus_kwargs:
-        cfg.update(args.bus_kwargs)
-    return cfg if ("interface" in cfg or "channel" in cfg) else None
-
-
 def _publish(res, args) -> int:
     import can
 
@@ -130,7 +119,7 @@ def _publish(res, args) -> int:
     from ..config import load_config
 
     cfg = load_config(args.config)
-    bus_cfg = _bus_config(args)
+    bus_cfg = bus_config(args)
     if bus_cfg is None:
         raise ValueError("--publish needs a CAN bus (-i IFACE -c CHANNEL)")
     try:

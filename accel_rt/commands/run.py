@@ -35,8 +35,9 @@ from ..drivers import (
     StatusLine,
     open_capture,
 )
-from ..stream import Pipeline
+from ..stream import hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
+from ._common import add_estimator_arguments, bus_config
 
 NAME = "run"
 HELP = "attach to a sensor (serial or CAN) and publish compensated acceleration"
@@ -52,9 +53,7 @@ def add_arguments(p):
     src.add_argument("--dbc-angle", metavar="SIGNAL", help="DBC signal with the angle")
     src.add_argument("--dbc-counter", metavar="SIGNAL", help="DBC signal with a sample counter")
     src.add_argument("--dbc-unit", metavar="UNIT", help="angle unit if the DBC has none")
-    p.add_argument("--config", metavar="F", help="instrument TOML (default: built-in)")
-    p.add_argument("--hop", type=int, help="emit every N-th window (config estimator.hop)")
-    p.add_argument("--max-gap", type=int, help="mask gaps up to N samples (config)")
+    add_estimator_arguments(p)
     out = p.add_argument_group("outputs")
     out.add_argument("--publish", action="append", default=[], metavar="serial[:URL]|can",
                      help="output/health frames: serial (same port), serial:URL, can")
@@ -71,18 +70,6 @@ def add_arguments(p):
     p.add_argument("--max-lag", type=float, default=2.0, metavar="S",
                    help="input older than S seconds is captured but not estimated (2)")
     p.add_argument("--summary-json", metavar="F", help="write the final summary as JSON")
-
-
-def _bus_config(args) -> dict | None:
-    cfg = {}
-    for key in ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing"):
-        if key in args and getattr(args, key) is not None:
-            cfg[key] = getattr(args, key)
-    if "bus_kwargs" in args and args.bus_kwargs:
-        cfg.update(args.bus_kwargs)
-    if "interface" not in cfg and "channel" not in cfg:
-        return None
-    return cfg
 
 
 def _bus_factory(cfg: dict):
@@ -112,15 +99,10 @@ class _BusWriter:
 
 def run(args) -> int:
     cfg = load_config(args.config)
-    hop = args.hop if args.hop is not None else cfg.estimator.hop
-    max_gap = args.max_gap if args.max_gap is not None else cfg.estimator.max_gap
-    if hop < 1:
-        raise ValueError(f"--hop {hop}: must be ≥ 1")
-    if max_gap < 0:
-        raise ValueError(f"--max-gap {max_gap}: must be ≥ 0")
+    hop, max_gap = hop_and_max_gap(cfg, args.hop, args.max_gap)
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration {args.duration}: must be > 0 seconds")
-    bus_cfg = _bus_config(args)
+    bus_cfg = bus_config(args)
     layout = CanLayout(cfg.protocol.can_base_id, cfg.protocol.can_extended_id)
     fd = bool(bus_cfg and bus_cfg.get("fd")) or cfg.protocol.can_fd
     if args.serial and args.dbc:
@@ -141,8 +123,7 @@ def run(args) -> int:
         raise ValueError("no source: give --serial URL or a CAN bus with -i IFACE -c CHANNEL")
 
     est = cfg.build_estimator()
-    pipeline = Pipeline(est, hop=hop, max_gap=max_gap, index_bits=source.index_bits,
-                        require_info=source.kind != "dbc", angle_lsb=cfg.instrument.angle_lsb)
+    pipeline = pipeline_for(cfg, est, source, hop, max_gap)
     sinks, extra = [], []
     try:
         for spec in args.publish:

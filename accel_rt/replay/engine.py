@@ -40,7 +40,7 @@ from firmware_protocol import (
 )
 
 from ..config import load_config
-from ..stream import Pipeline, Samples
+from ..stream import Pipeline, Samples, hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
 from ..stream.sliding import Estimates, SlidingEstimator
 from .decode import make_block
@@ -171,18 +171,9 @@ def _open_input(path: Path, opt: ReplayOptions, cfg):
 
 
 def _pipeline(cfg, opt: ReplayOptions, inp, clock):
-    hop = opt.hop if opt.hop is not None else cfg.estimator.hop
-    max_gap = opt.max_gap if opt.max_gap is not None else cfg.estimator.max_gap
-    if hop < 1:
-        raise ValueError(f"--hop {hop}: must be ≥ 1")
-    if max_gap < 0:
-        raise ValueError(f"--max-gap {max_gap}: must be ≥ 0")
-    est = _estimator(cfg)
+    hop, max_gap = hop_and_max_gap(cfg, opt.hop, opt.max_gap)
     # exactly as accel_rt.commands.run builds it
-    pipe = Pipeline(est, hop=hop, max_gap=max_gap, index_bits=inp.index_bits,
-                    require_info=inp.kind != "dbc", angle_lsb=cfg.instrument.angle_lsb,
-                    clock=clock)
-    return pipe, hop
+    return pipeline_for(cfg, _estimator(cfg), inp, hop, max_gap, clock), hop
 
 
 @functools.lru_cache(maxsize=4)

@@ -9,9 +9,9 @@
 """
 
 from .masked import MaskedSolver
-from .pipeline import Pipeline, PipelineStats, Samples
+from .pipeline import Pipeline, PipelineStats, Samples, hop_and_max_gap, pipeline_for
 from .ring import RingBuffer
 from .sliding import Estimates, SlidingEstimator
 
 __all__ = ["RingBuffer", "SlidingEstimator", "Estimates", "MaskedSolver", "Pipeline",
-           "PipelineStats", "Samples"]
+           "PipelineStats", "Samples", "hop_and_max_gap", "pipeline_for"]

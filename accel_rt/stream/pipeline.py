@@ -45,7 +45,7 @@ from firmware_protocol import (
 from ..estimation import WindowEstimator
 from .sliding import Estimates, SlidingEstimator
 
-__all__ = ["PipelineStats", "Pipeline", "Samples"]
+__all__ = ["PipelineStats", "Pipeline", "Samples", "hop_and_max_gap", "pipeline_for"]
 
 _U32 = 0xFFFF_FFFF
 _BAD_STATUS = int(SampleStatus.SATURATED | SampleStatus.SENSOR_FAULT)
@@ -544,6 +544,27 @@ class Pipeline:
             duplicates=u32(st.duplicates + st.out_of_order),
             resets=u32(st.resets),
         )
+
+
+def hop_and_max_gap(cfg, hop: int | None = None, max_gap: int | None = None) -> tuple[int, int]:
+    """``--hop``/``--max-gap`` over the configuration's ``estimator.hop``/``max_gap``,
+    checked (ValueError naming the option)."""
+    hop = hop if hop is not None else cfg.estimator.hop
+    max_gap = max_gap if max_gap is not None else cfg.estimator.max_gap
+    if hop < 1:
+        raise ValueError(f"--hop {hop}: must be ≥ 1")
+    if max_gap < 0:
+        raise ValueError(f"--max-gap {max_gap}: must be ≥ 0")
+    return hop, max_gap
+
+
+def pipeline_for(cfg, est: WindowEstimator, source, hop: int, max_gap: int,
+                 clock=time.monotonic) -> Pipeline:
+    """The pipeline ``accel-rt run`` and ``replay`` put behind a source (anything with
+    ``index_bits`` and ``kind``; a DBC source sends no DeviceInfo)."""
+    return Pipeline(est, hop=hop, max_gap=max_gap, index_bits=source.index_bits,
+                    require_info=source.kind != "dbc", angle_lsb=cfg.instrument.angle_lsb,
+                    clock=clock)
 
 
 def _warn_dup_window(bits: int, dup_window: int) -> None:
