@@ -4,7 +4,6 @@ port, faults counted in health frames, capture complete, reconnect after unplug.
 import os
 import threading
 import time
-import tty
 
 import numpy as np
 import pytest
@@ -12,6 +11,7 @@ import pytest
 from accel_rt import sim
 from accel_rt.config import from_dict
 from accel_rt.drivers import SerialCapture, SerialPublisher, SerialSource, read_capture
+from accel_rt.emulator import raw_pty
 from accel_rt.stream import Pipeline
 from accel_rt.stream.runtime import Runtime
 from firmware_protocol import (
@@ -27,12 +27,6 @@ from firmware_protocol import (
 
 K = 200
 CFG = from_dict({"estimator": {"window": K, "compensation": "paper"}}, "test")
-
-
-def make_pty():
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    return master, slave, os.ttyname(slave)
 
 
 def angles(n, seed=2):
@@ -109,7 +103,7 @@ def start_runtime(url, capture=None, **kw):
 
 
 def test_pty_live_equals_batch_with_faults_and_capture(tmp_path):
-    master, slave, name = make_pty()
+    master, slave, name = raw_pty()
     dev = DeviceSide(master)
     cap = SerialCapture(tmp_path / "in.artcap", max_bytes=3000)
     rt, th, est = start_runtime(name, cap)
@@ -150,7 +144,7 @@ def test_pty_live_equals_batch_with_faults_and_capture(tmp_path):
 
 def test_pty_reconnect_after_unplug(tmp_path):
     link = tmp_path / "sensor"
-    master, slave, name = make_pty()
+    master, slave, name = raw_pty()
     os.symlink(name, link)
     dev = DeviceSide(master)
     rt, th, est = start_runtime(str(link))
@@ -164,7 +158,7 @@ def test_pty_reconnect_after_unplug(tmp_path):
     os.close(master)
     os.close(slave)
     time.sleep(0.2)
-    master, slave, name = make_pty()
+    master, slave, name = raw_pty()
     tmp = tmp_path / "sensor.new"
     os.symlink(name, tmp)
     os.replace(tmp, link)
@@ -190,7 +184,7 @@ def test_pty_reconnect_after_unplug(tmp_path):
 
 
 def test_serial_source_reads_what_is_waiting():
-    master, slave, name = make_pty()
+    master, slave, name = raw_pty()
     src = SerialSource(name, timeout=0.05)
     src.open()
     frame = encode_serial(SampleBlock(0, (1, 2, 3)))

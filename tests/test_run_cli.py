@@ -9,12 +9,12 @@ import subprocess
 import sys
 import threading
 import time
-import tty
 
 import numpy as np
 
 from accel_rt.cli import main
 from accel_rt.drivers import read_capture
+from accel_rt.emulator import raw_pty
 from firmware_protocol import (
     DeviceInfo,
     Health,
@@ -33,12 +33,6 @@ window = {K}
 compensation = "paper"
 max_gap = 20
 """
-
-
-def make_pty():
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    return master, slave, os.ttyname(slave)
 
 
 def stream(n):
@@ -75,7 +69,7 @@ def wait_request(frames, timeout=30):
 def test_run_cli_sinks_capture_and_health(tmp_path):
     cfg = tmp_path / "inst.toml"
     cfg.write_text(TOML)
-    master, slave, name = make_pty()
+    master, slave, name = raw_pty()
     chunks = stream(1000)
     del chunks[51]  # a lost frame: 10-sample gap, masked
     chunks.insert(70, chunks[68])  # a duplicate
@@ -116,7 +110,7 @@ def test_run_cli_sinks_capture_and_health(tmp_path):
 
 
 def test_run_sigterm_clean_shutdown_with_summary(tmp_path):
-    master, slave, name = make_pty()
+    master, slave, name = raw_pty()
     cfg = tmp_path / "inst.toml"
     cfg.write_text(TOML)
     stop = threading.Event()

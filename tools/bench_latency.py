@@ -30,7 +30,6 @@ import sys
 import tempfile
 import threading
 import time
-import tty
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from accel_rt.config import DEFAULT, replace  # noqa: E402
+from accel_rt.emulator import raw_pty  # noqa: E402
 from firmware_protocol import (  # noqa: E402
     CanDecoder,
     CanEncoder,
@@ -61,12 +61,6 @@ while True:
     if d:
         b.write(d)
 """
-
-
-def make_pty():
-    m, s = os.openpty()
-    tty.setraw(s)
-    return m, s, os.ttyname(s)
 
 
 def slcan_line(frame) -> bytes:
@@ -229,10 +223,10 @@ def latencies(dev, reader, lo_key_index, wrap):
 
 
 def measure(transport, mode, cfg_path, x, seconds, warm):
-    a_m, a_s, a_name = make_pty()
+    a_m, a_s, a_name = raw_pty()
     b_m = b_s = None
     if transport == "serial":
-        b_m, b_s, b_name = make_pty()
+        b_m, b_s, b_name = raw_pty()
     info, frames, keys = build_frames(transport, x)
     if transport == "slcan":
         # 16-bit keys repeat every 65.5 s; keep the measured span inside one cycle

@@ -31,7 +31,6 @@ import sys
 import tempfile
 import threading
 import time
-import tty
 from dataclasses import replace
 from pathlib import Path
 
@@ -39,7 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from accel_rt.config import load_config  # noqa: E402
-from accel_rt.emulator import load_scenario, load_truth  # noqa: E402
+from accel_rt.emulator import load_scenario, load_truth, raw_pty  # noqa: E402
 from accel_rt.emulator.scoring import (  # noqa: E402
     HostRecord,
     faults_accounted,
@@ -55,9 +54,7 @@ class _PublishPty:
     master read here on a thread, every chunk stamped with time.monotonic()."""
 
     def __init__(self) -> None:
-        self.master, slave = os.openpty()
-        tty.setraw(slave)
-        self.path = os.ttyname(slave)
+        self.master, slave, self.path = raw_pty()
         self._slave = slave  # kept open: the master never sees EOF/EIO between host opens
         self.chunks: list[tuple[float, bytes]] = []
         self._stop = threading.Event()

@@ -52,7 +52,7 @@ from .scoring import (
     map_slots,
     score,
 )
-from .transports import CanBusTransport, MemoryCan, MemorySerial, SerialPty, SlcanPty
+from .transports import CanBusTransport, MemoryCan, MemorySerial, SerialPty, SlcanPty, raw_pty
 from .truth import Truth, TruthData, load_truth
 
 __all__ = [
@@ -62,4 +62,5 @@ __all__ = [
     "FRAME_FAULTS", "FaultSpec", "Phase", "Scenario", "load_scenario", "scenario_from_dict",
     "account_faults", "decode_outputs", "format_report", "score", "CanBusTransport",
     "MemoryCan", "MemorySerial", "SerialPty", "SlcanPty", "Truth", "TruthData", "load_truth",
+    "raw_pty",
 ]  # fmt: skip

@@ -84,6 +84,14 @@ def parse_slcan_frame(line: str) -> CanFrame | None:
         return None
 
 
+def raw_pty() -> tuple[int, int, str]:
+    """A new pseudo-terminal in raw mode (no echo, no CR/LF translation before the opener
+    sets its own mode): ``(master_fd, slave_fd, slave_path)``."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    return master, slave, os.ttyname(slave)
+
+
 class _Pty:
     """A pty master with an optional stable symlink; tracks whether a host is attached."""
 
@@ -98,9 +106,7 @@ class _Pty:
         self._open()
 
     def _open(self) -> None:
-        master, slave = os.openpty()
-        tty.setraw(slave)  # no echo, no CR/LF translation before the host sets its own mode
-        self.path = os.ttyname(slave)
+        master, slave, self.path = raw_pty()
         os.close(slave)
         os.set_blocking(master, False)
         self.master = master
