@@ -94,6 +94,8 @@ class Runtime:
     def run(self) -> dict:
         """Open the source, run until stop() or the duration, close; return a summary."""
         src, pipe = self.source, self.pipeline
+        if pipe.max_gap > 0:
+            pipe.sliding.prepare_masked()  # one-time cost here, not at the first live gap
         src.open()  # LinkError here is the caller's "missing port" error
         self.started = t0 = time.monotonic()
         self.last_health = t0

@@ -113,6 +113,11 @@ class SlidingEstimator:
             self._masked = MaskedSolver(self.est)
         return self._masked
 
+    def prepare_masked(self) -> None:
+        """Build the masked-GLS solver and its R⁻¹ now (≈0.15 s at K = 2000) rather than
+        on the first gap, where it would stall the live output path."""
+        _ = self.masked_solver.rinv
+
     @property
     def filled(self) -> int:
         """Samples since the last restart (≥ K: tracking)."""
