@@ -40,24 +40,19 @@ class Recorder:
         pass
 
 
-def test_every_emulator_fault_is_survived_counted_and_reported(tmp_path):
-    assert set(FAULTS) == set(FAULT_KINDS)
-    sc = scenario_from_dict({
-        "scenario": {"duration": 6.0, "seed": 5},
-        "config": {"estimator": {"window": 200, "compensation": "paper", "max_gap": 30}},
-        "faults": FAULTS,
-    })
-    link = tmp_path / "sensor"
-    tr = SerialPty(link=str(link))
-    em = Emulator(sc, tr, pacing="realtime", truth=Truth(sc))
+def run_live(sc, transport, make_source, publisher, index_bits=32):
+    """The emulator (real time, on ``transport``) against a Runtime reading
+    ``make_source()`` and publishing back with ``publisher(source)``, until the scenario
+    ends; the Recorder and the Runtime."""
+    em = Emulator(sc, transport, pacing="realtime", truth=Truth(sc))
     stop = threading.Event()
     em_thread = threading.Thread(target=em.run, args=(stop,), daemon=True)
     em_thread.start()
     est = sc.config.build_estimator()
-    src = SerialSource(str(link), timeout=0.01)
+    src = make_source()
     rec = Recorder()
-    pipe = Pipeline(est, max_gap=sc.config.estimator.max_gap)
-    rt = Runtime(src, pipe, [SerialPublisher(src), rec], health_period=0.05,
+    pipe = Pipeline(est, max_gap=sc.config.estimator.max_gap, index_bits=index_bits)
+    rt = Runtime(src, pipe, [publisher(src), rec], health_period=0.05,
                  backoff=(0.02, 0.2), log=lambda m: None)
     rt_thread = threading.Thread(target=rt.run, daemon=True)
     rt_thread.start()
@@ -66,6 +61,19 @@ def test_every_emulator_fault_is_survived_counted_and_reported(tmp_path):
     rt.stop()
     rt_thread.join(5)
     stop.set()
+    return rec, rt
+
+
+def test_every_emulator_fault_is_survived_counted_and_reported(tmp_path):
+    assert set(FAULTS) == set(FAULT_KINDS)
+    sc = scenario_from_dict({
+        "scenario": {"duration": 6.0, "seed": 5},
+        "config": {"estimator": {"window": 200, "compensation": "paper", "max_gap": 30}},
+        "faults": FAULTS,
+    })
+    link = tmp_path / "sensor"
+    rec, rt = run_live(sc, SerialPty(link=str(link)),
+                       lambda: SerialSource(str(link), timeout=0.01), SerialPublisher)
     last = rec.healths[-1]
     info = rec.info[-1]
     # bit flips, dropped bytes, garbage: CRC failures and resyncs
@@ -99,26 +107,14 @@ def test_every_emulator_fault_over_slcan_on_pty(tmp_path):
         "faults": FAULTS,
     })
     link = tmp_path / "slcan"
-    tr = SlcanPty(link=str(link))
-    em = Emulator(sc, tr, pacing="realtime", truth=Truth(sc))
-    stop = threading.Event()
-    em_thread = threading.Thread(target=em.run, args=(stop,), daemon=True)
-    em_thread.start()
-    est = sc.config.build_estimator()
     p = sc.config.protocol
-    src = CanSource(lambda: can.Bus(interface="slcan", channel=str(link), sleep_after_open=0),
-                    CanLayout(p.can_base_id, p.can_extended_id), timeout=0.01)
-    rec = Recorder()
-    pipe = Pipeline(est, max_gap=sc.config.estimator.max_gap, index_bits=16)
-    rt = Runtime(src, pipe, [CanPublisher(src), rec], health_period=0.05,
-                 backoff=(0.02, 0.2), log=lambda m: None)
-    rt_thread = threading.Thread(target=rt.run, daemon=True)
-    rt_thread.start()
-    em_thread.join(20)
-    time.sleep(0.3)
-    rt.stop()
-    rt_thread.join(5)
-    stop.set()
+
+    def source():
+        return CanSource(
+            lambda: can.Bus(interface="slcan", channel=str(link), sleep_after_open=0),
+            CanLayout(p.can_base_id, p.can_extended_id), timeout=0.01)
+
+    rec, rt = run_live(sc, SlcanPty(link=str(link)), source, CanPublisher, index_bits=16)
     last = rec.healths[-1]
     info = rec.info[-1]
     assert last.crc_failures >= 1  # bit flips and dropped bytes: E2E CRC-8 failures
