@@ -256,10 +256,14 @@ def load_config(path: str | Path | None) -> Config:
     if path is None:
         return DEFAULT
     path = Path(path)
+    return from_dict(read_toml(path, "configuration"), str(path))
+
+
+def read_toml(path: Path, what: str) -> dict:
+    """The TOML table in ``path``; ConfigError ("no such {what} file", "not valid TOML")."""
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such configuration file") from None
+        raise ConfigError(f"{path}: no such {what} file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return from_dict(data, str(path))

@@ -59,11 +59,10 @@ from __future__ import annotations
 
 import csv
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from ..config import DEFAULT, Config, ConfigError, from_dict
+from ..config import DEFAULT, Config, ConfigError, from_dict, read_toml
 
 __all__ = ["FAULT_KINDS", "FAULT_KEYS", "FRAME_FAULTS", "Device", "Profile", "Swing",
            "SensorNoise", "FaultSpec", "Phase", "Scenario", "load_scenario", "scenario_from_dict"]
@@ -361,13 +360,7 @@ def load_scenario(path: str | Path | None, config: Config = DEFAULT) -> Scenario
     if path is None:
         return Scenario(config=config, noise=_noise_of(config))
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such scenario file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return scenario_from_dict(data, str(path), path.parent, config)
+    return scenario_from_dict(read_toml(path, "scenario"), str(path), path.parent, config)
 
 
 def _noise_of(config: Config) -> SensorNoise:
