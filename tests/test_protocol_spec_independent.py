@@ -150,8 +150,12 @@ def test_serial_request_vector_framing():
 
 
 def test_every_serial_vector_has_valid_framing():
+    types = {"device_info": ref.TYPE_DEVICE_INFO, "samples": ref.TYPE_SAMPLES,
+             "output": ref.TYPE_OUTPUT, "health": ref.TYPE_HEALTH,
+             "request": ref.TYPE_REQUEST}
     for case in VECTORS["serial"]:
-        ref.decode_frame(bytes.fromhex(case["hex"]))
+        frame_type, _payload = ref.decode_frame(bytes.fromhex(case["hex"]))
+        assert frame_type == types[case["kind"]], case["name"]
 
 
 def test_serial_decoder_rejects_single_bit_flips():
