@@ -232,7 +232,29 @@ class _Pty:
         return False
 
 
-class SerialPty:
+class _OnPty:
+    """What the pty transports share: ``self.pty`` (a :class:`_Pty`) and its paths."""
+
+    pty: _Pty
+
+    @property
+    def path(self) -> str:
+        return self.pty.host_path
+
+    @property
+    def device_path(self) -> str:
+        return self.pty.path
+
+    def disconnect(self) -> int:
+        pending = self.pty.pending_bytes()
+        self.pty.close_master()
+        return pending
+
+    def close(self) -> None:
+        self.pty.close()
+
+
+class SerialPty(_OnPty):
     """The device's serial port as a pseudo-terminal (the host opens ``host_path``).
 
     The host writes Request frames into it; ``service`` decodes them.
@@ -246,14 +268,6 @@ class SerialPty:
         # ends by flushing its input queue, which would eat the first frames.
         self.pty = _Pty(link, settle=0.05)
         self._decoder = SerialDecoder()
-
-    @property
-    def path(self) -> str:
-        return self.pty.host_path
-
-    @property
-    def device_path(self) -> str:
-        return self.pty.path
 
     def host_attached(self) -> bool:
         return self.pty.slave_open()
@@ -271,20 +285,11 @@ class SerialPty:
             return []
         return [f for f in self._decoder.feed(data) if isinstance(f, Request)]
 
-    def disconnect(self) -> int:
-        pending = self.pty.pending_bytes()
-        self.pty.close_master()
-        return pending
-
     def reconnect(self) -> None:
         self.pty.reopen()
         self._decoder = SerialDecoder()
 
-    def close(self) -> None:
-        self.pty.close()
-
-
-class SlcanPty:
+class SlcanPty(_OnPty):
     """A Lawicel/slcan USB-CAN adapter on a pty, with the device on its CAN bus.
 
     Answers the command set python-can's ``slcan`` interface sends — ``C`` (close),
@@ -314,14 +319,6 @@ class SlcanPty:
         self.host_frames: list[CanFrame] = []
         self._line = bytearray()
         self._stash: list = []
-
-    @property
-    def path(self) -> str:
-        return self.pty.host_path
-
-    @property
-    def device_path(self) -> str:
-        return self.pty.path
 
     def host_attached(self) -> bool:
         return self.is_open and self.pty.slave_open()
@@ -411,8 +408,7 @@ class SlcanPty:
         return out
 
     def disconnect(self) -> int:
-        pending = self.pty.pending_bytes()
-        self.pty.close_master()
+        pending = super().disconnect()
         self.is_open = False  # the adapter lost power with the USB cable
         return pending
 
@@ -420,10 +416,6 @@ class SlcanPty:
         self.pty.reopen()
         self._line.clear()
         self._decoder = CanDecoder(self.layout)
-
-    def close(self) -> None:
-        self.pty.close()
-
 
 class CanBusTransport:
     """Any python-can bus object (e.g. ``can.Bus(interface="virtual", channel="x")``)."""
