@@ -75,10 +75,6 @@ _ORDER = 24  # power-series order in m; m ≤ sin²(0.3) ≈ 0.087 → truncatio
 # power series of the complete elliptic integrals and of the slow flow
 
 
-def _series_mul(a, b):
-    return np.convolve(a, b)[:_ORDER]
-
-
 def _series_div(a, b):
     """Power series a/b (b[0] ≠ 0), truncated to _ORDER terms."""
     q = np.zeros(_ORDER)

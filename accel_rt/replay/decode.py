@@ -16,8 +16,6 @@ import struct
 import numpy as np
 
 from firmware_protocol import (
-    DecodeError,
-    ErrorReason,
     FrameType,
     SampleBlock,
     SerialDecoder,
@@ -194,7 +192,3 @@ def _check_table() -> None:
 
 
 _check_table()
-
-
-def counter_events(n: int, reason: ErrorReason = ErrorReason.COUNTER_JUMP) -> list:
-    return [DecodeError(reason, 8, "E2E counter jump")] * n

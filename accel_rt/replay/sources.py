@@ -383,9 +383,6 @@ class CanLogInput(_Skips):
         times.extend([m.timestamp] * len(out))
         items.extend(out)
 
-    def _classic(self, msgs, times, items) -> None:
-        self._rows(SAMPLES.offset, msgs, times, items)
-
     def _rows(self, offset: int, msgs, times, items) -> None:
         width = 8 if offset == SAMPLES.offset else 64
         rows = np.frombuffer(b"".join([m.data for m in msgs]), np.uint8).reshape(-1, width)
