@@ -127,30 +127,7 @@ def run(args) -> int:
     sinks, extra = [], []
     try:
         for spec in args.publish:
-            if spec == "serial":
-                if not isinstance(source, SerialSource):
-                    raise ValueError("--publish serial answers on the serial source; use "
-                                     "serial:URL for another port")
-                sinks.append(SerialPublisher(source))
-            elif spec.startswith("serial:"):
-                url = spec[len("serial:"):]
-                try:
-                    port = serial.serial_for_url(url, baudrate=args.baud, timeout=0.1,
-                                                 write_timeout=1.0)
-                except (serial.SerialException, OSError, ValueError) as exc:
-                    raise ValueError(f"--publish {spec}: cannot open {url} ({exc})") from None
-                sinks.append(SerialPublisher(port, owns=True))
-            elif spec == "can":
-                if isinstance(source, CanSource):
-                    sinks.append(CanPublisher(source))
-                elif bus_cfg is None:
-                    raise ValueError("--publish can needs a CAN bus (-i IFACE -c CHANNEL)")
-                else:
-                    w = _BusWriter(_bus_factory(bus_cfg)(), layout, fd)
-                    extra.append(w)
-                    sinks.append(CanPublisher(w))
-            else:
-                raise ValueError(f"--publish {spec!r}: use serial, serial:URL or can")
+            sinks.append(_publisher(spec, args, source, bus_cfg, layout, fd, extra))
         if args.csv:
             sinks.append(CsvSink(args.csv))
         if args.jsonl:
@@ -193,6 +170,32 @@ def run(args) -> int:
         with open(args.summary_json, "w", encoding="utf-8") as f:
             json.dump(summary, f, indent=1, default=float)
     return 0
+
+
+def _publisher(spec: str, args, source, bus_cfg, layout, fd, extra: list):
+    """The sink for one ``--publish`` value; a CAN bus opened for it goes into ``extra``."""
+    if spec == "serial":
+        if not isinstance(source, SerialSource):
+            raise ValueError("--publish serial answers on the serial source; use "
+                             "serial:URL for another port")
+        return SerialPublisher(source)
+    if spec.startswith("serial:"):
+        url = spec[len("serial:"):]
+        try:
+            port = serial.serial_for_url(url, baudrate=args.baud, timeout=0.1,
+                                         write_timeout=1.0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise ValueError(f"--publish {spec}: cannot open {url} ({exc})") from None
+        return SerialPublisher(port, owns=True)
+    if spec == "can":
+        if isinstance(source, CanSource):
+            return CanPublisher(source)
+        if bus_cfg is None:
+            raise ValueError("--publish can needs a CAN bus (-i IFACE -c CHANNEL)")
+        w = _BusWriter(_bus_factory(bus_cfg)(), layout, fd)
+        extra.append(w)
+        return CanPublisher(w)
+    raise ValueError(f"--publish {spec!r}: use serial, serial:URL or can")
 
 
 def _print_summary(d: dict) -> None:
