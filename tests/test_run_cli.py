@@ -158,3 +158,52 @@ def test_run_errors_are_one_sentence(tmp_path, capsys):
     assert "--publish 'bogus'" in capsys.readouterr().err
     assert main(["run", "-i", "virtual", "-c", "x", "--capture", str(tmp_path / "a.db")]) == 2
     assert ".db capture is not supported" in capsys.readouterr().err
+
+
+def test_run_cli_on_a_can_bus_publishes_on_it(tmp_path):
+    import can
+
+    from accel_rt.config import load_config
+    from firmware_protocol import CanDecoder, CanEncoder, CanLayout
+
+    cfg_path = tmp_path / "inst.toml"
+    cfg_path.write_text(TOML)
+    cfg = load_config(cfg_path)
+    layout = CanLayout(cfg.protocol.can_base_id, cfg.protocol.can_extended_id)
+    ch = f"accel-rt-run-cli-{time.monotonic_ns()}"
+    dev = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    listener = can.Bus(interface="virtual", channel=ch)
+    t = np.arange(600) * 1e-3
+    x = np.rint((0.098 + 0.03 * np.sin(cfg.instrument.omega * t))
+                / cfg.instrument.angle_lsb).astype(np.int64)
+
+    def device():
+        time.sleep(0.5)  # the host's bus is open by then (a virtual bus keeps no backlog)
+        enc = CanEncoder(layout)
+        for m in enc.encode_messages(DeviceInfo(3, 1_000_000, flags=InfoFlags.BOOT)):
+            dev.send(m)
+        for i in range(len(x)):
+            for m in enc.encode_messages(SampleBlock(i & 0xFFFF, (int(x[i]),))):
+                dev.send(m)
+            if i % 10 == 9:
+                time.sleep(0.002)
+
+    th = threading.Thread(target=device, daemon=True)
+    th.start()
+    rc = main(["run", "-i", "virtual", "-c", ch, "--config", str(cfg_path), "--duration",
+               "2.5", "--publish", "can", "--health-period", "0.1", "--no-status"])
+    th.join(5)
+    dec = CanDecoder(layout)
+    frames = []
+    while (m := listener.recv(0)) is not None:
+        frames += dec.feed(m)
+    dev.shutdown()
+    listener.shutdown()
+    assert rc == 0
+    outs = [f for f in frames if isinstance(f, Output)]
+    assert len(outs) == len(x) - K + 1
+    assert outs[-1].sample_index == (len(x) - 1) & 0xFFFF
+    want = np.rint(cfg.build_estimator().process(x * cfg.instrument.angle_lsb).acceleration
+                   * 1e9)
+    assert np.max(np.abs(np.array([o.acceleration_nms2 for o in outs]) - want)) <= 1
+    assert any(isinstance(f, Health) for f in frames)
