@@ -207,3 +207,42 @@ def test_run_cli_on_a_can_bus_publishes_on_it(tmp_path):
                    * 1e9)
     assert np.max(np.abs(np.array([o.acceleration_nms2 for o in outs]) - want)) <= 1
     assert any(isinstance(f, Health) for f in frames)
+
+
+def test_run_cli_serial_source_publishes_on_a_separate_can_bus(tmp_path):
+    import can
+
+    from firmware_protocol import CanDecoder, CanLayout
+
+    cfg = tmp_path / "inst.toml"
+    cfg.write_text(TOML)
+    master, slave, name = raw_pty()
+    ch = f"accel-rt-run-cli-{time.monotonic_ns()}"
+    listener = can.Bus(interface="virtual", channel=ch)
+    chunks = stream(600)
+    stop = threading.Event()
+    frames, th = collect(master, stop)
+
+    def device():
+        wait_request(frames)
+        for c in chunks:
+            os.write(master, c)
+            time.sleep(0.005)
+
+    threading.Thread(target=device, daemon=True).start()
+    rc = main(["run", "--serial", name, "-i", "virtual", "-c", ch, "--config", str(cfg),
+               "--duration", "2", "--publish", "can", "--health-period", "0.1",
+               "--no-status"])
+    stop.set()
+    th.join(1)
+    dec = CanDecoder(CanLayout())
+    got = []
+    while (m := listener.recv(0)) is not None:
+        got += dec.feed(m)
+    listener.shutdown()
+    os.close(master)
+    os.close(slave)
+    assert rc == 0
+    outs = [f for f in got if isinstance(f, Output)]
+    assert len(outs) == 600 - K + 1 and outs[-1].sample_index == 599
+    assert any(isinstance(f, Health) for f in got)
