@@ -44,6 +44,8 @@ import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
+from firmware_protocol import CanLayout
+
 from .estimation import (
     COMPENSATIONS,
     AR1Noise,
@@ -110,6 +112,10 @@ class Protocol:
     can_base_id: int = 0x100
     can_extended_id: bool = False
     can_fd: bool = False
+
+    def can_layout(self) -> CanLayout:
+        """The protocol's CAN identifiers (``can_base_id``, ``can_extended_id``)."""
+        return CanLayout(self.can_base_id, self.can_extended_id)
 
 
 @dataclass(frozen=True)

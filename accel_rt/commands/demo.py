@@ -24,7 +24,7 @@ from dataclasses import replace
 
 import can
 
-from firmware_protocol import CanLayout, HealthState
+from firmware_protocol import HealthState
 
 from .. import __version__
 from ..config import from_dict, load_config
@@ -88,8 +88,7 @@ def _scenario(args):
 def _source(kind: str, path: str, cfg):
     if kind == "serial":
         return SerialSource(path)
-    p = cfg.protocol
-    layout = CanLayout(p.can_base_id, p.can_extended_id)
+    layout = cfg.protocol.can_layout()
 
     def bus():
         try:

@@ -100,11 +100,8 @@ class _Writer:
             plot(res, t)
         t = _target(a.can_log, src, ".blf", self.many)
         if t:
-            from firmware_protocol import CanLayout
-
             cfg = load_config(a.config)
-            write_can_log(res, t, CanLayout(cfg.protocol.can_base_id,
-                                            cfg.protocol.can_extended_id), cfg.protocol.can_fd)
+            write_can_log(res, t, cfg.protocol.can_layout(), cfg.protocol.can_fd)
         t = _target(a.summary_json, src, ".summary.json", self.many)
         if t:
             write_summary(res.summary, t)
@@ -114,7 +111,7 @@ class _Writer:
 def _publish(res, args) -> int:
     import can
 
-    from firmware_protocol import CanEncoder, CanLayout
+    from firmware_protocol import CanEncoder
 
     from ..config import load_config
 
@@ -126,8 +123,7 @@ def _publish(res, args) -> int:
         bus = can.Bus(**bus_cfg)
     except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
         raise ValueError(f"--publish: cannot open CAN bus {bus_cfg}: {exc}") from None
-    enc = CanEncoder(CanLayout(cfg.protocol.can_base_id, cfg.protocol.can_extended_id),
-                     bool(bus_cfg.get("fd")) or cfg.protocol.can_fd)
+    enc = CanEncoder(cfg.protocol.can_layout(), bool(bus_cfg.get("fd")) or cfg.protocol.can_fd)
     sent = 0
     try:
         start = time.monotonic()

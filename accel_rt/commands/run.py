@@ -20,7 +20,7 @@ import can
 import can.cli
 import serial
 
-from firmware_protocol import CanEncoder, CanLayout
+from firmware_protocol import CanEncoder
 
 from ..config import load_config
 from ..drivers import (
@@ -103,7 +103,7 @@ def run(args) -> int:
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration {args.duration}: must be > 0 seconds")
     bus_cfg = bus_config(args)
-    layout = CanLayout(cfg.protocol.can_base_id, cfg.protocol.can_extended_id)
+    layout = cfg.protocol.can_layout()
     fd = bool(bus_cfg and bus_cfg.get("fd")) or cfg.protocol.can_fd
     if args.serial and args.dbc:
         raise ValueError("--dbc reads a CAN bus; give -i/-c instead of --serial")

@@ -203,7 +203,7 @@ class Emulator:
             p = scenario.config.protocol
             fd = getattr(transport, "fd", p.can_fd)
             self.link = CanLink(scenario, fd, getattr(transport, "layout", None)
-                                or CanLayout(p.can_base_id, p.can_extended_id))
+                                or p.can_layout())
         frame_period = self.device.per * self.device.dt
         self._qsize = max(64, int(lookahead / frame_period))
         self.report = PacingReport(pacing, nominal_rate=1.0 / self.device.dt)

@@ -30,7 +30,6 @@ from pathlib import Path
 import numpy as np
 
 from firmware_protocol import (
-    CanLayout,
     DecodeError,
     DeviceInfo,
     InfoFlags,
@@ -166,8 +165,7 @@ def _open_input(path: Path, opt: ReplayOptions, cfg):
                            opt.dbc_unit)
     if kind == "serial":
         return SerialCaptureInput(path)
-    layout = CanLayout(cfg.protocol.can_base_id, cfg.protocol.can_extended_id)
-    return CanLogInput(path, layout)
+    return CanLogInput(path, cfg.protocol.can_layout())
 
 
 def _pipeline(cfg, opt: ReplayOptions, inp, clock):
