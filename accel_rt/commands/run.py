@@ -12,6 +12,7 @@ the run cleanly: capture and sinks are flushed and a summary of the counters pri
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import sys
@@ -62,7 +63,7 @@ def add_arguments(p):
     out.add_argument("--capture", metavar="F", help="record the raw input (lossless)")
     out.add_argument("--capture-max-bytes", type=int, metavar="N",
                      help="rotate the capture file at N bytes")
-    out.add_argument("--status", action=__import__("argparse").BooleanOptionalAction,
+    out.add_argument("--status", action=argparse.BooleanOptionalAction,
                      default=None, help="live status line (default: on a TTY)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--health-period", type=float, default=1.0, metavar="S",
