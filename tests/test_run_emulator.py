@@ -101,10 +101,14 @@ def test_every_emulator_fault_over_slcan_on_pty(tmp_path):
     from accel_rt.emulator import SlcanPty
     from firmware_protocol import CanLayout
 
+    # On CAN every sample is a message of its own: a 1 % per-frame bit-flip rate would put
+    # a gap into nearly every 200-sample window, so TRACKING would be seen only by chance.
+    # Scheduled flips inject the same fault kind deterministically.
+    faults = dict(FAULTS, bit_flip={"at": [0.9, 1.05, 3.2]})
     sc = scenario_from_dict({
         "scenario": {"duration": 6.0, "seed": 6, "transport": "slcan-pty"},
         "config": {"estimator": {"window": 200, "compensation": "paper", "max_gap": 30}},
-        "faults": FAULTS,
+        "faults": faults,
     })
     link = tmp_path / "slcan"
     p = sc.config.protocol
