@@ -304,7 +304,6 @@ class _ProcessPlan:
     def __init__(self, D, design: Design, H, edge_roots=()):
         K = D.shape[1]
         self.K = K
-        self.D = D
         self.dsum = D.sum(axis=1)
         i = np.arange(K)
         self.edge_roots = tuple(edge_roots)
@@ -353,13 +352,6 @@ class _ProcessPlan:
         else:
             self.nfft = int(2 ** np.ceil(np.log2(8 * K)))
             self.spectra = sfft.rfft(D[:, ::-1], self.nfft, axis=1)
-
-    def apply(self, x):
-        """Ẑ for every window of x: array (3, N − K + 1)."""
-        out = np.empty((3, x.size - self.K + 1))
-        for _ in self.pieces(x, out):
-            pass
-        return out
 
     def pieces(self, x, out):
         """Fill out (3, N−K+1) piece by piece, yielding each finished (lo, hi) range."""
