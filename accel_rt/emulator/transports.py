@@ -417,7 +417,22 @@ class SlcanPty(_OnPty):
         self._line.clear()
         self._decoder = CanDecoder(self.layout)
 
-class CanBusTransport:
+class _InProcessLink:
+    """A link with nothing to open: disconnect/reconnect only flip ``down``."""
+
+    down = False
+
+    def disconnect(self) -> None:
+        self.down = True
+
+    def reconnect(self) -> None:
+        self.down = False
+
+    def close(self) -> None:
+        pass
+
+
+class CanBusTransport(_InProcessLink):
     """Any python-can bus object (e.g. ``can.Bus(interface="virtual", channel="x")``)."""
 
     kind = "can"
@@ -458,17 +473,9 @@ class CanBusTransport:
             if out:
                 return out
 
-    def disconnect(self) -> None:
-        self.down = True
-
-    def reconnect(self) -> None:
-        self.down = False
-
-    def close(self) -> None:
-        pass
 
 
-class MemorySerial:
+class MemorySerial(_InProcessLink):
     """Collects the serial byte stream in memory (``data``), for tests and benchmarks."""
 
     kind = "serial"
@@ -497,14 +504,6 @@ class MemorySerial:
             time.sleep(timeout)
         return []
 
-    def disconnect(self) -> None:
-        self.down = True
-
-    def reconnect(self) -> None:
-        self.down = False
-
-    def close(self) -> None:
-        pass
 
 
 class MemoryCan(MemorySerial):
