@@ -202,13 +202,15 @@ class WindowEstimator:
         )
 
     def _finish_range(self, r: WindowEstimate, lo: int, hi: int) -> None:
-        """§5 steps 4–5 for windows lo..hi of r, in cache-sized pieces."""
+        """§5 steps 4–5 for windows lo..hi of r, in cache-sized pieces (no phase when
+        r.phase is None)."""
         for a in range(lo, hi, _FINISH_CHUNK):
             b = min(a + _FINISH_CHUNK, hi)
             c, s = r.alpha_c[a:b], r.alpha_s[a:b]
             c2, s2 = c * c, s * s
             np.sqrt(c2 + s2, out=r.amplitude[a:b])
-            np.arctan2(s, c, out=r.phase[a:b])
+            if r.phase is not None:
+                np.arctan2(s, c, out=r.phase[a:b])
             if self._compensate is not None:
                 self._compensate(c, s, c2, s2, out=r.delta_alpha_h[a:b])
             np.subtract(r.alpha_h[a:b], r.delta_alpha_h[a:b], out=r.alpha_0h[a:b])
@@ -216,7 +218,8 @@ class WindowEstimator:
 
     def compensate(self, alpha_c, alpha_s):
         """Δα_H for linear-fit states (α̂_C, α̂_S): floats (fast, pure Python) or arrays."""
-        if np.ndim(alpha_c) == 0 and np.ndim(alpha_s) == 0:
+        if (type(alpha_c) is float and type(alpha_s) is float) or \
+                (np.ndim(alpha_c) == 0 and np.ndim(alpha_s) == 0):
             if self._compensate is None:
                 return 0.0
             return self._compensate.scalar(float(alpha_c), float(alpha_s))
@@ -224,12 +227,14 @@ class WindowEstimator:
             return np.zeros(np.broadcast(alpha_c, alpha_s).shape)
         return self._compensate(alpha_c, alpha_s)
 
-    def finish(self, alpha_h, alpha_c, alpha_s) -> WindowEstimate:
+    def finish(self, alpha_h, alpha_c, alpha_s, phase: bool = True) -> WindowEstimate:
         """Amplitude, phase and compensation for given linear-fit states (arrays or
         floats), e.g. computed by a streaming runtime from the weights: the same
         closed form ``process`` applies; σ is the full-window value. Floats take a
-        pure-Python path (a few µs) and give floats."""
-        if np.ndim(alpha_h) == np.ndim(alpha_c) == np.ndim(alpha_s) == 0:
+        pure-Python path (a few µs) and give floats, bitwise those of the array path.
+        ``phase=False`` (arrays) leaves ``phase`` None (saves an arctan2 per window)."""
+        if (type(alpha_h) is float and type(alpha_c) is float and type(alpha_s) is float) \
+                or np.ndim(alpha_h) == np.ndim(alpha_c) == np.ndim(alpha_s) == 0:
             h, c, s = float(alpha_h), float(alpha_c), float(alpha_s)
             delta = self.compensate(c, s)
             a0 = h - delta
@@ -244,8 +249,11 @@ class WindowEstimator:
         for k, v in enumerate((alpha_h, alpha_c, alpha_s)):
             z[k] = np.broadcast_to(np.asarray(v, dtype=float), shape).ravel()
         r = self._empty_result(z)
+        if not phase:
+            object.__setattr__(r, "phase", None)
         self._finish_range(r, 0, z.shape[1])
-        return WindowEstimate(**{k: v.reshape(shape) for k, v in r.__dict__.items()})
+        return WindowEstimate(**{k: None if v is None else v.reshape(shape)
+                                 for k, v in r.__dict__.items()})
 
     def estimate(self, x) -> WindowEstimate:
         """Estimate one window x of exactly K samples (§5 steps 3–5)."""

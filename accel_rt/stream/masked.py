@@ -119,12 +119,15 @@ class MaskedSolver:
     def estimate_many(self, X: np.ndarray, missing: list):
         """Masked estimates of the windows X (n, K), each with its own missing positions.
 
-        Vectorized over the windows: D·x and R⁻¹x for all of them in one product and one
-        structured solve; per window only the g×g system. Returns (Z (n, 3), sigma (n,),
-        ok (n,) bool — False where the samples present do not identify the model)."""
+        Window by window, with products of fixed shapes, so that a window's floats do not
+        depend on which other windows share the call (a replay batches differently from
+        the live loop). Returns (Z (n, 3), sigma (n,), ok (n,) bool — False where the
+        samples present do not identify the model)."""
         D, A = self.D, self.A
         n = X.shape[0]
-        BF = X @ D.T  # (n, p)
+        BF = np.empty((n, D.shape[0]))
+        for j in range(n):
+            BF[j] = D @ X[j]
         Ri = self.rinv
         Y = None if Ri is not None else self._solve(np.ascontiguousarray(X.T))  # (K, n)
         Z = np.empty((n, 3))

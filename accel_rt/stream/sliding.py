@@ -3,10 +3,12 @@
 Each call to ``push`` takes a block of consecutive samples (any length, invalid ones
 flagged) and returns the estimates of every window that the block completes, or every
 ``hop``-th of them, in one vectorized step (micro-batching: a burst costs one numpy
-call, not one per sample). Clean windows apply the precomputed weights D exactly as
-``WindowEstimator.process`` does (equal to it to rounding, tested to 1e-12); windows
-holding missing samples are estimated by exact GLS on the samples present
-(``MaskedSolver``) and flagged degraded.
+call, not one per sample). Clean windows apply the precomputed weights D through
+``StreamPlan`` — equal to ``WindowEstimator.process`` to rounding (tested to 1e-12) and
+*batch-invariant*: the floats of a window do not depend on how the stream was cut into
+pushes, so a replay of a capture reproduces the live run bit for bit. Windows holding
+missing samples are estimated by exact GLS on the samples present (``MaskedSolver``,
+window by window) and flagged degraded.
 """
 
 from __future__ import annotations
@@ -18,13 +20,11 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from ..estimation import WindowEstimator
 from .masked import MaskedSolver
+from .plan import StreamPlan
 from .ring import RingBuffer
 
 __all__ = ["Estimates", "SlidingEstimator"]
 
-# Up to this many new windows per step, direct dot products (a few µs); beyond, the
-# estimator's own vectorized process() (fixed cost of an FFT or prefix sums, O(1) a window).
-_DIRECT_MAX = 32
 # Degraded windows estimated per vectorized masked-GLS call (bounds the (n, K) copy).
 _MASK_CHUNK = 128
 
@@ -94,9 +94,11 @@ class SlidingEstimator:
         self.K = K = est.window
         self.hop = int(hop)
         cap = max(2 * K, K + 4096) if capacity is None else int(capacity)
+        cap = max(cap, 2 * K + self.hop)
         if cap < 2 * K:
             raise ValueError(f"capacity = {cap}: must be ≥ 2K = {2 * K}")
         self.ring = RingBuffer(cap)
+        self.plan = StreamPlan(est, self.ring)
         self._D = est.weights
         self._sigma = est.sigma_alpha_h
         self._masked = masked
@@ -137,6 +139,7 @@ class SlidingEstimator:
 
     def restart(self) -> None:
         self.ring.clear()
+        self.plan.restart()
         self._missing_in_ring = 0
         self._last_bad = -1
 
@@ -153,12 +156,13 @@ class SlidingEstimator:
             return _EMPTY
         if self._last_bad >= j:
             return self._windows(1)
-        return self._clean_one(ring.tail_values(K), index)
+        return self._clean_one(j, index)
 
-    def _clean_one(self, window, index: int) -> Estimates:
-        """Estimate of one clean window: one dot product and the estimator's float
-        finishing (``WindowEstimator.finish`` on floats, no numpy call overhead)."""
-        h, c, s = (self._D @ window).tolist()
+    def _clean_one(self, j: int, index: int) -> Estimates:
+        """Estimate of one clean window: the plan's arithmetic for window j, then the
+        estimator's float finishing (``WindowEstimator.finish`` on floats: the same
+        operations as on arrays, without numpy call overhead)."""
+        h, c, s = self.plan.one(j)
         r = self.est.finish(h, c, s)
         self.windows += 1
         vals = np.array((h, c, s, r.amplitude, r.delta_alpha_h, r.alpha_0h, r.acceleration,
@@ -176,7 +180,9 @@ class SlidingEstimator:
                                                   values.shape))
             if bad.size:
                 self._last_bad = self.ring.count + int(bad[-1])
-        step = self.ring.capacity - self.K + 1  # new windows one ring tail can hold
+        # new windows one ring tail can hold (less a hop: the plan's chunk may start at
+        # a window just before the first one emitted)
+        step = self.ring.capacity - self.K + 1 - self.hop
         if values.size <= step:
             self.ring.write(values, valid, first_index)
             return self._windows(values.size)
@@ -204,20 +210,14 @@ class SlidingEstimator:
         n = sel.size
         if n == 1 and self._last_bad < j0:  # clean window
             s0 = int(sel[0])
-            return self._clean_one(x[s0:s0 + K], int(idx[s0 + K - 1]))
+            return self._clean_one(j0, int(idx[s0 + K - 1]))
         if ok.all():
             missing = np.zeros(n, dtype=np.int64)
         else:
             bad = np.concatenate(([0], np.cumsum(~ok)))
             missing = (bad[sel + K] - bad[sel]).astype(np.int64)
-        if n <= _DIRECT_MAX:
-            W = np.ascontiguousarray(sliding_window_view(x, K)[sel])
-            z = (W @ self._D.T).T  # (3, n)
-            r = self.est.finish(z[0], z[1], z[2])
-        else:
-            r = self.est.process(x)
-            if hop > 1:
-                r = _take(r, sel)
+        z = self.plan.windows(j0, j_hi, hop)  # (3, n)
+        r = self.est.finish(z[0], z[1], z[2], phase=False)
         alpha_h, alpha_c, alpha_s = r.alpha_h, r.alpha_c, r.alpha_s
         sigma = np.full(n, self._sigma)
         deg = np.flatnonzero(missing)
@@ -241,7 +241,7 @@ class SlidingEstimator:
                     keep[ks[~good]] = False
                     self.unidentifiable += int(np.count_nonzero(~good))
             self.masked_windows += int(deg.size)
-            r = self.est.finish(alpha_h, alpha_c, alpha_s)
+            r = self.est.finish(alpha_h, alpha_c, alpha_s, phase=False)
         self.windows += n
         out = Estimates(
             index=idx[sel + K - 1].copy(), alpha_h=np.asarray(r.alpha_h, float),
@@ -256,8 +256,3 @@ class SlidingEstimator:
             out = Estimates(*(getattr(out, f)[keep] for f in Estimates.__dataclass_fields__))
         return out
 
-
-def _take(r, sel):
-    from ..estimation import WindowEstimate
-
-    return WindowEstimate(**{k: np.asarray(v)[sel] for k, v in r.__dict__.items()})
