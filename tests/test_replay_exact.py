@@ -1,5 +1,5 @@
-"""Capture → replay: the live loop's estimates, bit for bit (exact path), and the bulk
-path equal to them to rounding with identical indices and flags."""
+"""Capture → replay: the live loop's estimates, flags and counters, bit for bit, by the exact
+path and by the bulk path, however the live loop happened to batch its reads."""
 
 from __future__ import annotations
 
@@ -88,6 +88,24 @@ class _LockstepSerial:
         return self.dec.stats.as_dict()
 
 
+class _BurstSerial(_LockstepSerial):
+    """Reads as fast as the reader thread can take them: the live loop drains whatever
+    has queued up, so its batches hold many reads, cut wherever the threads happened to
+    be (not reproducible, and not in the capture)."""
+
+    def read(self):
+        if not self.chunks:
+            self.on_end()
+            return b""
+        k = len(self.chunks) % 3 + 1  # uneven reads: 1–3 recorded chunks each
+        data = b"".join(self.chunks[:k])
+        del self.chunks[:k]
+        return data
+
+    def decode(self, chunk):
+        return list(self.dec.feed(chunk))
+
+
 class _Sink:
     def __init__(self):
         self.parts = []
@@ -102,7 +120,7 @@ class _Sink:
         pass
 
 
-def _live(tmp_path, cfg_path):
+def _live(tmp_path, cfg_path, source=_LockstepSerial):
     cfg = load_config(cfg_path)
     est = cfg.build_estimator()
     pipe = Pipeline(est, hop=cfg.estimator.hop, max_gap=cfg.estimator.max_gap, index_bits=32,
@@ -111,20 +129,23 @@ def _live(tmp_path, cfg_path):
     cap = SerialCapture(cap_path)
     sink = _Sink()
     rt = None
-    src = _LockstepSerial(_chunks(), lambda: rt.stop())
+    src = source(_chunks(), lambda: rt.stop())
     rt = Runtime(src, pipe, [sink], cap, health_period=0.5, log=lambda m: None)
     rt.run()
+    if source is _BurstSerial:  # the live loop did batch several reads per step
+        assert len(sink.parts) < rt.chunks / 2, (len(sink.parts), rt.chunks)
     idx = np.concatenate([p[0].index for p in sink.parts])
     cols = {f: np.concatenate([getattr(p[0], f) for p in sink.parts]) for f in FLOATS}
     flags = np.concatenate([np.asarray(p[1]) for p in sink.parts])
     return cap_path, idx, cols, flags, pipe
 
 
-@pytest.fixture(scope="module")
-def live(tmp_path_factory):
+@pytest.fixture(scope="module", params=[_LockstepSerial, _BurstSerial],
+                ids=["lockstep", "burst"])
+def live(tmp_path_factory, request):
     tmp = tmp_path_factory.mktemp("live")
     cfg = _config(tmp)
-    return (cfg, *_live(tmp, cfg))
+    return (cfg, *_live(tmp, cfg, request.param))
 
 
 def test_exact_replay_is_bit_identical_to_the_live_run(live):
@@ -144,15 +165,17 @@ def test_exact_replay_is_bit_identical_to_the_live_run(live):
     assert r.summary["skipped"]["bad_crc"] == 1
 
 
-def test_fast_replay_matches_the_live_run_to_rounding(live):
+def test_fast_replay_is_bit_identical_to_the_live_run(live):
     cfg, cap, idx, cols, flags, pipe = live
     r = replay_file(cap, ReplayOptions(config=cfg))
     assert np.array_equal(r.columns["sample_index"], idx)
     assert np.array_equal(r.columns["flags"], flags)
     assert np.array_equal(r.columns["missing"] > 0, (flags & 4) > 0)
     for f in FLOATS:
-        np.testing.assert_allclose(r.columns[f], cols[f], rtol=1e-9, atol=1e-15, err_msg=f)
-    assert r.summary["pipeline"]["samples_in"] == pipe.stats.samples_in
+        assert np.array_equal(r.columns[f], cols[f]), f  # bit for bit
+    for k in ("samples_in", "samples_used", "samples_invalid", "gaps", "gaps_masked",
+              "restarts", "windows", "windows_degraded", "decode_errors"):
+        assert r.summary["pipeline"][k] == pipe.stats.as_dict()[k], k
     assert r.summary["gaps"] == 2 and r.summary["samples_lost"] == 20
     assert r.summary["flags"]["fault"] > 0 and r.summary["flags"]["gap_degraded"] > 0
 
@@ -183,7 +206,7 @@ def test_can_capture_fast_equals_exact(tmp_path):
     for k in ("sample_index", "flags", "missing", "time"):
         assert np.array_equal(fast.columns[k], exact.columns[k]), k
     for k in FLOATS:
-        np.testing.assert_allclose(fast.columns[k], exact.columns[k], rtol=1e-9, atol=1e-15)
+        assert np.array_equal(fast.columns[k], exact.columns[k]), k
     assert fast.summary["skipped"] == exact.summary["skipped"] == {
         "bad_crc": 1, "error_frame": 1, "fd_foreign": 1, "foreign_id": 1, "remote_frame": 1}
     for k in ("frames_ok", "samples_ok", "bad_crc", "counter_jumps", "foreign_ids",

@@ -404,15 +404,13 @@ def _transparent(item, info, nxt: int) -> bool:
 
 
 def _emit(pipe: Pipeline, r: Estimates, t_est, keep: bool, outputs: list):
-    """Flags as ``Pipeline.outputs`` sets them, for a whole batch at once."""
+    """Flags as ``Pipeline.outputs`` sets them (``Pipeline.output_flags``)."""
     if keep:
         frames = pipe.outputs(r)
         outputs += list(zip(np.asarray(t_est).tolist(), frames, strict=True))
         flags = np.fromiter((f.flags for f in frames), np.int64, len(frames))
     else:
-        base = _FAULT if (pipe.fault or pipe._mismatch) else 0
-        flags = np.where(r.missing > 0, base | _DEGRADED, base | _TRACKING).astype(np.int64)
-        pipe._sequence = (pipe._sequence + len(r)) & 0xFFFF_FFFF
+        flags = pipe.output_flags(r)
     return r, flags, np.asarray(t_est, float)
 
 

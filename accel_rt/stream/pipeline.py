@@ -52,6 +52,8 @@ _BAD_STATUS = int(SampleStatus.SATURATED | SampleStatus.SENSOR_FAULT)
 _VALID = int(SampleStatus.VALID)
 _I64_MIN, _I64_MAX = -(2**63), 2**63 - 1
 _FAULT = int(OutputFlags.FAULT)
+_TRACKING = int(OutputFlags.TRACKING)
+_DEGRADED = int(OutputFlags.GAP_DEGRADED)
 _warned_dup_window = False
 
 
@@ -258,6 +260,8 @@ class Pipeline:
                 self._restart("reset", [])
 
     def _info(self, info: DeviceInfo, t_host: float, out) -> None:
+        if self._pending:
+            self._flush(out)  # the windows before it keep the state (δ0 check) they had
         self.stats.info_frames += 1
         self.last_data = t_host
         prev = self.info
@@ -321,6 +325,8 @@ class Pipeline:
                 self._jitter(t_host, upd.first_index + 1)
                 r = self.sliding.push_one(upd.first_index, angles[0] * self.angle_lsb)
                 if len(r):
+                    if self._mismatch:
+                        r.fault = np.ones(1, dtype=bool)
                     st.windows += 1
                     if r.missing[0]:
                         st.windows_degraded += 1
@@ -335,7 +341,10 @@ class Pipeline:
         vals = np.asarray(angles, dtype=float)
         vals *= self.angle_lsb
         good = bool(status & SampleStatus.VALID) and not (status & _BAD_STATUS)
-        self.fault = bool(status & SampleStatus.SENSOR_FAULT)
+        fault = bool(status & SampleStatus.SENSOR_FAULT)
+        if fault != self.fault and self._pending:
+            self._flush(out)  # windows keep the fault state of the block completing them
+        self.fault = fault
         self._accept(first, vals, good, t_host, out)
 
     def _accept(self, first: int, vals: np.ndarray, ok, t_host: float, out) -> None:
@@ -447,6 +456,8 @@ class Pipeline:
         r = self.sliding.push(start, vals, ok)
         self.stats.windows_skipped = self.sliding.unidentifiable
         if len(r):
+            if self.fault or self._mismatch:
+                r.fault = np.ones(len(r), dtype=bool)
             self.stats.windows += len(r)
             self.stats.windows_degraded += int(np.count_nonzero(r.missing))
             out.append(r)
@@ -500,17 +511,15 @@ class Pipeline:
 
     # -- output ------------------------------------------------------------------------
     def outputs(self, r: Estimates) -> list[Output]:
-        """Output frames for a batch of estimates (sequence numbers advance)."""
+        """Output frames for a batch of estimates (sequence numbers advance). The flags
+        are those of ``output_flags``: they belong to each estimate, not to the batch."""
         frames = []
-        base = int(OutputFlags.FAULT) if (self.fault or self._mismatch) else 0
-        degraded = base | int(OutputFlags.GAP_DEGRADED)
-        tracking = base | int(OutputFlags.TRACKING)
         seq = self._sequence
-        for idx, acc, sig, amp, miss in zip(
+        for idx, acc, sig, amp, miss, fault in zip(
                 r.index.tolist(), r.acceleration.tolist(), r.sigma_acceleration.tolist(),
-                r.amplitude.tolist(), r.missing.tolist(), strict=True):
+                r.amplitude.tolist(), r.missing.tolist(), r.fault.tolist(), strict=True):
             a = acc * 1e9
-            fl = degraded if miss else tracking
+            fl = (_DEGRADED if miss else _TRACKING) | (_FAULT if fault else 0)
             if a != a:  # NaN: no value to clamp to
                 a = 0
                 fl |= _FAULT
@@ -525,6 +534,20 @@ class Pipeline:
             seq = (seq + 1) & _U32
         self._sequence = seq
         return frames
+
+    def output_flags(self, r: Estimates) -> np.ndarray:
+        """The Output frames' flags for a batch, vectorized (what ``outputs`` puts in the
+        frames: TRACKING or GAP_DEGRADED, FAULT for a sensor fault or a value that had to
+        be clamped, counted); the sequence number advances as if the frames were sent."""
+        fl = np.where(r.missing > 0, _DEGRADED, _TRACKING).astype(np.int64)
+        fl[r.fault] |= _FAULT
+        a = r.acceleration * 1e9
+        bad = ~((a >= _I64_MIN) & (a <= _I64_MAX - 1024))  # NaN and ±inf included
+        if bad.any():
+            fl[bad] |= _FAULT
+            self.stats.outputs_clamped += int(np.count_nonzero(bad))
+        self._sequence = (self._sequence + len(r)) & _U32
+        return fl
 
     def health(self, link: dict | None = None) -> Health:
         """A Health frame: link counters (decoder) and sample counters (pipeline)."""

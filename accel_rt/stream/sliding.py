@@ -35,7 +35,9 @@ class Estimates:
 
     ``index`` is the unwrapped sample index of each window's newest sample (the
     estimate "belongs" to it); ``missing`` the number of missing samples in the window
-    (0: clean; > 0: masked GLS, degraded).
+    (0: clean; > 0: masked GLS, degraded); ``fault`` set by the pipeline where the block
+    that completed the window reported a sensor fault (or the device's δ0 disagrees with
+    the configuration): the Output frame's FAULT flag.
     """
 
     index: np.ndarray
@@ -48,6 +50,7 @@ class Estimates:
     acceleration: np.ndarray
     sigma_acceleration: np.ndarray
     missing: np.ndarray
+    fault: np.ndarray
 
     def __len__(self) -> int:
         return int(self.index.size)
@@ -60,7 +63,7 @@ class Estimates:
     def empty(cls) -> Estimates:
         f = np.empty(0)
         return cls(np.empty(0, dtype=np.int64), f, f, f, f, f, f, f, f,
-                   np.empty(0, dtype=np.int64))
+                   np.empty(0, dtype=np.int64), np.empty(0, dtype=bool))
 
     @classmethod
     def concat(cls, parts: list[Estimates]) -> Estimates:
@@ -76,6 +79,8 @@ class Estimates:
 _EMPTY = Estimates.empty()
 _ZERO1 = np.zeros(1, dtype=np.int64)
 _ZERO1.setflags(write=False)
+_FALSE1 = np.zeros(1, dtype=bool)
+_FALSE1.setflags(write=False)
 
 
 class SlidingEstimator:
@@ -169,7 +174,7 @@ class SlidingEstimator:
                          self._sigma_acc))
         return Estimates(np.array((index,), dtype=np.int64), vals[0:1], vals[1:2],
                          vals[2:3], vals[3:4], vals[4:5], vals[5:6], vals[6:7], vals[7:8],
-                         _ZERO1)
+                         _ZERO1, _FALSE1)
 
     def push(self, first_index: int, values, valid=True) -> Estimates:
         """Append consecutive samples (unwrapped indices from ``first_index``); return
@@ -251,6 +256,7 @@ class SlidingEstimator:
             alpha_0h=np.asarray(r.alpha_0h, float),
             acceleration=np.asarray(r.acceleration, float),
             sigma_acceleration=abs(self.est.k_alpha) * sigma, missing=missing,
+            fault=np.zeros(n, dtype=bool),
         )
         if not keep.all():
             out = Estimates(*(getattr(out, f)[keep] for f in Estimates.__dataclass_fields__))
