@@ -214,3 +214,47 @@ def test_can_capture_fast_equals_exact(tmp_path):
         assert fast.summary["decoder"][k] == exact.summary["decoder"][k], k
     assert fast.summary["gaps"] == exact.summary["gaps"] == 1
     assert fast.summary["samples_lost"] == 4
+
+
+class _DroppingSerial(_BurstSerial):
+    """Loses the port once mid-stream (the reads in flight are lost with it) and comes back
+    on the first reopen: the live window restarts there, the capture records it."""
+
+    def __init__(self, chunks, on_end) -> None:
+        super().__init__(chunks, on_end)
+        self.reads = 0
+        self.down = False
+
+    def open(self):
+        if self.down:
+            self.down = False
+            del self.chunks[:1]  # a frame sent while the port was gone (a gap ≤ max_gap:
+            # without the recorded event a replay would mask it instead of restarting)
+
+    def read(self):
+        self.reads += 1
+        if self.reads == 150:
+            self.down = True
+            from accel_rt.drivers import LinkError
+
+            raise LinkError("device reports readiness to read but returned no data")
+        return super().read()
+
+
+def test_link_loss_is_in_the_capture_and_replays_bit_identical(tmp_path):
+    from accel_rt.drivers.capture import read_capture
+
+    cfg = _config(tmp_path)
+    cap, idx, cols, flags, pipe = _live(tmp_path, cfg, _DroppingSerial)
+    assert pipe.stats.restarts_link == 1
+    data_records = sum(1 for _ in read_capture(cap))
+    for exact in (False, True):
+        r = replay_file(cap, ReplayOptions(config=cfg, exact=exact))
+        assert r.summary["pipeline"]["restarts_link"] == 1
+        assert r.summary["records"] == data_records
+        assert np.array_equal(r.columns["sample_index"], idx)
+        assert np.array_equal(r.columns["flags"], flags)
+        for f in FLOATS:
+            assert np.array_equal(r.columns[f], cols[f]), (exact, f)
+        for k in ("samples_in", "gaps", "restarts", "windows", "windows_degraded"):
+            assert r.summary["pipeline"][k] == pipe.stats.as_dict()[k], (exact, k)

@@ -2,10 +2,17 @@
 
 Serial capture file format (``.artcap``; little-endian)::
 
-    header   16 bytes  b"ACCELRT-CAP\\x00" + uint16 version (1) + uint16 reserved (0)
+    header   16 bytes  b"ACCELRT-CAP\\x00" + uint16 version (2) + uint16 reserved (0)
     record   repeated: float64 host receive time (Unix seconds, time.time())
                        uint32  n, number of bytes
                        n bytes exactly as read from the port
+    event    (version 2) float64 host time, uint32 0x80000000 | m, then m bytes:
+                       uint8 code (1: link lost, 2: link restored) + UTF-8 text (the
+                       error that ended the link, for code 1)
+
+Events record what the bytes cannot show: the runtime lost the port and reopened it (the
+window restarted there), so a replay restarts at the same place. Version 1 files (no
+events) are read as well.
 
 Records are appended in arrival order; concatenating the payloads of all files of a
 rotation sequence gives the byte stream as received. Rotation: when a file would pass
@@ -28,12 +35,23 @@ import struct
 import threading
 from pathlib import Path
 
-__all__ = ["SerialCapture", "CanCapture", "read_capture", "CAPTURE_MAGIC", "open_capture"]
+__all__ = ["SerialCapture", "CanCapture", "read_capture", "CAPTURE_MAGIC", "open_capture",
+           "LINK_LOST", "LINK_RESTORED", "EVENT_FLAG"]
 
 CAPTURE_MAGIC = b"ACCELRT-CAP\x00"
-_HEADER = CAPTURE_MAGIC + struct.pack("<HH", 1, 0)
+CAPTURE_VERSION = 2
+_HEADER = CAPTURE_MAGIC + struct.pack("<HH", CAPTURE_VERSION, 0)
 _REC = struct.Struct("<dI")
 _STOP = object()
+EVENT_FLAG = 0x8000_0000
+LINK_LOST, LINK_RESTORED = 1, 2
+
+
+class _Event:
+    __slots__ = ("code", "text")
+
+    def __init__(self, code: int, text: str) -> None:
+        self.code, self.text = code, text
 
 
 def _rotated(path: Path, n: int) -> Path:
@@ -50,6 +68,10 @@ class _Writer:
 
     def put(self, t: float, chunk) -> None:
         self._q.put((t, chunk))
+
+    def put_event(self, t: float, code: int, text: str = "") -> None:
+        """A link event (LINK_LOST, LINK_RESTORED), in order with the data."""
+        self._q.put((t, _Event(code, text)))
 
     def _loop(self) -> None:
         q = self._q
@@ -103,7 +125,14 @@ class SerialCapture(_Writer):
         self._size = len(_HEADER)
         super().__init__()
 
-    def _write(self, t: float, chunk: bytes) -> None:
+    def _write(self, t: float, chunk) -> None:
+        if type(chunk) is _Event:
+            body = bytes((chunk.code,)) + chunk.text.encode("utf-8", "replace")[:4000]
+            rec = _REC.pack(t, EVENT_FLAG | len(body))
+            self._f.write(rec)
+            self._f.write(body)
+            self._size += len(rec) + len(body)
+            return
         rec = _REC.pack(t, len(chunk))
         if self.max_bytes and self._size + len(rec) + len(chunk) > self.max_bytes \
                 and self._size > len(_HEADER):
@@ -124,7 +153,7 @@ class SerialCapture(_Writer):
 
 
 def read_capture(path):
-    """Iterate (host_time, bytes) over one serial capture file."""
+    """Iterate (host_time, bytes) over the data records of one serial capture file."""
     with open(path, "rb") as f:
         head = f.read(len(_HEADER))
         if head[:len(CAPTURE_MAGIC)] != CAPTURE_MAGIC:
@@ -134,10 +163,11 @@ def read_capture(path):
             if len(rec) < _REC.size:
                 return
             t, n = _REC.unpack(rec)
-            data = f.read(n)
-            if len(data) < n:
+            data = f.read(n & ~EVENT_FLAG)
+            if len(data) < n & ~EVENT_FLAG:
                 return
-            yield t, data
+            if not n & EVENT_FLAG:
+                yield t, data
 
 
 class CanCapture(_Writer):
@@ -165,6 +195,8 @@ class CanCapture(_Writer):
         self._q.put((t, chunk))
 
     def _write(self, t: float, msgs) -> None:
+        if type(msgs) is _Event:
+            return  # a python-can log has no record for it (docs/REPLAY.md)
         for m in msgs:
             self._log.on_message_received(m)
         self.messages += len(msgs)

@@ -155,6 +155,11 @@ class SerialBulkDecoder:
     def flush(self) -> list:
         return list(self.dec.flush())
 
+    def reset(self) -> None:
+        """As the live source's ``reset_decoder`` after a reconnect: buffered bytes of a
+        cut-off frame are dropped (counted as skipped)."""
+        self.dec.reset()
+
 
 # -- CAN: CRC-8/AUTOSAR over many payloads at once ---------------------------------------
 

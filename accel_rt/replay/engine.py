@@ -46,6 +46,7 @@ from .decode import make_block
 from .sources import (
     CanLogInput,
     DbcLogInput,
+    LinkEvent,
     ReplayInputError,
     SerialCaptureInput,
     input_kind,
@@ -270,8 +271,13 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
         src.flush_decoder = lambda: list(dec.flush())
     sink = _Collector(opt.keep_outputs)
     rt = Runtime(src, pipe, [sink], None, health_period=1.0, log=lambda m: None)
+    if dec is not None:
+        src.reset_decoder = dec.reset
+        chunks = inp.chunks()
+    else:
+        chunks = (("data", t, c) for t, c in inp.chunks())
     first = True
-    for t, chunk in _progress(inp.chunks(), opt.progress, inp.path.name):
+    for kind, t, chunk in _progress(chunks, opt.progress, inp.path.name):
         clock.now = t
         if first:
             rt.last_health = t
@@ -280,7 +286,7 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
             pipe.feed(src.flush_decoder(), t)  # SPEC §7: a frame cut off by silence
         if t - rt.last_health >= rt.health_period:
             rt._health(t)
-        rt._handle([("data", t, chunk)], final=True)
+        rt._handle([(kind, t, chunk)], final=True)
     if dec is not None:
         pipe.feed(list(dec.flush()), clock.now)
     _timing_from_pipeline(timing, pipe)
@@ -356,6 +362,14 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 continue
             clock.now = t
             it = items[k]
+            if type(it) is LinkEvent:  # as Runtime._handle does it
+                if it.kind == "lost":
+                    pipe.link_lost()
+                else:
+                    pipe.link_restored()
+                last_t = t
+                k += 1
+                continue
             if type(it) is Samples and it.first_index is None and it.valid is True:
                 j = k + 1
                 while j < n_items and type(items[j]) is Samples and \

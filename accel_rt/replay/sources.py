@@ -21,11 +21,11 @@ import numpy as np
 from firmware_protocol import CanDecoder, CanLayout, DecodeError, ErrorReason
 from firmware_protocol.can_codec import _BOOT_BIT, INFO_IDENTITY, SAMPLES, SAMPLES_FD
 
-from ..drivers.capture import CAPTURE_MAGIC
+from ..drivers.capture import CAPTURE_MAGIC, EVENT_FLAG, LINK_LOST, LINK_RESTORED
 from .decode import SerialBulkDecoder, crc8_rows, make_block
 
-__all__ = ["CAN_SUFFIXES", "input_kind", "SerialCaptureInput", "CanLogInput", "DbcLogInput",
-           "ReplayInputError"]
+__all__ = ["CAN_SUFFIXES", "input_kind", "LinkEvent", "SerialCaptureInput", "CanLogInput",
+           "DbcLogInput", "ReplayInputError"]
 
 CAN_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv", ".mf4", ".db")
 _REC = struct.Struct("<dI")
@@ -67,8 +67,23 @@ def input_kind(path: Path) -> str:
 
 # -- accel-rt serial capture -----------------------------------------------------------
 
+class LinkEvent:
+    """The live runtime lost its port (``lost``, with the error) or reopened it
+    (``restored``): recorded in the capture (version 2), replayed as the runtime's own
+    handling (the window restarts at the reconnect)."""
+
+    __slots__ = ("kind", "text")
+
+    def __init__(self, kind: str, text: str = "") -> None:
+        self.kind, self.text = kind, text
+
+    def __repr__(self) -> str:
+        return f"LinkEvent({self.kind!r}, {self.text!r})"
+
+
 class SerialCaptureInput:
-    """``accel-rt run --capture`` files: records of (host time, bytes as read)."""
+    """``accel-rt run --capture`` files: records of (host time, bytes as read), and link
+    events (version 2)."""
 
     kind = "serial"
     index_bits = 32
@@ -79,58 +94,104 @@ class SerialCaptureInput:
         self.bulk = SerialBulkDecoder()
         self.records = 0
         self.bytes = 0
+        self.link_events = 0
 
     def _records(self):
         data = self.path.read_bytes()
         if data[:len(CAPTURE_MAGIC)] != CAPTURE_MAGIC or len(data) < _HEADER_LEN:
             raise ReplayInputError(f"{self.path.name}: not an accel-rt serial capture")
         version = struct.unpack_from("<H", data, len(CAPTURE_MAGIC))[0]
-        if version != 1:
+        if version not in (1, 2):
             raise ReplayInputError(f"{self.path.name}: capture format version {version} is "
-                                   "not supported (this accel-rt reads version 1)")
+                                   "not supported (this accel-rt reads versions 1 and 2)")
         pos, L = _HEADER_LEN, len(data)
         times, offs, lens = [], [], []
+        events = []  # (number of data records before it, time, LinkEvent)
         unpack = _REC.unpack_from
         rs = _REC.size
         while pos + rs <= L:
             t, n = unpack(data, pos)
+            ev = n & EVENT_FLAG and version >= 2
+            n &= ~EVENT_FLAG if ev else 0xFFFF_FFFF
             if pos + rs + n > L:
                 self.skipped["truncated_record"] += 1
                 break
-            times.append(t)
-            offs.append(pos + rs)
-            lens.append(n)
+            if ev:
+                body = data[pos + rs:pos + rs + n]
+                code = body[0] if body else 0
+                if code in (LINK_LOST, LINK_RESTORED):
+                    events.append((len(offs), t, LinkEvent(
+                        "lost" if code == LINK_LOST else "restored",
+                        body[1:].decode("utf-8", "replace"))))
+                else:
+                    self.skipped["unknown_event"] += 1
+            else:
+                times.append(t)
+                offs.append(pos + rs)
+                lens.append(n)
             pos += rs + n
         else:
             if pos != L:
                 self.skipped["truncated_record"] += 1
-        return data, np.asarray(times, float), offs, lens
+        self.link_events = len(events)
+        return data, np.asarray(times, float), offs, lens, events
 
     def chunks(self):
-        """Raw records as the live source read them: [(t, bytes)] (exact mode)."""
-        data, times, offs, lens = self._records()
+        """What the live reader queued, in order: ("data", t, bytes) per record and
+        ("lost", t, text) / ("restored", t, None) per link event (exact mode)."""
+        data, times, offs, lens, events = self._records()
         self.records = len(offs)
         mv = memoryview(data)
-        for t, o, n in zip(times.tolist(), offs, lens, strict=True):
+        ev = iter(events)
+        nxt = next(ev, None)
+        for k, (t, o, n) in enumerate(zip(times.tolist(), offs, lens, strict=True)):
+            while nxt is not None and nxt[0] == k:
+                yield nxt[2].kind, nxt[1], nxt[2].text or None
+                nxt = next(ev, None)
             self.bytes += n
-            yield t, bytes(mv[o:o + n])
+            yield "data", t, bytes(mv[o:o + n])
+        while nxt is not None:
+            yield nxt[2].kind, nxt[1], nxt[2].text or None
+            nxt = next(ev, None)
 
     def batches(self):
-        data, times, offs, lens = self._records()
+        """Bulk-decoded items per stretch between link events; each event is a batch of
+        its own ([t], [LinkEvent]); after a reconnect the decoder is reset, as live."""
+        data, times, offs, lens, events = self._records()
         self.records = len(offs)
         mv = memoryview(data)
+        cuts = [0] + [e[0] for e in events] + [len(offs)]
+        for s_i in range(len(cuts) - 1):
+            a, b = cuts[s_i], cuts[s_i + 1]
+            if b > a:
+                yield from self._segment(mv, times, offs[a:b], lens[a:b], a,
+                                         last=s_i == len(cuts) - 2)
+            elif s_i == len(cuts) - 2:
+                tail = self.bulk.flush()
+                if tail:
+                    t_end = float(times[-1]) if len(times) else 0.0
+                    yield np.full(len(tail), t_end), tail
+            if s_i < len(events):
+                _, t_ev, event = events[s_i]
+                if event.kind == "restored":
+                    self.bulk.reset()
+                yield np.array([t_ev]), [event]
+
+    def _segment(self, mv, times, offs, lens, first: int, last: bool):
         stream = b"".join(mv[o:o + n] for o, n in zip(offs, lens, strict=True))
-        self.bytes = len(stream)
+        self.bytes += len(stream)
         rec_end = np.cumsum(np.asarray(lens, dtype=np.int64))
         tagged = self.bulk.decode(stream, rec_end)
-        tail = self.bulk.flush()
+        tail = self.bulk.flush() if last else []
         if not tagged and not tail:
             return
         recs = np.fromiter((r for r, _ in tagged), dtype=np.int64, count=len(tagged))
-        t_items = times[np.minimum(recs, len(times) - 1)] if len(times) else recs * 0.0
+        seg_times = times[first:first + len(offs)]
+        t_items = seg_times[np.minimum(recs, len(seg_times) - 1)] if len(seg_times) \
+            else recs * 0.0
         items = [it for _, it in tagged]
         if tail:
-            t_end = float(times[-1]) if len(times) else 0.0
+            t_end = float(seg_times[-1]) if len(seg_times) else 0.0
             items += tail
             t_items = np.concatenate([t_items, np.full(len(tail), t_end)])
         yield t_items, items

@@ -71,6 +71,8 @@ class Runtime:
                 chunk = src.read()
             except Exception as exc:  # noqa: BLE001 - LinkError or anything: reconnect
                 self.link_failures += 1
+                if cap is not None and hasattr(cap, "put_event"):
+                    cap.put_event(time.time(), 1, str(exc))  # a replay restarts here too
                 q.put(("lost", time.monotonic(), str(exc)))
                 src.close()
                 delay = lo
@@ -81,6 +83,8 @@ class Runtime:
                         delay = min(hi, delay * 2)
                         continue
                     self.reconnects += 1
+                    if cap is not None and hasattr(cap, "put_event"):
+                        cap.put_event(time.time(), 2)
                     q.put(("restored", time.monotonic(), None))
                     break
                 continue
