@@ -20,6 +20,7 @@ Two ways to drive it:
 from __future__ import annotations
 
 import functools
+import gc
 import math
 import os
 import time
@@ -200,10 +201,18 @@ def replay_file(path, opt: ReplayOptions | None = None) -> ReplayResult:
     pipe, hop = _pipeline(cfg, opt, inp, clock)
     t0 = time.perf_counter()
     timing = _Timing(inp.index_bits)
-    if opt.exact:
-        cols, outputs = _run_exact(inp, pipe, clock, opt, timing)
-    else:
-        cols, outputs = _run_fast(inp, pipe, clock, opt, timing)
+    # The cyclic garbage collector is paused meanwhile: the items are acyclic, and its
+    # passes over the thousands held in memory cost ~10 % of a bulk replay.
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        if opt.exact:
+            cols, outputs = _run_exact(inp, pipe, clock, opt, timing)
+        else:
+            cols, outputs = _run_fast(inp, pipe, clock, opt, timing)
+    finally:
+        if was:
+            gc.enable()
     elapsed = time.perf_counter() - t0
     summary = _summary(path, inp, pipe, cols, timing, elapsed, hop, opt)
     if pipe.stats.samples_in == 0:

@@ -37,15 +37,54 @@ terms (no cancellation, no growth), and each is available as soon as window j is
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from scipy.signal import lfilter
 
 from ..estimation import WindowEstimator
 from .ring import RingBuffer
 
-__all__ = ["StreamPlan"]
+__all__ = ["StreamPlan", "finish"]
 
 _ONE = np.ones(1)
+# Batches of at least this many windows (replay) are split over two threads.
+_PARALLEL_MIN = 1 << 16
+_POOL_WORKERS = min(2, os.cpu_count() or 1)
+_POOL = None
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=_POOL_WORKERS, thread_name_prefix="plan")
+    return _POOL
+
+
+def finish(est: WindowEstimator, z: np.ndarray):
+    """``est.finish(z[0], z[1], z[2], phase=False)`` for states z (3, n), on two cores when
+    n is large (elementwise: the same floats either way)."""
+    n = z.shape[1]
+    if n < _PARALLEL_MIN or _POOL_WORKERS < 2:
+        return est.finish(z[0], z[1], z[2], phase=False)
+    r = est._empty_result(z)
+    object.__setattr__(r, "phase", None)
+    h = n // 2
+    fut = _pool().submit(est._finish_range, r, h, n)
+    est._finish_range(r, 0, h)
+    fut.result()
+    return r
+
+
+class _Chunk:
+    """Prefix sums of one chunk: chunk index c, samples accumulated, level x0."""
+
+    __slots__ = ("P0", "Pf", "Pt", "c", "fill", "x0")
+
+    def __init__(self, P0, Pf, Pt) -> None:
+        self.P0, self.Pf, self.Pt = P0, Pf, Pt
+        self.c, self.fill, self.x0 = -1, 0, 0.0
 
 
 class StreamPlan:
@@ -66,7 +105,7 @@ class StreamPlan:
         self.restart()
         if not self.sliding:
             return
-        self.C = C = plan.chunk
+        self.C = plan.chunk
         coef = plan.coef  # (3, p)
         self.taps = plan.taps.tolist()
         self.tap_w = plan.tap_w
@@ -93,10 +132,9 @@ class StreamPlan:
             self._tfold.append(_fold(coef, f.columns, zback, 1.0 / K))
         self._c0 = coef[:, 0:1].copy()
         self._cline = None if self.line is None else coef[:, self.line:self.line + 1].copy()
-        n = C + K
-        self.P0 = np.zeros(n, dtype=complex if self.line is not None else float)
-        self.Pf = [np.zeros(n, dtype=complex) for _ in exp_f]
-        self.Pt = [np.zeros(n, dtype=complex) for _ in plan.texp_families]
+        self._n_exp, self._n_texp = len(exp_f), len(plan.texp_families)
+        self._cs = self._new_chunk_state()  # the chunk being filled
+        self._spare = None  # a second one for a parallel worker (bulk only)
         # Edges run on raw x: the constant level's share goes into dsum.
         self.roots = plan.edge_roots
         dsum = plan.dsum.copy()
@@ -117,14 +155,19 @@ class StreamPlan:
                        bwd=rp[:B][::-1].copy())
             self._edges.append(ed)
         self.dsum = dsum[:, None].copy()
-        # Python-float copies for one()
-        self._s = _Scalars(self)
+        self._scalars = None  # Python-float copies of the tables, built on the first one()
 
     # -- state ---------------------------------------------------------------------------
+    def _new_chunk_state(self) -> _Chunk:
+        n = self.C + self.K
+        return _Chunk(np.zeros(n, dtype=complex if self.line is not None else float),
+                      [np.zeros(n, dtype=complex) for _ in range(self._n_exp)],
+                      [np.zeros(n, dtype=complex) for _ in range(self._n_texp)])
+
     def restart(self) -> None:
-        self._chunk = -1  # chunk whose prefix sums are held
-        self._fill = 0  # samples accumulated into them
-        self._x0 = 0.0
+        if hasattr(self, "_cs"):
+            self._cs.c = -1  # chunk whose prefix sums are held
+            self._cs.fill = 0  # samples accumulated into them
         self._e_fill = 0  # samples the edge filters have seen
 
     def _x(self, a: int, b: int) -> np.ndarray:
@@ -143,8 +186,14 @@ class StreamPlan:
             if o == 0 and n - m >= 2 * B:  # whole blocks at once: rows of a 2-D view
                 nb = (n - m) // B
                 x = self._x(m, m + nb * B).reshape(nb, B)
+                half = nb // 2
                 for ed in self._edges:
-                    ed.whole_blocks(x, b)
+                    if nb * B >= _PARALLEL_MIN and _POOL_WORKERS > 1 and half:
+                        fut = _pool().submit(ed.whole_blocks, x[half:], b + half)
+                        ed.whole_blocks(x[:half], b)
+                        ed.qc, ed.g = fut.result()
+                    else:
+                        ed.qc, ed.g = ed.whole_blocks(x, b)
                 m += nb * B
                 continue
             stop = min(n, (b + 1) * B)
@@ -197,20 +246,20 @@ class StreamPlan:
             out += ed.wt * tail
 
     # -- prefix sums ---------------------------------------------------------------------
-    def _start_chunk(self, c: int) -> None:
-        self._chunk = c
-        self._fill = 0
-        self._x0 = float(self._x(c * self.C, c * self.C + 1)[0])
+    def _start_chunk(self, cs: _Chunk, c: int) -> None:
+        cs.c = c
+        cs.fill = 0
+        cs.x0 = float(self._x(c * self.C, c * self.C + 1)[0])
 
-    def _extend_chunk(self, upto: int) -> None:
+    def _extend_chunk(self, cs: _Chunk, upto: int) -> None:
         """Accumulate the chunk's samples up to (local) position upto."""
-        f = self._fill
+        f = cs.fill
         if upto <= f:
             return
-        s = self._chunk * self.C
-        y = self._x(s + f, s + upto) - self._x0
+        s = cs.c * self.C
+        y = self._x(s + f, s + upto) - cs.x0
         n = upto - f
-        P0 = self.P0
+        P0 = cs.P0
         if self.line is None:
             t = y.copy() if f else y
         else:
@@ -220,9 +269,9 @@ class StreamPlan:
         if f:
             t[0] += P0[f]
         np.cumsum(t, out=P0[f + 1:upto + 1])
-        for src, tables, prefixes in ((y, self._zpow, self.Pf),
-                                      (y * self._ramp[f:upto] if self.Pt else None,
-                                       self._tzpow, self.Pt)):
+        for src, tables, prefixes in ((y, self._zpow, cs.Pf),
+                                      (y * self._ramp[f:upto] if cs.Pt else None,
+                                       self._tzpow, cs.Pt)):
             for (zr, zi), P in zip(tables, prefixes, strict=True):
                 t = np.empty(n, dtype=complex)
                 np.multiply(src, zr[f:upto], out=t.real)
@@ -230,40 +279,40 @@ class StreamPlan:
                 if f:
                     t[0] += P[f]
                 np.cumsum(t, out=P[f + 1:upto + 1])
-        self._fill = upto
+        cs.fill = upto
 
-    def _project(self, l0: int, l1: int, hop: int, out: np.ndarray) -> None:
+    def _project(self, cs: _Chunk, l0: int, l1: int, hop: int, out: np.ndarray) -> None:
         """out (3, n) = the prefix-sum part of windows l0 … l1 (local, step hop), the
         taps and the level; fixed order of operations (``one`` repeats it)."""
         K = self.K
         sl = slice(l0, l1 + 1, hop)
         sk = slice(l0 + K, l1 + 1 + K, hop)
         if self.line is None:
-            np.multiply(self._c0, self.P0[sk] - self.P0[sl], out=out)
+            np.multiply(self._c0, cs.P0[sk] - cs.P0[sl], out=out)
         else:
-            sums = self.P0[sk] - self.P0[sl]
+            sums = cs.P0[sk] - cs.P0[sl]
             p0 = sums.real
             np.multiply(self._c0, p0, out=out)
             out += self._cline * (self.delta0 * (sums.imag - self._line_offset[sl] * p0))
         diffs = []
-        for (TA, TB), P in zip(self._fold, self.Pf, strict=True):
+        for (TA, TB), P in zip(self._fold, cs.Pf, strict=True):
             d = P[sk] - P[sl]
             dr, di = d.real, d.imag
             diffs.append((dr, di))
             out += dr * TA[:, sl]
             out += di * TB[:, sl]
-        for (TA, TB), P, q in zip(self._tfold, self.Pt, self._texp_of, strict=True):
+        for (TA, TB), P, q in zip(self._tfold, cs.Pt, self._texp_of, strict=True):
             u = P[sk] - P[sl]
             lo = self._line_offset[sl]
             out += (u.real - lo * diffs[q][0]) * TA[:, sl]
             out += (u.imag - lo * diffs[q][1]) * TB[:, sl]
         if self.taps:
-            s = self._chunk * self.C
+            s = cs.c * self.C
             xs = self._x(s + l0, s + l1 + K)
             for k, tap in enumerate(self.taps):
-                y = xs[tap:tap + (l1 - l0) + 1:hop] - self._x0
+                y = xs[tap:tap + (l1 - l0) + 1:hop] - cs.x0
                 out += self.tap_w[:, k:k + 1] * y
-        out += self._x0 * self.dsum
+        out += cs.x0 * self.dsum
 
     # -- windows -------------------------------------------------------------------------
     def windows(self, j0: int, j1: int, hop: int = 1) -> np.ndarray:
@@ -277,24 +326,47 @@ class StreamPlan:
         count = self.ring.count
         if self._edges:
             self._advance_edges(count)
+        C = self.C
+        jm = ((j0 + j1) // 2 // C) * C  # a chunk boundary near the middle
+        jm += (j0 - jm) % hop
+        if n >= _PARALLEL_MIN and _POOL_WORKERS > 1 and j0 < jm <= j1:
+            # bulk (replay): the halves on two cores (numpy releases the GIL); the second
+            # half starts a fresh chunk, so every window sees the same arithmetic
+            if self._spare is None:
+                self._spare = self._new_chunk_state()
+            m = len(range(j0, jm, hop))
+            spare = self._spare
+            spare.c = -1
+            fut = _pool().submit(self._chunks, spare, jm, j1, hop, count, out[:, m:])
+            self._chunks(self._cs, j0, jm - hop, hop, count, out[:, :m])
+            fut.result()
+            self._cs, self._spare = spare, self._cs  # the last chunk's state goes on
+            if self._edges:
+                fut = _pool().submit(self._edge_terms, jm, j1, hop, out[:, m:])
+                self._edge_terms(j0, jm - hop, hop, out[:, :m])
+                fut.result()
+            return out
+        self._chunks(self._cs, j0, j1, hop, count, out)
+        if self._edges:
+            self._edge_terms(j0, j1, hop, out)
+        return out
+
+    def _chunks(self, cs: _Chunk, j0: int, j1: int, hop: int, count: int, out) -> None:
         C, K = self.C, self.K
         pos = 0
         j = j0
         while j <= j1:
             c = j // C
-            if c != self._chunk:
-                self._start_chunk(c)
+            if c != cs.c:
+                self._start_chunk(cs, c)
             hi = min(j1, (c + 1) * C - 1)
             hi -= (hi - j) % hop
             s = c * C
-            self._extend_chunk(min(count - s, C + K - 1))
+            self._extend_chunk(cs, min(count - s, C + K - 1))
             m = (hi - j) // hop + 1
-            self._project(j - s, hi - s, hop, out[:, pos:pos + m])
+            self._project(cs, j - s, hi - s, hop, out[:, pos:pos + m])
             pos += m
             j = hi + hop
-        if self._edges:
-            self._edge_terms(j0, j1, hop, out)
-        return out
 
     def one(self, j: int) -> tuple[float, float, float]:
         """(α̂_H, α̂_C, α̂_S) of window j, the newest (j + K = samples written), in Python
@@ -313,15 +385,19 @@ class StreamPlan:
             else:
                 self._advance_edges(count)
         c = j // C
-        if c != self._chunk:
-            self._start_chunk(c)
+        cs = self._cs
+        if c != cs.c:
+            self._start_chunk(cs, c)
         s = c * C
         need = min(count - s, C + K - 1)
-        if self._fill == need - 1:
-            self._s.extend_one(self)
+        sc = self._scalars
+        if sc is None:
+            sc = self._scalars = _Scalars(self)
+        if cs.fill == need - 1:
+            sc.extend_one(self, cs)
         else:
-            self._extend_chunk(need)
-        return self._s.project_one(self, j - s, j)
+            self._extend_chunk(cs, need)
+        return sc.project_one(self, cs, j - s, j)
 
     def _direct(self, j0: int, j1: int, hop: int, n: int) -> np.ndarray:
         """General noise (no sliding structure): each window's weighted sum on its own,
@@ -354,21 +430,25 @@ class _Edge:
         self.g = 0.0  # G at the last sample seen
         self._a = (1.0, -r)
 
-    def whole_blocks(self, x2, b: int) -> None:
+    def whole_blocks(self, x2, b: int) -> tuple[float, float]:
         """Complete blocks b, b+1, … given as the rows of x2 (nb, B)."""
         nb, B = x2.shape
         L = self.L
         q = np.cumsum(x2 * self.fwd, axis=1)
         g = lfilter(_ONE, self._a, x2, axis=1)
-        hb = lfilter(_ONE, self._a, x2[:, ::-1], axis=1)[:, ::-1]
-        rb = np.cumsum((x2 * self.bwd)[:, ::-1], axis=1)[:, ::-1]
+        # the backward quantities on the blocks reversed once (bwd reversed is fwd: the
+        # products and the order of the sums are those of _finish_block)
+        xr = np.ascontiguousarray(x2[:, ::-1])
+        hb = lfilter(_ONE, self._a, xr, axis=1)[:, ::-1]
+        xr *= self.fwd
+        rb = np.cumsum(xr, axis=1)[:, ::-1]
         p = (b * B) % L
         for arr, v in ((self.Q, q), (self.G, g), (self.HB, hb), (self.RB, rb)):
             _put(arr, p, v.reshape(-1), L)
         blocks = np.arange(b, b + nb) % self.NB
         self.Hb[blocks] = hb[:, 0]
         self.Tb[blocks] = g[:, -1]
-        self.qc, self.g = float(q[-1, -1]), float(g[-1, -1])
+        return float(q[-1, -1]), float(g[-1, -1])  # the state after the last block
 
     def part_block(self, x, m: int, o: int, whole) -> None:
         """Samples m … of one block (offset o); ``whole`` is the complete block when x
@@ -434,38 +514,38 @@ class _Scalars:
         self.dsum = plan.dsum[:, 0].tolist()
         self.tap_w = plan.tap_w.T.tolist() if plan.taps else []
 
-    def extend_one(self, plan: StreamPlan) -> None:
-        f = plan._fill
-        s = plan._chunk * plan.C
+    def extend_one(self, plan: StreamPlan, cs: _Chunk) -> None:
+        f = cs.fill
+        s = cs.c * plan.C
         x = plan._x(s + f, s + f + 1).item(0)
-        y = x - plan._x0
-        P0 = plan.P0
+        y = x - cs.x0
+        P0 = cs.P0
         if plan.line is None:
             P0[f + 1] = (P0.item(f) + y) if f else y
         else:
             t = complex(y, y * self.ramp[f])
             P0[f + 1] = (P0.item(f) + t) if f else t
-        for (zr, zi), P in zip(self.zpow, plan.Pf, strict=True):
+        for (zr, zi), P in zip(self.zpow, cs.Pf, strict=True):
             tr, ti = y * zr[f], y * zi[f]
             if f:
                 p = P.item(f)
                 P[f + 1] = complex(p.real + tr, p.imag + ti)
             else:
                 P[f + 1] = complex(tr, ti)
-        if plan.Pt:
+        if cs.Pt:
             yr = y * self.ramp[f]
-            for (zr, zi), P in zip(self.tzpow, plan.Pt, strict=True):
+            for (zr, zi), P in zip(self.tzpow, cs.Pt, strict=True):
                 tr, ti = yr * zr[f], yr * zi[f]
                 if f:
                     p = P.item(f)
                     P[f + 1] = complex(p.real + tr, p.imag + ti)
                 else:
                     P[f + 1] = complex(tr, ti)
-        plan._fill = f + 1
+        cs.fill = f + 1
 
-    def project_one(self, plan: StreamPlan, l: int, j: int):
+    def project_one(self, plan: StreamPlan, cs: _Chunk, l: int, j: int):
         lk = l + plan.K
-        P0 = plan.P0
+        P0 = cs.P0
         c0 = self.c0
         if plan.line is None:
             p0 = P0.item(lk) - P0.item(l)
@@ -478,7 +558,7 @@ class _Scalars:
             a0, a1, a2 = c0[0] * p0 + cl[0] * pl, c0[1] * p0 + cl[1] * pl, \
                 c0[2] * p0 + cl[2] * pl
         diffs = []
-        for (TA, TB), P in zip(self.fold, plan.Pf, strict=True):
+        for (TA, TB), P in zip(self.fold, cs.Pf, strict=True):
             d = P.item(lk) - P.item(l)
             dr, di = d.real, d.imag
             diffs.append((dr, di))
@@ -488,9 +568,9 @@ class _Scalars:
             a0 += di * TB[0][l]
             a1 += di * TB[1][l]
             a2 += di * TB[2][l]
-        if plan.Pt:
+        if cs.Pt:
             lo = self.line_offset[l]
-            for (TA, TB), P, q in zip(self.tfold, plan.Pt, plan._texp_of, strict=True):
+            for (TA, TB), P, q in zip(self.tfold, cs.Pt, plan._texp_of, strict=True):
                 u = P.item(lk) - P.item(l)
                 ur = u.real - lo * diffs[q][0]
                 ui = u.imag - lo * diffs[q][1]
@@ -500,9 +580,9 @@ class _Scalars:
                 a0 += ui * TB[0][l]
                 a1 += ui * TB[1][l]
                 a2 += ui * TB[2][l]
-        x0 = plan._x0
+        x0 = cs.x0
         if plan.taps:
-            s = plan._chunk * plan.C
+            s = cs.c * plan.C
             for tap, w in zip(plan.taps, self.tap_w, strict=True):
                 y = plan._x(s + l + tap, s + l + tap + 1).item(0) - x0
                 a0 += w[0] * y

@@ -20,7 +20,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from ..estimation import WindowEstimator
 from .masked import MaskedSolver
-from .plan import StreamPlan
+from .plan import StreamPlan, finish
 from .ring import RingBuffer
 
 __all__ = ["Estimates", "SlidingEstimator"]
@@ -222,7 +222,7 @@ class SlidingEstimator:
             bad = np.concatenate(([0], np.cumsum(~ok)))
             missing = (bad[sel + K] - bad[sel]).astype(np.int64)
         z = self.plan.windows(j0, j_hi, hop)  # (3, n)
-        r = self.est.finish(z[0], z[1], z[2], phase=False)
+        r = finish(self.est, z)
         alpha_h, alpha_c, alpha_s = r.alpha_h, r.alpha_c, r.alpha_s
         sigma = np.full(n, self._sigma)
         deg = np.flatnonzero(missing)
