@@ -63,6 +63,7 @@ _FAULT = int(OutputFlags.FAULT)
 _TRACKING = int(OutputFlags.TRACKING)
 _DEGRADED = int(OutputFlags.GAP_DEGRADED)
 _FAST_RING = 1 << 20
+_BOOT = int(InfoFlags.BOOT)
 
 
 class NothingUsable(ValueError):
@@ -419,7 +420,7 @@ def _transparent(item, info, nxt: int) -> bool:
     us): feeding it before the run it sits in changes no estimate, flag or state."""
     tp = type(item)
     if tp is DeviceInfo:
-        return (info is not None and not item.flags & InfoFlags.BOOT
+        return (info is not None and not item.flags & _BOOT
                 and item.sample_interval_ns == info.sample_interval_ns
                 and item.angle_lsb_frad == info.angle_lsb_frad
                 and item.next_sample_index == nxt)
@@ -444,13 +445,46 @@ def _columns(parts) -> dict:
         t = np.concatenate([p[2] for p in parts])
     else:
         est, flags, t = Estimates.empty(), np.empty(0, np.int64), np.empty(0)
-    return {
-        "sample_index": est.index, "time": t, "alpha_h": est.alpha_h,
-        "alpha_0h": est.alpha_0h, "acceleration": est.acceleration,
-        "sigma_acceleration": est.sigma_acceleration, "amplitude": est.amplitude,
-        "phase": np.arctan2(est.alpha_s, est.alpha_c), "flags": flags,
-        "missing": est.missing, "delta_alpha_h": est.delta_alpha_h,
-    }
+    cols = _Columns(
+        sample_index=est.index, time=t, alpha_h=est.alpha_h, alpha_0h=est.alpha_0h,
+        acceleration=est.acceleration, sigma_acceleration=est.sigma_acceleration,
+        amplitude=est.amplitude, flags=flags, missing=est.missing,
+        delta_alpha_h=est.delta_alpha_h)
+    cols._states = (est.alpha_s, est.alpha_c)
+    return cols
+
+
+class _Columns(dict):
+    """The result columns; ``phase`` (an arctan2 per estimate) is computed on first use."""
+
+    _states = None
+
+    def __missing__(self, key):
+        if key == "phase" and self._states is not None:
+            s, c = self._states
+            v = self["phase"] = np.arctan2(s, c)
+            return v
+        raise KeyError(key)
+
+    def __contains__(self, key) -> bool:
+        return super().__contains__(key) or (key == "phase" and self._states is not None)
+
+    def keys(self):
+        if "phase" not in dict.keys(self) and self._states is not None:
+            self["phase"]
+        return super().keys()
+
+    def items(self):
+        self.keys()
+        return super().items()
+
+    def values(self):
+        self.keys()
+        return super().values()
+
+    def __iter__(self):
+        self.keys()
+        return super().__iter__()
 
 
 # -- timing: receive-time jitter and gaps ------------------------------------------------
@@ -549,9 +583,11 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
         a = cols["acceleration"]
         f = cols["flags"]
         fin = np.isfinite(a)
+        if not fin.all():
+            a = a[fin]
         d["acceleration"] = {
-            "mean": float(np.mean(a[fin])), "std": float(np.std(a[fin])),
-            "min": float(np.min(a[fin])), "max": float(np.max(a[fin])),
+            "mean": float(np.mean(a)), "std": float(np.std(a)),
+            "min": float(np.min(a)), "max": float(np.max(a)),
             "sigma_median": float(np.median(cols["sigma_acceleration"])),
             "amplitude_median": float(np.median(cols["amplitude"])),
         }

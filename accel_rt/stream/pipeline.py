@@ -52,6 +52,7 @@ _BAD_STATUS = int(SampleStatus.SATURATED | SampleStatus.SENSOR_FAULT)
 _VALID = int(SampleStatus.VALID)
 _I64_MIN, _I64_MAX = -(2**63), 2**63 - 1
 _FAULT = int(OutputFlags.FAULT)
+_BOOT = int(InfoFlags.BOOT)  # plain ints: IntFlag arithmetic costs microseconds
 _TRACKING = int(OutputFlags.TRACKING)
 _DEGRADED = int(OutputFlags.GAP_DEGRADED)
 _warned_dup_window = False
@@ -266,7 +267,7 @@ class Pipeline:
         self.last_data = t_host
         prev = self.info
         self.info = info
-        restart = prev is None or bool(info.flags & InfoFlags.BOOT) or (
+        restart = prev is None or bool(info.flags & _BOOT) or (
             prev.sample_interval_ns != info.sample_interval_ns
             or prev.angle_lsb_frad != info.angle_lsb_frad)
         nxt = self.tracker.next_index
@@ -540,12 +541,15 @@ class Pipeline:
         frames: TRACKING or GAP_DEGRADED, FAULT for a sensor fault or a value that had to
         be clamped, counted); the sequence number advances as if the frames were sent."""
         fl = np.where(r.missing > 0, _DEGRADED, _TRACKING).astype(np.int64)
-        fl[r.fault] |= _FAULT
-        a = r.acceleration * 1e9
-        bad = ~((a >= _I64_MIN) & (a <= _I64_MAX - 1024))  # NaN and ±inf included
-        if bad.any():
-            fl[bad] |= _FAULT
-            self.stats.outputs_clamped += int(np.count_nonzero(bad))
+        if r.fault.any():
+            fl[r.fault] |= _FAULT
+        big = np.max(np.abs(r.acceleration)) if len(r) else 0.0
+        if not big * 1e9 <= _I64_MAX - 1024:  # some value to clamp (or NaN)
+            a = r.acceleration * 1e9
+            bad = ~((a >= _I64_MIN) & (a <= _I64_MAX - 1024))  # NaN and ±inf included
+            if bad.any():
+                fl[bad] |= _FAULT
+                self.stats.outputs_clamped += int(np.count_nonzero(bad))
         self._sequence = (self._sequence + len(r)) & _U32
         return fl
 

@@ -63,9 +63,33 @@ def _pool() -> ThreadPoolExecutor:
 
 
 def finish(est: WindowEstimator, z: np.ndarray):
-    """``est.finish(z[0], z[1], z[2], phase=False)`` for states z (3, n), on two cores when
-    n is large (elementwise: the same floats either way)."""
+    """``est.finish(z[0], z[1], z[2], phase=False)`` for states z (3, n): compiled or on
+    two cores when n is large (elementwise: the same floats either way)."""
     n = z.shape[1]
+    kn = _kernels()
+    comp = est._compensate
+    poly = comp is None or (hasattr(comp, "f") and hasattr(comp, "g"))
+    if kn is not None and n >= COMPILED_MIN and poly:
+        r = est._empty_result(z)
+        object.__setattr__(r, "phase", None)
+        if comp is None:
+            coef = (0, _NO_COEF, _NO_COEF, 0)
+        else:
+            coef = (comp.order, np.ascontiguousarray(comp.f, float),
+                    np.ascontiguousarray(comp.g, float), 1)
+
+        def part(a, b):
+            kn.finish(z[:, a:b], *coef, est.k_alpha, r.amplitude[a:b],
+                      r.delta_alpha_h[a:b], r.alpha_0h[a:b], r.acceleration[a:b])
+
+        if n >= _PARALLEL_MIN and _POOL_WORKERS > 1:
+            h = n // 2
+            fut = _pool().submit(part, h, n)
+            part(0, h)
+            fut.result()
+        else:
+            part(0, n)
+        return r
     if n < _PARALLEL_MIN or _POOL_WORKERS < 2:
         return est.finish(z[0], z[1], z[2], phase=False)
     r = est._empty_result(z)
@@ -75,6 +99,25 @@ def finish(est: WindowEstimator, z: np.ndarray):
     est._finish_range(r, 0, h)
     fut.result()
     return r
+
+
+_NO_COEF = np.zeros((1, 1))
+#: Batches of at least this many windows (or samples) take the compiled loops when numba
+#: is installed (set to a huge value to force the numpy path; tests compare the two).
+COMPILED_MIN = 4096
+_KERNELS = False  # not yet imported
+
+
+def _kernels():
+    """The numba kernels module, or None when numba is not installed."""
+    global _KERNELS
+    if _KERNELS is False:
+        try:
+            from . import _kernels as kn
+        except ImportError:
+            kn = None
+        _KERNELS = kn
+    return _KERNELS
 
 
 class _Chunk:
@@ -135,6 +178,24 @@ class StreamPlan:
         self._n_exp, self._n_texp = len(exp_f), len(plan.texp_families)
         self._cs = self._new_chunk_state()  # the chunk being filled
         self._spare = None  # a second one for a parallel worker (bulk only)
+        # the same tables stacked, for the compiled bulk path
+        nK = self.C + K
+        self._k_zr, self._k_zi = _stack([z[0] for z in self._zpow], nK), \
+            _stack([z[1] for z in self._zpow], nK)
+        self._k_tzr, self._k_tzi = _stack([z[0] for z in self._tzpow], nK), \
+            _stack([z[1] for z in self._tzpow], nK)
+        self._k_TA = _stack3([t[0] for t in self._fold], self.C)
+        self._k_TB = _stack3([t[1] for t in self._fold], self.C)
+        self._k_tTA = _stack3([t[0] for t in self._tfold], self.C)
+        self._k_tTB = _stack3([t[1] for t in self._tfold], self.C)
+        self._k_texp_of = np.asarray(self._texp_of, dtype=np.int64)
+        self._k_taps = np.asarray(self.taps, dtype=np.int64)
+        self._k_tap_w = np.ascontiguousarray(self.tap_w if self.taps else np.zeros((3, 0)))
+        self._k_c0 = np.ascontiguousarray(self._c0[:, 0])
+        self._k_cline = np.zeros(3) if self._cline is None else \
+            np.ascontiguousarray(self._cline[:, 0])
+        self._k_dummy_r = np.zeros(1)
+        self._k_dummy_c = np.zeros(1, dtype=complex)
         # Edges run on raw x: the constant level's share goes into dsum.
         self.roots = plan.edge_roots
         dsum = plan.dsum.copy()
@@ -155,14 +216,15 @@ class StreamPlan:
                        bwd=rp[:B][::-1].copy())
             self._edges.append(ed)
         self.dsum = dsum[:, None].copy()
+        self._k_dsum = np.ascontiguousarray(dsum)
         self._scalars = None  # Python-float copies of the tables, built on the first one()
 
     # -- state ---------------------------------------------------------------------------
     def _new_chunk_state(self) -> _Chunk:
         n = self.C + self.K
         return _Chunk(np.zeros(n, dtype=complex if self.line is not None else float),
-                      [np.zeros(n, dtype=complex) for _ in range(self._n_exp)],
-                      [np.zeros(n, dtype=complex) for _ in range(self._n_texp)])
+                      np.zeros((self._n_exp, n), dtype=complex),
+                      np.zeros((self._n_texp, n), dtype=complex))
 
     def restart(self) -> None:
         if hasattr(self, "_cs"):
@@ -181,6 +243,26 @@ class StreamPlan:
         """Feed samples _e_fill … n−1 to the block filters."""
         m = self._e_fill
         B = self.B
+        kn = _kernels()
+        if kn is not None and n - m >= COMPILED_MIN:
+            xs0 = (m // B) * B
+            # a block boundary near the middle: the halves are independent (a block's
+            # sums start from zero), the second one leaves the state
+            mid = ((xs0 + n) // 2 // B) * B
+            split = n - m >= _PARALLEL_MIN and _POOL_WORKERS > 1 and m < mid
+            for ed in self._edges:
+                args = (B, self.L, ed.r, ed.fwd, ed.bwd, ed.Q, ed.G, ed.HB, ed.RB, ed.Hb,
+                        ed.Tb, self.NB)
+                if split:
+                    fut = _pool().submit(kn.edge_blocks, self._x(mid, n), mid, mid, *args,
+                                         0.0, 0.0)
+                    kn.edge_blocks(self._x(xs0, mid), xs0, m, *args, ed.qc, ed.g)
+                    ed.qc, ed.g = fut.result()
+                else:
+                    ed.qc, ed.g = kn.edge_blocks(self._x(xs0, n), xs0, m, *args, ed.qc,
+                                                 ed.g)
+            self._e_fill = n
+            return
         while m < n:
             b, o = divmod(m, B)
             if o == 0 and n - m >= 2 * B:  # whole blocks at once: rows of a 2-D view
@@ -206,6 +288,13 @@ class StreamPlan:
     def _edge_terms(self, j0: int, j1: int, hop: int, out: np.ndarray) -> None:
         K, B, L, NB = self.K, self.B, self.L, self.NB
         n = out.shape[1]
+        kn = _kernels()
+        if kn is not None and n >= COMPILED_MIN:
+            for ed in self._edges:
+                kn.edge_terms(j0, j1, hop, K, B, L, NB, ed.HB, ed.RB, ed.Q, ed.G, ed.Hb,
+                              ed.Tb, ed.tA, ed.tB, ed.tG, ed.tC, ed.tD, ed.wh[:, 0].copy(),
+                              ed.wt[:, 0].copy(), out)
+            return
         if hop == 1 and n >= 4 * B:
             # block-aligned 2-D views: the tables broadcast, no gathers
             a0 = (j0 // B) * B
@@ -270,7 +359,7 @@ class StreamPlan:
             t[0] += P0[f]
         np.cumsum(t, out=P0[f + 1:upto + 1])
         for src, tables, prefixes in ((y, self._zpow, cs.Pf),
-                                      (y * self._ramp[f:upto] if cs.Pt else None,
+                                      (y * self._ramp[f:upto] if len(cs.Pt) else None,
                                        self._tzpow, cs.Pt)):
             for (zr, zi), P in zip(tables, prefixes, strict=True):
                 t = np.empty(n, dtype=complex)
@@ -353,6 +442,7 @@ class StreamPlan:
 
     def _chunks(self, cs: _Chunk, j0: int, j1: int, hop: int, count: int, out) -> None:
         C, K = self.C, self.K
+        compiled = _kernels() is not None and out.shape[1] >= COMPILED_MIN
         pos = 0
         j = j0
         while j <= j1:
@@ -362,11 +452,33 @@ class StreamPlan:
             hi = min(j1, (c + 1) * C - 1)
             hi -= (hi - j) % hop
             s = c * C
-            self._extend_chunk(cs, min(count - s, C + K - 1))
             m = (hi - j) // hop + 1
-            self._project(cs, j - s, hi - s, hop, out[:, pos:pos + m])
+            if compiled:
+                self._chunk_compiled(cs, s, min(count - s, C + K - 1), j - s, hi - s, hop,
+                                     out[:, pos:pos + m])
+            else:
+                self._extend_chunk(cs, min(count - s, C + K - 1))
+                self._project(cs, j - s, hi - s, hop, out[:, pos:pos + m])
             pos += m
             j = hi + hop
+
+    def _chunk_compiled(self, cs: _Chunk, s: int, upto: int, l0: int, l1: int, hop: int,
+                        out) -> None:
+        kn = _kernels()
+        line = self.line is not None
+        P0r = self._k_dummy_r if line else cs.P0
+        P0c = cs.P0 if line else self._k_dummy_c
+        f = cs.fill
+        if upto > f:
+            kn.extend_chunk(self._x(s + f, s + upto), cs.x0, f, P0r, P0c, line, cs.Pf,
+                            cs.Pt, self._ramp, self._k_zr, self._k_zi, self._k_tzr,
+                            self._k_tzi)
+            cs.fill = upto
+        xs = self._x(s + l0, s + l1 + self.K) if self.taps else self._k_dummy_r
+        kn.project(l0, l1, hop, self.K, P0r, P0c, line, cs.Pf, cs.Pt, self._k_c0,
+                   self._k_cline, self.delta0, self._line_offset, self._k_TA, self._k_TB,
+                   self._k_tTA, self._k_tTB, self._k_texp_of, xs, self._k_taps,
+                   self._k_tap_w, cs.x0, self._k_dsum, out)
 
     def one(self, j: int) -> tuple[float, float, float]:
         """(α̂_H, α̂_C, α̂_S) of window j, the newest (j + K = samples written), in Python
@@ -532,7 +644,7 @@ class _Scalars:
                 P[f + 1] = complex(p.real + tr, p.imag + ti)
             else:
                 P[f + 1] = complex(tr, ti)
-        if cs.Pt:
+        if len(cs.Pt):
             yr = y * self.ramp[f]
             for (zr, zi), P in zip(self.tzpow, cs.Pt, strict=True):
                 tr, ti = yr * zr[f], yr * zi[f]
@@ -568,7 +680,7 @@ class _Scalars:
             a0 += di * TB[0][l]
             a1 += di * TB[1][l]
             a2 += di * TB[2][l]
-        if cs.Pt:
+        if len(cs.Pt):
             lo = self.line_offset[l]
             for (TA, TB), P, q in zip(self.tfold, cs.Pt, plan._texp_of, strict=True):
                 u = P.item(lk) - P.item(l)
@@ -613,6 +725,14 @@ class _Scalars:
                 a1 += wt[1] * tail
                 a2 += wt[2] * tail
         return a0, a1, a2
+
+
+def _stack(rows, n):
+    return np.ascontiguousarray(np.vstack(rows)) if rows else np.zeros((0, n))
+
+
+def _stack3(tabs, n):
+    return np.ascontiguousarray(np.stack(tabs)) if tabs else np.zeros((0, 3, n))
 
 
 def _fold(coef, columns, zback, scale):
