@@ -116,3 +116,36 @@ def test_restart_starts_the_grid_again():
     fresh = _run(est, x[cut:], [x.size - cut])
     assert _same(Estimates(after.index - cut, *(getattr(after, f) for f in FIELDS[1:])),
                  fresh) == []
+
+
+PATHS = {  # (COMPILED_MIN, _PARALLEL_MIN, workers)
+    "numpy": (1 << 60, 1 << 60, 1),
+    "numpy_two_threads": (1 << 60, 700, 2),
+    "compiled": (64, 1 << 60, 1),
+    "compiled_two_threads": (64, 700, 2),
+}
+
+
+@pytest.mark.parametrize("name", list(ESTIMATORS))
+def test_numpy_compiled_and_threaded_paths_agree_bit_for_bit(name, monkeypatch):
+    """The bulk path (numba loops, halves on two threads) and the numpy path give the
+    same floats as the one-sample scalar path, for every configuration."""
+    import accel_rt.stream.plan as plan
+
+    if plan._kernels() is None:
+        pytest.skip("numba not installed")
+    est = ESTIMATORS[name]
+    K = est.window
+    n = 3 * K + 5000
+    x = _signal(n, 8)
+    valid = np.ones(n, bool)
+    valid[2 * K + 100:2 * K + 104] = False
+    monkeypatch.setattr(plan, "COMPILED_MIN", 1 << 60)
+    ref = _run(est, x, [1] * n, valid=valid)  # reference: one sample at a time (scalar)
+    for path, (cmin, pmin, workers) in PATHS.items():
+        monkeypatch.setattr(plan, "COMPILED_MIN", cmin)
+        monkeypatch.setattr(plan, "_PARALLEL_MIN", pmin)
+        monkeypatch.setattr(plan, "_POOL_WORKERS", workers)
+        for sizes in ([n], [1] * (K + 10) + [n], [3000] * (n // 3000 + 1)):
+            got = _run(est, x, sizes, valid=valid)
+            assert _same(ref, got) == [], (path, sizes[:2])
