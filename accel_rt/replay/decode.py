@@ -39,6 +39,24 @@ _TIME_VALID = 0x08
 # minimum payload lengths (SPEC §3.2) of the other frame types
 _MIN_LEN = {int(FrameType.DEVICE_INFO): 20, int(FrameType.OUTPUT): 28,
             int(FrameType.HEALTH): 32, int(FrameType.REQUEST): 4}
+_MIN_LEN_T = np.full(256, _MAX_PAYLOAD + 1, dtype=np.int64)
+for _k, _v in _MIN_LEN.items():
+    _MIN_LEN_T[_k] = _v
+_U16 = struct.Struct("<H")
+u16len = _U16.unpack_from
+_SCANNER = False
+
+
+def _scanner():
+    """The compiled frame scan (``accel_rt.replay._scan``), or None without numba."""
+    global _SCANNER
+    if _SCANNER is False:
+        try:
+            from . import _scan
+        except ImportError:
+            _scan = None
+        _SCANNER = _scan
+    return _SCANNER
 
 
 def make_block(first_index: int, angles, status: int, device_time_us=None) -> SampleBlock:
@@ -88,9 +106,63 @@ class SerialBulkDecoder:
         fast = self.fast
         frombuffer = np.frombuffer
         i4 = np.dtype("<i4")
+        sc = _scanner()
+        if sc is not None:
+            buf = np.frombuffer(stream, dtype=np.uint8)
+            ends_arr = np.asarray(rec_end, dtype=np.int64)
+            cap = 8192
+            f_start = np.empty(cap, np.int64)
+            f_kind = np.empty(cap, np.int64)
+            f_count = np.empty(cap, np.int64)
         while pos < L:
             while r < nrec and ends[r] <= pos:
                 r += 1
+            if sc is not None:
+                # the compiled scan: a run of well-formed frames, then the checks below
+                # (which that frame fails) send the rest to the live decoder as before
+                nf, stop = sc.scan(buf, pos, _MIN_LEN_T, sc.T16, sc.T32, f_start, f_kind,
+                                   f_count)
+                if nf:
+                    starts = f_start[:nf]
+                    kinds = f_kind[:nf].tolist()
+                    fends = starts + 24 + 4 * f_count[:nf]  # samples; others fixed below
+                    st_list = starts.tolist()
+                    for q in range(nf):
+                        if kinds[q] == 2:
+                            fends[q] = st_list[q] + 12 + u16len(stream, st_list[q] + 4)[0]
+                    recs = np.searchsorted(ends_arr, fends, side="left").tolist()
+                    fe = fends.tolist()
+                    broke = False
+                    for q in range(nf):
+                        p0, end, rr = st_list[q], fe[q], recs[q]
+                        if kinds[q] == 1:
+                            _f, status, count, first, time_us = shdr(stream, p0 + 8)
+                            app((rr, make_block(first, frombuffer(stream, i4, count, p0 + 20),
+                                                status & 0x07,
+                                                time_us if status & _TIME_VALID else None)))
+                            fast.samples_ok += count
+                            self.fast_frames += 1
+                        else:
+                            ftype = stream[p0 + 2]
+                            item = _parse_payload(ftype, stream, p0 + 8, end - p0 - 12)
+                            if type(item) is tuple or type(item) is UnknownFrame:
+                                stop = p0  # not a frame the fast path takes: live decoder
+                                broke = True
+                                break
+                            app((rr, item))
+                        fast.frames_ok += 1
+                        fast.bytes_accepted += end - p0
+                        fast.bytes_in += end - p0
+                    if q or not broke:
+                        self._synced = True
+                    pos = stop
+                    if broke or nf == cap:
+                        if not broke:
+                            continue
+                    if pos >= L:
+                        break
+                    while r < nrec and ends[r] <= pos:
+                        r += 1
             ok = False
             other = None
             if pos + 8 <= L:

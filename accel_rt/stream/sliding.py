@@ -222,13 +222,12 @@ class SlidingEstimator:
             bad = np.concatenate(([0], np.cumsum(~ok)))
             missing = (bad[sel + K] - bad[sel]).astype(np.int64)
         z = self.plan.windows(j0, j_hi, hop)  # (3, n)
-        r = finish(self.est, z)
-        alpha_h, alpha_c, alpha_s = r.alpha_h, r.alpha_c, r.alpha_s
-        sigma = np.full(n, self._sigma)
-        deg = np.flatnonzero(missing)
-        keep = np.ones(n, dtype=bool)
-        if deg.size:
-            alpha_h, alpha_c, alpha_s = alpha_h.copy(), alpha_c.copy(), alpha_s.copy()
+        sigma_acc = abs(self.est.k_alpha)
+        deg = np.flatnonzero(missing) if missing.any() else ()
+        keep = None
+        if len(deg):
+            sigma = np.full(n, self._sigma)
+            keep = np.ones(n, dtype=bool)
             solver = self.masked_solver
             view = sliding_window_view(x, K)
             bad_pos = np.flatnonzero(~ok)
@@ -240,25 +239,25 @@ class SlidingEstimator:
                 hi = np.searchsorted(bad_pos, starts + K)
                 masks = [bad_pos[a:b] - s0 for a, b, s0 in zip(lo, hi, starts, strict=True)]
                 Z, sg, good = solver.estimate_many(X, masks)
-                alpha_h[ks], alpha_c[ks], alpha_s[ks] = Z[:, 0], Z[:, 1], Z[:, 2]
+                z[:, ks] = Z.T
                 sigma[ks] = sg
                 if not good.all():
                     keep[ks[~good]] = False
                     self.unidentifiable += int(np.count_nonzero(~good))
             self.masked_windows += int(deg.size)
-            r = self.est.finish(alpha_h, alpha_c, alpha_s, phase=False)
+            sigma *= sigma_acc
+        else:
+            sigma = np.full(n, sigma_acc * self._sigma)
+        r = finish(self.est, z)  # elementwise: each window's floats whatever the batch
         self.windows += n
+        a = j0 - j_lo + K - 1
         out = Estimates(
-            index=idx[sel + K - 1].copy(), alpha_h=np.asarray(r.alpha_h, float),
-            alpha_c=np.asarray(r.alpha_c, float), alpha_s=np.asarray(r.alpha_s, float),
-            amplitude=np.asarray(r.amplitude, float),
-            delta_alpha_h=np.asarray(r.delta_alpha_h, float),
-            alpha_0h=np.asarray(r.alpha_0h, float),
-            acceleration=np.asarray(r.acceleration, float),
-            sigma_acceleration=abs(self.est.k_alpha) * sigma, missing=missing,
-            fault=np.zeros(n, dtype=bool),
+            index=idx[a:a + (n - 1) * hop + 1:hop].copy(), alpha_h=r.alpha_h,
+            alpha_c=r.alpha_c, alpha_s=r.alpha_s, amplitude=r.amplitude,
+            delta_alpha_h=r.delta_alpha_h, alpha_0h=r.alpha_0h, acceleration=r.acceleration,
+            sigma_acceleration=sigma, missing=missing, fault=np.zeros(n, dtype=bool),
         )
-        if not keep.all():
+        if keep is not None and not keep.all():
             out = Estimates(*(getattr(out, f)[keep] for f in Estimates.__dataclass_fields__))
         return out
 
