@@ -365,7 +365,11 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                         for w, q in enumerate(sel):
                             if q in st:
                                 t_samples[at[w]:at[w + 1]] = st[q]
-                    t_est = t_samples[np.clip(pos, 0, t_samples.size - 1)]
+                    p0, p1 = int(pos[0]), int(pos[-1])
+                    if p1 - p0 == pos.size - 1 and p0 >= 0 and p1 < t_samples.size:
+                        t_est = t_samples[p0:p1 + 1]  # consecutive windows: a slice
+                    else:
+                        t_est = t_samples[np.clip(pos, 0, t_samples.size - 1)]
                     parts.append(_emit(pipe, r, t_est, opt.keep_outputs, outputs))
                 last_t = tl[j - 1]
                 k = j
@@ -501,6 +505,11 @@ class _Timing:
         self.delta0 = None
 
     def add(self, times, items, is_block) -> None:
+        if all(is_block):  # the common case: sample frames only
+            self.t += times.tolist()
+            self.first += [it.first_index for it in items]
+            self.n += [len(it.angles) for it in items]
+            return
         for t, it, b in zip(times.tolist(), items, is_block, strict=True):
             if b:
                 self.t.append(t)
@@ -588,7 +597,7 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
         d["acceleration"] = {
             "mean": float(np.mean(a)), "std": float(np.std(a)),
             "min": float(np.min(a)), "max": float(np.max(a)),
-            "sigma_median": float(np.median(cols["sigma_acceleration"])),
+            "sigma_median": _median(cols["sigma_acceleration"]),
             "amplitude_median": float(np.median(cols["amplitude"])),
         }
         d["flags"] = {"tracking": int(np.count_nonzero(f & _TRACKING)),
@@ -600,6 +609,12 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
     d["elapsed_s"] = elapsed
     d["samples_per_s"] = st["samples_in"] / elapsed if elapsed > 0 else math.nan
     return d
+
+
+def _median(v) -> float:
+    """np.median, without its sort when every value is the same (σ of clean windows)."""
+    lo, hi = float(np.min(v)), float(np.max(v))
+    return lo if lo == hi else float(np.median(v))
 
 
 def _progress(it, show: bool, name: str):

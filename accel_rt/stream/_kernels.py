@@ -15,7 +15,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["extend_chunk", "project", "edge_blocks", "edge_terms", "finish"]
+__all__ = ["extend_chunk", "project", "project_strided", "edge_blocks", "edge_terms",
+           "finish"]
 
 _opts = {"cache": True, "nogil": True, "error_model": "numpy", "boundscheck": False}
 
@@ -81,69 +82,140 @@ def _prefix(y, f, P, zr, zi):
 
 
 @njit(**_opts)
-def project(l0, l1, hop, K, P0r, P0c, has_line, Pf, Pt, c0, cline, delta0, line_offset,
+def project_strided(l0, l1, hop, K, P0r, P0c, has_line, Pf, Pt, c0, cline, delta0, line_offset,
             TA, TB, tTA, tTB, texp_of, xs, taps, tap_w, x0, dsum, out):
     """``StreamPlan._project``: out (3, n) for windows l0 … l1 (step hop) of the chunk;
-    xs the chunk's samples from l0 (for the taps)."""
+    xs the chunk's samples from l0 (for the taps). The general case (hop > 1); ``project``
+    is the same arithmetic for hop 1 written for the compiler to vectorize."""
+    n = out.shape[1]
     n_exp = Pf.shape[0]
     n_texp = Pt.shape[0]
     n_taps = taps.size
-    dr = np.empty(max(n_exp, 1))
-    di = np.empty(max(n_exp, 1))
-    w = 0
-    for l in range(l0, l1 + 1, hop):
-        lk = l + K
+    NBK = 256
+    dr = np.empty((max(n_exp, 1), NBK))
+    di = np.empty((max(n_exp, 1), NBK))
+    for b0 in range(0, n, NBK):
+        m = min(NBK, n - b0)
+        lb = l0 + b0 * hop
         if has_line:
-            sr = P0c[lk].real - P0c[l].real
-            si = P0c[lk].imag - P0c[l].imag
-            pl = delta0 * (si - line_offset[l] * sr)
-            o0 = c0[0] * sr + cline[0] * pl
-            o1 = c0[1] * sr + cline[1] * pl
-            o2 = c0[2] * sr + cline[2] * pl
+            for w in range(m):
+                l = lb + w * hop
+                sr = P0c[l + K].real - P0c[l].real
+                si = P0c[l + K].imag - P0c[l].imag
+                pl = delta0 * (si - line_offset[l] * sr)
+                out[0, b0 + w] = c0[0] * sr + cline[0] * pl
+                out[1, b0 + w] = c0[1] * sr + cline[1] * pl
+                out[2, b0 + w] = c0[2] * sr + cline[2] * pl
         else:
-            p0 = P0r[lk] - P0r[l]
-            o0 = c0[0] * p0
-            o1 = c0[1] * p0
-            o2 = c0[2] * p0
+            for w in range(m):
+                l = lb + w * hop
+                p0 = P0r[l + K] - P0r[l]
+                out[0, b0 + w] = c0[0] * p0
+                out[1, b0 + w] = c0[1] * p0
+                out[2, b0 + w] = c0[2] * p0
         for k in range(n_exp):
-            a = Pf[k, lk]
-            b = Pf[k, l]
-            r_ = a.real - b.real
-            i_ = a.imag - b.imag
-            dr[k] = r_
-            di[k] = i_
-            o0 += r_ * TA[k, 0, l]
-            o1 += r_ * TA[k, 1, l]
-            o2 += r_ * TA[k, 2, l]
-            o0 += i_ * TB[k, 0, l]
-            o1 += i_ * TB[k, 1, l]
-            o2 += i_ * TB[k, 2, l]
-        if n_texp:
-            lo = line_offset[l]
-            for k in range(n_texp):
-                a = Pt[k, lk]
+            for w in range(m):
+                l = lb + w * hop
+                a = Pf[k, l + K]
+                b = Pf[k, l]
+                dr[k, w] = a.real - b.real
+                di[k, w] = a.imag - b.imag
+            for r in range(3):
+                for w in range(m):
+                    l = lb + w * hop
+                    out[r, b0 + w] += dr[k, w] * TA[k, r, l]
+                for w in range(m):
+                    l = lb + w * hop
+                    out[r, b0 + w] += di[k, w] * TB[k, r, l]
+        for k in range(n_texp):
+            q = texp_of[k]
+            for w in range(m):
+                l = lb + w * hop
+                a = Pt[k, l + K]
                 b = Pt[k, l]
-                q = texp_of[k]
-                ur = (a.real - b.real) - lo * dr[q]
-                ui = (a.imag - b.imag) - lo * di[q]
-                o0 += ur * tTA[k, 0, l]
-                o1 += ur * tTA[k, 1, l]
-                o2 += ur * tTA[k, 2, l]
-                o0 += ui * tTB[k, 0, l]
-                o1 += ui * tTB[k, 1, l]
-                o2 += ui * tTB[k, 2, l]
+                lo = line_offset[l]
+                ur = (a.real - b.real) - lo * dr[q, w]
+                ui = (a.imag - b.imag) - lo * di[q, w]
+                for r in range(3):
+                    out[r, b0 + w] += ur * tTA[k, r, l]
+                    out[r, b0 + w] += ui * tTB[k, r, l]
         for k in range(n_taps):
-            y = xs[l - l0 + taps[k]] - x0
-            o0 += tap_w[0, k] * y
-            o1 += tap_w[1, k] * y
-            o2 += tap_w[2, k] * y
-        o0 += x0 * dsum[0]
-        o1 += x0 * dsum[1]
-        o2 += x0 * dsum[2]
-        out[0, w] = o0
-        out[1, w] = o1
-        out[2, w] = o2
-        w += 1
+            for w in range(m):
+                y = xs[b0 * hop + w * hop + taps[k]] - x0
+                out[0, b0 + w] += tap_w[0, k] * y
+                out[1, b0 + w] += tap_w[1, k] * y
+                out[2, b0 + w] += tap_w[2, k] * y
+        for r in range(3):
+            lv = x0 * dsum[r]
+            for w in range(m):
+                out[r, b0 + w] += lv
+
+
+@njit(**_opts)
+def project(l0, n, K, P0r, P0c, has_line, Pf, Pt, c0, cline, delta0, line_offset,
+            TA, TB, tTA, tTB, texp_of, xs, taps, tap_w, x0, dsum, out):
+    """``project_strided`` for hop 1 (windows l0 … l0+n−1 of the chunk): in blocks of
+    windows, one term at a time over unit-stride, C-contiguous arrays, so that each step
+    is a loop the compiler vectorizes. Same operations, same order, per window."""
+    n_exp = Pf.shape[0]
+    n_texp = Pt.shape[0]
+    n_taps = taps.size
+    NBK = 512
+    ob = np.empty((3, NBK))
+    dr = np.empty((max(n_exp, 1), NBK))
+    di = np.empty((max(n_exp, 1), NBK))
+    ur = np.empty(NBK)
+    ui = np.empty(NBK)
+    for b0 in range(0, n, NBK):
+        m = min(NBK, n - b0)
+        lb = l0 + b0
+        if has_line:
+            for w in range(m):
+                sr = P0c[lb + w + K].real - P0c[lb + w].real
+                si = P0c[lb + w + K].imag - P0c[lb + w].imag
+                pl = delta0 * (si - line_offset[lb + w] * sr)
+                ob[0, w] = c0[0] * sr + cline[0] * pl
+                ob[1, w] = c0[1] * sr + cline[1] * pl
+                ob[2, w] = c0[2] * sr + cline[2] * pl
+        else:
+            for w in range(m):
+                p0 = P0r[lb + w + K] - P0r[lb + w]
+                ob[0, w] = c0[0] * p0
+                ob[1, w] = c0[1] * p0
+                ob[2, w] = c0[2] * p0
+        for k in range(n_exp):
+            for w in range(m):
+                dr[k, w] = Pf[k, lb + w + K].real - Pf[k, lb + w].real
+                di[k, w] = Pf[k, lb + w + K].imag - Pf[k, lb + w].imag
+            for r in range(3):
+                for w in range(m):
+                    ob[r, w] += dr[k, w] * TA[k, r, lb + w]
+                for w in range(m):
+                    ob[r, w] += di[k, w] * TB[k, r, lb + w]
+        for k in range(n_texp):
+            q = texp_of[k]
+            for w in range(m):
+                lo = line_offset[lb + w]
+                ur[w] = (Pt[k, lb + w + K].real - Pt[k, lb + w].real) - lo * dr[q, w]
+                ui[w] = (Pt[k, lb + w + K].imag - Pt[k, lb + w].imag) - lo * di[q, w]
+            for r in range(3):
+                for w in range(m):
+                    ob[r, w] += ur[w] * tTA[k, r, lb + w]
+                for w in range(m):
+                    ob[r, w] += ui[w] * tTB[k, r, lb + w]
+        for k in range(n_taps):
+            t = taps[k]
+            for r in range(3):
+                c = tap_w[r, k]
+                for w in range(m):
+                    ob[r, w] += c * (xs[b0 + w + t] - x0)
+        for r in range(3):
+            lv = x0 * dsum[r]
+            for w in range(m):
+                ob[r, w] += lv
+        for r in range(3):
+            for w in range(m):
+                out[r, b0 + w] = ob[r, w]
 
 
 @njit(**_opts)

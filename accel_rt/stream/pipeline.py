@@ -540,7 +540,10 @@ class Pipeline:
         """The Output frames' flags for a batch, vectorized (what ``outputs`` puts in the
         frames: TRACKING or GAP_DEGRADED, FAULT for a sensor fault or a value that had to
         be clamped, counted); the sequence number advances as if the frames were sent."""
-        fl = np.where(r.missing > 0, _DEGRADED, _TRACKING).astype(np.int64)
+        if r.missing.any():
+            fl = np.where(r.missing > 0, _DEGRADED, _TRACKING).astype(np.int64)
+        else:
+            fl = np.full(len(r), _TRACKING, dtype=np.int64)
         if r.fault.any():
             fl[r.fault] |= _FAULT
         big = np.max(np.abs(r.acceleration)) if len(r) else 0.0

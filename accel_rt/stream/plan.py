@@ -475,10 +475,13 @@ class StreamPlan:
                             self._k_tzi)
             cs.fill = upto
         xs = self._x(s + l0, s + l1 + self.K) if self.taps else self._k_dummy_r
-        kn.project(l0, l1, hop, self.K, P0r, P0c, line, cs.Pf, cs.Pt, self._k_c0,
-                   self._k_cline, self.delta0, self._line_offset, self._k_TA, self._k_TB,
-                   self._k_tTA, self._k_tTB, self._k_texp_of, xs, self._k_taps,
-                   self._k_tap_w, cs.x0, self._k_dsum, out)
+        args = (P0r, P0c, line, cs.Pf, cs.Pt, self._k_c0, self._k_cline, self.delta0,
+                self._line_offset, self._k_TA, self._k_TB, self._k_tTA, self._k_tTB,
+                self._k_texp_of, xs, self._k_taps, self._k_tap_w, cs.x0, self._k_dsum, out)
+        if hop == 1:
+            kn.project(l0, l1 - l0 + 1, self.K, *args)
+        else:
+            kn.project_strided(l0, l1, hop, self.K, *args)
 
     def one(self, j: int) -> tuple[float, float, float]:
         """(α̂_H, α̂_C, α̂_S) of window j, the newest (j + K = samples written), in Python
