@@ -173,9 +173,7 @@ def test_fast_replay_is_bit_identical_to_the_live_run(live):
     assert np.array_equal(r.columns["missing"] > 0, (flags & 4) > 0)
     for f in FLOATS:
         assert np.array_equal(r.columns[f], cols[f]), f  # bit for bit
-    for k in ("samples_in", "samples_used", "samples_invalid", "gaps", "gaps_masked",
-              "restarts", "windows", "windows_degraded", "decode_errors"):
-        assert r.summary["pipeline"][k] == pipe.stats.as_dict()[k], k
+    assert r.summary["pipeline"] == pipe.stats.as_dict()  # every counter
     assert r.summary["gaps"] == 2 and r.summary["samples_lost"] == 20
     assert r.summary["flags"]["fault"] > 0 and r.summary["flags"]["gap_degraded"] > 0
 

@@ -196,3 +196,31 @@ def test_bulk_serial_decode_is_the_live_decoder(tmp_path):
 
     assert [(r, norm(i)) for r, i in got] == [(r, norm(i)) for r, i in want]
     assert bulk.stats() == live.stats.as_dict()
+
+
+def test_serial_capture_in_pieces_equals_one_piece(tmp_path, monkeypatch):
+    """A long capture is decoded in pieces (a frame may be cut between two): the same
+    estimates, flags and counters as in one piece."""
+    import accel_rt.replay.sources as src
+
+    counts, dt, units = _capture(tmp_path, 6000)
+    recs = []
+    for _, fr in units:
+        data = b"".join(encode_serial(f) for f in fr)
+        cut = len(data) // 3  # every frame split over two reads
+        recs += [data[:cut], data[cut:]]
+    from accel_rt.drivers import SerialCapture
+
+    path = tmp_path / "pieces.artcap"
+    cap = SerialCapture(path)
+    for k, r in enumerate(recs):
+        cap.put(1000.0 + k * 1e-3, r)
+    cap.close()
+    one = replay_file(path, ReplayOptions())
+    monkeypatch.setattr(src, "SEGMENT_BYTES", 777)  # pieces cut inside frames
+    many = replay_file(path, ReplayOptions())
+    for k in one.columns.keys():
+        assert np.array_equal(one.columns[k], many.columns[k]), k
+    assert one.summary["decoder"] == many.summary["decoder"]
+    assert one.summary["pipeline"] == many.summary["pipeline"]
+    assert len(one) > 3000

@@ -127,7 +127,8 @@ PATHS = {  # (COMPILED_MIN, _PARALLEL_MIN, workers)
 
 
 @pytest.mark.parametrize("name", list(ESTIMATORS))
-def test_numpy_compiled_and_threaded_paths_agree_bit_for_bit(name, monkeypatch):
+@pytest.mark.parametrize("hop", [1, 7])
+def test_numpy_compiled_and_threaded_paths_agree_bit_for_bit(name, hop, monkeypatch):
     """The bulk path (numba loops, halves on two threads) and the numpy path give the
     same floats as the one-sample scalar path, for every configuration."""
     import accel_rt.stream.plan as plan
@@ -141,11 +142,11 @@ def test_numpy_compiled_and_threaded_paths_agree_bit_for_bit(name, monkeypatch):
     valid = np.ones(n, bool)
     valid[2 * K + 100:2 * K + 104] = False
     monkeypatch.setattr(plan, "COMPILED_MIN", 1 << 60)
-    ref = _run(est, x, [1] * n, valid=valid)  # reference: one sample at a time (scalar)
+    ref = _run(est, x, [1] * n, hop, valid)  # reference: one sample at a time (scalar)
     for path, (cmin, pmin, workers) in PATHS.items():
         monkeypatch.setattr(plan, "COMPILED_MIN", cmin)
         monkeypatch.setattr(plan, "_PARALLEL_MIN", pmin)
         monkeypatch.setattr(plan, "_POOL_WORKERS", workers)
         for sizes in ([n], [1] * (K + 10) + [n], [3000] * (n // 3000 + 1)):
-            got = _run(est, x, sizes, valid=valid)
+            got = _run(est, x, sizes, hop, valid)
             assert _same(ref, got) == [], (path, sizes[:2])

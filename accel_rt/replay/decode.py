@@ -106,6 +106,21 @@ class SerialBulkDecoder:
         fast = self.fast
         frombuffer = np.frombuffer
         i4 = np.dtype("<i4")
+        if self.dec.buffered:
+            # a frame cut by the end of the previous piece: its rest goes to the live
+            # decoder first, as if the pieces were one stream
+            dec = self.dec
+            lo = 0
+            while r < nrec:
+                hi = ends[r]
+                for item in dec.feed(mv[lo:hi]):
+                    app((r, item))
+                self.slow_records += 1
+                lo = hi
+                r += 1
+                if dec.buffered == 0:
+                    break
+            pos = lo
         sc = _scanner()
         if sc is not None:
             buf = np.frombuffer(stream, dtype=np.uint8)

@@ -23,6 +23,8 @@ import functools
 import gc
 import math
 import os
+import queue
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -312,7 +314,7 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     outputs: list = []
     mask = (1 << inp.index_bits) - 1
     last_t = None
-    for times, items in _progress(inp.batches(), opt.progress, inp.path.name):
+    for times, items in _progress(_prefetch(inp.batches()), opt.progress, inp.path.name):
         n_items = len(items)
         is_block = [type(it) is SampleBlock for it in items]
         good = [b and it.status == _GOOD for b, it in zip(is_block, items, strict=True)]
@@ -356,6 +358,7 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                                      np.concatenate([np.asarray(b.angles) for b in run]), _GOOD)
                 clock.now = tl[j - 1]
                 r = pipe.feed_many([*hoisted, (tl[j - 1], [blk])])
+                pipe.stats.blocks += len(run) - 1  # frames, as the live loop counts them
                 if len(r):
                     pos = int(sizes.sum()) - 1 - (pipe.tracker.next_index - 1 - r.index)
                     t_samples = np.repeat(t_run, sizes)
@@ -416,6 +419,44 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
             k += 1
     _timing_from_pipeline(timing, pipe)
     return _columns(parts), outputs
+
+
+def _prefetch(batches, depth: int = 2):
+    """The input's batches, read and decoded one or two ahead by a thread, so that reading
+    a file and estimating its samples overlap (the estimator's loops release the GIL).
+    Same batches, same order; an error in the reader is raised here."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def run():
+        try:
+            for b in batches:
+                while not stop.is_set():
+                    try:
+                        q.put(b, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(done)
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            q.put(exc)
+
+    th = threading.Thread(target=run, name="replay-reader", daemon=True)
+    th.start()
+    try:
+        while True:
+            b = q.get()
+            if b is done:
+                return
+            if isinstance(b, BaseException):
+                raise b
+            yield b
+    finally:
+        stop.set()
+        th.join(timeout=5.0)
 
 
 def _transparent(item, info, nxt: int) -> bool:

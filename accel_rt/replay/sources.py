@@ -28,6 +28,9 @@ __all__ = ["CAN_SUFFIXES", "input_kind", "LinkEvent", "SerialCaptureInput", "Can
            "DbcLogInput", "ReplayInputError"]
 
 CAN_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv", ".mf4", ".db")
+#: Serial captures are decoded in pieces of about this many bytes (~2 M samples: bounds
+#: the memory of a long capture; the next piece is decoded while one is estimated).
+SEGMENT_BYTES = 1 << 23
 _REC = struct.Struct("<dI")
 _HEADER_LEN = len(CAPTURE_MAGIC) + 4
 
@@ -163,9 +166,22 @@ class SerialCaptureInput:
         cuts = [0] + [e[0] for e in events] + [len(offs)]
         for s_i in range(len(cuts) - 1):
             a, b = cuts[s_i], cuts[s_i + 1]
+            # pieces of about SEGMENT_BYTES (whole records): the engine estimates one
+            # while the next is decoded; the decoder carries a frame cut between them
+            pieces = [a]
+            size = 0
+            for k in range(a, b):
+                size += lens[k]
+                if size >= SEGMENT_BYTES and k + 1 < b:
+                    pieces.append(k + 1)
+                    size = 0
+            pieces.append(b)
             if b > a:
-                yield from self._segment(mv, times, offs[a:b], lens[a:b], a,
-                                         last=s_i == len(cuts) - 2)
+                for p_i in range(len(pieces) - 1):
+                    pa, pb = pieces[p_i], pieces[p_i + 1]
+                    yield from self._segment(mv, times, offs[pa:pb], lens[pa:pb], pa,
+                                             last=s_i == len(cuts) - 2
+                                             and p_i == len(pieces) - 2)
             elif s_i == len(cuts) - 2:
                 tail = self.bulk.flush()
                 if tail:
