@@ -8,9 +8,9 @@ signal. Several files or a directory: each replayed on its own, in parallel.
 Outputs: ``--csv``/``--parquet`` (every estimate: sample_index, time, alpha_h, alpha_0h,
 acceleration, sigma_acceleration, amplitude, phase, flags, …), ``--can-log F.blf`` (the
 Output frames), ``--plot F.png``, ``--summary-json``; a summary on stderr. With several
-inputs an output path is a directory (or a pattern with {name}). ``--exact`` replays
-read by read through the live loop (bit-identical to the live run); the default bulk
-path gives the same estimates to rounding, much faster. ``--publish`` sends the Output
+inputs an output path is a directory (or a pattern with {name}). Both the default bulk
+path and ``--exact`` (read by read through the live loop and its decoder) reproduce a
+capture's live run bit for bit; the bulk path is much faster. ``--publish`` sends the Output
 frames onto a CAN bus (python-can -i/-c), ``--realtime`` at the recorded pace.
 
 Exit status: 0 every file replayed; 1 a file had nothing usable; 2 bad input or arguments.
@@ -41,7 +41,8 @@ def add_arguments(p):
     p.add_argument("inputs", nargs="+", metavar="FILE|DIR", help="captures, logs, folders")
     add_estimator_arguments(p)
     p.add_argument("--exact", action="store_true",
-                   help="read by read through the live loop (bit-identical to the live run)")
+                   help="read by read through the live loop and its decoder (slow; the "
+                        "default bulk path gives the same numbers)")
     src = p.add_argument_group("third-party sensor (DBC)")
     src.add_argument("--dbc", metavar="FILE", help="DBC describing the angle signal")
     src.add_argument("--dbc-message", metavar="NAME", help="DBC message (name or id)")

@@ -3,18 +3,17 @@
 The pipeline is built exactly as ``accel-rt run`` builds it (same config, estimator,
 ``Pipeline`` arguments); only the source (a file) and the sinks (arrays, files) differ.
 
-Two ways to drive it:
+Two ways to drive it, both giving a capture's live estimates, flags and counters bit for
+bit (the sliding estimator is batch-invariant, the capture records link losses; see
+docs/REPLAY.md):
 
 * ``exact=True`` — the live loop itself: every captured read (serial record; CAN/DBC:
   every message, as a live read of one message) goes through ``Runtime``'s own batch
-  handler, with health ticks and the silence flush at the recorded times. This is the
-  live run's arithmetic step for step: replaying a capture of ``accel-rt run --capture``
-  gives the live estimates bit for bit, whenever the live loop handled each read on its
-  own (it does while it keeps up; see docs/REPLAY.md).
-* default (fast) — bulk decode, runs of contiguous valid sample frames merged into one
-  block, one ``Pipeline.feed_many`` per run (a larger ring so a run is a few vectorized
-  steps). Same pipeline policy (gaps, masking, restarts, resets, counters); estimates
-  equal to the exact path to rounding (≈1e-16 relative), flags and indices identical.
+  handler and the live decoder, with health ticks and the silence flush at the recorded
+  times.
+* default (fast) — bulk decode by a reader thread ahead of the estimator, runs of
+  contiguous valid sample frames merged into one block, one ``Pipeline.feed_many`` per
+  run (a larger ring so a run is one or two steps of the compiled bulk loops).
 """
 
 from __future__ import annotations
