@@ -184,8 +184,9 @@ def test_can_capture_fast_equals_exact(tmp_path):
     cfg = from_dict({"estimator": {"window": 300, "max_gap": 20}})
     p = tmp_path / "cfg.toml"
     p.write_text(cfg.to_toml())
-    counts, dt = synth.angles(4000, seed=5)
-    status = np.ones(4000, np.int64)
+    n = 12000  # many reader batches: the bulk path's reader thread runs ahead
+    counts, dt = synth.angles(n, seed=5)
+    status = np.ones(n, np.int64)
     status[2000:2005] = 0
     units = synth.frames(counts, dt, 1, status=status, mask=0xFFFF)
     del units[1500:1504]  # gap

@@ -11,7 +11,7 @@ docs/REPLAY.md):
   every message, as a live read of one message) goes through ``Runtime``'s own batch
   handler and the live decoder, with health ticks and the silence flush at the recorded
   times.
-* default (fast) — bulk decode by a reader thread ahead of the estimator, runs of
+* default (fast) — bulk decode (serial captures in pieces of a few MB), runs of
   contiguous valid sample frames merged into one block, one ``Pipeline.feed_many`` per
   run (a larger ring so a run is one or two steps of the compiled bulk loops).
 """
@@ -22,8 +22,6 @@ import functools
 import gc
 import math
 import os
-import queue
-import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -313,7 +311,8 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     outputs: list = []
     mask = (1 << inp.index_bits) - 1
     last_t = None
-    for times, items in _progress(_prefetch(inp.batches()), opt.progress, inp.path.name):
+    for times, items in _progress(inp.batches(), opt.progress, inp.path.name):
+        stimes = getattr(inp, "stimes", None)  # per-sample times of merged CAN runs
         n_items = len(items)
         is_block = [type(it) is SampleBlock for it in items]
         good = [b and it.status == _GOOD for b, it in zip(is_block, items, strict=True)]
@@ -361,7 +360,7 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 if len(r):
                     pos = int(sizes.sum()) - 1 - (pipe.tracker.next_index - 1 - r.index)
                     t_samples = np.repeat(t_run, sizes)
-                    st = getattr(inp, "stimes", None)
+                    st = stimes
                     if st:
                         at = np.concatenate(([0], np.cumsum(sizes)))
                         for w, q in enumerate(sel):
@@ -407,7 +406,7 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
             r = pipe.feed_many([(t, [it])])
             if len(r):
                 t_est = np.full(len(r), t)
-                st = getattr(inp, "stimes", None)
+                st = stimes
                 if st and k in st and pipe.tracker.next_index is not None:
                     ts = st[k]
                     pos = ts.size - 1 - (pipe.tracker.next_index - 1 - r.index)
@@ -418,44 +417,6 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
             k += 1
     _timing_from_pipeline(timing, pipe)
     return _columns(parts), outputs
-
-
-def _prefetch(batches, depth: int = 2):
-    """The input's batches, read and decoded one or two ahead by a thread, so that reading
-    a file and estimating its samples overlap (the estimator's loops release the GIL).
-    Same batches, same order; an error in the reader is raised here."""
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    done = object()
-    stop = threading.Event()
-
-    def run():
-        try:
-            for b in batches:
-                while not stop.is_set():
-                    try:
-                        q.put(b, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            q.put(done)
-        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
-            q.put(exc)
-
-    th = threading.Thread(target=run, name="replay-reader", daemon=True)
-    th.start()
-    try:
-        while True:
-            b = q.get()
-            if b is done:
-                return
-            if isinstance(b, BaseException):
-                raise b
-            yield b
-    finally:
-        stop.set()
-        th.join(timeout=5.0)
 
 
 def _transparent(item, info, nxt: int) -> bool:

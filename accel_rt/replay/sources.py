@@ -29,7 +29,7 @@ __all__ = ["CAN_SUFFIXES", "input_kind", "LinkEvent", "SerialCaptureInput", "Can
 
 CAN_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv", ".mf4", ".db")
 #: Serial captures are decoded in pieces of about this many bytes (~2 M samples: bounds
-#: the memory of a long capture; the next piece is decoded while one is estimated).
+#: the memory a long capture takes).
 SEGMENT_BYTES = 1 << 23
 _REC = struct.Struct("<dI")
 _HEADER_LEN = len(CAPTURE_MAGIC) + 4
@@ -166,8 +166,8 @@ class SerialCaptureInput:
         cuts = [0] + [e[0] for e in events] + [len(offs)]
         for s_i in range(len(cuts) - 1):
             a, b = cuts[s_i], cuts[s_i + 1]
-            # pieces of about SEGMENT_BYTES (whole records): the engine estimates one
-            # while the next is decoded; the decoder carries a frame cut between them
+            # pieces of about SEGMENT_BYTES (whole records); the decoder carries a frame
+            # cut between two
             pieces = [a]
             size = 0
             for k in range(a, b):
