@@ -14,6 +14,7 @@ import gzip
 import struct
 from collections import Counter
 from itertools import islice
+from operator import attrgetter
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,12 @@ __all__ = ["CAN_SUFFIXES", "input_kind", "LinkEvent", "SerialCaptureInput", "Can
            "DbcLogInput", "ReplayInputError"]
 
 CAN_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv", ".mf4", ".db")
+_AID = attrgetter("arbitration_id")
+_DATA = attrgetter("data")
+_TS = attrgetter("timestamp")
+_ERR = attrgetter("is_error_frame")
+_RTR = attrgetter("is_remote_frame")
+_EXT = attrgetter("is_extended_id")
 #: Serial captures are decoded in pieces of about this many bytes (~2 M samples: bounds
 #: the memory a long capture takes).
 SEGMENT_BYTES = 1 << 23
@@ -403,31 +410,35 @@ class CanLogInput(_Skips):
         for buf in iter_log(self.path, self.chunk):
             n = len(buf)
             self.messages += n
-            ids = [m.arbitration_id for m in buf]
-            datas = [m.data for m in buf]
-            if ext:
-                odd = [m.is_error_frame or m.is_remote_frame or not m.is_extended_id
-                       for m in buf]
-            else:
-                odd = [m.is_error_frame or m.is_remote_frame or m.is_extended_id for m in buf]
-            if (ids.count(sid) == n and not any(odd)
-                    and len(blob := b"".join(datas)) == 8 * n
-                    and all(len(d) == 8 for d in datas)):
+            # attribute reads through map/attrgetter and C-level any/all: this loop runs
+            # once per message of the log, next to python-can's own parsing
+            ids = list(map(_AID, buf))
+            datas = list(map(_DATA, buf))
+            plain = (ids.count(sid) == n and not any(map(_ERR, buf))
+                     and not any(map(_RTR, buf))
+                     and (all(map(_EXT, buf)) if ext else not any(map(_EXT, buf))))
+            if (plain and len(blob := b"".join(datas)) == 8 * n
+                    and min(map(len, datas)) == 8):
                 # the common case: a chunk of our classic sample messages only
                 ids_seen[sid] += n
                 rows = np.frombuffer(blob, np.uint8).reshape(n, 8)
-                self._samples(SAMPLES.offset, rows, [m.timestamp for m in buf], times, items)
+                self._samples(SAMPLES.offset, rows, list(map(_TS, buf)), times, items)
             else:
-                ids_seen.update(ids)
-                ok = ((np.asarray(ids) == sid) & ~np.asarray(odd, dtype=bool)
-                      & (np.fromiter(map(len, datas), np.int64, n) == 8))
+                ida = np.fromiter(ids, np.int64, n)
+                u, c = np.unique(ida, return_counts=True)
+                ids_seen.update(dict(zip(u.tolist(), c.tolist(), strict=True)))
+                odd = np.fromiter(map(_ERR, buf), bool, n) | np.fromiter(map(_RTR, buf),
+                                                                        bool, n)
+                extd = np.fromiter(map(_EXT, buf), bool, n)
+                odd |= ~extd if ext else extd
+                ok = ((ida == sid) & ~odd & (np.fromiter(map(len, datas), np.int64, n) == 8))
                 bad = np.flatnonzero(~ok).tolist()
+                ts_all = list(map(_TS, buf))
                 a = 0
                 for q in [*bad, n]:
                     if q > a:  # a segment of our classic sample messages
                         rows = np.frombuffer(b"".join(datas[a:q]), np.uint8).reshape(q - a, 8)
-                        self._samples(SAMPLES.offset, rows, [m.timestamp for m in buf[a:q]],
-                                      times, items)
+                        self._samples(SAMPLES.offset, rows, ts_all[a:q], times, items)
                     if q < n:
                         self._slow(buf[q], ids[q], times, items)
                     a = q + 1
