@@ -15,7 +15,7 @@ from numba import njit
 
 from firmware_protocol import crc16_ccitt_false, crc32c
 
-__all__ = ["scan", "T16", "T32"]
+__all__ = ["scan", "crc8_rows", "T16", "T32"]
 
 
 def _table16() -> np.ndarray:
@@ -98,6 +98,20 @@ def scan(buf, pos, min_len, t16, t32, start, kind, count):
     return n, pos
 
 
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def crc8_rows(offset, rows, t8):
+    """CRC-8/AUTOSAR E2E of each payload row: DataID ``offset``, then bytes 1 … (as
+    ``decode.crc8_rows``, which checks it)."""
+    n, w = rows.shape
+    out = np.empty(n, np.uint8)
+    for i in range(n):
+        c = t8[0xFF ^ offset]
+        for j in range(1, w):
+            c = t8[c ^ rows[i, j]]
+        out[i] = c ^ 0xFF
+    return out
 
 
 def _check() -> None:

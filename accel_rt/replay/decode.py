@@ -267,7 +267,15 @@ _probe = bytes(range(1, 8))
 
 
 def crc8_rows(offset: int, rows: np.ndarray) -> np.ndarray:
-    """E2E CRC of each payload row (DataID = ``offset``, then bytes 1..n-1)."""
+    """E2E CRC of each payload row (DataID = ``offset``, then bytes 1..n-1); compiled when
+    numba is there (checked against the table below at import)."""
+    sc = _scanner()
+    if sc is not None:
+        return sc.crc8_rows(offset, np.ascontiguousarray(rows), _T8)
+    return _crc8_rows_numpy(offset, rows)
+
+
+def _crc8_rows_numpy(offset: int, rows: np.ndarray) -> np.ndarray:
     crc = np.full(rows.shape[0], 0xFF ^ offset, dtype=np.uint8)
     crc = _T8[crc]
     for j in range(1, rows.shape[1]):
@@ -277,10 +285,13 @@ def crc8_rows(offset: int, rows: np.ndarray) -> np.ndarray:
 
 def _check_table() -> None:
     rows = np.frombuffer(b"\x00" + _probe, dtype=np.uint8).reshape(1, 8)
+    rnd = np.random.default_rng(1).integers(0, 256, (64, 64)).astype(np.uint8)
     for off in (0, 1, 5):
         want = crc8_autosar(bytes((off,)) + _probe)
-        if int(crc8_rows(off, rows)[0]) != want:  # pragma: no cover - table bug
+        if int(crc8_rows(off, rows)[0]) != want or int(_crc8_rows_numpy(off, rows)[0]) != want:
             raise RuntimeError("CRC-8/AUTOSAR table does not match firmware_protocol")
+        if not np.array_equal(crc8_rows(off, rnd), _crc8_rows_numpy(off, rnd)):
+            raise RuntimeError("compiled CRC-8/AUTOSAR disagrees with the table")
 
 
 _check_table()

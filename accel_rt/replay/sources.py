@@ -414,10 +414,10 @@ class CanLogInput(_Skips):
             # once per message of the log, next to python-can's own parsing
             ids = list(map(_AID, buf))
             datas = list(map(_DATA, buf))
-            plain = (ids.count(sid) == n and not any(map(_ERR, buf))
-                     and not any(map(_RTR, buf))
-                     and (all(map(_EXT, buf)) if ext else not any(map(_EXT, buf))))
-            if (plain and len(blob := b"".join(datas)) == 8 * n
+            odd_any = (any(map(_ERR, buf)) or any(map(_RTR, buf))
+                       or (not all(map(_EXT, buf)) if ext else any(map(_EXT, buf))))
+            n_sid = ids.count(sid)
+            if (n_sid == n and not odd_any and len(blob := b"".join(datas)) == 8 * n
                     and min(map(len, datas)) == 8):
                 # the common case: a chunk of our classic sample messages only
                 ids_seen[sid] += n
@@ -425,13 +425,17 @@ class CanLogInput(_Skips):
                 self._samples(SAMPLES.offset, rows, list(map(_TS, buf)), times, items)
             else:
                 ida = np.fromiter(ids, np.int64, n)
-                u, c = np.unique(ida, return_counts=True)
-                ids_seen.update(dict(zip(u.tolist(), c.tolist(), strict=True)))
-                odd = np.fromiter(map(_ERR, buf), bool, n) | np.fromiter(map(_RTR, buf),
-                                                                        bool, n)
-                extd = np.fromiter(map(_EXT, buf), bool, n)
-                odd |= ~extd if ext else extd
-                ok = ((ida == sid) & ~odd & (np.fromiter(map(len, datas), np.int64, n) == 8))
+                ok = ida == sid
+                ids_seen[sid] += n_sid
+                if n_sid < n:  # the few other ids, one by one
+                    ids_seen.update([ids[i] for i in np.flatnonzero(~ok).tolist()])
+                if odd_any:  # error/remote frames or the other id format: find them
+                    odd = np.fromiter(map(_ERR, buf), bool, n) | np.fromiter(
+                        map(_RTR, buf), bool, n)
+                    extd = np.fromiter(map(_EXT, buf), bool, n)
+                    odd |= ~extd if ext else extd
+                    ok &= ~odd
+                ok &= np.fromiter(map(len, datas), np.int64, n) == 8
                 bad = np.flatnonzero(~ok).tolist()
                 ts_all = list(map(_TS, buf))
                 a = 0
@@ -520,7 +524,8 @@ class CanLogInput(_Skips):
                 ok &= ~bad_count
                 st.bad_length += int(np.count_nonzero(bad_count & ok))
             angles = rows[:, 8:64].copy().view("<i4").reshape(n, 14)
-        self._timed.append((np.asarray(ts, float)[ok], index[ok], counts[ok]))
+        ts = np.asarray(ts, float)  # once: the timing and the runs' sample times use it
+        self._timed.append((ts[ok], index[ok], counts[ok]))
         st.frames_ok += int(np.count_nonzero(ok))
         st.samples_ok += int(counts[ok].sum())
         # one SampleBlock per message, merged later by the engine; angles as arrays
@@ -559,7 +564,7 @@ class CanLogInput(_Skips):
                 continue
             times.append(ts[b - 1])
             if b - a > 1:
-                self.stimes[len(items)] = np.asarray(ts[a:b], float)
+                self.stimes[len(items)] = ts[a:b]
             items.append(make_block(int(index[a]), angles[a:b], int(status[a])))
             if jumps_at[b - 1]:
                 times.append(ts[b - 1])
