@@ -446,7 +446,7 @@ class CanLogInput(_Skips):
                     if q < n:
                         self._slow(buf[q], ids[q], times, items)
                     a = q + 1
-            if len(times) >= 64:  # a few vectorized pipeline steps per yield, not one per chunk
+            if len(times) >= 512:  # steps of ~100 k samples for the bulk loops, not per chunk
                 yield np.asarray(times, float), items
                 times, items = [], []
                 self.stimes = {}
