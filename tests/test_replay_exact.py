@@ -184,7 +184,7 @@ def test_can_capture_fast_equals_exact(tmp_path):
     cfg = from_dict({"estimator": {"window": 300, "max_gap": 20}})
     p = tmp_path / "cfg.toml"
     p.write_text(cfg.to_toml())
-    n = 12000  # many reader batches: the bulk path's reader thread runs ahead
+    n = 40000  # runs longer than half the 16-bit index range between the DeviceInfos
     counts, dt = synth.angles(n, seed=5)
     status = np.ones(n, np.int64)
     status[2000:2005] = 0
@@ -213,6 +213,9 @@ def test_can_capture_fast_equals_exact(tmp_path):
         assert fast.summary["decoder"][k] == exact.summary["decoder"][k], k
     assert fast.summary["gaps"] == exact.summary["gaps"] == 1
     assert fast.summary["samples_lost"] == 4
+    assert fast.summary["pipeline"] == exact.summary["pipeline"]  # every counter
+    assert fast.summary["pipeline"]["restarts"] == 1  # the start (the 4-sample gap is masked)
+    assert fast.summary["pipeline"]["info_frames"] > 30
 
 
 class _DroppingSerial(_BurstSerial):

@@ -32,6 +32,7 @@ import numpy as np
 from firmware_protocol import (
     DecodeError,
     DeviceInfo,
+    ErrorReason,
     InfoFlags,
     OutputFlags,
     SampleBlock,
@@ -337,7 +338,7 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                         nxt = (nxt + len(items[j].angles)) & mask
                         sel.append(j)
                     elif _transparent(items[j], pipe.info, nxt):
-                        hoisted.append((tl[j], [items[j]]))
+                        hoisted.append((tl[j], items[j]))
                     else:
                         break
                     j += 1
@@ -355,8 +356,13 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                     blk = make_block(run[0].first_index,
                                      np.concatenate([np.asarray(b.angles) for b in run]), _GOOD)
                 clock.now = tl[j - 1]
-                r = pipe.feed_many([*hoisted, (tl[j - 1], [blk])])
-                pipe.stats.blocks += len(run) - 1  # frames, as the live loop counts them
+                for t_h, it_h in hoisted:
+                    pipe.account(it_h, t_h)
+                r = pipe.feed_many([(tl[j - 1], [blk])])
+                # frames, as the live loop counts them (a CAN item is a run of messages)
+                frames = len(run) if not stimes else sum(
+                    stimes[q].size if q in stimes else 1 for q in sel)
+                pipe.stats.blocks += frames - 1
                 if len(r):
                     pos = int(sizes.sum()) - 1 - (pipe.tracker.next_index - 1 - r.index)
                     t_samples = np.repeat(t_run, sizes)
@@ -404,6 +410,8 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 k = j
                 continue
             r = pipe.feed_many([(t, [it])])
+            if stimes and k in stimes and type(it) is SampleBlock:
+                pipe.stats.blocks += stimes[k].size - 1  # a run of CAN messages
             if len(r):
                 t_est = np.full(len(r), t)
                 st = stimes
@@ -421,15 +429,16 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
 
 def _transparent(item, info, nxt: int) -> bool:
     """True for an item that only counts (a repeated DeviceInfo announcing the index
-    expected next, with unchanged timing and scale; a decode error event; a frame not for
-    us): feeding it before the run it sits in changes no estimate, flag or state."""
+    expected next, with unchanged timing and scale; a decode error event other than an
+    unsupported version): ``Pipeline.account`` at its place changes no estimate, flag or
+    state, so the run of samples around it can be one step."""
     tp = type(item)
     if tp is DeviceInfo:
         return (info is not None and not item.flags & _BOOT
                 and item.sample_interval_ns == info.sample_interval_ns
                 and item.angle_lsb_frad == info.angle_lsb_frad
                 and item.next_sample_index == nxt)
-    return tp is DecodeError
+    return tp is DecodeError and item.reason != ErrorReason.UNSUPPORTED_VERSION
 
 
 def _emit(pipe: Pipeline, r: Estimates, t_est, keep: bool, outputs: list):

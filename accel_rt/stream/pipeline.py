@@ -222,6 +222,19 @@ class Pipeline:
             else:
                 self.stats.other_frames += 1
 
+    def account(self, item, t_host: float) -> None:
+        """Count an item that changes nothing but counters — a DeviceInfo repeating the
+        current one's timing and scale and announcing the index expected next, or a
+        decode error event other than UNSUPPORTED_VERSION — exactly as ``feed`` would at
+        its place in the stream, whatever the index tracker holds now (the bulk replay
+        feeds the run of samples around it as one step)."""
+        if type(item) is DeviceInfo:
+            self.stats.info_frames += 1
+            self.info = item
+            self.last_data = t_host
+        else:
+            self.stats.decode_errors += 1
+
     def skip(self, items, t_host: float | None = None) -> None:
         """Account for items the estimator cannot keep up with: the index tracker and
         counters see them, the window does not (it restarts after them)."""
