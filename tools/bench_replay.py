@@ -8,9 +8,9 @@ default instrument: 1 kHz, 5 Hz swing, white + AR(1) noise) framed by the protoc
 serial capture (.artcap, --per-frame samples per frame, one record per frame, written by
 the runtime's SerialCapture) and classic-CAN logs (.blf, .asc: one sample per message, the
 default instrument's CAN framing, written by python-can's writers through CanCapture).
-Then, per file, the best of --repeat runs of: bare ``can.LogReader`` iteration (CAN logs),
-``replay_file`` (read + decode + pipeline + summary, default bulk path), and the exact
-live-loop path on the first 10 % of the serial capture (for scale).
+Then, per file, the best of --repeat runs of: bare ``can.LogReader`` iteration (CAN logs)
+and ``replay_file`` (read + decode + pipeline + summary, default bulk path). A first line
+gives the machine's speed in this run (the estimator's ``process`` over 1 M samples).
 """
 
 from __future__ import annotations
@@ -52,6 +52,12 @@ def generate(d: Path, n: int, per_frame: int, formats) -> dict:
     return files
 
 
+def _timed(f, *args) -> float:
+    t = time.perf_counter()
+    f(*args)
+    return time.perf_counter() - t
+
+
 def bare(p: Path) -> tuple[float, int]:
     import can
 
@@ -71,6 +77,16 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args(argv)
     files = generate(Path(a.dir), a.samples, a.per_frame, a.formats.split(","))
+    # the machine's speed in this run (a shared VM varies by up to 2× from hour to hour):
+    # the default estimator's own vectorized process() over 1 M samples, best of 3
+    from accel_rt.config import load_config
+    from accel_rt.replay.engine import _estimator
+
+    est = _estimator(load_config(None))
+    x = np.random.default_rng(0).normal(size=1_000_000) * 1e-6
+    ref = min(_timed(est.process, x) for _ in range(3))
+    print(f"machine reference: WindowEstimator.process over 1 M samples {ref:.3f} s "
+          f"(0.13-0.15 s when this machine runs at its usual speed)")
     print(f"{'file':<28} {'MB':>6} {'bare LogReader':>16} {'replay':>16} {'ratio':>6} "
           f"{'M samples/s':>12} {'estimates':>10}")
     for fmt, p in files.items():
