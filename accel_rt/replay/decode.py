@@ -109,18 +109,7 @@ class SerialBulkDecoder:
         if self.dec.buffered:
             # a frame cut by the end of the previous piece: its rest goes to the live
             # decoder first, as if the pieces were one stream
-            dec = self.dec
-            lo = 0
-            while r < nrec:
-                hi = ends[r]
-                for item in dec.feed(mv[lo:hi]):
-                    app((r, item))
-                self.slow_records += 1
-                lo = hi
-                r += 1
-                if dec.buffered == 0:
-                    break
-            pos = lo
+            r, pos = self._live(mv, ends, 0, 0, app)
         sc = _scanner()
         if sc is not None:
             buf = np.frombuffer(stream, dtype=np.uint8)
@@ -226,18 +215,23 @@ class SerialBulkDecoder:
             if self._synced:
                 dec._aligned = True  # as the live decoder after a good frame
                 self._synced = False
-            lo = pos
-            while r < nrec:
-                hi = ends[r]
-                for item in dec.feed(mv[lo:hi]):
-                    app((r, item))
-                self.slow_records += 1
-                lo = hi
-                r += 1
-                if dec.buffered == 0:
-                    break
-            pos = lo
+            r, pos = self._live(mv, ends, r, pos, app)
         return out
+
+    def _live(self, mv, ends, r: int, lo: int, app) -> tuple[int, int]:
+        """Records r, r+1, … (from byte lo) through the live decoder until it holds no
+        partial frame at a record boundary; returns the next record and byte."""
+        dec = self.dec
+        while r < len(ends):
+            hi = ends[r]
+            for item in dec.feed(mv[lo:hi]):
+                app((r, item))
+            self.slow_records += 1
+            lo = hi
+            r += 1
+            if dec.buffered == 0:
+                break
+        return r, lo
 
     def flush(self) -> list:
         return list(self.dec.flush())
