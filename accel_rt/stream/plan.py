@@ -19,7 +19,9 @@ how the stream was cut into batches. This module gets that by construction:
 
 Pure math on the ring buffer's samples; no I/O. Equal to ``WindowEstimator.process`` to
 rounding (tested to 1e-12 of the signal scale) and to itself bit for bit under any
-batching (tested).
+batching (tested). The same arithmetic three ways, tested equal bit for bit: numpy (small
+bursts), compiled loops (``_kernels``, numba; bulk batches, halves on two threads) and
+Python floats (``one``: a sample at a time).
 
 Edges (white + AR(1), root r, see ``NoiseModel.edge_roots``): the weight rows hold
 a·r^i + b·r^(K−1−i), i.e. head(j) = Σ_{i<K} r^i x_{j+i} and tail(j) = Σ_{i<K} r^(K−1−i)
