@@ -161,8 +161,14 @@ def test_gzip_asc_and_other_suffixes(tmp_path, capsys):
     assert np.array_equal(r.columns["acceleration"], ref.columns["acceleration"])
 
 
-def test_bulk_serial_decode_is_the_live_decoder(tmp_path):
-    """Frame for frame, record for record, counter for counter."""
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled_scan", "python_scan"])
+def test_bulk_serial_decode_is_the_live_decoder(tmp_path, compiled, monkeypatch):
+    """Frame for frame, record for record, counter for counter (with the compiled frame
+    scan, and with the pure-Python one used when numba is not installed)."""
+    import accel_rt.replay.decode as dec_mod
+
+    if not compiled:
+        monkeypatch.setattr(dec_mod, "_SCANNER", None)
     counts, dt, units = _capture(tmp_path, 4000)
     units.insert(50, (units[50][0], [Output(1, 2, 3, 0.5, 0.25, 2)]))
     recs = []
