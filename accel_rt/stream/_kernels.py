@@ -30,20 +30,8 @@ def extend_chunk(xs, x0, f, P0r, P0c, has_line, Pf, Pt, ramp, zr, zi, tzr, tzi):
     y = np.empty(n)
     for i in range(n):
         y[i] = xs[i] - x0
-    if has_line:
-        pr = P0c[f].real if f else 0.0
-        pi = P0c[f].imag if f else 0.0
-        for i in range(n):
-            q = f + i
-            tr = y[i]
-            ti = y[i] * ramp[q]
-            if q:
-                pr = pr + tr
-                pi = pi + ti
-            else:
-                pr = tr
-                pi = ti
-            P0c[q + 1] = complex(pr, pi)
+    if has_line:  # y + i·y·m: the same prefix with z^m = 1 + i·m (y·1.0 is y exactly)
+        _prefix(y, f, P0c, np.ones(f + n), ramp)
     else:
         pr = P0r[f] if f else 0.0
         for i in range(n):

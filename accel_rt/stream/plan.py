@@ -297,28 +297,6 @@ class StreamPlan:
                               ed.Tb, ed.tA, ed.tB, ed.tG, ed.tC, ed.tD, ed.wh[:, 0].copy(),
                               ed.wt[:, 0].copy(), out)
             return
-        if hop == 1 and n >= 4 * B:
-            # block-aligned 2-D views: the tables broadcast, no gathers
-            a0 = (j0 // B) * B
-            a1 = (j1 // B + 1) * B
-            nb = (a1 - a0) // B
-            lo = j0 - a0
-            blk = (np.arange(a0 // B, a1 // B) + 1) % NB
-            for ed in self._edges:
-                HB = _view(ed.HB, a0, a1 - a0, L).reshape(nb, B)
-                RB = _view(ed.RB, a0, a1 - a0, L).reshape(nb, B)
-                Q = _view(ed.Q, a0 + K - 1, a1 - a0, L).reshape(nb, B)
-                G = _view(ed.G, a0 + K - 1, a1 - a0, L).reshape(nb, B)
-                Hb = ed.Hb[blk][:, None]
-                Tb = ed.Tb[blk][:, None]
-                head = HB + ed.tA * Hb
-                head += ed.tB * Q
-                tail = ed.tG * G
-                tail += ed.tC * Tb
-                tail += ed.tD * RB
-                out += ed.wh * head.reshape(-1)[lo:lo + n]
-                out += ed.wt * tail.reshape(-1)[lo:lo + n]
-            return
         j = np.arange(j0, j1 + 1, hop)
         o1 = j % B
         nbk = (j // B + 1) % NB
@@ -642,17 +620,10 @@ class _Scalars:
         else:
             t = complex(y, y * self.ramp[f])
             P0[f + 1] = (P0.item(f) + t) if f else t
-        for (zr, zi), P in zip(self.zpow, cs.Pf, strict=True):
-            tr, ti = y * zr[f], y * zi[f]
-            if f:
-                p = P.item(f)
-                P[f + 1] = complex(p.real + tr, p.imag + ti)
-            else:
-                P[f + 1] = complex(tr, ti)
-        if len(cs.Pt):
-            yr = y * self.ramp[f]
-            for (zr, zi), P in zip(self.tzpow, cs.Pt, strict=True):
-                tr, ti = yr * zr[f], yr * zi[f]
+        yr = y * self.ramp[f]
+        for v, tables, prefixes in ((y, self.zpow, cs.Pf), (yr, self.tzpow, cs.Pt)):
+            for (zr, zi), P in zip(tables, prefixes, strict=True):
+                tr, ti = v * zr[f], v * zi[f]
                 if f:
                     p = P.item(f)
                     P[f + 1] = complex(p.real + tr, p.imag + ti)
