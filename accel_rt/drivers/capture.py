@@ -1,101 +1,236 @@
-"""Lossless capture of the raw input, written off the hot path, with size-based rotation.
+"""Lossless capture of the raw input, written off the hot path, with size-based rotation,
+and the one reader of serial captures (versions 1, 2 and 3).
 
-Serial capture file format (``.artcap``; little-endian)::
+Serial capture file (``.artcap``, little-endian), version 3::
 
-    header   16 bytes  b"ACCELRT-CAP\\x00" + uint16 version (2) + uint16 reserved (0)
-    record   repeated: float64 host receive time (Unix seconds, time.time())
-                       uint32  n, number of bytes
-                       n bytes exactly as read from the port
-    event    (version 2) float64 host time, uint32 0x80000000 | m, then m bytes:
-                       uint8 code (1: link lost, 2: link restored) + UTF-8 text (the
-                       error that ended the link, for code 1)
+    header   16 bytes  b"ACCELRT-CAP\\x00" + uint16 version (3) + uint16 reserved (0)
+    record   repeated, 32 + n bytes:
+             4   marker b"\\xa5RC\\x5a"
+             1   kind (DATA 0, LINK_LOST 1, LINK_RESTORED 2, CONTEXT 3, SKIPPED 4,
+                 FLUSH 5, PIECE 6)
+             1   reserved (0)
+             2   reserved (0)
+             8   float64 host time (Unix seconds of the receive, time.time())
+             8   uint64 seq: a DATA record's number in the recording (0, 1, …, continued
+                 across the pieces of a rotation); for the other kinds the seq of the
+                 next DATA record
+             4   uint32 n, payload length
+             n   payload
+             4   uint32 CRC-32 (ISO-HDLC, zlib.crc32) over the 28 header bytes + payload
 
-Events record what the bytes cannot show: the runtime lost the port and reopened it (the
-window restarted there), so a replay restarts at the same place. Version 1 files (no
-events) are read as well.
+    payloads: DATA — the bytes exactly as read from the port; LINK_LOST — UTF-8 text of
+    the error that ended the link; LINK_RESTORED — empty; CONTEXT — the latest DeviceInfo
+    frame seen before this piece began (serial frame bytes), so that a piece replays
+    alone; SKIPPED — uint64 first, uint64 last: the DATA records the live run captured but
+    did not estimate (it was more than --max-lag behind); FLUSH — uint64 s: the live run
+    dropped a frame cut off by silence (SPEC §7) right after DATA record s; PIECE —
+    uint32 piece number, then the UTF-8 name of the recording's first file.
 
-Records are appended in arrival order; concatenating the payloads of all files of a
-rotation sequence gives the byte stream as received. Rotation: when a file would pass
-``max_bytes`` the next one is opened as ``NAME.1.EXT``, ``NAME.2.EXT``, … (the first file
-keeps the given name); each file starts with the header. ``read_capture(path)`` iterates
-``(time, bytes)`` over one file.
+A reader resynchronises after a damaged record by searching the next marker whose record
+has a good CRC, counting the bytes it skipped. Version 2 (record = float64 time, uint32 n
+with bit 31 set for an event, n bytes) and version 1 (no events) are still read; after a
+bad length a plausibility scan finds the next record.
+
+Rotation: when a file would pass ``max_bytes`` the next piece is opened as
+``NAME.000001.EXT``, ``NAME.000002.EXT``, … (the first keeps the given name, so a
+directory listing sorts the pieces in recording order). Each piece starts with the header,
+a PIECE record and, once the sensor announced itself, a CONTEXT record. Concatenated
+pieces (``cat``) are one valid capture: a header mid-stream starts the next piece.
 
 CAN capture: python-can writers chosen by suffix (``.blf``, ``.asc``, ``.log``, ``.csv``,
-``.trc``, ``.mf4``); ``.db`` is refused (python-can's SqliteWriter drops frames on stop).
-With ``max_bytes``, python-can's SizedRotatingLogger rotates (``.blf``/``.asc``/``.log``).
+``.trc``; ``.mf4`` with asammdf); ``.db`` is refused (python-can's SqliteWriter drops
+frames on stop). With ``max_bytes`` the pieces are named as above (``NAME.000001.blf``…);
+each starts with the latest DeviceInfo messages (their original timestamps), which a
+replay of the whole set recognises and skips.
 
 Both run a writer thread fed by an unbounded queue: the reader only enqueues, so a slow
-disk never delays the pipeline and the estimator falling behind never loses capture.
+disk never delays the pipeline and the estimator falling behind never loses capture. A
+failed write (full disk, I/O error, vanished directory) never stops the run: it is said
+at once through ``on_error`` (a callable taking one sentence), counted (``records_lost``,
+``bytes_lost``, ``write_errors``) and retried with the next batch. ``records`` and
+``bytes`` count what the file holds (records handed completely to the OS).
 """
 
 from __future__ import annotations
 
+import math
+import os
 import queue
+import re
 import struct
 import threading
+import zlib
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 __all__ = ["SerialCapture", "CanCapture", "read_capture", "CAPTURE_MAGIC", "open_capture",
-           "LINK_LOST", "LINK_RESTORED", "EVENT_FLAG"]
+           "LINK_LOST", "LINK_RESTORED", "CONTEXT", "SKIPPED", "FLUSH", "PIECE", "DATA",
+           "EVENT_FLAG", "CaptureScan", "scan_capture", "CaptureError", "piece_path",
+           "rotation_set", "CAPTURE_VERSION", "plausible_time"]
 
 CAPTURE_MAGIC = b"ACCELRT-CAP\x00"
-CAPTURE_VERSION = 2
+CAPTURE_VERSION = 3
+HEADER_LEN = 16
 _HEADER = CAPTURE_MAGIC + struct.pack("<HH", CAPTURE_VERSION, 0)
-_REC = struct.Struct("<dI")
+MARKER = b"\xa5RC\x5a"
+_V3 = struct.Struct("<4sBBHdQI")  # 28 bytes
+_CRC = struct.Struct("<I")
+_V2 = struct.Struct("<dI")
+_U64x2 = struct.Struct("<QQ")
+_U64 = struct.Struct("<Q")
+_PIECE = struct.Struct("<I")
 _STOP = object()
 EVENT_FLAG = 0x8000_0000
-LINK_LOST, LINK_RESTORED = 1, 2
+DATA, LINK_LOST, LINK_RESTORED, CONTEXT, SKIPPED, FLUSH, PIECE = range(7)
+_KINDS = 7
+#: Larger records are taken as damage (one read of a port is far smaller).
+MAX_RECORD = 1 << 24
+#: Host times outside [0, this] (year 2200) are defects of their record.
+MAX_TIME = 7.3e9
+#: A v1/v2 record whose time is farther than this from its predecessor's is implausible.
+_NEAR = 86400.0
 
 
-class _Event:
-    __slots__ = ("code", "text")
-
-    def __init__(self, code: int, text: str) -> None:
-        self.code, self.text = code, text
+class CaptureError(ValueError):
+    """The file is not a capture this reader can read (one sentence)."""
 
 
-def _rotated(path: Path, n: int) -> Path:
-    return path if n == 0 else path.with_name(f"{path.stem}.{n}{path.suffix}")
+def plausible_time(t: float) -> bool:
+    return math.isfinite(t) and 0.0 <= t <= MAX_TIME
+
+
+def piece_path(path: Path, n: int) -> Path:
+    """The n-th piece of a rotation (0: the name given)."""
+    path = Path(path)
+    return path if n == 0 else path.with_name(f"{path.stem}.{n:06d}{path.suffix}")
+
+
+_PIECE_RE = re.compile(r"^(?P<stem>.+)\.(?P<n>\d{1,9})(?P<ext>\.[^.]+)$")
+# python-can's SizedRotatingLogger default: STEM_YYYY-mm-ddTHHMMSS_#NNN.EXT (+ STEM.EXT last)
+_PYCAN_RE = re.compile(r"^(?P<stem>[^.]+)_\d{4}-\d{2}-\d{2}T\d{6}_#(?P<n>\d+)(?P<ext>\..+)$")
+
+
+def rotation_set(first: Path, siblings=None) -> tuple[list[Path], list[str]]:
+    """The pieces of the recording whose first file is ``first``, in order, and a sentence
+    per missing middle piece. ``siblings``: the directory's file names (listed if None)."""
+    first = Path(first)
+    if siblings is None:
+        try:
+            siblings = [p.name for p in first.parent.iterdir()]
+        except OSError:
+            siblings = []
+    nums = {}
+    stem, ext = first.stem, first.suffix
+    for name in siblings:
+        m = _PIECE_RE.match(name)
+        if m and m["stem"] == stem and m["ext"] == ext:
+            nums[int(m["n"])] = first.with_name(name)
+    pieces = [first]
+    missing = []
+    if nums:
+        top = max(nums)
+        for n in range(1, top + 1):
+            if n in nums:
+                pieces.append(nums[n])
+            else:
+                missing.append(f"{piece_path(first, n).name} is missing from the recording "
+                               f"{first.name} (a gap in the data)")
+    return pieces, missing
+
+
+def pycan_rotation(base: Path, siblings) -> list[Path] | None:
+    """python-can's default rotation (``STEM_<time>_#NNN.EXT`` pieces, then ``STEM.EXT``,
+    the piece being written last): the pieces in order, or None if ``base`` has none."""
+    found = []
+    for name in siblings:
+        m = _PYCAN_RE.match(name)
+        if m and m["stem"] == base.stem.split(".")[0] and m["ext"] == "".join(
+                base.suffixes[-2:]):
+            found.append((int(m["n"]), base.with_name(name)))
+    if not found:
+        return None
+    return [p for _, p in sorted(found)] + [base]
+
+
+# -- writing ---------------------------------------------------------------------------
+
+def _errtext(exc: BaseException) -> str:
+    return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
 
 
 class _Writer:
+    """The writer thread and its counters (see the module docstring)."""
+
+    what = "capture"
+
     def __init__(self) -> None:
         self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self.records = 0
-        self.error: str | None = None
+        self.records = 0  # data records the file(s) hold
+        self.events = 0  # event records the file(s) hold
+        self.bytes = 0  # payload bytes of those data records
+        self.records_lost = 0
+        self.bytes_lost = 0
+        self.write_errors = 0
+        self.error: str | None = None  # the latest failure, one sentence
+        self.on_error = None  # callable(sentence), called from the writer thread
+        self._failing = False
         self._thread = threading.Thread(target=self._loop, name="capture", daemon=True)
         self._thread.start()
 
     def put(self, t: float, chunk) -> None:
-        self._q.put((t, chunk))
+        self._q.put((DATA, t, chunk))
 
-    def put_event(self, t: float, code: int, text: str = "") -> None:
-        """A link event (LINK_LOST, LINK_RESTORED), in order with the data."""
-        self._q.put((t, _Event(code, text)))
+    def put_event(self, t: float, code: int, text="") -> None:
+        """An event record (LINK_LOST, LINK_RESTORED, SKIPPED, FLUSH), in order with the
+        data put so far by the same thread."""
+        self._q.put((code, t, text))
 
     def _loop(self) -> None:
         q = self._q
         while True:
-            item = q.get()
-            batch = [item]
+            batch = [q.get()]
             try:
                 while len(batch) < 4096:
                     batch.append(q.get_nowait())
             except queue.Empty:
                 pass
-            stop = False
-            for it in batch:
-                if it is _STOP:
-                    stop = True
-                    continue
+            stop = batch[-1] is _STOP or _STOP in batch
+            items = [it for it in batch if it is not _STOP]
+            if items:
                 try:
-                    self._write(*it)
-                    self.records += 1
-                except Exception as exc:  # noqa: BLE001 - report, keep draining
-                    self.error = str(exc)
+                    self._write_batch(items)
+                except Exception as exc:  # noqa: BLE001 - never let the thread die
+                    self._failed(f"{type(exc).__name__}: {exc}")
             if stop:
-                self._close()
+                try:
+                    self._close()
+                except Exception as exc:  # noqa: BLE001
+                    self._failed(f"closing failed ({_errtext(exc)})")
                 return
+
+    def _failed(self, reason: str) -> None:
+        self.write_errors += 1
+        sentence = f"cannot write {self.what} {self.current}: {reason}"
+        first = not self._failing or sentence != self.error
+        self.error = sentence
+        self._failing = True
+        if first and self.on_error is not None:
+            try:
+                self.on_error(sentence)
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _recovered(self) -> None:
+        if self._failing:
+            self._failing = False
+            if self.on_error is not None:
+                try:
+                    self.on_error(f"{self.what} {self.current}: writing again "
+                                  f"({self.records_lost} records lost so far)")
+                except Exception:  # noqa: BLE001
+                    pass
 
     def close(self) -> None:
         """Write everything queued, then close (blocks until done)."""
@@ -106,6 +241,34 @@ class _Writer:
     def backlog(self) -> int:
         return self._q.qsize()
 
+    def counts(self) -> dict:
+        return {"capture_records": self.records, "capture_bytes": self.bytes,
+                "capture_records_lost": self.records_lost,
+                "capture_bytes_lost": self.bytes_lost,
+                "capture_write_errors": self.write_errors,
+                "capture_files": len(self.files)}
+
+
+def _info_frame(buf) -> bytes | None:
+    """The last complete DeviceInfo serial frame in ``buf`` (a cheap find, then the
+    frame CRCs checked), or None."""
+    from firmware_protocol import SerialDecoder
+    from firmware_protocol.frames import DeviceInfo
+
+    pat = b"\xa5\x5a\x01"
+    at = buf.rfind(pat)
+    while at >= 0:
+        if at + 8 <= len(buf):
+            n = int.from_bytes(buf[at + 4:at + 6], "little")
+            end = at + 12 + n
+            if n <= 1036 and end <= len(buf):
+                frame = bytes(buf[at:end])
+                dec = SerialDecoder()
+                if any(type(f) is DeviceInfo for f in dec.feed(frame)):
+                    return frame
+        at = buf.rfind(pat, 0, at)
+    return None
+
 
 class SerialCapture(_Writer):
     """Raw serial bytes with host receive times (format above)."""
@@ -113,104 +276,555 @@ class SerialCapture(_Writer):
     def __init__(self, path, max_bytes: int | None = None) -> None:
         self.path = Path(path)
         self.max_bytes = max_bytes
-        self.files = [self.path]
-        self.bytes = 0
+        self.files: list = []
+        self.current = self.path
         self._n = 0
+        self._seq = 0
         self._size = 0
+        self._piece_data = 0
+        self._info: bytes | None = None
+        self._tail = b""
+        self._fd = None
         try:
-            self._f = open(self.path, "wb")  # noqa: SIM115
+            self._open(self.path)
         except OSError as exc:
-            raise ValueError(f"cannot write capture {self.path}: {exc.strerror}") from None
-        self._f.write(_HEADER)
-        self._size = len(_HEADER)
+            raise ValueError(f"cannot write capture {self.path}: {_errtext(exc)}") from None
         super().__init__()
 
-    def _write(self, t: float, chunk) -> None:
-        if type(chunk) is _Event:
-            body = bytes((chunk.code,)) + chunk.text.encode("utf-8", "replace")[:4000]
-            rec = _REC.pack(t, EVENT_FLAG | len(body))
-            self._f.write(rec)
-            self._f.write(body)
-            self._size += len(rec) + len(body)
-            return
-        rec = _REC.pack(t, len(chunk))
-        if self.max_bytes and self._size + len(rec) + len(chunk) > self.max_bytes \
-                and self._size > len(_HEADER):
-            self._f.close()
-            self._n += 1
-            p = _rotated(self.path, self._n)
+    # the records --------------------------------------------------------------------
+    @staticmethod
+    def _record(kind: int, t: float, seq: int, payload) -> bytes:
+        head = _V3.pack(MARKER, kind, 0, 0, t, seq, len(payload))
+        return b"".join((head, payload, _CRC.pack(zlib.crc32(payload, zlib.crc32(head)))))
+
+    def _open(self, p: Path) -> None:
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        if p not in self.files:
             self.files.append(p)
-            self._f = open(p, "wb")  # noqa: SIM115
-            self._f.write(_HEADER)
-            self._size = len(_HEADER)
-        self._f.write(rec)
-        self._f.write(chunk)
-        self._size += len(rec) + len(chunk)
-        self.bytes += len(chunk)
+        start = [_HEADER, self._record(PIECE, 0.0, self._seq, _PIECE.pack(self._n)
+                                       + self.path.name.encode("utf-8", "replace"))]
+        if self._info is not None:
+            start.append(self._record(CONTEXT, 0.0, self._seq, self._info))
+        head = b"".join(start)
+        try:
+            _write_all(fd, head)
+        except OSError:
+            os.close(fd)
+            raise
+        self._fd = fd
+        self.current = p
+        self._size = len(head)
+        self._piece_data = 0
+
+    def _rotate(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+        self._n += 1
+        self.current = piece_path(self.path, self._n)
+        self._open(self.current)
+
+    def _write_batch(self, items) -> None:
+        parts: list = []
+        ends: list = []  # (end offset in the blob, kind, payload bytes)
+        size = 0
+        rec = self._record
+        for kind, t, payload in items:
+            if kind == DATA:
+                self._seq += 1
+                self._scan_info(payload)
+                r = rec(DATA, t, self._seq - 1, payload)
+                if (self.max_bytes and self._piece_data
+                        and self._size + size + len(r) > self.max_bytes):
+                    self._flush_parts(parts, ends)
+                    parts, ends, size = [], [], 0
+                    try:
+                        self._rotate()
+                    except OSError as exc:
+                        self._fd = None
+                        self._failed(_errtext(exc))
+                nb = len(payload)
+            else:
+                if kind == LINK_LOST:
+                    body = str(payload or "").encode("utf-8", "replace")[:4000]
+                elif kind == SKIPPED:
+                    body = _U64x2.pack(*payload)
+                elif kind == FLUSH:
+                    body = _U64.pack(payload)
+                else:
+                    body = b""
+                r = rec(kind, t, self._seq, body)
+                nb = -1
+            parts.append(r)
+            size += len(r)
+            ends.append((size, nb))
+            if kind == DATA:
+                self._piece_data += 1
+        self._flush_parts(parts, ends)
+
+    def _flush_parts(self, parts, ends) -> None:
+        if not parts:
+            return
+        blob = b"".join(parts)
+        written = 0
+        err = None
+        if self._fd is None:  # the piece could not be opened: try again
+            try:
+                self._open(self.current)
+            except OSError as exc:
+                err = exc
+        if err is None:
+            try:
+                written = _write_all(self._fd, blob)
+            except _Partial as p:
+                written, err = p.written, p.exc
+        self._size += written
+        for end, nb in ends:
+            ok = end <= written
+            if nb >= 0:
+                if ok:
+                    self.records += 1
+                    self.bytes += nb
+                else:
+                    self.records_lost += 1
+                    self.bytes_lost += nb
+            elif ok:
+                self.events += 1
+        if err is not None:
+            self._failed(_errtext(err))
+        else:
+            self._recovered()
+
+    def _scan_info(self, chunk) -> None:
+        # the latest DeviceInfo, for the CONTEXT record of the next piece
+        if b"\xa5\x5a\x01" in chunk or (self._tail and b"\xa5\x5a\x01" in
+                                        self._tail + bytes(chunk[:64])):
+            f = _info_frame(self._tail + bytes(chunk))
+            if f is not None:
+                self._info = f
+        self._tail = bytes(chunk[-64:])
 
     def _close(self) -> None:
-        self._f.close()
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
-def read_capture(path):
-    """Iterate (host_time, bytes) over the data records of one serial capture file."""
-    with open(path, "rb") as f:
-        head = f.read(len(_HEADER))
-        if head[:len(CAPTURE_MAGIC)] != CAPTURE_MAGIC:
-            raise ValueError(f"{path}: not an accel-rt serial capture")
-        while True:
-            rec = f.read(_REC.size)
-            if len(rec) < _REC.size:
-                return
-            t, n = _REC.unpack(rec)
-            data = f.read(n & ~EVENT_FLAG)
-            if len(data) < n & ~EVENT_FLAG:
-                return
-            if not n & EVENT_FLAG:
-                yield t, data
+class _Partial(OSError):
+    def __init__(self, written: int, exc: OSError) -> None:
+        super().__init__(exc.errno, exc.strerror)
+        self.written, self.exc = written, exc
+
+
+def _write_all(fd: int, blob: bytes) -> int:
+    mv = memoryview(blob)
+    done = 0
+    while done < len(blob):
+        try:
+            k = os.write(fd, mv[done:])
+        except OSError as exc:
+            raise _Partial(done, exc) from None
+        if k <= 0:
+            raise _Partial(done, OSError(28, "No space left on device"))
+        done += k
+    return done
 
 
 class CanCapture(_Writer):
     """python-can messages to a python-can writer chosen by the file suffix."""
 
-    def __init__(self, path, max_bytes: int | None = None) -> None:
+    what = "CAN capture"
+
+    def __init__(self, path, max_bytes: int | None = None, info_ids=()) -> None:
         import can
 
+        self._can = can
         self.path = Path(path)
+        self.current = self.path
         suffix = self.path.suffix.lower()
         if suffix == ".db":
             raise ValueError(f"{path}: .db capture is not supported (python-can's SQLite "
                              "writer drops frames on stop); use .blf, .asc or .log")
+        self.max_bytes = max_bytes
+        self.files = [self.path]
+        self._n = 0
+        self._info_ids = frozenset(info_ids)
+        self._info: dict = {}  # arbitration id → the latest DeviceInfo message of that id
+        self._pending = 0  # messages handed to the writer since its last good flush
+        self._broken = False
         try:
-            if max_bytes:
-                self._log = can.SizedRotatingLogger(str(self.path), max_bytes=max_bytes)
-            else:
-                self._log = can.Logger(str(self.path))
+            self._log = can.Logger(str(self.path))
         except (ValueError, OSError) as exc:
-            raise ValueError(f"cannot write CAN capture {path}: {exc}") from None
+            raise ValueError(f"cannot write CAN capture {path}: {_errtext(exc)}") from None
+        if max_bytes and not hasattr(self._log, "file_size"):
+            self._log.stop()
+            raise ValueError(f"{path}: python-can's {suffix} writer cannot rotate (it does "
+                             "not report its size); use .blf, .asc, .log, .csv or .trc")
         self.messages = 0
         super().__init__()
 
     def put(self, t: float, chunk) -> None:  # chunk: list of can.Message
-        self._q.put((t, chunk))
+        self._q.put((DATA, t, chunk))
 
-    def _write(self, t: float, msgs) -> None:
-        if type(msgs) is _Event:
-            return  # a python-can log has no record for it (docs/REPLAY.md)
-        for m in msgs:
+    def _write_batch(self, items) -> None:
+        for kind, _t, msgs in items:
+            if kind != DATA:
+                continue  # a python-can log has no record for it (docs/REPLAY.md)
+            n = len(msgs)
+            if self._broken:
+                self.records_lost += n
+                continue
+            try:
+                if self.max_bytes and self._log.file_size() >= self.max_bytes:
+                    self._rotate()
+                ids = self._info_ids
+                for m in msgs:
+                    self._log.on_message_received(m)
+                    if m.arbitration_id in ids:  # in the order last received
+                        self._info.pop(m.arbitration_id, None)
+                        self._info[m.arbitration_id] = m
+                self.records += n
+                self.messages += n
+            except Exception as exc:  # noqa: BLE001 - OSError, struct.error, …
+                # python-can's writers buffer: what they held is lost with the file's tail
+                self._broken = True
+                self.records_lost += n
+                self._failed(_errtext(exc))
+
+    def _rotate(self) -> None:
+        self._log.stop()
+        self._n += 1
+        p = piece_path(self.path, self._n)
+        self.files.append(p)
+        self.current = p
+        self._log = self._can.Logger(str(p))
+        for m in self._info.values():  # the sensor's identity, so the piece replays alone
             self._log.on_message_received(m)
-        self.messages += len(msgs)
 
     def _close(self) -> None:
-        self._log.stop()
+        if self._broken:
+            try:
+                self._log.stop()
+            except Exception:  # noqa: BLE001 - the file is already known bad
+                pass
+            self._recount()
+            return
+        try:
+            self._log.stop()
+        except Exception as exc:  # noqa: BLE001
+            self._failed(f"closing failed ({_errtext(exc)})")
+            self._recount()
 
-    @property
-    def files(self) -> list:
-        return [self.path]
+    def _recount(self) -> None:
+        """After a failure, count what the files really hold (python-can's writers lose
+        their buffer with the error)."""
+        from ..replay.logs import iter_log
+
+        total = 0
+        for p in self.files:
+            try:
+                for buf in iter_log(p, defects=[]):
+                    total += len(buf)
+            except Exception:  # noqa: BLE001 - unreadable: holds nothing usable
+                pass
+        lost = self.records - total
+        if lost > 0:
+            self.records -= lost
+            self.records_lost += lost
 
 
-def open_capture(path, kind: str, max_bytes: int | None = None):
-    """SerialCapture for serial sources, CanCapture for CAN/DBC sources."""
+def open_capture(path, kind: str, max_bytes: int | None = None, info_ids=()):
+    """SerialCapture for serial sources, CanCapture for CAN/DBC sources (``info_ids``:
+    the DeviceInfo message ids, carried into each rotation piece)."""
     if kind == "serial":
         return SerialCapture(path, max_bytes)
-    return CanCapture(path, max_bytes)
+    return CanCapture(path, max_bytes, info_ids)
+
+
+# -- reading ---------------------------------------------------------------------------
+
+@dataclass
+class CaptureScan:
+    """The records of one capture file (or of concatenated pieces): index arrays into
+    the file's bytes, events, and the defects found."""
+
+    name: str
+    versions: list = field(default_factory=list)
+    times: list = field(default_factory=list)  # data records
+    offs: list = field(default_factory=list)
+    lens: list = field(default_factory=list)
+    seqs: list = field(default_factory=list)  # None for v1/v2 records
+    #: (number of data records before it, time, kind, payload bytes) for every other record
+    events: list = field(default_factory=list)
+    pieces: list = field(default_factory=list)  # (data records before it, piece number)
+    skipped_bytes: int = 0
+    damaged: int = 0  # places where a damaged stretch was skipped
+    bad_timestamps: int = 0
+    first_bad_timestamp: int | None = None
+    truncated_at: int | None = None  # byte offset of a record cut off by the file's end
+    unknown: int = 0  # records of a kind this reader does not know (skipped)
+    size: int = 0
+
+    def defects(self) -> list[str]:
+        out = []
+        if self.damaged:
+            out.append(f"{self.name}: {self.damaged} damaged stretch"
+                       f"{'es' if self.damaged > 1 else ''} skipped ({self.skipped_bytes} "
+                       "bytes); the records after each were recovered")
+        if self.bad_timestamps:
+            out.append(f"{self.name}: {self.bad_timestamps} records with unusable "
+                       f"timestamps (first: record {self.first_bad_timestamp}); the "
+                       "previous record's time was used")
+        if self.truncated_at is not None:
+            out.append(f"{self.name} is truncated at byte {self.truncated_at} (of "
+                       f"{self.size}) after {len(self.offs)} records")
+        return out
+
+
+def scan_capture(data, name: str = "capture") -> CaptureScan:
+    """Index every record of a serial capture held in ``data`` (bytes)."""
+    L = len(data)
+    if L < HEADER_LEN or data[:len(CAPTURE_MAGIC)] != CAPTURE_MAGIC:
+        raise CaptureError(f"{name}: not an accel-rt serial capture (bad header)")
+    s = CaptureScan(name, size=L)
+    pos = 0
+    while pos < L:
+        if data[pos:pos + len(CAPTURE_MAGIC)] != CAPTURE_MAGIC or pos + HEADER_LEN > L:
+            s.truncated_at = pos
+            break
+        version = struct.unpack_from("<H", data, pos + len(CAPTURE_MAGIC))[0]
+        if version not in (1, 2, 3):
+            if not s.versions:
+                raise CaptureError(f"{name}: capture format version {version} is not "
+                                   "supported (this accel-rt reads versions 1 to 3)")
+            s.damaged += 1
+            nxt = data.find(CAPTURE_MAGIC, pos + 1)
+            s.skipped_bytes += (L if nxt < 0 else nxt) - pos
+            if nxt < 0:
+                break
+            pos = nxt
+            continue
+        s.versions.append(version)
+        pos += HEADER_LEN
+        pos = (_scan_v3 if version == 3 else _scan_v12)(data, pos, s, version)
+    _fix_times(s)
+    return s
+
+
+def _header_at(data, pos: int) -> bool:
+    return data.startswith(CAPTURE_MAGIC, pos)
+
+
+def _v3_ok(data, pos: int, L: int):
+    """(kind, t, seq, n, end) of a good v3 record at pos, else None."""
+    if pos + 32 > L:
+        return None
+    mark, kind, _r1, _r2, t, seq, n = _V3.unpack_from(data, pos)
+    if mark != MARKER or kind >= 64 or n > MAX_RECORD:
+        return None
+    end = pos + 32 + n
+    if end > L:
+        return None
+    crc = _CRC.unpack_from(data, end - 4)[0]
+    if zlib.crc32(memoryview(data)[pos:end - 4]) != crc:
+        return None
+    return kind, t, seq, n, end
+
+
+def _scan_v3(data, pos: int, s: CaptureScan, version: int) -> int:
+    L = len(data)
+    mv = memoryview(data)
+    unpack = _V3.unpack_from
+    crc_of = zlib.crc32
+    while pos < L:
+        if pos + 32 <= L:
+            mark, kind, _r1, _r2, t, seq, n = unpack(data, pos)
+            end = pos + 32 + n
+            if (mark == MARKER and n <= MAX_RECORD and end <= L
+                    and crc_of(mv[pos:end - 4]) == _CRC.unpack_from(data, end - 4)[0]):
+                body = pos + 28
+                if kind == DATA:
+                    s.times.append(t)
+                    s.offs.append(body)
+                    s.lens.append(n)
+                    s.seqs.append(seq)
+                elif kind < _KINDS:
+                    if kind == PIECE:
+                        s.pieces.append((len(s.offs), _PIECE.unpack_from(data, body)[0]
+                                         if n >= 4 else 0))
+                    s.events.append((len(s.offs), t, kind, bytes(mv[body:body + n])))
+                else:
+                    s.unknown += 1
+                pos = end
+                continue
+        if _header_at(data, pos):
+            return pos  # the next piece of a concatenation
+        # damage (or the cut end of the file): the next good record or header
+        q, at, is_header = pos + 1, -1, False
+        while True:
+            a = data.find(MARKER, q)
+            b = data.find(CAPTURE_MAGIC, q)
+            if b >= 0 and (a < 0 or b < a):
+                at, is_header = b, True
+                break
+            if a < 0:
+                break
+            if _v3_ok(data, a, L) is not None:
+                at = a
+                break
+            q = a + 1
+        if at < 0:
+            # nothing good after pos: a record cut off by the end of the file, or damage
+            if _cut_v3(data, pos, L):
+                s.truncated_at = pos
+            else:
+                s.damaged += 1
+                s.skipped_bytes += L - pos
+            return L
+        s.damaged += 1
+        s.skipped_bytes += at - pos
+        if is_header:
+            return at
+        pos = at
+    return pos
+
+
+def _cut_v3(data, pos: int, L: int) -> bool:
+    """A record header (or its start) whose record the end of the file cut off."""
+    tail = data[pos:pos + 4]
+    if pos + 28 > L:
+        return MARKER.startswith(tail)
+    mark, kind, _r1, _r2, t, seq, n = _V3.unpack_from(data, pos)
+    return mark == MARKER and n <= MAX_RECORD and pos + 32 + n > L
+
+
+def _v12_plausible(data, pos: int, L: int, version: int, t_ref):
+    """(t, n, is_event, end) if a plausible v1/v2 record starts at pos, else None."""
+    if pos + 12 > L:
+        return None
+    t, n = _V2.unpack_from(data, pos)
+    ev = bool(n & EVENT_FLAG) and version >= 2
+    if ev:
+        n &= ~EVENT_FLAG
+        if n > 4001:
+            return None
+    elif n > MAX_RECORD:
+        return None
+    end = pos + 12 + n
+    if end > L:
+        return None
+    return t, n, ev, end
+
+
+def _time_near(t: float, t_ref) -> bool:
+    if not plausible_time(t):
+        return False
+    return t_ref is None or abs(t - t_ref) <= _NEAR
+
+
+def _scan_v12(data, pos: int, s: CaptureScan, version: int) -> int:
+    L = len(data)
+    t_ref = None
+    unpack = _V2.unpack_from
+    while pos < L:
+        if _header_at(data, pos):
+            return pos
+        ok = False
+        if pos + 12 <= L:
+            t, n = unpack(data, pos)
+            ev = bool(n & EVENT_FLAG) and version >= 2
+            n &= ~EVENT_FLAG if ev else 0xFFFF_FFFF
+            end = pos + 12 + n
+            if end <= L and n <= (4001 if ev else MAX_RECORD):
+                nxt = _v12_plausible(data, end, L, version, t_ref) if end < L else None
+                good_next = end == L or _header_at(data, end) or (
+                    nxt is not None and _time_near(nxt[0], t if plausible_time(t) else t_ref))
+                ok = good_next and (_time_near(t, t_ref) or end == L or nxt is not None)
+        if ok:
+            if ev:
+                code = data[pos + 12] if n else 0
+                kind = {1: LINK_LOST, 2: LINK_RESTORED}.get(code)
+                if kind is None:
+                    s.unknown += 1
+                else:
+                    s.events.append((len(s.offs), t, kind, bytes(data[pos + 13:end])))
+            else:
+                s.times.append(t)
+                s.offs.append(pos + 12)
+                s.lens.append(n)
+                s.seqs.append(None)
+            if plausible_time(t):
+                t_ref = t
+            pos = end
+            continue
+        # a bad length (or the cut end): the next position where two plausible records
+        # follow each other (or one ends the file exactly)
+        q = _v12_resync(data, pos + 1, L, version, t_ref)
+        if q is None:
+            if pos + 12 > L or (pos + 12 <= L and pos + 12 + (unpack(data, pos)[1]
+                                                              & ~EVENT_FLAG) > L):
+                s.truncated_at = pos
+            else:
+                s.damaged += 1
+                s.skipped_bytes += L - pos
+            return L
+        s.damaged += 1
+        s.skipped_bytes += q - pos
+        pos = q
+    return pos
+
+
+def _v12_resync(data, q: int, L: int, version: int, t_ref):
+    while q + 12 <= L:
+        if _header_at(data, q):
+            return q
+        r = _v12_plausible(data, q, L, version, t_ref)
+        if r is not None and _time_near(r[0], t_ref):
+            end = r[3]
+            if end == L or _header_at(data, end):
+                return q
+            r2 = _v12_plausible(data, end, L, version, r[0])
+            if r2 is not None and _time_near(r2[0], r[0]):
+                return q
+        q += 1
+    return None
+
+
+def _fix_times(s: CaptureScan) -> None:
+    """Unusable host times (non-finite, negative, past 2200) become the previous good
+    record's (the next one's at the start), counted."""
+    if not s.times:
+        return
+    t = np.asarray(s.times, float)
+    bad = ~(np.isfinite(t) & (t >= 0) & (t <= MAX_TIME))
+    ev_bad = [k for k, e in enumerate(s.events) if not plausible_time(e[1])
+              and e[2] != PIECE and e[2] != CONTEXT]
+    if not bad.any() and not ev_bad:
+        return
+    s.bad_timestamps = int(np.count_nonzero(bad)) + len(ev_bad)
+    if bad.any():
+        s.first_bad_timestamp = int(np.flatnonzero(bad)[0])
+        good = np.flatnonzero(~bad)
+        if good.size == 0:
+            t[:] = 0.0
+        else:
+            idx = np.maximum.accumulate(np.where(bad, 0, np.arange(t.size)))
+            first = good[0]
+            idx[:first] = first
+            t = t[idx]
+        s.times = t.tolist()
+    for k in ev_bad:
+        before, _t, kind, body = s.events[k]
+        tt = s.times[min(before, len(s.times) - 1)] if s.times else 0.0
+        s.events[k] = (before, tt, kind, body)
+
+
+def read_capture(path):
+    """Iterate (host_time, bytes) over the data records of one serial capture file
+    (any version; damaged stretches skipped)."""
+    path = Path(path)
+    data = path.read_bytes()
+    s = scan_capture(data, path.name)
+    mv = memoryview(data)
+    for t, o, n in zip(s.times, s.offs, s.lens, strict=True):
+        yield t, bytes(mv[o:o + n])

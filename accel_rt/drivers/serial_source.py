@@ -71,6 +71,10 @@ class SerialSource:
     def reset_decoder(self) -> None:
         self.decoder.reset()
 
+    def decoder_buffered(self) -> int:
+        """Bytes the decoder holds (a frame begun, not complete)."""
+        return self.decoder.buffered
+
     def write(self, data: bytes) -> None:
         port = self.port
         if port is None:

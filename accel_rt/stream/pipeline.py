@@ -199,11 +199,22 @@ class Pipeline:
         """Process the items of one read; return the estimates they complete."""
         return self.feed_many([(self.clock() if t_host is None else t_host, items)])
 
-    def feed_many(self, batches) -> Estimates:
-        """Process several reads [(t_host, items), …] in one vectorized step."""
+    def feed_many(self, batches, ends: list | None = None) -> Estimates:
+        """Process several reads [(t_host, items), …] in one vectorized step.
+
+        ``ends``, if given, receives after each read the unwrapped index that follows its
+        samples (``tracker.next_index``; None before the first), so an estimate (its
+        ``index``, the window's newest sample) can be traced to the read that carried it.
+        """
         out: list[Estimates] = []
-        for t_host, items in batches:
-            self._feed(items, t_host, out)
+        if ends is None:
+            for t_host, items in batches:
+                self._feed(items, t_host, out)
+        else:
+            tracker = self.tracker
+            for t_host, items in batches:
+                self._feed(items, t_host, out)
+                ends.append(tracker.next_index)
         self._flush(out)
         return Estimates.concat(out)
 

@@ -24,11 +24,36 @@ import sys
 import threading
 import time
 
+import numpy as np
+
 from firmware_protocol import HealthState
 
+from ..drivers.capture import FLUSH, LINK_LOST, LINK_RESTORED, SKIPPED
 from .pipeline import Pipeline
 
 __all__ = ["Runtime"]
+
+
+def _times_of(index, ends: list, walls: list) -> np.ndarray:
+    """Per estimate, the time of the read whose samples include ``index`` (reads in
+    order; ``ends[k]``: the unwrapped index after read k, None before any sample)."""
+    w = np.asarray(walls, float)
+    if len(w) == 1:
+        return np.full(len(index), w[0])
+    e = np.asarray([-1 if x is None else x for x in ends], np.int64)
+    if np.all(e[1:] >= e[:-1]):
+        k = np.searchsorted(e, index, side="right")
+        return w[np.minimum(k, len(w) - 1)]
+    # the index restarted inside this step (reset, reconnect): walk both in order
+    el = e.tolist()
+    start = [-1] + [a if a <= b else -1 for a, b in zip(el[:-1], el[1:], strict=True)]
+    out = np.empty(len(index))
+    k = 0
+    for j, i in enumerate(np.asarray(index).tolist()):
+        while k < len(el) - 1 and not start[k] <= i < el[k]:
+            k += 1
+        out[j] = w[k]
+    return out
 
 
 class Runtime:
@@ -57,6 +82,7 @@ class Runtime:
         self.last_health = None
         self._reader = None
         self.last_estimates = None
+        self._last_seq = None  # capture seq of the latest read handled
 
     def stop(self, *_) -> None:
         """Ask the loop to end (safe from a signal handler or another thread)."""
@@ -66,14 +92,16 @@ class Runtime:
     def _read_loop(self) -> None:
         src, q, cap = self.source, self._q, self.capture
         lo, hi = self.backoff
+        seq = 0  # the capture's data record number of each read (SerialCapture counts alike)
+        wall, mono = time.time, time.monotonic
         while not self._stop.is_set():
             try:
                 chunk = src.read()
             except Exception as exc:  # noqa: BLE001 - LinkError or anything: reconnect
                 self.link_failures += 1
-                if cap is not None and hasattr(cap, "put_event"):
-                    cap.put_event(time.time(), 1, str(exc))  # a replay restarts here too
-                q.put(("lost", time.monotonic(), str(exc)))
+                if cap is not None:
+                    cap.put_event(wall(), LINK_LOST, str(exc))  # a replay restarts here too
+                q.put(("lost", mono(), str(exc)))
                 src.close()
                 delay = lo
                 while not self._stop.wait(delay):
@@ -83,16 +111,17 @@ class Runtime:
                         delay = min(hi, delay * 2)
                         continue
                     self.reconnects += 1
-                    if cap is not None and hasattr(cap, "put_event"):
-                        cap.put_event(time.time(), 2)
-                    q.put(("restored", time.monotonic(), None))
+                    if cap is not None:
+                        cap.put_event(wall(), LINK_RESTORED)
+                    q.put(("restored", mono(), None))
                     break
                 continue
             if chunk:
-                t = time.monotonic()
+                t, tw = mono(), wall()
                 if cap is not None:
-                    cap.put(time.time(), chunk)
-                q.put(("data", t, chunk))
+                    cap.put(tw, chunk)
+                q.put(("data", t, chunk, tw, seq))
+                seq += 1
 
     # -- main loop ---------------------------------------------------------------------
     def run(self) -> dict:
@@ -137,7 +166,12 @@ class Runtime:
                 if not batch and pipe._silent() and not flushed_silence:
                     # SPEC §7: a frame cut off by silence is dropped after the NO_DATA timeout
                     if hasattr(src, "flush_decoder"):
-                        pipe.feed(src.flush_decoder(), now)
+                        held = getattr(src, "decoder_buffered", None)
+                        if held is None or held():
+                            if self.capture is not None and self._last_seq is not None:
+                                # where it happened, so a replay drops the same bytes
+                                self.capture.put_event(time.time(), FLUSH, self._last_seq)
+                            pipe.feed(src.flush_decoder(), now)
                     flushed_silence = True
                 if now - self.last_health >= self.health_period:
                     self._health(now)
@@ -166,35 +200,64 @@ class Runtime:
         return self.summary()
 
     def _handle(self, batch, final: bool = False) -> None:
+        """Decode and estimate what the reader queued: ``("data", t, bytes[, t_unix,
+        seq])``, ``("lost", t, text)``, ``("restored", t, None)``; replay also passes
+        ``("skip", t, bytes)`` (a read the live run did not estimate) and ``("flush", t,
+        None)`` (the live run's silence flush)."""
         src, pipe = self.source, self.pipeline
         now = time.monotonic()
         feed: list = []
-        for kind, t, payload in batch:
+        walls: list = []
+        skipped = None  # (first, last) capture seq of the reads not estimated
+        for item in batch:
+            kind, t, payload = item[0], item[1], item[2]
             if kind == "data":
                 self.chunks += 1
                 items = src.decode(payload)
                 if not final and now - t > self.max_lag:
                     pipe.skip(items, t)
+                    if len(item) > 4:
+                        skipped = (item[4] if skipped is None else skipped[0], item[4])
                 else:
                     feed.append((t, items))
+                    walls.append(item[3] if len(item) > 3 else t)
+                if len(item) > 4:
+                    self._last_seq = item[4]
+                continue
+            if kind == "skip":
+                self.chunks += 1
+                pipe.skip(src.decode(payload), t)
+                continue
+            if feed:
+                self._feed(feed, walls)
+                feed, walls = [], []
+            if kind == "flush":
+                pipe.feed(src.flush_decoder(), t)
+            elif kind == "lost":
+                pipe.link_lost()
+                self.log(f"link lost: {payload}; reconnecting")
             else:
-                if feed:
-                    self._publish(pipe.feed_many(feed), feed[-1][0])
-                    feed = []
-                if kind == "lost":
-                    pipe.link_lost()
-                    self.log(f"link lost: {payload}; reconnecting")
-                else:
-                    if hasattr(src, "reset_decoder"):
-                        src.reset_decoder()
-                    pipe.link_restored()
-                    self.log("link restored; window restarted")
-                    if hasattr(src, "request_info"):
-                        src.request_info()
+                if hasattr(src, "reset_decoder"):
+                    src.reset_decoder()
+                pipe.link_restored()
+                self.log("link restored; window restarted")
+                if hasattr(src, "request_info"):
+                    src.request_info()
+        if skipped is not None and self.capture is not None:
+            # in the capture, so a replay skips the same reads (samples_behind)
+            self.capture.put_event(time.time(), SKIPPED, skipped)
         if feed:
-            self._publish(pipe.feed_many(feed), feed[-1][0])
+            self._feed(feed, walls)
 
-    def _publish(self, est, t_host) -> None:
+    def _feed(self, feed, walls) -> None:
+        ends: list = []
+        est = self.pipeline.feed_many(feed, ends)
+        if len(est):
+            self._publish(est, _times_of(est.index, ends, walls))
+
+    def _publish(self, est, t_est) -> None:
+        """``t_est``: per estimate, the Unix receive time of the read that carried the
+        window's newest sample (the capture record's time)."""
         if not len(est):
             return
         self.last_estimates = est
@@ -202,7 +265,7 @@ class Runtime:
         self.outputs += len(frames)
         for s in self.sinks:
             try:
-                s.publish(frames, est, t_host)
+                s.publish(frames, est, t_est)
             except Exception as exc:  # noqa: BLE001 - a sink never stops the pipeline
                 self._sink_error(s, exc)
 
