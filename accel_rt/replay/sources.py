@@ -9,11 +9,8 @@ frames, CAN FD frames with a foreign id, foreign ids.
 
 from __future__ import annotations
 
-import gc
-import gzip
 import struct
 from collections import Counter
-from itertools import islice
 from operator import attrgetter
 from pathlib import Path
 
@@ -24,6 +21,7 @@ from firmware_protocol.can_codec import _BOOT_BIT, INFO_IDENTITY, SAMPLES, SAMPL
 
 from ..drivers.capture import CAPTURE_MAGIC, EVENT_FLAG, LINK_LOST, LINK_RESTORED
 from .decode import SerialBulkDecoder, crc8_rows, make_block
+from .logs import ReplayInputError, iter_log, open_log  # noqa: F401 - re-exported
 
 __all__ = ["CAN_SUFFIXES", "input_kind", "LinkEvent", "SerialCaptureInput", "CanLogInput",
            "DbcLogInput", "ReplayInputError"]
@@ -40,10 +38,6 @@ _EXT = attrgetter("is_extended_id")
 SEGMENT_BYTES = 1 << 23
 _REC = struct.Struct("<dI")
 _HEADER_LEN = len(CAPTURE_MAGIC) + 4
-
-
-class ReplayInputError(ValueError):
-    """The input cannot be replayed (one sentence, for the user)."""
 
 
 def input_kind(path: Path) -> str:
@@ -225,92 +219,6 @@ class SerialCaptureInput:
 
 # -- python-can logs -------------------------------------------------------------------
 
-def open_log(path: Path):
-    """``can.LogReader`` with file errors turned into one sentence."""
-    import can
-
-    try:
-        if path.name.lower().endswith(".gz"):
-            with gzip.open(path, "rb") as f:
-                f.read(1)  # a damaged gzip fails here, not deep inside the reader
-        return can.LogReader(str(path))
-    except (OSError, EOFError, gzip.BadGzipFile) as exc:
-        raise ReplayInputError(f"{path.name}: cannot read ({_reason(exc)})") from None
-    except ImportError as exc:
-        raise ReplayInputError(f"{path.name}: python-can needs an optional package for this "
-                               f"format ({exc.name or exc})") from None
-    except Exception as exc:  # noqa: BLE001 - python-can raises many kinds on bad headers
-        raise ReplayInputError(f"{path.name}: not a readable {path.suffix} log "
-                               f"({_reason(exc)})") from None
-
-
-def _reason(exc: BaseException) -> str:
-    text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
-    return text.rstrip(".")
-
-
-def iter_log(path: Path, chunk: int = 1024):
-    """Lists of up to ``chunk`` messages from python-can's reader; a reader failure
-    part-way (a truncated or damaged file) is one ReplayInputError. The cyclic garbage
-    collector is paused meanwhile: messages are acyclic, and its passes over the chunk
-    held in memory otherwise cost a tenth of the reading time."""
-    reader = open_log(path)
-    n = 0
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        it = iter(reader)
-        while True:
-            try:
-                buf = list(islice(it, chunk))
-            except Exception as exc:  # noqa: BLE001 - struct.error, BLFParseError, …
-                what = "truncated or damaged" if n else "not a readable"
-                raise ReplayInputError(
-                    f"{path.name}: {what} {_suffix(path)} file after about {n} "
-                    f"messages ({_reason(exc)})") from None
-            if not buf:
-                return
-            n += len(buf)
-            yield buf
-    finally:
-        if was:
-            gc.enable()
-        stop = getattr(reader, "stop", None)
-        if stop is not None:
-            try:
-                stop()
-            except Exception:  # noqa: BLE001
-                pass
-
-
-def _suffix(path: Path) -> str:
-    name = path.name.lower()
-    base = name[:-3] if name.endswith(".gz") else name
-    return Path(base).suffix.lstrip(".").upper() or "log"
-
-
-def _blf_truncated(path: Path, messages: int) -> str | None:
-    """python-can's BLF reader stops silently at a cut-off object: compare with the
-    object count of the file header."""
-    if not path.name.lower().endswith(".blf"):
-        return None
-    try:
-        with open(path, "rb") as f:
-            head = f.read(144)
-        if head[:4] != b"LOGG":
-            return None
-        # FILE_HEADER: signature, header size, app id/version…, file size (Q @ 16),
-        # uncompressed size (Q @ 24), object count (L @ 32)
-        file_size, = struct.unpack_from("<Q", head, 16)
-        actual = path.stat().st_size
-        if file_size and actual < file_size:
-            return (f"{path.name}: truncated BLF file ({actual} of {file_size} bytes, "
-                    f"{messages} messages readable)")
-    except (OSError, struct.error):
-        return None
-    return None
-
-
 class _Skips:
     """Classifies the messages that are not for the decoder, counting by reason."""
 
@@ -374,15 +282,15 @@ class CanLogInput(_Skips):
         self._last = {SAMPLES.offset: None, SAMPLES_FD.offset: None}
         self._timed: list = []  # (times, first index, counts) of the sample messages
         self.stimes: dict = {}  # item number → per-sample receive times (merged runs)
+        self.defects: list[str] = []  # truncation, unusable timestamps (one sentence each)
 
     def chunks(self):
         """[(t, [message])] one message per read (exact mode)."""
-        for buf in iter_log(self.path, self.chunk):
+        for buf in iter_log(self.path, self.chunk, self.defects):
             for m in buf:
                 self.messages += 1
                 self.ids_seen[m.arbitration_id] += 1
                 yield m.timestamp, [m]
-        self._check_truncation()
 
     def decode_live(self, messages) -> list:
         """What ``CanSource.decode`` does, with skips counted by reason."""
@@ -396,18 +304,13 @@ class CanLogInput(_Skips):
             out += self.dec.feed(m)
         return out
 
-    def _check_truncation(self) -> None:
-        msg = _blf_truncated(self.path, self.messages)
-        if msg:
-            raise ReplayInputError(msg)
-
     def batches(self):
         sid, ext = self.sid, self.ext
         ids_seen = self.ids_seen
         times: list = []
         items: list = []
         self.stimes = {}
-        for buf in iter_log(self.path, self.chunk):
+        for buf in iter_log(self.path, self.chunk, self.defects):
             n = len(buf)
             self.messages += n
             # attribute reads through map/attrgetter and C-level any/all: this loop runs
@@ -452,7 +355,6 @@ class CanLogInput(_Skips):
                 self.stimes = {}
         if items:
             yield np.asarray(times, float), items
-        self._check_truncation()
 
     def _slow(self, m, aid, times, items) -> None:
         ours = aid in self.ours and bool(m.is_extended_id) == self.ext
@@ -598,6 +500,7 @@ class DbcLogInput(_Skips):
         self.ext = self.src.message.is_extended_frame
         self.messages = 0
         self.timestamps: list = []  # receive times of the frames decoded
+        self.defects: list[str] = []  # truncation, unusable timestamps (one sentence each)
 
     def _filter(self, buf):
         mine = []
@@ -612,13 +515,10 @@ class DbcLogInput(_Skips):
         return mine
 
     def chunks(self):
-        for buf in iter_log(self.path):
+        for buf in iter_log(self.path, defects=self.defects):
             self.messages += len(buf)
             for m in self._filter(buf):
                 yield m.timestamp, [m]
-        msg = _blf_truncated(self.path, self.messages)
-        if msg:
-            raise ReplayInputError(msg)
 
     def decode_live(self, messages) -> list:
         out = self.src.decode(messages)

@@ -1,0 +1,376 @@
+"""The one reader of python-can logs, for replay and calibrate.
+
+``iter_log(path, chunk, defects)`` yields lists of ``can.Message`` from python-can's own
+reader for the suffix (.asc .blf .log .trc .csv .mf4 .db, and .gz of the text ones) and
+treats a truncated or damaged file the same way whatever the format: it keeps every
+message read, stops where the file stops being readable and appends one sentence to
+``defects`` — ``"FILE is truncated after M messages (reason)"``. A file unreadable from
+its very start raises :class:`ReplayInputError`.
+
+What python-can's readers do at a cut, and what is done about it here:
+
+* text logs (.asc .log .trc .csv) are read line by line; a cut inside the last line is
+  parsed as a garbage message, raises (``ValueError``, ``binascii.Error``, ``KeyError``)
+  or is skipped, depending on the format and the cut. A text file that does not end
+  with a newline is handed to the reader without its incomplete last line (so the
+  messages are exactly the complete lines') and reported "at byte N". A cut exactly at a
+  line boundary cannot be told from a complete file (these formats have no length or
+  count; the .asc footer ``End TriggerBlock`` is missing from real files too).
+* gzip (.asc.gz …): Python's gzip stream raises ``EOFError`` at a cut and drops the
+  text decompressed just before it; here the stream is decompressed directly (zlib),
+  every complete line is kept and the cut reported.
+* .blf: python-can's reader stops silently at a cut-off container (its objects are
+  parsed as far as they are complete); the container chain is walked here (16-byte
+  object headers) and the file header's file size compared with the file's.
+* .db: SQLite reads a cut file as zero pages (rows with no timestamp, or "database disk
+  image is malformed" part-way); the page count of the SQLite header is compared with
+  the file size.
+
+Timestamps: a message whose timestamp is not a finite number in [0, 7.3e9 s] (year
+2200) gets the previous good one and is counted (``LogChunks.bad_timestamps``); one
+sentence per file goes to ``defects``. The check is per chunk (min, max and sum of the
+chunk's timestamps); only a chunk with something out of range is walked.
+"""
+
+from __future__ import annotations
+
+import gc
+import gzip
+import io
+import locale
+import struct
+import zlib
+from itertools import islice
+from operator import attrgetter
+from pathlib import Path
+
+__all__ = ["ReplayInputError", "open_log", "iter_log", "LogChunks", "MAX_TIMESTAMP"]
+
+#: Timestamps beyond this (year 2200, Unix seconds) are not a receive time.
+MAX_TIMESTAMP = 7.3e9
+_TEXT = (".asc", ".log", ".trc", ".csv")
+_TS = attrgetter("timestamp")
+_BLOCK = 1 << 16
+
+
+class ReplayInputError(ValueError):
+    """The input cannot be replayed (one sentence, for the user)."""
+
+
+def _reason(exc: BaseException) -> str:
+    text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+    return text.rstrip(".")
+
+
+def _base_suffix(path: Path) -> tuple[str, bool]:
+    name = path.name.lower()
+    gz = name.endswith(".gz")
+    return Path(name[:-3] if gz else name).suffix, gz
+
+
+def _kind(path: Path) -> str:
+    return _base_suffix(path)[0].lstrip(".").upper() or "log"
+
+
+# -- streams that stop at the last complete line ---------------------------------------
+
+class _Prefix(io.RawIOBase):
+    """The first ``limit`` bytes of a file."""
+
+    def __init__(self, path: Path, limit: int) -> None:
+        self._f = open(path, "rb")  # noqa: SIM115 - closed with the stream
+        self._left = limit
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        if self._left <= 0:
+            return 0
+        n = self._f.readinto(memoryview(b)[:min(len(b), self._left)])
+        self._left -= n
+        return n
+
+    def close(self) -> None:
+        self._f.close()
+        super().close()
+
+
+class _Gunzip(io.RawIOBase):
+    """A gzip file's text, decompressed with zlib: at a cut of the compressed data (no
+    end-of-stream marker) the text after its last newline is withheld and ``cut`` says
+    where (instead of ``EOFError`` and the loss of the last decompressed block)."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, "rb")  # noqa: SIM115 - closed with the stream
+        self._z = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        self._out = b""  # text ready to hand out (ends with a newline)
+        self._tail = b""  # text after the last newline, held back
+        self._done = False
+        self.text_bytes = 0  # text handed out so far
+        self.cut = None
+
+    def readable(self) -> bool:
+        return True
+
+    def _fill(self) -> None:
+        while not self._out and not self._done:
+            raw = self._f.read(_BLOCK)
+            if not raw:
+                self._done = True
+                if self._z.eof:
+                    self._out, self._tail = self._tail, b""
+                else:
+                    at = self.text_bytes
+                    self.cut = ("the compressed data ends early"
+                                + (f"; an incomplete line at byte {at} of the text"
+                                   if self._tail else ""))
+                return
+            data = self._z.decompress(raw)
+            while self._z.eof and self._z.unused_data:  # a further gzip member
+                rest = self._z.unused_data
+                self._z = zlib.decompressobj(16 + zlib.MAX_WBITS)
+                data += self._z.decompress(rest)
+            data = self._tail + data
+            k = data.rfind(b"\n") + 1
+            self._out, self._tail = data[:k], data[k:]
+
+    def readinto(self, b) -> int:
+        self._fill()
+        n = min(len(b), len(self._out))
+        b[:n] = self._out[:n]
+        self._out = self._out[n:]
+        self.text_bytes += n
+        return n
+
+    def close(self) -> None:
+        self._f.close()
+        super().close()
+
+
+def _text(raw) -> io.TextIOWrapper:
+    # the encoding python-can's text readers open files with
+    return io.TextIOWrapper(io.BufferedReader(raw, _BLOCK),
+                            encoding=locale.getpreferredencoding(False))
+
+
+def _last_newline(path: Path, size: int) -> int:
+    """Offset just after the file's last b"\\n" (0 if none)."""
+    with open(path, "rb") as f:
+        end = size
+        while end > 0:
+            start = max(0, end - _BLOCK)
+            f.seek(start)
+            k = f.read(end - start).rfind(b"\n")
+            if k >= 0:
+                return start + k + 1
+            end = start
+    return 0
+
+
+# -- what the binary formats' headers say ------------------------------------------------
+
+def _blf_cut(path: Path) -> str | None:
+    """Where a BLF file stops being whole: a container (object) cut off, or a file
+    shorter than its header says."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(144)
+            if len(head) < 40 or head[:4] != b"LOGG":
+                return None
+            hsize, = struct.unpack_from("<L", head, 4)
+            file_size, = struct.unpack_from("<Q", head, 16)
+            pos = hsize
+            while pos < size:
+                f.seek(pos)
+                obj = f.read(16)
+                if len(obj) < 16:
+                    return f"an object header cut off at byte {pos} of {size}"
+                sig, _, _, obj_size = struct.unpack_from("<4sHHL", obj)
+                if sig != b"LOBJ" or obj_size < 16:
+                    return None  # damaged, not cut: the reader says so if it matters
+                if pos + obj_size > size:
+                    return f"a container cut off at byte {pos} of {size}"
+                pos += obj_size + obj_size % 4
+            if file_size > size:  # written by python-can's stop(): the whole length
+                return f"{size} of {file_size} bytes"
+    except (OSError, struct.error):
+        return None
+    return None
+
+
+def _sqlite_cut(path: Path) -> str | None:
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            h = f.read(100)
+    except OSError:
+        return None
+    if len(h) < 100 or h[:16] != b"SQLite format 3\x00":
+        return None
+    page = int.from_bytes(h[16:18], "big")
+    page = 65536 if page == 1 else page
+    pages = int.from_bytes(h[28:32], "big")
+    if pages and h[24:28] == h[92:96] and page * pages > size:
+        return f"{size} of {page * pages} bytes"
+    return None
+
+
+# -- the reader ---------------------------------------------------------------------------
+
+def _open(path: Path):
+    """(python-can reader, check) where ``check()`` after reading says how the file was
+    cut (or None)."""
+    import can
+
+    path = Path(path)
+    suffix, gz = _base_suffix(path)
+    check = lambda: None  # noqa: E731
+    try:
+        if gz:
+            with gzip.open(path, "rb") as f:
+                f.read(1)  # a damaged gzip fails here, not deep inside the reader
+            if suffix in _TEXT:
+                raw = _Gunzip(path)
+                reader = can.io.player.MESSAGE_READERS[suffix](_text(raw))
+                return reader, lambda: raw.cut
+            return can.LogReader(str(path)), check
+        if suffix in _TEXT:
+            size = path.stat().st_size
+            end = _last_newline(path, size) if size else 0
+            if end < size:  # the last line is incomplete: the reader gets the others
+                reader = can.io.player.MESSAGE_READERS[suffix](_text(_Prefix(path, end)))
+                return reader, lambda: f"an incomplete last line at byte {end} of {size}"
+        reader = can.LogReader(str(path))
+    except (OSError, EOFError, gzip.BadGzipFile, zlib.error) as exc:
+        raise ReplayInputError(f"{path.name}: cannot read ({_reason(exc)})") from None
+    except ImportError as exc:
+        raise ReplayInputError(f"{path.name}: python-can needs an optional package for this "
+                               f"format ({exc.name or exc})") from None
+    except Exception as exc:  # noqa: BLE001 - python-can raises many kinds on bad headers
+        raise ReplayInputError(f"{path.name}: not a readable {path.suffix} log "
+                               f"({_reason(exc)})") from None
+    if suffix == ".blf":
+        check = lambda: _blf_cut(path)  # noqa: E731
+    elif suffix == ".db":
+        check = lambda: _sqlite_cut(path)  # noqa: E731
+    return reader, check
+
+
+def open_log(path):
+    """python-can's reader for the file (``can.LogReader``; a text log without its
+    incomplete last line), file errors turned into one ReplayInputError sentence."""
+    return _open(Path(path))[0]
+
+
+class LogChunks:
+    """Iterator over lists of up to ``chunk`` messages (see the module docstring).
+
+    ``messages`` read so far, ``bad_timestamps`` (count, ``first_bad_timestamp`` the
+    1-based number of the first), ``truncated`` (the sentence, or None), ``defects``
+    (the list given, or a new one)."""
+
+    def __init__(self, path, chunk: int = 1024, defects: list | None = None) -> None:
+        self.path = Path(path)
+        self.chunk = chunk
+        self.defects = defects if defects is not None else []
+        self.messages = 0
+        self.bad_timestamps = 0
+        self.first_bad_timestamp = None
+        self.truncated = None
+        self._good = None  # the last usable timestamp
+        self._gen = self._run()
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> list:
+        return next(self._gen)
+
+    def close(self) -> None:
+        self._gen.close()
+
+    def _cut(self, reason: str) -> None:
+        if self.messages == 0:
+            raise ReplayInputError(f"{self.path} is truncated before its first message "
+                                   f"({reason})")
+        self.truncated = f"{self.path} is truncated after {self.messages} messages ({reason})"
+        self.defects.append(self.truncated)
+
+    def _run(self):
+        reader, check = _open(self.path)
+        chunk = self.chunk
+        # The cyclic garbage collector is paused meanwhile: messages are acyclic, and its
+        # passes over the chunk held in memory otherwise cost a tenth of the reading time.
+        was = gc.isenabled()
+        gc.disable()
+        try:
+            it = iter(reader)
+            while True:
+                buf: list = []
+                try:
+                    buf.extend(islice(it, chunk))  # keeps what was read if it raises
+                    failed = None
+                except Exception as exc:  # noqa: BLE001 - struct.error, BLFParseError, …
+                    failed = exc
+                if buf:
+                    self._times(buf)
+                    self.messages += len(buf)
+                    yield buf
+                if failed is not None:
+                    if self.messages == 0:
+                        raise ReplayInputError(f"{self.path.name}: not a readable "
+                                               f"{_kind(self.path)} file "
+                                               f"({_reason(failed)})") from None
+                    self._cut(f"the {_kind(self.path)} reader fails there: "
+                              f"{type(failed).__name__}: {_reason(failed)}")
+                    return
+                if len(buf) < chunk:
+                    break
+            reason = check()
+            if reason:
+                self._cut(reason)
+        finally:
+            if was:
+                gc.enable()
+            stop = getattr(reader, "stop", None)
+            if stop is not None:
+                try:
+                    stop()
+                except Exception:  # noqa: BLE001
+                    pass
+            if self.bad_timestamps:
+                self.defects.append(
+                    f"{self.path}: {self.bad_timestamps} messages with unusable timestamps "
+                    f"(first at message {self.first_bad_timestamp}; not finite, negative or "
+                    "after 2200: given the previous message's time)")
+
+    def _times(self, buf: list) -> None:
+        ts = list(map(_TS, buf))
+        try:
+            s = sum(ts)
+            if min(ts) >= 0.0 and max(ts) <= MAX_TIMESTAMP and s - s == 0.0:
+                self._good = ts[-1]
+                return
+        except TypeError:  # None (a cut SQLite file), or not a number at all
+            pass
+        good = self._good
+        for k, t in enumerate(ts):
+            if isinstance(t, (int, float)) and 0.0 <= t <= MAX_TIMESTAMP:
+                good = t
+                continue
+            if good is None:  # nothing before it: the next good one, else 0
+                good = next((u for u in ts[k + 1:] if isinstance(u, (int, float))
+                             and 0.0 <= u <= MAX_TIMESTAMP), 0.0)
+            buf[k].timestamp = good
+            self.bad_timestamps += 1
+            if self.first_bad_timestamp is None:
+                self.first_bad_timestamp = self.messages + k + 1
+        self._good = good
+
+
+def iter_log(path, chunk: int = 1024, defects: list | None = None) -> LogChunks:
+    """Lists of up to ``chunk`` messages; truncation and unusable timestamps are
+    sentences appended to ``defects`` (see the module docstring)."""
+    return LogChunks(path, chunk, defects)
