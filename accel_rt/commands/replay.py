@@ -13,13 +13,23 @@ path and ``--exact`` (read by read through the live loop and its decoder) reprod
 capture's live run bit for bit; the bulk path is much faster. ``--publish`` sends the Output
 frames onto a CAN bus (python-can -i/-c), ``--realtime`` at the recorded pace.
 
-Exit status: 0 every file replayed; 1 a file had nothing usable; 2 bad input or arguments.
+With several inputs, ``--csv DIR`` etc. write ``DIR/REL.csv`` where REL is the input's path
+relative to the inputs' common parent directory (subdirectories are created); a pattern
+takes ``{name}`` (the file name) or ``{relpath}`` (that relative path). Every output path is
+checked before any replay starts: two outputs on one path, an output on an input, a
+missing or unwritable directory, ``--can-log *.db`` are refused with one sentence.
+
+Exit status (the largest over the files): 0 every file replayed; 1 a file had nothing
+usable; 2 bad input or arguments (refused); 4 replayed, but an input was truncated or
+damaged (what was readable was used; one line per defect on stderr).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -66,44 +76,150 @@ def add_arguments(p):
     can.cli.add_bus_arguments(p, group_title="CAN bus for --publish")
 
 
-def _target(spec: str | None, src: Path, ext: str, many: bool) -> str | None:
-    if spec is None:
-        return None
-    if "{name}" in spec:
-        return spec.replace("{name}", src.name)
-    if many:
-        d = Path(spec)
-        d.mkdir(parents=True, exist_ok=True)
-        return str(d / f"{src.name}{ext}")
-    return spec
+#: (option, attribute, extension of DIR/REL.EXT)
+_OUTPUTS = (("--csv", "csv", ".csv"), ("--parquet", "parquet", ".parquet"),
+            ("--plot", "plot", ".png"), ("--can-log", "can_log", ".blf"),
+            ("--summary-json", "summary_json", ".summary.json"))
+_CAN_WRITERS = (".asc", ".blf", ".csv", ".log", ".trc", ".mf4", ".txt")
+
+
+def _relpaths(paths) -> list[str]:
+    """Each input's path relative to the inputs' common parent directory."""
+    full = [Path(os.path.abspath(p)) for p in paths]
+    if len(full) == 1:
+        return [full[0].name]
+    common = Path(os.path.commonpath([str(p.parent) for p in full]))
+    return [p.relative_to(common).as_posix() for p in full]
+
+
+def _plan_outputs(args, paths) -> dict:
+    """{input: {attribute: target path}}, every target checked before any work: a
+    sentence (ValueError) for two outputs on one path, an output on an input, a
+    directory that is missing or not writable, a CAN log python-can cannot write whole."""
+    many = len(paths) > 1
+    rel = _relpaths(paths)
+    plan: dict = {str(p): {} for p in paths}
+    owner: dict = {}  # resolved target -> (option, input)
+    inputs = {Path(os.path.abspath(p)) for p in paths}
+    make: set = set()  # directories to create
+    for opt, attr, ext in _OUTPUTS:
+        spec = getattr(args, attr)
+        if spec is None:
+            continue
+        pattern = "{name}" in spec or "{relpath}" in spec
+        if many and not pattern:
+            base = Path(spec)
+            if base.exists() and not base.is_dir():
+                raise ValueError(f"{opt} {spec}: is a file; with several inputs give a "
+                                 "directory or a pattern with {name} or {relpath}")
+            anchor = _existing_parent(base)
+            _writable_dir(opt, spec, anchor)
+        for p, r in zip(paths, rel, strict=True):
+            if pattern:
+                t = Path(spec.replace("{name}", Path(p).name).replace("{relpath}", r))
+                # directories that {relpath} adds are created; the rest must exist
+                fixed = Path(spec.replace("{relpath}", "x").replace("{name}", "x")).parent
+            elif many:
+                t = Path(spec) / f"{r}{ext}"
+                fixed = None
+            else:
+                t = Path(spec)
+                fixed = t.parent
+            if opt == "--can-log":
+                _check_can_log(t)
+            if fixed is not None:
+                if not fixed.is_dir():
+                    raise ValueError(f"{opt} {t}: the directory {fixed} does not exist")
+                _writable_dir(opt, str(t), fixed)
+            if t.is_dir():
+                raise ValueError(f"{opt} {t}: is a directory")
+            if t.exists() and not os.access(t, os.W_OK):
+                raise ValueError(f"{opt} {t}: the file is not writable")
+            key = Path(os.path.abspath(t))
+            if key in inputs:
+                raise ValueError(f"{opt} {t} would overwrite an input")
+            if key in owner:
+                o_opt, o_in = owner[key]
+                if o_in == str(p):
+                    if o_opt == opt:
+                        raise ValueError(f"{p} is given twice (its {opt} output would be "
+                                         "written twice)")
+                    raise ValueError(f"{o_opt} and {opt} would both write {t}")
+                raise ValueError(f"{o_in} and {p} would both write {opt} {t}; "
+                                 "name outputs after {relpath} or use a directory")
+            owner[key] = (opt, str(p))
+            plan[str(p)][attr] = str(t)
+            if t.parent != fixed:
+                make.add(t.parent)
+    for d in sorted(make):
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"cannot create the output directory {d}: "
+                             f"{exc.strerror or exc}") from None
+    return plan
+
+
+def _existing_parent(p: Path) -> Path:
+    p = Path(os.path.abspath(p))
+    while not p.exists():
+        p = p.parent
+    return p
+
+
+def _writable_dir(opt: str, target: str, d: Path) -> None:
+    d = Path(d) if str(d) else Path(".")
+    if not d.is_dir():
+        raise ValueError(f"{opt} {target}: {d} is not a directory")
+    try:  # os.access alone says yes to root on a file system that refuses writes
+        if not os.access(d, os.W_OK | os.X_OK):
+            raise PermissionError(13, "permission denied")
+        fd, probe = tempfile.mkstemp(prefix=".accel-rt-probe-", dir=d)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"{opt} {target}: the directory {d} is not writable "
+                         f"({exc.strerror or exc})") from None
+
+
+def _check_can_log(t: Path) -> None:
+    name = t.name.lower()
+    suffix = Path(name[:-3] if name.endswith(".gz") else name).suffix
+    if suffix == ".db":
+        raise ValueError(f"--can-log {t}: python-can's SQLite writer (.db) drops frames on "
+                         "stop; write .blf, .asc or .log")
+    if suffix not in _CAN_WRITERS:
+        raise ValueError(f"--can-log {t}: python-can has no writer for "
+                         f"{suffix or 'a file without suffix'!r} (use .blf, .asc, .log, "
+                         ".trc or .csv)")
 
 
 class _Writer:
-    """Writes one result's outputs (runs in the worker process)."""
+    """Writes one result's outputs (runs in the worker process) to the planned paths."""
 
-    def __init__(self, args, many: bool) -> None:
-        self.a = args
-        self.many = many
+    def __init__(self, args, plan: dict) -> None:
+        self.config = args.config
+        self.plan = plan
 
     def __call__(self, res):
         from ..config import load_config
         from ..replay import plot, write_can_log, write_csv, write_parquet, write_summary
 
-        a, src = self.a, Path(res.path)
-        t = _target(a.csv, src, ".csv", self.many)
+        targets = self.plan.get(res.path, {})
+        t = targets.get("csv")
         if t:
             write_csv(res, t)
-        t = _target(a.parquet, src, ".parquet", self.many)
+        t = targets.get("parquet")
         if t:
             write_parquet(res, t)
-        t = _target(a.plot, src, ".png", self.many)
+        t = targets.get("plot")
         if t:
             plot(res, t)
-        t = _target(a.can_log, src, ".blf", self.many)
+        t = targets.get("can_log")
         if t:
-            cfg = load_config(a.config)
+            cfg = load_config(self.config)
             write_can_log(res, t, cfg.protocol.can_layout(), cfg.protocol.can_fd)
-        t = _target(a.summary_json, src, ".summary.json", self.many)
+        t = targets.get("summary_json")
         if t:
             write_summary(res.summary, t)
         return None
@@ -182,7 +298,7 @@ def run(args) -> int:
             raise ValueError("--dbc needs --dbc-message and --dbc-angle")
         DbcSource(lambda: None, args.dbc, args.dbc_message, args.dbc_angle, args.dbc_counter,
                   args.dbc_unit)
-    writer = _Writer(args, many)
+    writer = _Writer(args, _plan_outputs(args, paths))
     results = replay_files(paths, opt, jobs=max(1, args.jobs),
                            writer=None if args.publish else writer)
     status = 0
@@ -192,6 +308,9 @@ def run(args) -> int:
             status = max(status, 1 if nothing else 2)
             continue
         print(format_summary(res.summary), file=sys.stderr)
+        for defect in res.summary.get("defects", ()):
+            print(f"accel-rt replay: {defect}", file=sys.stderr)
+            status = max(status, 4)
         if args.publish:
             writer(res)
             sent = _publish(res, args)
