@@ -18,6 +18,11 @@ a raw serial byte stream of accel-rt frames or an ``accel-rt run --capture`` fil
 (.artcap), and any CAN log python-can reads (.asc, .blf, .log, .trc, .csv, .mf4, .db;
 our frames, CAN ids from the config's ``[protocol]``). ``--start``/``--stop`` cut the
 record (seconds from its first sample), e.g. to drop a saturated kick.
+
+CAN logs are read by replay's reader (``accel_rt.replay.logs``): a truncated or damaged
+log is used as far as it is readable, with one line on stderr ("FILE is truncated after M
+messages (…)"). Exit status: 0 calibrated; 2 bad input or arguments, or a record the fit
+refuses (one sentence); 4 calibrated from a truncated or damaged file.
 """
 
 from __future__ import annotations
@@ -84,6 +89,8 @@ class Samples:
     source: str
     saturated: np.ndarray | None = None  # bool per sample: flagged SATURATED by the sensor
     notes: list = field(default_factory=list)
+    #: the file is truncated or damaged (one sentence each; what was readable is used)
+    defects: list = field(default_factory=list)
 
 
 class _Progress:
@@ -316,37 +323,31 @@ def _read_serial(path, progress):
 
 
 def _read_can(path, layout, progress):
-    import can
-
+    """Our frames in a python-can log, through replay's one log reader: a truncated or
+    damaged file gives what was readable and a sentence in ``defects``."""
     from firmware_protocol import CanDecoder
     from firmware_protocol.errors import DecodeError
 
+    from ..replay.logs import iter_log
+
     col = _FrameCollector(16, str(path))
     dec = CanDecoder(layout) if layout is not None else CanDecoder()
-    try:
-        reader = can.LogReader(str(path))
-    except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
-        raise ValueError(f"{path}: python-can cannot read this log ({exc})") from None
+    defects: list = []
     n = 0
-    try:
-        for msg in reader:
-            n += 1
+    for buf in iter_log(path, 4096, defects):
+        for msg in buf:
             for item in dec.feed(msg):
                 if not isinstance(item, DecodeError):
                     col.feed(item)
-            if progress and n % 4096 == 0:
-                progress(f"reading {n} CAN messages")
-    except Exception as exc:  # noqa: BLE001 - truncated/corrupt logs
-        raise ValueError(f"{path}: the CAN log is unreadable after {n} messages ({exc})") \
-            from None
-    finally:
-        stop = getattr(reader, "stop", None)
-        if stop:
-            stop()
+        n += len(buf)
+        if progress:
+            progress(f"reading {n} CAN messages")
     if col.frames == 0:
         raise ValueError(f"{path}: no accel-rt sample frames among {n} CAN messages (ids "
                          f"from protocol.can_base_id; foreign ids: {dec.stats.foreign_ids})")
-    return col.result("CAN log")
+    s = col.result("CAN log")
+    s.defects = defects
+    return s
 
 
 # --------------------------------------------------------------------------------------
@@ -398,6 +399,9 @@ def run(args) -> int:
 
     layout = CanLayout(cfg0.protocol.can_base_id, cfg0.protocol.can_extended_id)
     s = read_samples(args.file, layout=layout, progress=progress)
+    progress.done()
+    for defect in s.defects:
+        print(f"accel-rt calibrate: {defect}", file=sys.stderr)
     lsb = s.angle_lsb
     if s.saturated is not None:  # frames: counts → rad
         if lsb is None:
@@ -471,7 +475,7 @@ def run(args) -> int:
     if args.plot:
         _plot(args.kind, res, angle, index * delta0, args.plot)
         print(f"plot: {args.plot}")
-    return 0
+    return 4 if s.defects else 0
 
 
 def _fragment(data):
