@@ -68,7 +68,7 @@ import numpy as np
 __all__ = ["SerialCapture", "CanCapture", "read_capture", "CAPTURE_MAGIC", "open_capture",
            "LINK_LOST", "LINK_RESTORED", "CONTEXT", "SKIPPED", "FLUSH", "PIECE", "DATA",
            "EVENT_FLAG", "CaptureScan", "scan_capture", "CaptureError", "piece_path",
-           "rotation_set", "CAPTURE_VERSION", "plausible_time"]
+           "rotation_set", "recording_members", "piece_number", "CAPTURE_VERSION", "plausible_time"]
 
 CAPTURE_MAGIC = b"ACCELRT-CAP\x00"
 CAPTURE_VERSION = 3
@@ -112,46 +112,95 @@ _PIECE_RE = re.compile(r"^(?P<stem>.+)\.(?P<n>\d{1,9})(?P<ext>\.[^.]+)$")
 _PYCAN_RE = re.compile(r"^(?P<stem>[^.]+)_\d{4}-\d{2}-\d{2}T\d{6}_#(?P<n>\d+)(?P<ext>\..+)$")
 
 
+def piece_number(path: Path) -> int | None:
+    """The rotation piece number a file name carries (``NAME.000003.EXT`` → 3,
+    python-can's ``NAME_<time>_#003.EXT`` → 3), None for a plain name."""
+    name = Path(path).name
+    m = _PIECE_RE.match(name) or _PYCAN_RE.match(name)
+    return int(m["n"]) if m else None
+
+
+def _listing(path: Path) -> list[str]:
+    try:
+        return [p.name for p in path.parent.iterdir() if p.is_file()]
+    except OSError:
+        return []
+
+
 def rotation_set(first: Path, siblings=None) -> tuple[list[Path], list[str]]:
-    """The pieces of the recording whose first file is ``first``, in order, and a sentence
-    per missing middle piece. ``siblings``: the directory's file names (listed if None)."""
+    """The pieces of the recording that ``first`` starts, in order, and one sentence per
+    missing middle piece (``siblings``: the directory's file names, listed if None).
+
+    ``NAME.EXT`` is followed by ``NAME.000001.EXT``, … (our rotation); a piece
+    ``NAME.000004.EXT`` given while ``NAME.EXT`` exists is that piece alone, without
+    ``NAME.EXT`` the pieces from it on; python-can's own rotation (``NAME_<time>_#NNN.EXT``
+    pieces, ``NAME.EXT`` written last) is recognised from any of its names."""
     first = Path(first)
-    if siblings is None:
-        try:
-            siblings = [p.name for p in first.parent.iterdir()]
-        except OSError:
-            siblings = []
+    names = _listing(first) if siblings is None else list(siblings)
+    m = _PIECE_RE.match(first.name)
+    if m:
+        base = first.with_name(m["stem"] + m["ext"])
+        if base.name in names:
+            return [first], []
+        stem, ext, lo = m["stem"], m["ext"], int(m["n"])
+        pieces, notes = [], [f"{base.name}, the first piece of the recording, is missing; "
+                                f"replaying from {first.name}"]
+    else:
+        pc = _pycan_set(first, names)
+        if pc is not None:
+            return pc, []
+        stem, ext, lo = first.stem, first.suffix, 1
+        pieces, notes = [first], []
     nums = {}
-    stem, ext = first.stem, first.suffix
-    for name in siblings:
-        m = _PIECE_RE.match(name)
-        if m and m["stem"] == stem and m["ext"] == ext:
-            nums[int(m["n"])] = first.with_name(name)
-    pieces = [first]
-    missing = []
-    if nums:
-        top = max(nums)
-        for n in range(1, top + 1):
-            if n in nums:
-                pieces.append(nums[n])
-            else:
-                missing.append(f"{piece_path(first, n).name} is missing from the recording "
-                               f"{first.name} (a gap in the data)")
-    return pieces, missing
+    for name in names:
+        q = _PIECE_RE.match(name)
+        if q and q["stem"] == stem and q["ext"] == ext and int(q["n"]) >= lo:
+            nums[int(q["n"])] = first.with_name(name)
+    for n in range(lo, max(nums, default=0) + 1):
+        if n in nums:
+            pieces.append(nums[n])
+        else:
+            notes.append(f"{piece_path(first.with_name(stem + ext), n).name} is missing from "
+                         f"the recording {stem + ext} (its data are a gap)")
+    return pieces, notes
 
 
-def pycan_rotation(base: Path, siblings) -> list[Path] | None:
-    """python-can's default rotation (``STEM_<time>_#NNN.EXT`` pieces, then ``STEM.EXT``,
-    the piece being written last): the pieces in order, or None if ``base`` has none."""
+def _pycan_set(path: Path, names) -> list[Path] | None:
+    """python-can's default rotation: ``STEM_<time>_#NNN.EXT`` pieces in order, then
+    ``STEM.EXT`` (the piece being written last); None if ``path`` is not part of one."""
+    m = _PYCAN_RE.match(path.name)
+    if m:
+        stem, ext = m["stem"], m["ext"]
+    else:
+        stem, ext = path.name.split(".")[0], "".join(path.suffixes[-2:])
     found = []
-    for name in siblings:
-        m = _PYCAN_RE.match(name)
-        if m and m["stem"] == base.stem.split(".")[0] and m["ext"] == "".join(
-                base.suffixes[-2:]):
-            found.append((int(m["n"]), base.with_name(name)))
+    for name in names:
+        q = _PYCAN_RE.match(name)
+        if q and q["stem"] == stem and q["ext"] == ext:
+            found.append((int(q["n"]), path.with_name(name)))
     if not found:
         return None
-    return [p for _, p in sorted(found)] + [base]
+    base = path.with_name(stem + ext)
+    return [p for _, p in sorted(found)] + ([base] if base.name in names else [])
+
+
+def recording_members(names) -> dict[str, list[str]]:
+    """Group a directory's file names into recordings: {the name that starts it: every
+    member's name, in order}; a name in no group is its own recording."""
+    names = sorted(names)
+    taken: set = set()
+    groups: dict = {}
+    for name in names:
+        if name in taken:
+            continue
+        m = _PIECE_RE.match(name)
+        if m and (m["stem"] + m["ext"]) in names:
+            continue  # a piece of a base listed too: grouped under it
+        pieces, _ = rotation_set(Path(name), names)
+        members = [p.name for p in pieces]
+        groups[name] = members
+        taken.update(members)
+    return groups
 
 
 # -- writing ---------------------------------------------------------------------------

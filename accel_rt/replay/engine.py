@@ -40,6 +40,7 @@ from firmware_protocol import (
 )
 
 from ..config import load_config
+from ..drivers.capture import recording_members, rotation_set
 from ..stream import Pipeline, Samples, hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
 from ..stream.sliding import Estimates, SlidingEstimator
@@ -50,6 +51,7 @@ from .sources import (
     LinkEvent,
     ReplayInputError,
     SerialCaptureInput,
+    SkipRead,
     input_kind,
 )
 
@@ -99,15 +101,17 @@ class ReplayResult:
 
 
 def expand_inputs(paths) -> list[Path]:
-    """Files as given; a directory gives its files (sorted, non-recursive)."""
+    """Files as given; a directory gives its recordings (sorted, non-recursive): the
+    pieces of a rotated recording are one input, named by the piece that starts it."""
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            kids = sorted(q for q in p.iterdir() if q.is_file() and not q.name.startswith(".")
+            kids = sorted(q.name for q in p.iterdir() if q.is_file()
+                          and not q.name.startswith(".")
                           and q.suffix.lower() not in (".md", ".txt", ".toml", ".dbc"))
             if not kids:
                 raise ReplayInputError(f"{p}: the directory holds no log files")
-            out += kids
+            out += [p / name for name in recording_members(kids)]
         else:
             out.append(p)
     return out
@@ -159,6 +163,7 @@ class _Adapter:
 
 def _open_input(path: Path, opt: ReplayOptions, cfg):
     kind = input_kind(path)
+    pieces, notes = rotation_set(path)
     if opt.dbc:
         if kind != "can":
             raise ReplayInputError(f"{path.name}: --dbc reads CAN logs, not a serial capture")
@@ -167,8 +172,8 @@ def _open_input(path: Path, opt: ReplayOptions, cfg):
         return DbcLogInput(path, opt.dbc, opt.dbc_message, opt.dbc_angle, opt.dbc_counter,
                            opt.dbc_unit)
     if kind == "serial":
-        return SerialCaptureInput(path)
-    return CanLogInput(path, cfg.protocol.can_layout())
+        return SerialCaptureInput(path, pieces, notes)
+    return CanLogInput(path, cfg.protocol.can_layout(), pieces=pieces, notes=notes)
 
 
 def _pipeline(cfg, opt: ReplayOptions, inp, clock):
@@ -285,17 +290,24 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
         src.reset_decoder = dec.reset
         chunks = inp.chunks()
     else:
-        chunks = (("data", t, c) for t, c in inp.chunks())
+        chunks = inp.chunks() if inp.kind == "can" else (
+            ("data", t, c) for t, c in inp.chunks())
     first = True
+    # a v3 capture says where the live run flushed its decoder after a silence; older
+    # ones only give the times, from which the silence is inferred
+    infer_flush = dec is not None and not inp.flushes_recorded
     for kind, t, chunk in _progress(chunks, opt.progress, inp.path.name):
         clock.now = t
         if first:
             rt.last_health = t
             first = False
-        elif dec is not None and dec.buffered and pipe._silent():
+        elif infer_flush and dec.buffered and pipe._silent():
             pipe.feed(src.flush_decoder(), t)  # SPEC §7: a frame cut off by silence
         if t - rt.last_health >= rt.health_period:
             rt._health(t)
+        if kind == "context":  # the DeviceInfo a piece replayed alone starts with
+            pipe.feed([chunk], t)
+            continue
         rt._handle([(kind, t, chunk)], final=True)
     if dec is not None:
         pipe.feed(list(dec.flush()), clock.now)
@@ -383,6 +395,11 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 continue
             clock.now = t
             it = items[k]
+            if type(it) is SkipRead:  # a read the live run did not estimate
+                pipe.skip(it.items, t)
+                last_t = t
+                k += 1
+                continue
             if type(it) is LinkEvent:  # as Runtime._handle does it
                 if it.kind == "lost":
                     pipe.link_lost()
@@ -587,6 +604,11 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
             skipped[k] = dec[k]
     d["skipped"] = skipped
     d["decoder"] = dec
+    d["defects"] = list(getattr(inp, "defects", ()))
+    if len(getattr(inp, "paths", ())) > 1:
+        d["pieces"] = [p.name for p in inp.paths]
+    if getattr(inp, "records_skipped", 0):
+        d["records_skipped_live"] = inp.records_skipped
     if isinstance(pipe.info, DeviceInfo):
         d["device_info"] = {"serial": pipe.info.device_serial,
                             "delta0_s": pipe.info.sample_interval_s,

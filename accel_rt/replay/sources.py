@@ -17,14 +17,22 @@ from pathlib import Path
 import numpy as np
 
 from firmware_protocol import CanDecoder, CanLayout, DecodeError, ErrorReason
-from firmware_protocol.can_codec import _BOOT_BIT, INFO_IDENTITY, SAMPLES, SAMPLES_FD
+from firmware_protocol.can_codec import (
+    _BOOT_BIT,
+    INFO_IDENTITY,
+    INFO_SCALE,
+    INFO_TIMING,
+    SAMPLES,
+    SAMPLES_FD,
+)
 
-from ..drivers.capture import CAPTURE_MAGIC, EVENT_FLAG, LINK_LOST, LINK_RESTORED
-from .decode import SerialBulkDecoder, crc8_rows, make_block
+from ..drivers.capture import CAPTURE_MAGIC, piece_number
+from .capture_input import LinkEvent, SerialCaptureInput, SkipRead
+from .decode import crc8_rows, make_block
 from .logs import ReplayInputError, iter_log, open_log  # noqa: F401 - re-exported
 
 __all__ = ["CAN_SUFFIXES", "input_kind", "LinkEvent", "SerialCaptureInput", "CanLogInput",
-           "DbcLogInput", "ReplayInputError"]
+           "DbcLogInput", "ReplayInputError", "SkipRead"]
 
 CAN_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv", ".mf4", ".db")
 _AID = attrgetter("arbitration_id")
@@ -33,11 +41,6 @@ _TS = attrgetter("timestamp")
 _ERR = attrgetter("is_error_frame")
 _RTR = attrgetter("is_remote_frame")
 _EXT = attrgetter("is_extended_id")
-#: Serial captures are decoded in pieces of about this many bytes (~2 M samples: bounds
-#: the memory a long capture takes).
-SEGMENT_BYTES = 1 << 23
-_REC = struct.Struct("<dI")
-_HEADER_LEN = len(CAPTURE_MAGIC) + 4
 
 
 def input_kind(path: Path) -> str:
@@ -69,153 +72,7 @@ def input_kind(path: Path) -> str:
         f"{', '.join(CAN_SUFFIXES)}, optionally .gz)")
 
 
-# -- accel-rt serial capture -----------------------------------------------------------
-
-class LinkEvent:
-    """The live runtime lost its port (``lost``, with the error) or reopened it
-    (``restored``): recorded in the capture (version 2), replayed as the runtime's own
-    handling (the window restarts at the reconnect)."""
-
-    __slots__ = ("kind", "text")
-
-    def __init__(self, kind: str, text: str = "") -> None:
-        self.kind, self.text = kind, text
-
-    def __repr__(self) -> str:
-        return f"LinkEvent({self.kind!r}, {self.text!r})"
-
-
-class SerialCaptureInput:
-    """``accel-rt run --capture`` files: records of (host time, bytes as read), and link
-    events (version 2)."""
-
-    kind = "serial"
-    index_bits = 32
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.skipped: Counter = Counter()
-        self.bulk = SerialBulkDecoder()
-        self.records = 0
-        self.bytes = 0
-        self.link_events = 0
-
-    def _records(self):
-        data = self.path.read_bytes()
-        if data[:len(CAPTURE_MAGIC)] != CAPTURE_MAGIC or len(data) < _HEADER_LEN:
-            raise ReplayInputError(f"{self.path.name}: not an accel-rt serial capture")
-        version = struct.unpack_from("<H", data, len(CAPTURE_MAGIC))[0]
-        if version not in (1, 2):
-            raise ReplayInputError(f"{self.path.name}: capture format version {version} is "
-                                   "not supported (this accel-rt reads versions 1 and 2)")
-        pos, L = _HEADER_LEN, len(data)
-        times, offs, lens = [], [], []
-        events = []  # (number of data records before it, time, LinkEvent)
-        unpack = _REC.unpack_from
-        rs = _REC.size
-        while pos + rs <= L:
-            t, n = unpack(data, pos)
-            ev = n & EVENT_FLAG and version >= 2
-            n &= ~EVENT_FLAG if ev else 0xFFFF_FFFF
-            if pos + rs + n > L:
-                self.skipped["truncated_record"] += 1
-                break
-            if ev:
-                body = data[pos + rs:pos + rs + n]
-                code = body[0] if body else 0
-                if code in (LINK_LOST, LINK_RESTORED):
-                    events.append((len(offs), t, LinkEvent(
-                        "lost" if code == LINK_LOST else "restored",
-                        body[1:].decode("utf-8", "replace"))))
-                else:
-                    self.skipped["unknown_event"] += 1
-            else:
-                times.append(t)
-                offs.append(pos + rs)
-                lens.append(n)
-            pos += rs + n
-        else:
-            if pos != L:
-                self.skipped["truncated_record"] += 1
-        self.link_events = len(events)
-        return data, np.asarray(times, float), offs, lens, events
-
-    def chunks(self):
-        """What the live reader queued, in order: ("data", t, bytes) per record and
-        ("lost", t, text) / ("restored", t, None) per link event (exact mode)."""
-        data, times, offs, lens, events = self._records()
-        self.records = len(offs)
-        mv = memoryview(data)
-        ev = iter(events)
-        nxt = next(ev, None)
-        for k, (t, o, n) in enumerate(zip(times.tolist(), offs, lens, strict=True)):
-            while nxt is not None and nxt[0] == k:
-                yield nxt[2].kind, nxt[1], nxt[2].text or None
-                nxt = next(ev, None)
-            self.bytes += n
-            yield "data", t, bytes(mv[o:o + n])
-        while nxt is not None:
-            yield nxt[2].kind, nxt[1], nxt[2].text or None
-            nxt = next(ev, None)
-
-    def batches(self):
-        """Bulk-decoded items per stretch between link events; each event is a batch of
-        its own ([t], [LinkEvent]); after a reconnect the decoder is reset, as live."""
-        data, times, offs, lens, events = self._records()
-        self.records = len(offs)
-        mv = memoryview(data)
-        cuts = [0] + [e[0] for e in events] + [len(offs)]
-        for s_i in range(len(cuts) - 1):
-            a, b = cuts[s_i], cuts[s_i + 1]
-            # pieces of about SEGMENT_BYTES (whole records); the decoder carries a frame
-            # cut between two
-            pieces = [a]
-            size = 0
-            for k in range(a, b):
-                size += lens[k]
-                if size >= SEGMENT_BYTES and k + 1 < b:
-                    pieces.append(k + 1)
-                    size = 0
-            pieces.append(b)
-            if b > a:
-                for p_i in range(len(pieces) - 1):
-                    pa, pb = pieces[p_i], pieces[p_i + 1]
-                    yield from self._segment(mv, times, offs[pa:pb], lens[pa:pb], pa,
-                                             last=s_i == len(cuts) - 2
-                                             and p_i == len(pieces) - 2)
-            elif s_i == len(cuts) - 2:
-                tail = self.bulk.flush()
-                if tail:
-                    t_end = float(times[-1]) if len(times) else 0.0
-                    yield np.full(len(tail), t_end), tail
-            if s_i < len(events):
-                _, t_ev, event = events[s_i]
-                if event.kind == "restored":
-                    self.bulk.reset()
-                yield np.array([t_ev]), [event]
-
-    def _segment(self, mv, times, offs, lens, first: int, last: bool):
-        stream = b"".join(mv[o:o + n] for o, n in zip(offs, lens, strict=True))
-        self.bytes += len(stream)
-        rec_end = np.cumsum(np.asarray(lens, dtype=np.int64))
-        tagged = self.bulk.decode(stream, rec_end)
-        tail = self.bulk.flush() if last else []
-        if not tagged and not tail:
-            return
-        recs = np.fromiter((r for r, _ in tagged), dtype=np.int64, count=len(tagged))
-        seg_times = times[first:first + len(offs)]
-        t_items = seg_times[np.minimum(recs, len(seg_times) - 1)] if len(seg_times) \
-            else recs * 0.0
-        items = [it for _, it in tagged]
-        if tail:
-            t_end = float(seg_times[-1]) if len(seg_times) else 0.0
-            items += tail
-            t_items = np.concatenate([t_items, np.full(len(tail), t_end)])
-        yield t_items, items
-
-    def decoder_stats(self) -> dict:
-        return self.bulk.stats()
-
+# -- accel-rt serial capture: accel_rt.replay.capture_input -----------------------
 
 # -- python-can logs -------------------------------------------------------------------
 
@@ -266,10 +123,14 @@ class CanLogInput(_Skips):
     kind = "can"
     index_bits = 16
 
-    def __init__(self, path: Path, layout: CanLayout, chunk: int = 1024) -> None:
+    def __init__(self, path: Path, layout: CanLayout, chunk: int = 1024, *, pieces=None,
+                 notes=()) -> None:
         super().__init__()
         self.path = path
+        self.paths = [Path(p) for p in (pieces or [path])]
         self.layout = layout
+        self._info_ids = {layout.arbitration_id(m)
+                          for m in (INFO_IDENTITY, INFO_TIMING, INFO_SCALE)}
         self.dec = CanDecoder(layout)
         self.chunk = chunk
         self.sid = layout.arbitration_id(SAMPLES)
@@ -278,19 +139,59 @@ class CanLogInput(_Skips):
                      __import__("firmware_protocol").CAN_MESSAGES}
         self.ext = layout.extended_id
         self.messages = 0
+        self.carried = 0  # DeviceInfo messages repeated at the start of a piece (dropped)
         self.fast = Counter()  # bulk-path counters, merged into decoder_stats
         self._last = {SAMPLES.offset: None, SAMPLES_FD.offset: None}
         self._timed: list = []  # (times, first index, counts) of the sample messages
         self.stimes: dict = {}  # item number → per-sample receive times (merged runs)
-        self.defects: list[str] = []  # truncation, unusable timestamps (one sentence each)
+        # truncation, unusable timestamps, missing pieces (one sentence each)
+        self.defects: list[str] = list(notes)
+
+    def _logs(self):
+        """Message lists over the pieces of the recording in order, and None where a
+        piece is missing (its samples are unknown: the window restarts). The DeviceInfo
+        messages a piece starts with, carried over from the previous piece so that it
+        replays alone (timestamps not after the previous piece's last), are dropped."""
+        last_t = None
+        prev_no = None
+        for i, p in enumerate(self.paths):
+            no = piece_number(p)
+            if i and prev_no is not None and no is not None and no != prev_no + 1:
+                yield None
+            prev_no = no
+            lead = i > 0 and last_t is not None
+            for buf in iter_log(p, self.chunk, self.defects):
+                if lead:
+                    k = 0
+                    info = self._info_ids
+                    while k < len(buf) and buf[k].arbitration_id in info and \
+                            buf[k].timestamp <= last_t:
+                        k += 1
+                    if k < len(buf):
+                        lead = False
+                    if k:
+                        self.carried += k
+                        buf = buf[k:]
+                    if not buf:
+                        continue
+                last_t = buf[-1].timestamp
+                yield buf
 
     def chunks(self):
-        """[(t, [message])] one message per read (exact mode)."""
-        for buf in iter_log(self.path, self.chunk, self.defects):
+        """("data", t, [message]) one message per read (exact mode); ("restored", t,
+        None) where a piece of the recording is missing."""
+        gap = False
+        for buf in self._logs():
+            if buf is None:
+                gap = True
+                continue
+            if gap:
+                yield "restored", buf[0].timestamp, None
+                gap = False
             for m in buf:
                 self.messages += 1
                 self.ids_seen[m.arbitration_id] += 1
-                yield m.timestamp, [m]
+                yield "data", m.timestamp, [m]
 
     def decode_live(self, messages) -> list:
         """What ``CanSource.decode`` does, with skips counted by reason."""
@@ -310,7 +211,11 @@ class CanLogInput(_Skips):
         times: list = []
         items: list = []
         self.stimes = {}
-        for buf in iter_log(self.path, self.chunk, self.defects):
+        for buf in self._logs():
+            if buf is None:  # a missing piece: the window restarts, as after a reconnect
+                items.append(LinkEvent("restored", "missing piece"))
+                times.append(times[-1] if times else 0.0)
+                continue
             n = len(buf)
             self.messages += n
             # attribute reads through map/attrgetter and C-level any/all: this loop runs
