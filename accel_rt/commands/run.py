@@ -8,14 +8,23 @@ same port), ``serial:URL`` (another port), ``can`` (the CAN bus given by -i/-c);
 ``--jsonl``; a status line on a TTY. ``--capture F`` records the raw input losslessly
 (serial: .artcap, see accel_rt.drivers.capture; CAN: .blf/.asc/.log). SIGINT/SIGTERM end
 the run cleanly: capture and sinks are flushed and a summary of the counters printed.
+
+Exit status: 0 the run completed and every output holds everything; 2 refused at start
+(bad argument, configuration, port or bus that cannot be opened, an output path that
+cannot be written), nothing run; 3 the run completed but an output (capture, CSV, JSON
+lines, an own publish port/bus, the summary JSON) failed — said on stderr when it
+happened, counted in the summary (docs/RUNTIME.md, "Exit status").
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import signal
 import sys
+from pathlib import Path
 
 import can
 import can.cli
@@ -39,6 +48,9 @@ from ..drivers import (
 from ..stream import hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
 from ._common import add_estimator_arguments, bus_config
+
+#: exit statuses of ``accel-rt run`` (2 is also the CLI's for any ValueError)
+EXIT_OK, EXIT_REFUSED, EXIT_OUTPUT_FAILED = 0, 2, 3
 
 NAME = "run"
 HELP = "attach to a sensor (serial or CAN) and publish compensated acceleration"
@@ -98,7 +110,37 @@ class _BusWriter:
         self.bus.shutdown()
 
 
+def check_output_path(option: str, path) -> None:
+    """Refuse (ValueError, one sentence) an output path that cannot be written: a
+    directory, a directory that does not exist or is not writable, a file not writable."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option} {path}: is a directory, not a file")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"{option} {path}: the directory {parent} does not exist")
+    if p.exists():
+        if not os.access(p, os.W_OK):
+            raise ValueError(f"{option} {path}: the file is not writable")
+    elif not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {path}: the directory {parent} is not writable")
+
+
+def _check_outputs(args) -> None:
+    seen: dict = {}
+    for opt, path in (("--csv", args.csv), ("--jsonl", args.jsonl),
+                      ("--capture", args.capture), ("--summary-json", args.summary_json)):
+        if not path:
+            continue
+        check_output_path(opt, path)
+        key = os.path.realpath(path)
+        if key in seen and not key.startswith("/dev/"):
+            raise ValueError(f"{opt} {path}: the same file as {seen[key]}")
+        seen[key] = opt
+
+
 def run(args) -> int:
+    _check_outputs(args)
     cfg = load_config(args.config)
     hop, max_gap = hop_and_max_gap(cfg, args.hop, args.max_gap)
     if args.duration is not None and args.duration <= 0:
@@ -148,8 +190,27 @@ def run(args) -> int:
             w.close()
         raise
 
+    summary_f = None
+    summary_new = bool(args.summary_json) and not os.path.exists(args.summary_json)
+    if args.summary_json:
+        try:
+            summary_f = open(args.summary_json, "w", encoding="utf-8")  # noqa: SIM115
+        except OSError as exc:
+            for s in sinks:
+                s.close()
+            if capture is not None:
+                capture.close()
+            for w in extra:
+                w.close()
+            raise ValueError(f"--summary-json {args.summary_json}: cannot write it "
+                             f"({exc.strerror})") from None
+
+    def log(msg: str) -> None:
+        status.interrupt()
+        print(f"accel-rt run: {msg}", file=sys.stderr, flush=True)
+
     rt = Runtime(source, pipeline, sinks, capture, health_period=args.health_period,
-                 duration=args.duration, max_lag=args.max_lag)
+                 duration=args.duration, max_lag=args.max_lag, log=log)
     old = {s: signal.signal(s, rt.stop) for s in (signal.SIGINT, signal.SIGTERM)}
     sys.setswitchinterval(0.0005)  # the reader thread gets the GIL back quickly
     try:
@@ -160,17 +221,52 @@ def run(args) -> int:
         if capture is not None:
             capture.close()
         print(f"accel-rt run: {exc}", file=sys.stderr)
-        return 2
+        if summary_f is not None:
+            summary_f.close()
+            if summary_new:
+                try:
+                    os.unlink(args.summary_json)
+                except OSError:
+                    pass
+        return EXIT_REFUSED
     finally:
         for s, h in old.items():
             signal.signal(s, h)
         for w in extra:
             w.close()
     _print_summary(summary)
-    if args.summary_json:
-        with open(args.summary_json, "w", encoding="utf-8") as f:
-            json.dump(summary, f, indent=1, default=float)
-    return 0
+    if summary_f is not None:
+        try:
+            with summary_f:
+                json.dump(_clean(summary), summary_f, indent=1, default=_plain)
+                summary_f.write("\n")
+        except OSError as exc:
+            print(f"accel-rt run: cannot write {args.summary_json}: {exc.strerror}",
+                  file=sys.stderr, flush=True)
+            return EXIT_OUTPUT_FAILED
+    if summary["output_failed"]:
+        print(f"accel-rt run: an output failed ({summary['output_errors']} failed "
+              f"writes), exit status {EXIT_OUTPUT_FAILED}; latest: "
+              f"{summary['output_error']}", file=sys.stderr, flush=True)
+        return EXIT_OUTPUT_FAILED
+    return EXIT_OK
+
+
+def _clean(v):
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def _plain(v):
+    try:
+        return _clean(v.item())
+    except AttributeError:
+        return str(v)
 
 
 def _publisher(spec: str, args, source, bus_cfg, layout, fd, extra: list):
@@ -187,7 +283,7 @@ def _publisher(spec: str, args, source, bus_cfg, layout, fd, extra: list):
                                          write_timeout=1.0)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise ValueError(f"--publish {spec}: cannot open {url} ({exc})") from None
-        return SerialPublisher(port, owns=True)
+        return SerialPublisher(port, owns=True, name=spec)
     if spec == "can":
         if isinstance(source, CanSource):
             return CanPublisher(source)
@@ -195,7 +291,8 @@ def _publisher(spec: str, args, source, bus_cfg, layout, fd, extra: list):
             raise ValueError("--publish can needs a CAN bus (-i IFACE -c CHANNEL)")
         w = _BusWriter(_bus_factory(bus_cfg)(), layout, fd)
         extra.append(w)
-        return CanPublisher(w)
+        return CanPublisher(w, own=True, name=f"CAN bus {bus_cfg.get('interface', '')}:"
+                            f"{bus_cfg.get('channel', '')}")
     raise ValueError(f"--publish {spec!r}: use serial, serial:URL or can")
 
 
@@ -212,3 +309,19 @@ def _print_summary(d: dict) -> None:
             v = d[k]
             parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
     print("accel-rt run summary: " + " ".join(parts), file=sys.stderr, flush=True)
+    outs = [_describe_output(o) for o in d.get("outputs_written", [])]
+    if outs:
+        print("accel-rt run outputs: " + "; ".join(outs), file=sys.stderr, flush=True)
+
+
+def _describe_output(o: dict) -> str:
+    kind = o.get("output")
+    if kind == "capture":
+        files = o.get("files") or [o.get("file")]
+        more = f" ({len(files)} files)" if len(files) > 1 else ""
+        return (f"capture {o['file']}{more}: {o['records']} records ({o['bytes']} bytes) "
+                f"written, {o['records_lost']} records ({o['bytes_lost']} bytes) lost")
+    if kind == "publish":
+        return (f"publish {o['file']}: {o['frames']} frames sent, {o['frames_lost']} "
+                "lost")
+    return f"{kind} {o['file']}: {o['rows']} rows written, {o['rows_lost']} lost"

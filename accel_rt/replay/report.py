@@ -12,6 +12,7 @@ import numpy as np
 
 from firmware_protocol import CanEncoder, CanLayout, OutputFlags
 
+from ..drivers.sinks import csv_header, csv_text
 from ..estimation.calibration import allan_deviation
 from .engine import COLUMNS, ReplayResult
 
@@ -38,29 +39,26 @@ def _table(res: ReplayResult):
 
 
 def write_csv(res: ReplayResult, path) -> None:
-    """Every estimate, one row each, floats in shortest round-trip form (lossless)."""
+    """Every estimate, one row each, the live ``--csv`` schema and text
+    (``accel_rt.drivers.sinks.csv_text``: Python's shortest round-trip repr of each float,
+    with or without optional packages), so the CSV of a live run and of its capture's
+    replay are the same bytes."""
     path = Path(path)
     try:
         f = open(path, "w", encoding="utf-8", newline="")  # noqa: SIM115
     except OSError as exc:
         raise ValueError(f"cannot write {path}: {exc.strerror}") from None
-    with f:
-        f.write(",".join(COLUMNS) + "\n")
-        if have_pyarrow():
-            import pyarrow.csv as pacsv
-
-            f.flush()
-            pacsv.write_csv(_table(res), f.buffer,
-                            pacsv.WriteOptions(include_header=False, quoting_style="none"))
-            return
-        c = res.columns
-        cols = [np.asarray(c[k]).tolist() for k in COLUMNS]
-        step = 65536
-        n = len(cols[0])
-        for a in range(0, n, step):
-            rows = zip(*(col[a:a + step] for col in cols), strict=True)
-            f.write("\n".join(",".join(map(repr, r)) for r in rows))
-            f.write("\n")
+    try:
+        with f:
+            f.write(csv_header())
+            c = res.columns
+            cols = {k: np.asarray(c[k]) for k in COLUMNS}
+            n = len(cols[COLUMNS[0]])
+            step = 65536
+            for a in range(0, n, step):
+                f.write(csv_text(cols, a, a + step))
+    except OSError as exc:
+        raise ValueError(f"cannot write {path}: {exc.strerror}") from None
 
 
 def write_parquet(res: ReplayResult, path) -> None:

@@ -77,6 +77,16 @@ class Runtime:
         self.link_failures = 0
         self.outputs = 0
         self.sink_errors = 0
+        self._err_lock = threading.Lock()
+        self.output_error: str | None = None  # the latest output failure, one sentence
+        self.output_reports = 0  # failure sentences said
+        self._sink_said: dict = {}  # id(sink) → the last error text said for it
+        for out in [capture, *self.sinks]:
+            if out is not None and hasattr(out, "on_error"):
+                try:
+                    out.on_error = self._output_failed
+                except AttributeError:
+                    pass
         self.chunks = 0
         self.started = None
         self.last_health = None
@@ -191,12 +201,15 @@ class Runtime:
             self._health(time.monotonic())
             src.close()
             if self.capture is not None:
-                self.capture.close()
+                try:
+                    self.capture.close()
+                except Exception as exc:  # noqa: BLE001
+                    self._output_failed(f"closing the capture failed: {exc}")
             for s in self.sinks:
                 try:
                     s.close()
                 except Exception as exc:  # noqa: BLE001
-                    self.log(f"closing a sink failed: {exc}")
+                    self._sink_error(s, exc)
         return self.summary()
 
     def _handle(self, batch, final: bool = False) -> None:
@@ -281,12 +294,60 @@ class Runtime:
                  jitter_max_s=pipe.jitter_max, outputs=self.outputs,
                  reconnects=self.reconnects, link_failures=self.link_failures)
         d["decoder"] = self.source.decoder_stats()
-        if self.capture is not None:
-            d["capture_records"] = self.capture.records
-            d["capture_backlog"] = self.capture.backlog
-        d["publish_errors"] = sum(getattr(s, "errors", 0) for s in self.sinks)
+        d["publish_errors"] = sum(getattr(s, "errors", 0) for s in self.sinks
+                                  if not hasattr(s, "rows"))
         d["sink_errors"] = self.sink_errors
+        d.update(self._output_info())
         return d
+
+    def _output_info(self) -> dict:
+        """Per output (capture, CSV, JSON lines, own publish port/bus): what was written,
+        what was lost, the latest failure; ``output_errors`` counts every failed write."""
+        d: dict = {}
+        outs = []
+        errors = self.sink_errors
+        cap = self.capture
+        if cap is not None:
+            if hasattr(cap, "counts"):
+                d.update(cap.counts())
+                errors += cap.write_errors
+                outs.append({"output": "capture", "file": str(getattr(cap, "path", "")),
+                             "files": [str(p) for p in getattr(cap, "files", [])],
+                             "records": cap.records, "bytes": cap.bytes,
+                             "records_lost": cap.records_lost,
+                             "bytes_lost": cap.bytes_lost,
+                             "write_errors": cap.write_errors, "error": cap.error})
+                if cap.records_lost and not cap.write_errors:
+                    errors += 1
+            else:
+                d["capture_records"] = cap.records
+            d["capture_backlog"] = cap.backlog
+        for s in self.sinks:
+            st = getattr(s, "stats", None)
+            if st is None:
+                continue
+            st = st()
+            if st.get("output") == "publish":
+                if not st.get("own"):
+                    continue
+                errors += getattr(s, "errors", 0)
+            else:
+                errors += st.get("write_errors", 0) or (1 if st.get("rows_lost") else 0)
+            outs.append(st)
+        d["outputs_written"] = outs
+        d["output_errors"] = errors
+        d["output_error"] = self.output_error
+        return d
+
+    def _output_failed(self, sentence: str) -> None:
+        """An output said it cannot write (any thread): at once on stderr, then in the
+        status line and the health records (``output_error``)."""
+        failing = sentence.startswith(("cannot ", "closing "))
+        with self._err_lock:
+            if failing:
+                self.output_error = sentence
+                self.output_reports += 1
+        self.log(f"{sentence}; estimating goes on" if failing else sentence)
 
     def _health(self, now: float) -> None:
         pipe = self.pipeline
@@ -304,11 +365,16 @@ class Runtime:
             self.source.request_info()
 
     def _sink_error(self, sink, exc) -> None:
+        """A sink raised: counted; its first error and each different one are said."""
         self.sink_errors += 1
-        if self.sink_errors <= 3:
-            self.log(f"{type(sink).__name__} failed: {exc}")
+        name = getattr(sink, "name", None) or type(sink).__name__
+        text = f"cannot publish to {name}: {type(exc).__name__}: {exc}"
+        if self._sink_said.get(id(sink)) != text:
+            self._sink_said[id(sink)] = text
+            self._output_failed(text)
 
     def summary(self) -> dict:
         d = self.info()
+        d["output_failed"] = bool(d["output_errors"])
         d["elapsed_s"] = time.monotonic() - (self.started or time.monotonic())
         return d
