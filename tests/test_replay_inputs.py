@@ -127,8 +127,11 @@ def test_bad_inputs(tmp_path, capsys):
     badcap.write_bytes(b"not a capture at all")
     badblf = tmp_path / "bad.blf"
     badblf.write_bytes(b"LOGG" + bytes(100))
+    # a truncated log is replayed as far as it is readable, and said (exit 4)
+    assert main(["replay", str(cut)]) == 4
+    line = _one_sentence(capsys.readouterr().err)
+    assert f"{cut} is truncated after " in line, line
     cases = {
-        cut: "truncated",
         unknown: "unknown log format '.xyz'",
         tmp_path / "missing.asc": "no such file",
         badgz: "cannot read",
