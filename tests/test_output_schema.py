@@ -119,3 +119,33 @@ def test_csv_text_round_trips_and_marks_non_finite():
     cols = {k: (v if len(v) == 1000 else np.resize(v, 1000)) for k, v in cols.items()}
     back = np.array([float(r.split(",")[1]) for r in csv_text(cols).splitlines()])
     assert np.array_equal(back, x)
+
+
+def test_csv_bytes_through_pyarrow_equal_the_python_text():
+    pytest.importorskip("pyarrow")
+    from accel_rt.drivers.sinks import csv_bytes
+
+    rng = np.random.default_rng(5)
+    n = 50000
+
+    def col():
+        v = rng.standard_normal(n) * 10.0 ** rng.integers(-12, 20, n)
+        sp = rng.random(n)
+        v[sp < 0.02] = 0.0
+        v[(sp > 0.02) & (sp < 0.03)] = -0.0
+        v[(sp > 0.03) & (sp < 0.04)] = np.nan
+        m = (sp > 0.04) & (sp < 0.05)
+        v[m] = np.round(v[m])
+        m = (sp > 0.05) & (sp < 0.06)
+        v[m] = rng.integers(1, 9, m.sum()) * 10.0 ** rng.integers(-9, -3, m.sum())
+        m = (sp > 0.06) & (sp < 0.07)
+        v[m] = np.inf * np.sign(v[m])
+        m = (sp > 0.07) & (sp < 0.1)
+        v[m] = rng.integers(-10**15, 10**15, m.sum()) / 10.0 ** rng.integers(0, 18, m.sum())
+        return v
+
+    cols = {k: col() for k in COLUMNS}
+    for k in ("sample_index", "flags", "missing"):
+        cols[k] = rng.integers(-10**12, 10**12, n)
+    assert csv_bytes(cols) == csv_text(cols).encode()
+    assert csv_bytes(cols, 100, 9000) == csv_text(cols, 100, 9000).encode()

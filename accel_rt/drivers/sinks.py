@@ -182,6 +182,67 @@ def csv_text(cols: dict, lo: int = 0, hi: int | None = None) -> str:
     return "\n".join(map(",".join, zip(*texts, strict=True))) + "\n"
 
 
+def _pyarrow():
+    try:
+        import pyarrow as pa
+        import pyarrow.compute as pc
+    except ImportError:
+        return None
+    return pa, pc
+
+
+#: pyarrow's shortest float text where it differs from Python's only in notation
+#: (1e-6 ≤ |x| < 1e-4 positional, single-digit exponents): rewritten to Python's
+_SMALL = (
+    (r"^(-?)0\.00000([1-9])(\d+)$", r"\1\2.\3e-06"),
+    (r"^(-?)0\.00000([1-9])$", r"\1\2e-06"),
+    (r"^(-?)0\.0000([1-9])(\d+)$", r"\1\2.\3e-05"),
+    (r"^(-?)0\.0000([1-9])$", r"\1\2e-05"),
+    (r"e-(\d)$", r"e-0\1"),
+)
+
+
+def _arrow_text(pa, pc, a: np.ndarray, name: str):
+    """The column as a pyarrow string array with exactly the text of ``_text``: pyarrow's
+    cast (the same shortest round-trip digits), its notation rewritten to Python's, and
+    Python's repr wherever the two might differ otherwise (integral values, ≥ 1e16,
+    non-finite: rare)."""
+    if name in _INT_COLS:
+        return pc.cast(pa.array(a.astype(np.int64)), pa.string())
+    a = a.astype(float)
+    s = pc.cast(pa.array(a), pa.string())
+    m = np.abs(a)
+    small = (m < 1e-4) & (m > 0)
+    if small.any():
+        sub = pc.filter(s, pa.array(small))
+        for pat, rep in _SMALL:
+            sub = pc.replace_substring_regex(sub, pat, rep)
+        s = pc.replace_with_mask(s, pa.array(small), sub)
+    # Python: scientific below 1e-4 and from 1e16; pyarrow switches on the digit count
+    sci = np.asarray(pc.match_substring(s, "e"), bool)
+    odd = ~np.isfinite(a) | (m >= 1e16) | (a == np.floor(a)) | (sci != small)
+    if odd.any():
+        idx = np.flatnonzero(odd)
+        fix = pa.array(list(map(repr, a[idx].tolist())), pa.string())
+        s = pc.replace_with_mask(s, pa.array(odd), fix)
+    return s
+
+
+def csv_bytes(cols: dict, lo: int = 0, hi: int | None = None) -> bytes:
+    """``csv_text(cols, lo, hi)`` encoded, through pyarrow's vectorized casts when it is
+    installed (the same bytes; only faster for long blocks)."""
+    n = len(np.asarray(cols[COLUMNS[0]])[lo:hi])
+    ar = _pyarrow() if n >= 4096 else None
+    if ar is None:
+        return csv_text(cols, lo, hi).encode("utf-8")
+    pa, pc = ar
+    texts = [_arrow_text(pa, pc, np.asarray(cols[k])[lo:hi], k) for k in COLUMNS]
+    last = pc.binary_join_element_wise(texts[-1], pa.scalar(""), "\n")  # "x\n"
+    rows = pc.binary_join_element_wise(*texts[:-1], last, ",")
+    off = np.frombuffer(rows.buffers()[1], np.int32, n + 1, rows.offset * 4)
+    return rows.buffers()[2].to_pybytes()[off[0]:off[-1]]
+
+
 def csv_header() -> str:
     return ",".join(COLUMNS) + "\n"
 

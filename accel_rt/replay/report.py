@@ -12,7 +12,7 @@ import numpy as np
 
 from firmware_protocol import CanEncoder, CanLayout, OutputFlags
 
-from ..drivers.sinks import csv_header, csv_text
+from ..drivers.sinks import csv_bytes, csv_header
 from ..estimation.calibration import allan_deviation
 from .engine import COLUMNS, ReplayResult
 
@@ -40,23 +40,23 @@ def _table(res: ReplayResult):
 
 def write_csv(res: ReplayResult, path) -> None:
     """Every estimate, one row each, the live ``--csv`` schema and text
-    (``accel_rt.drivers.sinks.csv_text``: Python's shortest round-trip repr of each float,
-    with or without optional packages), so the CSV of a live run and of its capture's
-    replay are the same bytes."""
+    (``accel_rt.drivers.sinks.csv_bytes``: Python's shortest round-trip repr of each
+    float, the same bytes with or without pyarrow, which only makes it faster), so the
+    CSV of a live run and of its capture's replay are the same bytes."""
     path = Path(path)
     try:
-        f = open(path, "w", encoding="utf-8", newline="")  # noqa: SIM115
+        f = open(path, "wb")  # noqa: SIM115
     except OSError as exc:
         raise ValueError(f"cannot write {path}: {exc.strerror}") from None
     try:
         with f:
-            f.write(csv_header())
+            f.write(csv_header().encode())
             c = res.columns
             cols = {k: np.asarray(c[k]) for k in COLUMNS}
             n = len(cols[COLUMNS[0]])
             step = 65536
             for a in range(0, n, step):
-                f.write(csv_text(cols, a, a + step))
+                f.write(csv_bytes(cols, a, a + step))
     except OSError as exc:
         raise ValueError(f"cannot write {path}: {exc.strerror}") from None
 
