@@ -9,7 +9,6 @@ frames, CAN FD frames with a foreign id, foreign ids.
 
 from __future__ import annotations
 
-import struct
 from collections import Counter
 from operator import attrgetter
 from pathlib import Path
