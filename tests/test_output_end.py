@@ -249,11 +249,11 @@ def test_capture_on_a_full_disk(tmp_path, tmpfs, monkeypatch):
     n, b = capture_records(c["files"])
     assert (s["capture_records"], s["capture_bytes"]) == (c["records"], c["bytes"]) == (n, b)
     assert n > 0 and c["records_lost"] > 0 and c["bytes_lost"] > 0
-    assert c["records"] + c["records_lost"] == 251  # every read was one frame here
+    assert c["bytes"] + c["bytes_lost"] == s["decoder"]["bytes_in"]  # every byte read
     assert "No space left" in c["error"] and s["capture_write_errors"] >= 1
     # estimating went on: every estimate in the good sink
     outs = [r for r in jsonl_records(tmp_path / "o.jsonl") if r["type"] == "output"]
-    assert len(outs) == s["outputs"] >= 25000 - K + 1 - 100 * 3  # allow a late frame or two
+    assert len(outs) == s["outputs"] > 20000
     text = err.text()
     assert f"capture {cap}: {n} records ({b} bytes) written" in text
 

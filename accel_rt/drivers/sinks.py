@@ -191,33 +191,34 @@ def _pyarrow():
     return pa, pc
 
 
-#: pyarrow's shortest float text where it differs from Python's only in notation
-#: (1e-6 ≤ |x| < 1e-4 positional, single-digit exponents): rewritten to Python's
-_SMALL = (
-    (r"^(-?)0\.00000([1-9])(\d+)$", r"\1\2.\3e-06"),
-    (r"^(-?)0\.00000([1-9])$", r"\1\2e-06"),
-    (r"^(-?)0\.0000([1-9])(\d+)$", r"\1\2.\3e-05"),
-    (r"^(-?)0\.0000([1-9])$", r"\1\2e-05"),
-    (r"e-(\d)$", r"e-0\1"),
-)
-
-
 def _arrow_text(pa, pc, a: np.ndarray, name: str):
     """The column as a pyarrow string array with exactly the text of ``_text``: pyarrow's
-    cast (the same shortest round-trip digits), its notation rewritten to Python's, and
-    Python's repr wherever the two might differ otherwise (integral values, ≥ 1e16,
-    non-finite: rare)."""
+    cast (the same shortest round-trip digits), its notation rewritten to Python's
+    (1e-6 ≤ |x| < 1e-4: positional there, ``e-0N`` exponents below), and Python's repr
+    wherever the two might differ otherwise (integral values, ≥ 1e16, non-finite, any
+    other notation mismatch: rare)."""
     if name in _INT_COLS:
         return pc.cast(pa.array(a.astype(np.int64)), pa.string())
     a = a.astype(float)
     s = pc.cast(pa.array(a), pa.string())
     m = np.abs(a)
+    neg = np.signbit(a)
     small = (m < 1e-4) & (m > 0)
-    if small.any():
-        sub = pc.filter(s, pa.array(small))
-        for pat, rep in _SMALL:
-            sub = pc.replace_substring_regex(sub, pat, rep)
-        s = pc.replace_with_mask(s, pa.array(small), sub)
+    for lo, hi, zeros, exp in ((1e-5, 1e-4, 4, "e-05"), (1e-6, 1e-5, 5, "e-06")):
+        for sign in (False, True):
+            g = (m >= lo) & (m < hi) & (neg == sign)
+            if not g.any():
+                continue
+            sub = pc.filter(s, pa.array(g))  # "[-]0.0000DDD…": the digits D…
+            digits = pc.utf8_slice_codeunits(sub, 2 + zeros + sign)
+            head = pc.utf8_slice_codeunits(digits, 0, 1)
+            rest = pc.utf8_slice_codeunits(digits, 1)
+            txt = pc.binary_join_element_wise("-" if sign else "", head, ".", rest, exp, "")
+            s = pc.replace_with_mask(s, pa.array(g), pc.replace_substring(txt, ".e", "e"))
+    g = (m >= 1e-9) & (m < 1e-6)  # "D.DDe-7" → "D.DDe-07"
+    if g.any():
+        sub = pc.replace_substring(pc.filter(s, pa.array(g)), "e-", "e-0")
+        s = pc.replace_with_mask(s, pa.array(g), sub)
     # Python: scientific below 1e-4 and from 1e16; pyarrow switches on the digit count
     sci = np.asarray(pc.match_substring(s, "e"), bool)
     odd = ~np.isfinite(a) | (m >= 1e16) | (a == np.floor(a)) | (sci != small)
