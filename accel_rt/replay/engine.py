@@ -640,7 +640,6 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
     d["delta0_s"] = pipe.delta0
     d["elapsed_s"] = elapsed
     d["samples_per_s"] = st["samples_in"] / elapsed if elapsed > 0 else math.nan
-    d["defects"] = list(getattr(inp, "defects", []))
     return d
 
 
