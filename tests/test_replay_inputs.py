@@ -210,7 +210,7 @@ def test_bulk_serial_decode_is_the_live_decoder(tmp_path, compiled, monkeypatch)
 def test_serial_capture_in_pieces_equals_one_piece(tmp_path, monkeypatch):
     """A long capture is decoded in pieces (a frame may be cut between two): the same
     estimates, flags and counters as in one piece."""
-    import accel_rt.replay.sources as src
+    import accel_rt.replay.capture_input as src
 
     counts, dt, units = _capture(tmp_path, 6000)
     recs = []

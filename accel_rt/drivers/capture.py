@@ -747,9 +747,9 @@ def _cut_v3(data, pos: int, L: int) -> bool:
     return mark == MARKER and n <= MAX_RECORD and pos + 32 + n > L
 
 
-def _v12_plausible(data, pos: int, L: int, version: int, t_ref):
-    """(t, n, is_event, end) if a plausible v1/v2 record starts at pos, else None."""
-    if pos + 12 > L:
+def _v12_struct(data, pos: int, L: int, version: int):
+    """(t, n, is_event, end) if a record with a plausible length starts at pos."""
+    if pos + 12 > L or data.startswith(CAPTURE_MAGIC, pos):
         return None
     t, n = _V2.unpack_from(data, pos)
     ev = bool(n & EVENT_FLAG) and version >= 2
@@ -771,25 +771,39 @@ def _time_near(t: float, t_ref) -> bool:
     return t_ref is None or abs(t - t_ref) <= _NEAR
 
 
+def _v12_accept(data, pos: int, L: int, version: int, t_ref):
+    """The record at pos if it starts a plausible chain: its length leads to the file's
+    end, a header, or up to three more records of which one has a time near the ones
+    before (a record with an unusable time is still a record)."""
+    r = _v12_struct(data, pos, L, version)
+    if r is None:
+        return None
+    ref = r[0] if _time_near(r[0], t_ref) else t_ref
+    near = _time_near(r[0], t_ref)
+    end = r[3]
+    for _ in range(3):
+        if end == L or _header_at(data, end):
+            return r
+        r2 = _v12_struct(data, end, L, version)
+        if r2 is None:
+            return None
+        if _time_near(r2[0], ref):
+            if near or _time_near(r2[0], t_ref):
+                return r
+            near = True
+        end = r2[3]
+    return r if near else None
+
+
 def _scan_v12(data, pos: int, s: CaptureScan, version: int) -> int:
     L = len(data)
     t_ref = None
-    unpack = _V2.unpack_from
     while pos < L:
         if _header_at(data, pos):
             return pos
-        ok = False
-        if pos + 12 <= L:
-            t, n = unpack(data, pos)
-            ev = bool(n & EVENT_FLAG) and version >= 2
-            n &= ~EVENT_FLAG if ev else 0xFFFF_FFFF
-            end = pos + 12 + n
-            if end <= L and n <= (4001 if ev else MAX_RECORD):
-                nxt = _v12_plausible(data, end, L, version, t_ref) if end < L else None
-                good_next = end == L or _header_at(data, end) or (
-                    nxt is not None and _time_near(nxt[0], t if plausible_time(t) else t_ref))
-                ok = good_next and (_time_near(t, t_ref) or end == L or nxt is not None)
-        if ok:
+        r = _v12_accept(data, pos, L, version, t_ref)
+        if r is not None:
+            t, n, ev, end = r
             if ev:
                 code = data[pos + 12] if n else 0
                 kind = {1: LINK_LOST, 2: LINK_RESTORED}.get(code)
@@ -806,12 +820,13 @@ def _scan_v12(data, pos: int, s: CaptureScan, version: int) -> int:
                 t_ref = t
             pos = end
             continue
-        # a bad length (or the cut end): the next position where two plausible records
-        # follow each other (or one ends the file exactly)
-        q = _v12_resync(data, pos + 1, L, version, t_ref)
-        if q is None:
-            if pos + 12 > L or (pos + 12 <= L and pos + 12 + (unpack(data, pos)[1]
-                                                              & ~EVENT_FLAG) > L):
+        # a bad length (or the cut end): the next position that starts a plausible chain
+        q = pos + 1
+        while q + 12 <= L and not _header_at(data, q) and \
+                _v12_accept(data, q, L, version, t_ref) is None:
+            q += 1
+        if q + 12 > L:
+            if _v12_cut(data, pos, L, version):
                 s.truncated_at = pos
             else:
                 s.damaged += 1
@@ -823,20 +838,12 @@ def _scan_v12(data, pos: int, s: CaptureScan, version: int) -> int:
     return pos
 
 
-def _v12_resync(data, q: int, L: int, version: int, t_ref):
-    while q + 12 <= L:
-        if _header_at(data, q):
-            return q
-        r = _v12_plausible(data, q, L, version, t_ref)
-        if r is not None and _time_near(r[0], t_ref):
-            end = r[3]
-            if end == L or _header_at(data, end):
-                return q
-            r2 = _v12_plausible(data, end, L, version, r[0])
-            if r2 is not None and _time_near(r2[0], r[0]):
-                return q
-        q += 1
-    return None
+def _v12_cut(data, pos: int, L: int, version: int) -> bool:
+    """A record (or its header) that the end of the file cut off."""
+    if pos + 12 > L:
+        return True
+    n = _V2.unpack_from(data, pos)[1] & ~(EVENT_FLAG if version >= 2 else 0)
+    return n <= MAX_RECORD and pos + 12 + n > L
 
 
 def _fix_times(s: CaptureScan) -> None:

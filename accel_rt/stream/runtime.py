@@ -226,13 +226,17 @@ class Runtime:
             kind, t, payload = item[0], item[1], item[2]
             if kind == "data":
                 self.chunks += 1
-                items = src.decode(payload)
                 if not final and now - t > self.max_lag:
-                    pipe.skip(items, t)
+                    pipe.skip(src.decode(payload), t)
                     if len(item) > 4:
                         skipped = (item[4] if skipped is None else skipped[0], item[4])
+                elif type(payload) is list:
+                    # CAN: each message with its own receive time, the one a log keeps
+                    for m in payload:
+                        feed.append((t, src.decode((m,))))
+                        walls.append(m.timestamp)
                 else:
-                    feed.append((t, items))
+                    feed.append((t, src.decode(payload)))
                     walls.append(item[3] if len(item) > 3 else t)
                 if len(item) > 4:
                     self._last_seq = item[4]
