@@ -368,3 +368,37 @@ def test_two_failing_sinks_are_both_named(tmp_path, tmpfs, monkeypatch):
     assert out["csv"]["rows"] == len(csv_rows(tmpfs / "o.csv"))
     assert out["capture"]["records_lost"] == 0
     assert capture_records(out["capture"]["files"])[0] == s["capture_records"] == 301
+
+
+def test_csv_directory_vanishes(tmp_path, monkeypatch):
+    """The CSV's directory is removed mid-run: said, every row counted lost, exit 3;
+    the capture (elsewhere) and the JSON lines keep everything."""
+    import shutil
+
+    (tmp_path / "c.toml").write_text(TOML)
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    dev = Device(frames(300, 10), 0.004)
+
+    def remove():
+        dev.requested.wait(30)
+        time.sleep(0.6)  # some rows written, then the directory goes
+        shutil.rmtree(sub)
+
+    threading.Thread(target=remove, daemon=True).start()
+    try:
+        rc, err, _, t_end = run_inprocess(
+            ["run", "--serial", dev.name, "--config", str(tmp_path / "c.toml"),
+             "--duration", "2.5", "--health-period", "0.2", "--csv", str(sub / "o.csv"),
+             "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
+             str(tmp_path / "s.json")], dev, monkeypatch)
+    finally:
+        dev.close()
+    assert rc == 3, err.text()
+    said_while_running(err, str(sub / "o.csv"), t_end)
+    s = json.load(open(tmp_path / "s.json"))
+    out = by_output(s)
+    assert not sub.exists()
+    assert out["csv"]["rows"] == 0 and out["csv"]["rows_lost"] == s["outputs"] == 2801
+    assert "deleted" in out["csv"]["error"]
+    assert out["jsonl"]["rows"] == 2801

@@ -271,6 +271,8 @@ class _BlockFile:
         self._failing = False
         self._pend: list = []  # (text, lines, is_rows)
         self._pend_len = 0
+        self._header = header
+        self._deleted = False
         try:
             self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         except OSError as exc:
@@ -300,6 +302,10 @@ class _BlockFile:
                 self._lose(self._pend)
                 self._pend, self._pend_len = [], 0
             return True
+        if self._regular and self._gone():
+            self._lose(self._pend)
+            self._pend, self._pend_len = [], 0
+            return False
         pend, self._pend, self._pend_len = self._pend, [], 0
         data = "".join(t for t, _, _ in pend).encode("utf-8")
         done = 0
@@ -354,6 +360,33 @@ class _BlockFile:
         self._failing = True
         if new:
             self._tell(sentence)
+        return False
+
+    def _gone(self) -> bool:
+        """The file was deleted under us (its directory removed, say): what it held is
+        lost; said once, then a new file at the path is tried (with the header)."""
+        try:
+            if os.fstat(self._fd).st_nlink > 0:
+                return False
+        except OSError:
+            return False
+        if not self._deleted:
+            self._deleted = True
+            self.rows_lost += self.rows
+            self.other_lost += self.other
+            self.rows = self.other = self.bytes = 0
+            self.write_errors += 1
+            self.error = f"cannot write {self.name}: the file was deleted while being written"
+            self._failing = True
+            self._tell(self.error)
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        except OSError:
+            return True
+        os.close(self._fd)
+        self._fd, self._deleted = fd, False
+        if self._header:
+            self._pend.insert(0, (self._header, 1, False))
         return False
 
     def _count(self, n: int, is_rows: bool, lost: int = 0) -> None:
