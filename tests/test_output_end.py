@@ -402,3 +402,13 @@ def test_csv_directory_vanishes(tmp_path, monkeypatch):
     assert out["csv"]["rows"] == 0 and out["csv"]["rows_lost"] == s["outputs"] == 2801
     assert "deleted" in out["csv"]["error"]
     assert out["jsonl"]["rows"] == 2801
+
+
+def test_status_line_shows_the_output_failure():
+    from accel_rt.drivers.sinks import format_status
+
+    line = format_status(2, {"output_errors": 2,
+                             "output_error": "cannot write o.csv: No space left on device"},
+                         9.8)
+    assert "OUTPUT FAILED (2): cannot write o.csv: No space left on device" in line
+    assert "OUTPUT" not in format_status(2, {"output_errors": 0, "output_error": None}, 9.8)
