@@ -284,7 +284,8 @@ def _read_serial(path, progress):
     from firmware_protocol import SerialDecoder
     from firmware_protocol.errors import DecodeError
 
-    from ..drivers.capture import CAPTURE_MAGIC, read_capture
+    from ..drivers.capture import CAPTURE_MAGIC, rotation_set
+    from ..replay.capture_input import SerialCaptureInput
 
     size = path.stat().st_size
     with open(path, "rb") as f:
@@ -292,11 +293,18 @@ def _read_serial(path, progress):
     col = _FrameCollector(32, str(path))
     dec = SerialDecoder()
     done = 0
+    cap = None
+    if magic == CAPTURE_MAGIC:  # replay's reader: every version, a rotated set as one
+        cap = SerialCaptureInput(path, *rotation_set(path))
+        size = sum(p.stat().st_size for p in cap.paths)
 
     def chunks():
-        if magic == CAPTURE_MAGIC:
-            for _, data in read_capture(path):
-                yield data
+        if cap is not None:
+            for kind, _, data in cap.chunks():
+                if kind in ("data", "skip"):
+                    yield data
+                elif kind == "restored":
+                    dec.reset()
         else:
             with open(path, "rb") as f:
                 while data := f.read(1 << 16):
@@ -319,6 +327,8 @@ def _read_serial(path, progress):
     bad = getattr(dec.stats, "bad_crc", 0)
     if bad:
         s.notes.append(f"{bad} frames failed their CRC and were skipped")
+    if cap is not None:
+        s.defects = list(cap.defects)
     return s
 
 

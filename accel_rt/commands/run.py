@@ -182,7 +182,7 @@ def run(args) -> int:
         capture = None
         if args.capture:
             capture = open_capture(args.capture, source.kind if source.kind == "serial"
-                                   else "can", args.capture_max_bytes)
+                                   else "can", args.capture_max_bytes, layout=layout)
     except (ValueError, LinkError):
         for s in sinks:
             s.close()

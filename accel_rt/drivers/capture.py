@@ -520,24 +520,29 @@ class CanCapture(_Writer):
             if kind != DATA:
                 continue  # a python-can log has no record for it (docs/REPLAY.md)
             n = len(msgs)
+            before = self.records
             if self._broken:
                 self.records_lost += n
                 continue
             try:
-                if self.max_bytes and self._log.file_size() >= self.max_bytes:
-                    self._rotate()
                 ids = self._info_ids
-                for m in msgs:
-                    self._log.on_message_received(m)
-                    if m.arbitration_id in ids:  # in the order last received
-                        self._info.pop(m.arbitration_id, None)
-                        self._info[m.arbitration_id] = m
-                self.records += n
-                self.messages += n
+                # a read can hold thousands of messages: the size is checked every 256
+                for a in range(0, n, 256):
+                    if self.max_bytes and self._log.file_size() >= self.max_bytes:
+                        self._rotate()
+                    part = msgs[a:a + 256]
+                    for m in part:
+                        self._log.on_message_received(m)
+                        if m.arbitration_id in ids:  # in the order last received
+                            self._info.pop(m.arbitration_id, None)
+                            self._info[m.arbitration_id] = m
+                    self.records += len(part)
+                    self.messages += len(part)
             except Exception as exc:  # noqa: BLE001 - OSError, struct.error, …
                 # python-can's writers buffer: what they held is lost with the file's tail
+                # (counted at close, from what the files hold)
                 self._broken = True
-                self.records_lost += n
+                self.records_lost += n - (self.records - before)
                 self._failed(_errtext(exc))
 
     def _rotate(self) -> None:
@@ -582,11 +587,16 @@ class CanCapture(_Writer):
             self.records_lost += lost
 
 
-def open_capture(path, kind: str, max_bytes: int | None = None, info_ids=()):
-    """SerialCapture for serial sources, CanCapture for CAN/DBC sources (``info_ids``:
-    the DeviceInfo message ids, carried into each rotation piece)."""
+def open_capture(path, kind: str, max_bytes: int | None = None, info_ids=(), layout=None):
+    """SerialCapture for serial sources, CanCapture for CAN/DBC sources (``info_ids``, or
+    those of the CanLayout ``layout``: the DeviceInfo message ids, carried into each
+    rotation piece)."""
     if kind == "serial":
         return SerialCapture(path, max_bytes)
+    if layout is not None and not info_ids:
+        from firmware_protocol.can_codec import INFO_IDENTITY, INFO_SCALE, INFO_TIMING
+
+        info_ids = [layout.arbitration_id(m) for m in (INFO_IDENTITY, INFO_TIMING, INFO_SCALE)]
     return CanCapture(path, max_bytes, info_ids)
 
 

@@ -119,7 +119,8 @@ class SerialCaptureInput:
                 pieces.append(None)
                 continue
             self.defects += s.defects()
-            self.skipped["damaged_bytes"] += s.skipped_bytes
+            if s.skipped_bytes:
+                self.skipped["damaged_bytes"] += s.skipped_bytes
             if s.truncated_at is not None:
                 self.skipped["truncated_record"] += 1
             if s.bad_timestamps:

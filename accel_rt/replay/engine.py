@@ -170,7 +170,7 @@ def _open_input(path: Path, opt: ReplayOptions, cfg):
         if not (opt.dbc_message and opt.dbc_angle):
             raise ReplayInputError("--dbc needs --dbc-message and --dbc-angle")
         return DbcLogInput(path, opt.dbc, opt.dbc_message, opt.dbc_angle, opt.dbc_counter,
-                           opt.dbc_unit)
+                           opt.dbc_unit, pieces=pieces, notes=notes)
     if kind == "serial":
         return SerialCaptureInput(path, pieces, notes)
     return CanLogInput(path, cfg.protocol.can_layout(), pieces=pieces, notes=notes)
@@ -222,7 +222,8 @@ def replay_file(path, opt: ReplayOptions | None = None) -> ReplayResult:
     elapsed = time.perf_counter() - t0
     summary = _summary(path, inp, pipe, cols, timing, elapsed, hop, opt)
     if pipe.stats.samples_in == 0:
-        raise NothingUsable(_nothing_message(path, inp, cfg))
+        said = "".join(f"; {d}" for d in getattr(inp, "defects", ()))
+        raise NothingUsable(_nothing_message(path, inp, cfg) + said)
     if pipe.require_info and pipe.info is None:
         raise NothingUsable(f"{path.name}: {pipe.stats.samples_in} accel-rt samples but no "
                             "DeviceInfo frame, so their sample interval and scale are unknown")

@@ -393,18 +393,21 @@ class DbcLogInput(_Skips):
     kind = "dbc"
 
     def __init__(self, path: Path, dbc: str, message: str, angle: str,
-                 counter: str | None = None, unit: str | None = None) -> None:
+                 counter: str | None = None, unit: str | None = None, *, pieces=None,
+                 notes=()) -> None:
         from ..drivers import DbcSource
 
         super().__init__()
         self.path = path
+        self.paths = [Path(p) for p in (pieces or [path])]
         self.src = DbcSource(lambda: None, dbc, message, angle, counter, unit)
         self.index_bits = self.src.index_bits
         self.fid = self.src.message.frame_id
         self.ext = self.src.message.is_extended_frame
         self.messages = 0
         self.timestamps: list = []  # receive times of the frames decoded
-        self.defects: list[str] = []  # truncation, unusable timestamps (one sentence each)
+        # truncation, unusable timestamps, missing pieces (one sentence each)
+        self.defects: list[str] = list(notes)
 
     def _filter(self, buf):
         mine = []
@@ -419,7 +422,10 @@ class DbcLogInput(_Skips):
         return mine
 
     def chunks(self):
-        for buf in iter_log(self.path, defects=self.defects):
+        # the pieces of a rotated log in order (a foreign sensor sends no DeviceInfo to
+        # carry over; a missing piece shows as a gap in its counter, if it has one)
+        bufs = (b for p in self.paths for b in iter_log(p, defects=self.defects))
+        for buf in bufs:
             self.messages += len(buf)
             for m in self._filter(buf):
                 yield m.timestamp, [m]
