@@ -66,6 +66,11 @@ def test_live_csv_equals_replay_csv(live_run):
     s = json.loads((d / "s.json").read_text())
     assert n == s["outputs"] > 1000
     assert live == rep  # `diff live.csv replay.csv` is empty
+    from accel_rt.drivers.capture import scan_capture
+
+    sc = scan_capture((d / "c.artcap").read_bytes(), "c.artcap")
+    assert (s["capture_records"], s["capture_bytes"]) == (len(sc.offs), sum(sc.lens))
+    assert s["capture_records_lost"] == 0 and not sc.defects()
 
 
 def test_live_jsonl_has_the_csv_fields(live_run):
