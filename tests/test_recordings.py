@@ -344,15 +344,7 @@ def test_a_rotated_can_capture_replays_as_one_recording(tmp_path):
     one = tmp_path / "one.blf"
     synth.write_can_capture(one, units)
     layout = CanLayout()
-    from firmware_protocol import CanEncoder
-
-    enc = CanEncoder(layout, False)
-    msgs = []
-    for t, fr in units:
-        for f in fr:
-            for m in enc.encode_messages(f):
-                m.timestamp = t
-                msgs.append(m)
+    msgs = synth.can_messages(units, layout=layout)
     d = tmp_path / "rot"
     d.mkdir()
     ids = [layout.arbitration_id(s) for s in (INFO_IDENTITY, INFO_TIMING, INFO_SCALE)]

@@ -624,6 +624,19 @@ class CaptureScan:
     unknown: int = 0  # records of a kind this reader does not know (skipped)
     size: int = 0
 
+    def skip(self, pos: int, to: int) -> None:
+        """A damaged stretch [pos, to) skipped."""
+        self.damaged += 1
+        self.skipped_bytes += to - pos
+
+    def stop_at(self, pos: int, end: int, cut: bool) -> int:
+        """Nothing readable from pos to the end: a record the end cut off, or damage."""
+        if cut:
+            self.truncated_at = pos
+        else:
+            self.skip(pos, end)
+        return end
+
     def defects(self) -> list[str]:
         out = []
         if self.damaged:
@@ -732,16 +745,9 @@ def _scan_v3(data, pos: int, s: CaptureScan, version: int) -> int:
                 at = a
                 break
             q = a + 1
-        if at < 0:
-            # nothing good after pos: a record cut off by the end of the file, or damage
-            if _cut_v3(data, pos, L):
-                s.truncated_at = pos
-            else:
-                s.damaged += 1
-                s.skipped_bytes += L - pos
-            return L
-        s.damaged += 1
-        s.skipped_bytes += at - pos
+        if at < 0:  # nothing good after pos: a record cut off by the file's end, or damage
+            return s.stop_at(pos, L, _cut_v3(data, pos, L))
+        s.skip(pos, at)
         if is_header:
             return at
         pos = at
@@ -836,14 +842,8 @@ def _scan_v12(data, pos: int, s: CaptureScan, version: int) -> int:
                 _v12_accept(data, q, L, version, t_ref) is None:
             q += 1
         if q + 12 > L:
-            if _v12_cut(data, pos, L, version):
-                s.truncated_at = pos
-            else:
-                s.damaged += 1
-                s.skipped_bytes += L - pos
-            return L
-        s.damaged += 1
-        s.skipped_bytes += q - pos
+            return s.stop_at(pos, L, _v12_cut(data, pos, L, version))
+        s.skip(pos, q)
         pos = q
     return pos
 

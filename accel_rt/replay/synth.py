@@ -75,10 +75,8 @@ def write_serial_capture(path, units, *, split: int | None = None, garbage=()) -
         raise OSError(cap.error)
 
 
-def write_can_capture(path, units, *, layout: CanLayout | None = None, fd: bool = False,
-                      extra=()) -> int:
-    """A CAN capture (python-can writer by suffix, as ``accel-rt run --capture``);
-    ``extra`` messages (can.Message) are written in timestamp order among ours."""
+def can_messages(units, *, layout: CanLayout | None = None, fd: bool = False) -> list:
+    """The CAN messages (can.Message, timestamped) of ``units`` in our protocol."""
     enc = CanEncoder(layout or CanLayout(), fd)
     msgs = []
     for t, fr in units:
@@ -86,6 +84,14 @@ def write_can_capture(path, units, *, layout: CanLayout | None = None, fd: bool 
             for m in enc.encode_messages(f):
                 m.timestamp = t
                 msgs.append(m)
+    return msgs
+
+
+def write_can_capture(path, units, *, layout: CanLayout | None = None, fd: bool = False,
+                      extra=()) -> int:
+    """A CAN capture (python-can writer by suffix, as ``accel-rt run --capture``);
+    ``extra`` messages (can.Message) are written in timestamp order among ours."""
+    msgs = can_messages(units, layout=layout, fd=fd)
     if extra:
         msgs = sorted([*msgs, *extra], key=lambda m: m.timestamp)
     cap = CanCapture(path)
