@@ -10,7 +10,7 @@ from firmware_protocol import CanEncoder, CanLayout, DeviceInfo, InfoFlags, Samp
 
 from ..drivers.capture import CanCapture, SerialCapture
 
-__all__ = ["angles", "frames", "write_serial_capture", "write_can_capture"]
+__all__ = ["angles", "frames", "write_serial_capture", "write_can_capture", "can_messages"]
 
 
 def angles(n: int, seed: int = 1, duration_hint: float | None = None, config=None):
