@@ -94,7 +94,8 @@ def run_scenario(path: Path, transport: str | None, duration: float | None, conf
     host_cfg.write_text(sc.config.to_toml())
     cmd = [sys.executable, "-m", "accel_rt.cli", "emulate", "--scenario", str(path),
            "--transport", transport, "--link", str(link), "--truth", str(truth_path),
-           "--duration", str(sc.duration), "--linger", "1.0"]
+           "--duration", str(sc.duration), "--linger", "1.0",
+           "--host-timeout", "120"]  # the host process may take a while to start
     if config:
         cmd += ["--config", config]
     delta0 = sc.config.instrument.delta0

@@ -123,7 +123,9 @@ class Device:
     def units(self) -> Iterator[Unit]:
         sc = self.scenario
         dt = self.dt
-        end_slot = int(math.floor(sc.duration / dt + 1e-9))
+        # an unbounded run (duration inf: `emulate --duration 0`) goes on until stopped
+        end_slot = int(math.floor(sc.duration / dt + 1e-9)) if math.isfinite(sc.duration) \
+            else math.inf
         guard_t = sc.duration - self.tail_guard
         info_period = sc.device.info_period
         sched = self.schedules

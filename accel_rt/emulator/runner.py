@@ -150,6 +150,10 @@ class PacingReport:
     wall_time: float = 0.0
     lateness: np.ndarray = field(default_factory=lambda: np.zeros(0))
     mono0: float = 0.0
+    host_attached: bool | None = None  # None: not waited for (no_wait, or a bus)
+    host_wait: float = 0.0  # s spent waiting for the host before power-up
+    started: bool = False  # the device powered up (False: stopped or gave up waiting)
+    stopped: bool = False  # ended by the stop event before the scenario's end
 
     @property
     def rate_error(self) -> float:
@@ -183,12 +187,16 @@ class Emulator:
     ``Emulator(scenario, transport, pacing="realtime", truth=Truth(...))``; ``run(stop=)``
     runs the scenario (or until ``stop`` is set) and returns a :class:`PacingReport`.
     ``wait_for_host`` s: the device powers up when the host opens the port (serial pty:
-    slave opened; slcan: channel opened) or after that many seconds anyway (0: at once).
+    slave opened; slcan: channel opened) or after that many seconds anyway (0: at once;
+    ``math.inf``: until a host comes or ``stop`` is set). With ``give_up=True`` a device
+    whose host did not come within ``wait_for_host`` s never powers up: ``run`` returns at
+    once with ``report.started`` False and ``report.host_attached`` False. The wait
+    watches ``stop`` (every 50 ms), so a stop request ends it promptly.
     """
 
     def __init__(self, scenario: Scenario, transport, *, pacing: str = "realtime",
                  truth: Truth | None = None, wait_for_host: float = 30.0,
-                 lookahead: float = 0.5) -> None:
+                 give_up: bool = False, lookahead: float = 0.5) -> None:
         if pacing not in ("realtime", "fast"):
             raise ValueError(f"pacing = {pacing!r}: choose realtime or fast")
         self.scenario = scenario
@@ -196,6 +204,7 @@ class Emulator:
         self.pacing = pacing
         self.truth = truth if truth is not None else Truth(scenario)
         self.wait_for_host = wait_for_host
+        self.give_up = give_up
         self.device = Device(scenario, transport.max_per_unit, self.truth)
         if transport.kind == "serial":
             self.link = SerialLink(scenario)
@@ -254,12 +263,29 @@ class Emulator:
             for _ in reqs:
                 self._reply_info()
 
+    def _await_host(self, stop: threading.Event, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for the host, looking at ``stop`` every 50 ms."""
+        deadline = time.monotonic() + timeout
+        while not stop.is_set():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            if self.transport.wait_for_host(min(0.05, remaining)):
+                return True
+        return False
+
     def run(self, stop: threading.Event | None = None) -> PacingReport:
         stop = stop or threading.Event()
         tr, rep, truth = self.transport, self.report, self.truth
         realtime = self.pacing == "realtime"
         if self.wait_for_host > 0:
-            tr.wait_for_host(self.wait_for_host)
+            t_wait = time.monotonic()
+            rep.host_attached = self._await_host(stop, self.wait_for_host)
+            rep.host_wait = time.monotonic() - t_wait
+            if stop.is_set() or (self.give_up and not rep.host_attached):
+                rep.stopped = stop.is_set()
+                return rep
+        rep.started = True
         old_switch = sys.getswitchinterval()
         q: queue.Queue = queue.Queue(maxsize=self._qsize)
         producer = threading.Thread(target=self._produce, args=(q, stop), daemon=True,
@@ -312,7 +338,7 @@ class Emulator:
                 if unit.control == "reconnect":
                     tr.reconnect()
                     if not realtime and self.wait_for_host > 0:
-                        tr.wait_for_host(self.wait_for_host)
+                        self._await_host(stop, self.wait_for_host)
                     continue
                 if unit.epoch != self._epoch:  # the device rebooted
                     self._epoch = unit.epoch
@@ -348,12 +374,14 @@ class Emulator:
                     for _, _, ev, _ in unit.faults:
                         truth.set_event(ev, delivered=False)
         finally:
+            rep.stopped = stop.is_set()  # asked to stop: end now, no draining
             stop.set()
             sys.setswitchinterval(old_switch)
             if producer.is_alive():
                 producer.join(timeout=2.0)
             with contextlib.suppress(Exception):
-                if hasattr(tr, "pty"):  # let the host read the tail before anyone closes
+                # let the host read the tail before anyone closes (not when told to stop)
+                if hasattr(tr, "pty") and not rep.stopped:
                     tr.pty.flush(block=True, timeout=1.0)
                     t_drain = time.monotonic() + 1.0
                     quiet = 0  # two empty looks in a row, 20 ms apart

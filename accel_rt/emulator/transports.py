@@ -433,7 +433,10 @@ class _InProcessLink:
 
 
 class CanBusTransport(_InProcessLink):
-    """Any python-can bus object (e.g. ``can.Bus(interface="virtual", channel="x")``)."""
+    """Any python-can bus object (e.g. ``can.Bus(interface="udp_multicast",
+    channel="239.74.163.2")``, which other processes can open, or ``virtual``, which only
+    this process can). Messages with the ids the device itself sends are not decoded when
+    they come back (``udp_multicast`` delivers a bus's own messages to it)."""
 
     kind = "can"
 
@@ -445,6 +448,7 @@ class CanBusTransport(_InProcessLink):
         self._decoder = CanDecoder(self.layout)
         self.down = False
         self.path = f"python-can bus {getattr(bus, 'channel_info', bus)!s}"
+        self._own_ids: set[tuple[int, bool]] = set()
 
     def host_attached(self) -> bool:
         return not self.down
@@ -456,6 +460,7 @@ class CanBusTransport(_InProcessLink):
         if self.down:
             return False
         for f in wire:
+            self._own_ids.add((f.arbitration_id, f.is_extended_id))
             self.bus.send(to_can_message(f))
         return True
 
@@ -467,6 +472,8 @@ class CanBusTransport(_InProcessLink):
             if msg is None:
                 return out
             f = from_can_message(msg)
+            if (f.arbitration_id, f.is_extended_id) in self._own_ids:
+                continue  # our own message, looped back by the bus
             out += [x for x in self._decoder.feed_frame(f.arbitration_id, f.data,
                                                         f.is_extended_id)
                     if isinstance(x, Request)]
