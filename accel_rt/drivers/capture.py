@@ -427,6 +427,17 @@ class SerialCapture(_Writer):
                 written = _write_all(self._fd, blob)
             except _Partial as p:
                 written, err = p.written, p.exc
+        if err is not None and self._fd is not None and written:
+            # a record cut by the failure: cut the file back to its last whole record, so
+            # it holds only what is counted (and reads clean)
+            whole = max([e for e, _ in ends if e <= written], default=0)
+            if whole < written:
+                try:
+                    os.ftruncate(self._fd, self._size + whole)
+                    os.lseek(self._fd, self._size + whole, os.SEEK_SET)
+                    written = whole
+                except OSError:
+                    pass
         self._size += written
         for end, nb in ends:
             ok = end <= written
