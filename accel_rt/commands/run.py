@@ -13,12 +13,15 @@ Exit status: 0 the run completed and every output holds everything; 2 refused at
 (bad argument, configuration, port or bus that cannot be opened, an output path that
 cannot be written), nothing run; 3 the run completed but an output (capture, CSV, JSON
 lines, an own publish port/bus, the summary JSON) failed — said on stderr when it
-happened, counted in the summary (docs/RUNTIME.md, "Exit status").
+happened, counted in the summary; 1 the run completed but not one sample was decoded
+("no data", with the stall sentence; 3 wins over 1) (docs/RUNTIME.md, "Exit status").
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
+import gc
 import json
 import math
 import os
@@ -32,7 +35,7 @@ import serial
 
 from firmware_protocol import CanEncoder
 
-from ..config import load_config
+from ..config import check_memory, load_config
 from ..drivers import (
     CanPublisher,
     CanSource,
@@ -47,10 +50,19 @@ from ..drivers import (
 )
 from ..stream import hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
-from ._common import add_estimator_arguments, bus_config
+from ._common import (
+    add_estimator_arguments,
+    bus_config,
+    check_estimator_options,
+    check_number,
+    input_file,
+)
 
 #: exit statuses of ``accel-rt run`` (2 is also the CLI's for any ValueError)
 EXIT_OK, EXIT_REFUSED, EXIT_OUTPUT_FAILED = 0, 2, 3
+#: the smallest --capture-max-bytes: a piece below it holds about one read
+CAPTURE_MIN_BYTES = 4096
+EXIT_NO_DATA = 1  # the run completed but not one sample was decoded (3 wins over it)
 
 NAME = "run"
 HELP = "attach to a sensor (serial or CAN) and publish compensated acceleration"
@@ -139,12 +151,27 @@ def _check_outputs(args) -> None:
         seen[key] = opt
 
 
+def check_options(args) -> None:
+    """Every numeric option of ``run`` in its documented range (docs/EXIT_STATUS.md)."""
+    check_estimator_options(args)
+    check_number("--duration", args.duration, lo=0, lo_open=True, hi=1e9, unit="s")
+    check_number("--max-lag", args.max_lag, lo=0, lo_open=True, hi=86400, unit="s")
+    check_number("--health-period", args.health_period, lo=0, lo_open=True, hi=3600,
+                 unit="s")
+    check_number("--baud", args.baud, lo=1, hi=100_000_000, unit="bit/s")
+    check_number("--capture-max-bytes", args.capture_max_bytes, lo=CAPTURE_MIN_BYTES,
+                 hi=2**62, unit="bytes", why="a smaller piece holds about one read: the "
+                 "capture would open a new file for every read")
+    if args.dbc:
+        input_file(args.dbc, "DBC file", "--dbc")
+
+
 def run(args) -> int:
+    check_options(args)
     _check_outputs(args)
     cfg = load_config(args.config)
+    check_memory(cfg)
     hop, max_gap = hop_and_max_gap(cfg, args.hop, args.max_gap)
-    if args.duration is not None and args.duration <= 0:
-        raise ValueError(f"--duration {args.duration}: must be > 0 seconds")
     bus_cfg = bus_config(args)
     layout = cfg.protocol.can_layout()
     fd = bool(bus_cfg and bus_cfg.get("fd")) or cfg.protocol.can_fd
@@ -235,6 +262,7 @@ def run(args) -> int:
         for w in extra:
             w.close()
     _print_summary(summary)
+    _quick_exit()
     if summary_f is not None:
         try:
             with summary_f:
@@ -249,7 +277,25 @@ def run(args) -> int:
               f"writes), exit status {EXIT_OUTPUT_FAILED}; latest: "
               f"{summary['output_error']}", file=sys.stderr, flush=True)
         return EXIT_OUTPUT_FAILED
+    if not summary.get("samples_in"):
+        why = f": {summary['stall']}" if summary.get("stall") else ""
+        print(f"accel-rt run: no data: not one sample decoded in {summary['elapsed_s']:.1f} "
+              f"s{why}; exit status {EXIT_NO_DATA}", file=sys.stderr, flush=True)
+        return EXIT_NO_DATA
     return EXIT_OK
+
+
+def _quick_exit() -> None:
+    """At interpreter exit, skip the final garbage collection over the millions of
+    objects numba and scipy leave (0.5–1.3 s on the development machine): the process
+    ends promptly after a stop. Registered once, run only at exit (atexit runs first)."""
+    global _QUICK_EXIT
+    if not _QUICK_EXIT:
+        _QUICK_EXIT = True
+        atexit.register(gc.freeze)
+
+
+_QUICK_EXIT = False
 
 
 def _clean(v):
@@ -309,6 +355,10 @@ def _print_summary(d: dict) -> None:
             v = d[k]
             parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
     print("accel-rt run summary: " + " ".join(parts), file=sys.stderr, flush=True)
+    if d.get("samples_skipped_at_stop"):
+        print(f"accel-rt run: at the stop, {d['samples_skipped_at_stop']} samples still "
+              "queued were not estimated (counted in samples_behind, recorded as skipped "
+              "in the capture)", file=sys.stderr, flush=True)
     outs = [_describe_output(o) for o in d.get("outputs_written", [])]
     if outs:
         print("accel-rt run outputs: " + "; ".join(outs), file=sys.stderr, flush=True)

@@ -8,6 +8,7 @@ thread would die instead).
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import Any
 
 import can
@@ -59,12 +60,22 @@ class CanSource:
         self.encoder = CanEncoder(layout, fd)
         self.describe = describe
         self.receive_errors = 0
+        self.bytes_in = 0  # our messages received (the runtime's stall check counts them)
+        self.ids_seen: Counter = Counter()  # foreign ids received (software filtering)
+        self._soft: list | None = None  # the filters we apply ourselves, if any
 
     def open(self) -> None:
         try:
             self.bus = self.bus_factory()
+            self._soft = None
             if self.filters:
-                self.bus.set_filters(self.filters)
+                if _software_filtering(self.bus):
+                    # python-can would drop the foreign ids unseen inside recv(): filter
+                    # here instead (the same rule, the same cost) and count them
+                    self._soft = self.filters
+                    self.bus.set_filters(None)
+                else:
+                    self.bus.set_filters(self.filters)  # in the kernel or the adapter
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             self.bus = None
             raise LinkError(f"cannot open {self.describe}: {exc}") from None
@@ -81,20 +92,57 @@ class CanSource:
         bus = self.bus
         if bus is None:
             raise LinkError("bus closed")
+        soft = self._soft
         try:
             msg = bus.recv(self.timeout)
             if msg is None:
                 return []
-            out = [msg]
-            while len(out) < self.max_batch:
+            out = []
+            seen = 0
+            while True:
+                seen += 1
+                if soft is None or self._ours(msg, soft):
+                    out.append(msg)
+                if seen >= self.max_batch:
+                    break
                 msg = bus.recv(0.0)
                 if msg is None:
                     break
-                out.append(msg)
+            self.bytes_in += len(out)
             return out
         except Exception as exc:  # noqa: BLE001 - any receive failure: reconnect, never die
             self.receive_errors += 1
             raise LinkError(f"{self.describe} receive failed: {exc}") from None
+
+    def _ours(self, msg, filters) -> bool:
+        """python-can's filter rule (``BusABC._matches_filters``); a foreign id counted."""
+        mid = msg.arbitration_id
+        for f in filters:
+            if "extended" in f and f["extended"] != msg.is_extended_id:
+                continue
+            if (f["can_id"] ^ mid) & f["can_mask"] == 0:
+                return True
+        if mid in self.ids_seen or len(self.ids_seen) < 256:
+            self.ids_seen[mid] += 1
+        return False
+
+    def stall_text(self, kind: str, amount: float, seconds: float) -> str:
+        """The runtime's stall sentence: our ids arrive but none decodes, or none of our
+        ids arrive (with the foreign ids seen, when the filtering is ours to see them)."""
+        ids = _id_ranges(f["can_id"] for f in self.filters) if self.filters else "any id"
+        if kind == "garbage":
+            return (f"frames with ids {ids} arrive on {self.describe} but none decodes as "
+                    f"accel-rt frames ({int(amount)} messages in {seconds:.0f} s): wrong "
+                    "CAN layout (base id, extended ids, FD) or protocol?")
+        if self._soft is None and self.filters:
+            seen = "other ids are filtered out by the interface, not seen"
+        elif self.ids_seen:
+            top = sorted(self.ids_seen)[:12]
+            more = ", …" if len(self.ids_seen) > len(top) else ""
+            seen = "ids seen: " + ", ".join(f"0x{i:X}" for i in top) + more
+        else:
+            seen = "no other ids either"
+        return f"no frames with ids {ids} on {self.describe} for {seconds:.0f} s ({seen})"
 
     def decode(self, messages) -> list:
         out = []
@@ -136,3 +184,24 @@ class CanSource:
         d = self.decoder.stats.as_dict()
         d["receive_errors"] = self.receive_errors
         return d
+
+
+def _software_filtering(bus) -> bool:
+    """python-can applies this bus's filters in ``recv`` (virtual, slcan, …), not in the
+    kernel or the adapter (socketcan, …): it has no ``_apply_filters`` of its own."""
+    return isinstance(bus, can.BusABC) and \
+        getattr(type(bus), "_apply_filters", None) is can.BusABC._apply_filters
+
+
+def _id_ranges(ids) -> str:
+    """0x100–0x101, 0x105–0x107: sorted ids, consecutive runs joined."""
+    ids = sorted(set(ids))
+    parts = []
+    i = 0
+    while i < len(ids):
+        j = i
+        while j + 1 < len(ids) and ids[j + 1] == ids[j] + 1:
+            j += 1
+        parts.append(f"0x{ids[i]:X}" if i == j else f"0x{ids[i]:X}–0x{ids[j]:X}")
+        i = j + 1
+    return ", ".join(parts)

@@ -27,7 +27,8 @@ class SerialSource:
         self.timeout = timeout
         self.port = None
         self.decoder = SerialDecoder()
-        self.bytes_in = 0
+        self.bytes_in = 0  # bytes read since start (the runtime's stall check)
+        self.describe = url  # the port, as stall and error sentences name it
 
     def open(self) -> None:
         try:
@@ -57,6 +58,7 @@ class SerialSource:
                 n = port.in_waiting
                 if n:
                     data += port.read(n)
+            self.bytes_in += len(data)
             return data
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             raise LinkError(f"serial port {self.url} lost: {_reason(exc)}") from None

@@ -560,6 +560,8 @@ def format_status(state, info: dict, last_acc: float | None) -> str:
             f"gaps={info.get('gaps', 0)} lost={info.get('samples_lost', 0)} "
             f"dup={info.get('duplicates', 0)} crc={info.get('crc_failures', 0)} "
             f"restarts={info.get('restarts', 0)} out={info.get('outputs', 0)}"
+            + (f" behind={info['samples_behind']}" if info.get("samples_behind") else "")
+            + (f"  STALL: {info['stall']}" if info.get("stall") else "")
             + (f"  OUTPUT FAILED ({info.get('output_errors', 0)}): {info['output_error']}"
                if info.get("output_error") else ""))
 

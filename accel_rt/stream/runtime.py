@@ -19,6 +19,7 @@ close()``.
 
 from __future__ import annotations
 
+import math
 import queue
 import sys
 import threading
@@ -26,12 +27,29 @@ import time
 
 import numpy as np
 
-from firmware_protocol import HealthState
+from firmware_protocol import HealthState, SampleBlock
 
 from ..drivers.capture import FLUSH, LINK_LOST, LINK_RESTORED, SKIPPED
-from .pipeline import Pipeline
+from .pipeline import Pipeline, Samples
 
 __all__ = ["Runtime"]
+
+
+def _size(item) -> int:
+    """What a queued item weighs for a step: bytes of a serial read, messages of a CAN
+    read, 1 for an event."""
+    return len(item[2]) if item[0] == "data" else 1
+
+
+def _samples(items) -> int:
+    """Samples among decoded items (SampleBlock angles, Samples values)."""
+    n = 0
+    for it in items:
+        if type(it) is SampleBlock:
+            n += len(it.angles)
+        elif type(it) is Samples:
+            n += np.size(it.values)
+    return n
 
 
 def _times_of(index, ends: list, walls: list) -> np.ndarray:
@@ -56,11 +74,26 @@ def _times_of(index, ends: list, walls: list) -> np.ndarray:
     return out
 
 
+def _port(src) -> str:
+    return str(getattr(src, "describe", None) or getattr(src, "url", None) or "the source")
+
+
+def _stall_text(port: str, kind: str, amount: float, seconds: float) -> str:
+    """The stall sentence for a byte stream (serial; sources may give their own,
+    ``stall_text(kind, amount, seconds)``)."""
+    if kind == "garbage":
+        return (f"bytes arrive on {port} but none decodes as accel-rt frames "
+                f"({int(amount)} bytes in {seconds:.0f} s): wrong baud rate or protocol?")
+    return f"nothing received on {port} for {amount:.0f} s"
+
+
 class Runtime:
     def __init__(self, source, pipeline: Pipeline, sinks=(), capture=None, *,
                  health_period: float = 1.0, duration: float | None = None,
                  max_lag: float = 2.0, backoff: tuple[float, float] = (0.05, 2.0),
-                 log=None, open_timeout: float | None = None) -> None:
+                 log=None, open_timeout: float | None = None,
+                 max_step_samples: int = 65536, stop_budget: float = 0.25,
+                 stall_after: float = 3.0, stall_repeat: float = 30.0) -> None:
         self.source = source
         self.pipeline = pipeline
         self.sinks = list(sinks)
@@ -71,6 +104,22 @@ class Runtime:
         self.backoff = backoff
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.open_timeout = open_timeout
+        # bounded work: at most about max_step_samples per estimation step (lag and stop
+        # are looked at again between steps); after a stop, what is still queued beyond
+        # stop_budget s of estimating is skipped (samples_behind, SKIPPED in the capture)
+        self.max_step_samples = max(1, int(max_step_samples))
+        self.stop_budget = stop_budget
+        self._stop_at: float | None = None
+        self.samples_skipped_at_stop = 0
+        # stalls: bytes but no frame, or nothing at all, for stall_after s (said again
+        # every stall_repeat s or when it changes); sources with ``bytes_in`` only
+        self.stall_after = stall_after
+        self.stall_repeat = stall_repeat
+        self.stall: str | None = None  # the current stall sentence, or None
+        self._stall_kind: str | None = None
+        self._stall_said = -math.inf
+        self._prog = None  # (t, frames_ok, bytes_in, bytes handled) at the last frame
+        self._handled = 0  # bytes (serial) / messages (CAN) decoded by the main thread
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self.reconnects = 0
@@ -96,6 +145,8 @@ class Runtime:
 
     def stop(self, *_) -> None:
         """Ask the loop to end (safe from a signal handler or another thread)."""
+        if self._stop_at is None:
+            self._stop_at = time.monotonic()
         self._stop.set()
 
     # -- reader thread -----------------------------------------------------------------
@@ -163,16 +214,23 @@ class Runtime:
                     first = None
                 batch = []
                 if first is not None:
+                    # a bounded step: about 8 estimation steps' worth of bytes at most
+                    # (serial ≥ 4 bytes per sample; CAN: messages), so health, stalls,
+                    # the lag and a stop are looked at again soon, even in a burst
                     batch.append(first)
+                    size, cap = _size(first), 8 * self.max_step_samples
                     try:
-                        while len(batch) < 100000:
-                            batch.append(q.get_nowait())
+                        while len(batch) < 100000 and size < cap:
+                            item = q.get_nowait()
+                            batch.append(item)
+                            size += _size(item)
                     except queue.Empty:
                         pass
                 if batch:
                     flushed_silence = False
                     self._handle(batch)
                 now = time.monotonic()
+                self._check_stall(now)
                 if not batch and pipe._silent() and not flushed_silence:
                     # SPEC §7: a frame cut off by silence is dropped after the NO_DATA timeout
                     if hasattr(src, "flush_decoder"):
@@ -186,10 +244,13 @@ class Runtime:
                 if now - self.last_health >= self.health_period:
                     self._health(now)
         finally:
+            if self._stop_at is None:
+                self._stop_at = time.monotonic()  # the duration ended (or an exception)
             self._stop.set()
             if self._reader is not None:
                 self._reader.join(timeout=2.0)
-            # whatever the reader had queued is still estimated (and already captured)
+            # whatever the reader had queued (already captured) is still estimated for
+            # stop_budget s after the stop; the rest goes through the skip path
             rest = []
             try:
                 while True:
@@ -197,7 +258,7 @@ class Runtime:
             except queue.Empty:
                 pass
             if rest:
-                self._handle(rest, final=True)
+                self._handle(rest, stopping=True)
             self._health(time.monotonic())
             src.close()
             if self.capture is not None:
@@ -212,32 +273,61 @@ class Runtime:
                     self._sink_error(s, exc)
         return self.summary()
 
-    def _handle(self, batch, final: bool = False) -> None:
+    def _handle(self, batch, final: bool = False, stopping: bool = False) -> None:
         """Decode and estimate what the reader queued: ``("data", t, bytes[, t_unix,
         seq])``, ``("lost", t, text)``, ``("restored", t, None)``; replay also passes
         ``("skip", t, bytes)`` (a read the live run did not estimate) and ``("flush", t,
-        None)`` (the live run's silence flush)."""
+        None)`` (the live run's silence flush).
+
+        Live (not ``final``): estimated in steps of about ``max_step_samples`` samples
+        (whole reads); before each read, one older than ``max_lag`` s — or any read once
+        ``stop_budget`` s have passed since a stop — is skipped (``Pipeline.skip``: counted
+        in ``samples_behind``, a SKIPPED event in the capture per run of skipped reads,
+        so a replay skips the same reads). ``final`` (replay) estimates every data read."""
         src, pipe = self.source, self.pipeline
         now = time.monotonic()
         feed: list = []
         walls: list = []
-        skipped = None  # (first, last) capture seq of the reads not estimated
+        n_feed = 0  # samples decoded into ``feed``
+        cap = self.max_step_samples
+        if self._stop_at is not None:
+            cap = min(cap, 8192)  # stopping: small steps, the budget is looked at often
+        skipped = None  # (first, last) capture seq of the current run of skipped reads
         for item in batch:
             kind, t, payload = item[0], item[1], item[2]
             if kind == "data":
                 self.chunks += 1
-                if not final and now - t > self.max_lag:
+                self._handled += len(payload)
+                if not final and (now - t > self.max_lag or self._past_stop(now, stopping)):
+                    if feed:  # in order: what came before is estimated first
+                        self._feed(feed, walls)
+                        feed, walls, n_feed = [], [], 0
+                    before = pipe.stats.samples_behind
                     pipe.skip(src.decode(payload), t)
+                    if self._stop_at is not None and now - t <= self.max_lag:
+                        self.samples_skipped_at_stop += pipe.stats.samples_behind - before
                     if len(item) > 4:
                         skipped = (item[4] if skipped is None else skipped[0], item[4])
-                elif type(payload) is list:
-                    # CAN: each message with its own receive time, the one a log keeps
-                    for m in payload:
-                        feed.append((t, src.decode((m,))))
-                        walls.append(m.timestamp)
                 else:
-                    feed.append((t, src.decode(payload)))
-                    walls.append(item[3] if len(item) > 3 else t)
+                    if skipped is not None:
+                        self._skipped(skipped)
+                        skipped = None
+                    if type(payload) is list:
+                        # CAN: each message with its own receive time, the one a log keeps
+                        for m in payload:
+                            items = src.decode((m,))
+                            feed.append((t, items))
+                            walls.append(m.timestamp)
+                            n_feed += _samples(items)
+                    else:
+                        items = src.decode(payload)
+                        feed.append((t, items))
+                        walls.append(item[3] if len(item) > 3 else t)
+                        n_feed += _samples(items)
+                    if n_feed >= cap and not final:
+                        self._feed(feed, walls)  # one bounded step
+                        feed, walls, n_feed = [], [], 0
+                        now = time.monotonic()  # the lag and a stop, looked at again
                 if len(item) > 4:
                     self._last_seq = item[4]
                 continue
@@ -247,7 +337,7 @@ class Runtime:
                 continue
             if feed:
                 self._feed(feed, walls)
-                feed, walls = [], []
+                feed, walls, n_feed = [], [], 0
             if kind == "flush":
                 pipe.feed(src.flush_decoder(), t)
             elif kind == "lost":
@@ -260,11 +350,61 @@ class Runtime:
                 self.log("link restored; window restarted")
                 if hasattr(src, "request_info"):
                     src.request_info()
-        if skipped is not None and self.capture is not None:
-            # in the capture, so a replay skips the same reads (samples_behind)
-            self.capture.put_event(time.time(), SKIPPED, skipped)
+        if skipped is not None:
+            self._skipped(skipped)
         if feed:
             self._feed(feed, walls)
+
+    def _past_stop(self, now: float, stopping: bool) -> bool:
+        """A stop was asked more than ``stop_budget`` s ago (or, draining after the loop,
+        the budget since the stop is spent)."""
+        at = self._stop_at
+        return at is not None and now - at > self.stop_budget
+
+    def _skipped(self, seqs) -> None:
+        """A run of reads not estimated: in the capture, so a replay skips the same reads
+        (samples_behind)."""
+        if self.capture is not None:
+            self.capture.put_event(time.time(), SKIPPED, seqs)
+
+    # -- stalls ------------------------------------------------------------------------
+    def _check_stall(self, now: float) -> None:
+        """Bytes (CAN: our messages) arrive but no frame decodes, or nothing arrives, for
+        ``stall_after`` s: one sentence on stderr (again every ``stall_repeat`` s or when
+        it changes), in ``info()["stall"]`` and the status line until frames decode.
+        Only for sources that count what they receive (``bytes_in``)."""
+        src = self.source
+        if not hasattr(src, "bytes_in") or self.stall_after is None:
+            return
+        if not self.pipeline.linked:  # the link loss is said already; time it anew after
+            self._prog, self.stall, self._stall_kind = None, None, None
+            return
+        frames = src.link_stats().get("frames_ok", 0)
+        rx = src.bytes_in
+        prog = self._prog
+        if prog is None or frames != prog[1]:
+            if prog is not None and self.stall is not None:
+                self.log(f"{_port(src)}: accel-rt frames decode again")
+            self._prog = (now, frames, rx, self._handled)
+            self.stall, self._stall_kind = None, None
+            return
+        since = now - prog[0]
+        if since < self.stall_after:
+            return
+        if self._handled > prog[3]:
+            kind, amount = "garbage", rx - prog[2]
+        elif rx > prog[2]:
+            return  # received but not decoded yet: the estimator is behind, not a stall
+        else:
+            kind, amount = "silent", since
+        text = getattr(src, "stall_text", None)
+        text = text(kind, amount, since) if text is not None else _stall_text(
+            _port(src), kind, amount, since)
+        self.stall = text
+        if kind != self._stall_kind or now - self._stall_said >= self.stall_repeat:
+            self._stall_kind = kind
+            self._stall_said = now
+            self.log(text)
 
     def _feed(self, feed, walls) -> None:
         ends: list = []
@@ -302,6 +442,10 @@ class Runtime:
                                   if not hasattr(s, "rows"))
         d["sink_errors"] = self.sink_errors
         d.update(self._output_info())
+        d["samples_skipped_at_stop"] = self.samples_skipped_at_stop
+        d["stall"] = self.stall
+        if hasattr(self.source, "bytes_in"):
+            d["bytes_in"] = self.source.bytes_in
         return d
 
     def _output_info(self) -> dict:
