@@ -40,6 +40,7 @@ Validation errors name the key, the value and the reason, e.g.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -55,6 +56,7 @@ from .estimation import (
     WindowEstimator,
 )
 from .estimation.design import BASES
+from .files import InputFileError, check_input_file
 
 __all__ = ["ConfigError", "Instrument", "Noise", "Estimator", "Protocol", "Config", "DEFAULT",
            "load_config"]
@@ -127,8 +129,11 @@ class Config:
     source: str = "<built-in defaults>"
 
     def build_estimator(self, **overrides) -> WindowEstimator:
-        """The WindowEstimator these settings describe (keyword overrides win)."""
+        """The WindowEstimator these settings describe (keyword overrides win); a
+        ConfigError when it would need more memory than the budget (:func:`check_memory`)."""
         i, e = self.instrument, self.estimator
+        if "window" not in overrides:
+            check_memory(self)
         kwargs = dict(
             omega=i.omega, delta0=i.delta0, window=e.window, noise=self.noise.model(),
             xi=i.xi, basis=e.basis, compensation=e.compensation, delta_omega=e.delta_omega,
@@ -168,69 +173,206 @@ _SECTIONS = {"instrument": Instrument, "noise": Noise, "estimator": Estimator,
              "protocol": Protocol}
 
 
+#: a TOML configuration or scenario larger than this is refused unread (not a config?)
+_MAX_TOML_BYTES = 16 << 20
+#: the longest list a key takes (noise.autocovariance: lags; estimator.nuisance_hz)
+_MAX_LIST = 1_000_000
+#: estimator.hop and estimator.max_gap (samples): the ring buffer grows with the hop
+MAX_HOP = MAX_GAP = 1_000_000
+#: estimator.window: an absolute cap (the memory budget usually binds first)
+MAX_WINDOW = 100_000_000
+#: estimator.nuisance_hz: two model columns each
+MAX_NUISANCE = 16
+#: the DeviceInfo frame carries δ0 in ns and the angle LSB in fRad, both uint32
+DELTA0_RANGE = (1e-9, 4.294967295)
+ANGLE_LSB_RANGE = (1e-15, 4.294967295e-6)
+#: noise standard deviations (rad), when not zero; a variance below 1e-30 rad² underflows
+SIGMA_RANGE = (1e-15, 1.0)
+#: the memory the estimator may take (MB) unless --memory-budget or this variable says
+DEFAULT_MEMORY_BUDGET_MB = 512.0
+MEMORY_BUDGET_ENV = "ACCEL_RT_MEMORY_BUDGET_MB"
+
+
+def _finite(x) -> float | None:
+    """float(x) when finite (a huge TOML integer overflows: None), else None."""
+    try:
+        v = float(x)
+    except OverflowError:
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _short(v) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
 def _coerce(section, key, value, default):
     name = f"{section}.{key}"
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ConfigError(f"{name} = {value!r}: must be true or false")
+            raise ConfigError(f"{name} = {_short(value)}: must be true or false")
         return value
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name} = {value!r}: must be an integer")
+            raise ConfigError(f"{name} = {_short(value)}: must be an integer")
         return value
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{name} = {value!r}: must be a number")
-        if not math.isfinite(value):
-            raise ConfigError(f"{name} = {value!r}: must be finite")
-        return float(value)
+        v = _finite(value)
+        if v is None:
+            raise ConfigError(f"{name} = {_short(value)}: must be a finite number")
+        return v
     if isinstance(default, tuple):
         if not isinstance(value, list) or not all(
                 isinstance(x, int | float) and not isinstance(x, bool) for x in value):
-            raise ConfigError(f"{name} = {value!r}: must be a list of numbers")
-        return tuple(float(x) for x in value)
+            raise ConfigError(f"{name} = {_short(value)}: must be a list of numbers")
+        if len(value) > _MAX_LIST:
+            raise ConfigError(f"{name}: {len(value)} values, at most {_MAX_LIST} allowed")
+        out = tuple(_finite(x) for x in value)
+        if None in out:
+            bad = value[out.index(None)]
+            raise ConfigError(f"{name} contains {_short(bad)}: every value must be a finite "
+                              "number")
+        return out
     if isinstance(default, str):
         if not isinstance(value, str):
-            raise ConfigError(f"{name} = {value!r}: must be a string")
+            raise ConfigError(f"{name} = {_short(value)}: must be a string")
         return value
     raise AssertionError(name)  # pragma: no cover
 
 
 def _validate(cfg: Config) -> Config:
     i, n, e, p = cfg.instrument, cfg.noise, cfg.estimator, cfg.protocol
+    d_lo, d_hi = DELTA0_RANGE
+    l_lo, l_hi = ANGLE_LSB_RANGE
+    s_lo, s_hi = SIGMA_RANGE
+    acov = n.autocovariance
     checks = [
-        (i.frequency_hz > 0, "instrument.frequency_hz", i.frequency_hz, "must be > 0"),
-        (i.delta0 > 0, "instrument.delta0", i.delta0, "must be > 0 (seconds)"),
+        (0 < i.frequency_hz <= 1e6, "instrument.frequency_hz", i.frequency_hz,
+         "must be > 0 and ≤ 1e6 Hz"),
+        (d_lo <= i.delta0 <= d_hi, "instrument.delta0", i.delta0,
+         f"must lie in [{d_lo:g}, {d_hi:g}] s (the DeviceInfo frame carries it in ns, uint32)"),
         (0 <= i.xi < 1, "instrument.xi", i.xi, "damping must satisfy 0 ≤ ξ < 1"),
-        (i.k_alpha != 0, "instrument.k_alpha", i.k_alpha, "must be a non-zero scale factor"),
-        (i.angle_lsb > 0, "instrument.angle_lsb", i.angle_lsb, "must be > 0 (rad per count)"),
+        (1e-9 <= abs(i.k_alpha) <= 1e9, "instrument.k_alpha", i.k_alpha,
+         "must be a non-zero scale factor with 1e-9 ≤ |K_α| ≤ 1e9 m/s² per rad"),
+        (l_lo <= i.angle_lsb <= l_hi, "instrument.angle_lsb", i.angle_lsb,
+         f"must lie in [{l_lo:g}, {l_hi:g}] rad per count (the DeviceInfo frame carries it "
+         "in fRad, uint32)"),
         (0 <= i.device_serial < 2**32, "instrument.device_serial", i.device_serial,
          "must fit the protocol's uint32 serial number"),
-        (n.sigma_white >= 0, "noise.sigma_white", n.sigma_white, "must be ≥ 0"),
-        (n.sigma_ar1 >= 0, "noise.sigma_ar1", n.sigma_ar1, "must be ≥ 0"),
+        (n.sigma_white == 0 or s_lo <= n.sigma_white <= s_hi, "noise.sigma_white",
+         n.sigma_white, f"must be 0 or in [{s_lo:g}, {s_hi:g}] rad"),
+        (n.sigma_ar1 == 0 or s_lo <= n.sigma_ar1 <= s_hi, "noise.sigma_ar1", n.sigma_ar1,
+         f"must be 0 or in [{s_lo:g}, {s_hi:g}] rad"),
         (-1 < n.rho < 1, "noise.rho", n.rho, "must lie strictly between −1 and 1"),
-        (n.sigma_white > 0 or n.sigma_ar1 > 0 or n.autocovariance, "noise.sigma_white",
+        (n.sigma_white > 0 or n.sigma_ar1 > 0 or acov, "noise.sigma_white",
          n.sigma_white, "the noise model has zero variance; set sigma_white or sigma_ar1"),
+        (not acov or s_lo**2 <= acov[0] <= s_hi**2, "noise.autocovariance[0]",
+         acov[0] if acov else None, f"the variance must lie in [{s_lo**2:g}, {s_hi**2:g}] rad²"),
+        (not acov or max(abs(v) for v in acov) <= acov[0], "noise.autocovariance",
+         list(acov), "no lag may exceed lag 0 (the variance) in magnitude"),
         (e.window >= 4, "estimator.window", e.window,
          "need at least 4 samples to identify 3 unknowns"),
+        (e.window <= MAX_WINDOW, "estimator.window", e.window,
+         f"must be ≤ {MAX_WINDOW} samples"),
         (e.basis in BASES, "estimator.basis", e.basis, f"choose one of {BASES}"),
         (e.compensation in COMPENSATIONS, "estimator.compensation", e.compensation,
          f"choose one of {COMPENSATIONS}"),
-        (e.hop >= 1, "estimator.hop", e.hop, "must be ≥ 1"),
-        (e.max_gap >= 0, "estimator.max_gap", e.max_gap, "must be ≥ 0"),
+        (abs(e.delta_omega) <= 0.5 * i.omega, "estimator.delta_omega", e.delta_omega,
+         f"|Δω| must be ≤ ω/2 = {0.5 * i.omega:.6g} rad/s (a first-order frequency error)"),
+        (len(e.nuisance_hz) <= MAX_NUISANCE, "estimator.nuisance_hz",
+         list(e.nuisance_hz), f"at most {MAX_NUISANCE} frequencies"),
+        (all(0 < f < 0.5 / i.delta0 for f in e.nuisance_hz), "estimator.nuisance_hz",
+         list(e.nuisance_hz),
+         f"each frequency must lie in (0, 1/(2·δ0)) = (0, {0.5 / i.delta0:g}) Hz"),
+        (1 <= e.hop <= MAX_HOP, "estimator.hop", e.hop, f"must be in [1, {MAX_HOP}]"),
+        (0 <= e.max_gap <= MAX_GAP, "estimator.max_gap", e.max_gap,
+         f"must be in [0, {MAX_GAP}] samples"),
         (0 <= p.can_base_id < (1 << (29 if p.can_extended_id else 11)) - 0x10,
          "protocol.can_base_id", p.can_base_id,
          "must leave room for 16 ids below the top of the 11-bit (or 29-bit) id space"),
     ]
     for ok, key, value, reason in checks:
         if not ok:
-            raise ConfigError(f"{key} = {value!r}: {reason}")
+            raise ConfigError(f"{key} = {_short(value)}: {reason}")
     w = i.omega * i.delta0
     if w >= math.pi:
         raise ConfigError(
             f"instrument.frequency_hz = {i.frequency_hz!r}: ω·δ0 = {w:.3g} ≥ π, the swing is "
             "above the Nyquist frequency of the sampling")
+    if (i.omega + abs(e.delta_omega)) * i.delta0 >= math.pi:
+        raise ConfigError(
+            f"estimator.delta_omega = {e.delta_omega!r}: ω + |Δω| is above the Nyquist "
+            "frequency of the sampling")
     return cfg
+
+
+def memory_budget_mb() -> float:
+    """The estimator's memory budget (MB): ``--memory-budget`` (which sets
+    ``ACCEL_RT_MEMORY_BUDGET_MB`` for the command and its worker processes) or 512."""
+    raw = os.environ.get(MEMORY_BUDGET_ENV)
+    if raw is None or raw == "":
+        return DEFAULT_MEMORY_BUDGET_MB
+    v = _finite(raw) if _is_number(raw) else None
+    if v is None or v <= 0:
+        raise ConfigError(f"{MEMORY_BUDGET_ENV} = {raw!r}: must be a number of MB > 0")
+    return v
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+#: bytes per window sample (fixed part, per model column) and per ring-buffer slot;
+#: fitted to tracemalloc + RSS of ``build_estimator`` + ``pipeline_for`` (docs/EXIT_STATUS.md)
+_BYTES_FIXED, _BYTES_PER_K, _BYTES_PER_K_COLUMN, _BYTES_PER_SLOT = 5e6, 400.0, 100.0, 100.0
+#: compensation = "refined": its table of pendulum swings through the weights, per sample
+_BYTES_PER_K_REFINED = 1300.0
+#: noise.autocovariance up to this K is solved densely: K×K matrices (noise._DENSE_MAX_K)
+_DENSE_MAX_K, _DENSE_COPIES = 3000, 2.0
+
+
+def estimator_memory_bytes(cfg: Config) -> float:
+    """About how many bytes the estimator and the pipeline's buffers take for ``cfg``
+    (the weights' precompute and the ring buffer; the formula is in docs/EXIT_STATUS.md)."""
+    e = cfg.estimator
+    K = e.window
+    p = 3 + 2 * len(e.nuisance_hz) + int(e.drift) + 2 * int(e.robust)
+    capacity = max(2 * K, K + 4096, 2 * K + e.hop)
+    per_k = _BYTES_PER_K + _BYTES_PER_K_COLUMN * p
+    if e.compensation == "refined":
+        per_k += _BYTES_PER_K_REFINED
+    total = _BYTES_FIXED + K * per_k + _BYTES_PER_SLOT * capacity
+    if cfg.noise.autocovariance and K <= _DENSE_MAX_K:
+        total += _DENSE_COPIES * 8.0 * K * K
+    return total
+
+
+def check_memory(cfg: Config, budget_mb: float | None = None) -> None:
+    """ConfigError when the estimator would need more than the memory budget."""
+    budget = memory_budget_mb() if budget_mb is None else budget_mb
+    need = estimator_memory_bytes(cfg)
+    if need <= budget * 1e6:
+        return
+    e = cfg.estimator
+    culprit = "estimator.hop" if e.hop > 2 * e.window and e.hop > 4096 else "estimator.window"
+    value = e.hop if culprit == "estimator.hop" else e.window
+    raise ConfigError(f"{culprit} = {value} would need about {_size(need)} for the "
+                      f"estimator's weights and buffers (budget {budget:g} MB): lower "
+                      f"{culprit} or raise --memory-budget")
+
+
+def _size(n: float) -> str:
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if n >= scale:
+            return f"{n / scale:.2g} {unit}" if n / scale < 10 else f"{n / scale:.0f} {unit}"
+    return f"{n / 1e3:.0f} kB"
 
 
 def from_dict(data: dict, source: str = "<dict>", base: Config = DEFAULT) -> Config:
@@ -266,10 +408,28 @@ def load_config(path: str | Path | None) -> Config:
 
 
 def read_toml(path: Path, what: str) -> dict:
-    """The TOML table in ``path``; ConfigError ("no such {what} file", "not valid TOML")."""
+    """The TOML table in ``path``; ConfigError for a missing path, a directory, a FIFO or
+    device (checked before opening: never blocks), an unreadable or binary file, bad TOML."""
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such {what} file") from None
+        check_input_file(path, f"{what} file")
+    except InputFileError as exc:
+        raise ConfigError(str(exc)) from None
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    if len(data) > _MAX_TOML_BYTES:
+        raise ConfigError(f"{path}: {len(data)} bytes is too large for a TOML {what} file "
+                          f"(limit {_MAX_TOML_BYTES // (1 << 20)} MiB; not a {what}?)")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path} is not a UTF-8 text file (not a TOML {what}?)") from None
+    if "\x00" in text:
+        raise ConfigError(f"{path} is a binary file, not a TOML {what}")
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML (nested too deeply)") from None

@@ -38,6 +38,7 @@ import numpy as np
 
 from ..config import ConfigError, from_dict, load_config
 from ..estimation import fit_noise, fit_ringdown
+from ._common import check_number, input_file
 
 NAME = "calibrate"
 HELP = "measure ω, ξ (ring-down record) or the noise model (static record) from a file"
@@ -392,11 +393,26 @@ def _fmt(v, e):
     return f"{v:.10g} ± {e:.2g}"
 
 
-def run(args) -> int:
-    base = load_config(args.config) if args.config else None
-    cfg0 = base if base is not None else load_config(None)
+def check_options(args) -> None:
+    """The numeric options in their ranges and the record a readable regular file."""
+    from ..config import DELTA0_RANGE
+
     if args.delta0 is not None and not (math.isfinite(args.delta0) and args.delta0 > 0):
         raise ValueError(f"--delta0 {args.delta0}: must be a number of seconds > 0")
+    check_number("--delta0", args.delta0, lo=DELTA0_RANGE[0], hi=DELTA0_RANGE[1], unit="s")
+    check_number("--start", args.start, lo=0, hi=1e9, unit="s")
+    check_number("--stop", args.stop, lo=0, lo_open=True, hi=1e9, unit="s")
+    if args.start is not None and args.stop is not None and args.stop <= args.start:
+        raise ValueError(f"--stop {args.stop} must be after --start {args.start}")
+    check_number("--keep-autocovariance", args.keep_autocovariance, lo=0, hi=1_000_000,
+                 unit="lags")
+    input_file(args.file, "file")
+
+
+def run(args) -> int:
+    check_options(args)
+    base = load_config(args.config) if args.config else None
+    cfg0 = base if base is not None else load_config(None)
     if args.plot:
         try:
             import matplotlib  # noqa: F401

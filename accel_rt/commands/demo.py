@@ -27,13 +27,14 @@ import can
 from firmware_protocol import HealthState
 
 from .. import __version__
-from ..config import from_dict, load_config
+from ..config import check_memory, from_dict, load_config
 from ..drivers import CanSource, LinkError, SerialSource
 from ..emulator import Emulator, SerialPty, SlcanPty, Truth, load_scenario
 from ..emulator.scenario import FaultSpec, Profile, Swing
 from ..emulator.scoring import RecordingSink, faults_accounted, format_report, score
 from ..stream import Pipeline
 from ..stream.runtime import Runtime
+from ._common import add_memory_budget_argument, check_number
 
 G = 9.80665
 NAME = "demo"
@@ -56,6 +57,7 @@ def add_arguments(d):
     d.add_argument("--clean", action="store_true", help="no line faults")
     d.add_argument("--fast", action="store_true", help="as fast as the pty accepts")
     d.add_argument("--seed", type=int, default=1)
+    add_memory_budget_argument(d)
 
 
 def _scenario(args):
@@ -99,11 +101,21 @@ def _source(kind: str, path: str, cfg):
     return CanSource(bus, layout, False, describe=f"slcan {path}")
 
 
+def check_options(args) -> None:
+    """The numeric options in their ranges (the instrument's go through the config's)."""
+    check_number("--duration", args.duration, lo=0, lo_open=True, hi=1e6, unit="s")
+    check_number("--amplitude", args.amplitude, lo=0, lo_open=True, hi=90, unit="degrees")
+    check_number("--g", args.g, lo=-1000, hi=1000, unit="g")
+    check_number("--seed", args.seed, lo=0, hi=2**63 - 1)
+    check_number("--memory-budget", args.memory_budget, lo=0, lo_open=True, hi=1e7,
+                 unit="MB")
+
+
 def run(args) -> int:
-    if not args.duration > 0:
-        raise ValueError(f"--duration {args.duration}: must be > 0 seconds")
+    check_options(args)
     sc = _scenario(args)
     cfg = sc.config
+    check_memory(cfg)
     K = cfg.estimator.window
     delta0 = cfg.instrument.delta0
     if args.duration < 1.5 * K * delta0:

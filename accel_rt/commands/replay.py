@@ -39,7 +39,14 @@ from ..replay import (
     format_summary,
     replay_files,
 )
-from ._common import add_estimator_arguments, bus_config
+from ._common import (
+    add_estimator_arguments,
+    bus_config,
+    check_estimator_options,
+    check_number,
+    dbc_file,
+    input_file,
+)
 
 NAME = "replay"
 HELP = "replay captures and bus logs through the pipeline: CSV/Parquet, plots, summary"
@@ -261,10 +268,15 @@ def _publish(res, args) -> int:
 
 
 def run(args) -> int:
+    check_estimator_options(args)
+    check_number("--jobs", args.jobs, lo=1, hi=256)
+    if args.dbc:
+        dbc_file(args.dbc)
     paths = expand_inputs(args.inputs)
+    for p in paths:  # a FIFO or a device would block the reader: refused before any work
+        if os.path.lexists(p):
+            input_file(p, "recording (a capture or a CAN log)")
     many = len(paths) > 1
-    if args.hop is not None and args.hop < 1:
-        raise ValueError(f"--hop {args.hop}: must be ≥ 1")
     if args.realtime and not args.publish:
         raise ValueError("--realtime paces --publish; give --publish too")
     if args.publish and many:
@@ -281,9 +293,9 @@ def run(args) -> int:
         if not have_pyarrow():
             raise ValueError("--parquet needs pyarrow, which is not installed: "
                              "pip install 'accel-rt[parquet]'")
-    from ..config import load_config
+    from ..config import check_memory, load_config
 
-    load_config(args.config)  # a bad config is one sentence, before any work
+    check_memory(load_config(args.config))  # a bad config is one sentence, before any work
     progress = args.progress if args.progress is not None else sys.stderr.isatty()
     opt = ReplayOptions(config=args.config, hop=args.hop, max_gap=args.max_gap,
                         exact=args.exact, dbc=args.dbc, dbc_message=args.dbc_message,
