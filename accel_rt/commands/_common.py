@@ -50,11 +50,14 @@ def check_number(option: str, value, *, lo=None, hi=None, lo_open: bool = False,
         and (hi is None or value <= hi)
     if not ok:
         what = "a finite number " if not finite else ""
-        raise ValueError(f"{option} {value}: must be {what}{want}" + (f" ({why})" if why
+        shown = value if isinstance(value, int) else _num(value)
+        raise ValueError(f"{option} {shown}: must be {what}{want}" + (f" ({why})" if why
                                                                      else ""))
 
 
 def _num(x) -> str:
+    if isinstance(x, int):
+        return str(x)
     return str(int(x)) if float(x).is_integer() and abs(x) < 1e16 else f"{x:g}"
 
 
