@@ -83,7 +83,8 @@ def _encode(counts, start: int, per_frame: int, boot: bool) -> bytes:
 
 
 def burst(samples: int = 3_000_000, per_frame: int = 256, max_lag: float = 2.0,
-          warm_s: float = 1.0, extra_args=(), timeout: float = 120.0) -> dict:
+          rate: float = 2e6, warm_s: float = 1.0, extra_args=(),
+          timeout: float = 120.0) -> dict:
     """Run one burst against a host process; return the figures (see the module doc)."""
     rng = np.random.default_rng(5)
     n_warm = int(warm_s * 1000)
@@ -134,9 +135,14 @@ def burst(samples: int = 3_000_000, per_frame: int = 256, max_lag: float = 2.0,
             def write():
                 t0 = time.monotonic()
                 view = memoryview(data)
+                per_byte = samples / len(data)
                 k = 0
                 while k < len(view):
                     k += os.write(master, view[k:k + (1 << 16)])
+                    if rate:  # paced: never ahead of ``rate`` samples/s
+                        ahead = k * per_byte / rate - (time.monotonic() - t0)
+                        if ahead > 0:
+                            time.sleep(ahead)
                 wrote["s"] = time.monotonic() - t0
                 done.set()
 
@@ -176,6 +182,7 @@ def burst(samples: int = 3_000_000, per_frame: int = 256, max_lag: float = 2.0,
         "python": platform.python_version(), "cores": os.cpu_count(),
         "load_avg": os.getloadavg()[0], "samples_burst": samples, "per_frame": per_frame,
         "burst_bytes": len(data), "max_lag_s": max_lag, "samples_sent": sent,
+        "rate_asked_sps": rate,
         "burst_write_s": wrote.get("s"),
         "burst_rate_sps": samples / wrote["s"] if wrote.get("s") else None,
         "drain_after_write_s": t_drained - t_written if t_written else None,
@@ -199,12 +206,16 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=3_000_000)
     ap.add_argument("--per-frame", type=int, default=256)
     ap.add_argument("--max-lag", type=float, default=2.0)
+    ap.add_argument("--rate", type=float, default=2e6,
+                    help="samples/s the burst is written at, at most (0: as fast as the "
+                    "pty takes it)")
     ap.add_argument("--json", metavar="F", help="also write the figures as JSON")
     a = ap.parse_args(argv)
-    r = burst(a.samples, a.per_frame, a.max_lag)
+    r = burst(a.samples, a.per_frame, a.max_lag, a.rate)
     print(f"python {r['python']}, {r['cores']} cores, load {r['load_avg']:.2f}; burst of "
-          f"{a.samples} samples ({a.per_frame} per frame, {r['burst_bytes']} bytes) after "
-          f"1 s at 1 kHz, default configuration, --max-lag {a.max_lag:g}\n")
+          f"{a.samples} samples ({a.per_frame} per frame, {r['burst_bytes']} bytes, written "
+          f"at ≤ {a.rate / 1e6:g} M samples/s) after 1 s at 1 kHz, default configuration, "
+          f"--max-lag {a.max_lag:g}\n")
     rate = r["burst_rate_sps"]
     rows = [
         ("burst written in (s)", f"{r['burst_write_s']:.2f}"),

@@ -92,7 +92,7 @@ class Runtime:
                  health_period: float = 1.0, duration: float | None = None,
                  max_lag: float = 2.0, backoff: tuple[float, float] = (0.05, 2.0),
                  log=None, open_timeout: float | None = None,
-                 max_step_samples: int = 65536, stop_budget: float = 0.25,
+                 max_step_samples: int = 32768, stop_budget: float = 0.15,
                  stall_after: float = 3.0, stall_repeat: float = 30.0) -> None:
         self.source = source
         self.pipeline = pipeline
@@ -120,6 +120,10 @@ class Runtime:
         self._stall_said = -math.inf
         self._prog = None  # (t, frames_ok, bytes_in, bytes handled) at the last frame
         self._handled = 0  # bytes (serial) / messages (CAN) decoded by the main thread
+        self._queued = 0  # … queued by the reader (only the reader writes it)
+        self._units = 0  # bytes / messages decoded, and the samples they held
+        self._unit_samples = 0
+        self.step_rate: float | None = None  # samples/s of the estimation steps (EWMA)
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self.reconnects = 0
@@ -181,6 +185,7 @@ class Runtime:
                 t, tw = mono(), wall()
                 if cap is not None:
                     cap.put(tw, chunk)
+                self._queued += len(chunk)
                 q.put(("data", t, chunk, tw, seq))
                 seq += 1
 
@@ -298,12 +303,16 @@ class Runtime:
             if kind == "data":
                 self.chunks += 1
                 self._handled += len(payload)
-                if not final and (now - t > self.max_lag or self._past_stop(now, stopping)):
+                if not final and (now - t > self.max_lag or self._past_stop(now, stopping)
+                                  or self._hopeless()):
                     if feed:  # in order: what came before is estimated first
                         self._feed(feed, walls)
                         feed, walls, n_feed = [], [], 0
                     before = pipe.stats.samples_behind
-                    pipe.skip(src.decode(payload), t)
+                    items = src.decode(payload)
+                    self._units += len(payload)
+                    self._unit_samples += _samples(items)
+                    pipe.skip(items, t)
                     if self._stop_at is not None and now - t <= self.max_lag:
                         self.samples_skipped_at_stop += pipe.stats.samples_behind - before
                     if len(item) > 4:
@@ -312,6 +321,7 @@ class Runtime:
                     if skipped is not None:
                         self._skipped(skipped)
                         skipped = None
+                    n0 = n_feed
                     if type(payload) is list:
                         # CAN: each message with its own receive time, the one a log keeps
                         for m in payload:
@@ -324,10 +334,14 @@ class Runtime:
                         feed.append((t, items))
                         walls.append(item[3] if len(item) > 3 else t)
                         n_feed += _samples(items)
+                    self._units += len(payload)
+                    self._unit_samples += n_feed - n0
                     if n_feed >= cap and not final:
                         self._feed(feed, walls)  # one bounded step
                         feed, walls, n_feed = [], [], 0
                         now = time.monotonic()  # the lag and a stop, looked at again
+                        if self._stop_at is not None:
+                            cap = min(cap, 8192)
                 if len(item) > 4:
                     self._last_seq = item[4]
                 continue
@@ -354,6 +368,17 @@ class Runtime:
             self._skipped(skipped)
         if feed:
             self._feed(feed, walls)
+
+    def _hopeless(self) -> bool:
+        """More is queued than the estimator can take before it is ``max_lag`` s old (the
+        backlog in samples, from the bytes queued and the samples per byte seen so far,
+        over the measured step rate): the oldest read is skipped now rather than after
+        it aged, so the backlog — and the work at a stop — stay bounded in a burst."""
+        rate = self.step_rate
+        if rate is None or not self._units:
+            return False
+        backlog = (self._queued - self._handled) * self._unit_samples / self._units
+        return backlog > rate * self.max_lag
 
     def _past_stop(self, now: float, stopping: bool) -> bool:
         """A stop was asked more than ``stop_budget`` s ago (or, draining after the loop,
@@ -408,7 +433,13 @@ class Runtime:
 
     def _feed(self, feed, walls) -> None:
         ends: list = []
+        st = self.pipeline.stats
+        n0, t0 = st.samples_in, time.perf_counter()
         est = self.pipeline.feed_many(feed, ends)
+        n, dt = st.samples_in - n0, time.perf_counter() - t0
+        if n >= 4096 and dt > 0:  # steps big enough to time: the estimator's rate
+            r = n / dt
+            self.step_rate = r if self.step_rate is None else 0.7 * self.step_rate + 0.3 * r
         if len(est):
             self._publish(est, _times_of(est.index, ends, walls))
 
