@@ -35,7 +35,7 @@ import serial
 
 from firmware_protocol import CanEncoder
 
-from ..config import load_config
+from ..config import check_memory, load_config
 from ..drivers import (
     CanPublisher,
     CanSource,
@@ -50,10 +50,18 @@ from ..drivers import (
 )
 from ..stream import hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
-from ._common import add_estimator_arguments, bus_config
+from ._common import (
+    add_estimator_arguments,
+    bus_config,
+    check_estimator_options,
+    check_number,
+    dbc_file,
+)
 
 #: exit statuses of ``accel-rt run`` (2 is also the CLI's for any ValueError)
 EXIT_OK, EXIT_REFUSED, EXIT_OUTPUT_FAILED = 0, 2, 3
+#: the smallest --capture-max-bytes: a piece below it holds about one read
+CAPTURE_MIN_BYTES = 4096
 EXIT_NO_DATA = 1  # the run completed but not one sample was decoded (3 wins over it)
 
 NAME = "run"
@@ -143,12 +151,27 @@ def _check_outputs(args) -> None:
         seen[key] = opt
 
 
+def check_options(args) -> None:
+    """Every numeric option of ``run`` in its documented range (docs/EXIT_STATUS.md)."""
+    check_estimator_options(args)
+    check_number("--duration", args.duration, lo=0, lo_open=True, hi=1e9, unit="s")
+    check_number("--max-lag", args.max_lag, lo=0, lo_open=True, hi=86400, unit="s")
+    check_number("--health-period", args.health_period, lo=0, lo_open=True, hi=3600,
+                 unit="s")
+    check_number("--baud", args.baud, lo=1, hi=100_000_000, unit="bit/s")
+    check_number("--capture-max-bytes", args.capture_max_bytes, lo=CAPTURE_MIN_BYTES,
+                 hi=2**62, unit="bytes", why="a smaller piece holds about one read: the "
+                 "capture would open a new file for every read")
+    if args.dbc:
+        dbc_file(args.dbc)
+
+
 def run(args) -> int:
+    check_options(args)
     _check_outputs(args)
     cfg = load_config(args.config)
+    check_memory(cfg)
     hop, max_gap = hop_and_max_gap(cfg, args.hop, args.max_gap)
-    if args.duration is not None and args.duration <= 0:
-        raise ValueError(f"--duration {args.duration}: must be > 0 seconds")
     bus_cfg = bus_config(args)
     layout = cfg.protocol.can_layout()
     fd = bool(bus_cfg and bus_cfg.get("fd")) or cfg.protocol.can_fd
