@@ -2,13 +2,16 @@
 
     reader thread:  source.read() ─► (t, chunk) ─► capture queue (everything, always)
                                                 └► pipeline queue
-    main thread:    drain the queue ─► source.decode ─► Pipeline.feed (one vectorized
-                    step for all that arrived) ─► Output frames ─► sinks; Health ~1 Hz
+    main thread:    drain the queue ─► source.decode ─► Pipeline.feed_many (vectorized
+                    steps of ≤ ~max_step_samples) ─► Output frames ─► sinks; Health ~1 Hz
 
 The reader only reads and enqueues, so a slow estimator never stalls the port or the
 capture. When the oldest queued chunk is older than ``max_lag`` s, its samples are
 accounted (index tracker, counters: ``samples_behind``) but not estimated and the
-window restarts — the drop shows in the estimates, never in the capture. A failing
+window restarts — the drop shows in the estimates, never in the capture; so is the oldest
+read while more is queued than the estimator can take within ``max_lag`` (a burst), and
+whatever is still queued ``stop_budget`` s after a stop. Stalls (bytes but no frame,
+nothing at all) are said after ``stall_after`` s (``info()["stall"]``). A failing
 source (``LinkError``) is reopened with exponential backoff; the window restarts.
 
 Sources provide ``open() close() read() decode(chunk) link_stats() decoder_stats()``
