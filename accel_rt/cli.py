@@ -25,14 +25,13 @@ import sys
 import traceback
 
 from . import __version__, commands
-from .commands._common import check_number
-from .config import MEMORY_BUDGET_ENV
 
 #: exit statuses (docs/EXIT_STATUS.md); the commands return 0, 1, 3, 4 themselves
 EXIT_OK, EXIT_NOTHING, EXIT_REFUSED, EXIT_OUTPUT_FAILED, EXIT_DAMAGED = 0, 1, 2, 3, 4
 EXIT_SOFTWARE = 70  # EX_SOFTWARE: an unexpected exception, a bug
 EXIT_INTERRUPTED = 130
 DEBUG_ENV = "ACCEL_RT_DEBUG"
+MEMORY_BUDGET_ENV = "ACCEL_RT_MEMORY_BUDGET_MB"  # accel_rt.config.MEMORY_BUDGET_ENV
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,6 +61,8 @@ def main(argv=None) -> int:
     name = f"accel-rt {args.command}"
     saved = os.environ.get(MEMORY_BUDGET_ENV)
     try:
+        from .commands._common import check_number  # imported by build_parser already
+
         budget = getattr(args, "memory_budget", None)
         if budget is not None:  # the command and its worker processes (replay) see it
             check_number("--memory-budget", budget, lo=0, lo_open=True, hi=1e7, unit="MB")

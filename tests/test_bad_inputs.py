@@ -268,6 +268,9 @@ def test_memory_budget_sentence(tmp_path, capsys):
     assert main(["run", "--memory-budget", "1", "--serial", "loop://"]) == 2
     assert "estimator.window = 2000 would need about" in _one_line(capsys)
     assert "ACCEL_RT_MEMORY_BUDGET_MB" not in os.environ  # restored after the command
+    from accel_rt import cli, config
+
+    assert cli.MEMORY_BUDGET_ENV == config.MEMORY_BUDGET_ENV
 
 
 def test_memory_estimate_is_honest():
