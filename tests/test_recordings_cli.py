@@ -17,7 +17,7 @@ from accel_rt.drivers.capture import read_capture
 def _emulate(tmp_path, transport):
     link = tmp_path / "dev"
     em = subprocess.Popen([sys.executable, "-m", "accel_rt.cli", "emulate", "--transport",
-                           transport, "--duration", "4", "--host-timeout", "60", "--link",
+                           transport, "--duration", "4", "--host-timeout", "30", "--link",
                            str(link)],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t_end = time.monotonic() + 30
