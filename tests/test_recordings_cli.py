@@ -34,7 +34,7 @@ def _cli(*args, timeout=120):
 
 @pytest.mark.parametrize("transport,source,name,max_bytes", [
     ("serial-pty", ["--serial"], "c.artcap", 6000),
-    ("slcan-pty", ["-i", "slcan", "-c"], "c.blf", 3000),
+    ("slcan-pty", ["-i", "slcan", "-c"], "c.blf", 4096),
     ("slcan-pty", ["-i", "slcan", "-c"], "c.log", 40000),
 ], ids=["serial", "slcan-blf", "slcan-log"])
 def test_rotated_live_capture_replays_to_the_live_csv_byte_for_byte(

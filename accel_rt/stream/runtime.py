@@ -442,7 +442,10 @@ class Runtime:
         n, dt = st.samples_in - n0, time.perf_counter() - t0
         if n >= 4096 and dt > 0:  # steps big enough to time: the estimator's rate
             r = n / dt
-            self.step_rate = r if self.step_rate is None else 0.7 * self.step_rate + 0.3 * r
+            # the best rate seen: the first steps include one-time costs (compiling, cold
+            # caches), and an underestimate would skip input the estimator could have
+            # taken; a truly slower estimator still meets the --max-lag rule
+            self.step_rate = r if self.step_rate is None else max(self.step_rate, r)
         if len(est):
             self._publish(est, _times_of(est.index, ends, walls))
 
