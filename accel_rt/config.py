@@ -243,6 +243,10 @@ def _coerce(section, key, value, default):
     raise AssertionError(name)  # pragma: no cover
 
 
+#: The longest swing period (samples) the refined compensation's bias map follows.
+MAX_REFINED_PERIOD = 1e6
+
+
 def _validate(cfg: Config) -> Config:
     i, n, e, p = cfg.instrument, cfg.noise, cfg.estimator, cfg.protocol
     d_lo, d_hi = DELTA0_RANGE
@@ -302,6 +306,14 @@ def _validate(cfg: Config) -> Config:
         raise ConfigError(
             f"instrument.frequency_hz = {i.frequency_hz!r}: ω·δ0 = {w:.3g} ≥ π, the swing is "
             "above the Nyquist frequency of the sampling")
+    period = 2 * math.pi / (i.omega * i.delta0)
+    if e.compensation == "refined" and period > MAX_REFINED_PERIOD:
+        # its bias map follows the estimator over one full swing period, sample by sample
+        raise ConfigError(
+            f"instrument.frequency_hz = {i.frequency_hz!r}: a swing period of {period:.3g} "
+            f"samples is longer than the refined compensation can map (≤ "
+            f"{MAX_REFINED_PERIOD:g}); check frequency_hz and delta0, or use estimator."
+            "compensation = \"paper\" or \"none\"")
     if (i.omega + abs(e.delta_omega)) * i.delta0 >= math.pi:
         raise ConfigError(
             f"estimator.delta_omega = {e.delta_omega!r}: ω + |Δω| is above the Nyquist "
