@@ -250,3 +250,29 @@ def test_replay_dbc_of_a_written_log(tmp_path, capsys):
     assert np.all(b["flags"][near] == int(OutputFlags.GAP_DEGRADED))
     assert np.all(b["flags"][~near] == int(OutputFlags.TRACKING))
     assert np.max(np.abs(b["acceleration"] - c["acceleration"])) < 1e-6
+
+
+def test_dbc_max_angle_option(tmp_path, capsys):
+    dbc, msg = _dbc(tmp_path, SCALED)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CFG_TOML)
+    log = tmp_path / "clean.asc"
+    with can.ASCWriter(str(log)) as w:
+        for m in _messages(msg, True):
+            w.on_message_received(m)
+    base = ["replay", str(log), "--config", str(cfg), "--dbc", str(dbc), "--dbc-message",
+            "TiltSensor", "--dbc-angle", "Tilt", "--dbc-counter", "Cnt"]
+    for bad in ("0", "-1", "nan"):
+        assert main([*base, "--dbc-max-angle", bad]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--dbc-max-angle" in err and "Traceback" not in err
+    # a limit below every angle: each sample is invalid, masked and counted — none estimated
+    summary = tmp_path / "s.json"
+    rc = main([*base, "--dbc-max-angle", "1e-12", "--summary-json", str(summary)])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    if rc == 0:
+        s = json.loads(summary.read_text())
+        assert s["decoder"]["out_of_range"] == N and s["estimates"] == 0
+    else:
+        assert rc == 1

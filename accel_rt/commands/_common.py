@@ -99,3 +99,13 @@ def dbc_file(path) -> None:
         check_input_file(path, "DBC file")
     except InputFileError as exc:
         raise ValueError(f"--dbc {path}: cannot read the DBC ({exc.reason})") from None
+
+
+def dbc_limit(args) -> dict:
+    """``--dbc-max-angle`` as DbcSource's ``max_abs_angle`` keyword (empty: its default),
+    refused unless a positive finite number of radians."""
+    v = getattr(args, "dbc_max_angle", None)
+    if v is None:
+        return {}
+    check_number("--dbc-max-angle", v, lo=0.0, hi=10.0, lo_open=True, unit="rad")
+    return {"max_abs_angle": float(v)}

@@ -45,6 +45,7 @@ from ._common import (
     check_estimator_options,
     check_number,
     dbc_file,
+    dbc_limit,
     input_file,
 )
 
@@ -66,6 +67,10 @@ def add_arguments(p):
     src.add_argument("--dbc-angle", metavar="SIGNAL", help="signal with the angle")
     src.add_argument("--dbc-counter", metavar="SIGNAL", help="signal with a sample counter")
     src.add_argument("--dbc-unit", metavar="UNIT", help="angle unit if the DBC has none")
+    src.add_argument("--dbc-max-angle", type=float, metavar="RAD",
+                     help="largest |angle| accepted from the DBC signal, rad (0.5): "
+                          "beyond it, or outside the signal's DBC minimum/maximum, a sample "
+                          "is invalid (masked, counted)")
     out = p.add_argument_group("outputs (with several inputs: a directory or a {name} pattern)")
     out.add_argument("--csv", metavar="F", help="every estimate as CSV")
     out.add_argument("--parquet", metavar="F", help="every estimate as Parquet (pyarrow)")
@@ -300,7 +305,8 @@ def run(args) -> int:
     opt = ReplayOptions(config=args.config, hop=args.hop, max_gap=args.max_gap,
                         exact=args.exact, dbc=args.dbc, dbc_message=args.dbc_message,
                         dbc_angle=args.dbc_angle, dbc_counter=args.dbc_counter,
-                        dbc_unit=args.dbc_unit, keep_outputs=bool(args.can_log or args.publish),
+                        dbc_unit=args.dbc_unit, dbc_max_angle=dbc_limit(args).get("max_abs_angle"),
+                        keep_outputs=bool(args.can_log or args.publish),
                         progress=progress and not many)
     if args.dbc:
         # a wrong DBC is the same sentence for every file: check it once, up front
@@ -309,7 +315,7 @@ def run(args) -> int:
         if not (args.dbc_message and args.dbc_angle):
             raise ValueError("--dbc needs --dbc-message and --dbc-angle")
         DbcSource(lambda: None, args.dbc, args.dbc_message, args.dbc_angle, args.dbc_counter,
-                  args.dbc_unit)
+                  args.dbc_unit, **dbc_limit(args))
     writer = _Writer(args, _plan_outputs(args, paths))
     results = replay_files(paths, opt, jobs=max(1, args.jobs),
                            writer=None if args.publish else writer)

@@ -56,6 +56,7 @@ from ._common import (
     check_estimator_options,
     check_number,
     dbc_file,
+    dbc_limit,
 )
 
 #: exit statuses of ``accel-rt run`` (2 is also the CLI's for any ValueError)
@@ -78,6 +79,10 @@ def add_arguments(p):
     src.add_argument("--dbc-angle", metavar="SIGNAL", help="DBC signal with the angle")
     src.add_argument("--dbc-counter", metavar="SIGNAL", help="DBC signal with a sample counter")
     src.add_argument("--dbc-unit", metavar="UNIT", help="angle unit if the DBC has none")
+    src.add_argument("--dbc-max-angle", type=float, metavar="RAD",
+                     help="largest |angle| accepted from the DBC signal, rad (0.5): "
+                          "beyond it, or outside the signal's DBC minimum/maximum, a sample "
+                          "is invalid (masked, counted)")
     add_estimator_arguments(p)
     out = p.add_argument_group("outputs")
     out.add_argument("--publish", action="append", default=[], metavar="serial[:URL]|can",
@@ -186,7 +191,7 @@ def run(args) -> int:
                 raise ValueError("--dbc needs --dbc-message and --dbc-angle")
             source = DbcSource(_bus_factory(bus_cfg), args.dbc, args.dbc_message,
                                args.dbc_angle, args.dbc_counter, args.dbc_unit,
-                               describe=desc)
+                               describe=desc, **dbc_limit(args))
         else:
             source = CanSource(_bus_factory(bus_cfg), layout, fd, describe=desc)
     else:

@@ -83,6 +83,7 @@ class ReplayOptions:
     dbc_angle: str | None = None
     dbc_counter: str | None = None
     dbc_unit: str | None = None
+    dbc_max_angle: float | None = None  # None: DbcSource's default
     keep_outputs: bool = False  # Output frames (for a CAN log / publishing)
     progress: bool = False
 
@@ -170,7 +171,8 @@ def _open_input(path: Path, opt: ReplayOptions, cfg):
         if not (opt.dbc_message and opt.dbc_angle):
             raise ReplayInputError("--dbc needs --dbc-message and --dbc-angle")
         return DbcLogInput(path, opt.dbc, opt.dbc_message, opt.dbc_angle, opt.dbc_counter,
-                           opt.dbc_unit, pieces=pieces, notes=notes)
+                           opt.dbc_unit, pieces=pieces, notes=notes,
+                           max_abs_angle=opt.dbc_max_angle)
     if kind == "serial":
         return SerialCaptureInput(path, pieces, notes)
     return CanLogInput(path, cfg.protocol.can_layout(), pieces=pieces, notes=notes)

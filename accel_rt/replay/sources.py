@@ -394,13 +394,14 @@ class DbcLogInput(_Skips):
 
     def __init__(self, path: Path, dbc: str, message: str, angle: str,
                  counter: str | None = None, unit: str | None = None, *, pieces=None,
-                 notes=()) -> None:
+                 notes=(), max_abs_angle: float | None = None) -> None:
         from ..drivers import DbcSource
 
         super().__init__()
         self.path = path
         self.paths = [Path(p) for p in (pieces or [path])]
-        self.src = DbcSource(lambda: None, dbc, message, angle, counter, unit)
+        limit = {} if max_abs_angle is None else {"max_abs_angle": max_abs_angle}
+        self.src = DbcSource(lambda: None, dbc, message, angle, counter, unit, **limit)
         self.index_bits = self.src.index_bits
         self.fid = self.src.message.frame_id
         self.ext = self.src.message.is_extended_frame
