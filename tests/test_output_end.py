@@ -161,6 +161,19 @@ def capture_records(files) -> tuple[int, int]:
     return n, b
 
 
+
+def run_device(tmp_path, dev, monkeypatch, duration, *outputs):
+    """``accel-rt run`` on the Device's pty for ``duration`` s (health every 0.2 s) with
+    ``outputs`` (the output options), the Device closed after: (rc, err, t_end)."""
+    try:
+        rc, err, _, t_end = run_inprocess(
+            ["run", "--serial", dev.name, "--config", str(tmp_path / "c.toml"),
+             "--duration", str(duration), "--health-period", "0.2", *map(str, outputs)],
+            dev, monkeypatch)
+    finally:
+        dev.close()
+    return rc, err, t_end
+
 def by_output(summary) -> dict:
     return {o["output"]: o for o in summary["outputs_written"]}
 
@@ -176,14 +189,10 @@ def said_while_running(err: Stderr, name: str, t_end: float) -> float:
 def test_csv_on_a_full_disk(tmp_path, tmpfs, monkeypatch):
     (tmp_path / "c.toml").write_text(TOML)
     dev = Device(frames(300, 10), 0.004)  # 3000 samples, 2801 estimates in ~1.2 s
-    try:
-        rc, err, _, t_end = run_inprocess(
-            ["run", "--serial", dev.name, "--config", str(tmp_path / "c.toml"),
-             "--duration", "2.5", "--health-period", "0.2", "--csv", str(tmpfs / "o.csv"),
-             "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
-             str(tmp_path / "s.json")], dev, monkeypatch)
-    finally:
-        dev.close()
+    rc, err, t_end = run_device(
+        tmp_path, dev, monkeypatch, 2.5,
+        "--csv", str(tmpfs / "o.csv"), "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
+        str(tmp_path / "s.json"))
     assert rc == 3, err.text()
     said_while_running(err, str(tmpfs / "o.csv"), t_end)
     s = json.load(open(tmp_path / "s.json"))
@@ -211,14 +220,10 @@ def test_csv_on_a_full_disk(tmp_path, tmpfs, monkeypatch):
 def test_jsonl_on_a_full_disk(tmp_path, tmpfs, monkeypatch):
     (tmp_path / "c.toml").write_text(TOML)
     dev = Device(frames(300, 10), 0.004)
-    try:
-        rc, err, _, t_end = run_inprocess(
-            ["run", "--serial", dev.name, "--config", str(tmp_path / "c.toml"),
-             "--duration", "2.5", "--health-period", "0.2", "--jsonl",
-             str(tmpfs / "o.jsonl"), "--csv", str(tmp_path / "o.csv"), "--summary-json",
-             str(tmp_path / "s.json")], dev, monkeypatch)
-    finally:
-        dev.close()
+    rc, err, t_end = run_device(
+        tmp_path, dev, monkeypatch, 2.5,
+        "--jsonl", str(tmpfs / "o.jsonl"), "--csv", str(tmp_path / "o.csv"), "--summary-json",
+        str(tmp_path / "s.json"))
     assert rc == 3, err.text()
     said_while_running(err, str(tmpfs / "o.jsonl"), t_end)
     s = json.load(open(tmp_path / "s.json"))
@@ -234,14 +239,10 @@ def test_capture_on_a_full_disk(tmp_path, tmpfs, monkeypatch):
     (tmp_path / "c.toml").write_text(TOML)
     dev = Device(frames(250, 100), 0.006)  # 25000 samples, ~110 kB of capture in 1.5 s
     cap = tmpfs / "c.artcap"
-    try:
-        rc, err, _, t_end = run_inprocess(
-            ["run", "--serial", dev.name, "--config", str(tmp_path / "c.toml"),
-             "--duration", "3", "--health-period", "0.2", "--capture", str(cap),
-             "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
-             str(tmp_path / "s.json")], dev, monkeypatch)
-    finally:
-        dev.close()
+    rc, err, t_end = run_device(
+        tmp_path, dev, monkeypatch, 3,
+        "--capture", str(cap), "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
+        str(tmp_path / "s.json"))
     assert rc == 3, err.text()
     said_while_running(err, str(cap), t_end)
     s = json.load(open(tmp_path / "s.json"))
@@ -335,13 +336,9 @@ def test_jsonl_dev_full_runs_and_exits_3(tmp_path, monkeypatch):
     """JSON lines has no header to probe at start: /dev/full fails at the first block."""
     (tmp_path / "c.toml").write_text(TOML)
     dev = Device(frames(100, 10), 0.004)
-    try:
-        rc, err, _, t_end = run_inprocess(
-            ["run", "--serial", dev.name, "--config", str(tmp_path / "c.toml"),
-             "--duration", "1.5", "--health-period", "0.2", "--jsonl", "/dev/full",
-             "--csv", str(tmp_path / "o.csv")], dev, monkeypatch)
-    finally:
-        dev.close()
+    rc, err, t_end = run_device(
+        tmp_path, dev, monkeypatch, 1.5,
+        "--jsonl", "/dev/full", "--csv", str(tmp_path / "o.csv"))
     assert rc == 3
     said_while_running(err, "/dev/full", t_end)
     assert "jsonl /dev/full: 0 rows written, 801 lost" in err.text()
@@ -351,14 +348,10 @@ def test_jsonl_dev_full_runs_and_exits_3(tmp_path, monkeypatch):
 def test_two_failing_sinks_are_both_named(tmp_path, tmpfs, monkeypatch):
     (tmp_path / "c.toml").write_text(TOML)
     dev = Device(frames(300, 10), 0.004)
-    try:
-        rc, err, _, t_end = run_inprocess(
-            ["run", "--serial", dev.name, "--config", str(tmp_path / "c.toml"),
-             "--duration", "2.5", "--health-period", "0.2", "--jsonl", "/dev/full",
-             "--csv", str(tmpfs / "o.csv"), "--capture", str(tmp_path / "c.artcap"),
-             "--summary-json", str(tmp_path / "s.json")], dev, monkeypatch)
-    finally:
-        dev.close()
+    rc, err, t_end = run_device(
+        tmp_path, dev, monkeypatch, 2.5,
+        "--jsonl", "/dev/full", "--csv", str(tmpfs / "o.csv"), "--capture",
+        str(tmp_path / "c.artcap"), "--summary-json", str(tmp_path / "s.json"))
     assert rc == 3, err.text()
     said_while_running(err, "/dev/full", t_end)
     said_while_running(err, str(tmpfs / "o.csv"), t_end)
@@ -388,14 +381,10 @@ def test_csv_directory_vanishes(tmp_path, monkeypatch):
         shutil.rmtree(sub)
 
     threading.Thread(target=remove, daemon=True).start()
-    try:
-        rc, err, _, t_end = run_inprocess(
-            ["run", "--serial", dev.name, "--config", str(tmp_path / "c.toml"),
-             "--duration", "2.5", "--health-period", "0.2", "--csv", str(sub / "o.csv"),
-             "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
-             str(tmp_path / "s.json")], dev, monkeypatch)
-    finally:
-        dev.close()
+    rc, err, t_end = run_device(
+        tmp_path, dev, monkeypatch, 2.5,
+        "--csv", str(sub / "o.csv"), "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
+        str(tmp_path / "s.json"))
     assert rc == 3, err.text()
     said_while_running(err, str(sub / "o.csv"), t_end)
     s = json.load(open(tmp_path / "s.json"))
