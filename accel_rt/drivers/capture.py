@@ -717,29 +717,25 @@ def _v3_ok(data, pos: int, L: int):
 def _scan_v3(data, pos: int, s: CaptureScan, version: int) -> int:
     L = len(data)
     mv = memoryview(data)
-    unpack = _V3.unpack_from
-    crc_of = zlib.crc32
     while pos < L:
-        if pos + 32 <= L:
-            mark, kind, _r1, _r2, t, seq, n = unpack(data, pos)
-            end = pos + 32 + n
-            if (mark == MARKER and n <= MAX_RECORD and end <= L
-                    and crc_of(mv[pos:end - 4]) == _CRC.unpack_from(data, end - 4)[0]):
-                body = pos + 28
-                if kind == DATA:
-                    s.times.append(t)
-                    s.offs.append(body)
-                    s.lens.append(n)
-                    s.seqs.append(seq)
-                elif kind < _KINDS:
-                    if kind == PIECE:
-                        s.pieces.append((len(s.offs), _PIECE.unpack_from(data, body)[0]
-                                         if n >= 4 else 0))
-                    s.events.append((len(s.offs), t, kind, bytes(mv[body:body + n])))
-                else:
-                    s.unknown += 1
-                pos = end
-                continue
+        rec = _v3_ok(data, pos, L)
+        if rec is not None:
+            kind, t, seq, n, end = rec
+            body = pos + 28
+            if kind == DATA:
+                s.times.append(t)
+                s.offs.append(body)
+                s.lens.append(n)
+                s.seqs.append(seq)
+            elif kind < _KINDS:
+                if kind == PIECE:
+                    s.pieces.append((len(s.offs), _PIECE.unpack_from(data, body)[0]
+                                     if n >= 4 else 0))
+                s.events.append((len(s.offs), t, kind, bytes(mv[body:body + n])))
+            else:
+                s.unknown += 1
+            pos = end
+            continue
         if _header_at(data, pos):
             return pos  # the next piece of a concatenation
         # damage (or the cut end of the file): the next good record or header

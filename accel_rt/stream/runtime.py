@@ -126,7 +126,7 @@ class Runtime:
         self._queued = 0  # … queued by the reader (only the reader writes it)
         self._units = 0  # bytes / messages decoded, and the samples they held
         self._unit_samples = 0
-        self.step_rate: float | None = None  # samples/s of the estimation steps (EWMA)
+        self.step_rate: float | None = None  # samples/s: the best estimation step seen
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self.reconnects = 0
@@ -266,7 +266,7 @@ class Runtime:
             except queue.Empty:
                 pass
             if rest:
-                self._handle(rest, stopping=True)
+                self._handle(rest)
             self._health(time.monotonic())
             src.close()
             if self.capture is not None:
@@ -281,7 +281,7 @@ class Runtime:
                     self._sink_error(s, exc)
         return self.summary()
 
-    def _handle(self, batch, final: bool = False, stopping: bool = False) -> None:
+    def _handle(self, batch, final: bool = False) -> None:
         """Decode and estimate what the reader queued: ``("data", t, bytes[, t_unix,
         seq])``, ``("lost", t, text)``, ``("restored", t, None)``; replay also passes
         ``("skip", t, bytes)`` (a read the live run did not estimate) and ``("flush", t,
@@ -306,7 +306,7 @@ class Runtime:
             if kind == "data":
                 self.chunks += 1
                 self._handled += len(payload)
-                if not final and (now - t > self.max_lag or self._past_stop(now, stopping)
+                if not final and (now - t > self.max_lag or self._past_stop(now)
                                   or self._hopeless()):
                     if feed:  # in order: what came before is estimated first
                         self._feed(feed, walls)
@@ -383,9 +383,8 @@ class Runtime:
         backlog = (self._queued - self._handled) * self._unit_samples / self._units
         return backlog > rate * self.max_lag
 
-    def _past_stop(self, now: float, stopping: bool) -> bool:
-        """A stop was asked more than ``stop_budget`` s ago (or, draining after the loop,
-        the budget since the stop is spent)."""
+    def _past_stop(self, now: float) -> bool:
+        """A stop was asked (or the duration ended) more than ``stop_budget`` s ago."""
         at = self._stop_at
         return at is not None and now - at > self.stop_budget
 
