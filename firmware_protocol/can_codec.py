@@ -49,6 +49,7 @@ __all__ = [
     "CAN_MESSAGES",
     "CanLayout",
     "CanFrame",
+    "BOOT_BIT",
     "CanEncoder",
     "CanDecoder",
     "encode_can",
@@ -207,7 +208,7 @@ OFFSET_SPAN = 0x10
 #: Ids the sensor sends: their E2E counters restart at 0 when it reboots.
 _SENSOR_OFFSETS = tuple(m.offset for m in CAN_MESSAGES if m.sender == "SENSOR")
 #: Bit of payload byte 1 that carries ART_InfoIdentity.Boot (signal bit 12).
-_BOOT_BIT = 1 << (INFO_IDENTITY.signal("Boot").start - 8)
+BOOT_BIT = 1 << (INFO_IDENTITY.signal("Boot").start - 8)
 #: Range of the int48 Acceleration signal.
 ACCEL_MIN, ACCEL_MAX = -(2**47), 2**47 - 1
 
@@ -560,7 +561,7 @@ class CanDecoder:
             self._event(out, ErrorReason.BAD_CRC, n, f"{spec.name}: E2E CRC")
             return out
         counter = data[1] & 0x0F
-        if offset == INFO_IDENTITY.offset and data[1] & _BOOT_BIT:
+        if offset == INFO_IDENTITY.offset and data[1] & BOOT_BIT:
             # the sensor rebooted: its counters restarted at 0, nothing to compare with
             for sensor_offset in _SENSOR_OFFSETS:
                 self._last_counter.pop(sensor_offset, None)

@@ -52,6 +52,7 @@ __all__ = [
     "encode_serial",
     "SerialDecoder",
     "SerialReader",
+    "parse_payload",
 ]
 
 SYNC = b"\xa5\x5a"
@@ -155,8 +156,12 @@ def encode_serial(frame: Frame) -> bytes:
     raise TypeError(f"not a protocol frame: {frame!r}")
 
 
-def _parse_payload(ftype: int, buf: bytearray, start: int, length: int) -> Any:
-    """Payload -> frame, or (ErrorReason, detail) when the payload is unusable."""
+def parse_payload(ftype: int, buf: bytearray, start: int, length: int) -> Any:
+    """Payload -> frame, or (ErrorReason, detail) when the payload is unusable.
+
+    The payload of frame type ``ftype`` is ``buf[start : start + length]`` (the bytes
+    after the 8-byte header, before the CRC); public for bulk decoders that find and
+    check frames themselves (``accel_rt.replay.decode``)."""
     if ftype == FrameType.SAMPLES:
         fmt, status, count, first, time_us = _SAMPLES_HDR.unpack_from(buf, start)
         if fmt != SampleFormat.I32:
@@ -367,7 +372,7 @@ class SerialDecoder:
                 if policy_yields:
                     yield (bytes(buf[pos:stop]), ev) if want_raw else ev
                 continue
-            item = _parse_payload(ftype, buf, pos + HEADER_LEN, length)
+            item = parse_payload(ftype, buf, pos + HEADER_LEN, length)
             self._pos = end
             if type(item) is tuple:
                 reason, detail = item

@@ -25,7 +25,7 @@ from firmware_protocol import (
     crc32c,
 )
 from firmware_protocol.errors import DecoderStats
-from firmware_protocol.serial_codec import _parse_payload
+from firmware_protocol.serial_codec import parse_payload
 
 __all__ = ["make_block", "SerialBulkDecoder", "crc8_table", "crc8_rows"]
 
@@ -148,7 +148,7 @@ class SerialBulkDecoder:
                             self.fast_frames += 1
                         else:
                             ftype = stream[p0 + 2]
-                            item = _parse_payload(ftype, stream, p0 + 8, end - p0 - 12)
+                            item = parse_payload(ftype, stream, p0 + 8, end - p0 - 12)
                             if type(item) is tuple or type(item) is UnknownFrame:
                                 stop = p0  # not a frame the fast path takes: live decoder
                                 broke = True
@@ -181,7 +181,7 @@ class SerialBulkDecoder:
                             ok = True
                     elif (plen >= _MIN_LEN.get(ftype, _MAX_PAYLOAD + 1)
                           and crc32c(mv[pos:end - 4]) == u32(stream, end - 4)[0]):
-                        item = _parse_payload(ftype, stream, pos + 8, plen)
+                        item = parse_payload(ftype, stream, pos + 8, plen)
                         if type(item) is not tuple and type(item) is not UnknownFrame:
                             other = item
             if other is not None:

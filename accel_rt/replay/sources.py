@@ -17,7 +17,7 @@ import numpy as np
 
 from firmware_protocol import CanDecoder, CanLayout, DecodeError, ErrorReason
 from firmware_protocol.can_codec import (
-    _BOOT_BIT,
+    BOOT_BIT,
     INFO_IDENTITY,
     INFO_SCALE,
     INFO_TIMING,
@@ -275,7 +275,7 @@ class CanLogInput(_Skips):
             self._rows(SAMPLES_FD.offset, [m], times, items)
             return
         if aid == self.layout.arbitration_id(INFO_IDENTITY) and len(data) == 8 \
-                and data[1] & _BOOT_BIT:
+                and data[1] & BOOT_BIT:
             self._last = {k: None for k in self._last}
         out = self.dec.feed(m)
         times.extend([m.timestamp] * len(out))
