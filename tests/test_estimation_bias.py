@@ -149,9 +149,9 @@ CASES = {
     "white-linear": dict(noise=WhiteNoise(1e-6)),
     "ar1-damped": dict(noise=AR1Noise(1e-6, 0.9), basis="damped", xi=0.01),
     "white+ar1-edges": dict(noise=WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95)),
-    "two-ar1-fft": dict(noise=WhiteNoise(1e-6) + AR1Noise(5e-7, 0.9) + AR1Noise(3e-7, 0.99)),
+    "two-ar1-direct": dict(noise=WhiteNoise(1e-6) + AR1Noise(5e-7, 0.9) + AR1Noise(3e-7, 0.99)),
     "nuisance-drift": dict(noise=WhiteNoise(1e-6), nuisance_hz=(50.0,), drift=True),
-    "acov-fft": dict(noise=AutocovarianceNoise(1e-12 * 0.5 ** np.arange(8))),
+    "acov-direct": dict(noise=AutocovarianceNoise(1e-12 * 0.5 ** np.arange(8))),
     "robust-damped": dict(noise=AR1Noise(1e-6, 0.9), basis="damped", xi=0.01, robust=True),
     "robust-drift": dict(noise=WhiteNoise(1e-6), robust=True, drift=True),
 }
@@ -177,7 +177,7 @@ def test_process_equals_estimate_window_by_window(case, mode):
     x = _stream()
     s = est.process(x)
     # Each case exercises the path it is named for.
-    assert est._plan.sliding == ("fft" not in case_id(case))
+    assert est.plan.sliding == ("direct" not in case_id(case))
     assert s.alpha_h.shape == (x.size - K + 1,)
     scale = np.abs(x).max()
     for j in [0, 1, 2, 999, 32_767, 32_768, 40_001, x.size - K]:

@@ -1,6 +1,6 @@
 """Batch invariance of the streaming estimator: the floats of a window do not depend on how
 the samples were cut into pushes (the property that makes a replay of a capture equal
-the live run bit for bit), and they equal ``WindowEstimator.process`` to rounding."""
+the live run bit for bit), and they equal ``WindowEstimator.process`` bit for bit."""
 
 import numpy as np
 import pytest
@@ -82,9 +82,8 @@ def test_batch_invariant_and_equal_to_process(name, hop):
     for k, r in runs.items():
         assert _same(ref, r) == [], f"{k}: fields differ"
     p = est.process(x)
-    for f in ("alpha_h", "alpha_c", "alpha_s"):
-        err = np.max(np.abs(getattr(ref, f) - getattr(p, f)[::hop]))
-        assert err < 1e-12 * 0.02, f"{f}: {err:.3g} from process()"
+    for f in FIELDS[1:-2]:
+        assert np.array_equal(getattr(ref, f), getattr(p, f)[::hop]), f"{f}: process() differs"
 
 
 def test_masked_windows_batch_invariant():
@@ -131,10 +130,8 @@ PATHS = {  # (COMPILED_MIN, _PARALLEL_MIN, workers)
 def test_numpy_compiled_and_threaded_paths_agree_bit_for_bit(name, hop, monkeypatch):
     """The bulk path (numba loops, halves on two threads) and the numpy path give the
     same floats as the one-sample scalar path, for every configuration."""
-    import accel_rt.stream.plan as plan
+    import accel_rt.estimation.evaluate as plan
 
-    if plan._kernels() is None:
-        pytest.skip("numba not installed")
     est = ESTIMATORS[name]
     K = est.window
     n = 3 * K + 5000

@@ -19,8 +19,10 @@ class RingBuffer:
 
     ``write(values, valid, first_index)`` appends a block of consecutive samples;
     ``tail(n)`` returns views (values, valid, indices) of the newest ``n`` samples in
-    order, oldest first. ``count`` is the number of samples written since the last
-    ``clear()`` (not capped by the capacity).
+    order, oldest first; ``span(a, b)`` the values of samples a … b−1 counted from the
+    last clear (a view). ``count`` is the number of samples written since the last
+    ``clear()`` (not capped by the capacity). A ring is the
+    :class:`~accel_rt.estimation.evaluate.SampleStore` the streaming evaluator reads.
     """
 
     def __init__(self, capacity: int) -> None:
@@ -104,6 +106,18 @@ class RingBuffer:
         """View of the newest ``n`` ≤ len values (no checks: the hot path)."""
         end = self._head + self.capacity
         return self._x[end - n:end]
+
+    def span(self, a: int, b: int) -> np.ndarray:
+        """View of the values of samples a … b−1 (counted from the last clear); they must
+        still be held: count − capacity ≤ a ≤ b ≤ count."""
+        count = self.count
+        if not count - self.capacity <= a <= b <= count:
+            raise ValueError(
+                f"span({a}, {b}): the buffer holds samples {max(0, count - self.capacity)}"
+                f" … {count - 1}"
+            )
+        end = self._head + self.capacity - (count - b)
+        return self._x[end - (b - a):end]
 
     def tail(self, n: int):
         """Views of the newest ``n`` samples: (values, valid, indices), oldest first."""

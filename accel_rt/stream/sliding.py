@@ -3,10 +3,11 @@
 Each call to ``push`` takes a block of consecutive samples (any length, invalid ones
 flagged) and returns the estimates of every window that the block completes, or every
 ``hop``-th of them, in one vectorized step (micro-batching: a burst costs one numpy
-call, not one per sample). Clean windows apply the precomputed weights D through
-``StreamPlan`` — equal to ``WindowEstimator.process`` to rounding (tested to 1e-12) and
-*batch-invariant*: the floats of a window do not depend on how the stream was cut into
-pushes, so a replay of a capture reproduces the live run bit for bit. Windows holding
+call, not one per sample). Clean windows apply the precomputed weights D through the
+estimator's one evaluator (``accel_rt.estimation.evaluate.Evaluator`` over
+``est.plan`` and the ring), which is *batch-invariant*: the floats of a window do not
+depend on how the stream was cut into pushes, so a replay of a capture reproduces the
+live run, and ``WindowEstimator.process`` both, bit for bit (tested). Windows holding
 missing samples are estimated by exact GLS on the samples present (``MaskedSolver``,
 window by window) and flagged degraded.
 """
@@ -19,8 +20,8 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from ..estimation import WindowEstimator
+from ..estimation.evaluate import Evaluator
 from .masked import MaskedSolver
-from .plan import StreamPlan, finish
 from .ring import RingBuffer
 
 __all__ = ["Estimates", "SlidingEstimator"]
@@ -103,7 +104,7 @@ class SlidingEstimator:
         if cap < 2 * K:
             raise ValueError(f"capacity = {cap}: must be ≥ 2K = {2 * K}")
         self.ring = RingBuffer(cap)
-        self.plan = StreamPlan(est, self.ring)
+        self.evaluator = Evaluator(est.plan, self.ring)
         self._D = est.weights
         self._sigma = est.sigma_alpha_h
         self._masked = masked
@@ -144,7 +145,7 @@ class SlidingEstimator:
 
     def restart(self) -> None:
         self.ring.clear()
-        self.plan.restart()
+        self.evaluator.restart()
         self._missing_in_ring = 0
         self._last_bad = -1
 
@@ -164,10 +165,10 @@ class SlidingEstimator:
         return self._clean_one(j, index)
 
     def _clean_one(self, j: int, index: int) -> Estimates:
-        """Estimate of one clean window: the plan's arithmetic for window j, then the
+        """Estimate of one clean window: the evaluator's arithmetic for window j, then the
         estimator's float finishing (``WindowEstimator.finish`` on floats: the same
         operations as on arrays, without numpy call overhead)."""
-        h, c, s = self.plan.one(j)
+        h, c, s = self.evaluator.one(j)
         r = self.est.finish(h, c, s)
         self.windows += 1
         vals = np.array((h, c, s, r.amplitude, r.delta_alpha_h, r.alpha_0h, r.acceleration,
@@ -185,7 +186,7 @@ class SlidingEstimator:
                                                   values.shape))
             if bad.size:
                 self._last_bad = self.ring.count + int(bad[-1])
-        # new windows one ring tail can hold (less a hop: the plan's chunk may start at
+        # new windows one ring tail can hold (less a hop: the evaluator's chunk may start at
         # a window just before the first one emitted)
         step = self.ring.capacity - self.K + 1 - self.hop
         if values.size <= step:
@@ -221,7 +222,7 @@ class SlidingEstimator:
         else:
             bad = np.concatenate(([0], np.cumsum(~ok)))
             missing = (bad[sel + K] - bad[sel]).astype(np.int64)
-        z = self.plan.windows(j0, j_hi, hop)  # (3, n)
+        z = self.evaluator.windows(j0, j_hi, hop)  # (3, n)
         sigma_acc = abs(self.est.k_alpha)
         deg = np.flatnonzero(missing) if missing.any() else ()
         keep = None
@@ -248,7 +249,7 @@ class SlidingEstimator:
             sigma *= sigma_acc
         else:
             sigma = np.full(n, sigma_acc * self._sigma)
-        r = finish(self.est, z)  # elementwise: each window's floats whatever the batch
+        r = self.est.finish_states(z)  # elementwise: each window's floats whatever the batch
         self.windows += n
         a = j0 - j_lo + K - 1
         out = Estimates(

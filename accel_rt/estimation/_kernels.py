@@ -1,0 +1,390 @@
+"""Compiled (numba) loops for the evaluator's bulk path: the same IEEE operations in the
+same order as its numpy code (the order of operations of
+:mod:`accel_rt.estimation.evaluate`), one pass over the samples instead of one per
+operation.
+
+Every function here mirrors a numpy method of ``evaluate`` operation for operation (real
+arithmetic only, no fused multiply-add: numba uses none without fastmath), so the floats
+are bit for bit those of the numpy path — tested in ``tests/test_stream_plan.py`` on
+every estimator configuration there. Compiled on first use through
+``accel_rt.jit.load_compiled`` (which calls :func:`warm`) and cached on disk
+(``cache=True``); nothing is compiled at import.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["extend_chunk", "project", "project_strided", "edge_blocks", "edge_terms",
+           "finish", "direct", "warm"]
+
+_opts = {"cache": True, "nogil": True, "error_model": "numpy", "boundscheck": False}
+
+
+@njit(**_opts)
+def extend_chunk(xs, x0, f, P, source, real, zr, zi, ramp):
+    """``Evaluator._extend_chunk``: the terms' prefix sums P (terms, C+K+1) of the chunk's
+    samples xs (local positions f, f+1, …). One loop per term: each is a chain of
+    additions (the carry), so they are kept apart."""
+    n = xs.size
+    y = np.empty(n)
+    for i in range(n):
+        y[i] = xs[i] - x0
+    yr = np.empty(n)
+    for k in range(P.shape[0]):
+        if source[k] == 1:
+            for i in range(n):
+                yr[i] = y[i] * ramp[f + i]
+            break
+    for k in range(P.shape[0]):
+        src = yr if source[k] == 1 else y
+        if real[k]:
+            _prefix_real(src, f, P[k], zr[k])
+        else:
+            _prefix(src, f, P[k], zr[k], zi[k])
+
+
+@njit(**_opts)
+def _prefix_real(y, f, P, zr):
+    """Re P[q+1] = Re P[q] + y·z^q (q = f, f+1, …; P[1] = y·z^0 at the chunk start)."""
+    pr = P[f].real if f else 0.0
+    for i in range(y.size):
+        q = f + i
+        tr = y[i] * zr[q]
+        if q:
+            pr = pr + tr
+        else:
+            pr = tr
+        P[q + 1] = complex(pr, 0.0)
+
+
+@njit(**_opts)
+def _prefix(y, f, P, zr, zi):
+    """P[q+1] = P[q] + y·z^q (q = f, f+1, …; P[1] = y·z^0 at the chunk start)."""
+    pr = P[f].real if f else 0.0
+    pi = P[f].imag if f else 0.0
+    for i in range(y.size):
+        q = f + i
+        tr = y[i] * zr[q]
+        ti = y[i] * zi[q]
+        if q:
+            pr = pr + tr
+            pi = pi + ti
+        else:
+            pr = tr
+            pi = ti
+        P[q + 1] = complex(pr, pi)
+
+
+@njit(**_opts)
+def project_strided(l0, l1, hop, K, P, real, base, line_offset, TA, TB, xs, taps, tap_w,
+                    x0, level, out):
+    """``Evaluator._project``: out (rows, n) for windows l0 … l1 (step hop) of the chunk;
+    xs the chunk's samples from l0 (for the taps). The general case (hop > 1); ``project``
+    is the same arithmetic for hop 1 written for the compiler to vectorize."""
+    n = out.shape[1]
+    rows = out.shape[0]
+    nt = P.shape[0]
+    n_taps = taps.size
+    dr = np.empty(nt)
+    di = np.empty(nt)
+    for w in range(n):
+        l = l0 + w * hop
+        lo = line_offset[l]
+        for r in range(rows):
+            out[r, w] = 0.0
+        for k in range(nt):
+            a = P[k, l + K]
+            b = P[k, l]
+            dr[k] = a.real - b.real
+            di[k] = a.imag - b.imag
+            ur = dr[k]
+            ui = di[k]
+            q = base[k]
+            if q >= 0:
+                ur = ur - lo * dr[q]
+                ui = ui - lo * di[q]
+            if real[k]:
+                for r in range(rows):
+                    out[r, w] += ur * TA[k, r, l]
+            else:
+                for r in range(rows):
+                    out[r, w] += ur * TA[k, r, l]
+                    out[r, w] += ui * TB[k, r, l]
+        for k in range(n_taps):
+            y = xs[w * hop + taps[k]] - x0
+            for r in range(rows):
+                out[r, w] += tap_w[r, k] * y
+        for r in range(rows):
+            out[r, w] += x0 * level[r]
+
+
+@njit(**_opts)
+def project(l0, n, K, P, real, base, line_offset, TA, TB, xs, taps, tap_w, x0, level,
+            out):
+    """``project_strided`` for hop 1 (windows l0 … l0+n−1 of the chunk): in blocks of
+    windows, one term at a time over unit-stride, C-contiguous arrays, so that each step
+    is a loop the compiler vectorizes. Same operations, same order, per window."""
+    rows = out.shape[0]
+    nt = P.shape[0]
+    n_taps = taps.size
+    NBK = 512
+    ob = np.empty((rows, NBK))
+    dr = np.empty((nt, NBK))
+    di = np.empty((nt, NBK))
+    ur = np.empty(NBK)
+    ui = np.empty(NBK)
+    for b0 in range(0, n, NBK):
+        m = min(NBK, n - b0)
+        lb = l0 + b0
+        for r in range(rows):
+            for w in range(m):
+                ob[r, w] = 0.0
+        for k in range(nt):
+            for w in range(m):
+                dr[k, w] = P[k, lb + w + K].real - P[k, lb + w].real
+            if not real[k]:
+                for w in range(m):
+                    di[k, w] = P[k, lb + w + K].imag - P[k, lb + w].imag
+            q = base[k]
+            if q >= 0:
+                for w in range(m):
+                    ur[w] = dr[k, w] - line_offset[lb + w] * dr[q, w]
+                if not real[k]:
+                    for w in range(m):
+                        ui[w] = di[k, w] - line_offset[lb + w] * di[q, w]
+            else:
+                for w in range(m):
+                    ur[w] = dr[k, w]
+                if not real[k]:
+                    for w in range(m):
+                        ui[w] = di[k, w]
+            for r in range(rows):
+                for w in range(m):
+                    ob[r, w] += ur[w] * TA[k, r, lb + w]
+                if not real[k]:
+                    for w in range(m):
+                        ob[r, w] += ui[w] * TB[k, r, lb + w]
+        for k in range(n_taps):
+            t = taps[k]
+            for r in range(rows):
+                c = tap_w[r, k]
+                for w in range(m):
+                    ob[r, w] += c * (xs[b0 + w + t] - x0)
+        for r in range(rows):
+            lv = x0 * level[r]
+            for w in range(m):
+                ob[r, w] += lv
+        for r in range(rows):
+            for w in range(m):
+                out[r, b0 + w] = ob[r, w]
+
+
+@njit(**_opts)
+def direct(x, D, hop, out):
+    """General noise: out[r, w] = Σ_i D[r, i]·x[w·hop + i], i ascending from 0.0 — per
+    window the same order whatever the batch (blocks of windows only group the loads)."""
+    rows, K = D.shape
+    n = out.shape[1]
+    NBK = 256
+    acc = np.empty((rows, NBK))
+    for b0 in range(0, n, NBK):
+        m = min(NBK, n - b0)
+        for r in range(rows):
+            for w in range(m):
+                acc[r, w] = 0.0
+        base = b0 * hop
+        for i in range(K):
+            for r in range(rows):
+                d = D[r, i]
+                for w in range(m):
+                    acc[r, w] += d * x[base + w * hop + i]
+        for r in range(rows):
+            for w in range(m):
+                out[r, b0 + w] = acc[r, w]
+
+
+@njit(**_opts)
+def edge_blocks(x, xs0, m0, B, L, r, fwd, bwd, Q, G, HB, RB, Hb, Tb, NB, qc, g):
+    """``evaluate._Edge.part_block``/``whole_blocks``/``one_sample`` for samples m0 … (x holds
+    samples xs0 … with xs0 the start of m0's block): forward Q, G per sample; at each
+    block's end its backward HB, RB and the block sums. Returns the state (Q, G at the
+    last sample)."""
+    n = x.size
+    i = m0 - xs0
+    o = i  # offset in the block (xs0 is a block start)
+    p = m0 % L
+    while i < n:
+        xi = x[i]
+        if o:
+            qv = xi * fwd[o] + qc
+            gv = xi + r * g
+        else:
+            qv = xi * fwd[0]
+            gv = xi
+        Q[p] = qv
+        Q[p + L] = qv
+        G[p] = gv
+        G[p + L] = gv
+        qc = qv
+        g = gv
+        if o == B - 1:  # the block x[i−B+1 … i] is complete
+            s = xs0 + i - o
+            h = 0.0
+            acc = 0.0
+            pk = (s + B - 1) % L
+            for k in range(B - 1, -1, -1):
+                xk = x[i - (B - 1) + k]
+                if k == B - 1:
+                    h = xk
+                    acc = xk * bwd[k]
+                else:
+                    h = xk + r * h
+                    acc = acc + xk * bwd[k]
+                HB[pk] = h
+                HB[pk + L] = h
+                RB[pk] = acc
+                RB[pk + L] = acc
+                pk = pk - 1 if pk else L - 1
+            b = s // B
+            Hb[b % NB] = h
+            Tb[b % NB] = g
+            o = 0
+        else:
+            o += 1
+        i += 1
+        p = p + 1 if p < L - 1 else 0
+    return qc, g
+
+
+@njit(**_opts)
+def edge_terms(j0, j1, hop, K, B, L, NB, HB, RB, Q, G, Hb, Tb, tA, tB, tG, tC, tD, wh, wt,
+               out):
+    """``Evaluator._edge_terms`` for one root: out (rows, n) += the edge transients."""
+    o1 = j0 % B
+    b1 = j0 // B
+    nb = (b1 + 1) % NB
+    pj = j0 % L
+    pe = (j0 + K - 1) % L
+    n = out.shape[1]
+    for w in range(n):
+        head = HB[pj] + tA[o1] * Hb[nb]
+        head = head + tB[o1] * Q[pe]
+        tail = tG[o1] * G[pe]
+        tail = tail + tC[o1] * Tb[nb]
+        tail = tail + tD[o1] * RB[pj]
+        for r in range(out.shape[0]):
+            out[r, w] += wh[r] * head
+            out[r, w] += wt[r] * tail
+        o1 += hop
+        while o1 >= B:
+            o1 -= B
+            nb = nb + 1 if nb < NB - 1 else 0
+        pj += hop
+        if pj >= L:
+            pj -= L
+        pe += hop
+        if pe >= L:
+            pe -= L
+
+
+@njit(**_opts)
+def finish(z, order, fcoef, gcoef, kind, k_alpha, amplitude, delta, alpha_0h, acceleration):
+    """``Finisher.fill`` without the phase: kind 0 no compensation,
+    1 an odd polynomial c·F(c², s²) + s·G(c², s²) (Horner as ``OddPolynomial._horner``),
+    in blocks of windows so that each step is a vectorizable loop."""
+    n = z.shape[1]
+    nb = 256
+    c2 = np.empty(nb)
+    s2 = np.empty(nb)
+    F = np.empty(nb)
+    Gv = np.empty(nb)
+    qf = np.empty(nb)
+    qg = np.empty(nb)
+    for a0 in range(0, n, nb):
+        m = min(nb, n - a0)
+        for w in range(m):
+            c = z[1, a0 + w]
+            s = z[2, a0 + w]
+            c2[w] = c * c
+            s2[w] = s * s
+            amplitude[a0 + w] = math.sqrt(c2[w] + s2[w])
+        if kind == 1:
+            for a in range(order, -1, -1):
+                cf = fcoef[a, order - a]
+                cg = gcoef[a, order - a]
+                for w in range(m):
+                    qf[w] = cf
+                    qg[w] = cg
+                for b in range(order - a - 1, -1, -1):
+                    cf = fcoef[a, b]
+                    cg = gcoef[a, b]
+                    for w in range(m):
+                        qf[w] = qf[w] * s2[w] + cf
+                        qg[w] = qg[w] * s2[w] + cg
+                if a == order:
+                    for w in range(m):
+                        F[w] = qf[w]
+                        Gv[w] = qg[w]
+                else:
+                    for w in range(m):
+                        F[w] = F[w] * c2[w] + qf[w]
+                        Gv[w] = Gv[w] * c2[w] + qg[w]
+            for w in range(m):
+                d = z[1, a0 + w] * F[w]
+                d += z[2, a0 + w] * Gv[w]
+                delta[a0 + w] = d
+        else:
+            for w in range(m):
+                delta[a0 + w] = 0.0
+        for w in range(m):
+            a0h = z[0, a0 + w] - delta[a0 + w]
+            alpha_0h[a0 + w] = a0h
+            acceleration[a0 + w] = a0h * k_alpha
+
+
+def warm() -> None:
+    """Call every kernel once on tiny inputs of the types the evaluator passes (output
+    blocks both contiguous and sliced), so that a loader compiles them, or loads them
+    from the disk cache, up front instead of at the first bulk batch."""
+    K, C, nt, rows = 4, 4, 2, 3
+    x = np.linspace(0.0, 1.0, 32)
+    P = np.zeros((nt, C + K + 1), dtype=complex)
+    source = np.array([0, 1], dtype=np.int64)
+    real = np.array([True, False])
+    base = np.array([-1, 0], dtype=np.int64)
+    zr = np.ones((nt, C + K))
+    zi = np.zeros((nt, C + K))
+    ramp = np.arange(C + K, dtype=float)
+    extend_chunk(x[:C + K - 1], 0.5, 0, P, source, real, zr, zi, ramp)
+    line_offset = np.arange(C, dtype=float)
+    TA = np.ones((nt, rows, C))
+    TB = np.ones((nt, rows, C))
+    taps = np.array([0], dtype=np.int64)
+    tap_w = np.ones((rows, 1))
+    level = np.ones(rows)
+    wide = np.empty((rows, 2 * C))
+    for out in (np.empty((rows, 2)), wide[:, :2]):  # C and A layouts
+        project(0, 2, K, P, real, base, line_offset, TA, TB, x, taps, tap_w, 0.5, level,
+                out)
+        project_strided(0, 2, 2, K, P, real, base, line_offset, TA, TB, x, taps, tap_w,
+                        0.5, level, out)
+        direct(x, np.ones((rows, K)), 1, out)
+        B, L = 2, 16
+        NB = L // B + 4
+        arrs = [np.zeros(2 * L) for _ in range(4)]
+        Hb, Tb = np.zeros(NB), np.zeros(NB)
+        fwd = np.ones(B)
+        edge_blocks(x[:8], 0, 0, B, L, 0.5, fwd, fwd, *arrs, Hb, Tb, NB, 0.0, 0.0)
+        tab = np.ones(B)
+        edge_terms(0, 1, 1, K, B, L, NB, *arrs, Hb, Tb, tab, tab, tab, tab, tab, level,
+                   level, out)
+    z = np.ones((rows, 2 * C))
+    cf = np.zeros((2, 2))
+    for zz in (z[:, :2], np.ones((rows, 2))):
+        v = [np.empty(2) for _ in range(4)]
+        finish(zz, 1, cf, cf, 1, 1.0, *v)
+        finish(zz, 0, cf, cf, 0, 1.0, *v)
