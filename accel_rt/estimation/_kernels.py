@@ -186,25 +186,42 @@ def project(l0, n, K, P, real, base, line_offset, TA, TB, xs, taps, tap_w, x0, l
 @njit(**_opts)
 def direct(x, D, hop, out):
     """General noise: out[r, w] = Σ_i D[r, i]·x[w·hop + i], i ascending from 0.0 — per
-    window the same order whatever the batch (blocks of windows only group the loads)."""
+    window the same order whatever the batch. Blocks of windows only group the loads
+    (the inner loop runs over windows and vectorizes), four taps per pass keep each
+    partial sum in a register: ((a + d_i·x_i) + d_(i+1)·x_(i+1)) + …, still in order."""
     rows, K = D.shape
     n = out.shape[1]
     NBK = 256
-    acc = np.empty((rows, NBK))
+    acc = np.empty(NBK)
     for b0 in range(0, n, NBK):
         m = min(NBK, n - b0)
         for r in range(rows):
             for w in range(m):
-                acc[r, w] = 0.0
-        base = b0 * hop
-        for i in range(K):
-            for r in range(rows):
-                d = D[r, i]
+                acc[w] = 0.0
+            i = 0
+            while i + 4 <= K:
+                d0 = D[r, i]
+                d1 = D[r, i + 1]
+                d2 = D[r, i + 2]
+                d3 = D[r, i + 3]
+                if hop == 1:
+                    xv = x[b0 + i:b0 + i + m + 3]
+                    for w in range(m):
+                        acc[w] = (((acc[w] + d0 * xv[w]) + d1 * xv[w + 1]) + d2 * xv[w + 2]) \
+                            + d3 * xv[w + 3]
+                else:
+                    for w in range(m):
+                        p = (b0 + w) * hop + i
+                        acc[w] = (((acc[w] + d0 * x[p]) + d1 * x[p + 1]) + d2 * x[p + 2]) \
+                            + d3 * x[p + 3]
+                i += 4
+            while i < K:
+                d0 = D[r, i]
                 for w in range(m):
-                    acc[r, w] += d * x[base + w * hop + i]
-        for r in range(rows):
+                    acc[w] = acc[w] + d0 * x[(b0 + w) * hop + i]
+                i += 1
             for w in range(m):
-                out[r, b0 + w] = acc[r, w]
+                out[r, b0 + w] = acc[w]
 
 
 @njit(**_opts)
