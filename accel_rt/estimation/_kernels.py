@@ -80,8 +80,8 @@ def _prefix(y, f, P, zr, zi):
 
 
 @njit(**_opts)
-def project_strided(l0, l1, hop, K, P, real, base, line_offset, TA, TB, xs, taps, tap_w,
-                    x0, level, out):
+def project_strided(l0, l1, hop, K, P, real, flat, base, line_offset, TA, TB, xs, taps,
+                    tap_w, x0, level, out):
     """``Evaluator._project``: out (rows, n) for windows l0 … l1 (step hop) of the chunk;
     xs the chunk's samples from l0 (for the taps). The general case (hop > 1); ``project``
     is the same arithmetic for hop 1 written for the compiler to vectorize."""
@@ -123,11 +123,12 @@ def project_strided(l0, l1, hop, K, P, real, base, line_offset, TA, TB, xs, taps
 
 
 @njit(**_opts)
-def project(l0, n, K, P, real, base, line_offset, TA, TB, xs, taps, tap_w, x0, level,
-            out):
+def project(l0, n, K, P, real, flat, base, line_offset, TA, TB, xs, taps, tap_w, x0,
+            level, out):
     """``project_strided`` for hop 1 (windows l0 … l0+n−1 of the chunk): in blocks of
     windows, one term at a time over unit-stride, C-contiguous arrays, so that each step
-    is a loop the compiler vectorizes. Same operations, same order, per window."""
+    is a loop the compiler vectorizes. Same operations, same order, per window (a term
+    whose fold table is flat — const, line — reads its one value once: the same value)."""
     rows = out.shape[0]
     nt = P.shape[0]
     n_taps = taps.size
@@ -156,18 +157,22 @@ def project(l0, n, K, P, real, base, line_offset, TA, TB, xs, taps, tap_w, x0, l
                 if not real[k]:
                     for w in range(m):
                         ui[w] = di[k, w] - line_offset[lb + w] * di[q, w]
+                u_r = ur
+                u_i = ui
             else:
-                for w in range(m):
-                    ur[w] = dr[k, w]
-                if not real[k]:
-                    for w in range(m):
-                        ui[w] = di[k, w]
+                u_r = dr[k]
+                u_i = di[k]
             for r in range(rows):
-                for w in range(m):
-                    ob[r, w] += ur[w] * TA[k, r, lb + w]
+                if flat[k]:
+                    c = TA[k, r, 0]
+                    for w in range(m):
+                        ob[r, w] += u_r[w] * c
+                else:
+                    for w in range(m):
+                        ob[r, w] += u_r[w] * TA[k, r, lb + w]
                 if not real[k]:
                     for w in range(m):
-                        ob[r, w] += ui[w] * TB[k, r, lb + w]
+                        ob[r, w] += u_i[w] * TB[k, r, lb + w]
         for k in range(n_taps):
             t = taps[k]
             for r in range(rows):
@@ -385,10 +390,10 @@ def warm() -> None:
     level = np.ones(rows)
     wide = np.empty((rows, 2 * C))
     for out in (np.empty((rows, 2)), wide[:, :2]):  # C and A layouts
-        project(0, 2, K, P, real, base, line_offset, TA, TB, x, taps, tap_w, 0.5, level,
-                out)
-        project_strided(0, 2, 2, K, P, real, base, line_offset, TA, TB, x, taps, tap_w,
-                        0.5, level, out)
+        project(0, 2, K, P, real, real, base, line_offset, TA, TB, x, taps, tap_w, 0.5,
+                level, out)
+        project_strided(0, 2, 2, K, P, real, real, base, line_offset, TA, TB, x, taps,
+                        tap_w, 0.5, level, out)
         direct(x, np.ones((rows, K)), 1, out)
         B, L = 2, 16
         NB = L // B + 4

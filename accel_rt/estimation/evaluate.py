@@ -185,6 +185,9 @@ class Evaluator:
         self._k_source = np.asarray([t.source for t in terms], dtype=np.int64)
         self._k_real = np.asarray([t.real for t in terms], dtype=np.bool_)
         self._k_base = np.asarray([t.base for t in terms], dtype=np.int64)
+        # real terms whose fold table is one value per row (const, line): read it once
+        self._k_flat = np.asarray([t.real and bool(np.all(t.TA == t.TA[:, :1]))
+                                   for t in terms], dtype=np.bool_)
         self._k_zr = np.ascontiguousarray(np.stack([t.zr for t in terms]))
         self._k_zi = np.ascontiguousarray(np.stack(
             [np.zeros(n) if t.real else t.zi for t in terms]))
@@ -358,7 +361,7 @@ class Evaluator:
                             self.plan.ramp)
             cs.fill = upto
         xs = self.store.span(s + l0, s + l1 + self.K) if self.taps else self._k_dummy
-        args = (cs.P, self._k_real, self._k_base, self.plan.line_offset, self._k_TA,
+        args = (cs.P, self._k_real, self._k_flat, self._k_base, self.plan.line_offset, self._k_TA,
                 self._k_TB, xs, self.plan.taps, self._k_tap_w, cs.x0, self.plan.level, out)
         if hop == 1:
             kn.project(l0, l1 - l0 + 1, self.K, *args)
