@@ -51,8 +51,10 @@ def main(argv=None):
     dst = np.empty_like(x)
     t_copy = best_time(lambda: np.copyto(dst, x), max(args.repeats, 5))
     memcpy = n / t_copy
-    print(f"code: {os.path.dirname(os.path.dirname(os.path.abspath(__import__('accel_rt').__file__)))}"
-          f", load average {os.getloadavg()[0]:.2f}")
+    import accel_rt
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(accel_rt.__file__)))
+    print(f"code: {root}, load average {os.getloadavg()[0]:.2f}")
     print(f"memcpy (np.copyto of the {n}-sample array): {memcpy / 1e6:.0f} MS/s")
     print(f"process(): N = {n} samples, f = 5 Hz, δ0 = 1 ms (best of {args.repeats})")
 

@@ -176,7 +176,7 @@ class Evaluator:
             return
         self.C = C = plan.chunk
         terms = plan.terms
-        self.n_terms = nt = len(terms)
+        self.n_terms = len(terms)
         self.taps = plan.taps.tolist()
         self._cs = self._new_chunk()  # the chunk being filled
         self._spare = None  # a second one for a parallel worker (bulk only)

@@ -64,6 +64,10 @@ class WindowEstimator:
     swing range (rad) the refined compensation is built for.
 
     All weights are computed once here; ``estimate`` and ``process`` only apply them.
+    ``plan`` (:class:`~accel_rt.estimation.plan.WeightPlan`) is how they are applied to
+    every window, by the one evaluator (:mod:`accel_rt.estimation.evaluate`) that
+    ``process`` and the streaming estimator share; ``finish`` (floats or arrays) and
+    ``finish_states`` (the evaluator's states) are the one finishing.
     """
 
     def __init__(
