@@ -559,17 +559,21 @@ class _Edge:
 
 class _Scalars:
     """Python-float copies of an evaluator's tables and the per-window arithmetic of
-    ``Evaluator._project``/``_edge_terms`` for one window, operation for operation."""
+    ``Evaluator._project``/``_edge_terms`` for one window, operation for operation
+    (rows unrolled: locals are several times faster than list items here)."""
 
     def __init__(self, ev: Evaluator) -> None:
         plan = ev.plan
+        if plan.rows != 3:
+            raise NotImplementedError(
+                f"plan.rows = {plan.rows}: the one-sample path has the 3 state rows "
+                "unrolled; extend _Scalars.project_one for extra rows")
         self.ev = ev
-        self.R = range(plan.rows)
         # per term: (source, real, base, zr, zi, TA rows, TB rows) as lists (indexing a
         # list is ~20× a numpy item() call)
         self.terms = [(t.source, t.real, t.base, t.zr.tolist(),
-                       None if t.real else t.zi.tolist(), t.TA.tolist(),
-                       None if t.real else t.TB.tolist()) for t in plan.terms]
+                       None if t.real else t.zi.tolist(), *t.TA.tolist(),
+                       *([None] * 3 if t.real else t.TB.tolist())) for t in plan.terms]
         self.ramp = plan.ramp.tolist()
         self.line_offset = plan.line_offset.tolist()
         self.level = plan.level.tolist()
@@ -582,13 +586,13 @@ class _Scalars:
         y = ev.store.span(s + f, s + f + 1).item(0) - cs.x0
         srcs = (y, y * self.ramp[f])
         P = cs.P
-        for k, (src, real, _, zr, zi, _, _) in enumerate(self.terms):
-            v = srcs[src]
-            tr = v * zr[f]
-            if real:
+        for k, t in enumerate(self.terms):
+            v = srcs[t[0]]
+            tr = v * t[3][f]
+            if t[1]:
                 P[k, f + 1] = (P.item(k, f).real + tr) if f else tr
             else:
-                ti = v * zi[f]
+                ti = v * t[4][f]
                 if f:
                     p = P.item(k, f)
                     P[k, f + 1] = complex(p.real + tr, p.imag + ti)
@@ -601,38 +605,45 @@ class _Scalars:
         K = ev.K
         lk = l + K
         P = cs.P
-        R = self.R
-        acc = [0.0 for _ in R]
+        a0 = a1 = a2 = 0.0
         diffs = []
         lo = self.line_offset[l]
-        for k, (_, real, base, _, _, TA, TB) in enumerate(self.terms):
+        for k, (_, real, base, _, _, TA0, TA1, TA2, TB0, TB1, TB2) in enumerate(self.terms):
             a, b = P.item(k, lk), P.item(k, l)
             dr = a.real - b.real
-            di = None if real else a.imag - b.imag
-            diffs.append((dr, di))
-            if base >= 0:
-                br, bi = diffs[base]
-                dr = dr - lo * br
-                if di is not None:
-                    di = di - lo * bi
-            if di is None:
-                for r in R:
-                    acc[r] += dr * TA[r][l]
+            if real:
+                diffs.append((dr, None))
+                if base >= 0:
+                    dr = dr - lo * diffs[base][0]
+                a0 += dr * TA0[l]
+                a1 += dr * TA1[l]
+                a2 += dr * TA2[l]
             else:
-                for r in R:
-                    acc[r] += dr * TA[r][l]
-                    acc[r] += di * TB[r][l]
+                di = a.imag - b.imag
+                diffs.append((dr, di))
+                if base >= 0:
+                    br, bi = diffs[base]
+                    dr = dr - lo * br
+                    di = di - lo * bi
+                a0 += dr * TA0[l]
+                a0 += di * TB0[l]
+                a1 += dr * TA1[l]
+                a1 += di * TB1[l]
+                a2 += dr * TA2[l]
+                a2 += di * TB2[l]
         x0 = cs.x0
         if self.taps:
             s = cs.c * ev.C
             xs = ev.store.span(s + l, s + l + K)
             for tap, w in self.taps:
                 y = xs.item(tap) - x0
-                for r in R:
-                    acc[r] += w[r] * y
+                a0 += w[0] * y
+                a1 += w[1] * y
+                a2 += w[2] * y
         lv = self.level
-        for r in R:
-            acc[r] += x0 * lv[r]
+        a0 += x0 * lv[0]
+        a1 += x0 * lv[1]
+        a2 += x0 * lv[2]
         if ev._edges:
             B, L = ev.B, ev.L
             o1 = j % B
@@ -647,10 +658,13 @@ class _Scalars:
                 tail = tail + t["tC"][o1] * ed.Tb.item(nb)
                 tail = tail + t["tD"][o1] * ed.RB.item(pj)
                 wh, wt = ed.wl
-                for r in R:
-                    acc[r] += wh[r] * head
-                    acc[r] += wt[r] * tail
-        return tuple(acc)
+                a0 += wh[0] * head
+                a0 += wt[0] * tail
+                a1 += wh[1] * head
+                a1 += wt[1] * tail
+                a2 += wh[2] * head
+                a2 += wt[2] * tail
+        return a0, a1, a2
 
 
 class Finisher:
