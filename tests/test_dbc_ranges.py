@@ -19,6 +19,7 @@ import pytest
 from accel_rt.cli import main
 from accel_rt.config import from_dict
 from accel_rt.drivers import DbcSource
+from accel_rt.interfaces import SinkBase
 from accel_rt.stream import Pipeline
 from accel_rt.stream.runtime import Runtime
 from firmware_protocol import Output, OutputFlags
@@ -159,10 +160,8 @@ def test_a_counter_restart_is_not_taken_for_stale_messages(tmp_path):
     assert pipe.stats.samples_in == 599  # numbering went on: not 300 messages dropped
 
 
-class _Keep:
+class _Keep(SinkBase):
     """A runtime sink keeping the Output frames."""
-
-    errors = 0
 
     def __init__(self):
         self.outputs: list[Output] = []

@@ -19,6 +19,7 @@ from accel_rt.drivers.capture import (
     read_capture,
     scan_capture,
 )
+from accel_rt.interfaces import SinkBase, SourceBase
 from accel_rt.replay import ReplayOptions, expand_inputs, replay_file, synth
 from accel_rt.stream import Pipeline
 from accel_rt.stream.runtime import Runtime
@@ -43,7 +44,7 @@ def _chunks(n=6000, seed=3, info_period=1.0):
     return [b"".join(encode_serial(f) for f in fr) for _, fr in units]
 
 
-class _Source:
+class _Source(SourceBase):
     """Hands the recorded reads to the reader thread as fast as it takes them (several
     per live batch), with the live source's decoder API; optional hooks make the
     estimator lag (``slow``: {read number: seconds of sleep in decode}) or the line go
@@ -101,18 +102,12 @@ class _Source:
         return self.dec.stats.as_dict()
 
 
-class _Sink:
+class _Sink(SinkBase):
     def __init__(self):
         self.parts = []
 
     def publish(self, frames, est, t):
         self.parts.append((est, [f.flags for f in frames], np.asarray(t, float)))
-
-    def health(self, frame, info):
-        pass
-
-    def close(self):
-        pass
 
 
 def _live(tmp_path, cfg_path, chunks, *, max_bytes=None, max_lag=2.0, **hooks):

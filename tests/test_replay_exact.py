@@ -10,6 +10,7 @@ import pytest
 
 from accel_rt.config import from_dict, load_config
 from accel_rt.drivers import SerialCapture
+from accel_rt.interfaces import SinkBase, SourceBase
 from accel_rt.replay import ReplayOptions, replay_file, synth
 from accel_rt.stream import Pipeline
 from accel_rt.stream.runtime import Runtime
@@ -47,7 +48,7 @@ def _chunks(seed=3, n=6000):
     return chunks
 
 
-class _LockstepSerial:
+class _LockstepSerial(SourceBase):
     """A serial source that hands over the next recorded read only once the pipeline has
     decoded the previous one, so each read is one live batch, as when the loop keeps up."""
 
@@ -106,18 +107,12 @@ class _BurstSerial(_LockstepSerial):
         return list(self.dec.feed(chunk))
 
 
-class _Sink:
+class _Sink(SinkBase):
     def __init__(self):
         self.parts = []
 
     def publish(self, frames, est, t):
         self.parts.append((est, [f.flags for f in frames]))
-
-    def health(self, frame, info):
-        pass
-
-    def close(self):
-        pass
 
 
 def _live(tmp_path, cfg_path, source=_LockstepSerial):

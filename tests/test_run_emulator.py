@@ -10,6 +10,7 @@ import pytest
 from accel_rt.drivers import SerialPublisher, SerialSource
 from accel_rt.emulator import Emulator, SerialPty, Truth
 from accel_rt.emulator.scenario import FAULT_KINDS, scenario_from_dict
+from accel_rt.interfaces import SinkBase
 from accel_rt.stream import Pipeline
 from accel_rt.stream.runtime import Runtime
 from firmware_protocol import HealthState
@@ -26,7 +27,7 @@ FAULTS = {
 }
 
 
-class Recorder:
+class Recorder(SinkBase):
     def __init__(self):
         self.healths, self.info, self.est = [], [], []
 

@@ -22,6 +22,7 @@ from firmware_protocol import (
     Request,
 )
 
+from ..interfaces import SourceBase
 from .serial_source import LinkError
 
 __all__ = ["CanSource", "protocol_filters"]
@@ -36,8 +37,9 @@ def protocol_filters(layout: CanLayout) -> list[dict]:
              "extended": layout.extended_id} for m in _SENSOR_IDS]
 
 
-class CanSource:
+class CanSource(SourceBase):
     """Receives CAN messages; ``decode`` turns them into frames (16-bit sample indices).
+    A ``accel_rt.interfaces.Source``: no stream decoder to flush (a CAN message is whole).
 
     ``bus_factory()`` creates the bus (called again on reconnect); ``filters`` default to
     the protocol's sensor ids; ``max_batch`` messages are drained per read.
@@ -153,9 +155,6 @@ class CanSource:
             out += feed(m)
         return out
 
-    def flush_decoder(self) -> list:
-        return []
-
     def reset_decoder(self) -> None:
         self.decoder.reset()
 
@@ -188,7 +187,12 @@ class CanSource:
 
 def _software_filtering(bus) -> bool:
     """python-can applies this bus's filters in ``recv`` (virtual, slcan, …), not in the
-    kernel or the adapter (socketcan, …): it has no ``_apply_filters`` of its own."""
+    kernel or the adapter (socketcan, …): it has no ``_apply_filters`` of its own.
+
+    ``BusABC._apply_filters`` is python-can's documented hook for interfaces that filter
+    in the kernel or the hardware ("Extending the BusABC class", Internal API:
+    https://python-can.readthedocs.io/en/stable/internal-api.html); python-can offers no
+    public way to ask whether a bus overrides it, so we compare with the base's."""
     return isinstance(bus, can.BusABC) and \
         getattr(type(bus), "_apply_filters", None) is can.BusABC._apply_filters
 

@@ -6,6 +6,8 @@ import serial
 
 from firmware_protocol import Request, SerialDecoder, encode_serial
 
+from ..interfaces import SourceBase
+
 __all__ = ["SerialSource", "LinkError"]
 
 
@@ -13,10 +15,11 @@ class LinkError(Exception):
     """The transport failed (port gone, bus error); the runtime reconnects."""
 
 
-class SerialSource:
+class SerialSource(SourceBase):
     """Reads whatever is waiting (``read(in_waiting or 1)``, short timeout): the pipeline
     is never blocked waiting for a full frame. ``decode(chunk)`` returns the frames and
-    decode-error events of one chunk (SerialDecoder, 32-bit sample indices)."""
+    decode-error events of one chunk (SerialDecoder, 32-bit sample indices). A
+    ``accel_rt.interfaces.Source`` with every optional part."""
 
     index_bits = 32
     kind = "serial"

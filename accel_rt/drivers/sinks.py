@@ -1,8 +1,11 @@
 """Publishers and human sinks: output/health frames on serial or CAN, CSV, JSON lines,
 and a live status line.
 
-Every sink has ``publish(frames, estimates, t_host)``, ``health(frame, info)`` and
-``close()``; failures of a bus publisher are counted, never raised into the pipeline.
+Every sink is an ``accel_rt.interfaces.Sink``: ``publish(frames, estimates, t_host)``,
+``health(frame, info)``, ``close()``, and the optional parts (``name``, ``errors``,
+``on_error``, ``stats()``) from ``SinkBase`` where a sink has no use for them. Failures of
+a bus publisher are counted (``errors``), never raised into the pipeline; a file sink's
+are in its ``stats()``.
 """
 
 from __future__ import annotations
@@ -19,24 +22,15 @@ import numpy as np
 
 from firmware_protocol import HealthState, encode_serial
 
+from ..interfaces import SinkBase
 from .serial_source import LinkError
 
 __all__ = ["SerialPublisher", "CanPublisher", "CsvSink", "JsonLinesSink", "StatusLine",
            "format_status"]
 
 
-class _Sink:
-    errors = 0
-    frames = 0
-
-    def publish(self, frames, est, t_host) -> None:  # pragma: no cover - interface
-        pass
-
-    def health(self, frame, info) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
+class _Sink(SinkBase):
+    frames = 0  # frames (rows) published
 
 
 class _Publisher(_Sink):

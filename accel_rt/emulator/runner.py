@@ -210,9 +210,8 @@ class Emulator:
             self.link = SerialLink(scenario)
         else:
             p = scenario.config.protocol
-            fd = getattr(transport, "fd", p.can_fd)
-            self.link = CanLink(scenario, fd, getattr(transport, "layout", None)
-                                or p.can_layout())
+            fd = p.can_fd if transport.fd is None else transport.fd
+            self.link = CanLink(scenario, fd, transport.layout or p.can_layout())
         frame_period = self.device.per * self.device.dt
         self._qsize = max(64, int(lookahead / frame_period))
         self.report = PacingReport(pacing, nominal_rate=1.0 / self.device.dt)
@@ -381,13 +380,8 @@ class Emulator:
                 producer.join(timeout=2.0)
             with contextlib.suppress(Exception):
                 # let the host read the tail before anyone closes (not when told to stop)
-                if hasattr(tr, "pty") and not rep.stopped:
-                    tr.pty.flush(block=True, timeout=1.0)
-                    t_drain = time.monotonic() + 1.0
-                    quiet = 0  # two empty looks in a row, 20 ms apart
-                    while quiet < 2 and tr.pty.slave_open() and time.monotonic() < t_drain:
-                        time.sleep(0.02)
-                        quiet = quiet + 1 if tr.pty.pending_bytes() == 0 else 0
+                if not rep.stopped:
+                    tr.drain(1.0)
         rep.wall_time = time.monotonic() - mono0
         rep.lateness = np.asarray(late)
         if first_send is not None and last_send > first_send:
@@ -399,10 +393,7 @@ class Emulator:
         return rep
 
     def _wire_len(self, wire) -> int:
-        if isinstance(wire, bytes | bytearray):
-            return len(wire)
-        return len(self.transport.wire_bytes(wire)) if hasattr(self.transport, "wire_bytes") \
-            else len(wire)
+        return self.transport.wire_size(wire)
 
     def _in_flight(self, pending, recent) -> None:
         """The newest ``pending`` bytes died with the closed pty: mark their samples."""

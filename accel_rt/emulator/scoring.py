@@ -31,6 +31,7 @@ import numpy as np
 from firmware_protocol import Health, HealthState, OutputFlags, SerialDecoder, encode_serial
 from firmware_protocol import Output as OutputFrame
 
+from ..interfaces import SinkBase
 from .device import LOST
 from .truth import TruthData
 
@@ -87,12 +88,10 @@ class HostRecord:
         return decode_outputs(self.output_wire)
 
 
-class RecordingSink:
+class RecordingSink(SinkBase):
     """A runtime sink that keeps what an in-process runtime publishes (the demo, tests):
     every Output/Health frame serial-encoded with its publish time; ``on_health(frame,
     info, sink)`` is called on every health period (the demo's live line)."""
-
-    errors = 0
 
     def __init__(self, on_health=None) -> None:
         self.chunks: list[tuple[float, bytes]] = []
@@ -108,9 +107,6 @@ class RecordingSink:
         self.chunks.append((time.monotonic(), encode_serial(frame)))
         if self.on_health is not None:
             self.on_health(frame, info, self)
-
-    def close(self) -> None:
-        pass
 
     def record(self, summary: dict, index_bits: int) -> HostRecord:
         return HostRecord.from_chunks(self.chunks, summary, index_bits)

@@ -1,10 +1,13 @@
 """Where the device's bytes and CAN messages go: a pty, slcan on a pty, a python-can bus.
 
-Every transport has the same small interface, used by :class:`~accel_rt.emulator.Emulator`:
-``kind`` ("serial" or "can"), ``max_per_unit`` (samples per transmission), ``send(wire,
-block)`` → delivered?, ``service(timeout)`` → host requests (waits for host input up to
-``timeout`` s), ``host_attached()``, ``wait_for_host(timeout)``, ``disconnect()``,
-``reconnect()``, ``close()``.
+Every transport is an ``accel_rt.interfaces.Transport``, used by
+:class:`~accel_rt.emulator.Emulator`: ``kind`` ("serial" or "can"), ``max_per_unit``
+(samples per transmission), ``path``, ``send(wire, block)`` → delivered?,
+``service(timeout)`` → host requests (waits for host input up to ``timeout`` s),
+``host_attached()``, ``wait_for_host(timeout)``, ``disconnect()``, ``reconnect()``,
+``close()``; and the optional parts from ``TransportBase``: ``fd``, ``layout``,
+``wire_size(wire)`` (slcan: the ASCII line bytes), ``drain(timeout)`` (the ptys: let the
+host read the tail).
 
 Pseudo-terminals: ``os.openpty()``; the emulator keeps the master and closes its copy of
 the slave, so the master sees ``POLLHUP`` exactly while no host has the slave open (bytes
@@ -38,6 +41,8 @@ from firmware_protocol import (
     from_can_message,
     to_can_message,
 )
+
+from ..interfaces import TransportBase
 
 __all__ = ["SerialPty", "SlcanPty", "CanBusTransport", "MemorySerial", "MemoryCan",
            "FD_LENGTHS", "fd_dlc", "slcan_line", "parse_slcan_frame"]
@@ -232,7 +237,7 @@ class _Pty:
         return False
 
 
-class _OnPty:
+class _OnPty(TransportBase):
     """What the pty transports share: ``self.pty`` (a :class:`_Pty`) and its paths."""
 
     pty: _Pty
@@ -252,6 +257,17 @@ class _OnPty:
 
     def close(self) -> None:
         self.pty.close()
+
+    def drain(self, timeout: float) -> None:
+        """Let the host read what is queued for it: our backlog written out, then wait
+        (up to ``timeout`` s) until the tty's queue is seen empty twice, 20 ms apart."""
+        pty = self.pty
+        pty.flush(block=True, timeout=timeout)
+        t_drain = time.monotonic() + timeout
+        quiet = 0
+        while quiet < 2 and pty.slave_open() and time.monotonic() < t_drain:
+            time.sleep(0.02)
+            quiet = quiet + 1 if pty.pending_bytes() == 0 else 0
 
 
 class SerialPty(_OnPty):
@@ -340,6 +356,10 @@ class SlcanPty(_OnPty):
     def wire_bytes(wire: list[CanFrame]) -> bytes:
         return b"".join(slcan_line(f) for f in wire)
 
+    def wire_size(self, wire: list[CanFrame]) -> int:
+        """Bytes on the pty: what ``disconnect()``'s count of bytes in flight counts."""
+        return len(self.wire_bytes(wire))
+
     def _reply(self, data: bytes) -> None:
         if self.pty.slave_open():
             self.pty.write(data, False)
@@ -417,7 +437,7 @@ class SlcanPty(_OnPty):
         self._line.clear()
         self._decoder = CanDecoder(self.layout)
 
-class _InProcessLink:
+class _InProcessLink(TransportBase):
     """A link with nothing to open: disconnect/reconnect only flip ``down``."""
 
     down = False

@@ -14,10 +14,11 @@ whatever is still queued ``stop_budget`` s after a stop. Stalls (bytes but no fr
 nothing at all) are said after ``stall_after`` s (``info()["stall"]``). A failing
 source (``LinkError``) is reopened with exponential backoff; the window restarts.
 
-Sources provide ``open() close() read() decode(chunk) link_stats() decoder_stats()``
-and optionally ``flush_decoder() reset_decoder() request_info()`` (see
-``accel_rt.drivers``). Sinks provide ``publish(frames, estimates, t) health(frame, info)
-close()``.
+The source is an ``accel_rt.interfaces.Source``, each sink an ``accel_rt.interfaces.Sink``
+and the capture an ``accel_rt.interfaces.Capture`` (their contracts, and the defaults of
+the optional parts, are in that module). ``handle(batch, now)`` and ``health_tick(now)``
+are the loop's two steps, public so that a replay drives them with recorded reads and
+times (``accel_rt.replay``).
 """
 
 from __future__ import annotations
@@ -77,19 +78,6 @@ def _times_of(index, ends: list, walls: list) -> np.ndarray:
     return out
 
 
-def _port(src) -> str:
-    return str(getattr(src, "describe", None) or getattr(src, "url", None) or "the source")
-
-
-def _stall_text(port: str, kind: str, amount: float, seconds: float) -> str:
-    """The stall sentence for a byte stream (serial; sources may give their own,
-    ``stall_text(kind, amount, seconds)``)."""
-    if kind == "garbage":
-        return (f"bytes arrive on {port} but none decodes as accel-rt frames "
-                f"({int(amount)} bytes in {seconds:.0f} s): wrong baud rate or protocol?")
-    return f"nothing received on {port} for {amount:.0f} s"
-
-
 class Runtime:
     def __init__(self, source, pipeline: Pipeline, sinks=(), capture=None, *,
                  health_period: float = 1.0, duration: float | None = None,
@@ -138,10 +126,10 @@ class Runtime:
         self.output_reports = 0  # failure sentences said
         self._sink_said: dict = {}  # id(sink) → the last error text said for it
         for out in [capture, *self.sinks]:
-            if out is not None and hasattr(out, "on_error"):
+            if out is not None:
                 try:
                     out.on_error = self._output_failed
-                except AttributeError:
+                except AttributeError:  # a read-only on_error: the sink says nothing
                     pass
         self.chunks = 0
         self.started = None
@@ -201,8 +189,7 @@ class Runtime:
         src.open()  # LinkError here is the caller's "missing port" error
         self.started = t0 = time.monotonic()
         self.last_health = t0
-        if hasattr(src, "request_info"):
-            src.request_info()
+        src.request_info()
         self._reader = threading.Thread(target=self._read_loop, name="reader", daemon=True)
         self._reader.start()
         deadline = None if self.duration is None else t0 + self.duration
@@ -236,21 +223,19 @@ class Runtime:
                         pass
                 if batch:
                     flushed_silence = False
-                    self._handle(batch)
+                    self.handle(batch)
                 now = time.monotonic()
                 self._check_stall(now)
-                if not batch and pipe._silent() and not flushed_silence:
+                if not batch and pipe.silent() and not flushed_silence:
                     # SPEC §7: a frame cut off by silence is dropped after the NO_DATA timeout
-                    if hasattr(src, "flush_decoder"):
-                        held = getattr(src, "decoder_buffered", None)
-                        if held is None or held():
-                            if self.capture is not None and self._last_seq is not None:
-                                # where it happened, so a replay drops the same bytes
-                                self.capture.put_event(time.time(), FLUSH, self._last_seq)
-                            pipe.feed(src.flush_decoder(), now)
+                    if src.decoder_buffered():
+                        if self.capture is not None and self._last_seq is not None:
+                            # where it happened, so a replay drops the same bytes
+                            self.capture.put_event(time.time(), FLUSH, self._last_seq)
+                        pipe.feed(src.flush_decoder(), now)
                     flushed_silence = True
                 if now - self.last_health >= self.health_period:
-                    self._health(now)
+                    self.health_tick(now)
         finally:
             if self._stop_at is None:
                 self._stop_at = time.monotonic()  # the duration ended (or an exception)
@@ -266,8 +251,8 @@ class Runtime:
             except queue.Empty:
                 pass
             if rest:
-                self._handle(rest)
-            self._health(time.monotonic())
+                self.handle(rest)
+            self.health_tick(time.monotonic())
             src.close()
             if self.capture is not None:
                 try:
@@ -281,19 +266,22 @@ class Runtime:
                     self._sink_error(s, exc)
         return self.summary()
 
-    def _handle(self, batch, final: bool = False) -> None:
+    def handle(self, batch, now: float | None = None, *, final: bool = False) -> None:
         """Decode and estimate what the reader queued: ``("data", t, bytes[, t_unix,
         seq])``, ``("lost", t, text)``, ``("restored", t, None)``; replay also passes
         ``("skip", t, bytes)`` (a read the live run did not estimate) and ``("flush", t,
-        None)`` (the live run's silence flush).
+        None)`` (the live run's silence flush). ``t``: the monotonic time of the read.
 
         Live (not ``final``): estimated in steps of about ``max_step_samples`` samples
-        (whole reads); before each read, one older than ``max_lag`` s — or any read once
+        (whole reads); before each read, one older than ``max_lag`` s at ``now`` (default
+        ``time.monotonic()``, read again after each step) — or any read once
         ``stop_budget`` s have passed since a stop — is skipped (``Pipeline.skip``: counted
         in ``samples_behind``, a SKIPPED event in the capture per run of skipped reads,
-        so a replay skips the same reads). ``final`` (replay) estimates every data read."""
+        so a replay skips the same reads). ``final`` (replay) estimates every data read,
+        whatever its age."""
         src, pipe = self.source, self.pipeline
-        now = time.monotonic()
+        if now is None:
+            now = time.monotonic()
         feed: list = []
         walls: list = []
         n_feed = 0  # samples decoded into ``feed``
@@ -361,12 +349,10 @@ class Runtime:
                 pipe.link_lost()
                 self.log(f"link lost: {payload}; reconnecting")
             else:
-                if hasattr(src, "reset_decoder"):
-                    src.reset_decoder()
+                src.reset_decoder()
                 pipe.link_restored()
                 self.log("link restored; window restarted")
-                if hasattr(src, "request_info"):
-                    src.request_info()
+                src.request_info()
         if skipped is not None:
             self._skipped(skipped)
         if feed:
@@ -399,9 +385,9 @@ class Runtime:
         """Bytes (CAN: our messages) arrive but no frame decodes, or nothing arrives, for
         ``stall_after`` s: one sentence on stderr (again every ``stall_repeat`` s or when
         it changes), in ``info()["stall"]`` and the status line until frames decode.
-        Only for sources that count what they receive (``bytes_in``)."""
+        Only for sources that count what they receive (``bytes_in`` not None)."""
         src = self.source
-        if not hasattr(src, "bytes_in") or self.stall_after is None:
+        if src.bytes_in is None or self.stall_after is None:
             return
         if not self.pipeline.linked:  # the link loss is said already; time it anew after
             self._prog, self.stall, self._stall_kind = None, None, None
@@ -411,7 +397,7 @@ class Runtime:
         prog = self._prog
         if prog is None or frames != prog[1]:
             if prog is not None and self.stall is not None:
-                self.log(f"{_port(src)}: accel-rt frames decode again")
+                self.log(f"{src.describe}: accel-rt frames decode again")
             self._prog = (now, frames, rx, self._handled)
             self.stall, self._stall_kind = None, None
             return
@@ -424,9 +410,7 @@ class Runtime:
             return  # received but not decoded yet: the estimator is behind, not a stall
         else:
             kind, amount = "silent", since
-        text = getattr(src, "stall_text", None)
-        text = text(kind, amount, since) if text is not None else _stall_text(
-            _port(src), kind, amount, since)
+        text = src.stall_text(kind, amount, since)
         self.stall = text
         if kind != self._stall_kind or now - self._stall_said >= self.stall_repeat:
             self._stall_kind = kind
@@ -474,13 +458,12 @@ class Runtime:
                  jitter_max_s=pipe.jitter_max, outputs=self.outputs,
                  reconnects=self.reconnects, link_failures=self.link_failures)
         d["decoder"] = self.source.decoder_stats()
-        d["publish_errors"] = sum(getattr(s, "errors", 0) for s in self.sinks
-                                  if not hasattr(s, "rows"))
+        d["publish_errors"] = sum(s.errors for s in self.sinks)
         d["sink_errors"] = self.sink_errors
         d.update(self._output_info())
         d["samples_skipped_at_stop"] = self.samples_skipped_at_stop
         d["stall"] = self.stall
-        if hasattr(self.source, "bytes_in"):
+        if self.source.bytes_in is not None:
             d["bytes_in"] = self.source.bytes_in
         return d
 
@@ -492,29 +475,25 @@ class Runtime:
         errors = self.sink_errors
         cap = self.capture
         if cap is not None:
-            if hasattr(cap, "counts"):
-                d.update(cap.counts())
-                errors += cap.write_errors
-                outs.append({"output": "capture", "file": str(getattr(cap, "path", "")),
-                             "files": [str(p) for p in getattr(cap, "files", [])],
-                             "records": cap.records, "bytes": cap.bytes,
-                             "records_lost": cap.records_lost,
-                             "bytes_lost": cap.bytes_lost,
-                             "write_errors": cap.write_errors, "error": cap.error})
-                if cap.records_lost and not cap.write_errors:
-                    errors += 1
-            else:
-                d["capture_records"] = cap.records
+            d.update(cap.counts())
+            errors += cap.write_errors
+            outs.append({"output": "capture", "file": str(cap.path),
+                         "files": [str(p) for p in cap.files],
+                         "records": cap.records, "bytes": cap.bytes,
+                         "records_lost": cap.records_lost,
+                         "bytes_lost": cap.bytes_lost,
+                         "write_errors": cap.write_errors, "error": cap.error})
+            if cap.records_lost and not cap.write_errors:
+                errors += 1
             d["capture_backlog"] = cap.backlog
         for s in self.sinks:
-            st = getattr(s, "stats", None)
+            st = s.stats()
             if st is None:
                 continue
-            st = st()
             if st.get("output") == "publish":
                 if not st.get("own"):
                     continue
-                errors += getattr(s, "errors", 0)
+                errors += s.errors
             else:
                 errors += st.get("write_errors", 0) or (1 if st.get("rows_lost") else 0)
             outs.append(st)
@@ -533,7 +512,10 @@ class Runtime:
                 self.output_reports += 1
         self.log(f"{sentence}; estimating goes on" if failing else sentence)
 
-    def _health(self, now: float) -> None:
+    def health_tick(self, now: float) -> None:
+        """One health period ends at ``now`` (monotonic): the pipeline's housekeeping and
+        rate/jitter period, a Health frame and ``info()`` to every sink, and a DeviceInfo
+        request while the pipeline waits for one."""
         pipe = self.pipeline
         pipe.tick(now)
         pipe.end_period(now)
@@ -545,13 +527,13 @@ class Runtime:
                 s.health(frame, info)
             except Exception as exc:  # noqa: BLE001
                 self._sink_error(s, exc)
-        if pipe.state == HealthState.INIT and hasattr(self.source, "request_info"):
+        if pipe.state == HealthState.INIT:
             self.source.request_info()
 
     def _sink_error(self, sink, exc) -> None:
         """A sink raised: counted; its first error and each different one are said."""
         self.sink_errors += 1
-        name = getattr(sink, "name", None) or type(sink).__name__
+        name = sink.name or type(sink).__name__
         text = f"cannot publish to {name}: {type(exc).__name__}: {exc}"
         if self._sink_said.get(id(sink)) != text:
             self._sink_said[id(sink)] = text
