@@ -13,7 +13,9 @@ docs/REPLAY.md):
   times.
 * default (fast) — bulk decode (serial captures in pieces of a few MB), runs of
   contiguous valid sample frames merged into one block, one ``Pipeline.feed_many`` per
-  run (a larger ring so a run is one or two steps of the compiled bulk loops).
+  run (``Pipeline.feed_merged``: counted as the frames it merges), on a pipeline with a
+  larger ring (``Pipeline(capacity=…)``) so a run is one or two steps of the compiled bulk
+  loops.
 """
 
 from __future__ import annotations
@@ -41,9 +43,10 @@ from firmware_protocol import (
 
 from ..config import load_config
 from ..drivers.capture import recording_members, rotation_set
+from ..interfaces import SinkBase, SourceBase
 from ..stream import Pipeline, Samples, hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
-from ..stream.sliding import Estimates, SlidingEstimator
+from ..stream.sliding import Estimates
 from .decode import make_block
 from .sources import (
     CanLogInput,
@@ -120,10 +123,8 @@ def expand_inputs(paths) -> list[Path]:
 
 # --------------------------------------------------------------------------------------
 
-class _Collector:
+class _Collector(SinkBase):
     """A runtime sink keeping every estimate with its flags and time."""
-
-    errors = 0
 
     def __init__(self, keep_outputs: bool) -> None:
         self.parts: list = []
@@ -136,21 +137,27 @@ class _Collector:
         if self.keep:
             self.outputs += [(t_host, f) for f in frames]
 
-    def health(self, frame, info) -> None:
-        pass
 
-    def close(self) -> None:
-        pass
+class _Adapter(SourceBase):
+    """The replay input as a runtime source (decode only; the file is the link), with the
+    serial stream decoder ``decoder`` (None: CAN, messages are whole)."""
 
-
-class _Adapter:
-    """The replay input as a runtime source (decode only; the file is the link)."""
-
-    def __init__(self, inp, decode) -> None:
+    def __init__(self, inp, decode, decoder=None) -> None:
         self.inp = inp
         self.decode = decode
+        self.decoder = decoder
         self.index_bits = inp.index_bits
         self.kind = inp.kind
+
+    def flush_decoder(self) -> list:
+        return [] if self.decoder is None else list(self.decoder.flush())
+
+    def decoder_buffered(self) -> int:
+        return 0 if self.decoder is None else self.decoder.buffered
+
+    def reset_decoder(self) -> None:
+        if self.decoder is not None:
+            self.decoder.reset()
 
     def link_stats(self) -> dict:
         s = self.inp.decoder_stats()
@@ -180,8 +187,11 @@ def _open_input(path: Path, opt: ReplayOptions, cfg):
 
 def _pipeline(cfg, opt: ReplayOptions, inp, clock):
     hop, max_gap = hop_and_max_gap(cfg, opt.hop, opt.max_gap)
-    # exactly as accel_rt.commands.run builds it
-    return pipeline_for(cfg, _estimator(cfg), inp, hop, max_gap, clock), hop
+    est = _estimator(cfg)
+    # exactly as accel_rt.commands.run builds it; the fast replay's ring is larger (the
+    # same estimates), so that a merged run is one or two steps of the bulk loops
+    capacity = None if opt.exact else est.window + _FAST_RING
+    return pipeline_for(cfg, est, inp, hop, max_gap, clock, capacity), hop
 
 
 @functools.lru_cache(maxsize=4)
@@ -284,13 +294,10 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                        [type(it) is SampleBlock for it in items])
         return items
 
-    src = _Adapter(inp, timed)
-    if dec is not None:
-        src.flush_decoder = lambda: list(dec.flush())
+    src = _Adapter(inp, timed, dec)
     sink = _Collector(opt.keep_outputs)
     rt = Runtime(src, pipe, [sink], None, health_period=1.0, log=lambda m: None)
     if dec is not None:
-        src.reset_decoder = dec.reset
         chunks = inp.chunks()
     else:
         chunks = inp.chunks() if inp.kind == "can" else (
@@ -304,14 +311,14 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
         if first:
             rt.last_health = t
             first = False
-        elif infer_flush and dec.buffered and pipe._silent():
+        elif infer_flush and dec.buffered and pipe.silent(t):
             pipe.feed(src.flush_decoder(), t)  # SPEC §7: a frame cut off by silence
         if t - rt.last_health >= rt.health_period:
-            rt._health(t)
+            rt.health_tick(t)
         if kind == "context":  # the DeviceInfo a piece replayed alone starts with
             pipe.feed([chunk], t)
             continue
-        rt._handle([(kind, t, chunk)], final=True)
+        rt.handle([(kind, t, chunk)], t, final=True)
     if dec is not None:
         pipe.feed(list(dec.flush()), clock.now)
     _timing_from_pipeline(timing, pipe)
@@ -321,8 +328,6 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
 # -- fast: bulk decode, merged runs ------------------------------------------------------
 
 def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
-    pipe.sliding = SlidingEstimator(pipe.est, hop=pipe.sliding.hop,
-                                    capacity=pipe.est.window + _FAST_RING)
     parts: list = []
     outputs: list = []
     mask = (1 << inp.index_bits) - 1
@@ -373,11 +378,10 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 clock.now = tl[j - 1]
                 for t_h, it_h in hoisted:
                     pipe.account(it_h, t_h)
-                r = pipe.feed_many([(tl[j - 1], [blk])])
                 # frames, as the live loop counts them (a CAN item is a run of messages)
                 frames = len(run) if not stimes else sum(
                     stimes[q].size if q in stimes else 1 for q in sel)
-                pipe.stats.blocks += frames - 1
+                r = pipe.feed_merged(blk, tl[j - 1], frames)
                 if len(r):
                     pos = int(sizes.sum()) - 1 - (pipe.tracker.next_index - 1 - r.index)
                     t_samples = np.repeat(t_run, sizes)
@@ -403,7 +407,7 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 last_t = t
                 k += 1
                 continue
-            if type(it) is LinkEvent:  # as Runtime._handle does it
+            if type(it) is LinkEvent:  # as Runtime.handle does it
                 if it.kind == "lost":
                     pipe.link_lost()
                 else:
@@ -429,9 +433,10 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 last_t = tl[j - 1]
                 k = j
                 continue
-            r = pipe.feed_many([(t, [it])])
             if stimes and k in stimes and type(it) is SampleBlock:
-                pipe.stats.blocks += stimes[k].size - 1  # a run of CAN messages
+                r = pipe.feed_merged(it, t, stimes[k].size)  # a run of CAN messages
+            else:
+                r = pipe.feed_many([(t, [it])])
             if len(r):
                 t_est = np.full(len(r), t)
                 st = stimes
@@ -479,19 +484,21 @@ def _columns(parts) -> dict:
         t = np.concatenate([p[2] for p in parts])
     else:
         est, flags, t = Estimates.empty(), np.empty(0, np.int64), np.empty(0)
-    cols = _Columns(
-        sample_index=est.index, time=t, alpha_h=est.alpha_h, alpha_0h=est.alpha_0h,
-        acceleration=est.acceleration, sigma_acceleration=est.sigma_acceleration,
-        amplitude=est.amplitude, flags=flags, missing=est.missing,
-        delta_alpha_h=est.delta_alpha_h)
-    cols._states = (est.alpha_s, est.alpha_c)
-    return cols
+    return _Columns(
+        dict(sample_index=est.index, time=t, alpha_h=est.alpha_h, alpha_0h=est.alpha_0h,
+             acceleration=est.acceleration, sigma_acceleration=est.sigma_acceleration,
+             amplitude=est.amplitude, flags=flags, missing=est.missing,
+             delta_alpha_h=est.delta_alpha_h),
+        (est.alpha_s, est.alpha_c))
 
 
 class _Columns(dict):
-    """The result columns; ``phase`` (an arctan2 per estimate) is computed on first use."""
+    """The result columns; ``phase`` (an arctan2 per estimate of the states ``(alpha_s,
+    alpha_c)``) is computed on first use."""
 
-    _states = None
+    def __init__(self, columns: dict, states=None) -> None:
+        super().__init__(columns)
+        self._states = states
 
     def __missing__(self, key):
         if key == "phase" and self._states is not None:

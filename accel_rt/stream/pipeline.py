@@ -16,6 +16,11 @@ estimates those samples complete, in one vectorized step. Policy (SPEC.md §5–
   block keeps its new tail;
 * samples whose frame status lacks VALID or has SATURATED / SENSOR_FAULT, and non-finite
   values, are missing samples.
+
+The other concerns are parts of their own: rate and jitter metering
+(``accel_rt.stream.metering.RateMeter``), output framing — the one flag-and-clamp rule of
+the live frames and the replay's columns (``accel_rt.stream.framing.OutputFraming``) — and
+the restart reasons (``accel_rt.stream.restarts.RestartReason``).
 """
 
 from __future__ import annotations
@@ -36,25 +41,24 @@ from firmware_protocol import (
     HealthState,
     InfoFlags,
     Output,
-    OutputFlags,
     SampleBlock,
     SampleIndexTracker,
     SampleStatus,
 )
 
 from ..estimation import WindowEstimator
+from .framing import OutputFraming
+from .metering import RateMeter
+from .restarts import RestartReason
 from .sliding import Estimates, SlidingEstimator
 
-__all__ = ["PipelineStats", "Pipeline", "Samples", "hop_and_max_gap", "pipeline_for"]
+__all__ = ["PipelineStats", "Pipeline", "Samples", "RestartReason", "hop_and_max_gap",
+           "pipeline_for"]
 
 _U32 = 0xFFFF_FFFF
 _BAD_STATUS = int(SampleStatus.SATURATED | SampleStatus.SENSOR_FAULT)
 _VALID = int(SampleStatus.VALID)
-_I64_MIN, _I64_MAX = -(2**63), 2**63 - 1
-_FAULT = int(OutputFlags.FAULT)
 _BOOT = int(InfoFlags.BOOT)  # plain ints: IntFlag arithmetic costs microseconds
-_TRACKING = int(OutputFlags.TRACKING)
-_DEGRADED = int(OutputFlags.GAP_DEGRADED)
 _warned_dup_window = False
 
 
@@ -107,13 +111,22 @@ class PipelineStats:
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
 
+    def count_restart(self, reason: RestartReason) -> None:
+        self.restarts += 1
+        name = reason.counter
+        if name is not None:
+            setattr(self, name, getattr(self, name) + 1)
+
 
 class Pipeline:
     """Frames → index/gap policy → ``SlidingEstimator`` → estimates, plus health.
 
-    ``index_bits``: 32 (serial) or 16 (CAN). ``dup_window``: how far back (samples) a
-    block may start and still be a duplicate rather than a counter reset (default: the
-    ring capacity). ``angle_lsb``/``delta0`` are used until a DeviceInfo supplies them
+    ``index_bits``: 32 (serial) or 16 (CAN). ``capacity``: the sliding estimator's ring
+    (default: ``SlidingEstimator``'s; a bulk replay takes a larger one, so a long run of
+    samples is one or two steps). ``dup_window``: how far back (samples) a block may start
+    and still be a duplicate rather than a counter reset (default: the default ring's
+    capacity, whatever ``capacity`` is, so a larger ring judges as the live one does).
+    ``angle_lsb``/``delta0`` are used until a DeviceInfo supplies them
     (``require_info=False`` only).
     """
 
@@ -129,15 +142,19 @@ class Pipeline:
         dup_window: int | None = None,
         no_data_timeout: float | None = None,
         clock=time.monotonic,
+        capacity: int | None = None,
     ) -> None:
         self.est = est
         self.sliding = SlidingEstimator(est, hop=hop)
+        live_capacity = self.sliding.ring.capacity
+        if capacity is not None:
+            self.sliding = SlidingEstimator(est, hop=hop, capacity=capacity)
         self.max_gap = int(max_gap)
         self.bits = int(index_bits)
         self.tracker = SampleIndexTracker(self.bits)
         self._mask = (1 << self.bits) - 1
         self._half = 1 << (self.bits - 1)
-        self.dup_window = int(dup_window or self.sliding.ring.capacity)
+        self.dup_window = int(dup_window or live_capacity)
         _warn_dup_window(self.bits, self.dup_window)
         self.require_info = require_info
         self.info: DeviceInfo | None = None
@@ -148,29 +165,20 @@ class Pipeline:
         self._run = 0  # trailing run of missing samples in the window
         self._recent_gaps: deque[tuple[int, int]] = deque(maxlen=64)
         self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self._sequence = 0
+        self.framing = OutputFraming()
+        self.meter = RateMeter()
         self.fault = False  # sensor reports SENSOR_FAULT (latest block)
         self.linked = True
         self.last_data = None  # host time of the latest frame
         self.first_data = None  # host time of the first sample block
         self._auto_index = 0
-        # health period: achieved rate and δ0 jitter (host clock vs device counter)
-        self._p_t0 = None
-        self._p_samples = 0
-        self._p_prev = None  # (t_host, unwrapped end index) of the previous block
-        self._p_sq = 0.0
-        self._p_n = 0
-        self._p_max = 0.0
-        self.rate_hz = math.nan
-        self.jitter_rms = math.nan
-        self.jitter_max = math.nan
         self.no_data_timeout = no_data_timeout
-        self.last_reason = ""
+        self.last_restart: RestartReason | None = None
 
     # -- state -------------------------------------------------------------------------
     @property
     def state(self) -> HealthState:
-        if not self.linked or self._silent():
+        if not self.linked or self.silent():
             return HealthState.NO_DATA
         if self.require_info and self.info is None:
             return HealthState.INIT
@@ -182,14 +190,16 @@ class Pipeline:
             return HealthState.DEGRADED
         return HealthState.TRACKING
 
-    def _silent(self) -> bool:
+    def silent(self, now: float | None = None) -> bool:
+        """No frame for longer than the NO_DATA timeout at ``now`` (default: the clock):
+        ``no_data_timeout``, or SPEC §6.5's 3 × the latest block's frame period, ≥ 100 ms.
+        False before the first frame."""
         if self.last_data is None:
             return False
         timeout = self.no_data_timeout
         if timeout is None:
-            # SPEC §6.5: 3 × the expected frame period (the latest block's), ≥ 100 ms
             timeout = max(0.1, 3 * self._last_block * self.delta0)
-        return self.clock() - self.last_data > timeout
+        return (self.clock() if now is None else now) - self.last_data > timeout
 
     _mismatch = False
     _last_block = 10
@@ -217,6 +227,14 @@ class Pipeline:
                 ends.append(tracker.next_index)
         self._flush(out)
         return Estimates.concat(out)
+
+    def feed_merged(self, block, t_host: float, frames: int) -> Estimates:
+        """Process one SampleBlock that stands for ``frames`` consecutive sample frames a
+        bulk reader merged (a replay's run of contiguous valid frames): one step, counted
+        as ``frames`` blocks, as ``feed`` of those frames one by one counts them."""
+        r = self.feed_many([(t_host, [block])])
+        self.stats.blocks += frames - 1
+        return r
 
     def _feed(self, items, t_host, out) -> None:
         for item in items:
@@ -262,7 +280,7 @@ class Pipeline:
         if n:
             self.stats.samples_behind += n
             self.stats.samples_in += n
-            self._restart("behind", [])
+            self._restart(RestartReason.BEHIND, [])
 
     def link_lost(self) -> None:
         """The transport went away (port unplugged, bus error)."""
@@ -272,7 +290,7 @@ class Pipeline:
         """Reconnected: the window restarts, the index is re-learned."""
         self.linked = True
         self.tracker.reset(count=False)
-        self._restart("link", [])
+        self._restart(RestartReason.LINK, [])
 
     def tick(self, now: float | None = None) -> None:
         """Housekeeping without data: the index's unambiguous range after a silence."""
@@ -282,7 +300,7 @@ class Pipeline:
             if now - self.last_data > limit:
                 self.tracker.reset(count=True)
                 self.stats.resets += 1
-                self._restart("reset", [])
+                self._restart(RestartReason.RESET, [])
 
     def _info(self, info: DeviceInfo, t_host: float, out) -> None:
         if self._pending:
@@ -311,7 +329,7 @@ class Pipeline:
                 self.stats.resets += 1
             else:
                 self.tracker.reset(count=False)
-            self._restart("info", out)
+            self._restart(RestartReason.INFO, out)
 
     def _unsupported_version(self, out) -> None:
         """A frame of a protocol version we do not speak: the device was swapped or
@@ -322,7 +340,7 @@ class Pipeline:
             self.info = None
             self._mismatch = False
             self.tracker.reset(count=False)
-            self._restart("info", out)
+            self._restart(RestartReason.INFO, out)
 
     def _samples(self, s: Samples, t_host: float, out) -> None:
         vals = np.asarray(s.values, dtype=float)
@@ -347,7 +365,7 @@ class Pipeline:
                 self._last_block = 1
                 self.fault = False
                 upd = self.tracker.update(first & self._mask, 1)
-                self._jitter(t_host, upd.first_index + 1)
+                self.meter.observe(t_host, upd.first_index + 1, self.delta0)
                 r = self.sliding.push_one(upd.first_index, angles[0] * self.angle_lsb)
                 if len(r):
                     if self._mismatch:
@@ -383,21 +401,14 @@ class Pipeline:
         self._last_block = n
         tracker = self.tracker
         wire = first & self._mask
-        nxt = tracker.next_index
-        if nxt is not None:
-            back = (nxt - wire) & self._mask
-            if self._half <= (wire - nxt) & self._mask and back > self.dup_window:
-                # far in the past: the device restarted without telling us
-                tracker.reset(count=True)
-                st.resets += 1
-                self._restart("reset", out)
+        if self._far_behind(wire):
+            # far in the past: the device restarted without telling us
+            tracker.reset(count=True)
+            st.resets += 1
+            self._restart(RestartReason.RESET, out)
         upd = tracker.update(wire, n)
         if upd.duplicate:
-            lo, hi = upd.first_index, upd.first_index + n
-            if any(g_lo < hi and lo < g_hi for g_lo, g_hi in self._recent_gaps):
-                st.out_of_order += 1
-            else:
-                st.duplicates += 1
+            self._count_duplicate(upd.first_index, n)
             return
         if upd.new_samples < n:
             cut = n - upd.new_samples
@@ -414,21 +425,51 @@ class Pipeline:
             okarr &= ok
         n_bad = int(n - np.count_nonzero(okarr))
         st.samples_invalid += n_bad
-        self._jitter(t_host, tracker.next_index)
-        gap = upd.gap
-        if gap:
-            st.gaps += 1
-            st.samples_lost += gap
-            self._recent_gaps.append((start - gap, start))
-            if self.sliding.filled == 0 and not self._pending:
-                pass  # nothing to keep: the window starts at this block
-            elif gap <= self.max_gap and self._run + gap <= self.max_gap:
-                st.gaps_masked += 1
-                self._queue(start - gap, np.zeros(gap), np.zeros(gap, dtype=bool))
-                self._run += gap
-            else:
-                self._restart("gap", out)
-        # leading run of invalid samples continues the trailing run of the window
+        self.meter.observe(t_host, tracker.next_index, self.delta0)
+        if upd.gap:
+            self._gap(upd.gap, start, out)
+        self._take(start, vals, okarr, n_bad, out)
+
+    def _far_behind(self, wire: int) -> bool:
+        """A block starting behind the index expected next by more than the duplicate
+        window (within half the index range): not a duplicate but a counter reset."""
+        nxt = self.tracker.next_index
+        if nxt is None:
+            return False
+        back = (nxt - wire) & self._mask
+        return self._half <= (wire - nxt) & self._mask and back > self.dup_window
+
+    def _count_duplicate(self, lo: int, n: int) -> None:
+        """A block already seen: late (it falls into a gap already counted) or repeated."""
+        hi = lo + n
+        if any(g_lo < hi and lo < g_hi for g_lo, g_hi in self._recent_gaps):
+            self.stats.out_of_order += 1
+        else:
+            self.stats.duplicates += 1
+
+    def _gap(self, gap: int, start: int, out) -> None:
+        """``gap`` samples lost before ``start``: masked in the window (up to ``max_gap``
+        together with the trailing run of missing samples), or the window restarts."""
+        st = self.stats
+        st.gaps += 1
+        st.samples_lost += gap
+        self._recent_gaps.append((start - gap, start))
+        if self.sliding.filled == 0 and not self._pending:
+            pass  # nothing to keep: the window starts at this block
+        elif gap <= self.max_gap and self._run + gap <= self.max_gap:
+            st.gaps_masked += 1
+            self._queue(start - gap, np.zeros(gap), np.zeros(gap, dtype=bool))
+            self._run += gap
+        else:
+            self._restart(RestartReason.GAP, out)
+
+    def _take(self, start: int, vals: np.ndarray, okarr: np.ndarray, n_bad: int,
+              out) -> None:
+        """Queue a block's new samples (``okarr``: valid ones; ``n_bad`` invalid): its
+        leading invalid samples continue the window's trailing run of missing samples, and
+        a run longer than ``max_gap`` restarts the window; a window never starts on a
+        missing sample."""
+        n = vals.size
         if n_bad == n:
             lead = n
         elif n_bad == 0:
@@ -436,13 +477,11 @@ class Pipeline:
         else:
             lead = int(np.argmax(okarr))
         if self._run + lead > self.max_gap:
+            if self.sliding.filled or self._pending:
+                self._restart(RestartReason.INVALID, out)
             if lead == n:
-                if self.sliding.filled or self._pending:
-                    self._restart("invalid", out)
                 self._run += n
                 return  # no valid sample to start a window on
-            if self.sliding.filled or self._pending:
-                self._restart("invalid", out)
             self._run = 0
             start, vals, okarr = start + lead, vals[lead:], okarr[lead:]
             n = vals.size
@@ -460,11 +499,6 @@ class Pipeline:
             self._run = trail if okarr.any() else self._run + n
 
     def _queue(self, start: int, vals: np.ndarray, ok: np.ndarray) -> None:
-        if self._pending:
-            p_start, p_vals, p_ok = self._pending[-1]
-            if p_start + p_vals.size != start:  # not contiguous: cannot happen, be safe
-                self._pending.append((start, vals, ok))
-                return
         self._pending.append((start, vals, ok))
 
     def _flush(self, out) -> None:
@@ -487,29 +521,27 @@ class Pipeline:
             self.stats.windows_degraded += int(np.count_nonzero(r.missing))
             out.append(r)
 
-    def _restart(self, reason: str, out) -> None:
+    def _restart(self, reason: RestartReason, out) -> None:
         self._flush(out)
-        self.stats.restarts += 1
-        name = f"restarts_{reason}"
-        if hasattr(self.stats, name):
-            setattr(self.stats, name, getattr(self.stats, name) + 1)
-        self.last_reason = reason
+        self.stats.count_restart(reason)
+        self.last_restart = reason
         self.sliding.restart()
         self._run = 0
-        self._p_prev = None
+        self.meter.forget_previous()
 
     # -- rate and jitter ---------------------------------------------------------------
-    def _jitter(self, t: float, end_index: int) -> None:
-        if self._p_t0 is None:
-            self._p_t0 = t
-        self._p_samples += 0 if self._p_prev is None else end_index - self._p_prev[1]
-        if self._p_prev is not None:
-            t0, i0 = self._p_prev
-            d = (t - t0) - (end_index - i0) * self.delta0
-            self._p_sq += d * d
-            self._p_n += 1
-            self._p_max = max(self._p_max, abs(d))
-        self._p_prev = (t, end_index)
+    @property
+    def rate_hz(self) -> float:
+        """Samples per second of host time over the latest health period."""
+        return self.meter.rate_hz
+
+    @property
+    def jitter_rms(self) -> float:
+        return self.meter.jitter_rms
+
+    @property
+    def jitter_max(self) -> float:
+        return self.meter.jitter_max
 
     @property
     def mean_rate_hz(self) -> float:
@@ -521,64 +553,23 @@ class Pipeline:
 
     def end_period(self, now: float | None = None) -> None:
         """Close a health period: achieved input rate and δ0 jitter since the last call."""
-        now = self.clock() if now is None else now
-        if self._p_t0 is not None and now > self._p_t0 and self._p_samples:
-            self.rate_hz = self._p_samples / (now - self._p_t0)
-        else:
-            self.rate_hz = 0.0 if self._p_t0 is not None else math.nan
-        self.jitter_rms = math.sqrt(self._p_sq / self._p_n) if self._p_n else math.nan
-        self.jitter_max = self._p_max if self._p_n else math.nan
-        self._p_t0 = now if self._p_t0 is not None else None
-        self._p_samples = 0
-        self._p_sq = 0.0
-        self._p_n = 0
-        self._p_max = 0.0
+        self.meter.end_period(self.clock() if now is None else now)
 
     # -- output ------------------------------------------------------------------------
     def outputs(self, r: Estimates) -> list[Output]:
-        """Output frames for a batch of estimates (sequence numbers advance). The flags
-        are those of ``output_flags``: they belong to each estimate, not to the batch."""
-        frames = []
-        seq = self._sequence
-        for idx, acc, sig, amp, miss, fault in zip(
-                r.index.tolist(), r.acceleration.tolist(), r.sigma_acceleration.tolist(),
-                r.amplitude.tolist(), r.missing.tolist(), r.fault.tolist(), strict=True):
-            a = acc * 1e9
-            fl = (_DEGRADED if miss else _TRACKING) | (_FAULT if fault else 0)
-            if a != a:  # NaN: no value to clamp to
-                a = 0
-                fl |= _FAULT
-                self.stats.outputs_clamped += 1
-            elif not _I64_MIN <= a <= _I64_MAX - 1024:  # ±inf too; 2**63 - 1 is not a float
-                a = _I64_MAX if a > 0 else _I64_MIN
-                fl |= _FAULT
-                self.stats.outputs_clamped += 1
-            else:
-                a = round(a)  # half to even, as np.rint
-            frames.append(Output(seq, idx & _U32, a, sig, amp, fl))
-            seq = (seq + 1) & _U32
-        self._sequence = seq
+        """Output frames for a batch of estimates (sequence numbers advance; the flags
+        and the clamping: ``accel_rt.stream.framing``; clamped values counted)."""
+        frames, clamped = self.framing.frames(r)
+        self.stats.outputs_clamped += clamped
         return frames
 
     def output_flags(self, r: Estimates) -> np.ndarray:
-        """The Output frames' flags for a batch, vectorized (what ``outputs`` puts in the
-        frames: TRACKING or GAP_DEGRADED, FAULT for a sensor fault or a value that had to
-        be clamped, counted); the sequence number advances as if the frames were sent."""
-        if r.missing.any():
-            fl = np.where(r.missing > 0, _DEGRADED, _TRACKING).astype(np.int64)
-        else:
-            fl = np.full(len(r), _TRACKING, dtype=np.int64)
-        if r.fault.any():
-            fl[r.fault] |= _FAULT
-        big = np.max(np.abs(r.acceleration)) if len(r) else 0.0
-        if not big * 1e9 <= _I64_MAX - 1024:  # some value to clamp (or NaN)
-            a = r.acceleration * 1e9
-            bad = ~((a >= _I64_MIN) & (a <= _I64_MAX - 1024))  # NaN and ±inf included
-            if bad.any():
-                fl[bad] |= _FAULT
-                self.stats.outputs_clamped += int(np.count_nonzero(bad))
-        self._sequence = (self._sequence + len(r)) & _U32
-        return fl
+        """The Output frames' flags for a batch, as ``outputs`` puts them in the frames,
+        without building the frames (clamped values counted, the sequence number
+        advances as if the frames were sent)."""
+        flags, clamped = self.framing.flags(r)
+        self.stats.outputs_clamped += clamped
+        return flags
 
     def health(self, link: dict | None = None) -> Health:
         """A Health frame: link counters (decoder) and sample counters (pipeline)."""
@@ -613,12 +604,13 @@ def hop_and_max_gap(cfg, hop: int | None = None, max_gap: int | None = None) -> 
 
 
 def pipeline_for(cfg, est: WindowEstimator, source, hop: int, max_gap: int,
-                 clock=time.monotonic) -> Pipeline:
+                 clock=time.monotonic, capacity: int | None = None) -> Pipeline:
     """The pipeline ``accel-rt run`` and ``replay`` put behind a source (anything with
-    ``index_bits`` and ``kind``; a DBC source sends no DeviceInfo)."""
+    ``index_bits`` and ``kind``; a DBC source sends no DeviceInfo). ``capacity``: a
+    larger ring for a bulk replay (``Pipeline``), the same estimates."""
     return Pipeline(est, hop=hop, max_gap=max_gap, index_bits=source.index_bits,
                     require_info=source.kind != "dbc", angle_lsb=cfg.instrument.angle_lsb,
-                    clock=clock)
+                    clock=clock, capacity=capacity)
 
 
 def _warn_dup_window(bits: int, dup_window: int) -> None:
