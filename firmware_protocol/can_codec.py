@@ -515,6 +515,35 @@ class CanDecoder:
         self._last_counter.clear()
         self._pending.clear()
 
+    def account_foreign(self, messages: int = 1) -> None:
+        """Count messages a bulk reader skipped as not for this decoder (foreign ids,
+        remote and error frames), as ``feed`` counts them."""
+        self.stats.messages_in += messages
+        self.stats.foreign_ids += messages
+
+    def account_samples(
+        self,
+        messages: int,
+        frames_ok: int,
+        samples_ok: int,
+        *,
+        bad_crc: int = 0,
+        bad_length: int = 0,
+        counter_jumps: int = 0,
+        counter_repeats: int = 0,
+    ) -> None:
+        """Count sample messages a bulk decoder decoded itself (replay's vectorized path:
+        E2E CRC, counter and sample count checked there), as ``feed`` would have counted
+        them one by one."""
+        stats = self.stats
+        stats.messages_in += messages
+        stats.frames_ok += frames_ok
+        stats.samples_ok += samples_ok
+        stats.bad_crc += bad_crc
+        stats.bad_length += bad_length
+        stats.counter_jumps += counter_jumps
+        stats.counter_repeats += counter_repeats
+
     def _event(self, out: list[Any], reason: ErrorReason, nbytes: int, detail: str) -> None:
         if self.policy is ErrorPolicy.IGNORE:
             return

@@ -223,6 +223,12 @@ class SerialDecoder:
         """Bytes still missing for the frame in progress (at least 1)."""
         return max(1, self._needed)
 
+    def mark_aligned(self) -> None:
+        """The stream is frame-aligned here: a bulk decoder decoded the frames before this
+        point and hands the rest to this decoder, so the next rejection counts as a resync,
+        as it would after a frame this decoder decoded itself."""
+        self._aligned = True
+
     def reset(self) -> None:
         """Drop buffered bytes (counted as skipped) and keep the counters."""
         dropped = self.buffered

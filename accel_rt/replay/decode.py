@@ -211,9 +211,8 @@ class SerialBulkDecoder:
                 pos = end
                 continue
             # anything else: the live decoder, from here to a clean record boundary
-            dec = self.dec
             if self._synced:
-                dec._aligned = True  # as the live decoder after a good frame
+                self.dec.mark_aligned()  # as the live decoder after a good frame
                 self._synced = False
             r, pos = self._live(mv, ends, r, pos, app)
         return out

@@ -265,8 +265,7 @@ class CanLogInput(_Skips):
         reason = self.skip_reason(m, ours)
         if reason is not None:
             self.skipped[reason] += 1
-            self.dec.stats.messages_in += 1
-            self.dec.stats.foreign_ids += 1
+            self.dec.account_foreign()
             return
         data = m.data
         if (aid == self.fid and len(data) == 64 and 1 <= data[4] <= 14
@@ -289,11 +288,10 @@ class CanLogInput(_Skips):
     def _samples(self, offset: int, rows, ts, times, items) -> None:
         n = rows.shape[0]
         ok = crc8_rows(offset, rows) == rows[:, 0]
-        st = self.dec.stats
-        st.messages_in += n
+        bad_crc = bad_length = jumps = repeats = 0  # counted in the live decoder, below
         if not ok.all():
             bad = np.flatnonzero(~ok)
-            st.bad_crc += bad.size
+            bad_crc = bad.size
             # keep order: the bad ones become events where they were
             keep = ok
         else:
@@ -311,9 +309,9 @@ class CanLogInput(_Skips):
             d = (ctr_k - prev - 1) & 0x0F
             if last is None:
                 d[0] = 0
-            st.counter_repeats += int(np.count_nonzero(d == 0x0F))
+            repeats = int(np.count_nonzero(d == 0x0F))
             jmp = (d != 0) & (d != 0x0F)
-            st.counter_jumps += int(np.count_nonzero(jmp))
+            jumps = int(np.count_nonzero(jmp))
             self._last[offset] = int(ctr_k[-1])
             idx_k = np.flatnonzero(keep) if keep is not None else np.arange(n)
             jumps_at[idx_k[jmp]] = True
@@ -328,12 +326,13 @@ class CanLogInput(_Skips):
             bad_count = (counts < 1) | (counts > 14)
             if bad_count.any():
                 ok &= ~bad_count
-                st.bad_length += int(np.count_nonzero(bad_count & ok))
+                bad_length = int(np.count_nonzero(bad_count & ok))
             angles = rows[:, 8:64].copy().view("<i4").reshape(n, 14)
         ts = np.asarray(ts, float)  # once: the timing and the runs' sample times use it
         self._timed.append((ts[ok], index[ok], counts[ok]))
-        st.frames_ok += int(np.count_nonzero(ok))
-        st.samples_ok += int(counts[ok].sum())
+        self.dec.account_samples(n, int(np.count_nonzero(ok)), int(counts[ok].sum()),
+                                 bad_crc=bad_crc, bad_length=bad_length,
+                                 counter_jumps=jumps, counter_repeats=repeats)
         # one SampleBlock per message, merged later by the engine; angles as arrays
         if offset == SAMPLES.offset:
             # runs of contiguous good messages of equal status become one block here
