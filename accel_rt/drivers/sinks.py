@@ -72,12 +72,13 @@ class _Publisher(_Sink):
 
 class SerialPublisher(_Publisher):
     """Output and Health frames as serial frames on a port (``write(bytes)`` object:
-    a SerialSource to answer on the same port, or a pyserial port of its own)."""
+    a SerialSource to answer on the same port, named by its ``describe``, or a port of
+    its own, with ``name``)."""
 
     def __init__(self, port, owns: bool = False, name: str | None = None) -> None:
         self.port = port
         self.owns = self.own = owns
-        self.name = name or f"serial:{getattr(port, 'url', None) or getattr(port, 'port', '')}"
+        self.name = name or f"serial:{port.describe}"
         self.errors = 0
         self.frames = 0
 

@@ -309,14 +309,8 @@ class Pipeline:
         self.last_data = t_host
         prev = self.info
         self.info = info
-        restart = prev is None or bool(info.flags & _BOOT) or (
-            prev.sample_interval_ns != info.sample_interval_ns
-            or prev.angle_lsb_frad != info.angle_lsb_frad)
+        restart = self._info_restarts(prev, info)
         nxt = self.tracker.next_index
-        if not restart and nxt is not None:
-            back = (nxt - info.next_sample_index) & self._mask
-            if 0 < back < self._half and back > self.dup_window:
-                restart = True  # the device's counter went backwards: it restarted
         self.angle_lsb = info.angle_lsb_rad
         d0 = info.sample_interval_s
         self._mismatch = abs(d0 - self.est.delta0) > 1e-6 * self.est.delta0
@@ -330,6 +324,20 @@ class Pipeline:
             else:
                 self.tracker.reset(count=False)
             self._restart(RestartReason.INFO, out)
+
+    def _info_restarts(self, prev: DeviceInfo | None, info: DeviceInfo) -> bool:
+        """Does this DeviceInfo restart the window: the first one, BOOT, changed timing or
+        scale, or an announced next index behind the expected one by more than the
+        duplicate window (the device's counter went backwards: it restarted)."""
+        if prev is None or info.flags & _BOOT or (
+                prev.sample_interval_ns != info.sample_interval_ns
+                or prev.angle_lsb_frad != info.angle_lsb_frad):
+            return True
+        nxt = self.tracker.next_index
+        if nxt is None:
+            return False
+        back = (nxt - info.next_sample_index) & self._mask
+        return 0 < back < self._half and back > self.dup_window
 
     def _unsupported_version(self, out) -> None:
         """A frame of a protocol version we do not speak: the device was swapped or
