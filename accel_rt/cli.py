@@ -2,7 +2,9 @@
 
 Each subcommand is a module in ``accel_rt/commands/`` with ``NAME``, ``HELP``,
 ``add_arguments(parser)`` and ``run(args) -> int``; modules are found by name, so adding a
-command touches nothing else. A ``ValueError`` (bad configuration, bad argument) ends the
+command touches nothing else. A command's module is imported only when it runs (or shows
+its ``--help``): ``accel-rt --version`` and ``--help`` read NAME and HELP from the sources
+and import neither numpy nor scipy, numba or python-can. A ``ValueError`` (bad configuration, bad argument) ends the
 command with one clear sentence and exit code 2, never a traceback.
 
 :func:`main` is the one error boundary of every command: an expected failure (a bad
@@ -17,12 +19,15 @@ status of every command: docs/EXIT_STATUS.md.
 from __future__ import annotations
 
 import argparse
+import ast
 import errno
 import importlib
+import importlib.util
 import os
 import pkgutil
 import sys
 import traceback
+from typing import NamedTuple
 
 from . import __version__, commands
 
@@ -34,34 +39,116 @@ DEBUG_ENV = "ACCEL_RT_DEBUG"
 MEMORY_BUDGET_ENV = "ACCEL_RT_MEMORY_BUDGET_MB"  # accel_rt.config.MEMORY_BUDGET_ENV
 
 
-def build_parser() -> argparse.ArgumentParser:
+class CommandInfo(NamedTuple):
+    """What the top-level parser shows of a subcommand, and where its code is."""
+
+    name: str
+    help: str
+    doc: str | None
+    module: str
+
+
+def discover_commands() -> list[CommandInfo]:
+    """Every subcommand module of ``accel_rt.commands`` (not ``_*``), sorted by module
+    name, with its NAME, HELP and docstring read from the source without importing it:
+    the modules import numpy, scipy, numba and python-can, which ``accel-rt --help`` and
+    ``--version`` do not need. A module whose NAME or HELP is not a plain string literal
+    is imported to read them (correct, only slower)."""
+    found = []
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue  # shared helpers, not a subcommand
+        module = f"{commands.__name__}.{info.name}"
+        found.append(_read_command(module))
+    return found
+
+
+def _read_command(module: str) -> CommandInfo:
+    spec = importlib.util.find_spec(module)
+    origin = getattr(spec, "origin", None) if spec is not None else None
+    consts: dict = {}
+    doc = None
+    if origin and origin.endswith(".py"):
+        try:
+            with open(origin, "rb") as f:
+                tree = ast.parse(f.read(), origin)
+        except (OSError, SyntaxError, ValueError):
+            tree = None  # the import below says what is wrong
+        if tree is not None:
+            doc = ast.get_docstring(tree, clean=False)
+            for node in tree.body:
+                if (isinstance(node, ast.Assign) and len(node.targets) == 1
+                        and isinstance(node.targets[0], ast.Name)
+                        and node.targets[0].id in ("NAME", "HELP")
+                        and isinstance(node.value, ast.Constant)
+                        and isinstance(node.value.value, str)):
+                    consts[node.targets[0].id] = node.value.value
+    if "NAME" not in consts or "HELP" not in consts:
+        mod = importlib.import_module(module)
+        return CommandInfo(mod.NAME, mod.HELP, mod.__doc__, module)
+    return CommandInfo(consts["NAME"], consts["HELP"], doc, module)
+
+
+class _LazyCommands(argparse._SubParsersAction):
+    """The subcommands' parsers, each filled in (its module imported, ``add_arguments``
+    called, ``func`` set to its ``run``) only when argparse reaches its name: ``accel-rt
+    --help`` lists the commands from :func:`discover_commands` alone, ``accel-rt run …``
+    imports ``run`` and nothing else."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.modules: dict[str, str] = {}  # command name → module, not yet imported
+
+    def add_command(self, cmd: CommandInfo) -> argparse.ArgumentParser:
+        p = self.add_parser(cmd.name, help=cmd.help, description=cmd.doc)
+        self.modules[cmd.name] = cmd.module
+        return p
+
+    def complete(self, name: str) -> argparse.ArgumentParser:
+        """The parser of command ``name`` with its arguments (imports its module once)."""
+        p = self._name_parser_map[name]
+        module = self.modules.pop(name, None)
+        if module is not None:
+            mod = importlib.import_module(module)
+            mod.add_arguments(p)
+            p.set_defaults(func=mod.run)
+        return p
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if values and values[0] in self._name_parser_map:
+            self.complete(values[0])
+        super().__call__(parser, namespace, values, option_string)
+
+
+def build_parser(complete: bool = False) -> argparse.ArgumentParser:
+    """The ``accel-rt`` parser. The subcommands' own arguments are added when a command
+    is parsed (lazily); ``complete=True`` adds every command's now (imports them all)."""
     ap = argparse.ArgumentParser(prog="accel-rt", description=(
         "Real-time acceleration from a pendulous accelerometer's angle samples."))
     ap.add_argument("--version", action="version", version=f"accel-rt {__version__}")
     ap.add_argument("--debug", action="store_true", help="print the traceback of an "
                     f"internal error or a refused input (also {DEBUG_ENV}=1)")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue  # shared helpers, not a subcommand
-        mod = importlib.import_module(f"{commands.__name__}.{info.name}")
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.__doc__)
-        mod.add_arguments(p)
-        p.set_defaults(func=mod.run)
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                            action=_LazyCommands)
+    for cmd in discover_commands():
+        sub.add_command(cmd)
+    if complete:
+        for name in list(sub.modules):
+            sub.complete(name)
     return ap
 
 
 def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
-    except KeyboardInterrupt:  # SIGINT while the commands import (numba, scipy)
+    except KeyboardInterrupt:  # SIGINT while the command's module imports (scipy, numba)
         print("accel-rt: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     debug = bool(args.debug) or os.environ.get(DEBUG_ENV, "").strip() not in ("", "0")
     name = f"accel-rt {args.command}"
     saved = os.environ.get(MEMORY_BUDGET_ENV)
     try:
-        from .commands._common import check_number  # imported by build_parser already
+        from .commands._common import check_number  # light: no numpy, no scipy
 
         budget = getattr(args, "memory_budget", None)
         if budget is not None:  # the command and its worker processes (replay) see it
