@@ -4,8 +4,11 @@
 word, a plausible length, a good header CRC-16/CCITT-FALSE, a good CRC-32C and (sample
 frames) a consistent format and count, or (other types) at least its minimum length; it
 stops at the first frame that does not, which ``SerialBulkDecoder`` hands to the live
-decoder exactly as before. The CRC tables are checked at import against crcmod (the
-protocol's own CRCs) and the published check values.
+decoder exactly as before. Nothing is compiled or checked at import: ``accel_rt.jit``
+loads this module and calls :func:`warm` (every kernel once on tiny inputs of the types the
+decoders pass, so a run never compiles later; on those inputs the tables are checked against
+the protocol's own encoder and CRCs). ``tests/test_replay_scan.py`` checks the tables
+against the published check values and random data.
 """
 
 from __future__ import annotations
@@ -13,9 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from firmware_protocol import crc16_ccitt_false, crc32c
-
-__all__ = ["scan", "crc8_rows", "T16", "T32"]
+__all__ = ["scan", "crc8_rows", "warm", "T8", "T16", "T32"]
 
 
 def _table16() -> np.ndarray:
@@ -38,6 +39,18 @@ def _table32c() -> np.ndarray:
     return t
 
 
+def _table8() -> np.ndarray:
+    """CRC-8/AUTOSAR (poly 0x2F, MSB first), as ``accel_rt.replay.decode.crc8_table``."""
+    t = np.zeros(256, dtype=np.uint8)
+    for b in range(256):
+        c = b
+        for _ in range(8):
+            c = ((c << 1) ^ 0x2F) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        t[b] = c
+    return t
+
+
+T8 = _table8()
 T16 = _table16()
 T32 = _table32c()
 
@@ -114,16 +127,34 @@ def crc8_rows(offset, rows, t8):
     return out
 
 
-def _check() -> None:
-    probe = np.frombuffer(b"123456789", dtype=np.uint8)
-    if _crc16(probe, 0, 9, T16) != 0x29B1 or crc16_ccitt_false(b"123456789") != 0x29B1:
-        raise RuntimeError("CRC-16/CCITT-FALSE table does not give its check value 0x29B1")
-    if int(_crc32c(probe, 0, 9, T32)) != 0xE3069283 or crc32c(b"123456789") != 0xE3069283:
-        raise RuntimeError("CRC-32C table does not give its check value 0xE3069283")
-    rnd = np.random.default_rng(0).integers(0, 256, 1500).astype(np.uint8)
-    if int(_crc32c(rnd, 3, 1400, T32)) != crc32c(rnd[3:1400].tobytes()) or \
-            _crc16(rnd, 7, 13, T16) != crc16_ccitt_false(rnd[7:13].tobytes()):
-        raise RuntimeError("compiled CRCs disagree with crcmod")
+def warm() -> None:
+    """Run every kernel once on tiny inputs of the exact types the decoders pass (a
+    read-only byte buffer from ``np.frombuffer(bytes)``, int64 position and arrays; the
+    CAN rows read-only and writable), so numba compiles — or loads from its cache — all of
+    them now and never in the middle of a replay. The results are checked against the
+    protocol's encoder and CRCs (crcmod): a wrong table is an error here, not a silent
+    mis-scan. Called by ``accel_rt.jit.load_compiled``."""
+    from firmware_protocol import SampleBlock, crc8_autosar, encode_serial
+
+    frame = encode_serial(SampleBlock(7, (1, -2, 3), 1, 123))
+    min_len = np.full(256, 1037, dtype=np.int64)
+    start, kind, count = (np.zeros(4, np.int64) for _ in range(3))
+    for data, want in ((frame + frame, 2), (_flip(frame, 6), 0), (_flip(frame, -5), 0)):
+        # two good frames; a bad header CRC-16 byte; a bad payload byte (CRC-32C)
+        n, pos = scan(np.frombuffer(data, dtype=np.uint8), 0, min_len, T16, T32, start,
+                      kind, count)
+        if n != want or (want and (pos != len(data) or kind[0] != 1 or count[0] != 3)):
+            raise RuntimeError("the compiled frame scan disagrees with the protocol's "
+                               "encoder (CRC-16/CCITT-FALSE or CRC-32C table)")
+    payload = bytes(range(1, 8))
+    rows = np.frombuffer(b"\0" + payload, dtype=np.uint8).reshape(1, 8)
+    for r in (rows, rows.copy()):
+        for offset in (0, 5):
+            if int(crc8_rows(offset, r, T8)[0]) != crc8_autosar(bytes((offset,)) + payload):
+                raise RuntimeError("the compiled CRC-8/AUTOSAR disagrees with the protocol")
 
 
-_check()
+def _flip(data: bytes, i: int) -> bytes:
+    b = bytearray(data)
+    b[i] ^= 0x01
+    return bytes(b)

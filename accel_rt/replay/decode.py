@@ -48,14 +48,13 @@ _SCANNER = False
 
 
 def _scanner():
-    """The compiled frame scan (``accel_rt.replay._scan``), or None without numba."""
+    """The compiled frame scan (``accel_rt.replay._scan``), loaded and warmed at first use
+    (``accel_rt.jit``: one line on stderr when numba compiles it, a cold cache)."""
     global _SCANNER
     if _SCANNER is False:
-        try:
-            from . import _scan
-        except ImportError:
-            _scan = None
-        _SCANNER = _scan
+        from ..jit import load_compiled
+
+        _SCANNER = load_compiled("accel_rt.replay._scan", "the replay's frame scan")
     return _SCANNER
 
 
