@@ -9,9 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from firmware_protocol import SampleBlock, crc8_autosar, crc16_ccitt_false, crc32c, encode_serial
-
 from accel_rt.jit import load_compiled
+from firmware_protocol import SampleBlock, crc8_autosar, crc16_ccitt_false, crc32c, encode_serial
 
 CHECK = b"123456789"
 

@@ -71,6 +71,15 @@ def test_a_command_imports_only_itself():
     _modules_after(code)
 
 
+def test_help_constants_are_the_configs():
+    import accel_rt.cli as cli
+    import accel_rt.commands._common as common
+    import accel_rt.config as config
+
+    assert common.DEFAULT_MEMORY_BUDGET_MB == config.DEFAULT_MEMORY_BUDGET_MB
+    assert common.MEMORY_BUDGET_ENV == config.MEMORY_BUDGET_ENV == cli.MEMORY_BUDGET_ENV
+
+
 def test_discovery_reads_what_the_modules_say():
     """NAME, HELP and the description read from the sources are the modules' own."""
     for cmd in discover_commands():

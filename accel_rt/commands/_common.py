@@ -1,4 +1,8 @@
-"""Helpers shared by the subcommands (not a subcommand: ``accel_rt.cli`` skips ``_*``)."""
+"""Helpers shared by the subcommands (not a subcommand: ``accel_rt.cli`` skips ``_*``).
+
+Light at import (argparse-level only): the heavy modules are imported inside the checks
+that need them, so a command's ``--help`` stays quick.
+"""
 
 from __future__ import annotations
 
@@ -61,9 +65,14 @@ def _num(x) -> str:
     return str(int(x)) if float(x).is_integer() and abs(x) < 1e16 else f"{x:g}"
 
 
-def add_memory_budget_argument(p) -> None:
-    from ..config import DEFAULT_MEMORY_BUDGET_MB, MEMORY_BUDGET_ENV
+#: ``accel_rt.config``'s DEFAULT_MEMORY_BUDGET_MB and MEMORY_BUDGET_ENV, for the help text:
+#: importing the config imports the estimator (scipy), which ``COMMAND --help`` does not
+#: need (tests/test_startup.py checks they agree)
+DEFAULT_MEMORY_BUDGET_MB = 512.0
+MEMORY_BUDGET_ENV = "ACCEL_RT_MEMORY_BUDGET_MB"
 
+
+def add_memory_budget_argument(p) -> None:
     p.add_argument("--memory-budget", type=float, metavar="MB",
                    help="refuse an estimator whose weights and buffers would need more "
                    f"(default {DEFAULT_MEMORY_BUDGET_MB:g} MB, or ${MEMORY_BUDGET_ENV})")

@@ -35,21 +35,8 @@ import serial
 
 from firmware_protocol import CanEncoder
 
-from ..config import check_memory, load_config
-from ..drivers import (
-    CanPublisher,
-    CanSource,
-    CsvSink,
-    DbcSource,
-    JsonLinesSink,
-    LinkError,
-    SerialPublisher,
-    SerialSource,
-    StatusLine,
-    open_capture,
-)
-from ..stream import hop_and_max_gap, pipeline_for
-from ..stream.runtime import Runtime
+# the estimator's machinery (scipy: seconds) is imported by run(), not here: ``accel-rt
+# run --help`` needs only argparse and python-can's bus options
 from ._common import (
     add_estimator_arguments,
     bus_config,
@@ -104,6 +91,8 @@ def add_arguments(p):
 
 def _bus_factory(cfg: dict):
     def make():
+        from ..drivers import LinkError
+
         try:
             return can.Bus(**cfg)
         except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
@@ -172,6 +161,20 @@ def check_options(args) -> None:
 
 
 def run(args) -> int:
+    from ..config import check_memory, load_config
+    from ..drivers import (
+        CanSource,
+        CsvSink,
+        DbcSource,
+        JsonLinesSink,
+        LinkError,
+        SerialSource,
+        StatusLine,
+        open_capture,
+    )
+    from ..stream import hop_and_max_gap, pipeline_for
+    from ..stream.runtime import Runtime
+
     check_options(args)
     _check_outputs(args)
     cfg = load_config(args.config)
@@ -197,8 +200,20 @@ def run(args) -> int:
     else:
         raise ValueError("no source: give --serial URL or a CAN bus with -i IFACE -c CHANNEL")
 
-    est = cfg.build_estimator()
-    pipeline = pipeline_for(cfg, est, source, hop, max_gap)
+    # the source opened before the estimator is built (the refined compensation's fit,
+    # the masked solver: seconds), so the port or bus holds what arrives meanwhile — a
+    # bus opened later never sees it; the runtime then reads it as it starts
+    try:
+        source.open()
+    except LinkError as exc:
+        print(f"accel-rt run: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
+    try:
+        est = cfg.build_estimator()
+        pipeline = pipeline_for(cfg, est, source, hop, max_gap)
+    except BaseException:
+        source.close()
+        raise
     sinks, extra = [], []
     try:
         for spec in args.publish:
@@ -215,11 +230,12 @@ def run(args) -> int:
         if args.capture:
             capture = open_capture(args.capture, source.kind if source.kind == "serial"
                                    else "can", args.capture_max_bytes, layout=layout)
-    except (ValueError, LinkError):
+    except BaseException:
         for s in sinks:
             s.close()
         for w in extra:
             w.close()
+        source.close()
         raise
 
     summary_f = None
@@ -234,6 +250,7 @@ def run(args) -> int:
                 capture.close()
             for w in extra:
                 w.close()
+            source.close()
             raise ValueError(f"--summary-json {args.summary_json}: cannot write it "
                              f"({exc.strerror})") from None
 
@@ -246,7 +263,7 @@ def run(args) -> int:
     old = {s: signal.signal(s, rt.stop) for s in (signal.SIGINT, signal.SIGTERM)}
     sys.setswitchinterval(0.0001)  # the reader thread gets the GIL back quickly
     try:
-        summary = rt.run()
+        summary = rt.run(source_open=True)
     except LinkError as exc:
         for s in sinks:
             s.close()
@@ -322,6 +339,8 @@ def _plain(v):
 
 def _publisher(spec: str, args, source, bus_cfg, layout, fd, extra: list):
     """The sink for one ``--publish`` value; a CAN bus opened for it goes into ``extra``."""
+    from ..drivers import CanPublisher, CanSource, SerialPublisher, SerialSource
+
     if spec == "serial":
         if not isinstance(source, SerialSource):
             raise ValueError("--publish serial answers on the serial source; use "

@@ -193,12 +193,15 @@ class Runtime:
                 seq += 1
 
     # -- main loop ---------------------------------------------------------------------
-    def run(self) -> dict:
-        """Open the source, run until stop() or the duration, close; return a summary."""
+    def run(self, *, source_open: bool = False) -> dict:
+        """Open the source, run until stop() or the duration, close; return a summary.
+        ``source_open``: the caller opened it already (``accel-rt run`` does, before it
+        builds the estimator, so that the port or bus holds what arrives meanwhile)."""
         src, pipe = self.source, self.pipeline
         if pipe.max_gap > 0:
             pipe.sliding.prepare_masked()  # one-time cost here, not at the first live gap
-        src.open()  # LinkError here is the caller's "missing port" error
+        if not source_open:
+            src.open()  # LinkError here is the caller's "missing port" error
         self.started = t0 = time.monotonic()
         self.last_health = t0
         if hasattr(src, "request_info"):
