@@ -4,8 +4,9 @@ Each subcommand is a module in ``accel_rt/commands/`` with ``NAME``, ``HELP``,
 ``add_arguments(parser)`` and ``run(args) -> int``; modules are found by name, so adding a
 command touches nothing else. A command's module is imported only when it runs (or shows
 its ``--help``): ``accel-rt --version`` and ``--help`` read NAME and HELP from the sources
-and import neither numpy nor scipy, numba or python-can. A ``ValueError`` (bad configuration, bad argument) ends the
-command with one clear sentence and exit code 2, never a traceback.
+and import neither numpy nor scipy, numba or python-can. A ``ValueError`` (bad
+configuration, bad argument) ends the command with one clear sentence and exit code 2,
+never a traceback.
 
 :func:`main` is the one error boundary of every command: an expected failure (a bad
 option, configuration, file, port or bus: ValueError, OSError, UnicodeDecodeError,
