@@ -95,9 +95,10 @@ def kernels():
     """The compiled kernels module (compiled or loaded from the cache on first use)."""
     global _KERNELS
     if _KERNELS is None:
-        from ..jit import load_compiled
+        from ..jit import COMPILED_MODULES, load_compiled
 
-        _KERNELS = load_compiled("accel_rt.estimation._kernels", "window estimator kernels")
+        name = "accel_rt.estimation._kernels"
+        _KERNELS = load_compiled(name, COMPILED_MODULES[name])
     return _KERNELS
 
 
