@@ -12,6 +12,7 @@ from scipy.signal import lfilter
 
 from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
+from .diagnostics import check_compensation, check_design
 from .noise import NoiseModel, WhiteNoise
 
 __all__ = ["WindowEstimator", "WindowEstimate", "COMPENSATIONS"]
@@ -150,6 +151,7 @@ class WindowEstimator:
             ) from None
         D_full = sla.cho_solve(chol, RiH.T)  # (p, K): D = B⁻¹ Hᵀ R⁻¹
         cov_full = sla.cho_solve(chol, np.eye(B.shape[0]))
+        self.design_report = check_design(H, RiH, B, D_full, self.design, noise)
         self._D = np.ascontiguousarray(D_full[:3])
         self._cov = cov_full[:3, :3].copy()
         if not np.all(np.diag(self._cov) > 0):
@@ -171,6 +173,8 @@ class WindowEstimator:
             )
         else:
             self._compensate = None
+        check_compensation(compensation, basis, self.xi, self.omega, self.window * self.delta0,
+                           bool(robust))
         self._plan = _ProcessPlan(self._D, self.design, H, noise.edge_roots())
 
     # -- eq. (9), (10) -------------------------------------------------------------------
