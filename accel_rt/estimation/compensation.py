@@ -20,6 +20,8 @@ with c², s² shared with the amplitude.
   swings of eq. (1) (DOP853, rtol 1e-12) over the amplitude range of use: no Taylor
   truncation in ξ or in the nonlinearity, so it holds for strong damping, windows of any
   length and amplitudes to ``max_amplitude``; the bias of Â, φ̂ themselves is folded in.
+* ``MaskedCompensation`` — the same exactness for windows with missing samples, whose GLS
+  weights differ from the full window's (see the class).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.integrate import solve_ivp
 
-__all__ = ["OddPolynomial", "paper_compensation", "RefinedCompensation"]
+__all__ = ["OddPolynomial", "paper_compensation", "RefinedCompensation", "MaskedCompensation"]
 
 
 class OddPolynomial:
@@ -158,6 +160,10 @@ class RefinedCompensation(OddPolynomial):
         # Amplitude levels spread to 10 % past the stated range, so the fit interpolates.
         amps = max_amplitude * 1.1 * np.arange(1, levels + 1) / levels
         swings = _pendulum_swings(amps, omega_true, xi, t)
+        #: the exact training swings of eq. (1), (levels, K + shifts): kept (≈ 10·(K + 200)
+        #: floats) so that MaskedCompensation reuses them instead of integrating again
+        self.training_swings = swings
+        self.scale = float(max_amplitude)
         windows = sliding_window_view(swings, K, axis=1)  # (L, shifts+1, K)
         z = windows @ weights.T  # (L, shifts+1, 3): true α_H = 0, so α̂_H is the bias
         bias = z[..., 0].ravel()
@@ -181,3 +187,76 @@ class RefinedCompensation(OddPolynomial):
         super().__init__(poly.f, poly.g)
         #: worst misfit of the bias map over the training swings (rad): the mode's own floor
         self.fit_error = fit_error
+
+
+#: MaskedCompensation keeps the lowest order whose misfit of P·s is at most this fraction
+#: of max |P·s| (the masked correction is linear in P·s, so it inherits the fraction).
+MASKED_RELATIVE_TOLERANCE = 1e-5
+#: training windows per amplitude level for the masked model: the odd polynomial of
+#: order ≤ 4 has angular harmonics up to 9, so 48 phases per level over-determine it.
+_MASKED_PHASES = 48
+
+
+class MaskedCompensation:
+    """Exact refined compensation for a window with the samples at M missing.
+
+    The masked GLS estimate of any window x is ẑ_M = D x − D[:, M]·Q⁻¹·(P x)_M (see
+    ``accel_rt.stream.masked``: D the full-window weights, P = R⁻¹ − R⁻¹H D the residual
+    precision, Q = P_MM). Applied to an exact swing s of eq. (1) (true α_H = 0) that gives
+    the masked bias exactly:
+
+        α̂_H,M = (D s)₀ − D[0, M]·Q⁻¹·(P s)_M,   (α̂_C, α̂_S)_M = u − D[1:3, M]·Q⁻¹·(P s)_M
+
+    with u = ((D s)₁, (D s)₂) the full window's linear-fit states, on which the refined
+    map already gives (D s)₀ = Δα_H(u). The full-window map applied to masked states
+    misses the second term (≈ 4e-8 rad with a 50-sample gap at 2°). Like the bias, the
+    vector P·s is a real-analytic odd function of the swing's state, hence of u: here it is
+    fitted once, on the refined compensation's own training swings, as an odd polynomial
+    with vector coefficients,
+
+        P·s(u) ≈ Σ_k φ_k(u/scale)·W[:, k]      (φ_k = OddPolynomial.features, order ≤ 4)
+
+    and per masked window (Q already factored by the masked solve)
+
+        w = W[M]·φ(u),  y = Q⁻¹ w,  Δα_H,M = Δα_H(u) − D[0, M]·y,  u = (α̂_C, α̂_S)_M + D[1:3, M]·y
+
+    solved for u by fixed-point iteration from u = (α̂_C, α̂_S)_M (the D[1:3, M]·y shift is
+    ~1e-7 of the amplitude: one or two steps). Cost per window O(g·k + g²) for g missing
+    samples and k ≤ 30 terms, below the masked solve's O(K·g).
+    """
+
+    def __init__(self, refined: RefinedCompensation, D, RiH, solve):
+        """``D`` (p, K) full-window weights, ``RiH`` (K, p) R⁻¹H, ``solve`` X ↦ R⁻¹X."""
+        swings = refined.training_swings
+        K = D.shape[1]
+        shifts = swings.shape[1] - K
+        step = max(1, shifts // _MASKED_PHASES)
+        S = sliding_window_view(swings, K, axis=1)[:, ::step].reshape(-1, K)
+        Z = S @ D.T  # (n, p) full-window states of the training windows
+        Ps = solve(np.ascontiguousarray(S.T)).T - Z @ RiH.T  # (n, K): P·s
+        self.scale = refined.scale
+        u, v = Z[:, 1] / self.scale, Z[:, 2] / self.scale
+        peak = float(np.max(np.abs(Ps)))
+        for order in (1, 2, 3, 4):
+            basis = OddPolynomial.features(u, v, order)  # (k, n)
+            # k ≤ 30 terms, K right-hand sides: the pseudo-inverse of the small design once
+            # (LAPACK's lstsq would work on the whole (n, K) right-hand side)
+            coef = np.linalg.pinv(basis.T) @ Ps  # (k, K)
+            misfit = float(np.max(np.abs(Ps - basis.T @ coef)))
+            if misfit <= MASKED_RELATIVE_TOLERANCE * peak:
+                break
+        self.order = order
+        #: W (K, k): row i holds the coefficients of (P·s)_i, so W[M] is one gather
+        self.columns = np.ascontiguousarray(coef.T)
+        self.columns.setflags(write=False)
+        #: worst misfit of P·s over the training windows relative to max |P·s|
+        self.fit_error = misfit / peak if peak > 0 else 0.0
+        self.full = refined
+        self._index = [(a, b) for a in range(order + 1) for b in range(order + 1 - a)]
+
+    def features(self, c: float, s: float) -> list[float]:
+        """φ(u/scale) for one window, as Python floats (k ≤ 30 terms: no numpy calls)."""
+        u, v = c / self.scale, s / self.scale
+        u2, v2 = u * u, v * v
+        mono = [u2**a * v2**b for a, b in self._index]
+        return [u * m for m in mono] + [v * m for m in mono]

@@ -17,18 +17,33 @@ O(K·(p + g)) for the products with x and O(g³) for the small solve; the column
 come from one structured solve: for K ≤ FULL_INVERSE_MAX_K the whole R⁻¹ is built once on
 the first gap (a gap slides through every position), beyond that columns are solved
 and cached by position.
+
+Compensation (refined mode): the masked weights are not the full window's, so the
+full-window bias map Δα_H(α̂_C, α̂_S) misses part of a masked window's bias (up to 4e-8 rad
+with a 50-sample gap at 2°). ``MaskedCompensation`` (accel_rt.estimation.compensation)
+models P·s of the exact swings; with the Q factor of the solve above, the masked window's
+Δα_H costs O(g·k + g²) more (``estimate_many(..., delta=True)``, ``set_compensation``).
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
+from operator import mul
 
 import numpy as np
 import scipy.linalg as sla
+from scipy.linalg import lapack
 
 from ..estimation import AR1Noise, WhiteNoise, WindowEstimator
+from ..estimation.compensation import MaskedCompensation, RefinedCompensation
 
 __all__ = ["MaskedSolver", "FULL_INVERSE_MAX_K"]
+
+#: The fixed-point solve for the full-window states u of a masked window stops when a step
+#: moves them by less than this fraction of the refined map's amplitude scale (the bias
+#: changes by ≈ 3·Δα_H/A per unit of u: far below rounding), or after _FIXED_POINT_STEPS.
+_FIXED_POINT_TOL = 1e-10
+_FIXED_POINT_STEPS = 8
 
 #: Up to this window length the full R⁻¹ is kept (K²·8 bytes: 32 MB at K = 2000).
 FULL_INVERSE_MAX_K = 4096
@@ -59,6 +74,12 @@ class MaskedSolver:
         self._cols: OrderedDict[int, np.ndarray] = OrderedDict()
         self._cache_columns = int(cache_columns)
         self._rinv = None
+        self._est = est
+        comp = est._compensate
+        #: the masked windows' exact refined compensation (None for "none" / "paper": those
+        #: keep the full-window closed form)
+        self.compensation = (MaskedCompensation(comp, self.D, A, self._solve)
+                             if isinstance(comp, RefinedCompensation) else None)
 
     def _solve(self, rhs: np.ndarray) -> np.ndarray:
         if self._factor is not None:
@@ -116,13 +137,51 @@ class MaskedSolver:
             cols.popitem(last=False)
         return out
 
-    def estimate_many(self, X: np.ndarray, missing: list):
+    def _masked_delta(self, z, M, chol, DM) -> float:
+        """Δα_H of a masked window with states z (3,), missing M, Q's Cholesky factor chol
+        and DM = D[:, M] (``MaskedCompensation``: w = W[M]·φ(u), Δα_H = Δα_H(u) − D[0,M]·Q⁻¹w,
+        u = (α̂_C, α̂_S) + D[1:3, M]·Q⁻¹w by fixed point)."""
+        comp = self.compensation
+        if comp is None:
+            return self._est.compensate(float(z[1]), float(z[2]))
+        # y = Q⁻¹·W[M]·φ(u) is linear in φ, so the fixed point runs on the 3×k matrix
+        # G = D[:3, M]·Q⁻¹·W[M] alone: one solve with 3 right-hand sides (Q symmetric).
+        V, _ = lapack.dpotrs(chol[0], DM[:3].T, lower=chol[1])
+        gh, gc, gs = (V.T @ comp.columns[M]).tolist()
+        c0, s0 = float(z[1]), float(z[2])
+        c, s = c0, s0
+        tol = _FIXED_POINT_TOL * comp.scale
+        for _ in range(_FIXED_POINT_STEPS):
+            phi = comp.features(c, s)
+            c_new = c0 + sum(map(mul, gc, phi))
+            s_new = s0 + sum(map(mul, gs, phi))
+            moved = abs(c_new - c) + abs(s_new - s)
+            c, s = c_new, s_new
+            if moved <= tol:
+                break
+        h = sum(map(mul, gh, comp.features(c, s)))
+        return comp.full.scalar(c, s) - h
+
+    def set_compensation(self, r, windows, delta) -> None:
+        """Overwrite Δα_H, α̂_0H and the acceleration of the masked ``windows`` of a
+        finished result r (``WindowEstimator.finish`` arrays) with ``delta`` from
+        ``estimate_many(..., delta=True)``; a no-op without a MaskedCompensation (the
+        full-window closed form is then what those modes define)."""
+        if self.compensation is None or not len(windows):
+            return
+        r.delta_alpha_h[windows] = delta
+        a0 = r.alpha_h[windows] - delta
+        r.alpha_0h[windows] = a0
+        r.acceleration[windows] = a0 * self._est.k_alpha
+
+    def estimate_many(self, X: np.ndarray, missing: list, delta: bool = False):
         """Masked estimates of the windows X (n, K), each with its own missing positions.
 
         Window by window, with products of fixed shapes, so that a window's floats do not
         depend on which other windows share the call (a replay batches differently from
         the live loop). Returns (Z (n, 3), sigma (n,), ok (n,) bool — False where the
-        samples present do not identify the model)."""
+        samples present do not identify the model), and with ``delta=True`` also Δα_H (n,)
+        of each window (its masked refined compensation, NaN where not ok)."""
         D, A = self.D, self.A
         n = X.shape[0]
         BF = np.empty((n, D.shape[0]))
@@ -133,12 +192,15 @@ class MaskedSolver:
         Z = np.empty((n, 3))
         sig = np.empty(n)
         ok = np.ones(n, dtype=bool)
+        dl = np.empty(n) if delta else None
         c00 = self.cov[0, 0]
         for j in range(n):
             M = np.asarray(missing[j], dtype=np.intp)
             if M.size == 0:
                 Z[j] = BF[j, :3]
                 sig[j] = np.sqrt(c00)
+                if delta:
+                    dl[j] = self._est.compensate(float(Z[j, 1]), float(Z[j, 2]))
                 continue
             DM = D[:, M]
             AM = A[M]
@@ -150,23 +212,34 @@ class MaskedSolver:
                 ok[j] = False
                 Z[j] = np.nan
                 sig[j] = np.nan
+                if delta:
+                    dl[j] = np.nan
                 continue
             u = (Ri[M] @ X[j] if Y is None else Y[M, j]) - AM @ BF[j]
             y = sla.cho_solve(chol, u, check_finite=False)
             Z[j] = BF[j, :3] - DM[:3] @ y
             d0 = DM[0]
             sig[j] = np.sqrt(c00 + d0 @ sla.cho_solve(chol, d0, check_finite=False))
+            if delta:
+                dl[j] = self._masked_delta(Z[j], M, chol, DM)
+        if delta:
+            return Z, sig, ok, dl
         return Z, sig, ok
 
-    def estimate(self, x: np.ndarray, missing: np.ndarray):
+    def estimate(self, x: np.ndarray, missing: np.ndarray, delta: bool = False):
         """(α̂_H, α̂_C, α̂_S) and σ(α̂_H) of window x with the samples at ``missing``
-        (window positions) left out. Returns (z (3,), sigma_alpha_h) or None when the
-        samples present do not identify the model."""
+        (window positions) left out. Returns (z (3,), sigma_alpha_h) — with ``delta=True``
+        (z, sigma_alpha_h, Δα_H) — or None when the samples present do not identify the
+        model."""
         D, A = self.D, self.A
         M = np.asarray(missing, dtype=np.intp)
         bf = D @ x
         if M.size == 0:
-            return bf[:3].copy(), float(np.sqrt(self.cov[0, 0]))
+            z = bf[:3].copy()
+            sg = float(np.sqrt(self.cov[0, 0]))
+            if delta:
+                return z, sg, self._est.compensate(float(z[1]), float(z[2]))
+            return z, sg
         Ri = self.rinv
         RiE = Ri[:, M] if Ri is not None else self.rinv_columns(M)  # (K, g)
         DM = D[:, M]  # (p, g)
@@ -182,6 +255,8 @@ class MaskedSolver:
         z = bf[:3] - DM[:3] @ y
         d0 = DM[0]
         var = self.cov[0, 0] + d0 @ sla.cho_solve(chol, d0, check_finite=False)
+        if delta:
+            return z, float(np.sqrt(var)), self._masked_delta(z, M, chol, DM)
         return z, float(np.sqrt(var))
 
     def weights(self, missing) -> np.ndarray:

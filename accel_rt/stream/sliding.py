@@ -228,6 +228,7 @@ class SlidingEstimator:
         if len(deg):
             sigma = np.full(n, self._sigma)
             keep = np.ones(n, dtype=bool)
+            delta = np.empty(n)  # masked windows' own compensation (MaskedCompensation)
             solver = self.masked_solver
             view = sliding_window_view(x, K)
             bad_pos = np.flatnonzero(~ok)
@@ -238,7 +239,7 @@ class SlidingEstimator:
                 lo = np.searchsorted(bad_pos, starts)
                 hi = np.searchsorted(bad_pos, starts + K)
                 masks = [bad_pos[a:b] - s0 for a, b, s0 in zip(lo, hi, starts, strict=True)]
-                Z, sg, good = solver.estimate_many(X, masks)
+                Z, sg, good, delta[ks] = solver.estimate_many(X, masks, delta=True)
                 z[:, ks] = Z.T
                 sigma[ks] = sg
                 if not good.all():
@@ -249,6 +250,8 @@ class SlidingEstimator:
         else:
             sigma = np.full(n, sigma_acc * self._sigma)
         r = finish(self.est, z)  # elementwise: each window's floats whatever the batch
+        if len(deg):
+            self.masked_solver.set_compensation(r, deg, delta[deg])
         self.windows += n
         a = j0 - j_lo + K - 1
         out = Estimates(
