@@ -27,6 +27,7 @@ import numpy as np
 
 from accel_rt import sim
 from accel_rt.config import DEFAULT
+from accel_rt.estimation.compensation import MaskedCompensation
 from accel_rt.stream.masked import MaskedSolver
 
 ALPHA_H = 0.098
@@ -41,6 +42,9 @@ def run(K: int, xi: float, repeats: int):
     solver = MaskedSolver(est)
     _ = solver.rinv
     build = time.perf_counter() - t0
+    t0 = time.perf_counter()  # the compensation model's share of that build, alone
+    MaskedCompensation(est._compensate, solver.D, solver.A, solver._solve)
+    model = time.perf_counter() - t0
     period = int(round(2 * np.pi / (est.omega * est.delta0)))
     offsets = (np.arange(N_PHASES) * period) // N_PHASES
     n = K + int(offsets[-1])
@@ -70,7 +74,7 @@ def run(K: int, xi: float, repeats: int):
                 after_worst=np.max(np.abs(after)), after_rms=np.sqrt(np.mean(after**2)),
                 us_plain=1e6 * t_plain / n_win, us_comp=1e6 * t_comp / n_win,
                 n=before.size, order=comp.order, terms=comp.columns.shape[1],
-                fit=comp.fit_error, build=build)
+                fit=comp.fit_error, build=build, model=model)
 
 
 def main(argv=None):
@@ -82,8 +86,9 @@ def main(argv=None):
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; gap {GAP} "
           f"samples at 6 positions, amplitudes {AMPLITUDES_DEG}°, {N_PHASES} phases")
     print("| K | ξ | windows | worst before | RMS before | worst after | RMS after | "
-          "terms (order) | µs/window plain | µs/window compensated | solver build s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "terms (order) | µs/window plain | µs/window compensated | solver build s | "
+          "of which model s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     worst = 0.0
     for K in args.windows:
         for xi in args.xi:
@@ -92,7 +97,7 @@ def main(argv=None):
             print(f"| {K} | {xi:g} | {r['n']} | {r['before_worst']:.2e} | "
                   f"{r['before_rms']:.2e} | {r['after_worst']:.2e} | {r['after_rms']:.2e} | "
                   f"{r['terms']} ({r['order']}) | {r['us_plain']:.0f} | {r['us_comp']:.0f} | "
-                  f"{r['build']:.2f} |", flush=True)
+                  f"{r['build']:.2f} | {r['model']:.2f} |", flush=True)
     print(f"worst masked bias after compensation: {worst:.2e} rad (target ≤ 1e-8: "
           f"{'PASS' if worst <= 1e-8 else 'FAIL'})")
 

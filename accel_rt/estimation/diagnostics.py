@@ -49,6 +49,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .design import Design
+from .noise import AR1Noise, WhiteNoise
 
 __all__ = ["AccuracyWarning", "DesignReport", "check_design", "check_compensation",
            "IDENTITY_ERROR_LIMIT", "CONDITION_LIMIT", "PAPER_DAMPED_LIMIT"]
@@ -60,8 +61,10 @@ CONDITION_LIMIT = 1e10
 #: ξωT0 from which compensation="paper" with the damped basis is warned about, keyed by
 #: ``robust`` (just below the smallest crossing tools/bench_paper_boundary.py measures)
 PAPER_DAMPED_LIMIT = {False: 0.07, True: 0.002}
-# The smallest window is searched for up to this multiple of the one given.
+# The smallest window that passes is searched for up to this multiple of the one given,
+# and never past _LONGEST_WINDOW samples (each try is one O(K·p) structured solve).
 _LONGEST_SUGGESTION = 1 << 12
+_LONGEST_WINDOW = 1 << 19
 # A column belongs to the near-null direction when its share is at least this.
 _PARTICIPATION = 0.2
 
@@ -145,9 +148,15 @@ def _advice(design: Design, noise) -> str:
     """What would make the design pass, each alternative checked, not guessed."""
     out = []
     K = design.window
+    comps = noise.components()
+    if not (all(isinstance(c, WhiteNoise | AR1Noise) for c in comps)
+            and sum(isinstance(c, AR1Noise) for c in comps) <= 1):
+        # a general autocovariance solves in O(K²): judge the alternatives on white noise
+        # (the conditioning is a property of the columns far more than of R)
+        noise = WhiteNoise(1.0)
     longer = None
     k = K
-    while k < K * _LONGEST_SUGGESTION:
+    while k < min(K * _LONGEST_SUGGESTION, _LONGEST_WINDOW):
         k *= 2
         if _passes(_try(_replace(design, window=k), noise)):
             longer = k
@@ -174,8 +183,8 @@ def _advice(design: Design, noise) -> str:
                    f"{design.omega * design.delta0:.3g} is close to the Nyquist limit π)")
     if not out:
         out.append("change the window or the model: no single change tried (K up to "
-                   f"{K * _LONGEST_SUGGESTION}, dropping robust, drift or the nuisance "
-                   "terms) makes it pass")
+                   f"{min(K * _LONGEST_SUGGESTION, _LONGEST_WINDOW)}, dropping robust, drift "
+                   "or the nuisance terms) makes it pass")
     return "; ".join(out)
 
 
