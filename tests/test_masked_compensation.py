@@ -117,3 +117,16 @@ def test_other_modes_keep_the_full_window_closed_form(mode):
     x = ALPHA_H + _pendulum(math.radians(2.0), 0.2, est.omega, 1e-3, 300, est.delta0)
     z, _, delta = solver.estimate(x, np.arange(10, 60), delta=True)
     assert delta == est.compensate(float(z[1]), float(z[2]))
+
+
+def test_long_windows_fit_the_model_in_pieces(monkeypatch):
+    """Past _MASKED_CHUNK_FLOATS the training windows are fitted piece by piece (P·s of
+    all of them would be 400 MB at K = 10⁵): the same model as in one piece."""
+    import accel_rt.estimation.compensation as compensation
+    est = DEFAULT.build_estimator(window=300)
+    whole = MaskedSolver(est).compensation
+    monkeypatch.setattr(compensation, "_MASKED_CHUNK_FLOATS", 300 * 37)
+    pieces = MaskedSolver(est).compensation
+    assert pieces.order == whole.order
+    np.testing.assert_allclose(pieces.columns, whole.columns, rtol=0,
+                               atol=1e-9 * np.abs(whole.columns).max())

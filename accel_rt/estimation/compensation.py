@@ -195,6 +195,8 @@ MASKED_RELATIVE_TOLERANCE = 1e-5
 #: training windows per amplitude level for the masked model: the odd polynomial of
 #: order ≤ 4 has angular harmonics up to 9, so 48 phases per level over-determine it.
 _MASKED_PHASES = 48
+#: largest piece of training windows handled at once by MaskedCompensation (floats: 32 MB)
+_MASKED_CHUNK_FLOATS = 1 << 22
 
 
 class MaskedCompensation:
@@ -231,18 +233,43 @@ class MaskedCompensation:
         K = D.shape[1]
         shifts = swings.shape[1] - K
         step = max(1, shifts // _MASKED_PHASES)
-        S = sliding_window_view(swings, K, axis=1)[:, ::step].reshape(-1, K)
-        Z = S @ D.T  # (n, p) full-window states of the training windows
-        Ps = solve(np.ascontiguousarray(S.T)).T - Z @ RiH.T  # (n, K): P·s
+        windows = sliding_window_view(swings, K, axis=1)[:, ::step]  # (L, m, K) view
+        n = windows.shape[0] * windows.shape[1]
+        # Windows in pieces of ≤ _MASKED_CHUNK_FLOATS floats: P·s of every training window
+        # at once would be n·K floats (400 MB at K = 10⁵); below that size it is cached.
+        per = max(1, _MASKED_CHUNK_FLOATS // K)
+        pieces = [(a, min(a + per, n)) for a in range(0, n, per)]
+
+        def flat(a, b):
+            rows = np.arange(a, b)
+            return windows[rows // windows.shape[1], rows % windows.shape[1]]  # (b−a, K)
+
+        Z = np.concatenate([flat(a, b) @ D.T for a, b in pieces])  # (n, p) full-window states
+        cache = {}
+
+        def residual_precision(a, b):
+            """P·s = R⁻¹s − R⁻¹H·(D s) of training windows a..b: (b−a, K)."""
+            if (a, b) in cache:
+                return cache[a, b]
+            S = flat(a, b)
+            Ps = solve(np.ascontiguousarray(S.T)).T - Z[a:b] @ RiH.T
+            if len(pieces) == 1:
+                cache[a, b] = Ps
+            return Ps
+
         self.scale = refined.scale
         u, v = Z[:, 1] / self.scale, Z[:, 2] / self.scale
-        peak = float(np.max(np.abs(Ps)))
         for order in (1, 2, 3, 4):
             basis = OddPolynomial.features(u, v, order)  # (k, n)
             # k ≤ 30 terms, K right-hand sides: the pseudo-inverse of the small design once
             # (LAPACK's lstsq would work on the whole (n, K) right-hand side)
-            coef = np.linalg.pinv(basis.T) @ Ps  # (k, K)
-            misfit = float(np.max(np.abs(Ps - basis.T @ coef)))
+            pinv = np.linalg.pinv(basis.T)  # (k, n)
+            coef = sum(pinv[:, a:b] @ residual_precision(a, b) for a, b in pieces)  # (k, K)
+            peak = misfit = 0.0
+            for a, b in pieces:
+                Ps = residual_precision(a, b)
+                peak = max(peak, float(np.max(np.abs(Ps))))
+                misfit = max(misfit, float(np.max(np.abs(Ps - basis[:, a:b].T @ coef))))
             if misfit <= MASKED_RELATIVE_TOLERANCE * peak:
                 break
         self.order = order
