@@ -13,7 +13,7 @@ at which paper is no better than none (ratio ≥ 1) and at which it is clearly w
 (ratio > 1.2). ``accel_rt.estimation.diagnostics`` takes its warning thresholds
 (``PAPER_DAMPED_LIMIT``) from the summary lines printed at the end.
 
-Run: python tools/bench_paper_boundary.py            (≈ 3 min on the shared 2-core machine)
+Run: python tools/bench_paper_boundary.py            (36 min at load ≈ 12, 2 shared cores)
      python tools/bench_paper_boundary.py --quick    (f = 5 Hz only)
 """
 

@@ -34,9 +34,10 @@ frequency-drift term −(A³/16)·ωt·cos θ is projected through weights that 
 annihilate t·cos ωt, and with ``robust=True`` the true drift is already absorbed, so the
 term is pure error. The bench (2° swing, f ∈ {2, 5, 10} Hz, K ∈ {500 … 3210}) finds
 paper ≥ none from ξωT0 = 0.0775 (robust off) and ξωT0 = 0.00233 (robust on): the limits
-``PAPER_DAMPED_LIMIT`` sit just below them. With the linear basis paper never does worse
-than none by more than the bench's rounding of equal biases (largest ratio ≈ 1.1, where
-both are dominated by the decay neither models), so it is not warned about.
+``PAPER_DAMPED_LIMIT`` sit just below them (beyond, paper is 1.2× none from ξωT0 = 0.155 /
+0.00377 and up to 33× / 82× at ξ = 0.05). With the linear basis paper is never more than
+14 % worse than none (largest ratio 1.14, 1.01 without robust: both are dominated by the
+decay neither models), so it is not warned about.
 """
 
 from __future__ import annotations
@@ -248,7 +249,7 @@ def check_compensation(compensation: str, basis: str, xi: float, omega: float, T
     warnings.warn(
         f"compensation='paper' with basis='damped'{' and robust=True' if robust else ''} "
         f"at ξωT0 = {x:.3g} (≥ {limit:g}): eq. (17)'s first-order terms leave more bias "
-        "than no compensation here (measured by tools/bench_paper_boundary.py, about 2× "
-        "worse and growing with ξωT0); use compensation='refined' (or 'none')",
+        "than no compensation here (tools/bench_paper_boundary.py: from 1× at the limit to "
+        "2× and more, growing with ξωT0); use compensation='refined' (or 'none')",
         AccuracyWarning, stacklevel=3)
     return True

@@ -159,7 +159,7 @@ class MaskedSolver:
             c, s = c_new, s_new
             if moved <= tol:
                 break
-        h = sum(map(mul, gh, phi))  # φ of the last step: u moved by ≤ tol since
+        h = sum(map(mul, gh, phi))  # φ of the last step (u has moved by ≤ tol since)
         return comp.full.scalar(c, s) - h
 
     def set_compensation(self, r, windows, delta) -> None:
