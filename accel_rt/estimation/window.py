@@ -10,6 +10,7 @@ import scipy.linalg as sla
 
 from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
+from .diagnostics import check_compensation, check_design
 from .evaluate import ArrayStore, Evaluator, Finisher
 from .noise import NoiseModel, WhiteNoise
 from .plan import WeightPlan
@@ -152,6 +153,7 @@ class WindowEstimator:
             ) from None
         D_full = sla.cho_solve(chol, RiH.T)  # (p, K): D = B⁻¹ Hᵀ R⁻¹
         cov_full = sla.cho_solve(chol, np.eye(B.shape[0]))
+        self.design_report = check_design(H, RiH, B, D_full, self.design, noise)
         self._D = np.ascontiguousarray(D_full[:3])
         self._cov = cov_full[:3, :3].copy()
         if not np.all(np.diag(self._cov) > 0):
@@ -173,6 +175,8 @@ class WindowEstimator:
             )
         else:
             self._compensate = None
+        check_compensation(compensation, basis, self.xi, self.omega, self.window * self.delta0,
+                           bool(robust))
         self._finisher = Finisher(self._compensate, self.k_alpha)
         #: How the weights are applied to every window (see ``WeightPlan``).
         self.plan = WeightPlan(self._D, self.design, H, noise.edge_roots())
