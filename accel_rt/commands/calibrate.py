@@ -19,19 +19,18 @@ a raw serial byte stream of accel-rt frames or an ``accel-rt run --capture`` fil
 our frames, CAN ids from the config's ``[protocol]``). ``--start``/``--stop`` cut the
 record (seconds from its first sample), e.g. to drop a saturated kick.
 
-CAN logs are read by replay's reader (``accel_rt.replay.logs``): a truncated or damaged
-log is used as far as it is readable, with one line on stderr ("FILE is truncated after M
-messages (…)"). Exit status: 0 calibrated; 2 bad input or arguments, or a record the fit
+Files are read by ``accel_rt.replay.records.read_samples`` (the input registry of
+``accel_rt.replay.inputs``, the replay's inputs and decoders): a truncated or damaged log
+or capture is used as far as it is readable, with one line on stderr ("FILE is truncated
+after M messages (…)"). Exit status: 0 calibrated; 2 bad input or arguments, or a record the fit
 refuses (one sentence); 4 calibrated from a truncated or damaged file.
 """
 
 from __future__ import annotations
 
-import io
 import math
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +41,6 @@ from ._common import check_number, input_file
 
 NAME = "calibrate"
 HELP = "measure ω, ξ (ring-down record) or the noise model (static record) from a file"
-
-_CAN_SUFFIXES = {".asc", ".blf", ".log", ".trc", ".mf4", ".db"}
 
 
 def add_arguments(p):
@@ -74,26 +71,6 @@ def add_arguments(p):
                    default=None, help="progress line (default: on a TTY)")
 
 
-# --------------------------------------------------------------------------------------
-# reading records (one function, to be swapped for the replay module's reader)
-
-
-@dataclass
-class Samples:
-    """Angle samples read from a file: ``angle`` (rad) at integer sample ``index``
-    (gaps where it jumps); ``delta0``/``angle_lsb`` when the file states them."""
-
-    angle: np.ndarray
-    index: np.ndarray
-    delta0: float | None
-    angle_lsb: float | None
-    source: str
-    saturated: np.ndarray | None = None  # bool per sample: flagged SATURATED by the sensor
-    notes: list = field(default_factory=list)
-    #: the file is truncated or damaged (one sentence each; what was readable is used)
-    defects: list = field(default_factory=list)
-
-
 class _Progress:
     def __init__(self, enabled: bool, label: str):
         self.enabled = enabled
@@ -119,252 +96,11 @@ class _Progress:
             sys.stderr.flush()
 
 
-def read_samples(path, *, layout=None, progress=None) -> Samples:
-    """Read angle samples from any supported file (see the module docstring)."""
-    import can  # noqa: F401 - python-can is a dependency; imported lazily (slow import)
-
-    path = Path(path)
-    if not path.exists():
-        raise ValueError(f"{path}: no such file")
-    if path.is_dir():
-        raise ValueError(f"{path}: is a directory, give one record file")
-    suffixes = [s.lower() for s in path.suffixes]
-    suffix = suffixes[-1] if suffixes else ""
-    if suffix == ".gz" and len(suffixes) >= 2 and suffixes[-2] in _CAN_SUFFIXES:
-        return _read_can(path, layout, progress)
-    if suffix == ".npz":
-        return _read_npz(path)
-    if suffix == ".npy":
-        return _read_array(np.load(path, allow_pickle=False), str(path), None)
-    if suffix in (".csv", ".txt", ".tsv", ".dat"):
-        with open(path, encoding="utf-8", errors="replace") as f:
-            head = f.readline()
-        if "arbitration_id" in head:
-            return _read_can(path, layout, progress)
-        return _read_text(path)
-    if suffix in _CAN_SUFFIXES:
-        return _read_can(path, layout, progress)
-    return _read_serial(path, progress)
-
-
-def _read_array(a, source, delta0):
-    a = np.asarray(a, dtype=float)
-    if a.ndim == 1:
-        return Samples(a, np.arange(a.size), delta0, None, source)
-    if a.ndim == 2 and a.shape[1] == 2:
-        return _from_times(a[:, 0], a[:, 1], source)
-    raise ValueError(f"{source}: expected one column of angles or two (time, angle), got an "
-                     f"array of shape {a.shape}")
-
-
-def _from_times(t, angle, source):
-    if t.size < 2:
-        raise ValueError(f"{source}: too few samples ({t.size})")
-    dt = np.diff(t)
-    if np.any(dt <= 0) or not np.all(np.isfinite(t)):
-        raise ValueError(f"{source}: the time column must increase strictly")
-    d0 = float(f"{np.median(dt):.12g}")
-    idx = np.rint((t - t[0]) / d0).astype(np.int64)
-    if np.any(np.diff(idx) <= 0) or np.max(np.abs(t - t[0] - idx * d0)) > 0.25 * d0:
-        raise ValueError(f"{source}: the sample times are not on a regular grid of "
-                         f"δ0 = {d0:.6g} s (jitter above a quarter sample)")
-    return Samples(np.asarray(angle, dtype=float), idx, d0, None, source)
-
-
-def _read_npz(path):
-    with np.load(path, allow_pickle=False) as z:
-        keys = list(z.keys())
-        name = next((k for k in ("angle", "angles", "alpha") if k in keys), None)
-        if name is None:
-            if len(keys) == 1:
-                return _read_array(z[keys[0]], str(path), None)
-            raise ValueError(f"{path}: no 'angle' array (arrays: {', '.join(keys)})")
-        angle = np.asarray(z[name], dtype=float).ravel()
-        tkey = next((k for k in ("t", "time") if k in keys), None)
-        if tkey is not None:
-            s = _from_times(np.asarray(z[tkey], dtype=float).ravel(), angle, str(path))
-        else:
-            d0 = float(z["delta0"]) if "delta0" in keys else None
-            s = Samples(angle, np.arange(angle.size), d0, None, str(path))
-        if "index" in keys:
-            s.index = np.asarray(z["index"], dtype=np.int64).ravel()
-        return s
-
-
-def _read_text(path):
-    text = path.read_text(encoding="utf-8", errors="replace")
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
-        raise ValueError(f"{path}: the file holds no samples")
-    delim = "," if "," in lines[-1] else (";" if ";" in lines[-1] else None)
-    start = 0
-    try:
-        [float(v) for v in lines[0].split(delim)]
-    except ValueError:
-        start = 1  # header line
-    try:
-        a = np.loadtxt(io.StringIO("\n".join(lines[start:])), delimiter=delim, ndmin=2)
-    except ValueError as exc:
-        raise ValueError(f"{path}: not a table of numbers ({exc})") from None
-    if a.shape[1] == 1:
-        a = a[:, 0]
-    return _read_array(a, str(path), None)
-
-
-class _FrameCollector:
-    """SampleBlocks → angle counts at unwrapped indices, per boot epoch."""
-
-    def __init__(self, bits, source):
-        from firmware_protocol import SampleIndexTracker
-
-        self.bits = bits
-        self.source = source
-        self.tracker = SampleIndexTracker(bits)
-        self.info = None
-        self.epochs = [[]]  # per epoch: list of (index array, counts array, saturated bool)
-        self.frames = 0
-        self.invalid = 0
-        self.before_info = 0
-        self.lsb_changed = False
-
-    def feed(self, item):
-        from firmware_protocol import DeviceInfo, InfoFlags, SampleBlock, SampleStatus
-
-        if isinstance(item, DeviceInfo):
-            if self.info is not None and (
-                    item.sample_interval_ns != self.info.sample_interval_ns
-                    or item.angle_lsb_frad != self.info.angle_lsb_frad):
-                self.lsb_changed = True
-            if item.flags & InfoFlags.BOOT and self.epochs[-1]:
-                self.epochs.append([])
-                self.tracker.reset()
-            self.info = item
-        elif isinstance(item, SampleBlock):
-            self.frames += 1
-            if self.info is None:
-                self.before_info += item.count
-            up = self.tracker.update(item.first_index, item.count)
-            if up.duplicate or not up.new_samples:
-                return
-            status = item.status
-            if not status & SampleStatus.VALID or status & SampleStatus.SENSOR_FAULT:
-                self.invalid += up.new_samples
-                return
-            k0 = item.count - up.new_samples
-            idx = up.first_index + k0 + np.arange(up.new_samples, dtype=np.int64)
-            counts = np.asarray(item.angles[k0:], dtype=np.int64)
-            self.epochs[-1].append((idx, counts, bool(status & SampleStatus.SATURATED)))
-
-    def result(self, kind):
-        epochs = [e for e in self.epochs if e]
-        if not epochs:
-            raise ValueError(f"{self.source}: no accel-rt sample frames found ({kind}; "
-                             f"{self.frames} sample frames decoded)")
-        notes = []
-        best = max(epochs, key=lambda e: sum(c.size for _, c, _ in e))
-        if len(epochs) > 1:
-            notes.append(f"the device rebooted {len(epochs) - 1}× in the record; using the "
-                         "longest stretch between boots")
-        if self.invalid:
-            notes.append(f"{self.invalid} samples flagged invalid or faulty were dropped")
-        if self.lsb_changed:
-            notes.append("DeviceInfo changed δ0 or the angle LSB during the record; the "
-                         "last values are used")
-        idx = np.concatenate([i for i, _, _ in best])
-        counts = np.concatenate([c for _, c, _ in best])
-        sat = np.concatenate([np.full(c.size, s) for _, c, s in best])
-        idx = idx - idx[0]
-        lsb = d0 = None
-        if self.info is not None:
-            lsb, d0 = self.info.angle_lsb_rad, self.info.sample_interval_s
-        s = Samples(counts.astype(float), idx, d0, lsb, self.source, sat, notes)
-        return s
-
-
-def _read_serial(path, progress):
-    from firmware_protocol import SerialDecoder
-    from firmware_protocol.errors import DecodeError
-
-    from ..drivers.capture import CAPTURE_MAGIC, rotation_set
-    from ..replay.capture_input import SerialCaptureInput
-
-    size = path.stat().st_size
-    with open(path, "rb") as f:
-        magic = f.read(len(CAPTURE_MAGIC))
-    col = _FrameCollector(32, str(path))
-    dec = SerialDecoder()
-    done = 0
-    cap = None
-    if magic == CAPTURE_MAGIC:  # replay's reader: every version, a rotated set as one
-        cap = SerialCaptureInput(path, *rotation_set(path))
-        size = sum(p.stat().st_size for p in cap.paths)
-
-    def chunks():
-        if cap is not None:
-            for kind, _, data in cap.chunks():
-                if kind in ("data", "skip"):
-                    yield data
-                elif kind == "restored":
-                    dec.reset()
-        else:
-            with open(path, "rb") as f:
-                while data := f.read(1 << 16):
-                    yield data
-
-    for data in chunks():
-        for item in dec.feed(data):
-            if not isinstance(item, DecodeError):
-                col.feed(item)
-        done += len(data)
-        if progress:
-            progress(f"reading {100 * done / max(size, 1):.0f} %")
-    for item in dec.flush():
-        if not isinstance(item, DecodeError):
-            col.feed(item)
-    if col.frames == 0:
-        raise ValueError(f"{path}: no accel-rt frames found in {size} bytes (not a serial "
-                         "stream or capture; CSV, NPZ and CAN logs are recognised by suffix)")
-    s = col.result("serial stream")
-    bad = getattr(dec.stats, "bad_crc", 0)
-    if bad:
-        s.notes.append(f"{bad} frames failed their CRC and were skipped")
-    if cap is not None:
-        s.defects = list(cap.defects)
-    return s
-
-
-def _read_can(path, layout, progress):
-    """Our frames in a python-can log, through replay's one log reader: a truncated or
-    damaged file gives what was readable and a sentence in ``defects``."""
-    from firmware_protocol import CanDecoder
-    from firmware_protocol.errors import DecodeError
-
-    from ..replay.logs import iter_log
-
-    col = _FrameCollector(16, str(path))
-    dec = CanDecoder(layout) if layout is not None else CanDecoder()
-    defects: list = []
-    n = 0
-    for buf in iter_log(path, 4096, defects):
-        for msg in buf:
-            for item in dec.feed(msg):
-                if not isinstance(item, DecodeError):
-                    col.feed(item)
-        n += len(buf)
-        if progress:
-            progress(f"reading {n} CAN messages")
-    if col.frames == 0:
-        raise ValueError(f"{path}: no accel-rt sample frames among {n} CAN messages (ids "
-                         f"from protocol.can_base_id; foreign ids: {dec.stats.foreign_ids})")
-    s = col.result("CAN log")
-    s.defects = defects
-    return s
-
-
 # --------------------------------------------------------------------------------------
 
 
-def _select(s: Samples, delta0, start, stop):
+def _select(s, delta0, start, stop):
+    """The samples of the AngleRecord ``s`` within --start/--stop (index, angle)."""
     if delta0 is None:
         raise ValueError(f"{s.source}: the file does not state the sample interval; give "
                          "--delta0 S (or --config with instrument.delta0)")
@@ -422,6 +158,8 @@ def run(args) -> int:
     show = args.progress if args.progress is not None else sys.stderr.isatty()
     progress = _Progress(bool(show), f"accel-rt calibrate {args.kind}")
     from firmware_protocol import CanLayout
+
+    from ..replay.records import read_samples
 
     layout = CanLayout(cfg0.protocol.can_base_id, cfg0.protocol.can_extended_id)
     s = read_samples(args.file, layout=layout, progress=progress)

@@ -62,12 +62,14 @@ import threading
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 __all__ = ["SerialCapture", "CanCapture", "read_capture", "CAPTURE_MAGIC", "open_capture",
            "LINK_LOST", "LINK_RESTORED", "CONTEXT", "SKIPPED", "FLUSH", "PIECE", "DATA",
-           "EVENT_FLAG", "CaptureScan", "scan_capture", "CaptureError", "piece_path",
+           "EVENT_FLAG", "CaptureScan", "CaptureEvent", "scan_capture", "CaptureError",
+           "event_value", "piece_path",
            "rotation_set", "recording_members", "piece_number", "CAPTURE_VERSION", "plausible_time"]
 
 CAPTURE_MAGIC = b"ACCELRT-CAP\x00"
@@ -613,10 +615,44 @@ def open_capture(path, kind: str, max_bytes: int | None = None, info_ids=(), lay
 
 # -- reading ---------------------------------------------------------------------------
 
+def event_value(kind: int, payload: bytes):
+    """What an event record's payload says (the inverse of the writer's packing):
+    LINK_LOST/LINK_RESTORED the text, SKIPPED (first, last) data record numbers, FLUSH the
+    data record number flushed after, PIECE (piece number, the recording's first file's
+    name), CONTEXT the DeviceInfo frame bytes; None for a payload too short for its kind."""
+    if kind in (LINK_LOST, LINK_RESTORED):
+        return bytes(payload).decode("utf-8", "replace")
+    if kind == SKIPPED:
+        return _U64x2.unpack_from(payload) if len(payload) >= _U64x2.size else None
+    if kind == FLUSH:
+        return _U64.unpack_from(payload)[0] if len(payload) >= _U64.size else None
+    if kind == PIECE:
+        if len(payload) < _PIECE.size:
+            return None
+        return (_PIECE.unpack_from(payload)[0],
+                bytes(payload[_PIECE.size:]).decode("utf-8", "replace"))
+    return bytes(payload)
+
+
+class CaptureEvent(NamedTuple):
+    """A record other than DATA: ``before`` data records precede it in its file."""
+
+    before: int
+    time: float
+    kind: int
+    payload: bytes
+
+    @property
+    def value(self):
+        """The payload decoded (:func:`event_value`)."""
+        return event_value(self.kind, self.payload)
+
+
 @dataclass
 class CaptureScan:
     """The records of one capture file (or of concatenated pieces): index arrays into
-    the file's bytes, events, and the defects found."""
+    the file's bytes, events, and the defects found. ``data_records`` and
+    ``data_stream`` read the data records through the index (the bytes scanned)."""
 
     name: str
     versions: list = field(default_factory=list)
@@ -624,7 +660,7 @@ class CaptureScan:
     offs: list = field(default_factory=list)
     lens: list = field(default_factory=list)
     seqs: list = field(default_factory=list)  # None for v1/v2 records
-    #: (number of data records before it, time, kind, payload bytes) for every other record
+    #: CaptureEvent (data records before it, time, kind, payload) for every other record
     events: list = field(default_factory=list)
     pieces: list = field(default_factory=list)  # (data records before it, piece number)
     skipped_bytes: int = 0
@@ -634,6 +670,22 @@ class CaptureScan:
     truncated_at: int | None = None  # byte offset of a record cut off by the file's end
     unknown: int = 0  # records of a kind this reader does not know (skipped)
     size: int = 0
+
+    def data_records(self, data, a: int = 0, b: int | None = None):
+        """(host time, bytes as read) of data records a … b-1, in order."""
+        mv = memoryview(data)
+        b = len(self.offs) if b is None else b
+        offs, lens, times = self.offs, self.lens, self.times
+        for k in range(a, b):
+            o = offs[k]
+            yield times[k], bytes(mv[o:o + lens[k]])
+
+    def data_stream(self, data, a: int, b: int) -> tuple[bytes, np.ndarray]:
+        """The payloads of data records a … b-1 back to back, and where each ends in it."""
+        mv = memoryview(data)
+        lens = self.lens[a:b]
+        stream = b"".join(mv[o:o + n] for o, n in zip(self.offs[a:b], lens, strict=True))
+        return stream, np.cumsum(np.asarray(lens, dtype=np.int64))
 
     def skip(self, pos: int, to: int) -> None:
         """A damaged stretch [pos, to) skipped."""
@@ -731,7 +783,7 @@ def _scan_v3(data, pos: int, s: CaptureScan, version: int) -> int:
                 if kind == PIECE:
                     s.pieces.append((len(s.offs), _PIECE.unpack_from(data, body)[0]
                                      if n >= 4 else 0))
-                s.events.append((len(s.offs), t, kind, bytes(mv[body:body + n])))
+                s.events.append(CaptureEvent(len(s.offs), t, kind, bytes(mv[body:body + n])))
             else:
                 s.unknown += 1
             pos = end
@@ -833,7 +885,8 @@ def _scan_v12(data, pos: int, s: CaptureScan, version: int) -> int:
                 if kind is None:
                     s.unknown += 1
                 else:
-                    s.events.append((len(s.offs), t, kind, bytes(data[pos + 13:end])))
+                    s.events.append(CaptureEvent(len(s.offs), t, kind,
+                                                 bytes(data[pos + 13:end])))
             else:
                 s.times.append(t)
                 s.offs.append(pos + 12)
@@ -889,7 +942,7 @@ def _fix_times(s: CaptureScan) -> None:
     for k in ev_bad:
         before, _t, kind, body = s.events[k]
         tt = s.times[min(before, len(s.times) - 1)] if s.times else 0.0
-        s.events[k] = (before, tt, kind, body)
+        s.events[k] = CaptureEvent(before, tt, kind, body)
 
 
 def read_capture(path):
@@ -897,7 +950,4 @@ def read_capture(path):
     (any version; damaged stretches skipped)."""
     path = Path(path)
     data = path.read_bytes()
-    s = scan_capture(data, path.name)
-    mv = memoryview(data)
-    for t, o, n in zip(s.times, s.offs, s.lens, strict=True):
-        yield t, bytes(mv[o:o + n])
+    yield from scan_capture(data, path.name).data_records(data)

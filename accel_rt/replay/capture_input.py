@@ -11,7 +11,6 @@ read, as ``samples_behind``), and the decoder flushes after a silence (``FLUSH``
 
 from __future__ import annotations
 
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +27,8 @@ from ..drivers.capture import (
     scan_capture,
 )
 from .decode import SerialBulkDecoder
+from .inputs import InputBase
+from .logs import ReplayInputError
 
 __all__ = ["SerialCaptureInput", "LinkEvent", "SkipRead", "SEGMENT_BYTES"]
 
@@ -61,15 +62,11 @@ class SkipRead:
 
 
 class _Piece:
-    __slots__ = ("path", "times", "offs", "lens", "seqs", "events", "number", "skip",
+    __slots__ = ("path", "scan", "times", "lens", "seqs", "events", "number", "skip",
                  "flush", "gap_before")
 
 
-def _u64(body: bytes, k: int = 0) -> int:
-    return int.from_bytes(body[8 * k:8 * k + 8], "little")
-
-
-class SerialCaptureInput:
+class SerialCaptureInput(InputBase):
     """``accel-rt run --capture`` files: records of (host time, bytes as read) and the
     live run's events, over the pieces of one recording."""
 
@@ -77,14 +74,9 @@ class SerialCaptureInput:
     index_bits = 32
 
     def __init__(self, path: Path, pieces=None, notes=()) -> None:
-        from .sources import ReplayInputError
-
-        self._error = ReplayInputError
-        self.path = Path(path)
-        self.paths = [Path(p) for p in (pieces or [path])]
-        self.defects: list[str] = list(notes)
-        self.skipped: Counter = Counter()
+        super().__init__(path, pieces, notes)
         self.bulk = SerialBulkDecoder()
+        self.live = None  # the live decoder of an exact replay (live_decoder())
         self.records = 0
         self.bytes = 0
         self.link_events = 0
@@ -105,7 +97,7 @@ class SerialCaptureInput:
                 data = p.read_bytes()
             except OSError as exc:
                 if i == 0:
-                    raise self._error(f"{p.name}: cannot read ({exc.strerror})") from None
+                    raise ReplayInputError(f"{p.name}: cannot read ({exc.strerror})") from None
                 self.defects.append(f"{p.name}: cannot read ({exc.strerror}); its records "
                                     "are a gap in the recording")
                 pieces.append(None)
@@ -114,7 +106,7 @@ class SerialCaptureInput:
                 s = scan_capture(data, p.name)
             except CaptureError as exc:
                 if i == 0:
-                    raise self._error(str(exc)) from None
+                    raise ReplayInputError(str(exc)) from None
                 self.defects.append(f"{exc}; its records are a gap in the recording")
                 pieces.append(None)
                 continue
@@ -129,21 +121,23 @@ class SerialCaptureInput:
                 self.skipped["unknown_record"] += s.unknown
             pc = _Piece()
             pc.path = p
+            pc.scan = s
             pc.times = np.asarray(s.times, float)
-            pc.offs, pc.lens, pc.seqs = s.offs, s.lens, s.seqs
+            pc.lens, pc.seqs = s.lens, s.seqs
             pc.number = s.pieces[0][1] if s.pieces else None
             pc.events = []
-            for before, t, kind, body in s.events:
+            for ev in s.events:
+                before, t, kind = ev.before, ev.time, ev.kind
+                value = ev.value
                 if kind in (LINK_LOST, LINK_RESTORED):
                     pc.events.append((before, t, LinkEvent(
-                        "lost" if kind == LINK_LOST else "restored",
-                        body.decode("utf-8", "replace"))))
-                elif kind == SKIPPED and len(body) >= 16:
-                    skips.append((_u64(body), _u64(body, 1)))
-                elif kind == FLUSH and len(body) >= 8:
-                    flushes.add(_u64(body))
+                        "lost" if kind == LINK_LOST else "restored", value)))
+                elif kind == SKIPPED and value is not None:
+                    skips.append(value)
+                elif kind == FLUSH and value is not None:
+                    flushes.add(value)
                 elif kind == CONTEXT and i == 0 and before == 0 and pc.number:
-                    info = [f for f in SerialDecoder().feed(body) if type(f) is DeviceInfo]
+                    info = [f for f in SerialDecoder().feed(value) if type(f) is DeviceInfo]
                     if info:
                         self._context = (float(pc.times[0]) if len(pc.times) else t, info[-1])
             # a gap in the records' numbers: records lost by the writer, or a lost piece
@@ -166,7 +160,7 @@ class SerialCaptureInput:
         for pc in pieces:
             if pc is None:
                 continue
-            n = len(pc.offs)
+            n = len(pc.lens)
             pc.skip = np.zeros(n, bool)
             pc.flush = np.zeros(n, bool)
             if (skips or flushes) and n and pc.seqs[0] is not None:
@@ -182,7 +176,7 @@ class SerialCaptureInput:
     def _ops(self, pc: _Piece):
         """The piece in order: ("event", t, LinkEvent) before record k, ("records", a, b,
         skipped) runs of records, ("flush", t) after a record."""
-        n = len(pc.offs)
+        n = len(pc.lens)
         ev = sorted(pc.events, key=lambda e: e[0])
         cuts = {0, n}
         for before, _t, _e in ev:
@@ -256,8 +250,6 @@ class SerialCaptureInput:
                 continue
             if pc.gap_before and len(pc.times):
                 yield "restored", float(pc.times[0]), None
-            mv = memoryview(data)
-            tl = pc.times.tolist()
             for op in self._ops(pc):
                 if op[0] == "event":
                     yield op[2].kind, op[1], op[2].text or None
@@ -266,12 +258,10 @@ class SerialCaptureInput:
                 else:
                     _, a, b, skipped = op
                     kind = "skip" if skipped else "data"
-                    for k in range(a, b):
-                        o, n = pc.offs[k], pc.lens[k]
+                    for t, record in pc.scan.data_records(data, a, b):
                         self.records += 1
-                        self.bytes += n
-                        yield kind, tl[k], bytes(mv[o:o + n])
-            del mv
+                        self.bytes += len(record)
+                        yield kind, t, record
 
     # -- fast: bulk decode ----------------------------------------------------------------
     def batches(self):
@@ -289,8 +279,7 @@ class SerialCaptureInput:
             if pc.gap_before and len(pc.times):
                 self.bulk.reset()  # as after a reconnect: what is missing is unknown
                 yield np.array([pc.times[0]]), [LinkEvent("restored", "missing piece")]
-            mv = memoryview(data)
-            self.records += len(pc.offs)
+            self.records += len(pc.lens)
             for op in self._ops(pc):
                 if op[0] == "event":
                     _, t_ev, event = op
@@ -304,19 +293,16 @@ class SerialCaptureInput:
                 else:
                     _, a, b, skipped = op
                     if b > a:
-                        yield from self._segment(mv, pc, a, b, skipped)
+                        yield from self._segment(data, pc, a, b, skipped)
             if len(pc.times):
                 t_end = float(pc.times[-1])
-            del mv
         tail = self.bulk.flush()
         if tail:
             yield np.full(len(tail), t_end), tail
 
-    def _segment(self, mv, pc: _Piece, a: int, b: int, skipped: bool):
-        offs, lens = pc.offs[a:b], pc.lens[a:b]
-        stream = b"".join(mv[o:o + n] for o, n in zip(offs, lens, strict=True))
+    def _segment(self, data, pc: _Piece, a: int, b: int, skipped: bool):
+        stream, rec_end = pc.scan.data_stream(data, a, b)
         self.bytes += len(stream)
-        rec_end = np.cumsum(np.asarray(lens, dtype=np.int64))
         tagged = self.bulk.decode(stream, rec_end)
         if not tagged:
             return
@@ -333,5 +319,17 @@ class SerialCaptureInput:
         t_items = seg_times[np.minimum(recs, len(seg_times) - 1)]
         yield t_items, [it for _, it in tagged]
 
+    @property
+    def frames_read(self) -> int:
+        return self.records
+
+    def live_decoder(self) -> SerialDecoder:
+        """The live decoder of an exact replay (fed by the engine); ``decoder_stats``
+        reports its counters from then on."""
+        self.live = SerialDecoder()
+        return self.live
+
     def decoder_stats(self) -> dict:
+        if self.live is not None:
+            return self.live.stats.as_dict()
         return self.bulk.stats()

@@ -36,24 +36,15 @@ from firmware_protocol import (
     InfoFlags,
     OutputFlags,
     SampleBlock,
-    SerialDecoder,
 )
 
 from ..config import load_config
-from ..drivers.capture import recording_members, rotation_set
 from ..stream import Pipeline, Samples, hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
 from ..stream.sliding import Estimates, SlidingEstimator
+from .capture_input import LinkEvent, SkipRead
 from .decode import make_block
-from .sources import (
-    CanLogInput,
-    DbcLogInput,
-    LinkEvent,
-    ReplayInputError,
-    SerialCaptureInput,
-    SkipRead,
-    input_kind,
-)
+from .inputs import DbcSignal, ReplayInput, expand_inputs, open_replay_input
 
 __all__ = ["ReplayOptions", "ReplayResult", "NothingUsable", "replay_file", "replay_files",
            "COLUMNS", "expand_inputs"]
@@ -101,23 +92,6 @@ class ReplayResult:
         return int(self.columns["sample_index"].size)
 
 
-def expand_inputs(paths) -> list[Path]:
-    """Files as given; a directory gives its recordings (sorted, non-recursive): the
-    pieces of a rotated recording are one input, named by the piece that starts it."""
-    out: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            kids = sorted(q.name for q in p.iterdir() if q.is_file()
-                          and not q.name.startswith(".")
-                          and q.suffix.lower() not in (".md", ".txt", ".toml", ".dbc"))
-            if not kids:
-                raise ReplayInputError(f"{p}: the directory holds no log files")
-            out += [p / name for name in recording_members(kids)]
-        else:
-            out.append(p)
-    return out
-
-
 # --------------------------------------------------------------------------------------
 
 class _Collector:
@@ -162,20 +136,12 @@ class _Adapter:
         return self.inp.decoder_stats()
 
 
-def _open_input(path: Path, opt: ReplayOptions, cfg):
-    kind = input_kind(path)
-    pieces, notes = rotation_set(path)
+def _open_input(path: Path, opt: ReplayOptions, cfg) -> ReplayInput:
+    dbc = None
     if opt.dbc:
-        if kind != "can":
-            raise ReplayInputError(f"{path.name}: --dbc reads CAN logs, not a serial capture")
-        if not (opt.dbc_message and opt.dbc_angle):
-            raise ReplayInputError("--dbc needs --dbc-message and --dbc-angle")
-        return DbcLogInput(path, opt.dbc, opt.dbc_message, opt.dbc_angle, opt.dbc_counter,
-                           opt.dbc_unit, pieces=pieces, notes=notes,
-                           max_abs_angle=opt.dbc_max_angle)
-    if kind == "serial":
-        return SerialCaptureInput(path, pieces, notes)
-    return CanLogInput(path, cfg.protocol.can_layout(), pieces=pieces, notes=notes)
+        dbc = DbcSignal(opt.dbc, opt.dbc_message, opt.dbc_angle, opt.dbc_counter,
+                        opt.dbc_unit, opt.dbc_max_angle)
+    return open_replay_input(path, cfg.protocol.can_layout(), dbc)
 
 
 def _pipeline(cfg, opt: ReplayOptions, inp, clock):
@@ -224,7 +190,7 @@ def replay_file(path, opt: ReplayOptions | None = None) -> ReplayResult:
     elapsed = time.perf_counter() - t0
     summary = _summary(path, inp, pipe, cols, timing, elapsed, hop, opt)
     if pipe.stats.samples_in == 0:
-        said = "".join(f"; {d}" for d in getattr(inp, "defects", ()))
+        said = "".join(f"; {d}" for d in inp.defects)
         raise NothingUsable(_nothing_message(path, inp, cfg) + said)
     if pipe.require_info and pipe.info is None:
         raise NothingUsable(f"{path.name}: {pipe.stats.samples_in} accel-rt samples but no "
@@ -269,13 +235,11 @@ def _nothing_message(path: Path, inp, cfg) -> str:
 # -- exact: the live loop ---------------------------------------------------------------
 
 def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
-    if inp.kind == "serial":
-        dec = SerialDecoder()
-        inp.decoder_stats = lambda: dec.stats.as_dict()
+    dec = inp.live_decoder()  # a byte stream's live decoder, or None: messages
+    if dec is not None:
         decode = lambda chunk: list(dec.feed(chunk))  # noqa: E731
     else:
         decode = inp.decode_live
-        dec = None
 
     def timed(chunk):
         items = decode(chunk)
@@ -291,10 +255,7 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     rt = Runtime(src, pipe, [sink], None, health_period=1.0, log=lambda m: None)
     if dec is not None:
         src.reset_decoder = dec.reset
-        chunks = inp.chunks()
-    else:
-        chunks = inp.chunks() if inp.kind == "can" else (
-            ("data", t, c) for t, c in inp.chunks())
+    chunks = inp.chunks()
     first = True
     # a v3 capture says where the live run flushed its decoder after a silence; older
     # ones only give the times, from which the silence is inferred
@@ -328,7 +289,7 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     mask = (1 << inp.index_bits) - 1
     last_t = None
     for times, items in _progress(inp.batches(), opt.progress, inp.path.name):
-        stimes = getattr(inp, "stimes", None)  # per-sample times of merged CAN runs
+        stimes = inp.stimes  # per-sample times of merged CAN runs
         n_items = len(items)
         is_block = [type(it) is SampleBlock for it in items]
         good = [b and it.status == _GOOD for b, it in zip(is_block, items, strict=True)]
@@ -607,10 +568,10 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
             skipped[k] = dec[k]
     d["skipped"] = skipped
     d["decoder"] = dec
-    d["defects"] = list(getattr(inp, "defects", ()))
-    if len(getattr(inp, "paths", ())) > 1:
+    d["defects"] = list(inp.defects)
+    if len(inp.paths) > 1:
         d["pieces"] = [p.name for p in inp.paths]
-    if getattr(inp, "records_skipped", 0):
+    if inp.records_skipped:
         d["records_skipped_live"] = inp.records_skipped
     if isinstance(pipe.info, DeviceInfo):
         d["device_info"] = {"serial": pipe.info.device_serial,
@@ -638,7 +599,7 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
         d["flags"] = {"tracking": int(np.count_nonzero(f & _TRACKING)),
                       "gap_degraded": int(np.count_nonzero(f & _DEGRADED)),
                       "fault": int(np.count_nonzero(f & _FAULT))}
-    arrays = inp.timing_arrays() if hasattr(inp, "timing_arrays") else None
+    arrays = inp.timing_arrays()
     d["timing"] = timing.stats(pipe.delta0, arrays)
     d["delta0_s"] = pipe.delta0
     d["elapsed_s"] = elapsed

@@ -48,7 +48,6 @@ __all__ = ["ReplayInputError", "open_log", "iter_log", "LogChunks", "MAX_TIMESTA
 
 #: Timestamps beyond this (year 2200, Unix seconds) are not a receive time.
 MAX_TIMESTAMP = 7.3e9
-_TEXT = (".asc", ".log", ".trc", ".csv")
 _TS = attrgetter("timestamp")
 _BLOCK = 1 << 16
 
@@ -221,28 +220,33 @@ def _sqlite_cut(path: Path) -> str | None:
 
 def _open(path: Path):
     """(python-can reader, check) where ``check()`` after reading says how the file was
-    cut (or None)."""
-    import can
+    cut (or None). The reader class is the input registry's for the suffix
+    (``can.io.MESSAGE_READERS``)."""
+    from .inputs import input_formats
 
     path = Path(path)
     suffix, gz = _base_suffix(path)
+    fmt = input_formats().get(suffix)
+    if fmt is None or fmt.can_reader is None:
+        raise ReplayInputError(f"{path.name}: not a python-can log (no reader for "
+                               f"{suffix or 'a file without suffix'})")
+    reader_cls = fmt.can_reader
     check = lambda: None  # noqa: E731
     try:
         if gz:
             with gzip.open(path, "rb") as f:
                 f.read(1)  # a damaged gzip fails here, not deep inside the reader
-            if suffix in _TEXT:
+            if fmt.text:
                 raw = _Gunzip(path)
-                reader = can.io.player.MESSAGE_READERS[suffix](_text(raw))
-                return reader, lambda: raw.cut
-            return can.LogReader(str(path)), check
-        if suffix in _TEXT:
+                return reader_cls(_text(raw)), lambda: raw.cut
+            return reader_cls(gzip.open(path, "rb")), check  # closed by the reader's stop()
+        if fmt.text:
             size = path.stat().st_size
             end = _last_newline(path, size) if size else 0
             if end < size:  # the last line is incomplete: the reader gets the others
-                reader = can.io.player.MESSAGE_READERS[suffix](_text(_Prefix(path, end)))
+                reader = reader_cls(_text(_Prefix(path, end)))
                 return reader, lambda: f"an incomplete last line at byte {end} of {size}"
-        reader = can.LogReader(str(path))
+        reader = reader_cls(str(path))
     except (OSError, EOFError, gzip.BadGzipFile, zlib.error) as exc:
         raise ReplayInputError(f"{path.name}: cannot read ({_reason(exc)})") from None
     except ImportError as exc:

@@ -25,15 +25,17 @@ from firmware_protocol.can_codec import (
     SAMPLES_FD,
 )
 
-from ..drivers.capture import CAPTURE_MAGIC, piece_number
+from ..drivers.capture import piece_number
 from .capture_input import LinkEvent, SerialCaptureInput, SkipRead
 from .decode import crc8_rows, make_block
+from .inputs import CAPTURE, InputBase, identify, input_formats
 from .logs import ReplayInputError, iter_log, open_log  # noqa: F401 - re-exported
 
 __all__ = ["CAN_SUFFIXES", "input_kind", "LinkEvent", "SerialCaptureInput", "CanLogInput",
            "DbcLogInput", "ReplayInputError", "SkipRead"]
 
-CAN_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv", ".mf4", ".db")
+#: python-can's log suffixes (``can.io.MESSAGE_READERS``, through the input registry)
+CAN_SUFFIXES = tuple(s for s, f in input_formats().items() if f.can_reader is not None)
 _AID = attrgetter("arbitration_id")
 _DATA = attrgetter("data")
 _TS = attrgetter("timestamp")
@@ -43,43 +45,20 @@ _EXT = attrgetter("is_extended_id")
 
 
 def input_kind(path: Path) -> str:
-    """'serial' (accel-rt capture), 'can' (python-can log) or raise ReplayInputError."""
-    name = path.name.lower()
-    if not path.exists():
-        raise ReplayInputError(f"{path}: no such file")
-    if path.is_dir():
-        raise ReplayInputError(f"{path}: is a directory")
-    try:
-        with open(path, "rb") as f:
-            head = f.read(len(CAPTURE_MAGIC))
-    except OSError as exc:
-        raise ReplayInputError(f"{path}: cannot read ({exc.strerror})") from None
-    if head == CAPTURE_MAGIC:
-        return "serial"
-    if name.endswith(".artcap"):
-        raise ReplayInputError(f"{path.name}: not an accel-rt serial capture (bad header)")
-    base = name[:-3] if name.endswith(".gz") else name
-    suffix = Path(base).suffix
-    if suffix in CAN_SUFFIXES:
-        if name.endswith(".gz") and suffix in (".mf4", ".db"):
-            raise ReplayInputError(f"{path.name}: python-can cannot read a gzip-compressed "
-                                   f"{suffix} file")
-        return "can"
-    raise ReplayInputError(
-        f"{path.name}: unknown log format {Path(name).suffix or '(no suffix)'!r} (replay "
-        f"reads accel-rt captures (.artcap) and python-can logs: "
-        f"{', '.join(CAN_SUFFIXES)}, optionally .gz)")
+    """'serial' (accel-rt capture), 'can' (python-can log) or raise ReplayInputError
+    (the registry's sentence: ``accel_rt.replay.inputs.identify``)."""
+    return "serial" if identify(path).kind == CAPTURE else "can"
 
 
 # -- accel-rt serial capture: accel_rt.replay.capture_input -----------------------
 
 # -- python-can logs -------------------------------------------------------------------
 
-class _Skips:
+class _Skips(InputBase):
     """Classifies the messages that are not for the decoder, counting by reason."""
 
-    def __init__(self) -> None:
-        self.skipped: Counter = Counter()
+    def __init__(self, path, pieces=None, notes=()) -> None:
+        super().__init__(path, pieces, notes)
         self.ids_seen: Counter = Counter()  # arbitration ids of every message
         self.odd: Counter = Counter()  # (id, extended, reason) of the skipped ones
 
@@ -94,6 +73,10 @@ class _Skips:
             reason = "fd_foreign" if m.is_fd else "foreign_id"
         self.odd[(m.arbitration_id, bool(m.is_extended_id), reason)] += 1
         return reason
+
+    @property
+    def frames_read(self) -> int:
+        return self.messages
 
     def data_ids(self) -> list[str]:
         """The data frames' ids seen, as text (29-bit ids with 8 hex digits)."""
@@ -124,9 +107,7 @@ class CanLogInput(_Skips):
 
     def __init__(self, path: Path, layout: CanLayout, chunk: int = 1024, *, pieces=None,
                  notes=()) -> None:
-        super().__init__()
-        self.path = path
-        self.paths = [Path(p) for p in (pieces or [path])]
+        super().__init__(path, pieces, notes)
         self.layout = layout
         self._info_ids = {layout.arbitration_id(m)
                           for m in (INFO_IDENTITY, INFO_TIMING, INFO_SCALE)}
@@ -142,9 +123,6 @@ class CanLogInput(_Skips):
         self.fast = Counter()  # bulk-path counters, merged into decoder_stats
         self._last = {SAMPLES.offset: None, SAMPLES_FD.offset: None}
         self._timed: list = []  # (times, first index, counts) of the sample messages
-        self.stimes: dict = {}  # item number → per-sample receive times (merged runs)
-        # truncation, unusable timestamps, missing pieces (one sentence each)
-        self.defects: list[str] = list(notes)
 
     def _logs(self):
         """Message lists over the pieces of the recording in order, and None where a
@@ -397,9 +375,7 @@ class DbcLogInput(_Skips):
                  notes=(), max_abs_angle: float | None = None) -> None:
         from ..drivers import DbcSource
 
-        super().__init__()
-        self.path = path
-        self.paths = [Path(p) for p in (pieces or [path])]
+        super().__init__(path, pieces, notes)
         limit = {} if max_abs_angle is None else {"max_abs_angle": max_abs_angle}
         self.src = DbcSource(lambda: None, dbc, message, angle, counter, unit, **limit)
         self.index_bits = self.src.index_bits
@@ -407,8 +383,6 @@ class DbcLogInput(_Skips):
         self.ext = self.src.message.is_extended_frame
         self.messages = 0
         self.timestamps: list = []  # receive times of the frames decoded
-        # truncation, unusable timestamps, missing pieces (one sentence each)
-        self.defects: list[str] = list(notes)
 
     def _filter(self, buf):
         mine = []
@@ -429,7 +403,7 @@ class DbcLogInput(_Skips):
         for buf in bufs:
             self.messages += len(buf)
             for m in self._filter(buf):
-                yield m.timestamp, [m]
+                yield "data", m.timestamp, [m]
 
     def decode_live(self, messages) -> list:
         out = self.src.decode(messages)
@@ -438,7 +412,7 @@ class DbcLogInput(_Skips):
         return out
 
     def batches(self):
-        for t, msgs in self.chunks():
+        for _, t, msgs in self.chunks():
             out = self.decode_live(msgs)
             if out:
                 yield np.full(len(out), t), out
