@@ -186,3 +186,59 @@ def test_plots(tmp_path, ringdown, static):
         png = tmp_path / f"{kind}.png"
         assert calibrate(kind, p, "--out", tmp_path / f"{kind}.toml", "--plot", png) == 0
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _can_messages(angle):
+    enc = CanEncoder()
+    msgs, t = [], 1000.0
+    for frame in _frames(angle):
+        for m in enc.encode_messages(frame):
+            m.timestamp = t
+            t += 1e-4
+            msgs.append(m)
+    return msgs
+
+
+def test_python_can_csv_log_gives_the_blf_and_asc_result(tmp_path, ringdown):
+    """The same messages written by python-can's CSVWriter, BLFWriter and ASCWriter (and
+    the CSV gzipped): the same calibration, to the last digit."""
+    import gzip
+
+    msgs = _can_messages(ringdown.angle)
+    bodies = {}
+    for name in ("r.csv", "r.blf", "r.asc", "r.csv.gz"):
+        p = tmp_path / name
+        if name.endswith(".gz"):
+            p.write_bytes(gzip.compress((tmp_path / "r.csv").read_bytes()))
+        else:
+            writer = {"r.csv": can.CSVWriter, "r.blf": can.BLFWriter,
+                      "r.asc": can.ASCWriter}[name](str(p))
+            for m in msgs:
+                writer.on_message_received(m)
+            writer.stop()
+        out = tmp_path / f"{name}.toml"
+        assert calibrate("ringdown", p, "--out", out) == 0, name
+        bodies[name] = out.read_text().splitlines()[1:]  # line 0 names the file
+    assert bodies["r.csv"] == bodies["r.blf"] == bodies["r.asc"] == bodies["r.csv.gz"]
+    cfg = check_ringdown(tmp_path / "r.csv.toml")
+    assert cfg.instrument.angle_lsb == pytest.approx(1e-9)
+
+
+def test_a_rotated_capture_calibrates_as_one_record(tmp_path, static):
+    """A rotated capture (the registry's rotation set, as replay reads it): the pieces
+    together give the record of one file."""
+    from accel_rt.drivers import SerialCapture
+
+    data = b"".join(encode_serial(f) for f in _frames(static.angle))
+    one, rot = tmp_path / "one.artcap", tmp_path / "rot" / "c.artcap"
+    rot.parent.mkdir()
+    for path, max_bytes in ((one, None), (rot, 8192)):
+        cap = SerialCapture(path, max_bytes)
+        for k in range(0, len(data), 1000):
+            cap.put(1.0 + k * 1e-6, data[k:k + 1000])
+        cap.close()
+    assert len(list(rot.parent.iterdir())) >= 3
+    o1, o2 = tmp_path / "a.toml", tmp_path / "b.toml"
+    assert calibrate("noise", one, "--out", o1) == 0
+    assert calibrate("noise", rot, "--out", o2) == 0
+    assert o1.read_text().splitlines()[1:] == o2.read_text().splitlines()[1:]

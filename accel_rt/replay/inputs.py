@@ -173,8 +173,7 @@ def identify(path, kinds=REPLAY_KINDS, default: str | None = None,
                                        f"read ({reader} reads {_kinds_text(kinds)})")
             fmt = replace(fmt, compressed=True)
     if fmt.kind not in kinds:
-        raise ReplayInputError(f"{path.name}: {fmt.description[0].lower()}"
-                               f"{fmt.description[1:]}, which {reader} does not read "
+        raise ReplayInputError(f"{path.name}: a {fmt.description}, which {reader} does not read "
                                f"({reader} reads {_kinds_text(kinds)})")
     return fmt
 
