@@ -26,10 +26,14 @@ Serial capture file (``.artcap``, little-endian), version 3::
     dropped a frame cut off by silence (SPEC §7) right after DATA record s; PIECE —
     uint32 piece number, then the UTF-8 name of the recording's first file.
 
-A reader resynchronises after a damaged record by searching the next marker whose record
-has a good CRC, counting the bytes it skipped. Version 2 (record = float64 time, uint32 n
-with bit 31 set for an event, n bytes) and version 1 (no events) are still read; after a
-bad length a plausibility scan finds the next record.
+Reading: ``scan_capture`` indexes every record once (the one parser of the layout);
+``CaptureScan.data_records``/``data_stream`` read the data records through that index
+(``read_capture``, the replay's capture input) and ``event_value`` decodes an event's
+payload (the inverse of the writer's packing). The reader resynchronises after a damaged
+record by searching the next marker whose record has a good CRC, counting the bytes it
+skipped. Version 2 (record = float64 time, uint32 n with bit 31 set for an event, n bytes)
+and version 1 (no events) are still read; after a bad length a plausibility scan finds the
+next record.
 
 Rotation: when a file would pass ``max_bytes`` the next piece is opened as
 ``NAME.000001.EXT``, ``NAME.000002.EXT``, … (the first keeps the given name, so a

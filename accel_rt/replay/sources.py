@@ -4,7 +4,9 @@ Each reader yields *batches*: ``(times, items)`` where ``items`` are what a live
 ``decode`` returns (SampleBlock, DeviceInfo, Samples, DecodeError, …) and ``times[k]``
 is the receive time of item k (capture record time, log message timestamp). Messages
 that are not ours are skipped and counted by reason (``skipped``): error frames, remote
-frames, CAN FD frames with a foreign id, foreign ids.
+frames, CAN FD frames with a foreign id, foreign ids. The inputs implement
+``accel_rt.replay.inputs.ReplayInput``; ``accel_rt.replay.inputs.open_replay_input``
+chooses one for a file.
 """
 
 from __future__ import annotations
@@ -397,6 +399,7 @@ class DbcLogInput(_Skips):
         return mine
 
     def chunks(self):
+        """("data", t, [message]) per message of our id (exact mode)."""
         # the pieces of a rotated log in order (a foreign sensor sends no DeviceInfo to
         # carry over; a missing piece shows as a gap in its counter, if it has one)
         bufs = (b for p in self.paths for b in iter_log(p, defects=self.defects))
