@@ -559,7 +559,7 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
     else:
         d.update(messages=inp.messages)
     frames_used = dec.get("frames_ok", 0)
-    d["frames_read"] = inp.records if inp.kind == "serial" else inp.messages
+    d["frames_read"] = inp.frames_read
     d["frames_used"] = frames_used
     skipped = dict(sorted(inp.skipped.items()))
     for k in ("bad_crc", "bad_length", "bad_header", "truncated", "unknown_type",
