@@ -22,13 +22,12 @@ import threading
 import time
 from dataclasses import replace
 
-import can
-
 from firmware_protocol import HealthState
 
 from .. import __version__
 from ..config import check_memory, from_dict, load_config
 from ..drivers import CanSource, LinkError, SerialSource
+from ..drivers.slcan import open_can_bus
 from ..emulator import Emulator, SerialPty, SlcanPty, Truth, load_scenario
 from ..emulator.scenario import FaultSpec, Profile, Swing
 from ..emulator.scoring import RecordingSink, faults_accounted, format_report, score
@@ -94,7 +93,7 @@ def _source(kind: str, path: str, cfg):
 
     def bus():
         try:
-            return can.Bus(interface="slcan", channel=path, sleep_after_open=0)
+            return open_can_bus(interface="slcan", channel=path, sleep_after_open=0)
         except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
             raise LinkError(f"cannot open slcan adapter {path}: {exc}") from None
 

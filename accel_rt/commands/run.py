@@ -48,6 +48,7 @@ from ..drivers import (
     StatusLine,
     open_capture,
 )
+from ..drivers.slcan import open_can_bus, send_messages
 from ..stream import hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
 from ._common import (
@@ -105,7 +106,7 @@ def add_arguments(p):
 def _bus_factory(cfg: dict):
     def make():
         try:
-            return can.Bus(**cfg)
+            return open_can_bus(**cfg)  # can.Bus, slcan on the buffered bus
         except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
             raise LinkError(f"cannot open CAN bus {cfg}: {exc}") from None
 
@@ -120,8 +121,7 @@ class _BusWriter:
         self.encoder = CanEncoder(layout, fd)
 
     def send_frame(self, frame):
-        for m in self.encoder.encode_messages(frame):
-            self.bus.send(m, timeout=0.1)
+        send_messages(self.bus, self.encoder.encode_messages(frame), timeout=0.1)
 
     def close(self):
         self.bus.shutdown()

@@ -23,6 +23,7 @@ from firmware_protocol import (
 )
 
 from .serial_source import LinkError
+from .slcan import send_messages
 
 __all__ = ["CanSource", "protocol_filters"]
 
@@ -163,11 +164,10 @@ class CanSource:
         bus = self.bus
         if bus is None:
             raise LinkError("bus closed")
-        for msg in self.encoder.encode_messages(frame):
-            try:
-                bus.send(msg, timeout=0.1)
-            except Exception as exc:  # noqa: BLE001
-                raise LinkError(f"{self.describe} send failed: {exc}") from None
+        try:  # the frame's messages with one drain where the bus can (slcan)
+            send_messages(bus, self.encoder.encode_messages(frame), timeout=0.1)
+        except Exception as exc:  # noqa: BLE001
+            raise LinkError(f"{self.describe} send failed: {exc}") from None
 
     def request_info(self) -> None:
         try:
