@@ -41,6 +41,15 @@ class Recorder:
         pass
 
 
+def cpu_pressure_us() -> int | None:
+    """Microseconds some task waited for a CPU since boot (Linux PSI), None without it."""
+    try:
+        with open("/proc/pressure/cpu") as f:
+            return int(f.readline().rsplit("total=", 1)[1])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def run_live(sc, transport, make_source, publisher, index_bits=32):
     """The emulator (real time, on ``transport``) against a Runtime reading
     ``make_source()`` and publishing back with ``publisher(source)``, until the scenario
@@ -96,9 +105,7 @@ def test_every_emulator_fault_is_survived_counted_and_reported(tmp_path):
 
 
 def test_every_emulator_fault_over_slcan_on_pty(tmp_path):
-    import can
-
-    from accel_rt.drivers import CanPublisher, CanSource
+    from accel_rt.drivers import CanPublisher, CanSource, slcan
     from accel_rt.emulator import SlcanPty
     from firmware_protocol import CanLayout
 
@@ -114,21 +121,34 @@ def test_every_emulator_fault_over_slcan_on_pty(tmp_path):
     link = tmp_path / "slcan"
     p = sc.config.protocol
 
-    def source():
-        return CanSource(
-            lambda: can.Bus(interface="slcan", channel=str(link), sleep_after_open=0),
-            CanLayout(p.can_base_id, p.can_extended_id), timeout=0.01)
+    buses = []
 
+    def bus():  # as `accel-rt run -i slcan` opens it: the buffered bus (python-can 4.6)
+        buses.append(slcan.open_can_bus(interface="slcan", channel=str(link),
+                                        sleep_after_open=0))
+        return buses[-1]
+
+    def source():
+        return CanSource(bus, CanLayout(p.can_base_id, p.can_extended_id), timeout=0.01)
+
+    psi0, t0 = cpu_pressure_us(), time.monotonic()
     rec, rt = run_live(sc, SlcanPty(link=str(link)), source, CanPublisher, index_bits=16)
+    psi1, t1 = cpu_pressure_us(), time.monotonic()
+    assert buses and all(type(b) is slcan.slcan_bus_class() for b in buses)
     last = rec.healths[-1]
     info = rec.info[-1]
     sent = 6.0 * 1000  # the scenario's samples, one message each
-    if last.frames_ok < 0.8 * sent:
-        # python-can's stock slcan reads one byte per read() call (issue 15): on a slow
-        # or loaded machine the host falls behind the 1 kHz device and the faults this test
-        # counts are lost with the frames it never read; nothing here can be asserted
-        pytest.skip(f"the slcan host read {last.frames_ok} of {sent:.0f} frames: this "
-                    "machine is too slow for python-can's stock slcan at 1 kHz")
+    # the host keeps up with the 1 kHz device (the stock bus, reading one byte per read(),
+    # fell under 80 % on a loaded machine: issue 15); the rest is lost to the faults.
+    # Unless other jobs starve this process of CPU: then the faults this test counts are
+    # lost with the frames never read, and nothing here can be asserted.
+    if last.frames_ok < 0.8 * sent and psi0 is not None:
+        contended = (psi1 - psi0) * 1e-6 / (t1 - t0)
+        if contended > 0.5:
+            pytest.skip(f"the slcan host read {last.frames_ok} of {sent:.0f} frames while "
+                        f"tasks waited for a CPU {contended:.0%} of the time (Linux PSI): "
+                        "the machine is saturated by other jobs")
+    assert last.frames_ok >= 0.8 * sent
     assert last.crc_failures >= 1  # bit flips and dropped bytes: E2E CRC-8 failures
     assert last.gaps >= 1 and last.samples_lost >= 1
     assert last.duplicates >= 1
