@@ -1,6 +1,7 @@
 """Latency of `accel-rt run`: sample frame written by the device → output frame readable.
 
-    python tools/bench_latency.py [--seconds 30] [--transport serial slcan] [--window 2000]
+    python tools/bench_latency.py [--seconds 30] [--transport serial slcan slcan-stock]
+                                  [--window 2000]
 
 The device side runs in this process: the emulator's physics (accel_rt.emulator.Physics,
 default scenario: 1 g, 2° swing, white + AR(1) noise) quantized to counts, one sample per
@@ -10,8 +11,16 @@ refined compensation, hop 1), on
 
 * serial: pty A carries samples to the host, which publishes Output frames on pty B
   (``--publish serial:B``); the bench reads B;
-* slcan: python-can's slcan interface on pty A (``-i slcan -c A``), Output frames go back
-  on the same bus (``--publish can``, 3 classic messages per output); the bench reads A.
+* slcan: ``-i slcan -c A`` on pty A, which ``accel-rt run`` opens as its buffered slcan
+  bus (accel_rt.drivers.slcan: block reads, one drain per Output frame), Output frames go
+  back on the same bus (``--publish can``, 3 classic messages per output); the bench
+  reads A;
+* slcan-stock: the same command with python-can's stock ``slcanBus`` (one byte per
+  ``read()``, a drain per message), as ``-i slcan`` opens it once a python-can release
+  reads in blocks (``STOCK_SLCAN_READS_BUFFERED`` forced): the before of the buffered bus;
+* slcan-pr2028 (not in the default list): the stock bus with the read of python-can's main
+  after PR #2028 (``read(in_waiting or 1)``, the first line out; the next python-can
+  release's, which the version check would switch ``-i slcan`` to).
 
 The floor is a bare echo process on the same topology (read(in_waiting or 1) from A,
 write to B, or back to A), measured in the same run with the same frames. CPU share: the
@@ -61,6 +70,39 @@ while True:
     if d:
         b.write(d)
 """
+
+
+# accel-rt run as `python -m accel_rt.cli` runs it; and with -i slcan on the stock bus
+RUN = "import sys; from accel_rt.cli import main; sys.exit(main(sys.argv[1:]))"
+STOCK_SLCAN = ("import accel_rt.drivers.slcan as s; s.STOCK_SLCAN_READS_BUFFERED = True; "
+               + RUN)
+# python-can main's slcanBus._read after PR #2028 (hardbyte/python-can e3d2655c), restated:
+# read what is waiting (or wait up to the port timeout for one byte), return the first line
+PR2028_SLCAN = """
+import serial
+from can.exceptions import error_check
+from can.interfaces.slcan import slcanBus
+import accel_rt.drivers.slcan as s
+
+class Pr2028SlcanBus(slcanBus):
+    def _read(self, timeout):
+        deadline = serial.Timeout(timeout)
+        port, buf = self.serialPortOrig, self._buffer
+        with error_check("Could not read from serial device"):
+            while True:
+                buf += port.read(port.in_waiting or 1)
+                ends = [i for i in (buf.find(self._OK), buf.find(self._ERROR)) if i >= 0]
+                if ends:
+                    end = min(ends) + 1
+                    line = buf[:end].decode()
+                    del buf[:end]
+                    return line
+                if deadline.expired():
+                    return None
+
+s.STOCK_SLCAN_READS_BUFFERED = True
+s.slcanBus = Pr2028SlcanBus
+""" + RUN
 
 
 def slcan_line(frame) -> bytes:
@@ -223,6 +265,8 @@ def latencies(dev, reader, lo_key_index, wrap):
 
 
 def measure(transport, mode, cfg_path, x, seconds, warm):
+    host = {"slcan-stock": STOCK_SLCAN, "slcan-pr2028": PR2028_SLCAN}.get(transport, RUN)
+    transport = "slcan" if transport.startswith("slcan") else transport
     a_m, a_s, a_name = raw_pty()
     b_m = b_s = None
     if transport == "serial":
@@ -237,9 +281,9 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         cmd = [sys.executable, "-m", "accel_rt.cli", "run", "--serial", a_name, "--publish",
                f"serial:{b_name}", "--config", str(cfg_path), "--no-status"]
     else:
-        cmd = [sys.executable, "-m", "accel_rt.cli", "run", "-i", "slcan", "-c", a_name,
-               "--bus-kwargs", "sleep_after_open=0", "--publish", "can", "--config",
-               str(cfg_path), "--no-status"]
+        cmd = [sys.executable, "-c", host, "run", "-i", "slcan",
+               "-c", a_name, "--bus-kwargs", "sleep_after_open=0", "--publish", "can",
+               "--config", str(cfg_path), "--no-status"]
     out_fd = b_m if transport == "serial" else a_m
     kind = "echo" if mode == "echo" else "output"
     decode = (serial_keys(SerialDecoder(), kind) if transport == "serial"
@@ -301,8 +345,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="measured seconds per case")
     ap.add_argument("--window", type=int, default=2000)
-    ap.add_argument("--transport", nargs="+", default=["serial", "slcan"],
-                    choices=["serial", "slcan"])
+    ap.add_argument("--transport", nargs="+", default=["serial", "slcan", "slcan-stock"],
+                    choices=["serial", "slcan", "slcan-stock", "slcan-pr2028"])
     a = ap.parse_args()
     cfg = replace(DEFAULT, estimator=replace(DEFAULT.estimator, window=a.window))
     warm = a.window * cfg.instrument.delta0 + 1.0  # window full, then measure
@@ -319,7 +363,10 @@ def main():
               "device lateness p99 ms |")
         print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
         for tr in a.transport:
-            for mode in ("echo", "host"):
+            # slcan and slcan-stock share one floor (the same echo): measured once
+            modes = ("host",) if tr.startswith("slcan-") and "slcan" in a.transport \
+                else ("echo", "host")
+            for mode in modes:
                 lat, cpu, late, _ = measure(tr, mode, cfg_path, x, a.seconds, warm)
                 name = "bare echo (floor)" if mode == "echo" else "accel-rt run"
                 if lat.size == 0:
