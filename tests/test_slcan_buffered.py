@@ -412,3 +412,39 @@ def test_can_source_sends_an_output_frame_with_one_drain(adapters):
         assert a.host_bytes() == expected_lines(msgs)
         assert drains.calls == (1 if cls is BufferedSlcanBus else 3)
         src.close()
+
+
+def test_batch_on_a_full_port_sleeps_then_times_out_like_stock(adapters):
+    """The far side stopped reading: pyserial's write retries at once, in a loop, until its
+    timeout (a core burnt); the batch sleeps instead and ends with the same error."""
+    for cls in BUSES:
+        a = adapters()
+        bus = open_bus(cls, a)
+        a.host_bytes()
+        fill_until_refused(bus.serialPortOrig.fd)  # nobody reads the master now
+        msgs = [can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False)] * 3
+        c0, t0 = time.process_time(), time.monotonic()
+        with pytest.raises(can.CanOperationError, match="Could not write to serial device"):
+            send_messages(bus, msgs, timeout=0.2)
+        cpu, wall = time.process_time() - c0, time.monotonic() - t0
+        assert 0.2 <= wall < 1.0, cls.__name__
+        if cls is BufferedSlcanBus:
+            assert cpu < 0.25 * wall  # slept (the stock bus spins: cpu ≈ wall)
+        a.host_bytes()  # drain, so shutdown's close line goes out
+        bus.shutdown()
+
+
+def fill_until_refused(fd, settle=0.1):
+    """Write to ``fd`` until it refuses bytes for ``settle`` s (the pty moves its buffers
+    along for a moment after the first refusal)."""
+    refused_at = None
+    while True:
+        try:
+            os.write(fd, b"x" * 256)
+            refused_at = None
+        except BlockingIOError:
+            now = time.monotonic()
+            refused_at = refused_at or now
+            if now - refused_at > settle:
+                return
+            time.sleep(0.005)

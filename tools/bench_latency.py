@@ -24,8 +24,9 @@ refined compensation, hop 1), on
 
 The floor is a bare echo process on the same topology (read(in_waiting or 1) from A,
 write to B, or back to A), measured in the same run with the same frames. CPU share: the
-host process's user + system time over the measured interval (/proc/PID/stat). Prints a
-Markdown table.
+host process's user + system time over the measured interval (/proc/PID/stat), as a share
+of one core and per sample written (the figure to compare when a starved host fell behind);
+load: the 1-minute load average at the end of each case. Prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -311,16 +312,20 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         th.start()
         time.sleep(warm)
         cpu0, w0 = cpu_seconds(proc.pid), time.monotonic()
-        n0 = len(reader.got)
+        n0, s0 = len(reader.got), len(dev.late)
         dev.done.wait(seconds + warm + 30)
         time.sleep(0.2)
         cpu1, w1 = cpu_seconds(proc.pid), time.monotonic()
+        written = len(dev.late) - s0
         got = reader.got[n0:]
         reader.got = got
         lat = latencies(dev, reader, 0, 0)
         cpu = (cpu1 - cpu0) / (w1 - w0)
         late = np.asarray(dev.late)
-        return lat, cpu, late, len(frames)
+        # CPU per sample written: the host's cost even where it fell behind (a starved host
+        # gets less CPU than its share; this figure is then the one to compare)
+        per_sample = (cpu1 - cpu0) / written if written else float("nan")
+        return lat, cpu, late, per_sample
     finally:
         reader.stop.set()
         if req_reader:
@@ -360,20 +365,23 @@ def main():
               f"compensation {cfg.estimator.compensation}, hop 1, {a.seconds:g} s measured "
               f"after {warm:g} s warm-up\n")
         print("| transport | path | outputs | p50 ms | p99 ms | max ms | host CPU | "
-              "device lateness p99 ms |")
-        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+              "host CPU µs/sample | device lateness p99 ms | load |")
+        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         for tr in a.transport:
             # slcan and slcan-stock share one floor (the same echo): measured once
             modes = ("host",) if tr.startswith("slcan-") and "slcan" in a.transport \
                 else ("echo", "host")
             for mode in modes:
-                lat, cpu, late, _ = measure(tr, mode, cfg_path, x, a.seconds, warm)
+                lat, cpu, late, per = measure(tr, mode, cfg_path, x, a.seconds, warm)
                 name = "bare echo (floor)" if mode == "echo" else "accel-rt run"
+                load = f"{os.getloadavg()[0]:.1f}"
                 if lat.size == 0:
-                    print(f"| {tr} | {name} | 0 | — | — | — | {cpu:.1%} | — |")
+                    print(f"| {tr} | {name} | 0 | — | — | — | {cpu:.1%} | {per * 1e6:.0f} | "
+                          f"— | {load} |")
                     continue
                 print(f"| {tr} | {name} | {lat.size} | {fmt(lat)} | {cpu:.1%} | "
-                      f"{np.percentile(late, 99) * 1e3:.3f} |", flush=True)
+                      f"{per * 1e6:.0f} | {np.percentile(late, 99) * 1e3:.3f} | {load} |",
+                      flush=True)
 
 
 if __name__ == "__main__":

@@ -12,9 +12,11 @@ estimator, set the latency and CPU share of ``accel-rt run -i slcan`` (issue 15)
   that ``0`` does not block at all (the stock bus still blocks once for up to the port's
   timeout, 1 ms by default, in a ``read(1)`` — the end of every drained burst);
 * :meth:`BufferedSlcanBus.send_batch` writes a batch of messages with one ``write`` and
-  one ``flush``; ``send`` (one message, one drain), the command lines (open ``O``/``L``,
-  close ``C``, bit rate ``S``/``Y``/``s``, ``V``, ``N``) and their bytes are the stock
-  ones: the stock methods format them, only where the bytes go differs.
+  one ``flush``, sleeping while the port cannot take them (pyserial's ``write`` would
+  spin on the refused writes until its timeout); ``send`` (one message, one drain), the
+  command lines (open ``O``/``L``, close ``C``, bit rate ``S``/``Y``/``s``, ``V``, ``N``)
+  and their bytes are the stock ones: the stock methods format them, only where the bytes
+  go differs.
 
 Everything else is inherited: parsing (classic, remote, FD, BRS lines), acknowledgement
 and error (``\\a``) lines skipped, ``get_version``/``get_serial_number``, ``flush``,
@@ -41,6 +43,7 @@ the per-message drain).
 from __future__ import annotations
 
 import re
+import select
 from collections import deque
 from collections.abc import Iterable
 
@@ -143,9 +146,27 @@ class BufferedSlcanBus(slcanBus):
         finally:
             self._pending = None
             if pending:
+                port = self.serialPortOrig
                 with error_check("Could not write to serial device"):
-                    self.serialPortOrig.write(b"".join(pending))
-                    self.serialPortOrig.flush()
+                    _wait_writable(port)
+                    port.write(b"".join(pending))
+                    port.flush()
+
+
+def _wait_writable(port) -> None:
+    """Wait (sleeping) until ``port`` takes bytes, up to its write timeout; raise pyserial's
+    ``SerialTimeoutException`` as its ``write`` would. pyserial's posix ``write`` retries a
+    write refused with EAGAIN at once, in a loop: on a full output queue (the far side not
+    reading) it burns a core until the timeout."""
+    wait = port.write_timeout
+    if wait == 0:
+        return  # non-blocking: pyserial writes what fits and returns
+    try:
+        fd = port.fileno()
+    except Exception:  # noqa: BLE001 - a URL port without a descriptor: pyserial's own way
+        return
+    if not select.select([], [fd], [], wait)[1]:
+        raise serial.SerialTimeoutException("Write timeout")
 
 
 def slcan_bus_class() -> type[slcanBus]:
