@@ -1,7 +1,7 @@
 """Latency of `accel-rt run`: sample frame written by the device → output frame readable.
 
     python tools/bench_latency.py [--seconds 30] [--transport serial slcan slcan-stock]
-                                  [--window 2000]
+                                  [--window 2000] [--bus-only]
 
 The device side runs in this process: the emulator's physics (accel_rt.emulator.Physics,
 default scenario: 1 g, 2° swing, white + AR(1) noise) quantized to counts, one sample per
@@ -26,7 +26,10 @@ The floor is a bare echo process on the same topology (read(in_waiting or 1) fro
 write to B, or back to A), measured in the same run with the same frames. CPU share: the
 host process's user + system time over the measured interval (/proc/PID/stat), as a share
 of one core and per sample written (the figure to compare when a starved host fell behind);
-load: the 1-minute load average at the end of each case. Prints a Markdown table.
+load: the 1-minute load average at the end of each case. Prints a Markdown table; with an
+slcan case (or ``--bus-only``, alone) first the slcan bus I/O costs, stock vs buffered, in
+this process (``bus_costs``: CPU per message received and per Output frame sent, read()
+calls and drains counted): the bus's share, apart from the pipeline.
 """
 
 from __future__ import annotations
@@ -340,6 +343,69 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
                 os.close(fd)
 
 
+def _counting(f, calls, key):
+    def counted(*a, **k):
+        calls[key] += 1
+        return f(*a, **k)
+    return counted
+
+
+def bus_costs(n=20000, m=2000):
+    """slcan bus I/O alone, in this process, stock vs buffered (the same bytes for both):
+    CPU per message received from a burst of ``n`` sample frames already written, with the
+    ``read()`` calls per message; CPU per Output frame sent (3 messages), with the drains
+    per frame. Markdown rows."""
+    from can.interfaces.slcan import slcanBus
+
+    from accel_rt.drivers.slcan import BufferedSlcanBus, send_messages
+
+    enc = CanEncoder()
+    data = b"".join(slcan_line(f) for i in range(n)
+                    for f in enc.encode(SampleBlock(i & 0xFFFF, (i,))))
+    out = enc.encode_messages(Output(sequence=1, sample_index=7, acceleration_nms2=9806650000,
+                                     sigma=0.01, amplitude=0.03, flags=0))
+    rows = []
+    for cls in (slcanBus, BufferedSlcanBus):
+        master, slave, name = raw_pty()
+        bus = cls(name, sleep_after_open=0)
+        port = bus.serialPortOrig
+        calls = {"read": 0, "flush": 0}
+        for meth in calls:
+            setattr(port, meth, _counting(getattr(port, meth), calls, meth))
+        writer = threading.Thread(target=os.write, args=(master, data), daemon=True)
+        c0 = time.process_time()
+        writer.start()
+        got = 0
+        while got < n and bus.recv(1.0) is not None:
+            got += 1
+        c1 = time.process_time()
+        reads = calls["read"]
+        stop = threading.Event()
+
+        def sink(stop=stop, master=master):
+            while not stop.is_set():
+                if select.select([master], [], [], 0.05)[0]:
+                    os.read(master, 65536)
+
+        th = threading.Thread(target=sink, daemon=True)
+        th.start()
+        time.sleep(0.05)
+        calls["flush"] = 0
+        c2 = time.process_time()
+        for _ in range(m):
+            send_messages(bus, out, 0.1)
+        c3 = time.process_time()
+        drains = calls["flush"]
+        stop.set()
+        th.join()
+        bus.shutdown()
+        os.close(master)
+        os.close(slave)
+        rows.append(f"| {cls.__name__} | {got} | {(c1 - c0) / got * 1e6:.1f} | "
+                    f"{reads / got:.2f} | {(c3 - c2) / m * 1e6:.1f} | {drains / m:g} |")
+    return rows
+
+
 def fmt(lat):
     ms = lat * 1e3
     return (f"{np.percentile(ms, 50):.3f} | {np.percentile(ms, 99):.3f} | "
@@ -350,9 +416,20 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="measured seconds per case")
     ap.add_argument("--window", type=int, default=2000)
+    ap.add_argument("--bus-only", action="store_true",
+                    help="only the slcan bus I/O costs (in-process, a few seconds)")
     ap.add_argument("--transport", nargs="+", default=["serial", "slcan", "slcan-stock"],
                     choices=["serial", "slcan", "slcan-stock", "slcan-pr2028"])
     a = ap.parse_args()
+    if a.bus_only or any(t.startswith("slcan") for t in a.transport):
+        print(f"slcan bus I/O in-process (load {os.getloadavg()[0]:.2f}): a burst of sample "
+              "frames received, Output frames sent (3 messages each)\n")
+        print("| bus | messages | CPU µs/message received | read() calls/message | "
+              "CPU µs/Output frame sent | drains/frame |")
+        print("| --- | ---: | ---: | ---: | ---: | ---: |")
+        print("\n".join(bus_costs()) + "\n", flush=True)
+        if a.bus_only:
+            return
     cfg = replace(DEFAULT, estimator=replace(DEFAULT.estimator, window=a.window))
     warm = a.window * cfg.instrument.delta0 + 1.0  # window full, then measure
     n = int((warm + a.seconds) / cfg.instrument.delta0)
