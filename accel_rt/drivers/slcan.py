@@ -37,7 +37,10 @@ is a minor or major one: 4.7.0 or later (there is no 4.6 maintenance branch for 
 come from; a 4.6.x that had it would merely keep this bus). From python-can 4.7.0 on,
 :data:`STOCK_SLCAN_READS_BUFFERED` is True and ``-i slcan`` opens the stock ``slcanBus``
 (``send_messages`` then falls back to one ``send`` per message: PR #2028 did not touch
-the per-message drain).
+the per-message drain). Measure before dropping it (``tools/bench_latency.py --transport
+slcan slcan-pr2028``): PR #2028's read still waits up to the port timeout (1 ms) in a
+``read(1)`` before it returns a line already in its buffer, and in every ``recv(0)`` that
+finds nothing.
 """
 
 from __future__ import annotations
