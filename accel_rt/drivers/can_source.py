@@ -164,8 +164,9 @@ class CanSource:
         bus = self.bus
         if bus is None:
             raise LinkError("bus closed")
+        msgs = self.encoder.encode_messages(frame)
         try:  # the frame's messages with one drain where the bus can (slcan)
-            send_messages(bus, self.encoder.encode_messages(frame), timeout=0.1)
+            send_messages(bus, msgs, timeout=0.1)
         except Exception as exc:  # noqa: BLE001
             raise LinkError(f"{self.describe} send failed: {exc}") from None
 
