@@ -1,6 +1,7 @@
 """Latency of `accel-rt run`: sample frame written by the device → output frame readable.
 
-    python tools/bench_latency.py [--seconds 30] [--transport serial slcan] [--window 2000]
+    python tools/bench_latency.py [--seconds 30] [--transport serial slcan slcan-stock]
+                                  [--window 2000] [--bus-only]
 
 The device side runs in this process: the emulator's physics (accel_rt.emulator.Physics,
 default scenario: 1 g, 2° swing, white + AR(1) noise) quantized to counts, one sample per
@@ -10,13 +11,25 @@ refined compensation, hop 1), on
 
 * serial: pty A carries samples to the host, which publishes Output frames on pty B
   (``--publish serial:B``); the bench reads B;
-* slcan: python-can's slcan interface on pty A (``-i slcan -c A``), Output frames go back
-  on the same bus (``--publish can``, 3 classic messages per output); the bench reads A.
+* slcan: ``-i slcan -c A`` on pty A, which ``accel-rt run`` opens as its buffered slcan
+  bus (accel_rt.drivers.slcan: block reads, one drain per Output frame), Output frames go
+  back on the same bus (``--publish can``, 3 classic messages per output); the bench
+  reads A;
+* slcan-stock: the same command with python-can's stock ``slcanBus`` (one byte per
+  ``read()``, a drain per message), as ``-i slcan`` opens it once a python-can release
+  reads in blocks (``STOCK_SLCAN_READS_BUFFERED`` forced): the before of the buffered bus;
+* slcan-pr2028 (not in the default list): the stock bus with the read of python-can's main
+  after PR #2028 (``read(in_waiting or 1)``, the first line out; the next python-can
+  release's, which the version check would switch ``-i slcan`` to).
 
 The floor is a bare echo process on the same topology (read(in_waiting or 1) from A,
 write to B, or back to A), measured in the same run with the same frames. CPU share: the
-host process's user + system time over the measured interval (/proc/PID/stat). Prints a
-Markdown table.
+host process's user + system time over the measured interval (/proc/PID/stat), as a share
+of one core and per sample written (the figure to compare when a starved host fell behind);
+load: the 1-minute load average at the end of each case. Prints a Markdown table; with an
+slcan case (or ``--bus-only``, alone) first the slcan bus I/O costs, stock vs buffered, in
+this process (``bus_costs``: CPU per message received and per Output frame sent, read()
+calls and drains counted): the bus's share, apart from the pipeline.
 """
 
 from __future__ import annotations
@@ -61,6 +74,39 @@ while True:
     if d:
         b.write(d)
 """
+
+
+# accel-rt run as `python -m accel_rt.cli` runs it; and with -i slcan on the stock bus
+RUN = "import sys; from accel_rt.cli import main; sys.exit(main(sys.argv[1:]))"
+STOCK_SLCAN = ("import accel_rt.drivers.slcan as s; s.STOCK_SLCAN_READS_BUFFERED = True; "
+               + RUN)
+# python-can main's slcanBus._read after PR #2028 (hardbyte/python-can e3d2655c), restated:
+# read what is waiting (or wait up to the port timeout for one byte), return the first line
+PR2028_SLCAN = """
+import serial
+from can.exceptions import error_check
+from can.interfaces.slcan import slcanBus
+import accel_rt.drivers.slcan as s
+
+class Pr2028SlcanBus(slcanBus):
+    def _read(self, timeout):
+        deadline = serial.Timeout(timeout)
+        port, buf = self.serialPortOrig, self._buffer
+        with error_check("Could not read from serial device"):
+            while True:
+                buf += port.read(port.in_waiting or 1)
+                ends = [i for i in (buf.find(self._OK), buf.find(self._ERROR)) if i >= 0]
+                if ends:
+                    end = min(ends) + 1
+                    line = buf[:end].decode()
+                    del buf[:end]
+                    return line
+                if deadline.expired():
+                    return None
+
+s.STOCK_SLCAN_READS_BUFFERED = True
+s.slcanBus = Pr2028SlcanBus
+""" + RUN
 
 
 def slcan_line(frame) -> bytes:
@@ -223,6 +269,8 @@ def latencies(dev, reader, lo_key_index, wrap):
 
 
 def measure(transport, mode, cfg_path, x, seconds, warm):
+    host = {"slcan-stock": STOCK_SLCAN, "slcan-pr2028": PR2028_SLCAN}.get(transport, RUN)
+    transport = "slcan" if transport.startswith("slcan") else transport
     a_m, a_s, a_name = raw_pty()
     b_m = b_s = None
     if transport == "serial":
@@ -237,9 +285,9 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         cmd = [sys.executable, "-m", "accel_rt.cli", "run", "--serial", a_name, "--publish",
                f"serial:{b_name}", "--config", str(cfg_path), "--no-status"]
     else:
-        cmd = [sys.executable, "-m", "accel_rt.cli", "run", "-i", "slcan", "-c", a_name,
-               "--bus-kwargs", "sleep_after_open=0", "--publish", "can", "--config",
-               str(cfg_path), "--no-status"]
+        cmd = [sys.executable, "-c", host, "run", "-i", "slcan",
+               "-c", a_name, "--bus-kwargs", "sleep_after_open=0", "--publish", "can",
+               "--config", str(cfg_path), "--no-status"]
     out_fd = b_m if transport == "serial" else a_m
     kind = "echo" if mode == "echo" else "output"
     decode = (serial_keys(SerialDecoder(), kind) if transport == "serial"
@@ -267,16 +315,20 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         th.start()
         time.sleep(warm)
         cpu0, w0 = cpu_seconds(proc.pid), time.monotonic()
-        n0 = len(reader.got)
+        n0, s0 = len(reader.got), len(dev.late)
         dev.done.wait(seconds + warm + 30)
         time.sleep(0.2)
         cpu1, w1 = cpu_seconds(proc.pid), time.monotonic()
+        written = len(dev.late) - s0
         got = reader.got[n0:]
         reader.got = got
         lat = latencies(dev, reader, 0, 0)
         cpu = (cpu1 - cpu0) / (w1 - w0)
         late = np.asarray(dev.late)
-        return lat, cpu, late, len(frames)
+        # CPU per sample written: the host's cost even where it fell behind (a starved host
+        # gets less CPU than its share; this figure is then the one to compare)
+        per_sample = (cpu1 - cpu0) / written if written else float("nan")
+        return lat, cpu, late, per_sample
     finally:
         reader.stop.set()
         if req_reader:
@@ -291,6 +343,69 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
                 os.close(fd)
 
 
+def _counting(f, calls, key):
+    def counted(*a, **k):
+        calls[key] += 1
+        return f(*a, **k)
+    return counted
+
+
+def bus_costs(n=20000, m=2000):
+    """slcan bus I/O alone, in this process, stock vs buffered (the same bytes for both):
+    CPU per message received from a burst of ``n`` sample frames already written, with the
+    ``read()`` calls per message; CPU per Output frame sent (3 messages), with the drains
+    per frame. Markdown rows."""
+    from can.interfaces.slcan import slcanBus
+
+    from accel_rt.drivers.slcan import BufferedSlcanBus, send_messages
+
+    enc = CanEncoder()
+    data = b"".join(slcan_line(f) for i in range(n)
+                    for f in enc.encode(SampleBlock(i & 0xFFFF, (i,))))
+    out = enc.encode_messages(Output(sequence=1, sample_index=7, acceleration_nms2=9806650000,
+                                     sigma=0.01, amplitude=0.03, flags=0))
+    rows = []
+    for cls in (slcanBus, BufferedSlcanBus):
+        master, slave, name = raw_pty()
+        bus = cls(name, sleep_after_open=0)
+        port = bus.serialPortOrig
+        calls = {"read": 0, "flush": 0}
+        for meth in calls:
+            setattr(port, meth, _counting(getattr(port, meth), calls, meth))
+        writer = threading.Thread(target=os.write, args=(master, data), daemon=True)
+        c0 = time.process_time()
+        writer.start()
+        got = 0
+        while got < n and bus.recv(1.0) is not None:
+            got += 1
+        c1 = time.process_time()
+        reads = calls["read"]
+        stop = threading.Event()
+
+        def sink(stop=stop, master=master):
+            while not stop.is_set():
+                if select.select([master], [], [], 0.05)[0]:
+                    os.read(master, 65536)
+
+        th = threading.Thread(target=sink, daemon=True)
+        th.start()
+        time.sleep(0.05)
+        calls["flush"] = 0
+        c2 = time.process_time()
+        for _ in range(m):
+            send_messages(bus, out, 0.1)
+        c3 = time.process_time()
+        drains = calls["flush"]
+        stop.set()
+        th.join()
+        bus.shutdown()
+        os.close(master)
+        os.close(slave)
+        rows.append(f"| {cls.__name__} | {got} | {(c1 - c0) / got * 1e6:.1f} | "
+                    f"{reads / got:.2f} | {(c3 - c2) / m * 1e6:.1f} | {drains / m:g} |")
+    return rows
+
+
 def fmt(lat):
     ms = lat * 1e3
     return (f"{np.percentile(ms, 50):.3f} | {np.percentile(ms, 99):.3f} | "
@@ -301,9 +416,20 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="measured seconds per case")
     ap.add_argument("--window", type=int, default=2000)
-    ap.add_argument("--transport", nargs="+", default=["serial", "slcan"],
-                    choices=["serial", "slcan"])
+    ap.add_argument("--bus-only", action="store_true",
+                    help="only the slcan bus I/O costs (in-process, a few seconds)")
+    ap.add_argument("--transport", nargs="+", default=["serial", "slcan", "slcan-stock"],
+                    choices=["serial", "slcan", "slcan-stock", "slcan-pr2028"])
     a = ap.parse_args()
+    if a.bus_only or any(t.startswith("slcan") for t in a.transport):
+        print(f"slcan bus I/O in-process (load {os.getloadavg()[0]:.2f}): a burst of sample "
+              "frames received, Output frames sent (3 messages each)\n")
+        print("| bus | messages | CPU µs/message received | read() calls/message | "
+              "CPU µs/Output frame sent | drains/frame |")
+        print("| --- | ---: | ---: | ---: | ---: | ---: |")
+        print("\n".join(bus_costs()) + "\n", flush=True)
+        if a.bus_only:
+            return
     cfg = replace(DEFAULT, estimator=replace(DEFAULT.estimator, window=a.window))
     warm = a.window * cfg.instrument.delta0 + 1.0  # window full, then measure
     n = int((warm + a.seconds) / cfg.instrument.delta0)
@@ -316,17 +442,23 @@ def main():
               f"compensation {cfg.estimator.compensation}, hop 1, {a.seconds:g} s measured "
               f"after {warm:g} s warm-up\n")
         print("| transport | path | outputs | p50 ms | p99 ms | max ms | host CPU | "
-              "device lateness p99 ms |")
-        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+              "host CPU µs/sample | device lateness p99 ms | load |")
+        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         for tr in a.transport:
-            for mode in ("echo", "host"):
-                lat, cpu, late, _ = measure(tr, mode, cfg_path, x, a.seconds, warm)
+            # slcan and slcan-stock share one floor (the same echo): measured once
+            modes = ("host",) if tr.startswith("slcan-") and "slcan" in a.transport \
+                else ("echo", "host")
+            for mode in modes:
+                lat, cpu, late, per = measure(tr, mode, cfg_path, x, a.seconds, warm)
                 name = "bare echo (floor)" if mode == "echo" else "accel-rt run"
+                load = f"{os.getloadavg()[0]:.1f}"
                 if lat.size == 0:
-                    print(f"| {tr} | {name} | 0 | — | — | — | {cpu:.1%} | — |")
+                    print(f"| {tr} | {name} | 0 | — | — | — | {cpu:.1%} | {per * 1e6:.0f} | "
+                          f"— | {load} |")
                     continue
                 print(f"| {tr} | {name} | {lat.size} | {fmt(lat)} | {cpu:.1%} | "
-                      f"{np.percentile(late, 99) * 1e3:.3f} |", flush=True)
+                      f"{per * 1e6:.0f} | {np.percentile(late, 99) * 1e3:.3f} | {load} |",
+                      flush=True)
 
 
 if __name__ == "__main__":

@@ -92,9 +92,10 @@ def add_arguments(p):
 def _bus_factory(cfg: dict):
     def make():
         from ..drivers import LinkError
+        from ..drivers.slcan import open_can_bus
 
         try:
-            return can.Bus(**cfg)
+            return open_can_bus(**cfg)  # can.Bus, slcan on the buffered bus
         except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
             raise LinkError(f"cannot open CAN bus {cfg}: {exc}") from None
 
@@ -105,12 +106,14 @@ class _BusWriter:
     """Publishing on a CAN bus that is not the source."""
 
     def __init__(self, bus, layout, fd):
+        from ..drivers.slcan import send_messages  # the drivers import scipy: not at --help
+
         self.bus = bus
         self.encoder = CanEncoder(layout, fd)
+        self._send = send_messages
 
     def send_frame(self, frame):
-        for m in self.encoder.encode_messages(frame):
-            self.bus.send(m, timeout=0.1)
+        self._send(self.bus, self.encoder.encode_messages(frame), timeout=0.1)
 
     def close(self):
         self.bus.shutdown()
