@@ -153,7 +153,10 @@ def test_noise_with_gaps_and_measured_autocovariance():
     m = r.noise_model("measured")
     assert isinstance(m, AutocovarianceNoise)
     acov = r.measured_autocovariance()
-    assert acov.size == pytest.approx(20 * r.correlation_time / D0, abs=2)
+    # the deviation from the fitted model over 20 correlation times, then the model's tail
+    # down to 1e-12 of the variance (tests/test_uncertainty.py checks the construction)
+    assert acov.size >= 20 * r.correlation_time / D0 - 1
+    assert abs(acov[-1]) < 1.1e-12 * acov[0] < abs(acov[-4])
     assert acov[0] == pytest.approx(1.25e-12, rel=0.05)
     # it is a valid covariance for the estimator, and close to the fitted one
     est = WindowEstimator(31.4, D0, 500, noise=m)

@@ -65,6 +65,7 @@ __all__ = [
     "allan_variance_theory",
     "ringdown_model",
     "check_saturation",
+    "NOISE_TERMS",
 ]
 
 # Largest swing the series of the ring-down model are used for (rad, ≈ 34°).
@@ -468,13 +469,45 @@ def _hac_covariance(J, r):
     return 0.5 * (cov + cov.T)
 
 
-def _local_frequency(t, x, theta, env):
+def _residual_noise(r, idx):
+    """Autocovariance (lags 0 … span−1) of the white + AR(1) model fitted (Whittle) to
+    residuals ``r`` at integer sample indices ``idx``; None when they are too short."""
+    segs = [s for s in _segments(r.size, idx) if s.stop - s.start >= _MIN_SEGMENT]
+    if sum(s.stop - s.start for s in segs) < _MIN_NOISE_SAMPLES:
+        return None
+    pieces = [r[s] - np.mean(r[s]) for s in segs]
+    w, per, Is = _periodograms(pieces, taper=False)
+    level = np.concatenate([ndimage.median_filter(i, size=min(101, i.size), mode="mirror")
+                            for i in Is]) / math.log(2.0)
+    theta = _whittle_fit(w, per, level, "white+ar1")[0]
+    s2, d2, rho = math.exp(theta[0]), math.exp(theta[1]), math.tanh(theta[2])
+    acov = d2 * rho ** np.arange(int(idx[-1] - idx[0]) + 1, dtype=float)
+    acov[0] += s2
+    return acov
+
+
+def _model_sandwich(J, idx, acov):
+    """(JᵀJ)⁻¹·Jᵀ R J·(JᵀJ)⁻¹, R_ij = acov[|idx_i − idx_j|] (a Toeplitz product by FFT on
+    the full sample grid, the missing samples zero)."""
+    pos = np.asarray(idx - idx[0], dtype=np.int64)
+    grid = np.zeros((int(pos[-1]) + 1, J.shape[1]))
+    grid[pos] = J
+    RJ = sla.matmul_toeplitz(acov[:grid.shape[0]], grid, check_finite=False)
+    RJ = RJ.reshape(grid.shape)[pos]
+    meat = J.T @ RJ
+    bread = np.linalg.pinv(J.T @ J)
+    cov = bread @ meat @ bread
+    return 0.5 * (cov + cov.T)
+
+
+def _local_frequency(t, x, theta, env, idx=None, acov=None):
     """Local fit c + (env/env_c)·(a sin ψ + b cos ψ), ψ = ωτ + (θ − θ_c − θ'_c·τ).
 
     ``theta`` and ``env`` are the global fit's phase and envelope on the window: only
     their curvature is used (a decay-dependent chirp), the frequency ω at the window
     centre t_c and the amplitude √(a² + b²) there are fitted freely.
-    Returns t_c, ω, σ_ω (HAC sandwich, valid for coloured noise), amplitude.
+    Returns t_c, ω, σ_ω (sandwich with the noise model ``acov`` fitted to the global
+    residuals at sample indices ``idx``, or a HAC sandwich without it), amplitude.
     """
     ic = t.size // 2
     tc = t[ic]
@@ -493,7 +526,10 @@ def _local_frequency(t, x, theta, env):
     coef = np.linalg.lstsq(H, x, rcond=None)[0]
     sol = sopt.least_squares(resid, np.r_[coef, slope], method="lm", x_scale="jac",
                              xtol=1e-14, ftol=1e-14)
-    cov = _hac_covariance(sol.jac, sol.fun)
+    if acov is None:
+        cov = _hac_covariance(sol.jac, sol.fun)
+    else:
+        cov = _model_sandwich(sol.jac, idx, acov)
     return tc, float(sol.x[3]), math.sqrt(max(cov[3, 3], 0.0)), float(np.hypot(*sol.x[1:3]))
 
 
@@ -512,7 +548,7 @@ def _weighted_line(x, y, s):
     return p, cov, birge
 
 
-def _frequency_check(t, x, sol, sub_windows):
+def _frequency_check(t, x, sol, sub_windows, idx=None, acov=None):
     alpha_h, amplitude, phase, omega, xi = sol
     T = t[-1] - t[0]
     periods = omega * T / (2 * np.pi)
@@ -528,7 +564,8 @@ def _frequency_check(t, x, sol, sub_windows):
             (t >= edges[j]) & (t < edges[j + 1])
         if np.count_nonzero(sel) < 32:
             continue
-        rows.append(_local_frequency(t[sel], x[sel], theta[sel], env[sel]))
+        rows.append(_local_frequency(t[sel], x[sel], theta[sel], env[sel],
+                                     None if idx is None else idx[sel], acov))
     if len(rows) < 3:
         return None
     tc, wj, sj, aj = (np.array(v) for v in zip(*rows, strict=True))
@@ -598,13 +635,22 @@ def fit_ringdown(angle, delta0: float | None = None, *, t=None, t0: float = 0.0,
         raise ValueError(f"the fitted amplitude {p[1]:.3g} rad is beyond the ring-down "
                          f"model's range (< {MAX_AMPLITUDE} rad)")
     J = sol.jac
-    cov = _hac_covariance(J, r)
+    # Uncertainties: a sandwich with the white + AR(1) noise model fitted to the residuals
+    # (a Bartlett HAC estimate with a data-driven bandwidth reads the lag-1 correlation,
+    # which white + AR(1) noise keeps small, and so misses the long AR(1) memory: it
+    # under-reported σ_ω by ≈ 1.5× at ρ = 0.95). Too short for a noise fit: the HAC.
+    idx = np.rint((t - t[0]) / d0).astype(np.int64)
+    if progress:
+        progress("ring-down: noise model of the residuals")
+    acov = _residual_noise(r, idx) if np.all(np.diff(idx) > 0) else None
+    cov = _hac_covariance(J, r) if acov is None else _model_sandwich(J, idx, acov)
     err = np.sqrt(np.maximum(np.diag(cov), 0.0))
     check = None
     if frequency_check:
         if progress:
             progress("ring-down: frequency against amplitude over sub-windows")
-        check = _frequency_check(t, x, p, sub_windows)
+        check = _frequency_check(t, x, p, sub_windows, idx if acov is not None else None,
+                                 acov)
     return RingdownResult(
         alpha_h=float(p[0]), alpha_h_stderr=float(err[0]), amplitude=float(p[1]),
         amplitude_stderr=float(err[1]), phase=float(p[2]), phase_stderr=float(err[2]),
@@ -766,19 +812,41 @@ def allan_deviation(y, delta0: float, *, m=None, correlation_time: float | None 
 # --------------------------------------------------------------------------------------
 # noise model from a static record
 
+#: Noise-model terms :func:`fit_noise` can fit: "auto" (white + AR(1), or one term alone
+#: when the record cannot separate the two and one explains it), or one fixed choice.
+NOISE_TERMS = ("auto", "white+ar1", "white", "ar1")
+_FREE = {"white+ar1": [0, 1, 2], "white": [0], "ar1": [1, 2]}
+_RHO_BOUND = 7.0  # |atanh ρ| of the search: |ρ| ≤ 0.9999983
+# A variance term is separated when its σ stands at least this many standard uncertainties
+# from zero (relative standard uncertainty ≤ 1/3).
+_SEPARATION_Z = 3.0
+# χ² quantiles at p = 0.001 (1 and 2 degrees of freedom): a reduced model (one term) is
+# accepted when the likelihood ratio against white + AR(1) stays below them.
+_LR_LIMIT = {1: 10.83, 2: 13.82}
+# Separated, but loosely (a note): the two variances correlate beyond this, or either σ
+# is known to worse than this relative standard uncertainty.
+_LOOSE_CORRELATION = 0.95
+_LOOSE_RELATIVE = 0.1
+# The measured autocovariance carries the model's tail until it is this small.
+_TAIL = 1e-12
+
 
 @dataclass(frozen=True)
 class NoiseResult:
     """Noise fit of a static record (:func:`fit_noise`): R = σ_AS²·I + σ_d²·ρ^|i−j|.
 
-    ``sigma_white`` σ_AS, ``sigma_ar1`` σ_d (rad), ``rho`` ρ, each with ``*_stderr``
-    (Fisher information of the Whittle likelihood); ``correlation`` their 3×3 correlation
-    matrix; ``mean`` the record's mean angle (rad); ``autocovariance`` the sample
-    autocovariance r_0 … (rad², biased estimator, lag 0 first); ``n_samples``,
-    ``n_segments`` (gap-free pieces used), ``delta0``; ``allan`` an :class:`AllanResult` or
-    None; ``iterations`` of the Fisher scoring; ``max_line_ratio`` the largest ratio of
-    periodogram to fitted spectrum (≈ ln N for pure noise). ``frequencies`` (Hz),
-    ``periodogram`` and ``spectrum`` (rad²/Hz, one-sided; band-averaged) are for plots.
+    ``sigma_white`` σ_AS, ``sigma_ar1`` σ_d (rad), ``rho`` ρ (−1 < ρ < 1), each with
+    ``*_stderr`` (Fisher information of the Whittle likelihood; 0 for a term the fit
+    fixed); ``correlation`` their 3×3 correlation matrix; ``terms`` the model fitted
+    ("white+ar1", "white": σ_d = 0, or "ar1": σ_AS = 0) and ``notes`` sentences on why a
+    term was left out; ``mean`` the record's mean angle (rad); ``autocovariance`` the
+    sample autocovariance r_0 … (rad², biased estimator of the demeaned/detrended pieces,
+    lag 0 first) and ``expected_autocovariance`` what the fitted model predicts that
+    estimator to be (its demeaning bias included); ``n_samples``, ``n_segments`` (gap-free
+    pieces used), ``delta0``; ``allan`` an :class:`AllanResult` or None; ``iterations``
+    of the Fisher scoring; ``max_line_ratio`` the largest ratio of periodogram to fitted
+    spectrum (≈ ln N for pure noise). ``frequencies`` (Hz), ``periodogram`` and
+    ``spectrum`` (rad²/Hz, one-sided; band-averaged) are for plots.
     """
 
     sigma_white: float
@@ -799,11 +867,16 @@ class NoiseResult:
     frequencies: np.ndarray = field(repr=False)
     periodogram: np.ndarray = field(repr=False)
     spectrum: np.ndarray = field(repr=False)
+    expected_autocovariance: np.ndarray | None = field(default=None, repr=False)
+    terms: str = "white+ar1"
+    notes: tuple = ()
 
     @property
     def correlation_time(self) -> float:
-        """τ_c = −δ0/ln ρ (s) of the AR(1) term."""
-        return -self.delta0 / math.log(self.rho) if 0 < self.rho < 1 else 0.0
+        """τ_c = −δ0/ln|ρ| (s): the decay time of |r_k| of the AR(1) term (for ρ < 0 the
+        autocovariance also alternates in sign); 0 without an AR(1) term."""
+        a = abs(self.rho)
+        return -self.delta0 / math.log(a) if self.sigma_ar1 > 0 and 0 < a < 1 else 0.0
 
     def model_autocovariance(self, lags: int) -> np.ndarray:
         r = self.sigma_ar1**2 * self.rho ** np.arange(lags, dtype=float)
@@ -811,11 +884,20 @@ class NoiseResult:
         return r
 
     def measured_autocovariance(self, lags: int | None = None) -> np.ndarray:
-        """The sample autocovariance over ``lags`` lags with a Bartlett taper (1 − k/L).
+        """The measured autocovariance: the fitted model corrected by the data over ``lags``.
 
-        The taper keeps the sequence positive definite (its spectrum is a Fejér-smoothed
-        periodogram, ≥ 0), so it can serve as an ``AutocovarianceNoise``. Default L: 20
-        correlation times of the fitted AR(1) (at least 16, at most the lags computed).
+        r_k = m_k + (1 − k/L)·(ĉ_k − E_m[ĉ_k]) for k < L, r_k = m_k beyond, until the
+        model's AR(1) tail falls below 1e-12 of the variance: m is the fitted white + AR(1)
+        autocovariance, ĉ the sample autocovariance and E_m[ĉ] what the model predicts it
+        to be (demeaning bias included). A Bartlett taper applied to the whole sample
+        autocovariance biases the long lags low (by Σ(k/L)·r_k, 5 % of the spectrum at zero
+        frequency for L = 20 correlation times) and so σ(α_H) low; tapering only the
+        deviation from the model leaves no bias when the model holds and a small one when
+        it misses a little, while the deviation still corrects the short and medium lags
+        the model gets wrong. The result is checked positive definite (its spectrum on a
+        fine grid); if the correction would break that, it is scaled down until it holds.
+        Default L: 20 correlation times of the fitted AR(1) (at least 16, at most the lags
+        computed).
         """
         if lags is None:
             lags = int(min(max(math.ceil(20 * self.correlation_time / self.delta0), 16),
@@ -823,19 +905,42 @@ class NoiseResult:
         if not 2 <= lags <= self.autocovariance.size:
             raise ValueError(f"lags = {lags}: choose 2 … {self.autocovariance.size} (the lags "
                              "computed from this record)")
-        return self.autocovariance[:lags] * (1.0 - np.arange(lags) / lags)
+        s2, d2, a = self.sigma_white**2, self.sigma_ar1**2, abs(self.rho)
+        tail = 1
+        if d2 > 0 and 0 < a < 1:
+            tail = int(math.ceil(math.log(_TAIL * (s2 + d2) / d2) / math.log(a))) + 1
+        n_out = int(min(max(lags, tail), 1_000_000))
+        model = self.model_autocovariance(n_out)
+        expected = self.expected_autocovariance
+        if expected is None:
+            expected = model[:lags] if n_out >= lags else self.model_autocovariance(lags)
+        dev = (self.autocovariance[:lags] - expected[:lags]) * (1.0 - np.arange(lags) / lags)
+        for scale in (1.0, 0.5, 0.25, 0.125, 0.0):
+            r = model.copy()
+            r[:lags] += scale * dev
+            if r[0] > 0 and _min_spectrum(r) > 1e-9 * r[0]:
+                return r
+        return model  # pragma: no cover - the model alone is positive definite
 
     def noise_model(self, kind: str = "ar1", lags: int | None = None) -> NoiseModel:
-        """The fitted R: "ar1" → WhiteNoise(σ_AS) + AR1Noise(σ_d, ρ); "measured" →
-        AutocovarianceNoise of :meth:`measured_autocovariance`."""
+        """The fitted R: "ar1" → WhiteNoise(σ_AS) + AR1Noise(σ_d, ρ) (the terms fitted);
+        "measured" → AutocovarianceNoise of :meth:`measured_autocovariance`."""
         if kind == "measured":
             return AutocovarianceNoise(self.measured_autocovariance(lags))
         if kind != "ar1":
             raise ValueError(f"kind = {kind!r}: choose 'ar1' or 'measured'")
         white = WhiteNoise(self.sigma_white)
         if self.sigma_ar1 > 0 and -1 < self.rho < 1:
-            return white + AR1Noise(self.sigma_ar1, self.rho)
+            ar1 = AR1Noise(self.sigma_ar1, self.rho)
+            return ar1 if self.sigma_white == 0 else white + ar1
         return white
+
+
+def _min_spectrum(r):
+    """Smallest value of Σ_k r_|k|·e^(ikω) on a grid 8× finer than the lags (a finite
+    sequence is positive definite for every window length iff this is > 0)."""
+    nfft = 1 << int(math.ceil(math.log2(8 * max(r.size, 8))))
+    return float(np.min(2.0 * np.fft.rfft(r, nfft).real - r[0]))
 
 
 def _segments(n, index):
@@ -853,13 +958,14 @@ def _segments(n, index):
     return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
-def _spectrum_terms(w, s2, d2, rho):
-    cw = np.cos(w)
+def _spectrum_terms(cw, s2, d2, rho):
+    """S(ω) = s2 + d2·(1 − ρ²)/|1 − ρe^(−iω)|² and its derivatives in (ln s2, ln d2,
+    atanh ρ), for any −1 < ρ < 1; ``cw`` is cos ω."""
     den = 1.0 - 2.0 * rho * cw + rho * rho
     q = (1.0 - rho * rho) / den
     S = s2 + d2 * q
     dq = (-2.0 * rho * den - (1.0 - rho * rho) * (2.0 * rho - 2.0 * cw)) / (den * den)
-    G = np.vstack([np.full_like(w, s2), d2 * q, d2 * dq * (1.0 - rho * rho)])
+    G = np.vstack([np.full_like(cw, s2), d2 * q, d2 * dq * (1.0 - rho * rho)])
     return S, G
 
 
@@ -880,74 +986,230 @@ def _periodograms(pieces, taper):
     return np.concatenate(ws), np.concatenate(Is), Is
 
 
-def _noise_start(w, level):
-    """Starting (ln σ², ln σ_d², atanh ρ): best of a ρ grid, σ², σ_d² by weighted linear
-    least squares on the running-median spectrum level (robust to lines)."""
-    best = None
+def _theta(s2, d2, rho):
+    """(ln σ², ln σ_d², atanh ρ); a zero variance is −inf (a term fixed at zero)."""
+    return np.array([math.log(s2) if s2 > 0 else -math.inf,
+                     math.log(d2) if d2 > 0 else -math.inf,
+                     math.atanh(min(max(rho, -0.9995), 0.9995))])
+
+
+_RHO_GRID = (0.0, 0.3, 0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999,
+             -0.3, -0.6, -0.8, -0.9, -0.95, -0.98, -0.99, -0.995, -0.999)
+
+
+def _noise_starts(w, level, terms):
+    """Starting points (ln σ², ln σ_d², atanh ρ) for ``terms``: over a ρ grid of both signs,
+    σ², σ_d² by weighted linear least squares on the running-median spectrum level (robust
+    to lines); the best start with ρ ≥ 0 and the best with ρ < 0 (the Whittle likelihood of
+    white + AR(1) can have a local minimum on each side)."""
     floor = 1e-6 * float(np.mean(level))
-    for rho in (0.0, 0.3, 0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999, -0.5):
-        q = (1.0 - rho * rho) / (1.0 - 2.0 * rho * np.cos(w) + rho * rho)
-        A = np.column_stack([np.ones_like(w), q]) / level[:, None]
-        s2, d2 = np.maximum(np.linalg.lstsq(A, np.ones_like(w), rcond=None)[0], floor)
+    if terms == "white":
+        return [_theta(float(np.mean(level)), 0.0, 0.0)]
+    best = {}
+    cw = np.cos(w)
+    for rho in _RHO_GRID:
+        q = (1.0 - rho * rho) / (1.0 - 2.0 * rho * cw + rho * rho)
+        if terms == "ar1":
+            d2 = max(float(np.mean(level / q)), floor)
+            s2 = 0.0
+        else:
+            A = np.column_stack([np.ones_like(w), q]) / level[:, None]
+            s2, d2 = np.maximum(np.linalg.lstsq(A, np.ones_like(w), rcond=None)[0], floor)
         S = s2 + d2 * q
         f = float(np.sum(np.log(S) + level / S))
-        if best is None or f < best[0]:
-            best = (f, s2, d2, rho)
-    _, s2, d2, rho = best
-    return np.array([math.log(s2), math.log(d2), math.atanh(min(max(rho, 0.01), 0.9995))])
+        side = rho >= 0
+        if side not in best or f < best[side][0]:
+            best[side] = (f, s2, d2, rho)
+    return [_theta(s2, d2, rho) for _, s2, d2, rho in best.values()]
 
 
-def _fisher_scoring(objective, theta, per):
-    """Minimise the Whittle objective by Fisher scoring with step halving."""
+def _fisher_scoring(objective, theta, per, free, floor=-math.inf):
+    """Minimise the Whittle objective over the ``free`` parameters by Fisher scoring with
+    step halving."""
     f, S, G = objective(theta)
     it = 0
     for it in range(1, 201):  # noqa: B007 - reported
-        grad = G @ ((1.0 - per / S) / S)
-        F = (G / S) @ (G / S).T
-        step = np.linalg.solve(F + 1e-12 * np.trace(F) * np.eye(3), -grad)
+        Gf = G[free]
+        grad = Gf @ ((1.0 - per / S) / S)
+        F = (Gf / S) @ (Gf / S).T
+        step = np.linalg.solve(F + 1e-12 * np.trace(F) * np.eye(len(free)), -grad)
         step = np.clip(step, -2.0, 2.0)
         lam = 1.0
         while lam > 1e-6:
-            cand = theta + lam * step
-            cand[2] = min(max(cand[2], -7.0), 7.0)
+            cand = theta.copy()
+            cand[free] += lam * step
+            cand[2] = min(max(cand[2], -_RHO_BOUND), _RHO_BOUND)
+            for i in (0, 1):
+                if i in free:
+                    cand[i] = max(cand[i], floor)
             fc, Sc, Gc = objective(cand)
             if fc <= f:
                 break
             lam *= 0.5
         else:
             break
-        done = np.max(np.abs(cand - theta)) < 1e-10
+        # converged: the parameters stand still, or a full step no longer changes the
+        # likelihood (a flat direction, e.g. a term the data do not hold going to zero)
+        done = np.max(np.abs(cand[free] - theta[free])) < 1e-10 or (lam == 1.0 and
+                                                                 f - fc < 1e-7)
         theta, f, S, G = cand, fc, Sc, Gc
         if done:
             break
-    return theta, S, G, it
+    return theta, f, S, G, it
+
+
+def _whittle_fit(w, per, level, terms, extra=()):
+    """Whittle ML of white + AR(1) (or one term) from every start (and from the ``extra``
+    ones: one-term solutions, the missing term set small): θ, f, S, G, iterations."""
+    free = _FREE[terms]
+    cw = np.cos(w)
+    # A term that is not in the data drives its log-variance to −∞; stop it at 1e-10 of
+    # the total (it is then negligible, and the scoring converges there).
+    floor = math.log(1e-10 * float(np.mean(per)))
+
+    def objective(th):
+        s2, d2, rho = math.exp(th[0]), math.exp(th[1]), math.tanh(th[2])
+        S, G = _spectrum_terms(cw, s2, d2, rho)
+        return float(np.sum(np.log(S) + per / S)), S, G
+
+    if terms == "white":
+        theta = _theta(float(np.mean(per)), 0.0, 0.0)  # the ML is the mean periodogram
+        return (theta, *objective(theta), 0)
+    starts = list(_noise_starts(w, level, terms))
+    for th in extra:
+        th = np.array(th, dtype=float)
+        th[:2] = np.where(np.isfinite(th[:2]), th[:2], math.log(1e-3 * float(np.mean(per))))
+        starts.append(th)
+    best = None
+    for theta in starts:
+        res = _fisher_scoring(objective, theta, per, free, floor)
+        if best is None or res[1] < best[1]:
+            best = res
+    return best
+
+
+def _fisher_covariance(S, G, free, inflation):
+    """Covariance of the free parameters (ln σ², ln σ_d², atanh ρ) from the Fisher
+    information; inf where it is singular."""
+    Gf = G[free]
+    F = (Gf / S) @ (Gf / S).T
+    cov = np.full((3, 3), 0.0)
+    try:
+        if not np.all(np.isfinite(F)) or np.linalg.cond(F) > 1e15:
+            raise np.linalg.LinAlgError
+        sub = np.linalg.inv(F) * inflation
+    except np.linalg.LinAlgError:
+        sub = np.full((len(free), len(free)), np.inf)
+    cov[np.ix_(free, free)] = sub
+    return cov
+
+
+def _expected_sample_acov(n, nlags, r, detrend):
+    """n·E[ĉ_k], k < nlags, of the biased sample autocovariance of n samples of noise with
+    autocovariance r (≥ n lags) after removing their mean (or mean and linear trend).
+
+    With y = (I − QQᵀ)x (Q an orthonormal basis of the removed columns), U = RQ and
+    G = QᵀU: E[Σ_i y_i y_(i+k)] = (n−k)·r_k − Σ_j [xc(Q_j, U_j) + xc(U_j, Q_j)](k)
+    + Σ_jl G_jl·xc(Q_j, Q_l)(k), xc(a, b)(k) = Σ_i a_i b_(i+k), all by FFT.
+    """
+    k = np.arange(nlags)
+    out = (n - k) * r[:nlags]
+    tt = np.arange(n, dtype=float)
+    X = np.ones((n, 1)) if detrend == "constant" else np.column_stack([np.ones(n), tt])
+    Q, _ = np.linalg.qr(X)
+    U = sla.matmul_toeplitz(r[:n], Q, check_finite=False).reshape(n, -1)
+    G = Q.T @ U
+    nfft = 1 << int(math.ceil(math.log2(2 * n)))
+    FQ = np.fft.rfft(Q, nfft, axis=0)
+    FU = np.fft.rfft(U, nfft, axis=0)
+    p = Q.shape[1]
+    for j in range(p):
+        cross = np.conj(FQ[:, j]) * FU[:, j]
+        out -= np.fft.irfft(cross + np.conj(cross), nfft)[:nlags]
+        for m in range(p):
+            out += G[j, m] * np.fft.irfft(np.conj(FQ[:, j]) * FQ[:, m], nfft)[:nlags]
+    return out
 
 
 _MIN_NOISE_SAMPLES = 2000
 _MIN_SEGMENT = 256
 
 
+def _separation(cov_t, theta):
+    """Relative standard uncertainties of σ_AS and σ_d, and whether both are separated
+    (σ ≥ 3 standard uncertainties, ρ not at the search bound)."""
+    rel_w = 0.5 * math.sqrt(cov_t[0, 0]) if np.isfinite(cov_t[0, 0]) else math.inf
+    rel_d = 0.5 * math.sqrt(cov_t[1, 1]) if np.isfinite(cov_t[1, 1]) else math.inf
+    boundary = abs(theta[2]) >= _RHO_BOUND - 1e-6 or not np.all(np.isfinite(theta))
+    ok = max(rel_w, rel_d) * _SEPARATION_Z <= 1.0 and not boundary
+    return rel_w, rel_d, ok
+
+
+def _inseparable_sentence(fit, n_used, delta0, lr):
+    s2, d2, rho = math.exp(fit["theta"][0]), math.exp(fit["theta"][1]), \
+        math.tanh(fit["theta"][2])
+    cov = fit["cov"]
+    e_w = math.sqrt(s2) * fit["rel_w"]
+    e_d = math.sqrt(d2) * fit["rel_d"]
+    e_r = math.sqrt(cov[2, 2]) * (1 - rho * rho) if np.isfinite(cov[2, 2]) else math.inf
+    c = cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1]) if np.all(np.isfinite(cov[:2, :2])) \
+        and cov[0, 0] * cov[1, 1] > 0 else float("nan")
+    worst = max(fit["rel_w"], fit["rel_d"])
+    longer = "record longer"
+    if np.isfinite(worst) and not fit["boundary"]:
+        longer = (f"record longer (the uncertainties fall as 1/√N: about "
+                  f"{n_used * (worst / 0.1) ** 2 * delta0:.3g} s would give both σ to 10 %)")
+    where = (f"the fit gives σ_AS = {math.sqrt(s2):.3g} ± {e_w:.2g} rad and σ_d = "
+             f"{math.sqrt(d2):.3g} ± {e_d:.2g} rad, ρ = {rho:.6g} ± {e_r:.2g}")
+    if fit["boundary"]:
+        where += " at the bound of the search (|ρ| → 1)"
+    elif np.isfinite(c):
+        where += f"; the two variances correlate {c:+.3f}: the likelihood is flat along " \
+                 "their trade-off"
+    if fit["boundary"]:
+        span = n_used * delta0
+        return (f"the record cannot pin down the AR(1) disturbance: {where}, i.e. a "
+                f"correlation time far beyond the record ({span:.3g} s), so its variance "
+                "cannot be told from its correlation nor from the white noise; record much "
+                "longer than the correlation time, or remove a slow drift (detrend linear)")
+    text = f"the record cannot separate the white noise from the AR(1) disturbance: {where}"
+    if lr is None:
+        return text + f"; {longer}, or fit one term alone (terms 'white' or 'ar1')"
+    return (text + f", and neither term alone explains the spectrum (likelihood ratio "
+            f"{lr[0]:.3g} for white noise alone, {lr[1]:.3g} for AR(1) alone, limits "
+            f"{_LR_LIMIT[2]} and {_LR_LIMIT[1]}); {longer}")
+
+
 def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
               max_lag: int | None = None, allan: bool = True, allow_lines: bool = False,
-              progress=None) -> NoiseResult:
+              terms: str = "auto", progress=None) -> NoiseResult:
     """White + AR(1) noise model of a static record (no swing, constant acceleration).
 
     ``angle`` samples (rad) every ``delta0`` s; ``index`` (optional) their integer sample
     indices — the record is then cut at the gaps and the gap-free pieces of at least 256
     samples are used. ``detrend`` "constant" (remove each piece's mean) or "linear" (also
     a slow drift). Gaussian ML for the spectrum S(ω) = σ_AS² + σ_d²(1 − ρ²)/|1 − ρe^(−iω)|²
-    (Whittle's frequency-domain likelihood, Fisher scoring from a moment start),
-    uncertainties from the Fisher information. ``max_lag``: lags of the sample
-    autocovariance kept (default min(N/4, 4096)). A spectral line far above the noise (a
-    swing, a vibration) makes the record unusable unless ``allow_lines`` is True: its
-    periodogram bins (±3) are then left out of the fit. Raises ValueError for records that
-    are too short, swing, or saturate.
+    with −1 < ρ < 1 (Whittle's frequency-domain likelihood, Fisher scoring from the best
+    start of each sign of ρ), uncertainties from the Fisher information. ``max_lag``: lags
+    of the sample autocovariance kept (default min(N/4, 4096)). A spectral line far above
+    the noise (a swing, a vibration) makes the record unusable unless ``allow_lines`` is
+    True: its periodogram bins (±3) are then left out of the fit.
+
+    ``terms``: "auto" fits white + AR(1); when the record cannot separate the two terms
+    (σ_AS or σ_d within 3 standard uncertainties of zero, or ρ at ±1) but one term alone
+    explains the spectrum (likelihood ratio below the χ² limit at p = 0.001), that term
+    alone is fitted and ``notes`` says so; when neither does, ValueError says what cannot
+    be separated and how long a record would. "white+ar1" refuses an inseparable record;
+    "white" or "ar1" fit that term alone. Raises ValueError for records that are too
+    short, swing, or saturate.
     """
     x = _as_record(angle)
     if not (np.isfinite(delta0) and delta0 > 0):
         raise ValueError(f"delta0 = {delta0!r}: the sample interval must be a number > 0 (s)")
     if detrend not in ("constant", "linear"):
         raise ValueError(f"detrend = {detrend!r}: choose 'constant' or 'linear'")
+    if terms not in NOISE_TERMS:
+        raise ValueError(f"terms = {terms!r}: choose one of {', '.join(NOISE_TERMS)}")
     segs = [s for s in _segments(x.size, index) if s.stop - s.start >= _MIN_SEGMENT]
     n_used = sum(s.stop - s.start for s in segs)
     if n_used < _MIN_NOISE_SAMPLES:
@@ -975,11 +1237,6 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
         acov[:k] += _acov(v, k) * v.size
     acov /= n_used
     keep = np.ones(w.size, dtype=bool)
-
-    def objective(th):
-        s2, d2, rho = math.exp(th[0]), math.exp(th[1]), math.tanh(th[2])
-        S, G = _spectrum_terms(w[keep], s2, d2, rho)
-        return float(np.sum(np.log(S) + per[keep] / S)), S, G
 
     if progress:
         progress("noise: maximum-likelihood fit (Whittle)")
@@ -1018,23 +1275,91 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
     if np.count_nonzero(keep) < 0.5 * keep.size:
         raise ValueError("the record's spectrum is dominated by lines (swing, vibration): "
                          "too little of it is noise to fit a noise model")
-    theta = _noise_start(w[keep], level[keep])
-    theta, S, G, it = _fisher_scoring(objective, theta, per[keep])
-    F = (G / S) @ (G / S).T
-    cov_t = np.linalg.inv(F) * inflation
+
+    def fit(kind, extra=()):
+        theta, f, S, G, it = _whittle_fit(w[keep], per[keep], level[keep], kind, extra)
+        cov = _fisher_covariance(S, G, _FREE[kind], inflation)
+        return dict(kind=kind, theta=theta, f=f, S=S, G=G, it=it, cov=cov)
+
+    notes = []
+    if terms == "auto":
+        # Both one-term models are nested in white + AR(1): the likelihood ratio says
+        # whether each term is needed at all; only when both are does the split matter.
+        fits = {k: fit(k) for k in ("white", "ar1")}
+        full = fit("white+ar1", [fits["white"]["theta"], fits["ar1"]["theta"]])
+        lr = {k: max(2.0 * (r["f"] - full["f"]) / inflation, 0.0) for k, r in fits.items()}
+        s2f, d2f = math.exp(full["theta"][0]), math.exp(full["theta"][1])
+        rel_w, rel_d, _ = _separation(full["cov"], full["theta"])
+        if lr["white"] < _LR_LIMIT[2]:
+            chosen = fits["white"]
+            notes.append(
+                f"the record shows no AR(1) disturbance beside the white noise (white + "
+                f"AR(1) fit: σ_d = {math.sqrt(d2f):.3g} ± {math.sqrt(d2f) * rel_d:.2g} rad, "
+                f"ρ = {math.tanh(full['theta'][2]):.4g}): white noise alone explains the "
+                f"spectrum (likelihood ratio {lr['white']:.3g} < {_LR_LIMIT[2]}), so σ_d = 0 "
+                "is used")
+        elif lr["ar1"] < _LR_LIMIT[1]:
+            chosen = fits["ar1"]
+            notes.append(
+                f"the record shows no white noise beside the AR(1) disturbance (white + "
+                f"AR(1) fit: σ_AS = {math.sqrt(s2f):.3g} ± {math.sqrt(s2f) * rel_w:.2g} rad): "
+                f"AR(1) alone explains the spectrum (likelihood ratio {lr['ar1']:.3g} < "
+                f"{_LR_LIMIT[1]}), so σ_AS = 0 is used")
+        else:
+            chosen = full
+            lr_text = (lr["white"], lr["ar1"])
+    else:
+        chosen = fit(terms)
+        lr_text = None
+    if chosen["kind"] == "white+ar1":
+        rel_w, rel_d, ok = _separation(chosen["cov"], chosen["theta"])
+        chosen.update(rel_w=rel_w, rel_d=rel_d,
+                      boundary=abs(chosen["theta"][2]) >= _RHO_BOUND - 1e-6)
+        if not ok:
+            raise ValueError(_inseparable_sentence(chosen, n_used, delta0, lr_text))
+        cov_t = chosen["cov"]
+        c = cov_t[0, 1] / math.sqrt(cov_t[0, 0] * cov_t[1, 1])
+        if abs(c) > _LOOSE_CORRELATION or max(rel_w, rel_d) > _LOOSE_RELATIVE:
+            worst = max(rel_w, rel_d)
+            notes.append(
+                f"the record separates the white noise from the AR(1) disturbance only "
+                f"loosely: σ_AS is known to {rel_w:.1%} and σ_d to {rel_d:.1%}, their "
+                f"variances correlate {c:+.3f} (the likelihood is nearly flat along their "
+                f"trade-off; the fitted spectrum, and so R, is still well determined); a "
+                f"record about {n_used * (worst / 0.03) ** 2 * delta0:.3g} s long would give "
+                "both σ to 3 %")
+    theta, it, cov_t = chosen["theta"], chosen["it"], chosen["cov"]
     s2, d2, rho = math.exp(theta[0]), math.exp(theta[1]), math.tanh(theta[2])
-    S = _spectrum_terms(w, s2, d2, rho)[0]
+    if chosen["kind"] == "white":
+        rho = 0.0
+    S = _spectrum_terms(np.cos(w), s2, d2, rho)[0]
     max_ratio = float(np.max((per / S)[keep]))
-    jac = np.diag([0.5 * math.sqrt(s2), 0.5 * math.sqrt(d2), 1.0 - rho * rho])
-    cov = jac @ cov_t @ jac
-    err = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    corr = cov / np.outer(np.maximum(err, 1e-300), np.maximum(err, 1e-300))
+    # standard uncertainties of (σ_AS, σ_d, ρ) from those of (ln σ², ln σ_d², atanh ρ);
+    # a fixed term has 0, a singular direction inf
+    scale = np.array([0.5 * math.sqrt(s2), 0.5 * math.sqrt(d2), 1.0 - rho * rho])
+    sd_t = np.sqrt(np.maximum(np.diag(cov_t), 0.0))
+    free = _FREE[chosen["kind"]]
+    err = np.zeros(3)
+    err[free] = scale[free] * sd_t[free]
+    corr = np.eye(3)
+    if np.all(np.isfinite(sd_t[free])) and np.all(sd_t[free] > 0):
+        sub = cov_t[np.ix_(free, free)] / np.outer(sd_t[free], sd_t[free])
+        corr[np.ix_(free, free)] = sub
+    # what the fitted model predicts the sample autocovariance to be (demeaning included)
+    r_model = np.zeros(max(v.size for v in pieces))
+    r_model[:] = d2 * rho ** np.arange(r_model.size, dtype=float)
+    r_model[0] += s2
+    expected = np.zeros(max_lag)
+    for v in pieces:
+        k = min(max_lag, v.size)
+        expected[:k] += _expected_sample_acov(v.size, k, r_model, detrend)
+    expected /= n_used
     allan_res = None
     if allan:
         if progress:
             progress("noise: Allan deviation")
         longest = max(pieces, key=lambda v: v.size)
-        tc = -delta0 / math.log(rho) if 0 < rho < 1 else None
+        tc = -delta0 / math.log(rho) if d2 > 0 and 0 < rho < 1 else None
         allan_res = allan_deviation(longest, delta0, correlation_time=tc)
     # band-averaged periodogram for plots (one-sided PSD, rad²/Hz)
     order = np.argsort(w)
@@ -1052,4 +1377,5 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
         mean=float(np.mean(x)), autocovariance=acov, n_samples=int(n_used),
         n_segments=len(pieces), delta0=float(delta0), allan=allan_res, iterations=it,
         max_line_ratio=max_ratio, frequencies=np.array(fw) / (2 * np.pi * delta0),
-        periodogram=2.0 * delta0 * np.array(pw), spectrum=2.0 * delta0 * np.array(sw))
+        periodogram=2.0 * delta0 * np.array(pw), spectrum=2.0 * delta0 * np.array(sw),
+        expected_autocovariance=expected, terms=chosen["kind"], notes=tuple(notes))

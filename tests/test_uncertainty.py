@@ -1,0 +1,169 @@
+"""Calibrated uncertainties (issue 14, item 3): negative AR(1) correlation end to end,
+records that cannot separate white from AR(1), the measured autocovariance, ring-down σ
+under coloured noise. Seeded and small; the Monte Carlo figures are in
+tools/bench_uncertainty.py (docs/CALIBRATION.md).
+"""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from accel_rt import sim
+from accel_rt.estimation import (
+    AR1Noise,
+    AutocovarianceNoise,
+    WhiteNoise,
+    WindowEstimator,
+    fit_noise,
+    fit_ringdown,
+)
+from accel_rt.estimation.calibration import _expected_sample_acov
+
+D0 = 1e-3
+W = 2 * np.pi * 5.0
+
+
+def _dense_ar1(sigma, rho, n):
+    """σ²ρ^|i−j| written out element by element (independent of the model classes)."""
+    lag = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
+    return sigma**2 * np.power(rho, lag)
+
+
+# -- negative ρ: the noise model and the estimator -------------------------------------
+
+@pytest.mark.parametrize("white", [0.0, 1e-6])
+@pytest.mark.parametrize("rho", [-0.9, -0.4])
+def test_process_with_negative_rho_equals_dense_gls(white, rho):
+    K = 200
+    R = _dense_ar1(7e-7, rho, K) + white**2 * np.eye(K)
+    noise = AR1Noise(7e-7, rho) if white == 0 else WhiteNoise(white) + AR1Noise(7e-7, rho)
+    roots = noise.edge_roots()
+    if white:
+        assert len(roots) == 1 and -1 < roots[0] < 0  # the edge transient alternates
+    est = WindowEstimator(W, D0, K, noise=noise, compensation="none")
+    H = est.design.matrix()
+    RiH = np.linalg.solve(R, H)
+    B = H.T @ RiH
+    D = np.linalg.solve(B, RiH.T)[:3]
+    np.testing.assert_allclose(est.weights, D, rtol=1e-7, atol=1e-9 * np.abs(D).max())
+    assert est.sigma_alpha_h == pytest.approx(math.sqrt(np.linalg.inv(B)[0, 0]), rel=1e-9)
+    rng = np.random.default_rng(3)
+    x = 0.01 + 0.02 * np.sin(W * D0 * np.arange(3000) + 0.4) + 1e-6 * rng.standard_normal(3000)
+    out = est.process(x)
+    ref = np.lib.stride_tricks.sliding_window_view(x, K) @ D.T
+    np.testing.assert_allclose(out.alpha_h, ref[:, 0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.alpha_c, ref[:, 1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.alpha_s, ref[:, 2], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("rho", [-0.9, -0.5])
+def test_fit_noise_recovers_negative_rho(rho):
+    # 50 s of σ_AS = 1e-6 + σ_d = 2e-6 rad: σ_ρ ≈ 0.002 (ρ = −0.9) … 0.01 (ρ = −0.5)
+    rec = sim.simulate(50_000, D0, W, sigma_white=1e-6, sigma_ar1=2e-6, rho=rho, lsb=1e-9,
+                       seed=11)
+    r = fit_noise(rec.angle, D0, allan=False)
+    assert r.terms == "white+ar1" and r.notes == ()
+    assert abs(r.rho - rho) < 0.03
+    assert abs(r.rho - rho) < 4 * r.rho_stderr
+    assert abs(r.sigma_ar1 / 2e-6 - 1) < 4 * r.sigma_ar1_stderr / 2e-6
+    assert abs(r.sigma_white / 1e-6 - 1) < 4 * r.sigma_white_stderr / 1e-6
+    model = r.noise_model()
+    assert isinstance(model.components()[1], AR1Noise) and model.components()[1].rho < 0
+    assert r.correlation_time == pytest.approx(-D0 / math.log(abs(r.rho)))
+
+
+# -- records that cannot separate the terms --------------------------------------------
+
+def test_white_only_record_drops_the_ar1_term_with_a_note():
+    rec = sim.simulate(30_000, D0, W, sigma_white=1e-6, lsb=1e-9, seed=2)
+    r = fit_noise(rec.angle, D0, allan=False)
+    assert r.terms == "white" and r.sigma_ar1 == 0 and r.rho == 0
+    assert r.sigma_white == pytest.approx(1e-6, rel=0.03)
+    assert len(r.notes) == 1 and "no AR(1) disturbance" in r.notes[0]
+    assert "σ_d = 0 is used" in r.notes[0]
+    assert isinstance(r.noise_model(), WhiteNoise)
+    # asked for both terms, the same record is refused with what cannot be separated
+    with pytest.raises(ValueError, match="cannot separate the white noise from the AR"
+                                         r"\(1\) disturbance.*record longer"):
+        fit_noise(rec.angle, D0, allan=False, terms="white+ar1")
+
+
+def test_ar1_only_record_drops_the_white_term():
+    rec = sim.simulate(30_000, D0, W, sigma_ar1=1e-6, rho=-0.7, lsb=1e-9, seed=3)
+    r = fit_noise(rec.angle, D0, allan=False)
+    assert r.terms == "ar1" and r.sigma_white == 0
+    assert abs(r.rho + 0.7) < 0.02 and "no white noise" in r.notes[0]
+    assert isinstance(r.noise_model(), AR1Noise)
+
+
+def test_loosely_separated_record_says_so():
+    # small |ρ|: to first order white + AR(1) looks like an AR(1) of smaller ρ; the split
+    # comes from second-order terms only (Fisher: variances correlate −0.991 at ρ = −0.3)
+    rec = sim.simulate(50_000, D0, W, sigma_white=1e-6, sigma_ar1=1e-6, rho=-0.3,
+                       lsb=1e-9, seed=4)
+    r = fit_noise(rec.angle, D0, allan=False)
+    assert r.terms == "white+ar1"
+    assert r.correlation[0, 1] < -0.95
+    assert len(r.notes) == 1 and "only loosely" in r.notes[0] and "s long" in r.notes[0]
+
+
+def test_fixed_terms_and_bad_terms():
+    rec = sim.simulate(20_000, D0, W, sigma_white=1e-6, sigma_ar1=5e-7, rho=0.9, seed=5)
+    r = fit_noise(rec.angle, D0, allan=False, terms="white")
+    assert r.terms == "white" and r.sigma_ar1 == 0 and r.sigma_ar1_stderr == 0
+    assert r.sigma_white == pytest.approx(math.sqrt(1e-12 + 0.25e-12), rel=0.05)
+    with pytest.raises(ValueError, match="terms = 'both'"):
+        fit_noise(rec.angle, D0, terms="both")
+
+
+# -- the measured autocovariance --------------------------------------------------------
+
+@pytest.mark.parametrize("detrend", ["constant", "linear"])
+def test_expected_sample_autocovariance_is_exact(detrend):
+    # E[Σ_i y_i y_(i+k)] with y the demeaned (detrended) samples, against the dense
+    # trace formula tr(S_k P R P), P the residual projector
+    n, lags = 300, 40
+    R = _dense_ar1(1.0, 0.9, n) + 0.5 * np.eye(n)
+    X = np.ones((n, 1)) if detrend == "constant" else np.column_stack([np.ones(n),
+                                                                         np.arange(n)])
+    P = np.eye(n) - X @ np.linalg.pinv(X)
+    M = P @ R @ P
+    ref = np.array([np.trace(M, offset=k) for k in range(lags)])
+    got = _expected_sample_acov(n, lags, R[0], detrend)
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10)
+
+
+def test_measured_autocovariance_is_the_model_plus_a_tapered_deviation():
+    rec = sim.simulate(60_000, D0, W, sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95, seed=6)
+    r = fit_noise(rec.angle, D0, allan=False)
+    acov = r.measured_autocovariance()
+    L = int(math.ceil(20 * r.correlation_time / D0))
+    model = r.model_autocovariance(acov.size)
+    # beyond L the model's tail, down to 1e-12 of the variance
+    np.testing.assert_array_equal(acov[L:], model[L:])
+    assert abs(model[-1]) < 1e-12 * model[0] * 1.0001 / 0.95
+    dev = (r.autocovariance[:L] - r.expected_autocovariance[:L]) * (1 - np.arange(L) / L)
+    np.testing.assert_allclose(acov[:L], model[:L] + dev, rtol=1e-12, atol=1e-30)
+    # a valid covariance: Cholesky of a window longer than the lags succeeds
+    sla.cholesky(sla.toeplitz(np.r_[acov, np.zeros(200)]))
+    est = WindowEstimator(W, D0, 800, noise=AutocovarianceNoise(acov))
+    ref = WindowEstimator(W, D0, 800, noise=WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95))
+    assert est.sigma_alpha_h == pytest.approx(ref.sigma_alpha_h, rel=0.1)  # 60 s of data
+
+
+# -- ring-down under coloured noise -----------------------------------------------------
+
+def test_ringdown_uncertainties_hold_under_white_plus_ar1_noise():
+    # 12 seeded records: RMS of error/σ for ω within a wide band around 1 (the HAC
+    # sandwich used before gave ≈ 1.5–1.7 on this noise; the benchmark has 100 records)
+    z = []
+    for seed in range(12):
+        rec = sim.simulate(6000, D0, W, amplitude=np.deg2rad(2.0), phase=0.37 * seed,
+                           xi=1e-3, lsb=1e-9, seed=800 + seed, sigma_white=1e-6,
+                           sigma_ar1=5e-7, rho=0.95)
+        r = fit_ringdown(rec.angle, D0, t=rec.t, frequency_check=False)
+        z.append((r.omega - W) / r.omega_stderr)
+    rms = math.sqrt(np.mean(np.square(z)))
+    assert 0.6 < rms < 1.35
