@@ -141,7 +141,9 @@ def test_full_config_and_chain(tmp_path, ringdown, static, capsys):
     cfg = load_config(c2)
     assert cfg.estimator.window == 1500  # the base survives
     check_ringdown(c2)
-    assert len(cfg.noise.autocovariance) == 100
+    # the data correct the fitted model over 100 lags; the model's tail continues
+    assert len(cfg.noise.autocovariance) >= 100
+    assert abs(cfg.noise.autocovariance[-1]) < 1.1e-12 * cfg.noise.autocovariance[0]
     cfg.build_estimator()  # the estimator accepts it
 
 
@@ -186,3 +188,29 @@ def test_plots(tmp_path, ringdown, static):
         png = tmp_path / f"{kind}.png"
         assert calibrate(kind, p, "--out", tmp_path / f"{kind}.toml", "--plot", png) == 0
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_noise_terms_the_record_cannot_hold_are_said(tmp_path, capsys):
+    """A white-noise record: the AR(1) term is dropped, one note says why, exit 0; a
+    record whose white and AR(1) variances trade off: written, with a note saying how
+    loosely and how long a record would pin them (docs/EXIT_STATUS.md)."""
+    white = sim.simulate(30_000, D0, 2 * np.pi * F, sigma_white=1e-6, lsb=1e-9, seed=41)
+    p = tmp_path / "white.npz"
+    np.savez(p, angle=white.angle, delta0=D0)
+    out = tmp_path / "w.toml"
+    assert calibrate("noise", p, "--out", out) == 0
+    err = capsys.readouterr().err
+    assert "note: the record shows no AR(1) disturbance beside the white noise" in err
+    assert "σ_d = 0 is used" in err and err.count("\n") == 1
+    cfg = load_config(out)
+    assert cfg.noise.sigma_ar1 == 0 and cfg.noise.sigma_white == pytest.approx(1e-6, rel=0.03)
+    loose = sim.simulate(50_000, D0, 2 * np.pi * F, sigma_white=1e-6, sigma_ar1=1e-6,
+                         rho=-0.3, lsb=1e-9, seed=4)
+    p = tmp_path / "loose.npz"
+    np.savez(p, angle=loose.angle, delta0=D0)
+    assert calibrate("noise", p, "--out", out) == 0
+    err = capsys.readouterr().err
+    assert "note: the record separates the white noise from the AR(1) disturbance only " \
+           "loosely" in err and "would give both σ to 3 %" in err
+    cfg = load_config(out)
+    assert cfg.noise.rho == pytest.approx(-0.3, abs=0.1)

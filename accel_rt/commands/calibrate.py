@@ -63,8 +63,9 @@ def add_arguments(p):
     p.add_argument("--plot", metavar="F.png", help="plot the fit (needs matplotlib: "
                    "pip install 'accel-rt[plot]')")
     p.add_argument("--keep-autocovariance", nargs="?", type=int, const=0, metavar="LAGS",
-                   help="noise: write the measured (Bartlett-tapered) autocovariance as "
-                   "noise.autocovariance (LAGS lags; default 20 correlation times)")
+                   help="noise: write the measured autocovariance as noise.autocovariance "
+                   "(the fitted model corrected by the data over LAGS lags, default 20 "
+                   "correlation times; the model's tail beyond)")
     p.add_argument("--allow-lines", action="store_true",
                    help="noise: leave spectral lines (vibration) out of the fit instead of "
                    "refusing the record")
@@ -466,6 +467,7 @@ def run(args) -> int:
         else:
             res = fit_noise(angle, delta0, index=index, detrend=args.detrend,
                             allow_lines=args.allow_lines, progress=progress)
+            s.notes.extend(res.notes)  # a term dropped or loosely separated: say so
             noise = {"sigma_white": res.sigma_white, "sigma_ar1": res.sigma_ar1,
                      "rho": res.rho}
             if args.keep_autocovariance is not None:

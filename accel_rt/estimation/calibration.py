@@ -1005,6 +1005,9 @@ def _noise_starts(w, level, terms):
     floor = 1e-6 * float(np.mean(level))
     if terms == "white":
         return [_theta(float(np.mean(level)), 0.0, 0.0)]
+    # the level is a running median over 101 bins: ≈ 20 000 of its bins carry its shape
+    step = max(1, w.size // 20000)
+    w, level = w[::step], level[::step]
     best = {}
     cw = np.cos(w)
     for rho in _RHO_GRID:
