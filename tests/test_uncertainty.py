@@ -167,3 +167,27 @@ def test_ringdown_uncertainties_hold_under_white_plus_ar1_noise():
         z.append((r.omega - W) / r.omega_stderr)
     rms = math.sqrt(np.mean(np.square(z)))
     assert 0.6 < rms < 1.35
+
+
+def test_streaming_with_a_negative_edge_root_equals_process():
+    # the streaming plan's one-pole edge filters with r < 0, pushed in mixed pieces
+    from accel_rt.stream.sliding import Estimates, SlidingEstimator
+
+    est = WindowEstimator(W, D0, 200, noise=WhiteNoise(1e-6) + AR1Noise(7e-7, -0.9),
+                          compensation="none")
+    rng = np.random.default_rng(5)
+    x = 0.01 + 0.02 * np.sin(W * D0 * np.arange(1100) + 0.4) + 1e-6 * rng.standard_normal(1100)
+    runs = []
+    for sizes in ([x.size], [1] * 300 + [37] * 22 + [x.size]):
+        se, out, pos = SlidingEstimator(est), [], 0
+        for n in sizes:
+            n = min(n, x.size - pos)
+            if n <= 0:
+                break
+            out.append(se.push_one(pos, x[pos]) if n == 1 else se.push(pos, x[pos:pos + n]))
+            pos += n
+        runs.append(Estimates.concat(out))
+    ref = est.process(x)
+    for f in ("alpha_h", "alpha_c", "alpha_s"):
+        np.testing.assert_array_equal(getattr(runs[0], f), getattr(runs[1], f))
+        np.testing.assert_allclose(getattr(runs[0], f), getattr(ref, f), rtol=0, atol=1e-12)

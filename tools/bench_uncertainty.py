@@ -38,10 +38,10 @@ from accel_rt.estimation import (
     AutocovarianceNoise,
     WhiteNoise,
     WindowEstimator,
+    calibration,
     fit_noise,
     fit_ringdown,
 )
-from accel_rt.estimation import calibration
 
 D0 = 1e-3
 F = 5.0

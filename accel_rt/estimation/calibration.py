@@ -7,15 +7,17 @@ Pure math, no I/O (the command ``accel-rt calibrate`` reads the files). Three fi
   log-decrement), then ``scipy.optimize.least_squares`` on :func:`ringdown_model`, an
   accurate closed form of the nonlinear damped pendulum, eq. (1). Fitted: α_H, the
   initial amplitude and phase, ω (small-swing frequency) and ξ, each with a standard
-  uncertainty from the Jacobian (a heteroscedasticity-and-autocorrelation-consistent
-  sandwich, so coloured sensor noise is accounted for) and the residual RMS. The amplitude
+  uncertainty from the Jacobian (a sandwich with the white + AR(1) noise model fitted to
+  the residuals, so coloured sensor noise is accounted for) and the residual RMS. The amplitude
   dependence of the frequency is checked separately: local sine fits over sub-windows of
   the decay give (A_j, ω_j), and a weighted fit of ω_j = Ω·(1 − c·A_j²) gives c, to compare
   with METHOD.md's 1/16 (:class:`FrequencyCheck`).
 * :func:`fit_noise` — a static record (constant acceleration, no swing). Sample
-  autocovariance; white + AR(1) model R = σ_AS²·I + σ_d²·ρ^|i−j| (eq. 5) fitted by Gaussian
-  maximum likelihood in the frequency domain (Whittle), uncertainties from the Fisher
-  information; the measured autocovariance as an ``AutocovarianceNoise`` on request; the
+  autocovariance; white + AR(1) model R = σ_AS²·I + σ_d²·ρ^|i−j| (eq. 5, −1 < ρ < 1)
+  fitted by Gaussian maximum likelihood in the frequency domain (Whittle), uncertainties
+  from the Fisher information, a term the record does not hold left out (likelihood
+  ratio) and a record that cannot separate the two refused; the measured autocovariance
+  (the model corrected by the data) as an ``AutocovarianceNoise`` on request; the
   overlapping Allan deviation.
 * :func:`allan_deviation` — overlapping Allan deviation of a rate-like series (the angle,
   which is proportional to the acceleration) with the IEEE-952-style reading of its
