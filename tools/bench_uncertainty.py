@@ -168,14 +168,15 @@ def _hac_only():
         calibration._residual_noise = keep
 
 
-def ringdown_rows(records):
+def ringdown_rows(records, only_cases=None):
     xi = 1e-3
-    print("## 3. Ring-down uncertainties under coloured noise\n")
-    print(f"{records} records, 10 s at δ0 = 1 ms, 5 Hz, 2°, ξ = 1e-3, 1e-9 rad LSB; "
-          "RMS over the records of (fitted − true)/σ (1 when σ is honest; with "
-          f"{records} records its sampling sd is ≈ {1 / math.sqrt(2 * records):.2f}).\n")
-    print("| noise | uncertainties | RMS Δω/σ_ω | RMS Δξ/σ_ξ | mean σ_ω/ω | mean σ_ξ/ξ |")
-    print("|---|---|---|---|---|---|")
+    if only_cases is None or 0 in only_cases:
+        print("## 3. Ring-down uncertainties under coloured noise\n")
+        print(f"{records} records, 10 s at δ0 = 1 ms, 5 Hz, 2°, ξ = 1e-3, 1e-9 rad LSB; "
+              "RMS over the records of (fitted − true)/σ (1 when σ is honest; with "
+              f"{records} records its sampling sd is ≈ {1 / math.sqrt(2 * records):.2f}).\n")
+        print("| noise | uncertainties | RMS Δω/σ_ω | RMS Δξ/σ_ξ | mean σ_ω/ω | mean σ_ξ/ξ |")
+        print("|---|---|---|---|---|---|")
     cases = [("σ_AS = 1e-6 + AR(1) σ_d = 5e-7, ρ = 0.95",
               dict(sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95)),
              ("σ_AS = 1e-6 + AR(1) σ_d = 5e-7, ρ = 0.99",
@@ -183,6 +184,8 @@ def ringdown_rows(records):
              ("AR(1) σ_d = 1e-6, ρ = 0.95", dict(sigma_ar1=1e-6, rho=0.95)),
              ("white σ_AS = 1e-6", dict(sigma_white=1e-6))]
     for i, (label, noise) in enumerate(cases):
+        if only_cases is not None and i not in only_cases:
+            continue
         # the former HAC sandwich only beside the first case (it costs a row of fits)
         hows = ("noise model of the residuals", "HAC (before)")[:2 if i == 0 else 1]
         for how in hows:
@@ -213,6 +216,8 @@ def main():
                     "quick 30)")
     ap.add_argument("--seeds", type=int, help="records per row of section 1 (default 5; "
                     "quick 3)")
+    ap.add_argument("--cases", help="ring-down: noise cases to run, e.g. 0,2 (default all; "
+                    "rows of one table, to run in parallel processes)")
     ap.add_argument("--only", choices=("rho", "measured", "ringdown"),
                     help="run one section")
     args = ap.parse_args()
@@ -225,7 +230,8 @@ def main():
     if args.only in (None, "measured"):
         measured_rows(10 if args.quick else 30, 200 if args.quick else 400)
     if args.only in (None, "ringdown"):
-        ringdown_rows(records)
+        ringdown_rows(records, None if args.cases is None else
+                      {int(c) for c in args.cases.split(",")})
     print(f"({time.perf_counter() - t0:.0f} s)")
 
 
