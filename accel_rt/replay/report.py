@@ -1,6 +1,6 @@
 """Replay outputs: estimates as CSV / Parquet, the output frames as a CAN log, a summary,
-and a plot (acceleration ± σ, swing amplitude, flagged spans, overlapping Allan
-deviation)."""
+and a plot (``accel_rt.plots.replay_plot``: acceleration ± σ, swing amplitude, flagged
+spans, Allan deviation over independent estimates)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_protocol import CanEncoder, CanLayout, OutputFlags
+from firmware_protocol import CanEncoder, CanLayout
 
 from ..drivers.sinks import csv_bytes, csv_header
 from ..estimation.calibration import allan_deviation
@@ -172,65 +172,10 @@ def acceleration_adev(res: ReplayResult):
     return allan_deviation(a[lo:hi], hop * res.delta0)
 
 
-def _spans(mask: np.ndarray):
-    if not mask.any():
-        return []
-    d = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1, strict=True))
-
-
 def plot(res: ReplayResult, path, max_points: int = 20000) -> None:
-    """Acceleration with its ±σ band and flagged spans, swing amplitude, and the
-    overlapping Allan deviation of the acceleration (matplotlib, Agg)."""
-    try:
-        import matplotlib
-    except ImportError:
-        raise ValueError("--plot needs matplotlib, which is not installed: "
-                         "pip install 'accel-rt[plot]'") from None
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Acceleration (deviation from its mean, µm/s²) with its ±σ band and flagged spans,
+    swing amplitude (°), and the Allan deviation of the acceleration over independent
+    estimates: ``accel_rt.plots.replay_plot`` (matplotlib, Agg)."""
+    from ..plots import replay_plot
 
-    c = res.columns
-    n = len(res)
-    fig, ax = plt.subplots(3, 1, figsize=(10, 10), constrained_layout=True)
-    fig.suptitle(f"accel-rt replay: {Path(res.path).name}")
-    if n == 0:
-        for a in ax:
-            a.text(0.5, 0.5, "no estimates", ha="center", va="center", transform=a.transAxes)
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        return
-    t = np.asarray(c["time"], float)
-    t = t - t[0]
-    sel = np.unique(np.linspace(0, n - 1, min(n, max_points)).astype(np.int64))
-    acc, sig = c["acceleration"][sel], c["sigma_acceleration"][sel]
-    ts = t[sel]
-    ax[0].fill_between(ts, acc - sig, acc + sig, color="tab:blue", alpha=0.3, lw=0,
-                       label="±σ")
-    ax[0].plot(ts, acc, color="tab:blue", lw=0.8, label="acceleration")
-    flags = np.asarray(c["flags"], np.int64)
-    flagged = (flags & (int(OutputFlags.GAP_DEGRADED) | int(OutputFlags.FAULT))) != 0
-    for k, (a, b) in enumerate(_spans(flagged)):
-        ax[0].axvspan(t[a], t[b] if b > a else t[a] + 1e-9, color="tab:red", alpha=0.25,
-                      lw=0, label="degraded / fault" if k == 0 else None)
-    ax[0].set_xlabel("time since first estimate (s)")
-    ax[0].set_ylabel("acceleration (m/s²)")
-    ax[0].legend(loc="best", fontsize="small")
-    ax[1].plot(ts, c["amplitude"][sel], color="tab:green", lw=0.8)
-    ax[1].set_xlabel("time since first estimate (s)")
-    ax[1].set_ylabel("swing amplitude (rad)")
-    adev = acceleration_adev(res)
-    if adev is not None:
-        ax[2].loglog(adev.tau, adev.adev, "o-", ms=3)
-        ax[2].set_xlabel("τ (s)")
-        ax[2].set_ylabel("overlapping Allan deviation (m/s²)")
-        ax[2].grid(True, which="both", alpha=0.3)
-    else:
-        ax[2].text(0.5, 0.5, "too few evenly spaced estimates for an Allan deviation",
-                   ha="center", va="center", transform=ax[2].transAxes)
-    try:
-        fig.savefig(path, dpi=90)
-    except OSError as exc:
-        raise ValueError(f"cannot write {path}: {exc.strerror}") from None
-    finally:
-        plt.close(fig)
+    replay_plot(res, path, max_points)
