@@ -30,7 +30,6 @@ from __future__ import annotations
 import io
 import math
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -95,28 +94,41 @@ class Samples:
 
 
 class _Progress:
+    """A tqdm bar on stderr, only when enabled (``--progress``; on a TTY by default):
+    ``progress(text)`` names the step (the fits' phases: text and elapsed time);
+    ``done``/``total`` count what is read (a serial stream's bytes against its size, a
+    CAN log's messages, whose number is unknown until read)."""
+
     def __init__(self, enabled: bool, label: str):
         self.enabled = enabled
         self.label = label
-        self.last = 0.0
-        self.width = 0
+        self.bar = None
+        self.counting = False
 
-    def __call__(self, text: str, force: bool = False) -> None:
+    def __call__(self, text: str, force: bool = False, *, done: int | None = None,
+                 total: int | None = None, unit: str = "B") -> None:
         if not self.enabled:
             return
-        now = time.monotonic()
-        if not force and now - self.last < 0.2:
-            return
-        self.last = now
-        line = f"{self.label}: {text}"
-        sys.stderr.write("\r" + line + " " * max(0, self.width - len(line)))
-        sys.stderr.flush()
-        self.width = len(line)
+        from tqdm import tqdm
+
+        counting = done is not None
+        if self.bar is None or counting != self.counting:
+            self.done()
+            fmt = None if counting else "{desc} [{elapsed}]"
+            self.bar = tqdm(total=total, desc=f"{self.label}: {text}", unit=unit,
+                            unit_scale=True, leave=False, dynamic_ncols=True, bar_format=fmt)
+            self.counting = counting
+        else:
+            self.bar.set_description_str(f"{self.label}: {text}", refresh=False)
+        if counting:
+            self.bar.update(done - self.bar.n)  # tqdm redraws at most every 0.1 s
+        else:
+            self.bar.refresh()
 
     def done(self) -> None:
-        if self.enabled and self.width:
-            sys.stderr.write("\r" + " " * self.width + "\r")
-            sys.stderr.flush()
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 def read_samples(path, *, layout=None, progress=None) -> Samples:
@@ -317,7 +329,7 @@ def _read_serial(path, progress):
                 col.feed(item)
         done += len(data)
         if progress:
-            progress(f"reading {100 * done / max(size, 1):.0f} %")
+            progress("reading", done=done, total=size)
     for item in dec.flush():
         if not isinstance(item, DecodeError):
             col.feed(item)
@@ -352,7 +364,7 @@ def _read_can(path, layout, progress):
                     col.feed(item)
         n += len(buf)
         if progress:
-            progress(f"reading {n} CAN messages")
+            progress("reading CAN messages", done=n, unit=" msg")
     if col.frames == 0:
         raise ValueError(f"{path}: no accel-rt sample frames among {n} CAN messages (ids "
                          f"from protocol.can_base_id; foreign ids: {dec.stats.foreign_ids})")
@@ -499,7 +511,9 @@ def run(args) -> int:
         print(ln)
     print(f"wrote {out}" + (f" (full configuration from {args.config})" if base else ""))
     if args.plot:
-        _plot(args.kind, res, angle, index * delta0, args.plot)
+        from ..plots import calibration_plot  # matplotlib only when asked
+
+        calibration_plot(args.kind, res, angle, index * delta0, args.plot)
         print(f"plot: {args.plot}")
     return 4 if s.defects else 0
 
@@ -551,59 +565,3 @@ def _noise_summary(r):
                    f"{a.bias_instability_tau:.3g} s), random walk K = {a.random_walk:.3g} "
                    "rad/√s")
     return out
-
-
-def _plot(kind, res, angle, t, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if kind == "ringdown":
-        fig, ax = plt.subplots(3, 1, figsize=(9, 9), constrained_layout=True)
-        step = max(1, angle.size // 20000)
-        ax[0].plot(t[::step], angle[::step], ".", ms=1, label="data")
-        ax[0].plot(t[::step], res.model(t)[::step], "-", lw=0.6, label="fit")
-        ax[0].set(ylabel="angle, rad", title=f"ring-down: f = {res.frequency_hz:.8g} Hz, "
-                  f"ξ = {res.xi:.4g}")
-        ax[0].legend(loc="upper right")
-        ax[1].plot(t[::step], res.residuals[::step], ".", ms=1)
-        ax[1].set(ylabel="residual, rad", xlabel="t, s",
-                  title=f"residual RMS {res.residual_rms:.3g} rad")
-        c = res.frequency_check
-        if c is not None:
-            a2 = c.amplitudes**2
-            ax[2].errorbar(a2, c.frequencies / (2 * np.pi), c.frequencies_stderr / (2 * np.pi),
-                           fmt="o", ms=3, label="sub-window fits")
-            xs = np.linspace(0, a2.max() * 1.05, 50)
-            wd = res.omega * math.sqrt(1 - res.xi**2)
-            ax[2].plot(xs, wd * (1 - xs / 16) / (2 * np.pi), "-", label="ω_d(1 − A²/16)")
-            ax[2].plot(xs, c.omega * math.sqrt(1 - res.xi**2) * (1 - c.coefficient * xs)
-                       / (2 * np.pi), "--", label=f"fit c = {c.coefficient:.4g}")
-            ax[2].set(xlabel="A², rad²", ylabel="frequency, Hz")
-            ax[2].legend()
-        else:
-            ax[2].set_axis_off()
-    else:
-        fig, ax = plt.subplots(3, 1, figsize=(9, 10), constrained_layout=True)
-        ax[0].loglog(res.frequencies, res.periodogram, ".", ms=3, label="periodogram")
-        ax[0].loglog(res.frequencies, res.spectrum, "-", label="white + AR(1) fit")
-        ax[0].set(xlabel="f, Hz", ylabel="PSD, rad²/Hz",
-                  title=f"σ_AS = {res.sigma_white:.4g} rad, σ_d = {res.sigma_ar1:.4g} rad, "
-                  f"ρ = {res.rho:.4f}")
-        ax[0].legend()
-        L = min(res.autocovariance.size, max(int(10 * res.correlation_time / res.delta0), 50))
-        lag = np.arange(L)
-        ax[1].plot(lag * res.delta0, res.autocovariance[:L], ".", ms=3, label="sample")
-        ax[1].plot(lag * res.delta0, res.model_autocovariance(L), "-", label="model")
-        ax[1].set(xlabel="lag, s", ylabel="autocovariance, rad²")
-        ax[1].legend()
-        a = res.allan
-        if a is not None:
-            ax[2].errorbar(a.tau, a.adev, a.adev_err, fmt="o", ms=3, label="overlapping ADEV")
-            ax[2].loglog(a.tau, a.model(), "-", label="IEEE-952 terms fit")
-            ax[2].loglog(a.tau, a.white_noise / np.sqrt(a.tau), ":", label="N/√τ")
-            ax[2].set(xscale="log", yscale="log", xlabel="τ, s", ylabel="Allan deviation, rad")
-            ax[2].legend()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
