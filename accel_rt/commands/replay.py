@@ -318,7 +318,7 @@ def run(args) -> int:
                   args.dbc_unit, **dbc_limit(args))
     writer = _Writer(args, _plan_outputs(args, paths))
     results = replay_files(paths, opt, jobs=max(1, args.jobs),
-                           writer=None if args.publish else writer)
+                           writer=None if args.publish else writer, progress=progress)
     status = 0
     for _path, res, err, nothing in results:
         if res is None:

@@ -299,7 +299,7 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     # a v3 capture says where the live run flushed its decoder after a silence; older
     # ones only give the times, from which the silence is inferred
     infer_flush = dec is not None and not inp.flushes_recorded
-    for kind, t, chunk in _progress(chunks, opt.progress, inp.path.name):
+    for kind, t, chunk in _progress(chunks, opt.progress, inp, pipe):
         clock.now = t
         if first:
             rt.last_health = t
@@ -327,7 +327,7 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     outputs: list = []
     mask = (1 << inp.index_bits) - 1
     last_t = None
-    for times, items in _progress(inp.batches(), opt.progress, inp.path.name):
+    for times, items in _progress(inp.batches(), opt.progress, inp, pipe):
         stimes = getattr(inp, "stimes", None)  # per-sample times of merged CAN runs
         n_items = len(items)
         is_block = [type(it) is SampleBlock for it in items]
@@ -623,6 +623,7 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
     n = len(cols["sample_index"])
     d["estimates"] = n
     d["hop"] = hop
+    d["window"] = pipe.est.window  # K: estimates closer than this share samples
     if n:
         a = cols["acceleration"]
         f = cols["flags"]
@@ -652,14 +653,57 @@ def _median(v) -> float:
     return lo if lo == hi else float(np.median(v))
 
 
-def _progress(it, show: bool, name: str):
+def _progress(it, show: bool, inp, pipe):
+    """The reads of one file, with a tqdm bar on stderr when ``show`` (``--progress``;
+    on a TTY by default): a serial capture's bytes against the total its index gives,
+    a CAN log's messages (their number is unknown until read), and the samples fed so
+    far. The bar is updated at most every 0.1 s (the exact mode yields per record)."""
     if not show:
         return it
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return it
-    return tqdm(it, desc=name, unit=" batch", leave=False)
+    from tqdm import tqdm
+
+    serial = inp.kind == "serial"
+    # the capture's index (cached: the reads use it too) knows every record's length
+    total = sum(int(sum(pc.lens)) for pc in inp._index() if pc is not None) if serial \
+        else None
+    bar = tqdm(total=total, desc=inp.path.name, unit="B" if serial else " msg",
+               unit_scale=True, leave=False, dynamic_ncols=True)
+
+    def reads():
+        last = 0.0
+        try:
+            for x in it:
+                yield x
+                now = time.perf_counter()
+                if now - last >= 0.1:
+                    last = now
+                    bar.update((inp.bytes if serial else inp.messages) - bar.n)
+                    bar.set_postfix_str(f"{pipe.stats.samples_in:,} samples", refresh=False)
+        finally:
+            bar.close()
+
+    return reads()
+
+
+def _files_progress(results, total: int, show: bool | None):
+    """The results of several files, with a tqdm bar over them (files done of the total,
+    samples so far): ``show`` None means on a TTY (tqdm's own check)."""
+    if show is False or total <= 1:
+        return results
+    from tqdm import tqdm
+
+    bar = tqdm(results, total=total, desc="replay", unit=" file", leave=False,
+               disable=None if show is None else False, dynamic_ncols=True)
+
+    def done():
+        samples = 0
+        for r in bar:
+            if r[1] is not None:
+                samples += r[1].summary["pipeline"]["samples_in"]
+                bar.set_postfix_str(f"{samples:,} samples", refresh=False)
+            yield r
+
+    return done()
 
 
 # -- several files -----------------------------------------------------------------------
@@ -676,18 +720,19 @@ def _one(args):
 
 
 def replay_files(paths, opt: ReplayOptions | None = None, *, jobs: int | None = None,
-                 writer=None) -> list:
+                 writer=None, progress: bool | None = None) -> list:
     """Replay each file independently, in parallel (processes) when there are several.
 
     Returns ``[(path, ReplayResult | None, error_or_writer_result, nothing_usable)]`` in
     the order given, whatever order the workers finish in. ``writer(result)``, if given,
     runs in the worker (outputs are written there; the arrays are not sent back).
+    ``progress``: a bar over the files when there are several (None: on a TTY).
     """
     opt = opt or ReplayOptions()
     paths = [str(p) for p in paths]
     jobs = jobs or min(2, os.cpu_count() or 1)
     work = [(p, opt, writer) for p in paths]
     if len(paths) <= 1 or jobs <= 1:
-        return [_one(w) for w in work]
+        return list(_files_progress(map(_one, work), len(paths), progress))
     with ProcessPoolExecutor(max_workers=min(jobs, len(paths))) as ex:
-        return list(ex.map(_one, work))
+        return list(_files_progress(ex.map(_one, work), len(paths), progress))
