@@ -169,3 +169,49 @@ def test_calibration_plots(tmp_path, fits):
     assert (tmp_path / "nz.png").read_bytes()[:8] == PNG
     _no_offset(fig)
     assert "µrad²" in fig.axes[1].get_ylabel()
+
+
+# -- progress bars (tqdm): with totals when asked, nothing on a non-TTY by default -------
+
+
+def test_replay_progress_bars(tmp_path, capsys):
+    from tqdm import tqdm
+
+    from accel_rt.replay import ReplayOptions, replay_file, replay_files, synth
+
+    counts, dt = synth.angles(3000, seed=9)
+    cap = tmp_path / "a.artcap"
+    synth.write_serial_capture(cap, synth.frames(counts, dt, 10))
+    (tmp_path / "cfg.toml").write_text("[estimator]\nwindow = 200\n")
+    opt = ReplayOptions(config=str(tmp_path / "cfg.toml"))
+    quiet = replay_file(cap, opt)
+    assert capsys.readouterr().err == ""
+    opt.progress = True
+    res = replay_file(cap, opt)
+    err = capsys.readouterr().err
+    # the bar's total is the capture's bytes, known from its index before reading
+    assert "a.artcap:" in err and f"/{tqdm.format_sizeof(res.summary['bytes'])} [" in err
+    assert np.array_equal(res.columns["acceleration"], quiet.columns["acceleration"])
+    opt.progress = False
+    replay_files([cap, cap], opt, jobs=1)  # progress None: on a TTY only
+    assert capsys.readouterr().err == ""
+    out = replay_files([cap, cap], opt, jobs=1, progress=True)
+    err = capsys.readouterr().err
+    assert "replay:" in err and "| 0/2 [" in err
+    assert [r[1] is not None for r in out] == [True, True]
+
+
+def test_calibrate_progress_bar(tmp_path, capsys, fits):
+    from accel_rt.cli import main
+
+    rd = fits[0]
+    p = tmp_path / "rd.npz"
+    np.savez(p, angle=rd.angle, delta0=1e-3)
+    assert main(["calibrate", "ringdown", str(p), "--out", str(tmp_path / "a.toml")]) == 0
+    assert "ring-down:" not in capsys.readouterr().err  # not a TTY: no bar
+    assert main(["calibrate", "ringdown", str(p), "--out", str(tmp_path / "b.toml"),
+                 "--progress"]) == 0
+    err = capsys.readouterr().err
+    assert "accel-rt calibrate ringdown: ring-down: nonlinear least squares [" in err
+    assert "\r" in err  # tqdm redraws in place
+    assert (tmp_path / "a.toml").read_text() == (tmp_path / "b.toml").read_text()

@@ -49,6 +49,7 @@ import numpy as np
 import scipy.signal as ss
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
+from tqdm import tqdm
 
 from accel_rt import sim
 from accel_rt.estimation import WhiteNoise, WindowEstimator
@@ -176,6 +177,10 @@ def run(cfg, nls_phases, verbose=True):
     t_all = np.arange(1, kmax + 1) * DELTA0
     rows, precompute, nls_times, nls_nfev = [], [], [], []
     eq17_err = 0.0
+    # a bar over the configurations on a TTY only (stderr; tqdm's disable=None)
+    bar = tqdm(total=len(cfg["freqs"]) * len(cfg["xis"]) * len(cfg["amps_deg"])
+               * len(cfg["windows"]), unit=" config", leave=False,
+               disable=None if verbose else True)
     for f in cfg["freqs"]:
         omega = 2 * np.pi * f
         bw = Butterworth(f)
@@ -229,8 +234,10 @@ def run(cfg, nls_phases, verbose=True):
                             bias["ode-nls"].append(pz[0] - ALPHA_H)
                     worst = {m: float(np.max(np.abs(v))) for m, v in bias.items()}
                     rows.append(dict(f=f, K=K, A=A_deg, xi=xi, **worst))
-                    if verbose:
-                        print(f"  done f={f:g} Hz K={K} A={A_deg:g}° ξ={xi:g}", flush=True)
+                    bar.set_postfix_str(f"f={f:g} Hz K={K} A={A_deg:g}° ξ={xi:g}",
+                                        refresh=False)
+                    bar.update()
+    bar.close()
     return rows, precompute, nls_times, nls_nfev, eq17_err
 
 
@@ -249,7 +256,8 @@ def sensitivity(nls_phases, f=5.0, K=1234, A_deg=2.0):
     A = np.deg2rad(A_deg)
     omega_e = 2 * np.pi * f  # what the estimators are told
     rows = []
-    for xi_t, xi_e, eps in SENS_CASES:
+    for xi_t, xi_e, eps in tqdm(SENS_CASES, desc="sensitivity", unit=" case", leave=False,
+                                disable=None):
         omega_t = omega_e * (1.0 + eps)
         mk = dict(noise=WhiteNoise(1e-6), xi=xi_e)
         lin = WindowEstimator(omega_e, DELTA0, K, basis="linear", compensation="paper", **mk)
@@ -355,7 +363,7 @@ def main(argv=None):
                          "ode-nls on 1 phase")
     ap.add_argument("--nls-phases", type=int, default=None,
                     help="phases per configuration for ode-nls (default 2; 1 with --quick)")
-    ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar (shown on a TTY)")
     ap.add_argument("--sensitivity-only", action="store_true",
                     help="only the table of sensitivity to the a-priori ω, ξ")
     args = ap.parse_args(argv)

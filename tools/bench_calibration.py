@@ -14,9 +14,11 @@ reported standard uncertainty, and the targets of issue 7 (ω 1e-5 relative, ξ 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
+from tqdm import tqdm
 
 from accel_rt import sim
 from accel_rt.estimation import fit_noise, fit_ringdown
@@ -26,12 +28,23 @@ F = 5.0
 NOISE = dict(sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95)
 
 
+def _bar(total: int, what: str):
+    """A bar over the fits on a TTY only (stderr; tqdm's disable=None): logs stay clean."""
+    return tqdm(total=total, desc=what, unit=" fit", leave=False, disable=None)
+
+
+def _row(bar, text: str) -> None:
+    bar.write(text, file=sys.stdout)
+    sys.stdout.flush()
+
+
 def ringdown_rows(lengths, seeds, xis):
     w = 2 * np.pi * F
     print("## Ring-down (f = 5 Hz, 2°, δ0 = 1 ms)\n")
     print("| ξ | length s | periods | max |Δω/ω| | mean σ_ω/ω | max |Δξ/ξ| | mean σ_ξ/ξ "
           "| c (1/16 = 0.0625) ± σ, mean | fit s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|", flush=True)
+    bar = _bar(len(xis) * len(lengths) * len(seeds), "ring-down")
     for xi in xis:
         for T in lengths:
             n = int(round(T / D0))
@@ -43,6 +56,7 @@ def ringdown_rows(lengths, seeds, xis):
                 t0 = time.perf_counter()
                 r = fit_ringdown(rec.angle, D0, t=rec.t)
                 el.append(time.perf_counter() - t0)
+                bar.update()
                 ew.append(abs(r.omega / w - 1))
                 sw.append(r.omega_stderr / w)
                 ex.append(abs(r.xi / xi - 1))
@@ -51,9 +65,9 @@ def ringdown_rows(lengths, seeds, xis):
                     cs.append(r.frequency_check.coefficient)
                     css.append(r.frequency_check.coefficient_stderr)
             c = f"{np.mean(cs):.4f} ± {np.mean(css):.4f}" if cs else "—"
-            print(f"| {xi:g} | {T:g} | {F * T:.0f} | {max(ew):.1e} | {np.mean(sw):.1e} | "
-                  f"{max(ex):.1e} | {np.mean(sx):.1e} | {c} | {np.mean(el):.2f} |",
-                  flush=True)
+            _row(bar, f"| {xi:g} | {T:g} | {F * T:.0f} | {max(ew):.1e} | {np.mean(sw):.1e} "
+                 f"| {max(ex):.1e} | {np.mean(sx):.1e} | {c} | {np.mean(el):.2f} |")
+    bar.close()
     print()
 
 
@@ -61,7 +75,8 @@ def noise_rows(lengths, seeds):
     print("## Static record (σ_AS = 1e-6, σ_d = 5e-7 rad, ρ = 0.95, δ0 = 1 ms)\n")
     print("| length s | samples | max |Δσ_AS|/σ_AS | mean σ/σ_AS | max |Δσ_d|/σ_d | mean σ/σ_d "
           "| max |Δρ| | mean σ_ρ | fit s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|", flush=True)
+    bar = _bar(len(lengths) * len(seeds), "noise")
     for T in lengths:
         n = int(round(T / D0))
         es, ss, ed, sd, er, sr, el = [], [], [], [], [], [], []
@@ -71,15 +86,16 @@ def noise_rows(lengths, seeds):
             t0 = time.perf_counter()
             r = fit_noise(rec.angle, D0)
             el.append(time.perf_counter() - t0)
+            bar.update()
             es.append(abs(r.sigma_white / 1e-6 - 1))
             ss.append(r.sigma_white_stderr / 1e-6)
             ed.append(abs(r.sigma_ar1 / 5e-7 - 1))
             sd.append(r.sigma_ar1_stderr / 5e-7)
             er.append(abs(r.rho - 0.95))
             sr.append(r.rho_stderr)
-        print(f"| {T:g} | {n} | {max(es):.2%} | {np.mean(ss):.2%} | {max(ed):.2%} | "
-              f"{np.mean(sd):.2%} | {max(er):.4f} | {np.mean(sr):.4f} | {np.mean(el):.2f} |",
-              flush=True)
+        _row(bar, f"| {T:g} | {n} | {max(es):.2%} | {np.mean(ss):.2%} | {max(ed):.2%} | "
+             f"{np.mean(sd):.2%} | {max(er):.4f} | {np.mean(sr):.4f} | {np.mean(el):.2f} |")
+    bar.close()
     print()
 
 

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -88,8 +89,11 @@ def main(argv=None) -> int:
     print(f"machine reference: WindowEstimator.process over 1 M samples {ref:.3f} s "
           f"(0.13-0.15 s when this machine runs at its usual speed)")
     print(f"{'file':<28} {'MB':>6} {'bare LogReader':>16} {'replay':>16} {'ratio':>6} "
-          f"{'M samples/s':>12} {'estimates':>10}")
+          f"{'M samples/s':>12} {'estimates':>10}", flush=True)
+    # a bar over the runs on a TTY only (stderr; tqdm's disable=None): logs stay clean
+    bar = tqdm(total=len(files) * a.repeat, unit=" run", leave=False, disable=None)
     for fmt, p in files.items():
+        bar.set_description_str(p.name)
         mb = p.stat().st_size / 1e6
         tb = tr = float("inf")
         nb = 0
@@ -101,6 +105,7 @@ def main(argv=None) -> int:
             t = time.perf_counter()
             res = replay_file(p, ReplayOptions())
             tr = min(tr, time.perf_counter() - t)
+            bar.update()
         ns = res.summary["pipeline"]["samples_in"]
         if fmt == "artcap":
             bare_s = "—"
@@ -108,8 +113,9 @@ def main(argv=None) -> int:
         else:
             bare_s = f"{nb / tb / 1e3:.0f} k msg/s"
             ratio = f"{tb / tr:.0%}"
-        print(f"{p.name:<28} {mb:6.1f} {bare_s:>16} {ns / tr / 1e3:>11.0f} k/s {ratio:>6} "
-              f"{ns / tr / 1e6:12.2f} {len(res):10d}", flush=True)
+        bar.write(f"{p.name:<28} {mb:6.1f} {bare_s:>16} {ns / tr / 1e3:>11.0f} k/s "
+                  f"{ratio:>6} {ns / tr / 1e6:12.2f} {len(res):10d}", file=sys.stdout)
+    bar.close()
     return 0
 
 
