@@ -75,12 +75,13 @@ def _log_factors(n: int) -> np.ndarray:
     return m[(m >= 1) & (2 * m <= n - 1)]
 
 
-def _evenly_spaced_run(index: np.ndarray) -> tuple[int, int, int]:
-    """(start, stop, hop) of the longest run of estimates evenly spaced by the median
-    step (gaps and restarts break the series an Allan deviation needs)."""
+def _evenly_spaced_run(index: np.ndarray, finite: np.ndarray) -> tuple[int, int, int]:
+    """(start, stop, hop) of the longest run of finite estimates evenly spaced by the
+    median step (gaps, restarts and NaN estimates break the series an Allan deviation
+    needs)."""
     step = np.diff(index)
     hop = int(np.median(step)) if step.size else 1
-    brk = np.flatnonzero(step != hop)
+    brk = np.flatnonzero((step != hop) | ~finite[1:] | ~finite[:-1])
     edges = np.concatenate(([0], brk + 1, [index.size]))
     k = int(np.argmax(np.diff(edges)))
     return int(edges[k]), int(edges[k + 1]), max(hop, 1)
@@ -103,9 +104,8 @@ def independent_adev(sample_index, acceleration, delta0: float,
     a = np.asarray(acceleration, float)
     if idx.size < _MIN_POINTS:
         return None
-    lo, hi, hop = _evenly_spaced_run(idx)
+    lo, hi, hop = _evenly_spaced_run(idx, np.isfinite(a))
     y = a[lo:hi]
-    y = y[np.isfinite(y)] if not np.isfinite(y).all() else y
     d = 1 if window is None else max(1, -(-int(window) // hop))
     n_dec = y.size // d
     independent = window is not None

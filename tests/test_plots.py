@@ -118,6 +118,11 @@ def test_independent_adev_is_over_disjoint_windows():
     raw = allan_deviation(c["acceleration"], 50 * res.delta0)
     assert raw.adev[0] == pytest.approx(0.5 * std, rel=0.08)
     assert raw.adev[1] > raw.adev[0]
+    # a NaN estimate (a clamped output) breaks the series: the longer side is used
+    a = c["acceleration"].copy()
+    a[15000] = np.nan
+    cut = plots.independent_adev(c["sample_index"], a, res.delta0, 200)
+    assert cut.count == 15000 and np.isfinite(cut.adev).all()
 
 
 def test_adev_without_window_or_too_short_is_noted(tmp_path):
