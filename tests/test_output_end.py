@@ -34,7 +34,7 @@ from firmware_protocol import (
 )
 
 K = 200
-TOML = f'[estimator]\nwindow = {K}\ncompensation = "paper"\nmax_gap = 20\n'
+TOML = f'[estimator]\nwindow = {K}\nbasis = "linear"\ncompensation = "paper"\nmax_gap = 20\n'
 
 
 def frames(n_frames: int, per: int) -> list[bytes]:

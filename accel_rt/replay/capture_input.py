@@ -84,6 +84,13 @@ class SerialCaptureInput(InputBase):
         self._pieces: list[_Piece] | None = None
         self._context = None  # (time, DeviceInfo) when the recording starts mid-way
 
+    progress_unit = "B"
+
+    def progress(self) -> tuple[int, int]:
+        """(record bytes read so far, their total from the index)."""
+        total = sum(int(sum(pc.lens)) for pc in self._index() if pc is not None)
+        return self.bytes, total
+
     # -- the index ---------------------------------------------------------------------
     def _index(self) -> list[_Piece]:
         if self._pieces is not None:

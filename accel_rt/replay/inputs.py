@@ -318,3 +318,11 @@ class InputBase:
     def flushes_recorded(self) -> bool:
         """True when the input records where the live run flushed its decoder."""
         return False
+
+    #: what ``progress()`` counts (a progress bar's unit)
+    progress_unit = " msg"
+
+    def progress(self) -> tuple[int, int | None]:
+        """(read so far, total or None when unknown until read), in ``progress_unit``
+        (a log's messages: their number is unknown until it is read)."""
+        return 0, None

@@ -80,6 +80,10 @@ class _Skips(InputBase):
     def frames_read(self) -> int:
         return self.messages
 
+    def progress(self) -> tuple[int, None]:
+        """(messages read so far, None: a log's length is unknown until it is read)."""
+        return self.messages, None
+
     def data_ids(self) -> list[str]:
         """The data frames' ids seen, as text (29-bit ids with 8 hex digits)."""
         n = Counter(self.ids_seen)
