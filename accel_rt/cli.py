@@ -90,58 +90,43 @@ def _read_command(module: str) -> CommandInfo:
     return CommandInfo(consts["NAME"], consts["HELP"], doc, module)
 
 
-class _LazyCommands(argparse._SubParsersAction):
-    """The subcommands' parsers, each filled in (its module imported, ``add_arguments``
-    called, ``func`` set to its ``run``) only when argparse reaches its name: ``accel-rt
-    --help`` lists the commands from :func:`discover_commands` alone, ``accel-rt run …``
-    imports ``run`` and nothing else."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.modules: dict[str, str] = {}  # command name → module, not yet imported
-
-    def add_command(self, cmd: CommandInfo) -> argparse.ArgumentParser:
-        p = self.add_parser(cmd.name, help=cmd.help, description=cmd.doc)
-        self.modules[cmd.name] = cmd.module
-        return p
-
-    def complete(self, name: str) -> argparse.ArgumentParser:
-        """The parser of command ``name`` with its arguments (imports its module once)."""
-        p = self._name_parser_map[name]
-        module = self.modules.pop(name, None)
-        if module is not None:
-            mod = importlib.import_module(module)
-            mod.add_arguments(p)
-            p.set_defaults(func=mod.run)
-        return p
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        if values and values[0] in self._name_parser_map:
-            self.complete(values[0])
-        super().__call__(parser, namespace, values, option_string)
+def _command_named(argv, names) -> str | None:
+    """The subcommand ``argv`` asks for: its first word that is not an option (the
+    top-level options take no value), when that is a command's name."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in names else None
+    return None
 
 
-def build_parser(complete: bool = False) -> argparse.ArgumentParser:
-    """The ``accel-rt`` parser. The subcommands' own arguments are added when a command
-    is parsed (lazily); ``complete=True`` adds every command's now (imports them all)."""
+def build_parser(argv=None, complete: bool = False) -> argparse.ArgumentParser:
+    """The ``accel-rt`` parser for the command line ``argv`` (default ``sys.argv[1:]``).
+
+    Every command is listed (NAME, HELP from :func:`discover_commands`); only the one
+    ``argv`` names gets its own arguments, i.e. only its module is imported: ``accel-rt
+    --help`` imports none, ``accel-rt run …`` imports ``run`` and nothing else.
+    ``complete=True`` adds every command's arguments (imports them all)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     ap = argparse.ArgumentParser(prog="accel-rt", description=(
         "Real-time acceleration from a pendulous accelerometer's angle samples."))
     ap.add_argument("--version", action="version", version=f"accel-rt {__version__}")
     ap.add_argument("--debug", action="store_true", help="print the traceback of an "
                     f"internal error or a refused input (also {DEBUG_ENV}=1)")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND",
-                            action=_LazyCommands)
-    for cmd in discover_commands():
-        sub.add_command(cmd)
-    if complete:
-        for name in list(sub.modules):
-            sub.complete(name)
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    found = discover_commands()
+    wanted = _command_named(argv, {c.name for c in found})
+    for cmd in found:
+        p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.doc)
+        if complete or cmd.name == wanted:
+            mod = importlib.import_module(cmd.module)
+            mod.add_arguments(p)
+            p.set_defaults(func=mod.run)
     return ap
 
 
 def main(argv=None) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser(argv).parse_args(argv)
     except KeyboardInterrupt:  # SIGINT while the command's module imports (scipy, numba)
         print("accel-rt: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -149,7 +134,7 @@ def main(argv=None) -> int:
     name = f"accel-rt {args.command}"
     saved = os.environ.get(MEMORY_BUDGET_ENV)
     try:
-        from .commands._common import check_number  # light: no numpy, no scipy
+        from .commands import check_number  # light: no numpy, no scipy
 
         budget = getattr(args, "memory_budget", None)
         if budget is not None:  # the command and its worker processes (replay) see it

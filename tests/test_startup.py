@@ -65,7 +65,8 @@ def test_a_command_imports_only_itself():
                 main(["emulate", "--help"])
             except SystemExit:
                 pass
-        cmds = sorted(m for m in sys.modules if m.startswith("accel_rt.commands."))
+        cmds = sorted(m for m in sys.modules if m.startswith("accel_rt.commands.")
+                      and m != "accel_rt.commands._common")  # the light shared helpers
         assert cmds == ["accel_rt.commands.emulate"], cmds
         """)
     _modules_after(code)
@@ -89,7 +90,8 @@ def test_discovery_reads_what_the_modules_say():
 
 def test_lazy_and_complete_parsers_parse_alike():
     argv = ["replay", "a.artcap", "--hop", "5", "--csv", "o.csv"]
-    lazy, full = build_parser().parse_args(argv), build_parser(complete=True).parse_args(argv)
+    lazy, full = build_parser(argv).parse_args(argv), \
+        build_parser(argv, complete=True).parse_args(argv)
     assert vars(lazy) == vars(full)
 
 

@@ -193,6 +193,12 @@ class WindowEstimator:
         return self._cov
 
     @property
+    def bias_map(self):
+        """The compensation's closed form Δα_H(α̂_C, α̂_S) (``paper_compensation``'s or a
+        ``RefinedCompensation``), None for ``compensation="none"``."""
+        return self._compensate
+
+    @property
     def refined_fit_error(self) -> float | None:
         """Worst misfit (rad) of the refined bias map over its training swings."""
         return getattr(self._compensate, "fit_error", None)

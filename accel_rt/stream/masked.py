@@ -75,7 +75,7 @@ class MaskedSolver:
         self._cache_columns = int(cache_columns)
         self._rinv = None
         self._est = est
-        comp = est._compensate
+        comp = est.bias_map
         #: the masked windows' exact refined compensation (None for "none" / "paper": those
         #: keep the full-window closed form)
         self.compensation = (MaskedCompensation(comp, self.D, A, self._solve)
