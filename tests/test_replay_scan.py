@@ -64,6 +64,20 @@ def test_crc8_rows_is_the_protocol_crc_per_row(sc):
         assert sc.crc8_rows(offset, rows, sc.T8).tolist() == want
 
 
+def test_the_decoders_crc8_rows_and_its_numpy_reference_agree():
+    """``decode.crc8_rows`` (compiled, what the CAN bulk decoder uses) and the numpy
+    table reference give the protocol's CRC-8/AUTOSAR (crcmod) for every row, including
+    the published check value's payload."""
+    from accel_rt.replay.decode import crc8_rows, crc8_rows_numpy
+
+    rng = np.random.default_rng(2)
+    rows = rng.integers(0, 256, (200, 8)).astype(np.uint8)
+    for offset in (0, 1, 5, 10):
+        want = [crc8_autosar(bytes((offset,)) + r[1:].tobytes()) for r in rows]
+        assert crc8_rows(offset, rows).tolist() == want
+        assert crc8_rows_numpy(offset, rows).tolist() == want
+
+
 def test_scan_stops_at_the_first_damaged_frame(sc):
     """Random sample frames back to back; one random bit flipped: the scan returns
     exactly the frames before the damaged one (every flip breaks the sync, the header

@@ -20,7 +20,6 @@ from firmware_protocol import (
     SampleBlock,
     SerialDecoder,
     UnknownFrame,
-    crc8_autosar,
     crc16_ccitt_false,
     crc32c,
 )
@@ -254,36 +253,20 @@ def crc8_table() -> np.ndarray:
 
 
 _T8 = crc8_table()
-# self-check against the protocol's own CRC (crcmod): the table must reproduce it
-_probe = bytes(range(1, 8))
 
 
 def crc8_rows(offset: int, rows: np.ndarray) -> np.ndarray:
-    """E2E CRC of each payload row (DataID = ``offset``, then bytes 1..n-1); compiled when
-    numba is there (checked against the table below at import)."""
-    sc = _scanner()
-    if sc is not None:
-        return sc.crc8_rows(offset, np.ascontiguousarray(rows), _T8)
-    return _crc8_rows_numpy(offset, rows)
+    """E2E CRC of each payload row (DataID = ``offset``, then bytes 1..n-1), compiled
+    (``_scan.crc8_rows``; its warm-up and tests/test_replay_scan.py check it against the
+    protocol's CRC, crcmod's, and :func:`crc8_rows_numpy`)."""
+    return _scanner().crc8_rows(offset, np.ascontiguousarray(rows), _T8)
 
 
-def _crc8_rows_numpy(offset: int, rows: np.ndarray) -> np.ndarray:
+def crc8_rows_numpy(offset: int, rows: np.ndarray) -> np.ndarray:
+    """:func:`crc8_rows` in numpy table lookups: the reference the compiled one is tested
+    against."""
     crc = np.full(rows.shape[0], 0xFF ^ offset, dtype=np.uint8)
     crc = _T8[crc]
     for j in range(1, rows.shape[1]):
         crc = _T8[crc ^ rows[:, j]]
     return crc ^ np.uint8(0xFF)
-
-
-def _check_table() -> None:
-    rows = np.frombuffer(b"\x00" + _probe, dtype=np.uint8).reshape(1, 8)
-    rnd = np.random.default_rng(1).integers(0, 256, (64, 64)).astype(np.uint8)
-    for off in (0, 1, 5):
-        want = crc8_autosar(bytes((off,)) + _probe)
-        if int(crc8_rows(off, rows)[0]) != want or int(_crc8_rows_numpy(off, rows)[0]) != want:
-            raise RuntimeError("CRC-8/AUTOSAR table does not match firmware_protocol")
-        if not np.array_equal(crc8_rows(off, rnd), _crc8_rows_numpy(off, rnd)):
-            raise RuntimeError("compiled CRC-8/AUTOSAR disagrees with the table")
-
-
-_check_table()
