@@ -249,6 +249,8 @@ MAX_REFINED_PERIOD = 1e6
 
 def _validate(cfg: Config) -> Config:
     i, n, e, p = cfg.instrument, cfg.noise, cfg.estimator, cfg.protocol
+    # δ0 = 0 is refused by its own check below; the list is built first, so no 1/0 here
+    nyquist = 0.5 / i.delta0 if i.delta0 else math.inf
     d_lo, d_hi = DELTA0_RANGE
     l_lo, l_hi = ANGLE_LSB_RANGE
     s_lo, s_hi = SIGMA_RANGE
@@ -288,9 +290,9 @@ def _validate(cfg: Config) -> Config:
          f"|Δω| must be ≤ ω/2 = {0.5 * i.omega:.6g} rad/s (a first-order frequency error)"),
         (len(e.nuisance_hz) <= MAX_NUISANCE, "estimator.nuisance_hz",
          list(e.nuisance_hz), f"at most {MAX_NUISANCE} frequencies"),
-        (all(0 < f < 0.5 / i.delta0 for f in e.nuisance_hz), "estimator.nuisance_hz",
+        (all(0 < f < nyquist for f in e.nuisance_hz), "estimator.nuisance_hz",
          list(e.nuisance_hz),
-         f"each frequency must lie in (0, 1/(2·δ0)) = (0, {0.5 / i.delta0:g}) Hz"),
+         f"each frequency must lie in (0, 1/(2·δ0)) = (0, {nyquist:g}) Hz"),
         (1 <= e.hop <= MAX_HOP, "estimator.hop", e.hop, f"must be in [1, {MAX_HOP}]"),
         (0 <= e.max_gap <= MAX_GAP, "estimator.max_gap", e.max_gap,
          f"must be in [0, {MAX_GAP}] samples"),

@@ -50,3 +50,14 @@ def test_missing_and_malformed_files(tmp_path):
     bad.write_text("[instrument\nxi = ")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(bad)
+
+
+def test_a_zero_sample_interval_is_refused_in_words(tmp_path):
+    """δ0 = 0 (found by the config fuzzer: the checks divided by δ0 before refusing it):
+    one sentence naming the key, no ZeroDivisionError."""
+    from accel_rt.config import load_config
+
+    path = tmp_path / "c.toml"
+    path.write_text("[instrument]\ndelta0 = 0\n[estimator]\nnuisance_hz = [50.0]\n")
+    with pytest.raises(ValueError, match=r"instrument\.delta0 = 0"):
+        load_config(path)
