@@ -424,6 +424,13 @@ def encode_can(
     become their parts, all carrying ``counter``. Indices are truncated to 16 bits. An
     Output acceleration outside int48 is saturated and the FAULT flag set; a DeviceInfo
     sample format >= 16 (4 bits on CAN) raises ValueError.
+
+    Examples
+    --------
+    >>> from firmware_protocol import Output
+    >>> msgs = encode_can(Output(1, 7, 9_806_650_000, 1e-6, 0.02, 2))
+    >>> [hex(m.arbitration_id) for m in msgs]  # ART_OutputAccel, _Quality, _Swing
+    ['0x102', '0x103', '0x104']
     """
     ext = layout.extended_id
     if type(frame) is SampleBlock:
@@ -498,6 +505,16 @@ class CanDecoder:
     is not counter-checked, nor is any sensor message after an ART_InfoIdentity with Boot
     (the device restarted its counters at 0). A DeviceInfo whose protocol major is not
     PROTOCOL_MAJOR is dropped and reported as UNSUPPORTED_VERSION.
+
+    Examples
+    --------
+    >>> from firmware_protocol import Output, encode_can
+    >>> dec = CanDecoder()
+    >>> out = []
+    >>> for m in encode_can(Output(1, 7, 9_806_650_000, 1e-6, 0.02, 2)):
+    ...     out += dec.feed(m)
+    >>> out[0].acceleration_nms2, out[0].flags  # the Output again, from its 3 parts
+    (9806650000, 2)
     """
 
     def __init__(

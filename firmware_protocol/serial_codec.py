@@ -102,6 +102,13 @@ def encode_serial(frame: Frame) -> bytes:
 
     Raises ValueError when a field does not fit its wire type (e.g. more than
     MAX_SERIAL_SAMPLES samples, an angle outside int32).
+
+    Examples
+    --------
+    >>> from firmware_protocol import SampleBlock
+    >>> frame = encode_serial(SampleBlock(7, (1, -2, 3), 1))
+    >>> len(frame), frame[:2].hex()  # 8-byte header, 12 + 4·3 payload, CRC-32C
+    (36, 'a55a')
     """
     try:
         if type(frame) is SampleBlock:
@@ -203,6 +210,14 @@ class SerialDecoder:
 
     Memory is bounded: the buffer never holds more than MAX_FRAME_LEN - 1 bytes between
     calls, plus the chunk being fed. Counters are in ``stats`` (DecoderStats).
+
+    Examples
+    --------
+    >>> from firmware_protocol import SampleBlock, encode_serial
+    >>> data = encode_serial(SampleBlock(7, (1, -2, 3), 1))
+    >>> dec = SerialDecoder()
+    >>> list(dec.feed(data[:5])), list(dec.feed(data[5:]))  # bytes in any pieces
+    ([], [SampleBlock(first_index=7, angles=(1, -2, 3), status=1, device_time_us=None)])
     """
 
     def __init__(self, policy: ErrorPolicy = ErrorPolicy.COUNT) -> None:

@@ -599,6 +599,16 @@ def fit_ringdown(angle, delta0: float | None = None, *, t=None, t0: float = 0.0,
     ``delta0`` then defaults to the median spacing). ``progress``, if given, is called
     with a short description of each stage. Raises ValueError, in words, when the record
     is too short (< 10 periods), holds no swing, or saturates.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> omega, delta0 = 2 * np.pi * 5.0, 1e-3
+    >>> t = np.arange(20000) * delta0
+    >>> angle = 0.01 + 0.02 * np.exp(-0.002 * omega * t) * np.cos(omega * t + 0.3)
+    >>> res = fit_ringdown(angle + 1e-6 * rng.standard_normal(t.size), delta0)
+    >>> round(res.omega / (2 * np.pi), 3), round(res.xi, 4)  # f (Hz), ξ
+    (5.0, 0.002)
     """
     x = _as_record(angle)
     if x.size < 64:
@@ -1207,6 +1217,13 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
     be separated and how long a record would. "white+ar1" refuses an inseparable record;
     "white" or "ar1" fit that term alone. Raises ValueError for records that are too
     short, swing, or saturate.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> res = fit_noise(1e-6 * rng.standard_normal(50000), 1e-3, allan=False)
+    >>> res.terms, f"{res.sigma_white:.2e}"  # white noise alone explains this record
+    ('white', '1.00e-06')
     """
     x = _as_record(angle)
     if not (np.isfinite(delta0) and delta0 > 0):

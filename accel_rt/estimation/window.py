@@ -69,6 +69,43 @@ class WindowEstimator:
     every window, by the one evaluator (:mod:`accel_rt.estimation.evaluate`) that
     ``process`` and the streaming estimator share; ``finish`` (floats or arrays) and
     ``finish_states`` (the evaluator's states) are the one finishing.
+
+    Parameters
+    ----------
+    omega, delta0 : float
+        Swing frequency ω (rad/s) and sample interval δ0 (s); ω·δ0 < π.
+    window : int
+        K, samples per window (≥ 4).
+    noise : NoiseModel, optional
+        R of eq. (5); ``WhiteNoise(1.0)`` when omitted.
+    xi, basis, compensation, delta_omega, k_alpha, nuisance_hz, drift, robust, max_amplitude
+        As above.
+
+    Returns
+    -------
+    WindowEstimator
+        ``estimate(x)`` for one window, ``process(x)`` for every window of a stream
+        (a :class:`WindowEstimate` of floats or of arrays); ``weights`` D (3×K),
+        ``covariance`` (eq. 10), ``sigma_alpha_h``.
+
+    Raises
+    ------
+    ValueError
+        A parameter out of range, or a window that cannot separate its columns.
+
+    Examples
+    --------
+    A swing of 0.02 rad about a level of 0.01 rad, sampled at 1 kHz:
+
+    >>> omega, delta0 = 2 * np.pi * 5.0, 1e-3
+    >>> est = WindowEstimator(omega, delta0, 400, noise=WhiteNoise(1e-6),
+    ...                       compensation="none")
+    >>> x = 0.01 + 0.02 * np.sin(omega * delta0 * np.arange(1000) + 0.3)
+    >>> r = est.process(x)  # every window x[j : j+K]: N − K + 1 of them
+    >>> len(r.alpha_h), round(float(r.alpha_h[0]), 12), round(float(r.amplitude[0]), 12)
+    (601, 0.01, 0.02)
+    >>> f"{est.sigma_alpha_h:.3e}"  # √cov₀₀ of eq. (10), rad
+    '5.000e-08'
     """
 
     def __init__(

@@ -176,7 +176,29 @@ class _Clock:
 
 
 def replay_file(path, opt: ReplayOptions | None = None) -> ReplayResult:
-    """Replay one capture or log; raises ReplayInputError / NothingUsable / ValueError."""
+    """Replay one capture or log; raises ReplayInputError / NothingUsable / ValueError.
+
+    Examples
+    --------
+    A capture of 3000 samples (the default instrument: δ0 = 1 ms, K = 2000):
+
+    >>> import pathlib, tempfile
+    >>> from accel_rt.drivers import SerialCapture
+    >>> from firmware_protocol import DeviceInfo, SampleBlock, encode_serial
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "rec.artcap"
+    >>> i = np.arange(3000)
+    >>> counts = np.rint((0.01 + 0.02 * np.sin(2 * np.pi * 5e-3 * i)) * 1e9).astype(int)
+    >>> cap = SerialCapture(path)
+    >>> cap.put(0.0, encode_serial(DeviceInfo(1, 1_000_000, 1_000_000)))
+    >>> for k in range(0, 3000, 250):
+    ...     cap.put(k * 1e-3, encode_serial(SampleBlock(k, counts[k:k + 250].tolist(), 1)))
+    >>> cap.close()
+    >>> res = replay_file(path)
+    >>> len(res), int(res.columns["sample_index"][0])  # 1001 windows; the first ends at 1999
+    (1001, 1999)
+    >>> round(float(res.columns["alpha_0h"][0]), 6)
+    0.01
+    """
     opt = opt or ReplayOptions()
     path = Path(path)
     cfg = load_config(opt.config)

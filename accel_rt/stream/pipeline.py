@@ -128,6 +128,25 @@ class Pipeline:
     capacity, whatever ``capacity`` is, so a larger ring judges as the live one does).
     ``angle_lsb``/``delta0`` are used until a DeviceInfo supplies them
     (``require_info=False`` only).
+
+    Examples
+    --------
+    A DeviceInfo (δ0 = 1 ms, LSB 1 nrad), then 1000 samples in two sample frames:
+
+    >>> from accel_rt.estimation import WhiteNoise, WindowEstimator
+    >>> from firmware_protocol import DeviceInfo, SampleBlock
+    >>> omega, delta0 = 2 * np.pi * 5.0, 1e-3
+    >>> est = WindowEstimator(omega, delta0, 400, noise=WhiteNoise(1e-6),
+    ...                       compensation="none")
+    >>> pipe = Pipeline(est, hop=100)
+    >>> angle = 0.01 + 0.02 * np.sin(omega * delta0 * np.arange(1000) + 0.3)
+    >>> counts = np.rint(angle * 1e9).astype(int).tolist()
+    >>> r = pipe.feed([DeviceInfo(1, 1_000_000, 1_000_000), SampleBlock(0, counts[:500], 1),
+    ...                SampleBlock(500, counts[500:], 1)])
+    >>> r.index.tolist()  # the newest sample of each window, every hop = 100 samples
+    [399, 499, 599, 699, 799, 899, 999]
+    >>> pipe.outputs(r)[0].acceleration_nms2  # K_α·α̂_0H in 1e-9 m/s² (K_α = 1)
+    10000000
     """
 
     def __init__(

@@ -90,6 +90,20 @@ class SlidingEstimator:
     ``hop``: emit the windows whose position since the last restart is a multiple of
     hop (window 0 ends at the K-th sample). ``capacity`` of the ring buffer (≥ 2K).
     ``restart()`` empties the window (warm-up until K samples again).
+
+    Examples
+    --------
+    >>> from accel_rt.estimation import WhiteNoise, WindowEstimator
+    >>> omega, delta0 = 2 * np.pi * 5.0, 1e-3
+    >>> est = WindowEstimator(omega, delta0, 400, noise=WhiteNoise(1e-6),
+    ...                       compensation="none")
+    >>> x = 0.01 + 0.02 * np.sin(omega * delta0 * np.arange(1000) + 0.3)
+    >>> s = SlidingEstimator(est)
+    >>> a, b = s.push(0, x[:500]), s.push(500, x[500:])  # reads of any size
+    >>> len(a.alpha_h), len(b.alpha_h)  # the windows each read completes
+    (101, 500)
+    >>> bool(np.array_equal(np.r_[a.alpha_h, b.alpha_h], est.process(x).alpha_h))
+    True
     """
 
     def __init__(self, est: WindowEstimator, hop: int = 1, capacity: int | None = None,
