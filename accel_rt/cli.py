@@ -78,11 +78,14 @@ def _read_command(module: str) -> CommandInfo:
         if tree is not None:
             doc = ast.get_docstring(tree, clean=False)
             for node in tree.body:
-                if (isinstance(node, ast.Assign) and len(node.targets) == 1
-                        and isinstance(node.targets[0], ast.Name)
-                        and node.targets[0].id in ("NAME", "HELP")
-                        and isinstance(node.value, ast.Constant)
-                        and isinstance(node.value.value, str)):
+                if (
+                    isinstance(node, ast.Assign)
+                    and len(node.targets) == 1
+                    and isinstance(node.targets[0], ast.Name)
+                    and node.targets[0].id in ("NAME", "HELP")
+                    and isinstance(node.value, ast.Constant)
+                    and isinstance(node.value.value, str)
+                ):
                     consts[node.targets[0].id] = node.value.value
     if "NAME" not in consts or "HELP" not in consts:
         mod = importlib.import_module(module)
@@ -107,11 +110,16 @@ def build_parser(argv=None, complete: bool = False) -> argparse.ArgumentParser:
     --help`` imports none, ``accel-rt run …`` imports ``run`` and nothing else.
     ``complete=True`` adds every command's arguments (imports them all)."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    ap = argparse.ArgumentParser(prog="accel-rt", description=(
-        "Real-time acceleration from a pendulous accelerometer's angle samples."))
+    ap = argparse.ArgumentParser(
+        prog="accel-rt",
+        description=("Real-time acceleration from a pendulous accelerometer's angle samples."),
+    )
     ap.add_argument("--version", action="version", version=f"accel-rt {__version__}")
-    ap.add_argument("--debug", action="store_true", help="print the traceback of an "
-                    f"internal error or a refused input (also {DEBUG_ENV}=1)")
+    ap.add_argument(
+        "--debug",
+        action="store_true",
+        help=f"print the traceback of an internal error or a refused input (also {DEBUG_ENV}=1)",
+    )
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     found = discover_commands()
     wanted = _command_named(argv, {c.name for c in found})
@@ -153,9 +161,12 @@ def main(argv=None) -> int:
             return EXIT_REFUSED
         if debug:
             traceback.print_exc()
-        print(f"accel-rt: internal error (this is a bug, please report it): "
-              f"{type(exc).__name__}: {_one_line(exc)}; run with --debug or {DEBUG_ENV}=1 "
-              "for the traceback", file=sys.stderr)
+        print(
+            f"accel-rt: internal error (this is a bug, please report it): "
+            f"{type(exc).__name__}: {_one_line(exc)}; run with --debug or {DEBUG_ENV}=1 "
+            "for the traceback",
+            file=sys.stderr,
+        )
         return EXIT_SOFTWARE
     finally:
         if saved is None:
@@ -185,15 +196,16 @@ def describe_error(exc: BaseException) -> str | None:
     if can is not None and isinstance(exc, can.CanError):
         return f"CAN bus: {_one_line(exc)}"
     if isinstance(exc, UnicodeDecodeError):
-        return (f"an input is not UTF-8 text ({exc.reason} at byte {exc.start}); give a "
-                "text file")
+        return f"an input is not UTF-8 text ({exc.reason} at byte {exc.start}); give a text file"
     if isinstance(exc, ValueError):  # config validation, the commands' own sentences
         return _one_line(exc)
     if isinstance(exc, OSError):
         return _os_error(exc)
     if isinstance(exc, MemoryError):
-        return (f"out of memory ({_one_line(exc) or 'MemoryError'}): lower "
-                "estimator.window or estimator.hop, or free memory")
+        return (
+            f"out of memory ({_one_line(exc) or 'MemoryError'}): lower "
+            "estimator.window or estimator.hop, or free memory"
+        )
     if isinstance(exc, ImportError):
         mod = getattr(exc, "name", None)
         fix = f"pip install {mod}" if mod else "reinstall accel-rt"
@@ -219,8 +231,7 @@ def _os_error(exc: OSError) -> str:
     where = exc.filename if exc.filename is not None else None
     if exc.filename2 is not None:
         where = f"{exc.filename} → {exc.filename2}"
-    reason = _OS_FIXES.get(exc.errno) or (exc.strerror or _one_line(exc) or
-                                          type(exc).__name__)
+    reason = _OS_FIXES.get(exc.errno) or (exc.strerror or _one_line(exc) or type(exc).__name__)
     return f"{where}: {reason}" if where is not None else f"{reason} ({type(exc).__name__})"
 
 

@@ -58,8 +58,16 @@ from .estimation import (
 from .estimation.design import BASES
 from .files import InputFileError, check_input_file
 
-__all__ = ["ConfigError", "Instrument", "Noise", "Estimator", "Protocol", "Config", "DEFAULT",
-           "load_config"]
+__all__ = [
+    "ConfigError",
+    "Instrument",
+    "Noise",
+    "Estimator",
+    "Protocol",
+    "Config",
+    "DEFAULT",
+    "load_config",
+]
 
 
 class ConfigError(ValueError):
@@ -135,9 +143,18 @@ class Config:
         if "window" not in overrides:
             check_memory(self)
         kwargs = dict(
-            omega=i.omega, delta0=i.delta0, window=e.window, noise=self.noise.model(),
-            xi=i.xi, basis=e.basis, compensation=e.compensation, delta_omega=e.delta_omega,
-            k_alpha=i.k_alpha, nuisance_hz=e.nuisance_hz, drift=e.drift, robust=e.robust,
+            omega=i.omega,
+            delta0=i.delta0,
+            window=e.window,
+            noise=self.noise.model(),
+            xi=i.xi,
+            basis=e.basis,
+            compensation=e.compensation,
+            delta_omega=e.delta_omega,
+            k_alpha=i.k_alpha,
+            nuisance_hz=e.nuisance_hz,
+            drift=e.drift,
+            robust=e.robust,
         )
         kwargs.update(overrides)
         return WindowEstimator(**kwargs)
@@ -169,8 +186,7 @@ def _toml_value(v, key):
 
 DEFAULT = Config()
 
-_SECTIONS = {"instrument": Instrument, "noise": Noise, "estimator": Estimator,
-             "protocol": Protocol}
+_SECTIONS = {"instrument": Instrument, "noise": Noise, "estimator": Estimator, "protocol": Protocol}
 
 
 #: a TOML configuration or scenario larger than this is refused unread (not a config?)
@@ -226,15 +242,15 @@ def _coerce(section, key, value, default):
         return v
     if isinstance(default, tuple):
         if not isinstance(value, list) or not all(
-                isinstance(x, int | float) and not isinstance(x, bool) for x in value):
+            isinstance(x, int | float) and not isinstance(x, bool) for x in value
+        ):
             raise ConfigError(f"{name} = {_short(value)}: must be a list of numbers")
         if len(value) > _MAX_LIST:
             raise ConfigError(f"{name}: {len(value)} values, at most {_MAX_LIST} allowed")
         out = tuple(_finite(x) for x in value)
         if None in out:
             bad = value[out.index(None)]
-            raise ConfigError(f"{name} contains {_short(bad)}: every value must be a finite "
-                              "number")
+            raise ConfigError(f"{name} contains {_short(bad)}: every value must be a finite number")
         return out
     if isinstance(default, str):
         if not isinstance(value, str):
@@ -256,49 +272,114 @@ def _validate(cfg: Config) -> Config:
     s_lo, s_hi = SIGMA_RANGE
     acov = n.autocovariance
     checks = [
-        (0 < i.frequency_hz <= 1e6, "instrument.frequency_hz", i.frequency_hz,
-         "must be > 0 and ≤ 1e6 Hz"),
-        (d_lo <= i.delta0 <= d_hi, "instrument.delta0", i.delta0,
-         f"must lie in [{d_lo:g}, {d_hi:g}] s (the DeviceInfo frame carries it in ns, uint32)"),
+        (
+            0 < i.frequency_hz <= 1e6,
+            "instrument.frequency_hz",
+            i.frequency_hz,
+            "must be > 0 and ≤ 1e6 Hz",
+        ),
+        (
+            d_lo <= i.delta0 <= d_hi,
+            "instrument.delta0",
+            i.delta0,
+            f"must lie in [{d_lo:g}, {d_hi:g}] s (the DeviceInfo frame carries it in ns, uint32)",
+        ),
         (0 <= i.xi < 1, "instrument.xi", i.xi, "damping must satisfy 0 ≤ ξ < 1"),
-        (1e-9 <= abs(i.k_alpha) <= 1e9, "instrument.k_alpha", i.k_alpha,
-         "must be a non-zero scale factor with 1e-9 ≤ |K_α| ≤ 1e9 m/s² per rad"),
-        (l_lo <= i.angle_lsb <= l_hi, "instrument.angle_lsb", i.angle_lsb,
-         f"must lie in [{l_lo:g}, {l_hi:g}] rad per count (the DeviceInfo frame carries it "
-         "in fRad, uint32)"),
-        (0 <= i.device_serial < 2**32, "instrument.device_serial", i.device_serial,
-         "must fit the protocol's uint32 serial number"),
-        (n.sigma_white == 0 or s_lo <= n.sigma_white <= s_hi, "noise.sigma_white",
-         n.sigma_white, f"must be 0 or in [{s_lo:g}, {s_hi:g}] rad"),
-        (n.sigma_ar1 == 0 or s_lo <= n.sigma_ar1 <= s_hi, "noise.sigma_ar1", n.sigma_ar1,
-         f"must be 0 or in [{s_lo:g}, {s_hi:g}] rad"),
+        (
+            1e-9 <= abs(i.k_alpha) <= 1e9,
+            "instrument.k_alpha",
+            i.k_alpha,
+            "must be a non-zero scale factor with 1e-9 ≤ |K_α| ≤ 1e9 m/s² per rad",
+        ),
+        (
+            l_lo <= i.angle_lsb <= l_hi,
+            "instrument.angle_lsb",
+            i.angle_lsb,
+            f"must lie in [{l_lo:g}, {l_hi:g}] rad per count (the DeviceInfo frame carries it "
+            "in fRad, uint32)",
+        ),
+        (
+            0 <= i.device_serial < 2**32,
+            "instrument.device_serial",
+            i.device_serial,
+            "must fit the protocol's uint32 serial number",
+        ),
+        (
+            n.sigma_white == 0 or s_lo <= n.sigma_white <= s_hi,
+            "noise.sigma_white",
+            n.sigma_white,
+            f"must be 0 or in [{s_lo:g}, {s_hi:g}] rad",
+        ),
+        (
+            n.sigma_ar1 == 0 or s_lo <= n.sigma_ar1 <= s_hi,
+            "noise.sigma_ar1",
+            n.sigma_ar1,
+            f"must be 0 or in [{s_lo:g}, {s_hi:g}] rad",
+        ),
         (-1 < n.rho < 1, "noise.rho", n.rho, "must lie strictly between −1 and 1"),
-        (n.sigma_white > 0 or n.sigma_ar1 > 0 or acov, "noise.sigma_white",
-         n.sigma_white, "the noise model has zero variance; set sigma_white or sigma_ar1"),
-        (not acov or s_lo**2 <= acov[0] <= s_hi**2, "noise.autocovariance[0]",
-         acov[0] if acov else None, f"the variance must lie in [{s_lo**2:g}, {s_hi**2:g}] rad²"),
-        (not acov or max(abs(v) for v in acov) <= acov[0], "noise.autocovariance",
-         list(acov), "no lag may exceed lag 0 (the variance) in magnitude"),
-        (e.window >= 4, "estimator.window", e.window,
-         "need at least 4 samples to identify 3 unknowns"),
-        (e.window <= MAX_WINDOW, "estimator.window", e.window,
-         f"must be ≤ {MAX_WINDOW} samples"),
+        (
+            n.sigma_white > 0 or n.sigma_ar1 > 0 or acov,
+            "noise.sigma_white",
+            n.sigma_white,
+            "the noise model has zero variance; set sigma_white or sigma_ar1",
+        ),
+        (
+            not acov or s_lo**2 <= acov[0] <= s_hi**2,
+            "noise.autocovariance[0]",
+            acov[0] if acov else None,
+            f"the variance must lie in [{s_lo**2:g}, {s_hi**2:g}] rad²",
+        ),
+        (
+            not acov or max(abs(v) for v in acov) <= acov[0],
+            "noise.autocovariance",
+            list(acov),
+            "no lag may exceed lag 0 (the variance) in magnitude",
+        ),
+        (
+            e.window >= 4,
+            "estimator.window",
+            e.window,
+            "need at least 4 samples to identify 3 unknowns",
+        ),
+        (e.window <= MAX_WINDOW, "estimator.window", e.window, f"must be ≤ {MAX_WINDOW} samples"),
         (e.basis in BASES, "estimator.basis", e.basis, f"choose one of {BASES}"),
-        (e.compensation in COMPENSATIONS, "estimator.compensation", e.compensation,
-         f"choose one of {COMPENSATIONS}"),
-        (abs(e.delta_omega) <= 0.5 * i.omega, "estimator.delta_omega", e.delta_omega,
-         f"|Δω| must be ≤ ω/2 = {0.5 * i.omega:.6g} rad/s (a first-order frequency error)"),
-        (len(e.nuisance_hz) <= MAX_NUISANCE, "estimator.nuisance_hz",
-         list(e.nuisance_hz), f"at most {MAX_NUISANCE} frequencies"),
-        (all(0 < f < nyquist for f in e.nuisance_hz), "estimator.nuisance_hz",
-         list(e.nuisance_hz),
-         f"each frequency must lie in (0, 1/(2·δ0)) = (0, {nyquist:g}) Hz"),
+        (
+            e.compensation in COMPENSATIONS,
+            "estimator.compensation",
+            e.compensation,
+            f"choose one of {COMPENSATIONS}",
+        ),
+        (
+            abs(e.delta_omega) <= 0.5 * i.omega,
+            "estimator.delta_omega",
+            e.delta_omega,
+            f"|Δω| must be ≤ ω/2 = {0.5 * i.omega:.6g} rad/s (a first-order frequency error)",
+        ),
+        (
+            len(e.nuisance_hz) <= MAX_NUISANCE,
+            "estimator.nuisance_hz",
+            list(e.nuisance_hz),
+            f"at most {MAX_NUISANCE} frequencies",
+        ),
+        (
+            all(0 < f < nyquist for f in e.nuisance_hz),
+            "estimator.nuisance_hz",
+            list(e.nuisance_hz),
+            f"each frequency must lie in (0, 1/(2·δ0)) = (0, {nyquist:g}) Hz",
+        ),
         (1 <= e.hop <= MAX_HOP, "estimator.hop", e.hop, f"must be in [1, {MAX_HOP}]"),
-        (0 <= e.max_gap <= MAX_GAP, "estimator.max_gap", e.max_gap,
-         f"must be in [0, {MAX_GAP}] samples"),
-        (0 <= p.can_base_id < (1 << (29 if p.can_extended_id else 11)) - 0x10,
-         "protocol.can_base_id", p.can_base_id,
-         "must leave room for 16 ids below the top of the 11-bit (or 29-bit) id space"),
+        (
+            0 <= e.max_gap <= MAX_GAP,
+            "estimator.max_gap",
+            e.max_gap,
+            f"must be in [0, {MAX_GAP}] samples",
+        ),
+        (
+            0 <= p.can_base_id < (1 << (29 if p.can_extended_id else 11)) - 0x10,
+            "protocol.can_base_id",
+            p.can_base_id,
+            "must leave room for 16 ids below the top of the 11-bit (or 29-bit) id space",
+        ),
     ]
     for ok, key, value, reason in checks:
         if not ok:
@@ -307,7 +388,8 @@ def _validate(cfg: Config) -> Config:
     if w >= math.pi:
         raise ConfigError(
             f"instrument.frequency_hz = {i.frequency_hz!r}: ω·δ0 = {w:.3g} ≥ π, the swing is "
-            "above the Nyquist frequency of the sampling")
+            "above the Nyquist frequency of the sampling"
+        )
     period = 2 * math.pi / (i.omega * i.delta0)
     if e.compensation == "refined" and period > MAX_REFINED_PERIOD:
         # its bias map follows the estimator over one full swing period, sample by sample
@@ -315,11 +397,13 @@ def _validate(cfg: Config) -> Config:
             f"instrument.frequency_hz = {i.frequency_hz!r}: a swing period of {period:.3g} "
             f"samples is longer than the refined compensation can map (≤ "
             f"{MAX_REFINED_PERIOD:g}); check frequency_hz and delta0, or use estimator."
-            "compensation = \"paper\" or \"none\"")
+            'compensation = "paper" or "none"'
+        )
     if (i.omega + abs(e.delta_omega)) * i.delta0 >= math.pi:
         raise ConfigError(
             f"estimator.delta_omega = {e.delta_omega!r}: ω + |Δω| is above the Nyquist "
-            "frequency of the sampling")
+            "frequency of the sampling"
+        )
     return cfg
 
 
@@ -377,9 +461,11 @@ def check_memory(cfg: Config, budget_mb: float | None = None) -> None:
     e = cfg.estimator
     culprit = "estimator.hop" if e.hop > 2 * e.window and e.hop > 4096 else "estimator.window"
     value = e.hop if culprit == "estimator.hop" else e.window
-    raise ConfigError(f"{culprit} = {value} would need about {_size(need)} for the "
-                      f"estimator's weights and buffers (budget {budget:g} MB): lower "
-                      f"{culprit} or raise --memory-budget")
+    raise ConfigError(
+        f"{culprit} = {value} would need about {_size(need)} for the "
+        f"estimator's weights and buffers (budget {budget:g} MB): lower "
+        f"{culprit} or raise --memory-budget"
+    )
 
 
 def _size(n: float) -> str:
@@ -394,8 +480,9 @@ def from_dict(data: dict, source: str = "<dict>", base: Config = DEFAULT) -> Con
     sections = {}
     for section, value in data.items():
         if section not in _SECTIONS:
-            raise ConfigError(f"{section}: unknown section in {source} (known: "
-                              f"{', '.join(_SECTIONS)})")
+            raise ConfigError(
+                f"{section}: unknown section in {source} (known: {', '.join(_SECTIONS)})"
+            )
         if not isinstance(value, dict):
             raise ConfigError(f"{section} = {value!r}: must be a table ([{section}])")
         current = getattr(base, section)
@@ -406,8 +493,9 @@ def from_dict(data: dict, source: str = "<dict>", base: Config = DEFAULT) -> Con
                 updates["frequency_hz"] = _coerce(section, key, v, 0.0) / (2 * math.pi)
                 continue
             if key not in known:
-                raise ConfigError(f"{section}.{key}: unknown key in {source} (known: "
-                                  f"{', '.join(known)})")
+                raise ConfigError(
+                    f"{section}.{key}: unknown key in {source} (known: {', '.join(known)})"
+                )
             updates[key] = _coerce(section, key, v, known[key])
         sections[section] = replace(current, **updates)
     return _validate(replace(base, source=source, **sections))
@@ -433,8 +521,10 @@ def read_toml(path: Path, what: str) -> dict:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read it ({exc.strerror or exc})") from None
     if len(data) > _MAX_TOML_BYTES:
-        raise ConfigError(f"{path}: {len(data)} bytes is too large for a TOML {what} file "
-                          f"(limit {_MAX_TOML_BYTES // (1 << 20)} MiB; not a {what}?)")
+        raise ConfigError(
+            f"{path}: {len(data)} bytes is too large for a TOML {what} file "
+            f"(limit {_MAX_TOML_BYTES // (1 << 20)} MiB; not a {what}?)"
+        )
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:

@@ -29,8 +29,12 @@ def _fail(name: str, sep: str, reason: str) -> InputFileError:
     return InputFileError(f"{name}{sep}{reason}", reason)
 
 
-_KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
-          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
+_KINDS = (
+    (stat.S_ISFIFO, "a FIFO"),
+    (stat.S_ISSOCK, "a socket"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+)
 
 
 def file_kind(mode: int) -> str:
@@ -54,15 +58,13 @@ def check_input_file(path, what: str = "file", option: str | None = None) -> Pat
     except NotADirectoryError:
         raise _fail(name, ": ", f"no such {what} (a parent is not a directory)") from None
     except PermissionError:
-        raise _fail(name, ": ", "permission denied (cannot look into its directory)") \
-            from None
+        raise _fail(name, ": ", "permission denied (cannot look into its directory)") from None
     except OSError as exc:
         raise _fail(name, ": ", f"cannot read it ({exc.strerror or exc})") from None
     if stat.S_ISDIR(st.st_mode):
         raise _fail(name, " ", f"is a directory: give a {what}")
     if not stat.S_ISREG(st.st_mode):
-        raise _fail(name, " ", f"is not a regular file ({file_kind(st.st_mode)}): give a "
-                    f"{what}")
+        raise _fail(name, " ", f"is not a regular file ({file_kind(st.st_mode)}): give a {what}")
     if not os.access(p, os.R_OK):
         raise _fail(name, ": ", "permission denied (the file is not readable)")
     return p

@@ -71,16 +71,26 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Source", "SourceBase", "Sink", "SinkBase", "Capture", "Transport",
-           "TransportBase", "byte_stream_stall_text"]
+__all__ = [
+    "Source",
+    "SourceBase",
+    "Sink",
+    "SinkBase",
+    "Capture",
+    "Transport",
+    "TransportBase",
+    "byte_stream_stall_text",
+]
 
 
 def byte_stream_stall_text(port: str, kind: str, amount: float, seconds: float) -> str:
     """The stall sentence of a byte stream (serial): ``kind`` "garbage" (``amount``
     bytes arrived in ``seconds`` s, none decoded) or "silent" (nothing for ``amount`` s)."""
     if kind == "garbage":
-        return (f"bytes arrive on {port} but none decodes as accel-rt frames "
-                f"({int(amount)} bytes in {seconds:.0f} s): wrong baud rate or protocol?")
+        return (
+            f"bytes arrive on {port} but none decodes as accel-rt frames "
+            f"({int(amount)} bytes in {seconds:.0f} s): wrong baud rate or protocol?"
+        )
     return f"nothing received on {port} for {amount:.0f} s"
 
 

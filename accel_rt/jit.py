@@ -82,8 +82,11 @@ def _compile_notice(module: str, what: str):
                 return
             self.said = True
             try:
-                print(f"accel-rt: compiling {what} once (a few seconds; cached for later "
-                      "runs)", file=sys.stderr, flush=True)
+                print(
+                    f"accel-rt: compiling {what} once (a few seconds; cached for later runs)",
+                    file=sys.stderr,
+                    flush=True,
+                )
             except (OSError, ValueError):  # stderr closed: the compile goes on regardless
                 pass
 

@@ -26,8 +26,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ACCEL_UNIT", "ACCEL_SCALE", "AdevCurve", "independent_adev", "replay_plot",
-           "ringdown_plot", "noise_plot", "calibration_plot"]
+__all__ = [
+    "ACCEL_UNIT",
+    "ACCEL_SCALE",
+    "AdevCurve",
+    "independent_adev",
+    "replay_plot",
+    "ringdown_plot",
+    "noise_plot",
+    "calibration_plot",
+]
 
 #: the unit of the acceleration axes and its factor from m/s²
 ACCEL_UNIT = "µm/s²"
@@ -70,8 +78,11 @@ class AdevCurve:
 def _log_factors(n: int) -> np.ndarray:
     """Averaging factors m ≈ 8 per decade, 1 … (n − 1)/4 (as allan_deviation's default)."""
     top = max((n - 1) // 4, 1)
-    m = np.unique(np.rint(np.logspace(0, math.log10(top), max(int(8 * math.log10(top)) + 1,
-                                                                 2))).astype(np.int64))
+    m = np.unique(
+        np.rint(np.logspace(0, math.log10(top), max(int(8 * math.log10(top)) + 1, 2))).astype(
+            np.int64
+        )
+    )
     return m[(m >= 1) & (2 * m <= n - 1)]
 
 
@@ -87,8 +98,9 @@ def _evenly_spaced_run(index: np.ndarray, finite: np.ndarray) -> tuple[int, int,
     return int(edges[k]), int(edges[k + 1]), max(hop, 1)
 
 
-def independent_adev(sample_index, acceleration, delta0: float,
-                     window: int | None) -> AdevCurve | None:
+def independent_adev(
+    sample_index, acceleration, delta0: float, window: int | None
+) -> AdevCurve | None:
     """Allan deviation of acceleration estimates over independent (disjoint-window)
     estimates, on the longest evenly spaced run of them; None if it is too short.
 
@@ -115,7 +127,7 @@ def independent_adev(sample_index, acceleration, delta0: float,
         d, n_dec, independent = 1, y.size, False  # too short: correlated, said on the plot
     spacing = d * hop * delta0
     # column o of the (n_dec, d) array is the decimated series of phase o
-    cols = (y[:n_dec * d] - np.mean(y[:n_dec * d])).reshape(n_dec, d)
+    cols = (y[: n_dec * d] - np.mean(y[: n_dec * d])).reshape(n_dec, d)
     x = np.vstack((np.zeros((1, d)), np.cumsum(cols, axis=0)))  # phase in units of τ0
     m = _log_factors(n_dec)
     if m.size == 0:
@@ -123,13 +135,21 @@ def independent_adev(sample_index, acceleration, delta0: float,
     adev = np.empty(m.size)
     nt = np.empty(m.size, np.int64)
     for j, mj in enumerate(m):
-        dd = x[2 * mj:] - 2.0 * x[mj:-mj] + x[:-2 * mj]
+        dd = x[2 * mj :] - 2.0 * x[mj:-mj] + x[: -2 * mj]
         nt[j] = dd.size
         adev[j] = math.sqrt(float(np.sum(dd * dd)) / (2.0 * dd.size)) / mj
     err = adev / np.sqrt(np.maximum(nt / (d * m), 1.0))
-    return AdevCurve(tau=m * spacing, adev=adev, adev_err=err, n_terms=nt,
-                     independent=independent, decimation=d, spacing=spacing, count=int(y.size),
-                     window=None if window is None else int(window))
+    return AdevCurve(
+        tau=m * spacing,
+        adev=adev,
+        adev_err=err,
+        n_terms=nt,
+        independent=independent,
+        decimation=d,
+        spacing=spacing,
+        count=int(y.size),
+        window=None if window is None else int(window),
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -140,8 +160,9 @@ def _figure(nrows: int, height: float):
     try:
         from matplotlib.figure import Figure
     except ImportError:
-        raise ValueError("--plot needs matplotlib, which is not installed: "
-                         "pip install 'accel-rt[plot]'") from None
+        raise ValueError(
+            "--plot needs matplotlib, which is not installed: pip install 'accel-rt[plot]'"
+        ) from None
     fig = Figure(figsize=(10, height), layout="constrained")
     return fig, fig.subplots(nrows, 1, squeeze=False)[:, 0]
 
@@ -164,17 +185,25 @@ def _plain(*axes) -> None:
     from matplotlib.ticker import FuncFormatter, NullFormatter, ScalarFormatter
 
     for ax in axes:
-        for axis, scale, lim in ((ax.xaxis, ax.get_xscale(), ax.get_xlim),
-                                 (ax.yaxis, ax.get_yscale(), ax.get_ylim)):
+        for axis, scale, lim in (
+            (ax.xaxis, ax.get_xscale(), ax.get_xlim),
+            (ax.yaxis, ax.get_yscale(), ax.get_ylim),
+        ):
             if scale == "log":
                 axis.set_major_formatter(FuncFormatter(_log_label))
                 lo, hi = lim()
                 decades = math.log10(hi / lo) if lo > 0 and hi > 0 else 99
                 if decades < 2.2:  # few major ticks: label some minor ones (2, 5; +3)
                     keep = (2, 3, 5) if decades < 1.2 else (2, 5)
-                    axis.set_minor_formatter(FuncFormatter(
-                        lambda v, _p, keep=keep: _log_label(v) if round(
-                            v / 10.0**math.floor(math.log10(v) + 1e-9), 6) in keep else ""))
+                    axis.set_minor_formatter(
+                        FuncFormatter(
+                            lambda v, _p, keep=keep: (
+                                _log_label(v)
+                                if round(v / 10.0 ** math.floor(math.log10(v) + 1e-9), 6) in keep
+                                else ""
+                            )
+                        )
+                    )
                 else:
                     axis.set_minor_formatter(NullFormatter())
                 continue
@@ -206,8 +235,9 @@ def _time_axis(t: np.ndarray) -> tuple[np.ndarray, str]:
     return t, "s"
 
 
-def _spans(mask: np.ndarray, t: np.ndarray, min_gap: float,
-           min_width: float) -> list[tuple[float, float]]:
+def _spans(
+    mask: np.ndarray, t: np.ndarray, min_gap: float, min_width: float
+) -> list[tuple[float, float]]:
     """(start, width) of the runs of True in ``mask`` at times ``t``, runs closer than
     ``min_gap`` merged (a plot cannot show them apart; thousands of spans draw slowly),
     each at least ``min_width`` wide (a single flagged estimate stays visible)."""
@@ -223,16 +253,25 @@ def _spans(mask: np.ndarray, t: np.ndarray, min_gap: float,
     return list(zip(starts.tolist(), width.tolist(), strict=True))
 
 
-_SPAN_STYLE = (("gap-degraded", "tab:orange", 0.25), ("fault", "tab:red", 0.3),
-               ("no estimates", "0.5", 0.15))
+_SPAN_STYLE = (
+    ("gap-degraded", "tab:orange", 0.25),
+    ("fault", "tab:red", 0.3),
+    ("no estimates", "0.5", 0.15),
+)
 
 
 def _shade(ax, spans_by_kind) -> None:
     for (label, color, alpha), spans in zip(_SPAN_STYLE, spans_by_kind, strict=True):
         if spans:
-            ax.broken_barh(spans, (0, 1), transform=ax.get_xaxis_transform(), color=color,
-                           alpha=alpha, lw=0, label=f"{label} ({len(spans)} span"
-                           f"{'s' if len(spans) > 1 else ''})")
+            ax.broken_barh(
+                spans,
+                (0, 1),
+                transform=ax.get_xaxis_transform(),
+                color=color,
+                alpha=alpha,
+                lw=0,
+                label=f"{label} ({len(spans)} span{'s' if len(spans) > 1 else ''})",
+            )
 
 
 def _time_gaps(t: np.ndarray) -> np.ndarray:
@@ -263,8 +302,12 @@ def replay_plot(res, path, max_points: int = 20000, *, window: int | None = None
         window = res.summary.get("window") if isinstance(res.summary, dict) else None
     fig, ax = _figure(3, 10.5)
     hop = res.summary.get("hop") if isinstance(res.summary, dict) else None
-    about = f"{n} estimates" + (f", window K = {window}" if window else "") + \
-        (f", hop {hop}" if hop else "") + f", δ0 = {res.delta0 * 1e3:g} ms"
+    about = (
+        f"{n} estimates"
+        + (f", window K = {window}" if window else "")
+        + (f", hop {hop}" if hop else "")
+        + f", δ0 = {res.delta0 * 1e3:g} ms"
+    )
     fig.suptitle(f"accel-rt replay: {Path(res.path).name}  ({about})", fontsize="large")
     if n == 0:
         for a in ax:
@@ -283,8 +326,9 @@ def replay_plot(res, path, max_points: int = 20000, *, window: int | None = None
     mean = float(np.mean(acc[basis])) if basis.any() else 0.0
     std = float(np.std(acc[basis])) if basis.any() else math.nan
     gaps = _time_gaps(t)
-    sel = np.unique(np.concatenate((np.linspace(0, n - 1, min(n, max_points)).astype(
-        np.int64), gaps, gaps + 1)))
+    sel = np.unique(
+        np.concatenate((np.linspace(0, n - 1, min(n, max_points)).astype(np.int64), gaps, gaps + 1))
+    )
     # a NaN after each gap's first estimate: the lines and the band break there
     cut = np.searchsorted(sel, gaps) + 1
 
@@ -295,13 +339,16 @@ def replay_plot(res, path, max_points: int = 20000, *, window: int | None = None
     dev = shown((acc - mean) * ACCEL_SCALE)
     band = shown(sig * ACCEL_SCALE)
     width = float(t[-1] - t[0]) or 1.0
-    spans = [_spans(degraded & ~fault, t, width / 2000, width / 400),
-             _spans(fault, t, width / 2000, width / 400),
-             list(zip(t[gaps].tolist(), (t[gaps + 1] - t[gaps]).tolist(), strict=True))]
+    spans = [
+        _spans(degraded & ~fault, t, width / 2000, width / 400),
+        _spans(fault, t, width / 2000, width / 400),
+        list(zip(t[gaps].tolist(), (t[gaps + 1] - t[gaps]).tolist(), strict=True)),
+    ]
 
     a0 = ax[0]
-    a0.fill_between(ts, dev - band, dev + band, color="tab:blue", alpha=0.25, lw=0,
-                    label="±σ (estimator)")
+    a0.fill_between(
+        ts, dev - band, dev + band, color="tab:blue", alpha=0.25, lw=0, label="±σ (estimator)"
+    )
     a0.plot(ts, dev, color="tab:blue", lw=0.8, label="acceleration − mean")
     _shade(a0, spans)
     if (~clean).any() and clean.any():
@@ -310,9 +357,11 @@ def replay_plot(res, path, max_points: int = 20000, *, window: int | None = None
         hi = float(np.max(acc[clean] + sig[clean] - mean)) * ACCEL_SCALE
         pad = 0.08 * (hi - lo or 1.0)
         a0.set_ylim(lo - pad, hi + pad)
-    a0.set_title(f"acceleration: mean {mean:.9g} m/s² (unflagged), std "
-                 f"{std * ACCEL_SCALE:.3g} {ACCEL_UNIT}, median σ "
-                 f"{float(np.median(sig)) * ACCEL_SCALE:.3g} {ACCEL_UNIT}")
+    a0.set_title(
+        f"acceleration: mean {mean:.9g} m/s² (unflagged), std "
+        f"{std * ACCEL_SCALE:.3g} {ACCEL_UNIT}, median σ "
+        f"{float(np.median(sig)) * ACCEL_SCALE:.3g} {ACCEL_UNIT}"
+    )
     a0.set_xlabel(f"time since first estimate ({t_unit})")
     a0.set_ylabel(f"acceleration − mean ({ACCEL_UNIT})")
     a0.legend(loc="upper right", fontsize="small", ncol=2)
@@ -329,8 +378,14 @@ def replay_plot(res, path, max_points: int = 20000, *, window: int | None = None
     a2 = ax[2]
     curve = independent_adev(c["sample_index"], acc, res.delta0, window)
     if curve is None:
-        a2.text(0.5, 0.5, "too few evenly spaced estimates for an Allan deviation",
-                ha="center", va="center", transform=a2.transAxes)
+        a2.text(
+            0.5,
+            0.5,
+            "too few evenly spaced estimates for an Allan deviation",
+            ha="center",
+            va="center",
+            transform=a2.transAxes,
+        )
         a2.set_axis_off()
     else:
         _adev_panel(a2, curve, float(np.median(sig)), res.delta0)
@@ -342,38 +397,58 @@ def _adev_panel(ax, curve: AdevCurve, sigma: float, delta0: float) -> None:
     y = curve.adev * ACCEL_SCALE
     err = curve.adev_err * ACCEL_SCALE
     if curve.independent:
-        label = (f"Allan deviation, independent estimates (1 in {curve.decimation}: "
-                 f"disjoint windows)")
+        label = (
+            f"Allan deviation, independent estimates (1 in {curve.decimation}: disjoint windows)"
+        )
     else:
         label = "overlapping Allan deviation of all estimates"
     ax.errorbar(curve.tau, y, err, fmt="o-", ms=3.5, lw=1, capsize=2, label=label)
     if curve.independent and math.isfinite(sigma) and sigma > 0:
         # white estimates: σ(τ) = σ_est·√(τ0/τ); the estimator's own σ, for comparison
-        ax.plot(curve.tau, sigma * ACCEL_SCALE * np.sqrt(curve.tau[0] / curve.tau), ":",
-                color="0.3", label=r"median σ$\cdot\sqrt{\tau_0/\tau}$ (white)")
+        ax.plot(
+            curve.tau,
+            sigma * ACCEL_SCALE * np.sqrt(curve.tau[0] / curve.tau),
+            ":",
+            color="0.3",
+            label=r"median σ$\cdot\sqrt{\tau_0/\tau}$ (white)",
+        )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("τ (s)")
     ax.set_ylabel(f"Allan deviation ({ACCEL_UNIT})")
     if curve.independent:
-        ax.set_title(f"Allan deviation of the acceleration over {curve.count // curve.decimation}"
-                     f" independent estimates (τ from the window K·δ0 = "
-                     f"{curve.window * delta0:.3g} s)")
+        ax.set_title(
+            f"Allan deviation of the acceleration over {curve.count // curve.decimation}"
+            f" independent estimates (τ from the window K·δ0 = "
+            f"{curve.window * delta0:.3g} s)"
+        )
     else:
-        why = ("window length unknown" if curve.window is None else
-               f"fewer than {_MIN_POINTS} independent estimates")
+        why = (
+            "window length unknown"
+            if curve.window is None
+            else f"fewer than {_MIN_POINTS} independent estimates"
+        )
         ax.set_title(f"Allan deviation of the acceleration ({why})")
-        note = ("estimates of overlapping windows are correlated: the curve rises "
-                "up to τ ≈ the window length for that reason alone")
+        note = (
+            "estimates of overlapping windows are correlated: the curve rises "
+            "up to τ ≈ the window length for that reason alone"
+        )
         if curve.window is not None:
             edge = curve.window * delta0
             ax.axvspan(curve.tau[0] * 0.9, edge, color="0.85", alpha=0.6, lw=0)
             note += f" (shaded: τ < K·δ0 = {edge:.3g} s)"
-        ax.text(0.01, 0.97, note, transform=ax.transAxes, fontsize="small", va="top",
-                color="tab:red", wrap=True,
-                bbox=dict(boxstyle="round", facecolor="white", edgecolor="none", alpha=0.85))
-    ax.legend(loc="lower left" if not curve.independent else "upper right",
-              fontsize="small")
+        ax.text(
+            0.01,
+            0.97,
+            note,
+            transform=ax.transAxes,
+            fontsize="small",
+            va="top",
+            color="tab:red",
+            wrap=True,
+            bbox=dict(boxstyle="round", facecolor="white", edgecolor="none", alpha=0.85),
+        )
+    ax.legend(loc="lower left" if not curve.independent else "upper right", fontsize="small")
 
 
 # --------------------------------------------------------------------------------------
@@ -387,42 +462,66 @@ def ringdown_plot(res, angle, t, path):
     angle = np.asarray(angle, float)
     t = np.asarray(t, float)
     fig, ax = _figure(3, 10)
-    fig.suptitle(f"accel-rt calibrate ringdown: f = {res.frequency_hz:.8g} ± "
-                 f"{res.frequency_hz_stderr:.2g} Hz, ξ = {res.xi:.4g} ± {res.xi_stderr:.2g}",
-                 fontsize="large")
+    fig.suptitle(
+        f"accel-rt calibrate ringdown: f = {res.frequency_hz:.8g} ± "
+        f"{res.frequency_hz_stderr:.2g} Hz, ξ = {res.xi:.4g} ± {res.xi_stderr:.2g}",
+        fontsize="large",
+    )
     step = max(1, angle.size // 20000)
     ts = t[::step] - t[0]
     ax[0].plot(ts, np.rad2deg(angle[::step]), ".", ms=1.2, color="tab:blue", label="data")
-    ax[0].plot(ts, np.rad2deg(res.model(t)[::step]), "-", lw=0.6, color="tab:orange",
-               label="fit")
-    ax[0].set(xlabel="time (s)", ylabel="angle (°)",
-              title=f"angle: amplitude {np.rad2deg(res.amplitude):.3g}° → "
-              f"{np.rad2deg(res.final_amplitude):.3g}° over {res.duration:.3g} s, "
-              f"α_H = {np.rad2deg(res.alpha_h):.5g}°")
+    ax[0].plot(ts, np.rad2deg(res.model(t)[::step]), "-", lw=0.6, color="tab:orange", label="fit")
+    ax[0].set(
+        xlabel="time (s)",
+        ylabel="angle (°)",
+        title=f"angle: amplitude {np.rad2deg(res.amplitude):.3g}° → "
+        f"{np.rad2deg(res.final_amplitude):.3g}° over {res.duration:.3g} s, "
+        f"α_H = {np.rad2deg(res.alpha_h):.5g}°",
+    )
     ax[0].legend(loc="upper right", fontsize="small")
     ax[1].plot(ts, res.residuals[::step] * _URAD, ".", ms=1.2, color="tab:blue")
-    ax[1].set(xlabel="time (s)", ylabel="residual (µrad)",
-              title=f"data − fit: RMS {res.residual_rms * _URAD:.3g} µrad "
-              f"({res.n_samples} samples)")
+    ax[1].set(
+        xlabel="time (s)",
+        ylabel="residual (µrad)",
+        title=f"data − fit: RMS {res.residual_rms * _URAD:.3g} µrad ({res.n_samples} samples)",
+    )
     c = res.frequency_check
     if c is not None:
         w0 = res.omega
         rel = (c.frequencies / w0 - 1) * 1e6
-        ax[2].errorbar(np.rad2deg(c.amplitudes), rel, c.frequencies_stderr / w0 * 1e6,
-                       fmt="o", ms=3, capsize=2, label="sub-window fits")
+        ax[2].errorbar(
+            np.rad2deg(c.amplitudes),
+            rel,
+            c.frequencies_stderr / w0 * 1e6,
+            fmt="o",
+            ms=3,
+            capsize=2,
+            label="sub-window fits",
+        )
         xs = np.linspace(0, float(c.amplitudes.max()) * 1.05, 100)
         damp = math.sqrt(max(1 - res.xi**2, 0.0))
-        ax[2].plot(np.rad2deg(xs), (damp * (1 - xs**2 / 16) - 1) * 1e6, "-",
-                   label="ω(1 − A²/16)")
-        ax[2].plot(np.rad2deg(xs), (c.omega * damp * (1 - c.coefficient * xs**2) / w0 - 1)
-                   * 1e6, "--", label=f"fit: c = {c.coefficient:.4g} ± "
-                   f"{c.coefficient_stderr:.2g}")
-        ax[2].set(xlabel="swing amplitude (°)", ylabel="frequency − f (ppm of f)",
-                  title="frequency against amplitude (1/16 = 0.0625 expected)")
+        ax[2].plot(np.rad2deg(xs), (damp * (1 - xs**2 / 16) - 1) * 1e6, "-", label="ω(1 − A²/16)")
+        ax[2].plot(
+            np.rad2deg(xs),
+            (c.omega * damp * (1 - c.coefficient * xs**2) / w0 - 1) * 1e6,
+            "--",
+            label=f"fit: c = {c.coefficient:.4g} ± {c.coefficient_stderr:.2g}",
+        )
+        ax[2].set(
+            xlabel="swing amplitude (°)",
+            ylabel="frequency − f (ppm of f)",
+            title="frequency against amplitude (1/16 = 0.0625 expected)",
+        )
         ax[2].legend(loc="lower left", fontsize="small")
     else:
-        ax[2].text(0.5, 0.5, "too few periods for the frequency-against-amplitude check",
-                   ha="center", va="center", transform=ax[2].transAxes)
+        ax[2].text(
+            0.5,
+            0.5,
+            "too few periods for the frequency-against-amplitude check",
+            ha="center",
+            va="center",
+            transform=ax[2].transAxes,
+        )
         ax[2].set_axis_off()
     _plain(*ax)
     return _save(fig, path)
@@ -433,37 +532,63 @@ def noise_plot(res, path):
     spectrum, autocovariance with the model's, and the Allan deviation with its
     IEEE-952 terms. Returns the Figure."""
     fig, ax = _figure(3, 10.5)
-    fig.suptitle(f"accel-rt calibrate noise: σ_AS = {res.sigma_white * _URAD:.4g} µrad, "
-                 f"σ_d = {res.sigma_ar1 * _URAD:.4g} µrad, ρ = {res.rho:.4f}",
-                 fontsize="large")
+    fig.suptitle(
+        f"accel-rt calibrate noise: σ_AS = {res.sigma_white * _URAD:.4g} µrad, "
+        f"σ_d = {res.sigma_ar1 * _URAD:.4g} µrad, ρ = {res.rho:.4f}",
+        fontsize="large",
+    )
     u2 = _URAD**2
     ax[0].loglog(res.frequencies, res.periodogram * u2, ".", ms=3, label="periodogram")
     ax[0].loglog(res.frequencies, res.spectrum * u2, "-", label="white + AR(1) fit")
-    ax[0].set(xlabel="frequency (Hz)", ylabel="PSD (µrad²/Hz)",
-              title=f"spectrum ({res.n_samples} samples, {res.n_segments} gap-free "
-              f"piece{'s' if res.n_segments > 1 else ''})")
+    ax[0].set(
+        xlabel="frequency (Hz)",
+        ylabel="PSD (µrad²/Hz)",
+        title=f"spectrum ({res.n_samples} samples, {res.n_segments} gap-free "
+        f"piece{'s' if res.n_segments > 1 else ''})",
+    )
     ax[0].legend(loc="lower left", fontsize="small")
     L = min(res.autocovariance.size, max(int(10 * res.correlation_time / res.delta0), 50))
     lag = np.arange(L) * res.delta0 * 1e3
     ax[1].plot(lag, res.autocovariance[:L] * u2, ".", ms=3, label="sample")
     ax[1].plot(lag, res.model_autocovariance(L) * u2, "-", label="model")
-    ax[1].set(xlabel="lag (ms)", ylabel="autocovariance (µrad²)",
-              title=f"autocovariance (correlation time {res.correlation_time * 1e3:.3g} ms)")
+    ax[1].set(
+        xlabel="lag (ms)",
+        ylabel="autocovariance (µrad²)",
+        title=f"autocovariance (correlation time {res.correlation_time * 1e3:.3g} ms)",
+    )
     ax[1].legend(loc="upper right", fontsize="small")
     a = res.allan
     if a is not None:
-        ax[2].errorbar(a.tau, a.adev * _URAD, a.adev_err * _URAD, fmt="o", ms=3, capsize=2,
-                       label="overlapping Allan deviation (raw samples)")
+        ax[2].errorbar(
+            a.tau,
+            a.adev * _URAD,
+            a.adev_err * _URAD,
+            fmt="o",
+            ms=3,
+            capsize=2,
+            label="overlapping Allan deviation (raw samples)",
+        )
         ax[2].plot(a.tau, a.model() * _URAD, "-", label="IEEE-952 terms fit")
         ax[2].plot(a.tau, a.white_noise / np.sqrt(a.tau) * _URAD, ":", label="N/√τ")
-        ax[2].set(xscale="log", yscale="log", xlabel="τ (s)", ylabel="Allan deviation (µrad)",
-                  title=f"Allan deviation: N = {a.white_noise * _URAD:.3g} µrad·√s, B "
-                  f"{'≤ ' if a.bias_instability_bounded else ''}"
-                  f"{a.bias_instability * _URAD:.3g} µrad")
+        ax[2].set(
+            xscale="log",
+            yscale="log",
+            xlabel="τ (s)",
+            ylabel="Allan deviation (µrad)",
+            title=f"Allan deviation: N = {a.white_noise * _URAD:.3g} µrad·√s, B "
+            f"{'≤ ' if a.bias_instability_bounded else ''}"
+            f"{a.bias_instability * _URAD:.3g} µrad",
+        )
         ax[2].legend(loc="upper right", fontsize="small")
     else:
-        ax[2].text(0.5, 0.5, "record too short for an Allan deviation", ha="center",
-                   va="center", transform=ax[2].transAxes)
+        ax[2].text(
+            0.5,
+            0.5,
+            "record too short for an Allan deviation",
+            ha="center",
+            va="center",
+            transform=ax[2].transAxes,
+        )
         ax[2].set_axis_off()
     _plain(*ax)
     return _save(fig, path)

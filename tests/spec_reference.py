@@ -291,9 +291,7 @@ def encode_can_samples(
         if fd:
             slots = list(chunk) + [0] * (FD_SLOTS - len(chunk))
             # bytes 1-3: counter|flags, index; byte 4: SampleCount; bytes 5-7 reserved
-            body = struct.pack(
-                f"<BHB3x{FD_SLOTS}i", ctr | flags << 4, index16, len(chunk), *slots
-            )
+            body = struct.pack(f"<BHB3x{FD_SLOTS}i", ctr | flags << 4, index16, len(chunk), *slots)
         else:
             body = struct.pack("<BHi", ctr | flags << 4, index16, chunk[0])
         out.append((base_id + offset, _finish(offset, body)))
@@ -308,8 +306,12 @@ def decode_can_sample(can_id: int, data: bytes, base_id: int = DEFAULT_BASE_ID) 
     if e2e_crc(offset, data[1:]) != data[0]:
         raise SpecFrameError("E2E CRC")
     b1, index16, angle = struct.unpack_from("<BHi", data, 1)
-    return {"counter": b1 & 0x0F, "status": b1 >> 4 & 0x07, "first_index": index16,
-            "angles": [angle]}
+    return {
+        "counter": b1 & 0x0F,
+        "status": b1 >> 4 & 0x07,
+        "first_index": index16,
+        "angles": [angle],
+    }
 
 
 # --------------------------------------------------------------------------------------------

@@ -72,8 +72,15 @@ def _argv(command: str, option: str, path, tmp_path) -> list[str]:
     return {
         "run": ["run", option, str(path), "--serial", "loop://"],
         "replay": ["replay", option, str(path), str(cap)],
-        "calibrate": ["calibrate", "noise", str(rec), "--out", str(tmp_path / "o.toml"),
-                      option, str(path)],
+        "calibrate": [
+            "calibrate",
+            "noise",
+            str(rec),
+            "--out",
+            str(tmp_path / "o.toml"),
+            option,
+            str(path),
+        ],
         "emulate": ["emulate", option, str(path), "--no-wait"],
         "demo": ["demo", option, str(path)],
     }[command]
@@ -142,8 +149,7 @@ def test_dbc_not_a_file(command, kind, kinds, tmp_path, capsys):
     cap = tmp_path / "x.asc"
     cap.write_text("")
     tail = ["-i", "virtual", "-c", "bad-inputs"] if command == "run" else [str(cap)]
-    rc = main([command, "--dbc", str(kinds[kind]), "--dbc-message", "M", "--dbc-angle", "A",
-               *tail])
+    rc = main([command, "--dbc", str(kinds[kind]), "--dbc-message", "M", "--dbc-angle", "A", *tail])
     line = _one_line(capsys)
     assert rc == 2 and "--dbc" in line and str(kinds[kind]) in line, line
     assert EXPECT[kind] in line, line
@@ -184,12 +190,15 @@ def test_capture_max_bytes_says_why(capsys):
     assert "≥ 4096" in line and "new file for every read" in line
 
 
-@pytest.mark.parametrize("extra,culprit", [
-    (["--jobs", "0"], "--jobs 0"),
-    (["--hop", "0"], "--hop 0"),
-    (["--max-gap", "-5"], "--max-gap -5"),
-    (["--memory-budget", "-1"], "--memory-budget -1"),
-])
+@pytest.mark.parametrize(
+    "extra,culprit",
+    [
+        (["--jobs", "0"], "--jobs 0"),
+        (["--hop", "0"], "--hop 0"),
+        (["--max-gap", "-5"], "--max-gap -5"),
+        (["--memory-budget", "-1"], "--memory-budget -1"),
+    ],
+)
 def test_replay_options(extra, culprit, tmp_path, capsys):
     f = tmp_path / "x.artcap"
     f.write_bytes(b"")
@@ -198,15 +207,18 @@ def test_replay_options(extra, culprit, tmp_path, capsys):
     assert rc == 2 and line.startswith(f"accel-rt replay: {culprit}: must be"), line
 
 
-@pytest.mark.parametrize("extra,culprit", [
-    (["--start", "-1"], "--start -1"),
-    (["--start", "nan"], "--start nan"),
-    (["--stop", "inf"], "--stop inf"),
-    (["--delta0", "inf"], "--delta0 inf"),
-    (["--delta0", "0"], "--delta0 0"),
-    (["--keep-autocovariance", "-1"], "--keep-autocovariance -1"),
-    (["--start", "2", "--stop", "1"], "--stop 1"),
-])
+@pytest.mark.parametrize(
+    "extra,culprit",
+    [
+        (["--start", "-1"], "--start -1"),
+        (["--start", "nan"], "--start nan"),
+        (["--stop", "inf"], "--stop inf"),
+        (["--delta0", "inf"], "--delta0 inf"),
+        (["--delta0", "0"], "--delta0 0"),
+        (["--keep-autocovariance", "-1"], "--keep-autocovariance -1"),
+        (["--start", "2", "--stop", "1"], "--stop 1"),
+    ],
+)
 def test_calibrate_options(extra, culprit, tmp_path, capsys):
     rec = tmp_path / "rec.csv"
     rec.write_text("0.0\n")
@@ -215,15 +227,18 @@ def test_calibrate_options(extra, culprit, tmp_path, capsys):
     assert rc == 2 and line.startswith(f"accel-rt calibrate: {culprit}"), line
 
 
-@pytest.mark.parametrize("extra,culprit", [
-    (["--duration", "nan"], "--duration nan"),
-    (["--duration", "0"], "--duration 0"),
-    (["--amplitude", "inf"], "--amplitude inf"),
-    (["--g", "nan"], "--g nan"),
-    (["--window", "3"], "estimator.window = 3"),
-    (["--sigma-white", "1e300"], "noise.sigma_white = 1e+300"),
-    (["--frequency", "nan"], "instrument.frequency_hz = nan"),
-])
+@pytest.mark.parametrize(
+    "extra,culprit",
+    [
+        (["--duration", "nan"], "--duration nan"),
+        (["--duration", "0"], "--duration 0"),
+        (["--amplitude", "inf"], "--amplitude inf"),
+        (["--g", "nan"], "--g nan"),
+        (["--window", "3"], "estimator.window = 3"),
+        (["--sigma-white", "1e300"], "noise.sigma_white = 1e+300"),
+        (["--frequency", "nan"], "instrument.frequency_hz = nan"),
+    ],
+)
 def test_demo_options(extra, culprit, capsys):
     rc = main(["demo", *extra])
     line = _one_line(capsys)
@@ -232,18 +247,22 @@ def test_demo_options(extra, culprit, capsys):
 
 # -- configuration ranges and the memory budget -----------------------------------------
 
-@pytest.mark.parametrize("text,culprit", [
-    ("[noise]\nsigma_white = 1e300\n", "noise.sigma_white = 1e+300"),
-    ("[estimator]\ncompensation = 'paper'\ndelta_omega = 1e300\n", "estimator.delta_omega"),
-    ("[estimator]\nhop = 9223372036854775807\n", "estimator.hop"),
-    ("[estimator]\nmax_gap = 9223372036854775807\n", "estimator.max_gap"),
-    ("[instrument]\nomega = 1" + "0" * 400 + "\n", "instrument.omega"),
-    ("[instrument]\nk_alpha = nan\n", "instrument.k_alpha = nan"),
-    ("[instrument]\ndelta0 = 1e-300\n", "instrument.delta0"),
-    ("[estimator]\nnuisance_hz = [inf]\n", "estimator.nuisance_hz"),
-    ("[noise]\nautocovariance = [1e300, -1e300]\n", "noise.autocovariance"),
-    ("[estimator]\nwindow = 1000000\n", "estimator.window = 1000000"),
-])
+
+@pytest.mark.parametrize(
+    "text,culprit",
+    [
+        ("[noise]\nsigma_white = 1e300\n", "noise.sigma_white = 1e+300"),
+        ("[estimator]\ncompensation = 'paper'\ndelta_omega = 1e300\n", "estimator.delta_omega"),
+        ("[estimator]\nhop = 9223372036854775807\n", "estimator.hop"),
+        ("[estimator]\nmax_gap = 9223372036854775807\n", "estimator.max_gap"),
+        ("[instrument]\nomega = 1" + "0" * 400 + "\n", "instrument.omega"),
+        ("[instrument]\nk_alpha = nan\n", "instrument.k_alpha = nan"),
+        ("[instrument]\ndelta0 = 1e-300\n", "instrument.delta0"),
+        ("[estimator]\nnuisance_hz = [inf]\n", "estimator.nuisance_hz"),
+        ("[noise]\nautocovariance = [1e300, -1e300]\n", "noise.autocovariance"),
+        ("[estimator]\nwindow = 1000000\n", "estimator.window = 1000000"),
+    ],
+)
 def test_config_ranges(text, culprit, tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text(text)
@@ -257,9 +276,11 @@ def test_memory_budget_sentence(tmp_path, capsys):
     cfg.write_text("[estimator]\nwindow = 1000000\n")
     f = tmp_path / "x.artcap"
     f.write_bytes(b"")
-    for argv in (["run", "--config", str(cfg), "--serial", "loop://"],
-                 ["replay", "--config", str(cfg), str(f)],
-                 ["demo", "--config", str(cfg)]):
+    for argv in (
+        ["run", "--config", str(cfg), "--serial", "loop://"],
+        ["replay", "--config", str(cfg), str(f)],
+        ["demo", "--config", str(cfg)],
+    ):
         assert main(argv) == 2
         line = _one_line(capsys)
         assert "estimator.window = 1000000 would need about 2.4 GB" in line, line
@@ -294,9 +315,11 @@ def test_memory_estimate_is_honest():
 
 # -- the error boundary --------------------------------------------------------------
 
+
 def _raise(exc):
     def run(args):
         raise exc
+
     return run
 
 
@@ -307,9 +330,11 @@ def test_internal_error_is_one_line_and_70(monkeypatch, capsys):
     monkeypatch.setattr(emulate, "run", _raise(TypeError("unsupported operand")))
     assert main(["emulate"]) == 70
     line = _one_line(capsys)
-    assert line == ("accel-rt: internal error (this is a bug, please report it): TypeError: "
-                    "unsupported operand; run with --debug or ACCEL_RT_DEBUG=1 for the "
-                    "traceback")
+    assert line == (
+        "accel-rt: internal error (this is a bug, please report it): TypeError: "
+        "unsupported operand; run with --debug or ACCEL_RT_DEBUG=1 for the "
+        "traceback"
+    )
     assert main(["--debug", "emulate"]) == 70
     err = capsys.readouterr().err
     assert "Traceback" in err and "TypeError: unsupported operand" in err
@@ -326,13 +351,16 @@ def test_interrupted_during_start_up(monkeypatch, capsys):
     assert _one_line(capsys) == "accel-rt: interrupted"
 
 
-@pytest.mark.parametrize("exc,words", [
-    (PermissionError(13, "Permission denied", "/srv/x.toml"), "/srv/x.toml: permission denied"),
-    (IsADirectoryError(21, "Is a directory", "/tmp"), "/tmp: is a directory"),
-    (OSError(28, "No space left on device", "/mnt/full/out.csv"), "no space left"),
-    (FileNotFoundError(2, "No such file or directory", "a.blf"), "a.blf: no such file"),
-    (UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"), "not UTF-8 text"),
-])
+@pytest.mark.parametrize(
+    "exc,words",
+    [
+        (PermissionError(13, "Permission denied", "/srv/x.toml"), "/srv/x.toml: permission denied"),
+        (IsADirectoryError(21, "Is a directory", "/tmp"), "/tmp: is a directory"),
+        (OSError(28, "No space left on device", "/mnt/full/out.csv"), "no space left"),
+        (FileNotFoundError(2, "No such file or directory", "a.blf"), "a.blf: no such file"),
+        (UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"), "not UTF-8 text"),
+    ],
+)
 def test_expected_errors_are_sentences(exc, words, monkeypatch, capsys):
     import accel_rt.commands.calibrate as calibrate
 
@@ -348,10 +376,11 @@ def test_serial_and_can_errors_are_sentences(monkeypatch, capsys):
 
     import accel_rt.commands.run as run
 
-    for exc, words in ((serial.SerialException("could not open port /dev/ttyZZ"),
-                        "/dev/ttyZZ"),
-                       (can.CanInitializationError("no such channel can9"), "can9"),
-                       (can.CanInterfaceNotImplementedError("unknown interface foo"), "foo")):
+    for exc, words in (
+        (serial.SerialException("could not open port /dev/ttyZZ"), "/dev/ttyZZ"),
+        (can.CanInitializationError("no such channel can9"), "can9"),
+        (can.CanInterfaceNotImplementedError("unknown interface foo"), "foo"),
+    ):
         monkeypatch.setattr(run, "run", _raise(exc))
         assert main(["run"]) == 2
         line = _one_line(capsys)

@@ -32,12 +32,23 @@ NOISE = dict(sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95)
 
 
 def ringdown_record(f, amplitude_deg, xi, seed, n=10_000, noise=True):
-    return sim.simulate(n, D0, 2 * np.pi * f, amplitude=np.deg2rad(amplitude_deg),
-                        phase=0.7 * seed, xi=xi, acceleration=0.3, k_alpha=100.0,
-                        lsb=1e-9, seed=seed, **(NOISE if noise else {}))
+    return sim.simulate(
+        n,
+        D0,
+        2 * np.pi * f,
+        amplitude=np.deg2rad(amplitude_deg),
+        phase=0.7 * seed,
+        xi=xi,
+        acceleration=0.3,
+        k_alpha=100.0,
+        lsb=1e-9,
+        seed=seed,
+        **(NOISE if noise else {}),
+    )
 
 
 # -- the closed-form model -------------------------------------------------------------
+
 
 @pytest.mark.parametrize("amplitude", [0.01, np.deg2rad(2.0), 0.3])
 def test_model_is_the_exact_elliptic_solution_without_damping(amplitude):
@@ -118,17 +129,30 @@ def test_ringdown_errors_are_clear():
 
 
 def test_saturation_check_ignores_noise():
-    check_saturation(np.round(sim.simulate(20000, D0, 31.4, seed=4, **NOISE).angle / 1e-6)
-                     * 1e-6)  # coarse quantisation alone is not saturation
+    check_saturation(
+        np.round(sim.simulate(20000, D0, 31.4, seed=4, **NOISE).angle / 1e-6) * 1e-6
+    )  # coarse quantisation alone is not saturation
 
 
 # -- noise fit -------------------------------------------------------------------------
 
-@pytest.mark.parametrize("seed,sw,sd,rho", [(0, 1e-6, 5e-7, 0.95), (1, 1e-6, 5e-7, 0.95),
-                                            (2, 2e-6, 1e-6, 0.8)])
+
+@pytest.mark.parametrize(
+    "seed,sw,sd,rho", [(0, 1e-6, 5e-7, 0.95), (1, 1e-6, 5e-7, 0.95), (2, 2e-6, 1e-6, 0.8)]
+)
 def test_noise_recovers_white_plus_ar1(seed, sw, sd, rho):
-    rec = sim.simulate(200_000, D0, 31.4, acceleration=0.3, k_alpha=100.0, sigma_white=sw,
-                       sigma_ar1=sd, rho=rho, lsb=1e-9, seed=seed)
+    rec = sim.simulate(
+        200_000,
+        D0,
+        31.4,
+        acceleration=0.3,
+        k_alpha=100.0,
+        sigma_white=sw,
+        sigma_ar1=sd,
+        rho=rho,
+        lsb=1e-9,
+        seed=seed,
+    )
     r = fit_noise(rec.angle, D0)
     assert abs(r.sigma_white / sw - 1) < 0.03
     assert abs(r.sigma_ar1 / sd - 1) < 0.03
@@ -180,10 +204,11 @@ def test_noise_errors_are_clear():
 
 # -- Allan deviation -------------------------------------------------------------------
 
+
 def _oadev_reference(y, d0, m):
     """Textbook overlapping Allan variance from m-sample averages (slow loop)."""
     n = y.size
-    avg = np.array([y[i:i + m].mean() for i in range(n - m + 1)])
+    avg = np.array([y[i : i + m].mean() for i in range(n - m + 1)])
     d = avg[m:] - avg[:-m]
     return np.sqrt(0.5 * np.mean(d * d))
 
@@ -201,8 +226,9 @@ def test_allan_white_noise_analytic_case():
     sigma = 2e-6
     y = sigma * np.random.default_rng(2).standard_normal(100_000)
     r = allan_deviation(y, D0)
-    np.testing.assert_allclose(allan_variance_theory(WhiteNoise(sigma), r.tau / D0),
-                               sigma**2 / (r.tau / D0), rtol=1e-12)
+    np.testing.assert_allclose(
+        allan_variance_theory(WhiteNoise(sigma), r.tau / D0), sigma**2 / (r.tau / D0), rtol=1e-12
+    )
     z = (r.adev - sigma / np.sqrt(r.tau / D0)) / r.adev_err
     assert np.max(np.abs(z)) < 4
     assert r.white_noise == pytest.approx(sigma * np.sqrt(D0), rel=0.02)
@@ -213,8 +239,9 @@ def test_allan_white_noise_analytic_case():
 def test_allan_ar1_and_random_walk():
     rec = sim.simulate(100_000, D0, 31.4, seed=3, **NOISE)
     r = allan_deviation(rec.noise, D0)
-    theory = np.sqrt(allan_variance_theory(WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
-                                           np.rint(r.tau / D0)))
+    theory = np.sqrt(
+        allan_variance_theory(WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95), np.rint(r.tau / D0))
+    )
     assert np.max(np.abs((r.adev - theory) / r.adev_err)) < 4
     # rate random walk: σ²(τ) = K²τ/3 with K = q/√δ0 for per-sample increments q
     q = 1e-8
@@ -224,6 +251,7 @@ def test_allan_ar1_and_random_walk():
 
 
 # -- closed loop: calibrated (not true) parameters meet the estimation targets ----------
+
 
 @pytest.mark.parametrize("xi,target,seed", [(1e-3, 1e-9, 21), (1e-2, 1e-8, 22)])
 def test_closed_loop_bias_with_calibrated_config(xi, target, seed):
@@ -235,13 +263,24 @@ def test_closed_loop_bias_with_calibrated_config(xi, target, seed):
     f = 5.0
     rd = ringdown_record(f, 2.0, xi, seed)
     r = fit_ringdown(rd.angle, D0, t=rd.t)
-    st = sim.simulate(50_000, D0, 2 * np.pi * f, acceleration=0.3, k_alpha=100.0,
-                      lsb=1e-9, seed=seed + 100, **NOISE)
+    st = sim.simulate(
+        50_000,
+        D0,
+        2 * np.pi * f,
+        acceleration=0.3,
+        k_alpha=100.0,
+        lsb=1e-9,
+        seed=seed + 100,
+        **NOISE,
+    )
     n = fit_noise(st.angle, D0)
-    cfg = from_dict({"instrument": {"frequency_hz": r.frequency_hz, "xi": r.xi, "delta0": D0},
-                     "noise": {"sigma_white": n.sigma_white, "sigma_ar1": n.sigma_ar1,
-                               "rho": n.rho},
-                     "estimator": {"window": 1234}})
+    cfg = from_dict(
+        {
+            "instrument": {"frequency_hz": r.frequency_hz, "xi": r.xi, "delta0": D0},
+            "noise": {"sigma_white": n.sigma_white, "sigma_ar1": n.sigma_ar1, "rho": n.rho},
+            "estimator": {"window": 1234},
+        }
+    )
     assert cfg.estimator.robust and cfg.estimator.basis == "damped"
     assert cfg.estimator.compensation == "refined"
     est = cfg.build_estimator()

@@ -32,25 +32,41 @@ NOISE = dict(sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95)
 
 @pytest.fixture(scope="module")
 def ringdown():
-    return sim.simulate(6000, D0, 2 * np.pi * F, amplitude=np.deg2rad(2), phase=0.3, xi=XI,
-                        acceleration=0.3, k_alpha=100.0, lsb=1e-9, seed=31, **NOISE)
+    return sim.simulate(
+        6000,
+        D0,
+        2 * np.pi * F,
+        amplitude=np.deg2rad(2),
+        phase=0.3,
+        xi=XI,
+        acceleration=0.3,
+        k_alpha=100.0,
+        lsb=1e-9,
+        seed=31,
+        **NOISE,
+    )
 
 
 @pytest.fixture(scope="module")
 def static():
-    return sim.simulate(4000, D0, 2 * np.pi * F, acceleration=0.3, k_alpha=100.0, lsb=1e-9,
-                        seed=32, **NOISE)
+    return sim.simulate(
+        4000, D0, 2 * np.pi * F, acceleration=0.3, k_alpha=100.0, lsb=1e-9, seed=32, **NOISE
+    )
 
 
 def _frames(angle, saturated=None):
     counts = np.rint(angle / 1e-9).astype(np.int64)
-    yield DeviceInfo(device_serial=7, sample_interval_ns=1_000_000, angle_lsb_frad=1_000_000,
-                     flags=InfoFlags.BOOT)
+    yield DeviceInfo(
+        device_serial=7,
+        sample_interval_ns=1_000_000,
+        angle_lsb_frad=1_000_000,
+        flags=InfoFlags.BOOT,
+    )
     for i in range(0, counts.size, 100):
         status = SampleStatus.VALID
-        if saturated is not None and saturated[i:i + 100].any():
+        if saturated is not None and saturated[i : i + 100].any():
             status |= SampleStatus.SATURATED
-        yield SampleBlock(i, tuple(int(c) for c in counts[i:i + 100]), status)
+        yield SampleBlock(i, tuple(int(c) for c in counts[i : i + 100]), status)
 
 
 def write_serial(path, angle, capture=False, saturated=None):
@@ -58,7 +74,7 @@ def write_serial(path, angle, capture=False, saturated=None):
     if capture:
         body = CAPTURE_MAGIC + struct.pack("<HH", 1, 0)
         for k in range(0, len(data), 5000):
-            chunk = data[k:k + 5000]
+            chunk = data[k : k + 5000]
             body += struct.pack("<dI", 1.0 + k, len(chunk)) + chunk
         data = body
     path.write_bytes(data)
@@ -92,8 +108,14 @@ def test_ringdown_every_input(tmp_path, ringdown, fmt):
     extra = []
     if fmt == "csv2":
         p = tmp_path / "r.csv"
-        np.savetxt(p, np.column_stack([ringdown.t, ringdown.angle]), delimiter=",",
-                   header="time,angle", comments="", fmt="%.12g")
+        np.savetxt(
+            p,
+            np.column_stack([ringdown.t, ringdown.angle]),
+            delimiter=",",
+            header="time,angle",
+            comments="",
+            fmt="%.12g",
+        )
     elif fmt == "csv1":
         p = tmp_path / "r.txt"
         np.savetxt(p, ringdown.angle, fmt="%.12g")
@@ -134,8 +156,7 @@ def test_full_config_and_chain(tmp_path, ringdown, static, capsys):
     write_serial(st, static.angle)
     c1, c2 = tmp_path / "c1.toml", tmp_path / "c2.toml"
     assert calibrate("ringdown", rd, "--out", c1, "--config", base) == 0
-    assert calibrate("noise", st, "--out", c2, "--config", c1,
-                     "--keep-autocovariance", "100") == 0
+    assert calibrate("noise", st, "--out", c2, "--config", c1, "--keep-autocovariance", "100") == 0
     text = capsys.readouterr().out
     assert "σ_AS" in text and "ξ =" in text and "c = " in text
     cfg = load_config(c2)
@@ -213,8 +234,9 @@ def test_python_can_csv_log_gives_the_blf_and_asc_result(tmp_path, ringdown):
         if name.endswith(".gz"):
             p.write_bytes(gzip.compress((tmp_path / "r.csv").read_bytes()))
         else:
-            writer = {"r.csv": can.CSVWriter, "r.blf": can.BLFWriter,
-                      "r.asc": can.ASCWriter}[name](str(p))
+            writer = {"r.csv": can.CSVWriter, "r.blf": can.BLFWriter, "r.asc": can.ASCWriter}[name](
+                str(p)
+            )
             for m in msgs:
                 writer.on_message_received(m)
             writer.stop()
@@ -237,7 +259,7 @@ def test_a_rotated_capture_calibrates_as_one_record(tmp_path, static):
     for path, max_bytes in ((one, None), (rot, 8192)):
         cap = SerialCapture(path, max_bytes)
         for k in range(0, len(data), 1000):
-            cap.put(1.0 + k * 1e-6, data[k:k + 1000])
+            cap.put(1.0 + k * 1e-6, data[k : k + 1000])
         cap.close()
     assert len(list(rot.parent.iterdir())) >= 3
     o1, o2 = tmp_path / "a.toml", tmp_path / "b.toml"
@@ -260,13 +282,16 @@ def test_noise_terms_the_record_cannot_hold_are_said(tmp_path, capsys):
     assert "σ_d = 0 is used" in err and err.count("\n") == 1
     cfg = load_config(out)
     assert cfg.noise.sigma_ar1 == 0 and cfg.noise.sigma_white == pytest.approx(1e-6, rel=0.03)
-    loose = sim.simulate(50_000, D0, 2 * np.pi * F, sigma_white=1e-6, sigma_ar1=1e-6,
-                         rho=-0.3, lsb=1e-9, seed=4)
+    loose = sim.simulate(
+        50_000, D0, 2 * np.pi * F, sigma_white=1e-6, sigma_ar1=1e-6, rho=-0.3, lsb=1e-9, seed=4
+    )
     p = tmp_path / "loose.npz"
     np.savez(p, angle=loose.angle, delta0=D0)
     assert calibrate("noise", p, "--out", out) == 0
     err = capsys.readouterr().err
-    assert "note: the record separates the white noise from the AR(1) disturbance only " \
-           "loosely" in err and "would give both σ to 3 %" in err
+    assert (
+        "note: the record separates the white noise from the AR(1) disturbance only loosely" in err
+        and "would give both σ to 3 %" in err
+    )
     cfg = load_config(out)
     assert cfg.noise.rho == pytest.approx(-0.3, abs=0.1)

@@ -14,9 +14,13 @@ def test_defaults_build_the_estimator_they_describe():
 
 
 def test_toml_round_trip(tmp_path):
-    cfg = from_dict({"instrument": {"omega": 20.0, "xi": 0.002},
-                     "estimator": {"window": 1234, "nuisance_hz": [50, 100.0]},
-                     "protocol": {"can_base_id": 0x200, "can_fd": True}})
+    cfg = from_dict(
+        {
+            "instrument": {"omega": 20.0, "xi": 0.002},
+            "estimator": {"window": 1234, "nuisance_hz": [50, 100.0]},
+            "protocol": {"can_base_id": 0x200, "can_fd": True},
+        }
+    )
     assert cfg.instrument.frequency_hz == pytest.approx(20.0 / (2 * math.pi))
     p = tmp_path / "cfg.toml"
     p.write_text(cfg.to_toml())
@@ -27,16 +31,19 @@ def test_toml_round_trip(tmp_path):
     assert again.source == str(p)
 
 
-@pytest.mark.parametrize("doc,message", [
-    ({"estimator": {"window": 3}}, "estimator.window = 3: need at least 4 samples"),
-    ({"instrument": {"frequency_hz": 600.0}}, "ω·δ0 = 3.77 ≥ π"),
-    ({"estimator": {"windw": 10}}, "estimator.windw: unknown key"),
-    ({"estimatr": {}}, "estimatr: unknown section"),
-    ({"noise": {"rho": 1.0}}, "noise.rho = 1.0: must lie strictly between"),
-    ({"estimator": {"compensation": "magic"}}, "estimator.compensation = 'magic'"),
-    ({"estimator": {"window": "2000"}}, "estimator.window = '2000': must be an integer"),
-    ({"noise": {"sigma_white": 0.0, "sigma_ar1": 0.0}}, "zero variance"),
-])
+@pytest.mark.parametrize(
+    "doc,message",
+    [
+        ({"estimator": {"window": 3}}, "estimator.window = 3: need at least 4 samples"),
+        ({"instrument": {"frequency_hz": 600.0}}, "ω·δ0 = 3.77 ≥ π"),
+        ({"estimator": {"windw": 10}}, "estimator.windw: unknown key"),
+        ({"estimatr": {}}, "estimatr: unknown section"),
+        ({"noise": {"rho": 1.0}}, "noise.rho = 1.0: must lie strictly between"),
+        ({"estimator": {"compensation": "magic"}}, "estimator.compensation = 'magic'"),
+        ({"estimator": {"window": "2000"}}, "estimator.window = '2000': must be an integer"),
+        ({"noise": {"sigma_white": 0.0, "sigma_ar1": 0.0}}, "zero variance"),
+    ],
+)
 def test_bad_values_name_the_key_the_value_and_the_reason(doc, message):
     with pytest.raises(ConfigError) as exc:
         from_dict(doc)

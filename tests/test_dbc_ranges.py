@@ -30,15 +30,19 @@ BAD = 350  # the message whose angle is corrupted
 CFG = from_dict({"estimator": {"window": K, "compensation": "paper"}}, "test")
 CFG_TOML = '[estimator]\nwindow = 200\ncompensation = "paper"\n'
 
-SCALED = ('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: TILT\n\n'
-          'BO_ 801 TiltSensor: 8 TILT\n'
-          ' SG_ Tilt : 0|32@1- (1E-007,0) [-180|180] "deg" Vector__XXX\n'
-          ' SG_ Cnt : 32|8@1+ (1,0) [0|255] "" Vector__XXX\n')
-FLOAT = ('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: TILT\n\n'
-         'BO_ 801 TiltSensor: 8 TILT\n'
-         ' SG_ Tilt : 0|32@1- (1,0) [0|0] "rad" Vector__XXX\n'
-         ' SG_ Cnt : 32|8@1+ (1,0) [0|255] "" Vector__XXX\n\n'
-         'SIG_VALTYPE_ 801 Tilt : 1;\n')
+SCALED = (
+    'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: TILT\n\n'
+    "BO_ 801 TiltSensor: 8 TILT\n"
+    ' SG_ Tilt : 0|32@1- (1E-007,0) [-180|180] "deg" Vector__XXX\n'
+    ' SG_ Cnt : 32|8@1+ (1,0) [0|255] "" Vector__XXX\n'
+)
+FLOAT = (
+    'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: TILT\n\n'
+    "BO_ 801 TiltSensor: 8 TILT\n"
+    ' SG_ Tilt : 0|32@1- (1,0) [0|0] "rad" Vector__XXX\n'
+    ' SG_ Cnt : 32|8@1+ (1,0) [0|255] "" Vector__XXX\n\n'
+    "SIG_VALTYPE_ 801 Tilt : 1;\n"
+)
 
 
 def _dbc(tmp_path, text):
@@ -63,8 +67,11 @@ def _messages(msg, deg: bool, bad=None, counters=None):
         if bad is not None and i == BAD:
             v = bad
         data = msg.encode({"Tilt": v, "Cnt": i & 0xFF}, scaling=True, strict=False)
-        out.append(can.Message(arbitration_id=801, is_extended_id=False, data=data,
-                               timestamp=1000.0 + i * 1e-3))
+        out.append(
+            can.Message(
+                arbitration_id=801, is_extended_id=False, data=data, timestamp=1000.0 + i * 1e-3
+            )
+        )
     return out
 
 
@@ -88,14 +95,18 @@ def _covers(index, sample):
     return (index >= sample) & (index < sample + K)
 
 
-@pytest.mark.parametrize("text,deg,bad", [
-    (SCALED, True, 200.0),      # inside the 32-bit signal, outside the DBC's [-180|180]
-    (SCALED, True, -181.5),
-    (FLOAT, False, 1e12),       # a float signal, no DBC range: beyond max_abs_angle
-    (FLOAT, False, 0.6),        # 34°: a physically impossible tilt for the element
-    (FLOAT, False, math.nan),
-    (FLOAT, False, math.inf),
-], ids=["above-dbc-max", "below-dbc-min", "huge-float", "past-limit", "nan", "inf"])
+@pytest.mark.parametrize(
+    "text,deg,bad",
+    [
+        (SCALED, True, 200.0),  # inside the 32-bit signal, outside the DBC's [-180|180]
+        (SCALED, True, -181.5),
+        (FLOAT, False, 1e12),  # a float signal, no DBC range: beyond max_abs_angle
+        (FLOAT, False, 0.6),  # 34°: a physically impossible tilt for the element
+        (FLOAT, False, math.nan),
+        (FLOAT, False, math.inf),
+    ],
+    ids=["above-dbc-max", "below-dbc-min", "huge-float", "past-limit", "nan", "inf"],
+)
 def test_one_bad_angle_is_masked_not_estimated(tmp_path, text, deg, bad):
     dbc, msg = _dbc(tmp_path, text)
     (i0, a0, m0, f0), _, _ = _estimate(dbc, _messages(msg, deg))
@@ -125,11 +136,15 @@ def test_the_physical_limit_is_an_argument(tmp_path):
 
 def test_a_range_end_itself_is_valid(tmp_path):
     dbc, msg = _dbc(tmp_path, SCALED)
-    src = DbcSource(lambda: None, str(dbc), "TiltSensor", "Tilt", "Cnt",
-                    max_abs_angle=None)
+    src = DbcSource(lambda: None, str(dbc), "TiltSensor", "Tilt", "Cnt", max_abs_angle=None)
     for i, v in enumerate((180.0, -180.0)):
-        (s,) = src.decode([can.Message(arbitration_id=801, is_extended_id=False,
-                                       data=msg.encode({"Tilt": v, "Cnt": i}))])
+        (s,) = src.decode(
+            [
+                can.Message(
+                    arbitration_id=801, is_extended_id=False, data=msg.encode({"Tilt": v, "Cnt": i})
+                )
+            ]
+        )
         assert s.valid is True and abs(s.values[0] - math.radians(v)) < 1e-9
     assert src.decoder_stats()["out_of_range"] == 0
 
@@ -179,12 +194,12 @@ class _Keep(SinkBase):
 def test_live_on_a_virtual_bus(tmp_path):
     dbc, msg = _dbc(tmp_path, SCALED)
     ch = f"accel-rt-dbc-{time.monotonic_ns()}"
-    src = DbcSource(lambda: can.Bus(interface="virtual", channel=ch), str(dbc), "TiltSensor",
-                    "Tilt", "Cnt")
+    src = DbcSource(
+        lambda: can.Bus(interface="virtual", channel=ch), str(dbc), "TiltSensor", "Tilt", "Cnt"
+    )
     pipe = Pipeline(CFG.build_estimator(), index_bits=src.index_bits, require_info=False)
     sink = _Keep()
-    rt = Runtime(src, pipe, [sink], health_period=0.2, backoff=(0.02, 0.1),
-                 log=lambda m: None)
+    rt = Runtime(src, pipe, [sink], health_period=0.2, backoff=(0.02, 0.1), log=lambda m: None)
     th = threading.Thread(target=rt.run, daemon=True)
     th.start()
     seq = list(range(N))
@@ -234,9 +249,26 @@ def test_replay_dbc_of_a_written_log(tmp_path, capsys):
     res = {}
     for name, log in logs.items():
         out, summary = tmp_path / f"{name}.csv", tmp_path / f"{name}.json"
-        rc = main(["replay", str(log), "--config", str(cfg), "--dbc", str(dbc),
-                   "--dbc-message", "TiltSensor", "--dbc-angle", "Tilt", "--dbc-counter",
-                   "Cnt", "--csv", str(out), "--summary-json", str(summary)])
+        rc = main(
+            [
+                "replay",
+                str(log),
+                "--config",
+                str(cfg),
+                "--dbc",
+                str(dbc),
+                "--dbc-message",
+                "TiltSensor",
+                "--dbc-angle",
+                "Tilt",
+                "--dbc-counter",
+                "Cnt",
+                "--csv",
+                str(out),
+                "--summary-json",
+                str(summary),
+            ]
+        )
         err = capsys.readouterr().err
         assert rc == 0, err
         assert "Traceback" not in err
@@ -259,8 +291,20 @@ def test_dbc_max_angle_option(tmp_path, capsys):
     with can.ASCWriter(str(log)) as w:
         for m in _messages(msg, True):
             w.on_message_received(m)
-    base = ["replay", str(log), "--config", str(cfg), "--dbc", str(dbc), "--dbc-message",
-            "TiltSensor", "--dbc-angle", "Tilt", "--dbc-counter", "Cnt"]
+    base = [
+        "replay",
+        str(log),
+        "--config",
+        str(cfg),
+        "--dbc",
+        str(dbc),
+        "--dbc-message",
+        "TiltSensor",
+        "--dbc-angle",
+        "Tilt",
+        "--dbc-counter",
+        "Cnt",
+    ]
     for bad in ("0", "-1", "nan"):
         assert main([*base, "--dbc-max-angle", bad]) == 2
         err = capsys.readouterr().err

@@ -100,11 +100,12 @@ def test_nuisance_aliasing_the_swing_is_named():
 
 def _pendulum(amp, phase, omega, xi, t):
     """Eq. (1) from the state (A sin φ, Aω cos φ), independently of the package."""
+
     def rhs(_, y):
         return [y[1], -2 * xi * omega * y[1] - omega**2 * math.sin(y[0])]
+
     y0 = [amp * math.sin(phase), amp * omega * math.cos(phase)]
-    sol = solve_ivp(rhs, (0.0, t[-1]), y0, method="DOP853", t_eval=t, rtol=1e-12,
-                    atol=1e-15)
+    sol = solve_ivp(rhs, (0.0, t[-1]), y0, method="DOP853", t_eval=t, rtol=1e-12, atol=1e-15)
     return sol.y[0]
 
 
@@ -122,8 +123,7 @@ def test_paper_warning_fires_where_paper_is_worse_than_none():
     """The demo's path (config with compensation = "paper": damped, robust, ξωT0 = 0.063)
     warns, and an exact swing shows paper really is worse than none there; below the
     limit (robust off, ξωT0 = 0.0063) it is silent and paper really is better."""
-    cfg = from_dict({"estimator": {"compensation": "paper", "window": 1000}}, "test",
-                    base=DEFAULT)
+    cfg = from_dict({"estimator": {"compensation": "paper", "window": 1000}}, "test", base=DEFAULT)
     i = cfg.instrument
     assert i.xi * i.omega * 1.0 >= PAPER_DAMPED_LIMIT[True]
     with pytest.warns(AccuracyWarning, match="compensation='paper' with basis='damped'"):
@@ -143,9 +143,11 @@ def test_paper_warning_fires_where_paper_is_worse_than_none():
 def test_paper_warning_not_for_linear_basis_or_other_modes():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        for kw in ({"basis": "linear", "compensation": "paper"},
-                   {"basis": "damped", "compensation": "none"},
-                   {"basis": "damped", "compensation": "refined"}):
+        for kw in (
+            {"basis": "linear", "compensation": "paper"},
+            {"basis": "damped", "compensation": "none"},
+            {"basis": "damped", "compensation": "refined"},
+        ):
             WindowEstimator(_omega(0.005), DELTA0, 1000, xi=0.02, robust=True, **kw)
         assert not check_compensation("paper", "damped", 1e-4, 31.4, 1.0, False)
     with pytest.warns(AccuracyWarning, match="ξωT0 = 0.628"):

@@ -33,8 +33,11 @@ def _examples(obj) -> list[doctest.DocTest]:
     """The doctests of ``obj``'s own docstring, run in its module's namespace (plus np)."""
     finder = doctest.DocTestFinder(recurse=False)
     module = inspect.getmodule(obj)
-    return [t for t in finder.find(obj, obj.__name__, module=module,
-                                   extraglobs={"np": np}) if t.examples]
+    return [
+        t
+        for t in finder.find(obj, obj.__name__, module=module, extraglobs={"np": np})
+        if t.examples
+    ]
 
 
 @pytest.mark.parametrize("module, name", ENTRY_POINTS, ids=[n for _, n in ENTRY_POINTS])

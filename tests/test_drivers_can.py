@@ -43,8 +43,9 @@ def channel():
 def run_rt(src, sinks=(), capture=None):
     est = CFG.build_estimator()
     pipe = Pipeline(est, index_bits=src.index_bits, require_info=src.kind != "dbc")
-    rt = Runtime(src, pipe, sinks, capture, health_period=0.2, backoff=(0.02, 0.1),
-                 log=lambda m: None)
+    rt = Runtime(
+        src, pipe, sinks, capture, health_period=0.2, backoff=(0.02, 0.1), log=lambda m: None
+    )
     th = threading.Thread(target=rt.run, daemon=True)
     th.start()
     return rt, th, est
@@ -74,7 +75,7 @@ def test_can_live_equals_batch_publish_and_capture(tmp_path, fd, suffix):
         sent += 1
     dev.send(can.Message(arbitration_id=0x123, data=b"\x01" * 8, is_extended_id=False))
     for i in range(0, 800, 14):
-        for m in enc.encode_messages(SampleBlock(i & 0xFFFF, tuple(int(c) for c in x[i:i + 14]))):
+        for m in enc.encode_messages(SampleBlock(i & 0xFFFF, tuple(int(c) for c in x[i : i + 14]))):
             dev.send(m)
             sent += 1
         time.sleep(0.0005)
@@ -164,13 +165,15 @@ def test_dbc_source_third_party_degrees(tmp_path):
     dbc = tmp_path / "tilt.dbc"
     dbc.write_text(
         'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: TILT\n\n'
-        'BO_ 801 TiltSensor: 8 TILT\n'
+        "BO_ 801 TiltSensor: 8 TILT\n"
         ' SG_ Tilt : 0|32@1- (1E-007,0) [-180|180] "deg" Vector__XXX\n'
-        ' SG_ Cnt : 32|8@1+ (1,0) [0|255] "" Vector__XXX\n')
+        ' SG_ Cnt : 32|8@1+ (1,0) [0|255] "" Vector__XXX\n'
+    )
     db = cantools.database.load_file(str(dbc))
     ch = channel()
-    src = DbcSource(lambda: can.Bus(interface="virtual", channel=ch), str(dbc), "TiltSensor",
-                    "Tilt", "Cnt")
+    src = DbcSource(
+        lambda: can.Bus(interface="virtual", channel=ch), str(dbc), "TiltSensor", "Tilt", "Cnt"
+    )
     rt, th, est = run_rt(src)
     time.sleep(0.1)
     dev = can.Bus(interface="virtual", channel=ch)
@@ -180,8 +183,13 @@ def test_dbc_source_third_party_degrees(tmp_path):
     for i in range(400):
         if i == 250:
             continue  # one lost frame: a gap of one sample, masked
-        dev.send(can.Message(arbitration_id=0x321, is_extended_id=False,
-                             data=msg.encode({"Tilt": float(deg[i]), "Cnt": i & 0xFF})))
+        dev.send(
+            can.Message(
+                arbitration_id=0x321,
+                is_extended_id=False,
+                data=msg.encode({"Tilt": float(deg[i]), "Cnt": i & 0xFF}),
+            )
+        )
     wait(lambda: rt.outputs >= 400 - K + 1, 10)
     rt.stop()
     th.join(5)

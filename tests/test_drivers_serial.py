@@ -30,15 +30,29 @@ CFG = from_dict({"estimator": {"window": K, "compensation": "paper"}}, "test")
 
 
 def angles(n, seed=2):
-    rec = sim.simulate(n, 1e-3, CFG.instrument.omega, amplitude=np.deg2rad(2), phase=0.3,
-                       xi=1e-3, acceleration=9.80665, k_alpha=100.0, sigma_white=1e-6,
-                       sigma_ar1=5e-7, rho=0.95, lsb=1e-9, seed=seed)
+    rec = sim.simulate(
+        n,
+        1e-3,
+        CFG.instrument.omega,
+        amplitude=np.deg2rad(2),
+        phase=0.3,
+        xi=1e-3,
+        acceleration=9.80665,
+        k_alpha=100.0,
+        sigma_white=1e-6,
+        sigma_ar1=5e-7,
+        rho=0.95,
+        lsb=1e-9,
+        seed=seed,
+    )
     return np.rint(rec.angle / 1e-9).astype(np.int64)
 
 
 def wire(counts, start, stop, n=10):
-    return [encode_serial(SampleBlock(i, tuple(int(c) for c in counts[i:min(i + n, stop)]), 1))
-            for i in range(start, stop, n)]
+    return [
+        encode_serial(SampleBlock(i, tuple(int(c) for c in counts[i : min(i + n, stop)]), 1))
+        for i in range(start, stop, n)
+    ]
 
 
 class DeviceSide:
@@ -54,6 +68,7 @@ class DeviceSide:
 
     def _loop(self):
         import select
+
         while not self._stop:
             r, _, _ = select.select([self.master], [], [], 0.05)
             if not r:
@@ -95,8 +110,16 @@ def start_runtime(url, capture=None, **kw):
     est = CFG.build_estimator()
     src = SerialSource(url, timeout=0.01)
     pipe = Pipeline(est, hop=1, max_gap=CFG.estimator.max_gap)
-    rt = Runtime(src, pipe, [SerialPublisher(src)], capture, health_period=0.2,
-                 backoff=(0.02, 0.2), log=lambda m: None, **kw)
+    rt = Runtime(
+        src,
+        pipe,
+        [SerialPublisher(src)],
+        capture,
+        health_period=0.2,
+        backoff=(0.02, 0.2),
+        log=lambda m: None,
+        **kw,
+    )
     th = threading.Thread(target=rt.run, daemon=True)
     th.start()
     return rt, th, est
@@ -150,8 +173,9 @@ def test_pty_reconnect_after_unplug(tmp_path):
     rt, th, est = start_runtime(str(link))
     dev.wait_request()
     x = angles(1200)
-    write_all(master, [encode_serial(DeviceInfo(9, 1_000_000, flags=InfoFlags.BOOT))]
-              + wire(x, 0, 500))
+    write_all(
+        master, [encode_serial(DeviceInfo(9, 1_000_000, flags=InfoFlags.BOOT))] + wire(x, 0, 500)
+    )
     assert len(dev.wait_outputs(500 - K + 1)) == 500 - K + 1
     # unplug: the port disappears; a new one appears under the same link
     dev.stop()
@@ -166,8 +190,10 @@ def test_pty_reconnect_after_unplug(tmp_path):
     end = time.monotonic() + 10
     while rt.reconnects < 1 and time.monotonic() < end:
         time.sleep(0.02)
-    write_all(master, [encode_serial(DeviceInfo(9, 1_000_000, next_sample_index=500))]
-              + wire(x, 500, 1200))
+    write_all(
+        master,
+        [encode_serial(DeviceInfo(9, 1_000_000, next_sample_index=500))] + wire(x, 500, 1200),
+    )
     outs = dev.wait_outputs(700 - K + 1)
     time.sleep(0.2)
     rt.stop()

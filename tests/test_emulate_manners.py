@@ -17,8 +17,13 @@ EMULATE = [sys.executable, "-m", "accel_rt.cli", "emulate"]
 
 
 def _start(*args):
-    p = subprocess.Popen([*EMULATE, *args], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [*EMULATE, *args],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     line = p.stdout.readline()  # the port is ready: the wait for the host has begun
     assert line, p.stderr.read()
     return p, line
@@ -38,8 +43,9 @@ def _stop_within(p, sig, limit):
     return p.returncode, took, err
 
 
-@pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)],
-                         ids=["SIGTERM", "SIGINT"])
+@pytest.mark.parametrize(
+    "sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "SIGINT"]
+)
 @pytest.mark.parametrize("transport", ["serial-pty", "slcan-pty"])
 def test_a_signal_ends_the_wait_for_a_host_within_1_s(sig, code, transport):
     p, line = _start("--transport", transport)  # default duration: the wait is long
@@ -87,8 +93,12 @@ def test_can_default_bus_reaches_another_process():
     try:  # the host side of the default: the bus `accel-rt run -i udp_multicast` opens
         host = can.Bus(interface="udp_multicast", channel="239.74.163.2", fd=False)
     except Exception as exc:  # noqa: BLE001 - no multicast here: emulate must say so
-        p = subprocess.run([*EMULATE, "--transport", "can", "--duration", "0.5"],
-                           capture_output=True, text=True, timeout=60)
+        p = subprocess.run(
+            [*EMULATE, "--transport", "can", "--duration", "0.5"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert p.returncode == 0, p.stderr
         assert "in-process only" in p.stderr and "accel-rt run -i" in p.stderr, exc
         return
@@ -105,9 +115,11 @@ def test_can_default_bus_reaches_another_process():
                 if p.poll() is not None:
                     break
                 continue
-            samples += sum(f.count for f in dec.feed_frame(m.arbitration_id, bytes(m.data),
-                                                          m.is_extended_id)
-                           if isinstance(f, SampleBlock))
+            samples += sum(
+                f.count
+                for f in dec.feed_frame(m.arbitration_id, bytes(m.data), m.is_extended_id)
+                if isinstance(f, SampleBlock)
+            )
         _, err = p.communicate(timeout=20)
     finally:
         host.shutdown()
@@ -116,9 +128,12 @@ def test_can_default_bus_reaches_another_process():
 
 
 def test_virtual_bus_says_it_is_in_process_only():
-    p = subprocess.run([*EMULATE, "--transport", "can", "--interface", "virtual",
-                        "--duration", "0.3", "--fast"],
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [*EMULATE, "--transport", "can", "--interface", "virtual", "--duration", "0.3", "--fast"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 0, p.stderr
     assert "virtual bus is in-process only" in p.stderr
     assert "accel-rt run -i udp_multicast -c 239.74.163.2" in p.stderr

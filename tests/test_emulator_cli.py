@@ -22,8 +22,22 @@ def test_demo_runs_to_completion_through_a_pty(capsys):
 
 
 def test_demo_over_slcan_fast(capsys):
-    assert cli.main(["demo", "--duration", "1.5", "--window", "400", "--transport",
-                     "slcan-pty", "--fast", "--clean"]) == 0
+    assert (
+        cli.main(
+            [
+                "demo",
+                "--duration",
+                "1.5",
+                "--window",
+                "400",
+                "--transport",
+                "slcan-pty",
+                "--fast",
+                "--clean",
+            ]
+        )
+        == 0
+    )
     assert "accounted for: yes" in capsys.readouterr().out
 
 
@@ -35,9 +49,23 @@ def test_demo_rejects_a_duration_shorter_than_a_window(capsys):
 def test_emulate_command_serves_pyserial_and_writes_the_truth(tmp_path):
     truth = tmp_path / "truth.npz"
     link = tmp_path / "dev"
-    p = subprocess.Popen([sys.executable, "-m", "accel_rt.cli", "emulate", "--duration", "1",
-                          "--truth", str(truth), "--link", str(link)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "accel_rt.cli",
+            "emulate",
+            "--duration",
+            "1",
+            "--truth",
+            str(truth),
+            "--link",
+            str(link),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     line = p.stdout.readline()
     assert line.startswith("serial-pty: open ") and str(link) in line
     port = serial.Serial(str(link), timeout=0.05)
@@ -77,8 +105,15 @@ def test_hil_bench_drives_accel_rt_run_and_accounts_every_fault(tmp_path):
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     out = tmp_path / "bench.json"
-    rc = bench.main([str(root / "tools" / "scenarios" / "dropped_frames.toml"), "--duration",
-                     "4", "--json", str(out)])
+    rc = bench.main(
+        [
+            str(root / "tools" / "scenarios" / "dropped_frames.toml"),
+            "--duration",
+            "4",
+            "--json",
+            str(out),
+        ]
+    )
     (rep,) = json.loads(out.read_text())
     assert rc == 0 and rep["faults_accounted"], rep["faults"]
     assert rep["host_command"].startswith("accel-rt run --serial ")

@@ -25,8 +25,14 @@ SMALL = {"estimator": {"window": 400}}
 
 
 def _run(faults, transport, duration=4.0, seed=3, **extra):
-    sc = scenario_from_dict({"scenario": {"duration": duration, "seed": seed}, "config": SMALL,
-                             "faults": faults, **extra})
+    sc = scenario_from_dict(
+        {
+            "scenario": {"duration": duration, "seed": seed},
+            "config": SMALL,
+            "faults": faults,
+            **extra,
+        }
+    )
     em = Emulator(sc, transport, pacing="fast", wait_for_host=0)
     em.run()
     return sc, em
@@ -35,8 +41,13 @@ def _run(faults, transport, duration=4.0, seed=3, **extra):
 def _host(sc, batches, bits, decoder):
     """The runtime's pipeline on decoded items; a HostRecord as the runtime would give."""
     cfg = sc.config
-    pipe = Pipeline(cfg.build_estimator(), hop=10, max_gap=cfg.estimator.max_gap,
-                    index_bits=bits, angle_lsb=cfg.instrument.angle_lsb)
+    pipe = Pipeline(
+        cfg.build_estimator(),
+        hop=10,
+        max_gap=cfg.estimator.max_gap,
+        index_bits=bits,
+        angle_lsb=cfg.instrument.angle_lsb,
+    )
     wire, n = [], 0
     for items in batches:
         frames = pipe.outputs(pipe.feed(items, 0.0))
@@ -50,8 +61,7 @@ def _host(sc, batches, bits, decoder):
 def _host_serial(sc, tr):
     dec = SerialDecoder()
     data = bytes(tr.data)
-    return _host(sc, (dec.feed(data[i:i + 4096]) for i in range(0, len(data), 4096)), 32,
-                 dec)
+    return _host(sc, (dec.feed(data[i : i + 4096]) for i in range(0, len(data), 4096)), 32, dec)
 
 
 def _host_can(sc, tr):
@@ -106,11 +116,15 @@ def test_the_same_seed_gives_the_same_bytes():
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
 def test_can_faults_are_counted_by_the_can_decoder(fd):
-    faults = {"bit_flip": {"probability": 0.01}, "dropped_bytes": {"at": [0.5, 1.5]},
-              "drop_frame": {"at": [1.0]}, "duplicate_frame": {"at": [1.2]},
-              "garbage": {"at": [0.7, 1.7]}, "reboot": {"at": [2.0]}}
-    sc, em = _run(faults, MemoryCan(fd=fd), duration=3.0,
-                  device={"samples_per_frame": 14})
+    faults = {
+        "bit_flip": {"probability": 0.01},
+        "dropped_bytes": {"at": [0.5, 1.5]},
+        "drop_frame": {"at": [1.0]},
+        "duplicate_frame": {"at": [1.2]},
+        "garbage": {"at": [0.7, 1.7]},
+        "reboot": {"at": [2.0]},
+    }
+    sc, em = _run(faults, MemoryCan(fd=fd), duration=3.0, device={"samples_per_frame": 14})
     res = _host_can(sc, em.transport)
     truth = em.truth.data()
     dec = res.decoder
@@ -132,8 +146,9 @@ def test_stall_holds_frames_without_losing_them_and_lose_drops_them():
     held = [u for u in units if u.n and abs(u.deadline - 1.5) < 1e-9]
     assert len(held) >= 49  # the frames of the stall go out at its end
     assert not np.any(em.truth.data().status)
-    sc2, em2 = _run({"stall": {"at": [1.0], "duration": 0.5, "lose": True}}, MemorySerial(),
-                    duration=2.0)
+    sc2, em2 = _run(
+        {"stall": {"at": [1.0], "duration": 0.5, "lose": True}}, MemorySerial(), duration=2.0
+    )
     st = em2.truth.data().status
     assert np.sum(st == LOST["stalled"]) == pytest.approx(500, abs=10)
     res = _host_serial(sc2, em2.transport)
@@ -147,15 +162,15 @@ def test_disconnect_loses_the_outage_and_a_reboot_variant_restarts_the_index():
     res = _host_serial(sc, em.transport)
     assert res.counters["gaps"] == 1
     assert res.counters["samples_lost"] == np.sum(truth.status == LOST["disconnected"])
-    sc, em = _run({"disconnect": {"at": [1.0], "duration": 0.4, "reboot": True}},
-                  MemorySerial(), duration=2.0)
+    sc, em = _run(
+        {"disconnect": {"at": [1.0], "duration": 0.4, "reboot": True}}, MemorySerial(), duration=2.0
+    )
     res = _host_serial(sc, em.transport)
     assert res.counters["resets"] == 1 and res.counters["gaps"] == 0
 
 
 def test_bench_score_accuracy_and_phases_on_a_clean_stream():
-    sc, em = _run({}, MemorySerial(), duration=4.0,
-                  profile={"steps": [[2.0, 0.01]]})
+    sc, em = _run({}, MemorySerial(), duration=4.0, profile={"steps": [[2.0, 0.01]]})
     res = _host_serial(sc, em.transport)
     rep = score(em.truth.data(), res, sc, 400)
     assert rep["output_frames_match"]

@@ -39,8 +39,11 @@ def test_free_swing_in_blocks_matches_the_reference_pendulum():
 
 
 def test_a_step_moves_the_equilibrium_and_starts_a_swing_of_its_size():
-    sc = _scen(scenario={"duration": 5}, swing={"amplitude_deg": 0.0},
-               profile={"value": 0.0, "steps": [[1.0, 0.5]]})
+    sc = _scen(
+        scenario={"duration": 5},
+        swing={"amplitude_deg": 0.0},
+        profile={"value": 0.0, "steps": [[1.0, 0.5]]},
+    )
     b = Physics(sc).block(3000)
     k = sc.config.instrument.k_alpha
     assert np.all(b.swing[:1000] == 0.0)
@@ -51,8 +54,10 @@ def test_a_step_moves_the_equilibrium_and_starts_a_swing_of_its_size():
 
 
 def test_kicks_add_swing_and_are_recorded():
-    sc = _scen(scenario={"duration": 4}, swing={"amplitude_deg": 0.0, "kicks": [[1.0, 1.5]],
-                                                "kick_rate": 1.0, "kick_max_deg": 0.5})
+    sc = _scen(
+        scenario={"duration": 4},
+        swing={"amplitude_deg": 0.0, "kicks": [[1.0, 1.5]], "kick_rate": 1.0, "kick_max_deg": 0.5},
+    )
     ph = Physics(sc)
     b = ph.block(4000)
     assert np.all(b.swing[:1000] == 0.0) or ph.kicks[0][0] < 1.0
@@ -61,8 +66,11 @@ def test_kicks_add_swing_and_are_recorded():
 
 
 def test_noise_is_seeded_and_ar1_continues_across_blocks():
-    base = {"noise": {"sigma_white": 0.0, "sigma_ar1": 1e-6, "rho": 0.99},
-            "swing": {"amplitude_deg": 0.0}, "scenario": {"duration": 100}}
+    base = {
+        "noise": {"sigma_white": 0.0, "sigma_ar1": 1e-6, "rho": 0.99},
+        "swing": {"amplitude_deg": 0.0},
+        "scenario": {"duration": 100},
+    }
     a = Physics(scenario_from_dict(base)).block(20000).angle
     ph = Physics(scenario_from_dict(base))
     b = np.concatenate([ph.block(n).angle for n in (5000, 3, 14997)])
@@ -91,9 +99,12 @@ def test_clock_ppm_and_device_frames():
 
 
 def test_saturation_ends_a_frame_and_sets_the_status():
-    sc = _scen(scenario={"duration": 0.5}, swing={"amplitude_deg": 0.0},
-               profile={"value": 0.0, "steps": [[0.2, 300.0]]},
-               config={"instrument": {"k_alpha": 100.0}})
+    sc = _scen(
+        scenario={"duration": 0.5},
+        swing={"amplitude_deg": 0.0},
+        profile={"value": 0.0, "steps": [[0.2, 300.0]]},
+        config={"instrument": {"k_alpha": 100.0}},
+    )
     blocks = [f for u in Device(sc).units() for f in u.frames if hasattr(f, "angles")]
     sat = [b for b in blocks if b.status & 0x02]
     assert sat and all(max(abs(a) for a in b.angles) == 2**31 - 1 for b in sat)
@@ -106,16 +117,19 @@ def test_shipped_scenarios_load(path):
     assert sc.duration > 0 and sc.scoring_phases()
 
 
-@pytest.mark.parametrize("data, message", [
-    ({"faults": {"bit_flop": {"rate": 1}}}, "faults.bit_flop: unknown key"),
-    ({"faults": {"stall": {"probability": 0.1}}}, "faults.stall.probability = 0.1"),
-    ({"faults": {"reboot": {}}}, "faults.reboot: give probability, rate or at"),
-    ({"device": {"samples_per_frame": 300}}, "device.samples_per_frame = 300: must be ≤ 256"),
-    ({"profile": {"ramps": [[2.0, 1.0, 0.1]]}}, "profile.ramps = [2.0, 1.0, 0.1]"),
-    ({"config": {"instrument": {"delta0": 1.5e-10}}}, "instrument.delta0"),
-    ({"scenario": {"duration": 0}}, "scenario.duration = 0: must be > 0"),
-    ({"swing": {"kicks": [[1.0]]}}, "swing.kicks"),
-])
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"faults": {"bit_flop": {"rate": 1}}}, "faults.bit_flop: unknown key"),
+        ({"faults": {"stall": {"probability": 0.1}}}, "faults.stall.probability = 0.1"),
+        ({"faults": {"reboot": {}}}, "faults.reboot: give probability, rate or at"),
+        ({"device": {"samples_per_frame": 300}}, "device.samples_per_frame = 300: must be ≤ 256"),
+        ({"profile": {"ramps": [[2.0, 1.0, 0.1]]}}, "profile.ramps = [2.0, 1.0, 0.1]"),
+        ({"config": {"instrument": {"delta0": 1.5e-10}}}, "instrument.delta0"),
+        ({"scenario": {"duration": 0}}, "scenario.duration = 0: must be > 0"),
+        ({"swing": {"kicks": [[1.0]]}}, "swing.kicks"),
+    ],
+)
 def test_scenario_validation_names_key_value_and_reason(data, message):
     with pytest.raises(ConfigError, match=None) as exc:
         scenario_from_dict(data)
@@ -124,8 +138,9 @@ def test_scenario_validation_names_key_value_and_reason(data, message):
 
 def test_recorded_profile_from_csv(tmp_path):
     (tmp_path / "a.csv").write_text("t,a\n0,9.8\n1,9.9\n2,9.8\n")
-    (tmp_path / "s.toml").write_text('[profile]\nvalue = 0.0\ncsv = "a.csv"\n'
-                                     '[noise]\nsigma_white = 0.0\nsigma_ar1 = 0.0\n')
+    (tmp_path / "s.toml").write_text(
+        '[profile]\nvalue = 0.0\ncsv = "a.csv"\n[noise]\nsigma_white = 0.0\nsigma_ar1 = 0.0\n'
+    )
     b = Physics(load_scenario(tmp_path / "s.toml")).block(2001)
     assert b.acceleration[1000] == pytest.approx(9.9)
     assert b.acceleration[500] == pytest.approx(9.85)

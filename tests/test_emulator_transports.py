@@ -32,8 +32,9 @@ from firmware_protocol import (
 
 
 def _scenario(duration, **tables):
-    return scenario_from_dict({"scenario": {"duration": duration},
-                               "config": {"estimator": {"window": 300}}, **tables})
+    return scenario_from_dict(
+        {"scenario": {"duration": duration}, "config": {"estimator": {"window": 300}}, **tables}
+    )
 
 
 def _start(em):
@@ -148,8 +149,12 @@ def test_slcan_pty_delivers_frames_to_the_stock_python_can_slcan_bus(fd):
 
 
 def test_slcan_line_format_round_trips():
-    for f in (CanFrame(0x100, bytes(range(8))), CanFrame(0x1ABCDEF, b"\x01\x02", False, True),
-              CanFrame(0x101, bytes(range(64)), True), CanFrame(0x55, b"", False)):
+    for f in (
+        CanFrame(0x100, bytes(range(8))),
+        CanFrame(0x1ABCDEF, b"\x01\x02", False, True),
+        CanFrame(0x101, bytes(range(64)), True),
+        CanFrame(0x55, b"", False),
+    ):
         line = slcan_line(f).decode()
         assert line.endswith("\r") and parse_slcan_frame(line[:-1]) == f
     assert slcan_line(CanFrame(0x101, bytes(64), True)).startswith(b"b101F")
@@ -158,8 +163,10 @@ def test_slcan_line_format_round_trips():
 
 def test_python_can_virtual_bus_transport():
     sc = _scenario(0.5)
-    with can.Bus(interface="virtual", channel="emu-test", receive_own_messages=False) as dev_bus, \
-            can.Bus(interface="virtual", channel="emu-test") as host_bus:
+    with (
+        can.Bus(interface="virtual", channel="emu-test", receive_own_messages=False) as dev_bus,
+        can.Bus(interface="virtual", channel="emu-test") as host_bus,
+    ):
         em = Emulator(sc, CanBusTransport(dev_bus), pacing="fast", wait_for_host=0)
         em.run()
         dec = CanDecoder()
@@ -182,12 +189,19 @@ def test_disconnect_closes_the_pty_and_the_runtime_reopens_the_link(tmp_path):
     th, _ = _start(em)
     cfg = sc.config
     sink = RecordingSink()
-    rt = Runtime(SerialSource(str(link)),
-                 Pipeline(cfg.build_estimator(), hop=10, max_gap=cfg.estimator.max_gap,
-                          angle_lsb=cfg.instrument.angle_lsb),
-                 [sink], health_period=0.1, log=lambda m: None)
-    threading.Thread(target=lambda: (th.join(10), time.sleep(0.3), rt.stop()),
-                     daemon=True).start()
+    rt = Runtime(
+        SerialSource(str(link)),
+        Pipeline(
+            cfg.build_estimator(),
+            hop=10,
+            max_gap=cfg.estimator.max_gap,
+            angle_lsb=cfg.instrument.angle_lsb,
+        ),
+        [sink],
+        health_period=0.1,
+        log=lambda m: None,
+    )
+    threading.Thread(target=lambda: (th.join(10), time.sleep(0.3), rt.stop()), daemon=True).start()
     summary = rt.run()
     assert str(link.resolve()) == tr.device_path  # the kernel may or may not reuse the number
     tr.close()

@@ -44,15 +44,22 @@ def test_paper_mode_is_equation_17_exactly():
     t = est.design.time
     rng = np.random.default_rng(3)
     for _ in range(5):
-        x = ALPHA_H + np.deg2rad(2) * np.sin(omega * t + rng.uniform(0, 2 * np.pi)) \
+        x = (
+            ALPHA_H
+            + np.deg2rad(2) * np.sin(omega * t + rng.uniform(0, 2 * np.pi))
             + 1e-5 * rng.standard_normal(K)
+        )
         r = est.estimate(x)
         A, phi = np.hypot(r.alpha_c, r.alpha_s), np.arctan2(r.alpha_s, r.alpha_c)
         assert r.amplitude == pytest.approx(A, rel=1e-14)
         assert r.phase == pytest.approx(phi, abs=1e-14)
         theta = omega * t + phi
-        h = (A**3 / 192 * np.sin(3 * theta) - A**3 / 16 * omega * t * np.cos(theta)
-             - A * xi * omega * t * np.sin(theta) + A * d_omega * t * np.cos(theta))
+        h = (
+            A**3 / 192 * np.sin(3 * theta)
+            - A**3 / 16 * omega * t * np.cos(theta)
+            - A * xi * omega * t * np.sin(theta)
+            + A * d_omega * t * np.cos(theta)
+        )
         expected = est.weights[0] @ h
         assert r.delta_alpha_h == pytest.approx(expected, rel=1e-11, abs=1e-20)
         assert r.alpha_0h == r.alpha_h - r.delta_alpha_h
@@ -71,8 +78,9 @@ def test_paper_delta_omega_term_corrects_a_miscalibrated_frequency():
     omega_prior = omega_true - d_omega
     A = np.deg2rad(0.5)
     # Δω is "true small-swing frequency minus the ω used in H".
-    with_term = WindowEstimator(omega_prior, DELTA0, 1000, delta_omega=d_omega,
-                                compensation="paper")
+    with_term = WindowEstimator(
+        omega_prior, DELTA0, 1000, delta_omega=d_omega, compensation="paper"
+    )
     without = WindowEstimator(omega_prior, DELTA0, 1000, compensation="paper")
     b_with = worst_bias(with_term, A, 0.0, omega_true)
     b_without = worst_bias(without, A, 0.0, omega_true)
@@ -112,8 +120,9 @@ def test_none_and_paper_biases_behave_as_the_article_says(f, K, A, xi):
 
 def test_refined_with_noise_is_unbiased_to_well_below_sigma():
     omega, K, xi = 2 * np.pi * 5, 2000, 5e-3
-    est = WindowEstimator(omega, DELTA0, K, noise=WhiteNoise(1e-6), xi=xi, basis="damped",
-                          compensation="refined")
+    est = WindowEstimator(
+        omega, DELTA0, K, noise=WhiteNoise(1e-6), xi=xi, basis="damped", compensation="refined"
+    )
     rng = np.random.default_rng(5)
     t = est.design.time
     errs = []
@@ -127,15 +136,17 @@ def test_refined_with_noise_is_unbiased_to_well_below_sigma():
     assert errs.std() == pytest.approx(est.sigma_alpha_h, rel=0.35)
 
 
-@pytest.mark.parametrize("xi,omega_err,xi_err", [(0.0, 1e-4, 0.0), (1e-2, 0.0, 1e-2),
-                                                 (1e-2, 1e-5, 1e-3)])
+@pytest.mark.parametrize(
+    "xi,omega_err,xi_err", [(0.0, 1e-4, 0.0), (1e-2, 0.0, 1e-2), (1e-2, 1e-5, 1e-3)]
+)
 def test_robust_columns_absorb_errors_in_the_a_priori_omega_and_xi(xi, omega_err, xi_err):
     # The physics runs at ω(1+ε_ω), ξ(1+ε_ξ); the estimator only knows ω, ξ.
     omega, K, A = 2 * np.pi * 5, 1234, np.deg2rad(2.0)
     X = truth_windows(K, A, xi * (1 + xi_err), omega * (1 + omega_err))
     plain = WindowEstimator(omega, DELTA0, K, xi=xi, basis="damped", compensation="refined")
-    robust = WindowEstimator(omega, DELTA0, K, xi=xi, basis="damped", compensation="refined",
-                             robust=True)
+    robust = WindowEstimator(
+        omega, DELTA0, K, xi=xi, basis="damped", compensation="refined", robust=True
+    )
     b_plain = max(abs(plain.estimate(x).alpha_0h - ALPHA_H) for x in X)
     b_robust = max(abs(robust.estimate(x).alpha_0h - ALPHA_H) for x in X)
     assert b_plain > 2e-7  # a calibration error of this size ruins the plain estimate ...
@@ -163,9 +174,19 @@ def case_id(case):
 
 @functools.lru_cache(maxsize=1)
 def _stream():
-    return sim.simulate(70_000, DELTA0, 2 * np.pi * 5, amplitude=np.deg2rad(1.5), phase=0.7,
-                        acceleration=0.2, sigma_white=1e-6, sigma_ar1=1e-6, rho=0.9,
-                        harmonic=((50.0, 1e-5, 0.1),), seed=11).angle
+    return sim.simulate(
+        70_000,
+        DELTA0,
+        2 * np.pi * 5,
+        amplitude=np.deg2rad(1.5),
+        phase=0.7,
+        acceleration=0.2,
+        sigma_white=1e-6,
+        sigma_ar1=1e-6,
+        rho=0.9,
+        harmonic=((50.0, 1e-5, 0.1),),
+        seed=11,
+    ).angle
 
 
 @pytest.mark.parametrize("mode", ["none", "paper", "refined"])
@@ -181,17 +202,17 @@ def test_process_equals_estimate_window_by_window(case, mode):
     assert s.alpha_h.shape == (x.size - K + 1,)
     scale = np.abs(x).max()
     for j in [0, 1, 2, 999, 32_767, 32_768, 40_001, x.size - K]:
-        r = est.estimate(x[j:j + K])
-        for field in ("alpha_h", "alpha_c", "alpha_s", "alpha_0h", "delta_alpha_h",
-                      "acceleration"):
+        r = est.estimate(x[j : j + K])
+        for field in ("alpha_h", "alpha_c", "alpha_s", "alpha_0h", "delta_alpha_h", "acceleration"):
             assert abs(getattr(s, field)[j] - getattr(r, field)) <= 1e-12 * scale, (field, j)
         assert s.amplitude[j] == pytest.approx(r.amplitude, rel=1e-9)
         assert s.sigma_alpha_h[j] == r.sigma_alpha_h
 
 
 def test_acceleration_uses_k_alpha_and_sigma_is_the_crlb():
-    est = WindowEstimator(2 * np.pi * 5, DELTA0, 500, noise=WhiteNoise(2e-6), k_alpha=9.81,
-                          compensation="none")
+    est = WindowEstimator(
+        2 * np.pi * 5, DELTA0, 500, noise=WhiteNoise(2e-6), k_alpha=9.81, compensation="none"
+    )
     x = np.full(500, 0.001)
     r = est.estimate(x)
     assert r.acceleration == pytest.approx(9.81 * 0.001, rel=1e-12)

@@ -19,8 +19,9 @@ NOISES = {
     "ar1": AR1Noise(1e-6, 0.9),
     "white+ar1": WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
     "white+ar1+ar1": WhiteNoise(1e-6) + AR1Noise(5e-7, 0.9) + AR1Noise(3e-7, 0.99),
-    "acov": AutocovarianceNoise(1e-12 * 0.8 ** np.arange(30) * np.cos(0.2 * np.arange(30))
-                                + 1e-12 * (np.arange(30) == 0)),
+    "acov": AutocovarianceNoise(
+        1e-12 * 0.8 ** np.arange(30) * np.cos(0.2 * np.arange(30)) + 1e-12 * (np.arange(30) == 0)
+    ),
 }
 
 
@@ -33,12 +34,14 @@ def dense_weights(H, R):
 
 
 @pytest.mark.parametrize("noise", NOISES.values(), ids=NOISES.keys())
-@pytest.mark.parametrize("basis,xi,robust", [("linear", 0.0, False), ("damped", 0.01, False),
-                                             ("damped", 0.01, True)])
+@pytest.mark.parametrize(
+    "basis,xi,robust", [("linear", 0.0, False), ("damped", 0.01, False), ("damped", 0.01, True)]
+)
 def test_weights_reproduce_the_model_columns(noise, basis, xi, robust):
     K = 1234  # not a whole number of periods
-    est = WindowEstimator(OMEGA, DELTA0, K, noise=noise, xi=xi, basis=basis, robust=robust,
-                          compensation="none")
+    est = WindowEstimator(
+        OMEGA, DELTA0, K, noise=noise, xi=xi, basis=basis, robust=robust, compensation="none"
+    )
     H = est.design.matrix()
     # D·H = I: d_H·1 = 1, d_H annihilates sin/cos, d_C and d_S reproduce their own column
     # (and every nuisance column is annihilated by all three rows).
@@ -53,8 +56,9 @@ def test_weights_and_covariance_equal_a_dense_gls_solve(noise):
     D_ref, cov_ref = dense_weights(H, noise.covariance(K))
     scale = np.abs(D_ref).max()
     np.testing.assert_allclose(est.weights, D_ref, atol=1e-9 * scale)
-    np.testing.assert_allclose(est.covariance, cov_ref, rtol=1e-8,
-                               atol=1e-10 * np.abs(cov_ref).max())
+    np.testing.assert_allclose(
+        est.covariance, cov_ref, rtol=1e-8, atol=1e-10 * np.abs(cov_ref).max()
+    )
 
 
 def test_large_window_general_noise_uses_pcg_and_matches_dense():
@@ -64,14 +68,22 @@ def test_large_window_general_noise_uses_pcg_and_matches_dense():
     est = WindowEstimator(OMEGA, DELTA0, K, noise=noise, compensation="none")
     D_ref, cov_ref = dense_weights(est.design.matrix(), noise.covariance(K))
     np.testing.assert_allclose(est.weights, D_ref, atol=1e-8 * np.abs(D_ref).max())
-    np.testing.assert_allclose(est.covariance, cov_ref, rtol=1e-7,
-                               atol=1e-9 * np.abs(cov_ref).max())
+    np.testing.assert_allclose(
+        est.covariance, cov_ref, rtol=1e-7, atol=1e-9 * np.abs(cov_ref).max()
+    )
 
 
 def test_nuisance_and_drift_columns_are_annihilated_by_state_rows():
     K = 1500
-    est = WindowEstimator(OMEGA, DELTA0, K, noise=NOISES["white+ar1"], nuisance_hz=(50.0, 13.0),
-                          drift=True, compensation="none")
+    est = WindowEstimator(
+        OMEGA,
+        DELTA0,
+        K,
+        noise=NOISES["white+ar1"],
+        nuisance_hz=(50.0, 13.0),
+        drift=True,
+        compensation="none",
+    )
     assert est.weights.shape == (3, K)
     H = est.design.matrix()
     assert H.shape == (K, 3 + 4 + 1)
@@ -106,8 +118,7 @@ def test_covariance_matches_monte_carlo(name):
     tol = 4 * np.sqrt(2 / n)
     np.testing.assert_allclose(np.diag(mc), np.diag(est.covariance), rtol=tol)
     corr = mc / np.sqrt(np.outer(np.diag(mc), np.diag(mc)))
-    corr_th = est.covariance / np.sqrt(np.outer(np.diag(est.covariance),
-                                                np.diag(est.covariance)))
+    corr_th = est.covariance / np.sqrt(np.outer(np.diag(est.covariance), np.diag(est.covariance)))
     np.testing.assert_allclose(corr, corr_th, atol=4 / np.sqrt(n))
 
 
@@ -134,6 +145,7 @@ def test_structured_solves_are_fast_at_k_20000():
 
 
 # -- validation ----------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize(
     "kwargs,words",

@@ -20,24 +20,58 @@ from accel_rt.cli import main
 from accel_rt.config import DEFAULT, ConfigError, from_dict, load_config
 
 KEYS = {
-    "instrument": ["frequency_hz", "omega", "xi", "delta0", "k_alpha", "angle_lsb",
-                   "device_serial", "nope"],
+    "instrument": [
+        "frequency_hz",
+        "omega",
+        "xi",
+        "delta0",
+        "k_alpha",
+        "angle_lsb",
+        "device_serial",
+        "nope",
+    ],
     "noise": ["sigma_white", "sigma_ar1", "rho", "autocovariance", "sigma"],
-    "estimator": ["window", "basis", "compensation", "delta_omega", "nuisance_hz", "drift",
-                  "robust", "hop", "max_gap", "windw"],
+    "estimator": [
+        "window",
+        "basis",
+        "compensation",
+        "delta_omega",
+        "nuisance_hz",
+        "drift",
+        "robust",
+        "hop",
+        "max_gap",
+        "windw",
+    ],
     "protocol": ["can_base_id", "can_extended_id", "can_fd"],
     "bogus": ["x"],
 }
 
 NUMBERS = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
-    st.sampled_from([0.0, -0.0, 1e-300, 1e300, 1e-15, 4.294967295, 0.999999, 1.0, -1.0,
-                     math.pi, 31.4159, 2e-3, 1e-9]),
+    st.sampled_from(
+        [
+            0.0,
+            -0.0,
+            1e-300,
+            1e300,
+            1e-15,
+            4.294967295,
+            0.999999,
+            1.0,
+            -1.0,
+            math.pi,
+            31.4159,
+            2e-3,
+            1e-9,
+        ]
+    ),
     st.integers(min_value=-(2**70), max_value=2**70),
     st.sampled_from([0, 1, 3, 4, 8, 50, 2000, 10**6, 2**63 - 1]),
 )
 VALUES = st.one_of(
-    NUMBERS, st.booleans(),
+    NUMBERS,
+    st.booleans(),
     st.sampled_from(["damped", "linear", "paper", "refined", "none", "", "x" * 200]),
     st.lists(NUMBERS, max_size=5),
     st.lists(st.text(max_size=3), max_size=2),
@@ -90,8 +124,11 @@ def _small(cfg):
     return replace(cfg, estimator=replace(cfg.estimator, window=small))
 
 
-@settings(max_examples=150, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=150,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(text=config_texts())
 def test_fuzz_config_files(text, tmp_path):
     p = tmp_path / "fuzz.toml"
@@ -119,12 +156,28 @@ def test_fuzz_config_files(text, tmp_path):
 
 
 @settings(max_examples=60, deadline=None)
-@given(over=st.dictionaries(
-    st.sampled_from(["instrument", "noise", "estimator"]),
-    st.dictionaries(st.sampled_from(["xi", "sigma_white", "delta_omega", "hop", "window",
-                                     "frequency_hz", "rho", "k_alpha"]),
-                    NUMBERS, max_size=2),
-    max_size=2))
+@given(
+    over=st.dictionaries(
+        st.sampled_from(["instrument", "noise", "estimator"]),
+        st.dictionaries(
+            st.sampled_from(
+                [
+                    "xi",
+                    "sigma_white",
+                    "delta_omega",
+                    "hop",
+                    "window",
+                    "frequency_hz",
+                    "rho",
+                    "k_alpha",
+                ]
+            ),
+            NUMBERS,
+            max_size=2,
+        ),
+        max_size=2,
+    )
+)
 def test_fuzz_config_dicts(over):
     """from_dict (demo's command-line overrides take this path) with numbers anywhere."""
     try:
@@ -174,23 +227,34 @@ def files(tmp_path_factory):
     return d, rec, cap
 
 
-@settings(max_examples=60, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(data=st.data())
 def test_fuzz_cli_options(data, files, capsys):
     d, rec, cap = files
     command = data.draw(st.sampled_from(["run", "replay", "calibrate"]))
     if command == "run":
-        opt = data.draw(st.sampled_from(["--duration", "--max-lag", "--health-period",
-                                         "--capture-max-bytes", "--baud", "--hop",
-                                         "--max-gap", "--memory-budget"]))
+        opt = data.draw(
+            st.sampled_from(
+                [
+                    "--duration",
+                    "--max-lag",
+                    "--health-period",
+                    "--capture-max-bytes",
+                    "--baud",
+                    "--hop",
+                    "--max-gap",
+                    "--memory-budget",
+                ]
+            )
+        )
         base = ["run", "--serial", "loop://"]
     elif command == "replay":
         opt = data.draw(st.sampled_from(["--jobs", "--hop", "--max-gap", "--memory-budget"]))
         base = ["replay", str(cap)]
     else:
-        opt = data.draw(st.sampled_from(["--delta0", "--start", "--stop",
-                                         "--keep-autocovariance"]))
+        opt = data.draw(st.sampled_from(["--delta0", "--start", "--stop", "--keep-autocovariance"]))
         base = ["calibrate", "noise", str(rec), "--out", str(d / "o.toml")]
     value = data.draw(REFUSED[opt])
     rc = main([*base, f"{opt}={value}"])

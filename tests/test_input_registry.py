@@ -48,8 +48,9 @@ WRITABLE = sorted(set(can.io.MESSAGE_READERS) & set(can.io.logger.MESSAGE_WRITER
 def _log(path, n=40):
     with can.Logger(str(path)) as log:
         for k in range(n):
-            log.on_message_received(can.Message(timestamp=1000.0 + k * 1e-3,
-                                                arbitration_id=0x100, data=bytes(8)))
+            log.on_message_received(
+                can.Message(timestamp=1000.0 + k * 1e-3, arbitration_id=0x100, data=bytes(8))
+            )
     return path
 
 
@@ -115,12 +116,15 @@ def test_content_before_suffix(tmp_path):
     assert fmt.kind == CAN_LOG and fmt.compressed
 
 
-@pytest.mark.parametrize("name,words", [
-    ("r.npz", "a NumPy archive, which replay does not read"),
-    ("r.mf4.gz", "python-can cannot read a gzip-compressed .mf4 file"),
-    ("r.db.gz", "python-can cannot read a gzip-compressed .db file"),
-    ("r.npz.gz", "a gzip-compressed .npz file is not read"),
-])
+@pytest.mark.parametrize(
+    "name,words",
+    [
+        ("r.npz", "a NumPy archive, which replay does not read"),
+        ("r.mf4.gz", "python-can cannot read a gzip-compressed .mf4 file"),
+        ("r.db.gz", "python-can cannot read a gzip-compressed .db file"),
+        ("r.npz.gz", "a gzip-compressed .npz file is not read"),
+    ],
+)
 def test_kinds_a_reader_does_not_read_are_one_sentence(tmp_path, name, words, capsys):
     p = tmp_path / name
     p.write_bytes(b"\x1f\x8b\x08" + bytes(20))
@@ -145,9 +149,14 @@ def test_inputs_implement_the_protocol(tmp_path):
         assert n > 0 and inp.frames_read > 0
     # the defaults of an input with the least: no timing arrays, no live decoder, …
     base = InputBase(tmp_path / "x")
-    assert (base.timing_arrays(), base.live_decoder(), base.flushes_recorded,
-            base.records_skipped, base.link_events, base.stimes) == (None, None, False, 0,
-                                                                     0, {})
+    assert (
+        base.timing_arrays(),
+        base.live_decoder(),
+        base.flushes_recorded,
+        base.records_skipped,
+        base.link_events,
+        base.stimes,
+    ) == (None, None, False, 0, 0, {})
 
 
 def test_open_replay_input_is_a_plain_function_of_a_path(tmp_path):
@@ -160,8 +169,9 @@ def test_open_replay_input_is_a_plain_function_of_a_path(tmp_path):
     items = [it for _, batch in inp.batches() for it in batch]
     r = replay_file(blf, ReplayOptions(hop=50))
     assert r.summary["frames_read"] == inp.frames_read
-    assert sum(len(getattr(it, "angles", ())) for it in items) == r.summary["pipeline"][
-        "samples_in"]
+    assert (
+        sum(len(getattr(it, "angles", ())) for it in items) == r.summary["pipeline"]["samples_in"]
+    )
 
 
 def test_capture_records_read_through_one_reader(tmp_path):
@@ -184,9 +194,16 @@ def test_capture_records_read_through_one_reader(tmp_path):
     assert [r for _, r in s.data_records(data)] == chunks
     assert list(read_capture(p)) == list(s.data_records(data))
     stream, ends = s.data_stream(data, 5, 9)
-    assert stream == b"".join(chunks[5:9]) and ends.tolist() == np.cumsum(
-        [len(c) for c in chunks[5:9]]).tolist()
+    assert (
+        stream == b"".join(chunks[5:9])
+        and ends.tolist() == np.cumsum([len(c) for c in chunks[5:9]]).tolist()
+    )
     got = [(e.before, e.kind, e.value) for e in s.events]
-    assert got == [(0, PIECE, (0, "c.artcap")), (20, LINK_LOST, "port vanished"),
-                   (20, LINK_RESTORED, ""), (20, SKIPPED, (3, 7)), (50, FLUSH, 41)]
+    assert got == [
+        (0, PIECE, (0, "c.artcap")),
+        (20, LINK_LOST, "port vanished"),
+        (20, LINK_RESTORED, ""),
+        (20, SKIPPED, (3, 7)),
+        (50, FLUSH, 41),
+    ]
     assert event_value(SKIPPED, b"\x00" * 15) is None  # too short for its kind

@@ -33,8 +33,13 @@ def test_drivers_sinks_captures_and_transports_satisfy_their_protocols(tmp_path)
     serial = SerialSource("loop://")
     can_src = CanSource(lambda: None)
     assert isinstance(serial, Source) and isinstance(can_src, Source)
-    sinks = [CsvSink(tmp_path / "o.csv"), JsonLinesSink(tmp_path / "o.jsonl"), StatusLine(),
-             SerialPublisher(serial), CanPublisher(can_src)]
+    sinks = [
+        CsvSink(tmp_path / "o.csv"),
+        JsonLinesSink(tmp_path / "o.jsonl"),
+        StatusLine(),
+        SerialPublisher(serial),
+        CanPublisher(can_src),
+    ]
     try:
         assert all(isinstance(s, Sink) for s in sinks)
         assert SerialPublisher(serial).name == "serial:loop://"

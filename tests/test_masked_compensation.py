@@ -25,11 +25,20 @@ _CACHE = {}
 
 def _pendulum(amp, phase, omega, xi, n, delta0):
     """Samples 1..n of eq. (1) at i·δ0 from the state (A sin φ, Aω cos φ) at t = 0."""
+
     def rhs(_, y):
         return [y[1], -2 * xi * omega * y[1] - omega**2 * math.sin(y[0])]
+
     t = np.arange(n + 1) * delta0
-    sol = solve_ivp(rhs, (0.0, t[-1]), [amp * math.sin(phase), amp * omega * math.cos(phase)],
-                    method="DOP853", t_eval=t, rtol=1e-12, atol=1e-15)
+    sol = solve_ivp(
+        rhs,
+        (0.0, t[-1]),
+        [amp * math.sin(phase), amp * omega * math.cos(phase)],
+        method="DOP853",
+        t_eval=t,
+        rtol=1e-12,
+        atol=1e-15,
+    )
     assert sol.success
     return sol.y[0][1:]
 
@@ -56,21 +65,24 @@ def test_masked_bias_after_compensation_is_below_1e8(K, xi):
     est, solver = _solver(K, xi)
     period = int(2 * math.pi / (est.omega * est.delta0))
     offsets = np.arange(4) * (period // 4 + 7)  # windows at four phases of each swing
-    swings = {a: ALPHA_H + _pendulum(math.radians(a), 0.3 * a, est.omega, xi,
-                                     K + offsets[-1], est.delta0) for a in (2.0, 1.0)}
+    swings = {
+        a: ALPHA_H + _pendulum(math.radians(a), 0.3 * a, est.omega, xi, K + offsets[-1], est.delta0)
+        for a in (2.0, 1.0)
+    }
     worst_full_map = worst = 0.0
     for start in (0, K // 3, K - GAP):
         M = np.arange(start, start + GAP)
         present, W = _dense_masked_weights(est, M)
         for sw in swings.values():
             for o in offsets:
-                x = sw[o:o + K]
+                x = sw[o : o + K]
                 z_ref = W @ x[present]
                 z, _, delta = solver.estimate(x, M, delta=True)
                 np.testing.assert_allclose(z, z_ref, rtol=0, atol=1e-12)
                 worst = max(worst, abs(z_ref[0] - delta - ALPHA_H))
-                worst_full_map = max(worst_full_map,
-                                     abs(z_ref[0] - est.compensate(z_ref[1], z_ref[2]) - ALPHA_H))
+                worst_full_map = max(
+                    worst_full_map, abs(z_ref[0] - est.compensate(z_ref[1], z_ref[2]) - ALPHA_H)
+                )
     assert worst <= 1e-8, worst
     if xi > 0 or K == 2000:
         # the test can fail: the full-window map on masked states misses the mark
@@ -86,13 +98,17 @@ def test_sliding_gap_windows_are_compensated_and_batch_invariant():
     n = 3 * K
     x = ALPHA_H + _pendulum(math.radians(2.0), 0.7, est.omega, xi, n, est.delta0)
     valid = np.ones(n, dtype=bool)
-    valid[K + 100:K + 100 + GAP] = False
+    valid[K + 100 : K + 100 + GAP] = False
     runs = []
     for block in (n, 37):
         s = SlidingEstimator(est)
-        parts = [s.push(a, x[a:a + block], valid[a:a + block]) for a in range(0, n, block)]
-        runs.append({f: np.concatenate([getattr(p, f) for p in parts])
-                     for f in ("index", "alpha_0h", "delta_alpha_h", "missing")})
+        parts = [s.push(a, x[a : a + block], valid[a : a + block]) for a in range(0, n, block)]
+        runs.append(
+            {
+                f: np.concatenate([getattr(p, f) for p in parts])
+                for f in ("index", "alpha_0h", "delta_alpha_h", "missing")
+            }
+        )
     for r in runs[1:]:
         for f in r:
             np.testing.assert_array_equal(r[f], runs[0][f])
@@ -109,6 +125,7 @@ def test_sliding_gap_windows_are_compensated_and_batch_invariant():
 @pytest.mark.parametrize("mode", ["paper", "none"])
 def test_other_modes_keep_the_full_window_closed_form(mode):
     import warnings
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # paper + damped warns (tested elsewhere)
         est = DEFAULT.build_estimator(window=300, compensation=mode)
@@ -123,10 +140,12 @@ def test_long_windows_fit_the_model_in_pieces(monkeypatch):
     """Past _MASKED_CHUNK_FLOATS the training windows are fitted piece by piece (P·s of
     all of them would be 400 MB at K = 10⁵): the same model as in one piece."""
     import accel_rt.estimation.compensation as compensation
+
     est = DEFAULT.build_estimator(window=300)
     whole = MaskedSolver(est).compensation
     monkeypatch.setattr(compensation, "_MASKED_CHUNK_FLOATS", 300 * 37)
     pieces = MaskedSolver(est).compensation
     assert pieces.order == whole.order
-    np.testing.assert_allclose(pieces.columns, whole.columns, rtol=0,
-                               atol=1e-9 * np.abs(whole.columns).max())
+    np.testing.assert_allclose(
+        pieces.columns, whole.columns, rtol=0, atol=1e-9 * np.abs(whole.columns).max()
+    )

@@ -67,8 +67,12 @@ def _defined_here(tree: ast.AST) -> set[str]:
     for node in ast.walk(tree):
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
             names.add(node.name)
-        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store) \
-                and isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
+        elif (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.ctx, ast.Store)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in ("self", "cls")
+        ):
             names.add(node.attr)  # writing someone else's private is an access, not a definition
         elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
             names.add(node.id)
@@ -111,8 +115,7 @@ def _violations(path: Path) -> list[str]:
             v = node.value
             if isinstance(v, ast.Name) and v.id in ("self", "cls"):
                 continue
-            if isinstance(v, ast.Call) and isinstance(v.func, ast.Name) \
-                    and v.func.id == "super":
+            if isinstance(v, ast.Call) and isinstance(v.func, ast.Name) and v.func.id == "super":
                 continue
             if node.attr in here or node.attr in DOCUMENTED:
                 continue
@@ -126,11 +129,14 @@ def _violations(path: Path) -> list[str]:
                 if _private(alias.name):
                     target = f"{module}.{alias.name}"
                     # `from . import _helper` inside the package: a private module
-                    if private_module_outside(target) is None and \
-                            (ROOT / Path(*target.split("."))).with_suffix(".py").exists():
+                    if (
+                        private_module_outside(target) is None
+                        and (ROOT / Path(*target.split("."))).with_suffix(".py").exists()
+                    ):
                         continue
-                    if (ROOT / Path(*target.split("."))).is_dir() \
-                            and private_module_outside(target) is None:
+                    if (ROOT / Path(*target.split("."))).is_dir() and private_module_outside(
+                        target
+                    ) is None:
                         continue
                     found.append(f"{rel}:{node.lineno}: from {module} import {alias.name}")
         elif isinstance(node, ast.Import):
@@ -146,15 +152,21 @@ def test_no_cross_module_private_access():
     assert not found, "cross-module private access:\n" + "\n".join(found)
 
 
-@pytest.mark.parametrize("source, expected", [
-    ("def f(o):\n    return o._x\n", 1),  # someone else's private
-    ("class A:\n    def __init__(self):\n        self._x = 1\n\n"
-     "def f(a):\n    return a._x\n", 0),  # this module's own class
-    ("from os.path import _joinrealpath\n", 1),
-    ("from accel_rt.stream import _kernels\n", 1),  # private module of another package
-    ("def f(t):\n    return t._replace(a=1)\n", 0),  # namedtuple API
-    ("def f(d):\n    d._aligned = True\n", 1),  # writing another's private
-])
+@pytest.mark.parametrize(
+    "source, expected",
+    [
+        ("def f(o):\n    return o._x\n", 1),  # someone else's private
+        (
+            "class A:\n    def __init__(self):\n        self._x = 1\n\n"
+            "def f(a):\n    return a._x\n",
+            0,
+        ),  # this module's own class
+        ("from os.path import _joinrealpath\n", 1),
+        ("from accel_rt.stream import _kernels\n", 1),  # private module of another package
+        ("def f(t):\n    return t._replace(a=1)\n", 0),  # namedtuple API
+        ("def f(d):\n    d._aligned = True\n", 1),  # writing another's private
+    ],
+)
 def test_the_rule_itself(tmp_path, source, expected):
     """The checker flags what it should (so a green run means something)."""
     pkg = tmp_path / "accel_rt" / "replay"

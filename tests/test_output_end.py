@@ -42,8 +42,10 @@ def frames(n_frames: int, per: int) -> list[bytes]:
     t = np.arange(n) * 1e-3
     x = np.rint((0.098 + 0.03 * np.sin(2 * np.pi * 5 * t)) / 1e-9).astype(np.int64)
     out = [encode_serial(DeviceInfo(1, 1_000_000, flags=InfoFlags.BOOT))]
-    out += [encode_serial(SampleBlock(i, tuple(int(c) for c in x[i:i + per])))
-            for i in range(0, n, per)]
+    out += [
+        encode_serial(SampleBlock(i, tuple(int(c) for c in x[i : i + per])))
+        for i in range(0, n, per)
+    ]
     return out
 
 
@@ -125,8 +127,9 @@ def tmpfs(tmp_path):
     """A 64 KiB tmpfs: a real full disk."""
     d = tmp_path / "full"
     d.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(d)],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(d)], capture_output=True, text=True
+    )
     if r.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
     try:
@@ -161,26 +164,41 @@ def capture_records(files) -> tuple[int, int]:
     return n, b
 
 
-
 def run_device(tmp_path, dev, monkeypatch, duration, *outputs):
     """``accel-rt run`` on the Device's pty for ``duration`` s (health every 0.2 s) with
     ``outputs`` (the output options), the Device closed after: (rc, err, t_end)."""
     try:
         rc, err, _, t_end = run_inprocess(
-            ["run", "--serial", dev.name, "--config", str(tmp_path / "c.toml"),
-             "--duration", str(duration), "--health-period", "0.2", *map(str, outputs)],
-            dev, monkeypatch)
+            [
+                "run",
+                "--serial",
+                dev.name,
+                "--config",
+                str(tmp_path / "c.toml"),
+                "--duration",
+                str(duration),
+                "--health-period",
+                "0.2",
+                *map(str, outputs),
+            ],
+            dev,
+            monkeypatch,
+        )
     finally:
         dev.close()
     return rc, err, t_end
+
 
 def by_output(summary) -> dict:
     return {o["output"]: o for o in summary["outputs_written"]}
 
 
 def said_while_running(err: Stderr, name: str, t_end: float) -> float:
-    hits = [t for t, ln in err.lines if "cannot write" in ln and name in ln
-            and "estimating goes on" in ln]
+    hits = [
+        t
+        for t, ln in err.lines
+        if "cannot write" in ln and name in ln and "estimating goes on" in ln
+    ]
     assert hits, err.text()
     assert hits[0] < t_end - 0.3, "the failure was said only at the end"
     return hits[0]
@@ -190,9 +208,17 @@ def test_csv_on_a_full_disk(tmp_path, tmpfs, monkeypatch):
     (tmp_path / "c.toml").write_text(TOML)
     dev = Device(frames(300, 10), 0.004)  # 3000 samples, 2801 estimates in ~1.2 s
     rc, err, t_end = run_device(
-        tmp_path, dev, monkeypatch, 2.5,
-        "--csv", str(tmpfs / "o.csv"), "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
-        str(tmp_path / "s.json"))
+        tmp_path,
+        dev,
+        monkeypatch,
+        2.5,
+        "--csv",
+        str(tmpfs / "o.csv"),
+        "--jsonl",
+        str(tmp_path / "o.jsonl"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
     assert rc == 3, err.text()
     said_while_running(err, str(tmpfs / "o.csv"), t_end)
     s = json.load(open(tmp_path / "s.json"))
@@ -212,8 +238,9 @@ def test_csv_on_a_full_disk(tmp_path, tmpfs, monkeypatch):
     assert health[-1]["output_errors"] >= 1
     assert s["output_failed"] is True
     text = err.text()
-    assert f"csv {tmpfs / 'o.csv'}: {len(rows)} rows written, {out['csv']['rows_lost']} lost" \
-        in text
+    assert (
+        f"csv {tmpfs / 'o.csv'}: {len(rows)} rows written, {out['csv']['rows_lost']} lost" in text
+    )
     assert "exit status 3" in text and "Traceback" not in text
 
 
@@ -221,9 +248,17 @@ def test_jsonl_on_a_full_disk(tmp_path, tmpfs, monkeypatch):
     (tmp_path / "c.toml").write_text(TOML)
     dev = Device(frames(300, 10), 0.004)
     rc, err, t_end = run_device(
-        tmp_path, dev, monkeypatch, 2.5,
-        "--jsonl", str(tmpfs / "o.jsonl"), "--csv", str(tmp_path / "o.csv"), "--summary-json",
-        str(tmp_path / "s.json"))
+        tmp_path,
+        dev,
+        monkeypatch,
+        2.5,
+        "--jsonl",
+        str(tmpfs / "o.jsonl"),
+        "--csv",
+        str(tmp_path / "o.csv"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
     assert rc == 3, err.text()
     said_while_running(err, str(tmpfs / "o.jsonl"), t_end)
     s = json.load(open(tmp_path / "s.json"))
@@ -240,9 +275,17 @@ def test_capture_on_a_full_disk(tmp_path, tmpfs, monkeypatch):
     dev = Device(frames(250, 100), 0.006)  # 25000 samples, ~110 kB of capture in 1.5 s
     cap = tmpfs / "c.artcap"
     rc, err, t_end = run_device(
-        tmp_path, dev, monkeypatch, 3,
-        "--capture", str(cap), "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
-        str(tmp_path / "s.json"))
+        tmp_path,
+        dev,
+        monkeypatch,
+        3,
+        "--capture",
+        str(cap),
+        "--jsonl",
+        str(tmp_path / "o.jsonl"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
     assert rc == 3, err.text()
     said_while_running(err, str(cap), t_end)
     s = json.load(open(tmp_path / "s.json"))
@@ -263,6 +306,7 @@ def _limit_fsize(nbytes: int):
     def pre():
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, nbytes))
+
     return pre
 
 
@@ -273,11 +317,28 @@ def test_capture_file_too_large_subprocess(tmp_path):
     dev = Device(frames(250, 100), 0.006)
     cap = tmp_path / "c.artcap"
     p = subprocess.Popen(
-        [sys.executable, "-m", "accel_rt.cli", "run", "--serial", dev.name, "--config",
-         str(tmp_path / "c.toml"), "--duration", "3", "--capture", str(cap),
-         "--summary-json", str(tmp_path / "s.json")],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-        text=True, preexec_fn=_limit_fsize(60_000))
+        [
+            sys.executable,
+            "-m",
+            "accel_rt.cli",
+            "run",
+            "--serial",
+            dev.name,
+            "--config",
+            str(tmp_path / "c.toml"),
+            "--duration",
+            "3",
+            "--capture",
+            str(cap),
+            "--summary-json",
+            str(tmp_path / "s.json"),
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_limit_fsize(60_000),
+    )
     said, lines = None, []
     try:
         for line in p.stderr:
@@ -304,8 +365,7 @@ def test_output_paths_refused_at_start(tmp_path, capsys):
     (tmp_path / "c.toml").write_text(TOML)
     master, slave, name = raw_pty()
     try:
-        base = ["run", "--serial", name, "--config", str(tmp_path / "c.toml"),
-                "--duration", "30"]
+        base = ["run", "--serial", name, "--config", str(tmp_path / "c.toml"), "--duration", "30"]
         nodir = tmp_path / "no-such-dir"
         cases = [
             (["--summary-json", str(nodir / "s.json")], "does not exist"),
@@ -319,8 +379,11 @@ def test_output_paths_refused_at_start(tmp_path, capsys):
         ]
         for extra, why in cases:
             t0 = time.monotonic()
-            rc = main(base + extra + ["--capture-max-bytes", "100000"]
-                      if "--capture" in extra else base + extra)
+            rc = main(
+                base + extra + ["--capture-max-bytes", "100000"]
+                if "--capture" in extra
+                else base + extra
+            )
             err = capsys.readouterr().err
             assert rc == 2, (extra, err)
             assert err.count("\n") == 1 and why in err, (extra, err)
@@ -337,8 +400,8 @@ def test_jsonl_dev_full_runs_and_exits_3(tmp_path, monkeypatch):
     (tmp_path / "c.toml").write_text(TOML)
     dev = Device(frames(100, 10), 0.004)
     rc, err, t_end = run_device(
-        tmp_path, dev, monkeypatch, 1.5,
-        "--jsonl", "/dev/full", "--csv", str(tmp_path / "o.csv"))
+        tmp_path, dev, monkeypatch, 1.5, "--jsonl", "/dev/full", "--csv", str(tmp_path / "o.csv")
+    )
     assert rc == 3
     said_while_running(err, "/dev/full", t_end)
     assert "jsonl /dev/full: 0 rows written, 801 lost" in err.text()
@@ -349,9 +412,19 @@ def test_two_failing_sinks_are_both_named(tmp_path, tmpfs, monkeypatch):
     (tmp_path / "c.toml").write_text(TOML)
     dev = Device(frames(300, 10), 0.004)
     rc, err, t_end = run_device(
-        tmp_path, dev, monkeypatch, 2.5,
-        "--jsonl", "/dev/full", "--csv", str(tmpfs / "o.csv"), "--capture",
-        str(tmp_path / "c.artcap"), "--summary-json", str(tmp_path / "s.json"))
+        tmp_path,
+        dev,
+        monkeypatch,
+        2.5,
+        "--jsonl",
+        "/dev/full",
+        "--csv",
+        str(tmpfs / "o.csv"),
+        "--capture",
+        str(tmp_path / "c.artcap"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
     assert rc == 3, err.text()
     said_while_running(err, "/dev/full", t_end)
     said_while_running(err, str(tmpfs / "o.csv"), t_end)
@@ -382,9 +455,17 @@ def test_csv_directory_vanishes(tmp_path, monkeypatch):
 
     threading.Thread(target=remove, daemon=True).start()
     rc, err, t_end = run_device(
-        tmp_path, dev, monkeypatch, 2.5,
-        "--csv", str(sub / "o.csv"), "--jsonl", str(tmp_path / "o.jsonl"), "--summary-json",
-        str(tmp_path / "s.json"))
+        tmp_path,
+        dev,
+        monkeypatch,
+        2.5,
+        "--csv",
+        str(sub / "o.csv"),
+        "--jsonl",
+        str(tmp_path / "o.jsonl"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
     assert rc == 3, err.text()
     said_while_running(err, str(sub / "o.csv"), t_end)
     s = json.load(open(tmp_path / "s.json"))
@@ -398,8 +479,8 @@ def test_csv_directory_vanishes(tmp_path, monkeypatch):
 def test_status_line_shows_the_output_failure():
     from accel_rt.drivers.sinks import format_status
 
-    line = format_status(2, {"output_errors": 2,
-                             "output_error": "cannot write o.csv: No space left on device"},
-                         9.8)
+    line = format_status(
+        2, {"output_errors": 2, "output_error": "cannot write o.csv: No space left on device"}, 9.8
+    )
     assert "OUTPUT FAILED (2): cannot write o.csv: No space left on device" in line
     assert "OUTPUT" not in format_status(2, {"output_errors": 0, "output_error": None}, 9.8)

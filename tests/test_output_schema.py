@@ -33,19 +33,53 @@ def live_run(tmp_path_factory):
     (d / "c.toml").write_text(CFG)
     link = d / "sensor"
     emu = subprocess.Popen(
-        [sys.executable, "-m", "accel_rt.cli", "emulate", "--config", str(d / "c.toml"),
-         "--link", str(link), "--duration", "30", "--quiet"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)
+        [
+            sys.executable,
+            "-m",
+            "accel_rt.cli",
+            "emulate",
+            "--config",
+            str(d / "c.toml"),
+            "--link",
+            str(link),
+            "--duration",
+            "30",
+            "--quiet",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = emu.stdout.readline()
         assert str(link) in line, line + emu.stderr.read()
         host = subprocess.run(
-            [sys.executable, "-m", "accel_rt.cli", "run", "--serial", str(link), "--config",
-             str(d / "c.toml"), "--capture", str(d / "c.artcap"), "--csv",
-             str(d / "live.csv"), "--jsonl", str(d / "live.jsonl"), "--duration", "3",
-             "--summary-json", str(d / "s.json")],
-            stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60)
+            [
+                sys.executable,
+                "-m",
+                "accel_rt.cli",
+                "run",
+                "--serial",
+                str(link),
+                "--config",
+                str(d / "c.toml"),
+                "--capture",
+                str(d / "c.artcap"),
+                "--csv",
+                str(d / "live.csv"),
+                "--jsonl",
+                str(d / "live.jsonl"),
+                "--duration",
+                "3",
+                "--summary-json",
+                str(d / "s.json"),
+            ],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     finally:
         emu.terminate()
         try:
@@ -58,8 +92,19 @@ def live_run(tmp_path_factory):
 
 def test_live_csv_equals_replay_csv(live_run):
     d = live_run
-    assert main(["replay", str(d / "c.artcap"), "--config", str(d / "c.toml"),
-                 "--csv", str(d / "replay.csv")]) == 0
+    assert (
+        main(
+            [
+                "replay",
+                str(d / "c.artcap"),
+                "--config",
+                str(d / "c.toml"),
+                "--csv",
+                str(d / "replay.csv"),
+            ]
+        )
+        == 0
+    )
     live = (d / "live.csv").read_bytes()
     rep = (d / "replay.csv").read_bytes()
     n = live.count(b"\n") - 1
@@ -79,7 +124,7 @@ def test_live_jsonl_has_the_csv_fields(live_run):
     outs = [r for r in recs if r["type"] == "output"]
     rows = list(csv.DictReader((d / "live.csv").open()))
     assert len(outs) == len(rows)
-    assert list(outs[0])[1:1 + len(COLUMNS)] == list(COLUMNS)
+    assert list(outs[0])[1 : 1 + len(COLUMNS)] == list(COLUMNS)
     for k in COLUMNS:  # the same values (shortest round-trip text in both)
         assert [str(r[k]) for r in outs] == [x[k] for x in rows], k
     t = np.array([r["time"] for r in outs])
@@ -104,10 +149,12 @@ def test_replay_csv_text_without_pyarrow(tmp_path, monkeypatch):
     c = r.columns
     want = [str(int(c["sample_index"][0]))] + [
         repr(float(c[k][0])) if k not in ("flags", "missing") else str(int(c[k][0]))
-        for k in COLUMNS[1:]]
+        for k in COLUMNS[1:]
+    ]
     assert row == want
-    assert np.array_equal(r.columns["phase"],
-                          np.array([float(x.split(",")[7]) for x in a.splitlines()[1:]]))
+    assert np.array_equal(
+        r.columns["phase"], np.array([float(x.split(",")[7]) for x in a.splitlines()[1:]])
+    )
 
 
 def test_csv_text_round_trips_and_marks_non_finite():
@@ -119,8 +166,13 @@ def test_csv_text_round_trips_and_marks_non_finite():
     assert rows[2].split(",")[1] == "-0.0"
     assert rows[3].split(",")[1] == "nan" and rows[4].split(",")[1] == "inf"
     x = np.random.default_rng(0).standard_normal(1000) * 1e-7
-    cols = dict(cols, time=x, sample_index=np.arange(1000), flags=np.zeros(1000, int),
-                missing=np.zeros(1000, int))
+    cols = dict(
+        cols,
+        time=x,
+        sample_index=np.arange(1000),
+        flags=np.zeros(1000, int),
+        missing=np.zeros(1000, int),
+    )
     cols = {k: (v if len(v) == 1000 else np.resize(v, 1000)) for k, v in cols.items()}
     back = np.array([float(r.split(",")[1]) for r in csv_text(cols).splitlines()])
     assert np.array_equal(back, x)
@@ -146,11 +198,11 @@ def test_csv_bytes_through_pyarrow_equal_the_python_text():
         m = (sp > 0.06) & (sp < 0.07)
         v[m] = np.inf * np.sign(v[m])
         m = (sp > 0.07) & (sp < 0.1)
-        v[m] = rng.integers(-10**15, 10**15, m.sum()) / 10.0 ** rng.integers(0, 18, m.sum())
+        v[m] = rng.integers(-(10**15), 10**15, m.sum()) / 10.0 ** rng.integers(0, 18, m.sum())
         return v
 
     cols = {k: col() for k in COLUMNS}
     for k in ("sample_index", "flags", "missing"):
-        cols[k] = rng.integers(-10**12, 10**12, n)
+        cols[k] = rng.integers(-(10**12), 10**12, n)
     assert csv_bytes(cols) == csv_text(cols).encode()
     assert csv_bytes(cols, 100, 9000) == csv_text(cols, 100, 9000).encode()

@@ -32,11 +32,9 @@ def _result(n=6000, window=200, hop=1, delta0=1e-3, seed=3, flags=None):
     cols["acceleration"] = 9.80665 + ma
     cols["sigma_acceleration"] = np.full(n, 1e-4 / np.sqrt(window))
     cols["amplitude"] = np.deg2rad(2.0) * np.exp(-np.arange(n) * hop * delta0 / 5.0)
-    cols["flags"] = (np.full(n, int(OutputFlags.TRACKING), np.int64) if flags is None
-                     else flags)
+    cols["flags"] = np.full(n, int(OutputFlags.TRACKING), np.int64) if flags is None else flags
     cols["missing"] = np.zeros(n, np.int64)
-    return ReplayResult("synthetic.artcap", "serial", cols,
-                        {"hop": hop, "window": window}, delta0)
+    return ReplayResult("synthetic.artcap", "serial", cols, {"hop": hop, "window": window}, delta0)
 
 
 def _no_offset(fig):
@@ -48,10 +46,11 @@ def _no_offset(fig):
 
 
 def test_import_does_not_import_matplotlib():
-    code = ("import sys, accel_rt.plots, accel_rt.replay.report, accel_rt.commands.calibrate;"
-            "print('matplotlib' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
+    code = (
+        "import sys, accel_rt.plots, accel_rt.replay.report, accel_rt.commands.calibrate;"
+        "print('matplotlib' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
 
@@ -80,8 +79,9 @@ def test_replay_plot_units_and_no_offset(tmp_path):
     (amp_line,) = [ln for ln in amp_ax.get_lines() if ln.get_label() == "swing amplitude"]
     x, y = (np.ma.filled(v, np.nan) for v in amp_line.get_data())
     ok = np.isfinite(y)
-    np.testing.assert_allclose(y[ok], np.rad2deg(np.interp(x[ok], t, res.columns["amplitude"])),
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        y[ok], np.rad2deg(np.interp(x[ok], t, res.columns["amplitude"])), rtol=1e-12
+    )
     assert "°" in amp_ax.get_ylabel() and y[ok].max() == pytest.approx(2.0, rel=1e-9)
     # flagged spans are shaded and named in the legend
     labels = [tx.get_text() for tx in acc_ax.get_legend().get_texts()]
@@ -101,11 +101,15 @@ def test_independent_adev_is_over_disjoint_windows():
     assert curve.tau[0] == pytest.approx(200 * 1e-3)
     # the same as the overlapping deviation of each decimated series, σ² pooled over the
     # four ways of decimating (terms-weighted)
-    parts = [allan_deviation(c["acceleration"][o::4][:5000], curve.spacing,
-                             m=np.rint(curve.tau / curve.spacing).astype(int))
-             for o in range(4)]
-    pooled = np.sqrt(sum(p.adev**2 * p.n_terms for p in parts)
-                     / sum(p.n_terms for p in parts))
+    parts = [
+        allan_deviation(
+            c["acceleration"][o::4][:5000],
+            curve.spacing,
+            m=np.rint(curve.tau / curve.spacing).astype(int),
+        )
+        for o in range(4)
+    ]
+    pooled = np.sqrt(sum(p.adev**2 * p.n_terms for p in parts) / sum(p.n_terms for p in parts))
     np.testing.assert_allclose(curve.adev, pooled, rtol=1e-10)
     # white sample noise: independent estimates give σ(τ0) = the estimates' std, and
     # σ ∝ 1/√τ after; the overlapping deviation of the raw series is far below at τ0
@@ -132,8 +136,9 @@ def test_adev_without_window_or_too_short_is_noted(tmp_path):
     texts = [tx.get_text() for tx in fig.axes[2].texts]
     assert any("correlated" in s for s in texts), texts
     res.summary.pop("window")
-    curve = plots.independent_adev(res.columns["sample_index"], res.columns["acceleration"],
-                                   res.delta0, None)
+    curve = plots.independent_adev(
+        res.columns["sample_index"], res.columns["acceleration"], res.delta0, None
+    )
     assert curve is not None and not curve.independent
     fig = plots.replay_plot(res, tmp_path / "u.png")
     assert "window length unknown" in fig.axes[2].get_title()
@@ -153,10 +158,10 @@ def test_replay_plot_of_nothing_and_bad_path(tmp_path):
 def fits():
     w = 2 * np.pi * 5.0
     noise = dict(sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95)
-    rd = sim.simulate(6000, 1e-3, w, amplitude=np.deg2rad(2), phase=0.3, xi=2e-3,
-                      lsb=1e-9, seed=5, **noise)
-    st = sim.simulate(4000, 1e-3, w, acceleration=0.3, k_alpha=100.0, lsb=1e-9, seed=6,
-                      **noise)
+    rd = sim.simulate(
+        6000, 1e-3, w, amplitude=np.deg2rad(2), phase=0.3, xi=2e-3, lsb=1e-9, seed=5, **noise
+    )
+    st = sim.simulate(4000, 1e-3, w, acceleration=0.3, k_alpha=100.0, lsb=1e-9, seed=6, **noise)
     return rd, fit_ringdown(rd.angle, 1e-3, t=rd.t), fit_noise(st.angle, 1e-3)
 
 
@@ -214,8 +219,10 @@ def test_calibrate_progress_bar(tmp_path, capsys, fits):
     np.savez(p, angle=rd.angle, delta0=1e-3)
     assert main(["calibrate", "ringdown", str(p), "--out", str(tmp_path / "a.toml")]) == 0
     assert "ring-down:" not in capsys.readouterr().err  # not a TTY: no bar
-    assert main(["calibrate", "ringdown", str(p), "--out", str(tmp_path / "b.toml"),
-                 "--progress"]) == 0
+    assert (
+        main(["calibrate", "ringdown", str(p), "--out", str(tmp_path / "b.toml"), "--progress"])
+        == 0
+    )
     err = capsys.readouterr().err
     assert "accel-rt calibrate ringdown: ring-down: nonlinear least squares [" in err
     assert "\r" in err  # tqdm redraws in place

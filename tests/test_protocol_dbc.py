@@ -101,7 +101,11 @@ def test_dbc_describes_every_message_with_the_right_frame_format():
         for sig in spec.signals:
             dbc_sig = msg.get_signal_by_name(sig.name)
             assert (dbc_sig.start, dbc_sig.length, dbc_sig.is_signed, dbc_sig.is_float) == (
-                sig.start, sig.length, sig.signed, sig.is_float)
+                sig.start,
+                sig.length,
+                sig.signed,
+                sig.is_float,
+            )
             assert dbc_sig.scale == sig.scale and (dbc_sig.unit or "") == sig.unit
 
 

@@ -150,9 +150,13 @@ def test_serial_request_vector_framing():
 
 
 def test_every_serial_vector_has_valid_framing():
-    types = {"device_info": ref.TYPE_DEVICE_INFO, "samples": ref.TYPE_SAMPLES,
-             "output": ref.TYPE_OUTPUT, "health": ref.TYPE_HEALTH,
-             "request": ref.TYPE_REQUEST}
+    types = {
+        "device_info": ref.TYPE_DEVICE_INFO,
+        "samples": ref.TYPE_SAMPLES,
+        "output": ref.TYPE_OUTPUT,
+        "health": ref.TYPE_HEALTH,
+        "request": ref.TYPE_REQUEST,
+    }
     for case in VECTORS["serial"]:
         frame_type, _payload = ref.decode_frame(bytes.fromhex(case["hex"]))
         assert frame_type == types[case["kind"]], case["name"]
@@ -192,8 +196,12 @@ def _can(kind: str) -> list[dict]:
 def test_can_samples_vectors(case):
     f = case["fields"]
     got = ref.encode_can_samples(
-        f["first_index"], f["angles"], f["status"], case["counter"],
-        fd=case["fd"], base_id=case["base_id"],
+        f["first_index"],
+        f["angles"],
+        f["status"],
+        case["counter"],
+        fd=case["fd"],
+        base_id=case["base_id"],
     )
     want = [(fr["id"], fr["data"]) for fr in case["frames"]]
     assert [(i, d.hex()) for i, d in got] == want
@@ -254,11 +262,12 @@ def test_worked_example_can_classic_sample():
     assert data == bytes.fromhex("6915ffffeb32a4f8")
     assert ref.crc8(bytes.fromhex("00") + data[1:]) == 0x69
     assert ref.decode_can_sample(0x100, data) == {
-        "counter": 5, "status": ref.VALID, "first_index": 65535, "angles": [-123_456_789],
+        "counter": 5,
+        "status": ref.VALID,
+        "first_index": 65535,
+        "angles": [-123_456_789],
     }
-    assert ref.encode_can_samples(65535, [-123_456_789], ref.VALID, 5, fd=False) == [
-        (0x100, data)
-    ]
+    assert ref.encode_can_samples(65535, [-123_456_789], ref.VALID, 5, fd=False) == [(0x100, data)]
 
 
 def test_worked_example_serial_output():
@@ -334,7 +343,9 @@ def test_classic_bus_load_table():
     assert len(rows) == 4
     rates = (1e6, 500e3)
     bad = _check_load_table(
-        rows, lambda r: r, lambda b, w: ref.classic_bits(8, w) / rates[b] * 1e6,
+        rows,
+        lambda r: r,
+        lambda b, w: ref.classic_bits(8, w) / rates[b] * 1e6,
         ["1 Mbit/s", "500 kbit/s"],
     )
     assert not bad
@@ -373,11 +384,12 @@ def test_fd_table_is_consistent_with_its_own_bit_counts():
         return (arb / FD_RATES[b][0] + data / FD_RATES[b][1]) * 1e6
 
     times = re.search(
-        r"1 M / 5 Mbit/s ([\d.]+) … ([\d.]+) µs;\s+500 k / 2 Mbit/s ([\d.]+) … ([\d.]+) µs",
-        sec
+        r"1 M / 5 Mbit/s ([\d.]+) … ([\d.]+) µs;\s+500 k / 2 Mbit/s ([\d.]+) … ([\d.]+) µs", sec
     ).groups()
-    assert [_close(t(b, w), p) for (b, w), p in
-            zip([(0, False), (0, True), (1, False), (1, True)], times, strict=True)] == [True] * 4
+    assert [
+        _close(t(b, w), p)
+        for (b, w), p in zip([(0, False), (0, True), (1, False), (1, True)], times, strict=True)
+    ] == [True] * 4
     bad = _check_load_table(_table_rows(sec), lambda r: r / 14, t, ["1M/5M", "500k/2M"])
     assert not bad
 

@@ -26,8 +26,7 @@ from accel_rt.stream.runtime import Runtime
 from firmware_protocol import CanLayout, SerialDecoder, encode_serial
 from firmware_protocol.can_codec import INFO_IDENTITY, INFO_SCALE, INFO_TIMING
 
-FLOATS = ("alpha_h", "alpha_0h", "acceleration", "sigma_acceleration", "amplitude",
-          "delta_alpha_h")
+FLOATS = ("alpha_h", "alpha_0h", "acceleration", "sigma_acceleration", "amplitude", "delta_alpha_h")
 
 
 def _config(tmp_path, window=400):
@@ -112,21 +111,27 @@ class _Sink(SinkBase):
 
 def _live(tmp_path, cfg_path, chunks, *, max_bytes=None, max_lag=2.0, **hooks):
     cfg = load_config(cfg_path)
-    pipe = Pipeline(cfg.build_estimator(), hop=cfg.estimator.hop,
-                    max_gap=cfg.estimator.max_gap, index_bits=32, require_info=True,
-                    angle_lsb=cfg.instrument.angle_lsb)
+    pipe = Pipeline(
+        cfg.build_estimator(),
+        hop=cfg.estimator.hop,
+        max_gap=cfg.estimator.max_gap,
+        index_bits=32,
+        require_info=True,
+        angle_lsb=cfg.instrument.angle_lsb,
+    )
     d = tmp_path / "rec"
     d.mkdir()
     cap = SerialCapture(d / "c.artcap", max_bytes)
     sink = _Sink()
     rt = None
     src = _Source(chunks, lambda: rt.stop(), **hooks)
-    rt = Runtime(src, pipe, [sink], cap, health_period=0.5, max_lag=max_lag,
-                 log=lambda m: None)
+    rt = Runtime(src, pipe, [sink], cap, health_period=0.5, max_lag=max_lag, log=lambda m: None)
     rt.run()
-    live = {"sample_index": np.concatenate([p[0].index for p in sink.parts]),
-            "flags": np.concatenate([np.asarray(p[1]) for p in sink.parts]),
-            "time": np.concatenate([p[2] for p in sink.parts])}
+    live = {
+        "sample_index": np.concatenate([p[0].index for p in sink.parts]),
+        "flags": np.concatenate([np.asarray(p[1]) for p in sink.parts]),
+        "time": np.concatenate([p[2] for p in sink.parts]),
+    }
     for f in FLOATS:
         live[f] = np.concatenate([getattr(p[0], f) for p in sink.parts])
     return cap, live, pipe, src
@@ -148,8 +153,7 @@ def rotated(tmp_path_factory):
 def test_a_rotated_capture_replays_as_one_recording_bit_for_bit(rotated):
     tmp, cfg, cap, live, pipe = rotated
     assert len(cap.files) >= 4
-    assert [p.name for p in cap.files[:3]] == ["c.artcap", "c.000001.artcap",
-                                               "c.000002.artcap"]
+    assert [p.name for p in cap.files[:3]] == ["c.artcap", "c.000001.artcap", "c.000002.artcap"]
     assert cap.records == sum(1 for p in cap.files for _ in read_capture(p))
     assert live["sample_index"].size > 4000
     for exact in (False, True):
@@ -187,7 +191,7 @@ def test_each_piece_replays_alone_from_its_carried_deviceinfo(rotated):
         # the estimates of a piece alone are the live ones from its second window on
         k = np.searchsorted(live["sample_index"], r.columns["sample_index"][0])
         n = len(r)
-        assert np.array_equal(live["sample_index"][k:k + n], r.columns["sample_index"])
+        assert np.array_equal(live["sample_index"][k : k + n], r.columns["sample_index"])
 
 
 def test_a_missing_middle_piece_is_a_reported_gap(rotated, tmp_path):
@@ -209,14 +213,14 @@ def test_skipped_reads_of_an_overloaded_run_are_skipped_by_the_replay(tmp_path):
     cfg = _config(tmp_path)
     # the estimator stalls twice for 0.3 s: the reads queued meanwhile are older than
     # --max-lag, captured but not estimated (samples_behind), and the window restarts
-    cap, live, pipe, _ = _live(tmp_path, cfg, _chunks(), max_lag=0.05,
-                               slow={100: 0.3, 350: 0.3}, pace=0.001)
+    cap, live, pipe, _ = _live(
+        tmp_path, cfg, _chunks(), max_lag=0.05, slow={100: 0.3, 350: 0.3}, pace=0.001
+    )
     assert pipe.stats.samples_behind > 0 and pipe.stats.restarts >= 3
     for exact in (False, True):
         r = replay_file(cap.files[0], ReplayOptions(config=cfg, exact=exact))
         _same(r, live, exact)
-        for k in ("samples_in", "samples_used", "samples_behind", "restarts", "windows",
-                  "gaps"):
+        for k in ("samples_in", "samples_used", "samples_behind", "restarts", "windows", "gaps"):
             assert r.summary["pipeline"][k] == pipe.stats.as_dict()[k], (exact, k)
         assert r.summary["records_skipped_live"] > 0
 
@@ -227,7 +231,7 @@ def test_a_silence_flush_is_replayed_where_the_live_run_did_it(tmp_path):
     # read 300 ends in the middle of a frame, then the line is silent for 0.4 s: the live
     # run drops the cut frame (SPEC §7); a replay must drop the same bytes
     a = chunks[300]
-    chunks[300], chunks[301] = a[:len(a) // 2], chunks[301]
+    chunks[300], chunks[301] = a[: len(a) // 2], chunks[301]
     cap, live, pipe, src = _live(tmp_path, cfg, chunks, stall={302: 0.4})
     assert src.dec.stats.truncated == 1
     for exact in (False, True):
@@ -239,13 +243,14 @@ def test_a_silence_flush_is_replayed_where_the_live_run_did_it(tmp_path):
 
 # -- damage -------------------------------------------------------------------------------
 
+
 def _v2_capture(path, chunks, t0=1.7e9):
     """A version-2 capture as accel-rt wrote it before version 3."""
     out = [CAPTURE_MAGIC + struct.pack("<HH", 2, 0)]
     for k, c in enumerate(chunks):
         out.append(struct.pack("<dI", t0 + k * 0.01, len(c)) + c)
     path.write_bytes(b"".join(out))
-    return [sum(map(len, out[:k + 1])) for k in range(len(out))]  # record starts
+    return [sum(map(len, out[: k + 1])) for k in range(len(out))]  # record starts
 
 
 @pytest.mark.parametrize("bit", [2, 21, 30])
@@ -320,7 +325,7 @@ def test_a_truncated_capture_is_used_as_far_as_readable_and_said(tmp_path, capsy
     cap.close()
     data = cap.path.read_bytes()
     cut = tmp_path / "cut.artcap"
-    cut.write_bytes(data[:len(data) - 25])
+    cut.write_bytes(data[: len(data) - 25])
     rc = main(["replay", str(cut), "--config", cfg])
     err = capsys.readouterr().err
     assert rc == 4
@@ -328,6 +333,7 @@ def test_a_truncated_capture_is_used_as_far_as_readable_and_said(tmp_path, capsy
 
 
 # -- CAN ------------------------------------------------------------------------------------
+
 
 def test_a_rotated_can_capture_replays_as_one_recording(tmp_path):
     cfg = from_dict({"estimator": {"window": 300, "max_gap": 20}})
@@ -345,7 +351,7 @@ def test_a_rotated_can_capture_replays_as_one_recording(tmp_path):
     ids = [layout.arbitration_id(s) for s in (INFO_IDENTITY, INFO_TIMING, INFO_SCALE)]
     cap = CanCapture(d / "c.blf", max_bytes=40000, info_ids=ids)
     for a in range(0, len(msgs), 500):
-        cap.put(msgs[a].timestamp, msgs[a:a + 500])
+        cap.put(msgs[a].timestamp, msgs[a : a + 500])
     cap.close()
     assert cap.error is None and len(cap.files) >= 4
     assert cap.records == len(msgs)

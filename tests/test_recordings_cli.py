@@ -16,10 +16,25 @@ from accel_rt.drivers.capture import read_capture
 
 def _emulate(tmp_path, transport):
     link = tmp_path / "dev"
-    em = subprocess.Popen([sys.executable, "-m", "accel_rt.cli", "emulate", "--transport",
-                           transport, "--duration", "4", "--host-timeout", "30", "--link",
-                           str(link)],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    em = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "accel_rt.cli",
+            "emulate",
+            "--transport",
+            transport,
+            "--duration",
+            "4",
+            "--host-timeout",
+            "30",
+            "--link",
+            str(link),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     t_end = time.monotonic() + 30
     while not link.exists() and time.monotonic() < t_end:
         time.sleep(0.05)
@@ -28,24 +43,44 @@ def _emulate(tmp_path, transport):
 
 
 def _cli(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "accel_rt.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "accel_rt.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
-@pytest.mark.parametrize("transport,source,name,max_bytes", [
-    ("serial-pty", ["--serial"], "c.artcap", 6000),
-    ("slcan-pty", ["-i", "slcan", "-c"], "c.blf", 4096),
-    ("slcan-pty", ["-i", "slcan", "-c"], "c.log", 40000),
-], ids=["serial", "slcan-blf", "slcan-log"])
+@pytest.mark.parametrize(
+    "transport,source,name,max_bytes",
+    [
+        ("serial-pty", ["--serial"], "c.artcap", 6000),
+        ("slcan-pty", ["-i", "slcan", "-c"], "c.blf", 4096),
+        ("slcan-pty", ["-i", "slcan", "-c"], "c.log", 40000),
+    ],
+    ids=["serial", "slcan-blf", "slcan-log"],
+)
 def test_rotated_live_capture_replays_to_the_live_csv_byte_for_byte(
-        tmp_path, transport, source, name, max_bytes):
+    tmp_path, transport, source, name, max_bytes
+):
     em, link = _emulate(tmp_path, transport)
     rot = tmp_path / "rot"
     rot.mkdir()
     live_csv = tmp_path / "live.csv"
     try:
-        run = _cli("run", *source, link, "--capture", rot / name, "--capture-max-bytes",
-                   max_bytes, "--csv", live_csv, "--duration", 5.5)
+        run = _cli(
+            "run",
+            *source,
+            link,
+            "--capture",
+            rot / name,
+            "--capture-max-bytes",
+            max_bytes,
+            "--csv",
+            live_csv,
+            "--duration",
+            5.5,
+        )
     finally:
         em.wait(timeout=30)
     assert run.returncode == 0, run.stderr

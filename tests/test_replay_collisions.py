@@ -31,18 +31,26 @@ def _lines(err: str) -> list:
 
 def _refused(capsys, *argv) -> str:
     assert main(["replay", *map(str, argv)]) == 2
-    line, = _lines(capsys.readouterr().err)
+    (line,) = _lines(capsys.readouterr().err)
     return line
 
 
 def test_same_named_inputs_get_distinct_outputs(two, tmp_path, capsys):
     x, y = two / "x" / "s.blf", two / "y" / "s.blf"
     out = tmp_path / "out"
-    assert main(["replay", str(x), str(y), "--csv", str(out), "--summary-json", str(out),
-                 "--jobs", "2"]) == 0
+    assert (
+        main(
+            ["replay", str(x), str(y), "--csv", str(out), "--summary-json", str(out), "--jobs", "2"]
+        )
+        == 0
+    )
     assert _lines(capsys.readouterr().err) == []
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
-        "x/s.blf.csv", "x/s.blf.summary.json", "y/s.blf.csv", "y/s.blf.summary.json"]
+        "x/s.blf.csv",
+        "x/s.blf.summary.json",
+        "y/s.blf.csv",
+        "y/s.blf.summary.json",
+    ]
     for src in (x, y):
         one = tmp_path / f"one_{src.parent.name}.csv"
         assert main(["replay", str(src), "--csv", str(one)]) == 0

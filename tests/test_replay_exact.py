@@ -16,8 +16,7 @@ from accel_rt.stream import Pipeline
 from accel_rt.stream.runtime import Runtime
 from firmware_protocol import SerialDecoder, encode_serial
 
-FLOATS = ("alpha_h", "alpha_0h", "acceleration", "sigma_acceleration", "amplitude",
-          "delta_alpha_h")
+FLOATS = ("alpha_h", "alpha_0h", "acceleration", "sigma_acceleration", "amplitude", "delta_alpha_h")
 
 
 def _config(tmp_path):
@@ -118,8 +117,14 @@ class _Sink(SinkBase):
 def _live(tmp_path, cfg_path, source=_LockstepSerial):
     cfg = load_config(cfg_path)
     est = cfg.build_estimator()
-    pipe = Pipeline(est, hop=cfg.estimator.hop, max_gap=cfg.estimator.max_gap, index_bits=32,
-                    require_info=True, angle_lsb=cfg.instrument.angle_lsb)
+    pipe = Pipeline(
+        est,
+        hop=cfg.estimator.hop,
+        max_gap=cfg.estimator.max_gap,
+        index_bits=32,
+        require_info=True,
+        angle_lsb=cfg.instrument.angle_lsb,
+    )
     cap_path = tmp_path / "live.artcap"
     cap = SerialCapture(cap_path)
     sink = _Sink()
@@ -135,8 +140,7 @@ def _live(tmp_path, cfg_path, source=_LockstepSerial):
     return cap_path, idx, cols, flags, pipe
 
 
-@pytest.fixture(scope="module", params=[_LockstepSerial, _BurstSerial],
-                ids=["lockstep", "burst"])
+@pytest.fixture(scope="module", params=[_LockstepSerial, _BurstSerial], ids=["lockstep", "burst"])
 def live(tmp_path_factory, request):
     tmp = tmp_path_factory.mktemp("live")
     cfg = _config(tmp)
@@ -153,8 +157,17 @@ def test_exact_replay_is_bit_identical_to_the_live_run(live):
         assert np.array_equal(r.columns[f], cols[f]), f  # bit for bit
     # and the counters are the live ones
     s = r.summary["pipeline"]
-    for k in ("samples_in", "samples_used", "samples_invalid", "gaps", "gaps_masked",
-              "restarts", "windows", "windows_degraded", "decode_errors"):
+    for k in (
+        "samples_in",
+        "samples_used",
+        "samples_invalid",
+        "gaps",
+        "gaps_masked",
+        "restarts",
+        "windows",
+        "windows_degraded",
+        "decode_errors",
+    ):
         assert s[k] == pipe.stats.as_dict()[k], k
     assert r.summary["gaps"] == pipe.tracker.gaps == 2  # the lost frame, the bad-CRC one
     assert r.summary["skipped"]["bad_crc"] == 1
@@ -185,14 +198,17 @@ def test_can_capture_fast_equals_exact(tmp_path):
     status[2000:2005] = 0
     units = synth.frames(counts, dt, 1, status=status, mask=0xFFFF)
     del units[1500:1504]  # gap
-    extra = [can.Message(timestamp=units[10][0], is_error_frame=True),
-             can.Message(timestamp=units[11][0], arbitration_id=0x100, is_remote_frame=True,
-                         is_extended_id=False),
-             can.Message(timestamp=units[12][0], arbitration_id=0x6A9, is_fd=True,
-                         data=bytes(64)),
-             can.Message(timestamp=units[13][0], arbitration_id=0x100, data=bytes(8),
-                         is_extended_id=False),  # ours, bad E2E CRC
-             can.Message(timestamp=units[14][0], arbitration_id=0x321, data=b"12")]
+    extra = [
+        can.Message(timestamp=units[10][0], is_error_frame=True),
+        can.Message(
+            timestamp=units[11][0], arbitration_id=0x100, is_remote_frame=True, is_extended_id=False
+        ),
+        can.Message(timestamp=units[12][0], arbitration_id=0x6A9, is_fd=True, data=bytes(64)),
+        can.Message(
+            timestamp=units[13][0], arbitration_id=0x100, data=bytes(8), is_extended_id=False
+        ),  # ours, bad E2E CRC
+        can.Message(timestamp=units[14][0], arbitration_id=0x321, data=b"12"),
+    ]
     f = tmp_path / "cap.blf"
     synth.write_can_capture(f, units, extra=extra)
     fast = replay_file(f, ReplayOptions(config=str(p)))
@@ -201,10 +217,12 @@ def test_can_capture_fast_equals_exact(tmp_path):
         assert np.array_equal(fast.columns[k], exact.columns[k]), k
     for k in FLOATS:
         assert np.array_equal(fast.columns[k], exact.columns[k]), k
-    assert fast.summary["skipped"] == exact.summary["skipped"] == {
-        "bad_crc": 1, "error_frame": 1, "fd_foreign": 1, "foreign_id": 1, "remote_frame": 1}
-    for k in ("frames_ok", "samples_ok", "bad_crc", "counter_jumps", "foreign_ids",
-              "messages_in"):
+    assert (
+        fast.summary["skipped"]
+        == exact.summary["skipped"]
+        == {"bad_crc": 1, "error_frame": 1, "fd_foreign": 1, "foreign_id": 1, "remote_frame": 1}
+    )
+    for k in ("frames_ok", "samples_ok", "bad_crc", "counter_jumps", "foreign_ids", "messages_in"):
         assert fast.summary["decoder"][k] == exact.summary["decoder"][k], k
     assert fast.summary["gaps"] == exact.summary["gaps"] == 1
     assert fast.summary["samples_lost"] == 4

@@ -44,22 +44,41 @@ def test_a_directory_of_real_logs_in_parallel(capsys):
     rc = main(["replay", str(REAL), "--jobs", "2"])
     err = capsys.readouterr().err
     assert rc == 1 and "Traceback" not in err
-    assert len([ln for ln in err.splitlines() if ln.startswith("accel-rt replay:")]) == \
-        len(REAL_FILES)
-    assert "no frames with id 0x100 or 0x101 (accel-rt samples, base 0x100) in " \
-           "issue_1256.asc (ids seen: 0x10, 0x11, 0x12, 0x64, 0x65, 0x66" in err
-    assert "logfile.asc (ids seen: 0x300, 0x4EE, 0x6F8, 0x6F9, 0x18EBFF00; skipped: " \
-           "4 error frames, 2 CAN FD frames not ours" in err
+    assert len([ln for ln in err.splitlines() if ln.startswith("accel-rt replay:")]) == len(
+        REAL_FILES
+    )
+    assert (
+        "no frames with id 0x100 or 0x101 (accel-rt samples, base 0x100) in "
+        "issue_1256.asc (ids seen: 0x10, 0x11, 0x12, 0x64, 0x65, 0x66" in err
+    )
+    assert (
+        "logfile.asc (ids seen: 0x300, 0x4EE, 0x6F8, 0x6F9, 0x18EBFF00; skipped: "
+        "4 error frames, 2 CAN FD frames not ours" in err
+    )
 
 
 @needs_real
 def test_issue_1256_with_a_dbc_angle_signal(tmp_path, capsys):
     out = tmp_path / "e.csv"
     summary = tmp_path / "s.json"
-    rc = main(["replay", str(REAL / "issue_1256.asc"), "--config",
-               str(EXAMPLES / "issue_1256.toml"), "--dbc", str(EXAMPLES / "issue_1256.dbc"),
-               "--dbc-message", "Inclinometer_Angle", "--dbc-angle", "Angle",
-               "--csv", str(out), "--summary-json", str(summary)])
+    rc = main(
+        [
+            "replay",
+            str(REAL / "issue_1256.asc"),
+            "--config",
+            str(EXAMPLES / "issue_1256.toml"),
+            "--dbc",
+            str(EXAMPLES / "issue_1256.dbc"),
+            "--dbc-message",
+            "Inclinometer_Angle",
+            "--dbc-angle",
+            "Angle",
+            "--csv",
+            str(out),
+            "--summary-json",
+            str(summary),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 0, err
     assert "jitter rms" in err and "time gaps" in err
@@ -78,12 +97,21 @@ def test_issue_1256_with_a_dbc_angle_signal(tmp_path, capsys):
 def test_dbc_whose_id_is_absent(tmp_path, capsys):
     dbc = tmp_path / "other.dbc"
     dbc.write_text((EXAMPLES / "issue_1256.dbc").read_text().replace("BO_ 100 ", "BO_ 1000 "))
-    rc = main(["replay", str(REAL / "issue_1256.asc"), "--dbc", str(dbc),
-               "--dbc-message", "Inclinometer_Angle", "--dbc-angle", "Angle"])
+    rc = main(
+        [
+            "replay",
+            str(REAL / "issue_1256.asc"),
+            "--dbc",
+            str(dbc),
+            "--dbc-message",
+            "Inclinometer_Angle",
+            "--dbc-angle",
+            "Angle",
+        ]
+    )
     line = _one_sentence(capsys.readouterr().err)
     assert rc == 1
-    assert "no frames with id 0x3E8 (Inclinometer_Angle) in issue_1256.asc (ids seen: 0x10" \
-        in line
+    assert "no frames with id 0x3E8 (Inclinometer_Angle) in issue_1256.asc (ids seen: 0x10" in line
 
 
 @pytest.mark.parametrize("case", ["garbage", "no_signal", "no_message", "missing"])
@@ -104,8 +132,12 @@ def test_wrong_dbc(tmp_path, capsys, case):
     rc = main(["replay", str(log), "--dbc", str(dbc), "--dbc-message", msg, "--dbc-angle", sig])
     line = _one_sentence(capsys.readouterr().err)
     assert rc == 2
-    assert {"garbage": "cannot read the DBC", "no_signal": "no signal 'Tilt'",
-            "no_message": "no message 'Nope'", "missing": "cannot read the DBC"}[case] in line
+    assert {
+        "garbage": "cannot read the DBC",
+        "no_signal": "no signal 'Tilt'",
+        "no_message": "no message 'Nope'",
+        "missing": "cannot read the DBC",
+    }[case] in line
 
 
 def _capture(tmp_path, n=3000, per=10):
@@ -156,8 +188,9 @@ def test_gzip_asc_and_other_suffixes(tmp_path, capsys):
         if ref is None:
             ref = r
         assert np.array_equal(r.columns["sample_index"], ref.columns["sample_index"]), suffix
-        np.testing.assert_allclose(r.columns["acceleration"], ref.columns["acceleration"],
-                                   rtol=1e-12)
+        np.testing.assert_allclose(
+            r.columns["acceleration"], ref.columns["acceleration"], rtol=1e-12
+        )
     gz = tmp_path / "c.asc.gz"
     gz.write_bytes(gzip.compress((tmp_path / "c.asc").read_bytes()))
     r = replay_file(gz, ReplayOptions(hop=50))
@@ -200,8 +233,10 @@ def test_bulk_serial_decode_is_the_live_decoder(tmp_path, compiled, monkeypatch)
     assert bulk.fast_frames > 300 and bulk.slow_records > 10
 
     def norm(it):
-        return (type(it).__name__, tuple(np.asarray(it.angles).tolist())
-                if hasattr(it, "angles") else it)
+        return (
+            type(it).__name__,
+            tuple(np.asarray(it.angles).tolist()) if hasattr(it, "angles") else it,
+        )
 
     assert [(r, norm(i)) for r, i in got] == [(r, norm(i)) for r, i in want]
     assert bulk.stats() == live.stats.as_dict()

@@ -48,8 +48,19 @@ def test_csv_columns_and_lossless_values(files, tmp_path):
 def test_parquet(files, tmp_path):
     pq = pytest.importorskip("pyarrow.parquet")
     out = tmp_path / "e.parquet"
-    assert main(["replay", str(files / "a.artcap"), "--config", str(files / "cfg.toml"),
-                 "--parquet", str(out)]) == 0
+    assert (
+        main(
+            [
+                "replay",
+                str(files / "a.artcap"),
+                "--config",
+                str(files / "cfg.toml"),
+                "--parquet",
+                str(out),
+            ]
+        )
+        == 0
+    )
     t = pq.read_table(out)
     assert tuple(t.column_names) == COLUMNS and t.num_rows == 2801
 
@@ -58,8 +69,21 @@ def test_can_log_of_output_frames(files, tmp_path):
     import can
 
     out = tmp_path / "out.blf"
-    assert main(["replay", str(files / "b.blf"), "--config", str(files / "cfg.toml"),
-                 "--can-log", str(out), "--hop", "10"]) == 0
+    assert (
+        main(
+            [
+                "replay",
+                str(files / "b.blf"),
+                "--config",
+                str(files / "cfg.toml"),
+                "--can-log",
+                str(out),
+                "--hop",
+                "10",
+            ]
+        )
+        == 0
+    )
     r = replay_file(files / "b.blf", ReplayOptions(config=str(files / "cfg.toml"), hop=10))
     dec = CanDecoder()
     frames = [f for m in can.LogReader(str(out)) for f in dec.feed(m) if type(f) is Output]
@@ -74,9 +98,22 @@ def test_publish_on_a_virtual_bus_at_recorded_pace(files):
 
     rx = can.Bus(interface="virtual", channel="replay-test", receive_own_messages=False)
     try:
-        rc = main(["replay", str(files / "b.blf"), "--config", str(files / "cfg.toml"),
-                   "--hop", "250", "--publish", "--realtime", "-i", "virtual", "-c",
-                   "replay-test"])
+        rc = main(
+            [
+                "replay",
+                str(files / "b.blf"),
+                "--config",
+                str(files / "cfg.toml"),
+                "--hop",
+                "250",
+                "--publish",
+                "--realtime",
+                "-i",
+                "virtual",
+                "-c",
+                "replay-test",
+            ]
+        )
         assert rc == 0
         got = []
         while (m := rx.recv(0.2)) is not None:
@@ -92,13 +129,25 @@ def test_plot_and_allan_deviation(files, tmp_path):
     pytest.importorskip("matplotlib")
     allantools = pytest.importorskip("allantools")
     png = tmp_path / "p.png"
-    assert main(["replay", str(files / "a.artcap"), "--config", str(files / "cfg.toml"),
-                 "--plot", str(png)]) == 0
+    assert (
+        main(
+            [
+                "replay",
+                str(files / "a.artcap"),
+                "--config",
+                str(files / "cfg.toml"),
+                "--plot",
+                str(png),
+            ]
+        )
+        == 0
+    )
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     r = replay_file(files / "a.artcap", ReplayOptions(config=str(files / "cfg.toml")))
     ad = acceleration_adev(r)
-    tau, dev, _, _ = allantools.oadev(r.columns["acceleration"], rate=1 / r.delta0,
-                                      data_type="freq", taus=ad.tau)
+    tau, dev, _, _ = allantools.oadev(
+        r.columns["acceleration"], rate=1 / r.delta0, data_type="freq", taus=ad.tau
+    )
     np.testing.assert_allclose(tau, ad.tau)
     np.testing.assert_allclose(dev, ad.adev, rtol=1e-9)
 
@@ -113,10 +162,28 @@ def test_several_files_in_parallel_are_deterministic(files, tmp_path):
         for k in COLUMNS:
             assert np.array_equal(r1.columns[k], r2.columns[k])
     d = tmp_path / "out"
-    assert main(["replay", str(files / "a.artcap"), str(files / "b.blf"), "--config",
-                 str(files / "cfg.toml"), "--csv", str(d), "--summary-json", str(d)]) == 0
+    assert (
+        main(
+            [
+                "replay",
+                str(files / "a.artcap"),
+                str(files / "b.blf"),
+                "--config",
+                str(files / "cfg.toml"),
+                "--csv",
+                str(d),
+                "--summary-json",
+                str(d),
+            ]
+        )
+        == 0
+    )
     assert sorted(p.name for p in d.iterdir()) == [
-        "a.artcap.csv", "a.artcap.summary.json", "b.blf.csv", "b.blf.summary.json"]
+        "a.artcap.csv",
+        "a.artcap.summary.json",
+        "b.blf.csv",
+        "b.blf.summary.json",
+    ]
 
 
 def test_summary_counts(files, capsys):

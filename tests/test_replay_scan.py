@@ -83,17 +83,24 @@ def test_scan_stops_at_the_first_damaged_frame(sc):
     exactly the frames before the damaged one (every flip breaks the sync, the header
     CRC-16, a length check or the CRC-32C)."""
     rng = np.random.default_rng(2)
-    frames = [encode_serial(SampleBlock(int(rng.integers(0, 2**31)),
-                                        tuple(int(v) for v in rng.integers(-2**31, 2**31,
-                                                                           int(k))),
-                                        1, int(rng.integers(0, 2**32))))
-              for k in rng.integers(1, 40, 30)]
+    frames = [
+        encode_serial(
+            SampleBlock(
+                int(rng.integers(0, 2**31)),
+                tuple(int(v) for v in rng.integers(-(2**31), 2**31, int(k))),
+                1,
+                int(rng.integers(0, 2**32)),
+            )
+        )
+        for k in rng.integers(1, 40, 30)
+    ]
     starts = np.cumsum([0] + [len(f) for f in frames])
     stream = bytearray(b"".join(frames))
     min_len = np.full(256, 1037, dtype=np.int64)
     start, kind, count = (np.zeros(64, np.int64) for _ in range(3))
-    n, pos = sc.scan(np.frombuffer(bytes(stream), np.uint8), 0, min_len, sc.T16, sc.T32,
-                     start, kind, count)
+    n, pos = sc.scan(
+        np.frombuffer(bytes(stream), np.uint8), 0, min_len, sc.T16, sc.T32, start, kind, count
+    )
     assert (n, pos) == (len(frames), len(stream))
     assert start[:n].tolist() == starts[:-1].tolist()
     for _ in range(50):
@@ -101,8 +108,9 @@ def test_scan_stops_at_the_first_damaged_frame(sc):
         bad = bytearray(stream)
         bad[bit // 8] ^= 1 << (bit % 8)
         hit = int(np.searchsorted(starts, bit // 8, side="right")) - 1
-        n, pos = sc.scan(np.frombuffer(bytes(bad), np.uint8), 0, min_len, sc.T16, sc.T32,
-                         start, kind, count)
+        n, pos = sc.scan(
+            np.frombuffer(bytes(bad), np.uint8), 0, min_len, sc.T16, sc.T32, start, kind, count
+        )
         assert (n, pos) == (hit, int(starts[hit]))
 
 

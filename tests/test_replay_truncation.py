@@ -33,10 +33,14 @@ def _mixed(n: int):
     out = []
     for i in range(n):
         ext = bool(i % 7 == 3)
-        out.append(can.Message(
-            timestamp=1.7e9 + i * 1e-3, arbitration_id=int(rng.integers(0, 0x7FF)) | (
-                0x1000000 if ext else 0), is_extended_id=ext,
-            data=bytes(rng.integers(0, 256, int(rng.integers(0, 9))).tolist())))
+        out.append(
+            can.Message(
+                timestamp=1.7e9 + i * 1e-3,
+                arbitration_id=int(rng.integers(0, 0x7FF)) | (0x1000000 if ext else 0),
+                is_extended_id=ext,
+                data=bytes(rng.integers(0, 256, int(rng.integers(0, 9))).tolist()),
+            )
+        )
     return out
 
 
@@ -68,18 +72,21 @@ def test_every_reader_keeps_the_readable_prefix_and_says_so(tmp_path, fmt):
         try:
             msgs, defects = _read(p)
         except ReplayInputError as exc:  # only when nothing at all was readable
-            assert "truncated before its first message" in str(exc) or "not a readable" \
-                in str(exc), (cut, exc)
+            assert "truncated before its first message" in str(exc) or "not a readable" in str(
+                exc
+            ), (cut, exc)
             told += 1
             continue
         got = [_key(m) for m in msgs]
         if fmt != "db":  # SQLite reads a cut file's missing pages as zeros: it is told
-            assert got == ref[:len(got)], (fmt, cut)
+            assert got == ref[: len(got)], (fmt, cut)
         cut_lines = [x for x in defects if "is truncated after" in x]
         if cut_lines:
             told += 1
-            assert cut_lines == [f"{p} is truncated after {len(got)} messages "
-                                 f"{cut_lines[0].split(' messages ', 1)[1]}"]
+            assert cut_lines == [
+                f"{p} is truncated after {len(got)} messages "
+                f"{cut_lines[0].split(' messages ', 1)[1]}"
+            ]
         else:  # silent only where no reader can know: a text log cut at a line end
             assert fmt in TEXT and data[:cut].endswith(b"\n"), (fmt, cut, len(got))
             assert len(got) < 300
@@ -95,14 +102,16 @@ def test_a_cut_line_is_not_a_message(tmp_path):
         text = full.read_bytes()
         end = text.rstrip(b"\n").rfind(b"\n") + 1  # start of the last line
         cut = tmp_path / f"c.{fmt}"
-        cut.write_bytes(text[:end + 20])
+        cut.write_bytes(text[: end + 20])
         if fmt == "asc":  # the last line is the footer: cut the last message's line
-            end = text[:end - 1].rfind(b"\n") + 1
-            cut.write_bytes(text[:end + 20])
+            end = text[: end - 1].rfind(b"\n") + 1
+            cut.write_bytes(text[: end + 20])
         msgs, defects = _read(cut)
         assert len(msgs) == 49
-        assert defects == [f"{cut} is truncated after 49 messages (an incomplete last line "
-                           f"at byte {end} of {end + 20})"]
+        assert defects == [
+            f"{cut} is truncated after 49 messages (an incomplete last line "
+            f"at byte {end} of {end + 20})"
+        ]
 
 
 def test_sources_reexports_the_reader():
@@ -126,12 +135,15 @@ def test_unusable_timestamps_are_counted_not_fatal(tmp_path):
         assert ts[3] == ts[4] == ts[2] and ts[30] == ts[29]
         assert ts[10] == ts[9] or fmt == "log"
         assert all(0 <= t <= 7.3e9 for t in ts)
-        assert defects == [f"{p}: {n} messages with unusable timestamps (first at message 4; "
-                           "not finite, negative or after 2200: given the previous "
-                           "message's time)"]
+        assert defects == [
+            f"{p}: {n} messages with unusable timestamps (first at message 4; "
+            "not finite, negative or after 2200: given the previous "
+            "message's time)"
+        ]
 
 
 # -- replay and calibrate on real accel-rt logs ------------------------------------------
+
 
 def _accel_msgs(n=4000, seed=7):
     counts, dt = synth.angles(n, seed=seed)
@@ -150,15 +162,16 @@ def _lines(err: str, cmd: str = "replay") -> list:
     return [ln for ln in err.splitlines() if ln.startswith(f"accel-rt {cmd}:")]
 
 
-@pytest.mark.parametrize("fmt,exact", [("blf", False), ("asc", False), ("log.gz", False),
-                                       ("blf", True)])
+@pytest.mark.parametrize(
+    "fmt,exact", [("blf", False), ("asc", False), ("log.gz", False), ("blf", True)]
+)
 def test_replay_of_a_truncated_log_is_its_readable_prefix(tmp_path, capsys, fmt, exact):
     msgs = _accel_msgs()
     full = tmp_path / f"full.{fmt}"
     _write(full, msgs)
     data = full.read_bytes()
     cut = tmp_path / f"cut.{fmt}"
-    cut.write_bytes(data[:int(len(data) * 0.8)])
+    cut.write_bytes(data[: int(len(data) * 0.8)])
     m = sum(len(b) for b in iter_log(cut))
     assert 2500 < m < len(msgs)
     prefix = tmp_path / f"prefix.{fmt}"
@@ -166,7 +179,7 @@ def test_replay_of_a_truncated_log_is_its_readable_prefix(tmp_path, capsys, fmt,
     extra = ["--exact"] if exact else []
     a, b = tmp_path / "cut.csv", tmp_path / "prefix.csv"
     assert main(["replay", str(cut), "--csv", str(a), *extra]) == 4
-    line, = _lines(capsys.readouterr().err)
+    (line,) = _lines(capsys.readouterr().err)
     assert line.startswith(f"accel-rt replay: {cut} is truncated after {m} messages (")
     assert main(["replay", str(prefix), "--csv", str(b), *extra]) == 0
     assert _lines(capsys.readouterr().err) == []
@@ -185,7 +198,7 @@ def test_replay_exit_status_is_the_worst_file(tmp_path, capsys):
     assert main(["replay", str(good), str(cut), "--jobs", "1"]) == 4
     assert len(_lines(capsys.readouterr().err)) == 1
     assert main(["replay", str(head)]) == 2
-    line, = _lines(capsys.readouterr().err)
+    (line,) = _lines(capsys.readouterr().err)
     assert "head.blf" in line
 
 
@@ -198,10 +211,12 @@ def test_replay_with_unusable_timestamps(tmp_path, capsys):
     p = tmp_path / "inf.csv"
     _write(p, msgs)
     assert main(["replay", str(p)]) == 4
-    line, = _lines(capsys.readouterr().err)
-    assert line == (f"accel-rt replay: {p}: 2 messages with unusable timestamps (first at "
-                    "message 1501; not finite, negative or after 2200: given the previous "
-                    "message's time)")
+    (line,) = _lines(capsys.readouterr().err)
+    assert line == (
+        f"accel-rt replay: {p}: 2 messages with unusable timestamps (first at "
+        "message 1501; not finite, negative or after 2200: given the previous "
+        "message's time)"
+    )
     r, c = replay_file(p), replay_file(clean)
     for k in COLUMNS:
         if k != "time":
@@ -212,9 +227,21 @@ def test_replay_with_unusable_timestamps(tmp_path, capsys):
 def test_calibrate_reads_a_truncated_log_like_replay(tmp_path, capsys):
     from accel_rt import sim
 
-    rd = sim.simulate(6000, 1e-3, 2 * np.pi * 5.0, amplitude=np.deg2rad(2), phase=0.3,
-                      xi=2e-3, acceleration=0.3, k_alpha=100.0, lsb=1e-9, seed=31,
-                      sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95)
+    rd = sim.simulate(
+        6000,
+        1e-3,
+        2 * np.pi * 5.0,
+        amplitude=np.deg2rad(2),
+        phase=0.3,
+        xi=2e-3,
+        acceleration=0.3,
+        k_alpha=100.0,
+        lsb=1e-9,
+        seed=31,
+        sigma_white=1e-6,
+        sigma_ar1=5e-7,
+        rho=0.95,
+    )
     counts = np.rint(rd.angle / 1e-9).astype(np.int64)
     enc = CanEncoder(CanLayout())
     msgs = []
@@ -226,13 +253,13 @@ def test_calibrate_reads_a_truncated_log_like_replay(tmp_path, capsys):
     full = tmp_path / "r.blf"
     _write(full, msgs)
     cut = tmp_path / "cut.blf"
-    cut.write_bytes(full.read_bytes()[:int(full.stat().st_size * 0.75)])
+    cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.75)])
     m = sum(len(b) for b in iter_log(cut))
     prefix = tmp_path / "prefix.blf"
     _write(prefix, msgs[:m])
     o1, o2 = tmp_path / "a.toml", tmp_path / "b.toml"
     assert main(["calibrate", "ringdown", str(cut), "--out", str(o1)]) == 4
-    line, = _lines(capsys.readouterr().err, "calibrate")
+    (line,) = _lines(capsys.readouterr().err, "calibrate")
     assert line.startswith(f"accel-rt calibrate: {cut} is truncated after {m} messages (")
     assert main(["calibrate", "ringdown", str(prefix), "--out", str(o2)]) == 0
     assert _lines(capsys.readouterr().err, "calibrate") == []
@@ -241,7 +268,7 @@ def test_calibrate_reads_a_truncated_log_like_replay(tmp_path, capsys):
     gz = tmp_path / "r.log.gz"
     _write(tmp_path / "r.log", msgs)
     raw = gzip.compress((tmp_path / "r.log").read_bytes())
-    gz.write_bytes(raw[:int(len(raw) * 0.75)])
+    gz.write_bytes(raw[: int(len(raw) * 0.75)])
     assert main(["calibrate", "ringdown", str(gz), "--out", str(o1)]) == 4
-    line, = _lines(capsys.readouterr().err, "calibrate")
+    (line,) = _lines(capsys.readouterr().err, "calibrate")
     assert f"{gz} is truncated after" in line and "compressed data ends early" in line

@@ -39,8 +39,9 @@ def stream(n):
     t = np.arange(n) * 1e-3
     x = np.rint((0.098 + 0.03 * np.sin(2 * np.pi * 5 * t)) / 1e-9).astype(np.int64)
     chunks = [encode_serial(DeviceInfo(1, 1_000_000, flags=InfoFlags.BOOT))]
-    chunks += [encode_serial(SampleBlock(i, tuple(int(c) for c in x[i:i + 10])))
-               for i in range(0, n, 10)]
+    chunks += [
+        encode_serial(SampleBlock(i, tuple(int(c) for c in x[i : i + 10]))) for i in range(0, n, 10)
+    ]
     return chunks
 
 
@@ -83,10 +84,29 @@ def test_run_cli_sinks_capture_and_health(tmp_path):
             time.sleep(0.005)
 
     threading.Thread(target=device, daemon=True).start()
-    rc = main(["run", "--serial", name, "--config", str(cfg), "--duration", "2",
-               "--publish", "serial", "--csv", str(tmp_path / "o.csv"),
-               "--jsonl", str(tmp_path / "o.jsonl"), "--capture", str(tmp_path / "c.artcap"),
-               "--health-period", "0.1", "--summary-json", str(tmp_path / "s.json")])
+    rc = main(
+        [
+            "run",
+            "--serial",
+            name,
+            "--config",
+            str(cfg),
+            "--duration",
+            "2",
+            "--publish",
+            "serial",
+            "--csv",
+            str(tmp_path / "o.csv"),
+            "--jsonl",
+            str(tmp_path / "o.jsonl"),
+            "--capture",
+            str(tmp_path / "c.artcap"),
+            "--health-period",
+            "0.1",
+            "--summary-json",
+            str(tmp_path / "s.json"),
+        ]
+    )
     stop.set()
     th.join(1)
     assert rc == 0
@@ -115,11 +135,26 @@ def test_run_sigterm_clean_shutdown_with_summary(tmp_path):
     cfg.write_text(TOML)
     stop = threading.Event()
     frames, th = collect(master, stop)
-    p = subprocess.Popen([sys.executable, "-m", "accel_rt.cli", "run", "--serial", name,
-                          "--config", str(cfg), "--publish", "serial", "--capture",
-                          str(tmp_path / "c.artcap")],
-                         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "accel_rt.cli",
+            "run",
+            "--serial",
+            name,
+            "--config",
+            str(cfg),
+            "--publish",
+            "serial",
+            "--capture",
+            str(tmp_path / "c.artcap"),
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         wait_request(frames)
         for c in stream(600):
@@ -137,8 +172,7 @@ def test_run_sigterm_clean_shutdown_with_summary(tmp_path):
     assert p.returncode == 0, err
     assert "Traceback" not in err
     assert "accel-rt run summary:" in err and "outputs=401" in err
-    assert b"".join(d for _, d in read_capture(tmp_path / "c.artcap")) == \
-        b"".join(stream(600))
+    assert b"".join(d for _, d in read_capture(tmp_path / "c.artcap")) == b"".join(stream(600))
     os.close(master)
     os.close(slave)
 
@@ -174,8 +208,9 @@ def test_run_cli_on_a_can_bus_publishes_on_it(tmp_path):
     dev = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
     listener = can.Bus(interface="virtual", channel=ch)
     t = np.arange(600) * 1e-3
-    x = np.rint((0.098 + 0.03 * np.sin(cfg.instrument.omega * t))
-                / cfg.instrument.angle_lsb).astype(np.int64)
+    x = np.rint(
+        (0.098 + 0.03 * np.sin(cfg.instrument.omega * t)) / cfg.instrument.angle_lsb
+    ).astype(np.int64)
 
     def device():
         time.sleep(0.5)  # the host's bus is open by then (a virtual bus keeps no backlog)
@@ -190,8 +225,24 @@ def test_run_cli_on_a_can_bus_publishes_on_it(tmp_path):
 
     th = threading.Thread(target=device, daemon=True)
     th.start()
-    rc = main(["run", "-i", "virtual", "-c", ch, "--config", str(cfg_path), "--duration",
-               "2.5", "--publish", "can", "--health-period", "0.1", "--no-status"])
+    rc = main(
+        [
+            "run",
+            "-i",
+            "virtual",
+            "-c",
+            ch,
+            "--config",
+            str(cfg_path),
+            "--duration",
+            "2.5",
+            "--publish",
+            "can",
+            "--health-period",
+            "0.1",
+            "--no-status",
+        ]
+    )
     th.join(5)
     dec = CanDecoder(layout)
     frames = []
@@ -203,8 +254,7 @@ def test_run_cli_on_a_can_bus_publishes_on_it(tmp_path):
     outs = [f for f in frames if isinstance(f, Output)]
     assert len(outs) == len(x) - K + 1
     assert outs[-1].sample_index == (len(x) - 1) & 0xFFFF
-    want = np.rint(cfg.build_estimator().process(x * cfg.instrument.angle_lsb).acceleration
-                   * 1e9)
+    want = np.rint(cfg.build_estimator().process(x * cfg.instrument.angle_lsb).acceleration * 1e9)
     assert np.max(np.abs(np.array([o.acceleration_nms2 for o in outs]) - want)) <= 1
     assert any(isinstance(f, Health) for f in frames)
 
@@ -230,9 +280,26 @@ def test_run_cli_serial_source_publishes_on_a_separate_can_bus(tmp_path):
             time.sleep(0.005)
 
     threading.Thread(target=device, daemon=True).start()
-    rc = main(["run", "--serial", name, "-i", "virtual", "-c", ch, "--config", str(cfg),
-               "--duration", "2", "--publish", "can", "--health-period", "0.1",
-               "--no-status"])
+    rc = main(
+        [
+            "run",
+            "--serial",
+            name,
+            "-i",
+            "virtual",
+            "-c",
+            ch,
+            "--config",
+            str(cfg),
+            "--duration",
+            "2",
+            "--publish",
+            "can",
+            "--health-period",
+            "0.1",
+            "--no-status",
+        ]
+    )
     stop.set()
     th.join(1)
     dec = CanDecoder(CanLayout())

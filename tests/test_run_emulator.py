@@ -63,8 +63,14 @@ def run_live(sc, transport, make_source, publisher, index_bits=32):
     src = make_source()
     rec = Recorder()
     pipe = Pipeline(est, max_gap=sc.config.estimator.max_gap, index_bits=index_bits)
-    rt = Runtime(src, pipe, [publisher(src), rec], health_period=0.05,
-                 backoff=(0.02, 0.2), log=lambda m: None)
+    rt = Runtime(
+        src,
+        pipe,
+        [publisher(src), rec],
+        health_period=0.05,
+        backoff=(0.02, 0.2),
+        log=lambda m: None,
+    )
     rt_thread = threading.Thread(target=rt.run, daemon=True)
     rt_thread.start()
     em_thread.join(20)
@@ -77,14 +83,20 @@ def run_live(sc, transport, make_source, publisher, index_bits=32):
 
 def test_every_emulator_fault_is_survived_counted_and_reported(tmp_path):
     assert set(FAULTS) == set(FAULT_KINDS)
-    sc = scenario_from_dict({
-        "scenario": {"duration": 6.0, "seed": 5},
-        "config": {"estimator": {"window": 200, "compensation": "paper", "max_gap": 30}},
-        "faults": FAULTS,
-    })
+    sc = scenario_from_dict(
+        {
+            "scenario": {"duration": 6.0, "seed": 5},
+            "config": {"estimator": {"window": 200, "compensation": "paper", "max_gap": 30}},
+            "faults": FAULTS,
+        }
+    )
     link = tmp_path / "sensor"
-    rec, rt = run_live(sc, SerialPty(link=str(link)),
-                       lambda: SerialSource(str(link), timeout=0.01), SerialPublisher)
+    rec, rt = run_live(
+        sc,
+        SerialPty(link=str(link)),
+        lambda: SerialSource(str(link), timeout=0.01),
+        SerialPublisher,
+    )
     last = rec.healths[-1]
     info = rec.info[-1]
     # bit flips, dropped bytes, garbage: CRC failures and resyncs
@@ -114,19 +126,20 @@ def test_every_emulator_fault_over_slcan_on_pty(tmp_path):
     # a gap into nearly every 200-sample window, so TRACKING would be seen only by chance.
     # Scheduled flips inject the same fault kind deterministically.
     faults = dict(FAULTS, bit_flip={"at": [0.9, 1.05, 3.2]})
-    sc = scenario_from_dict({
-        "scenario": {"duration": 6.0, "seed": 6, "transport": "slcan-pty"},
-        "config": {"estimator": {"window": 200, "compensation": "paper", "max_gap": 30}},
-        "faults": faults,
-    })
+    sc = scenario_from_dict(
+        {
+            "scenario": {"duration": 6.0, "seed": 6, "transport": "slcan-pty"},
+            "config": {"estimator": {"window": 200, "compensation": "paper", "max_gap": 30}},
+            "faults": faults,
+        }
+    )
     link = tmp_path / "slcan"
     p = sc.config.protocol
 
     buses = []
 
     def bus():  # as `accel-rt run -i slcan` opens it: the buffered bus (python-can 4.6)
-        buses.append(slcan.open_can_bus(interface="slcan", channel=str(link),
-                                        sleep_after_open=0))
+        buses.append(slcan.open_can_bus(interface="slcan", channel=str(link), sleep_after_open=0))
         return buses[-1]
 
     def source():
@@ -146,9 +159,11 @@ def test_every_emulator_fault_over_slcan_on_pty(tmp_path):
     if last.frames_ok < 0.8 * sent and psi0 is not None:
         contended = (psi1 - psi0) * 1e-6 / (t1 - t0)
         if contended > 0.5:
-            pytest.skip(f"the slcan host read {last.frames_ok} of {sent:.0f} frames while "
-                        f"tasks waited for a CPU {contended:.0%} of the time (Linux PSI): "
-                        "the machine is saturated by other jobs")
+            pytest.skip(
+                f"the slcan host read {last.frames_ok} of {sent:.0f} frames while "
+                f"tasks waited for a CPU {contended:.0%} of the time (Linux PSI): "
+                "the machine is saturated by other jobs"
+            )
     assert last.frames_ok >= 0.8 * sent
     assert last.crc_failures >= 1  # bit flips and dropped bytes: E2E CRC-8 failures
     assert last.gaps >= 1 and last.samples_lost >= 1

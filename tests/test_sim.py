@@ -11,8 +11,9 @@ def integrate(theta0, v0, omega, xi, t):
     def rhs(_, y):
         return [y[1], -2 * xi * omega * y[1] - omega**2 * np.sin(y[0])]
 
-    return solve_ivp(rhs, (0, t[-1]), [theta0, v0], method="Radau", t_eval=t,
-                     rtol=1e-12, atol=1e-15).y[0]
+    return solve_ivp(
+        rhs, (0, t[-1]), [theta0, v0], method="Radau", t_eval=t, rtol=1e-12, atol=1e-15
+    ).y[0]
 
 
 @pytest.mark.parametrize("amplitude", [np.deg2rad(0.5), np.deg2rad(2.0), 0.5])
@@ -41,8 +42,7 @@ def test_phase_convention_matches_a_small_sine():
     omega = 2 * np.pi * 2
     A = 1e-4  # essentially linear
     t = np.linspace(0, 1, 500)
-    np.testing.assert_allclose(sim.swing(t, A, 0.7, omega), A * np.sin(omega * t + 0.7),
-                               atol=1e-12)
+    np.testing.assert_allclose(sim.swing(t, A, 0.7, omega), A * np.sin(omega * t + 0.7), atol=1e-12)
 
 
 def test_damped_swing_continues_the_undamped_state_and_decays():
@@ -66,16 +66,28 @@ def test_ar1_noise_has_the_stated_autocovariance():
 
 
 def test_simulate_assembles_the_measurement_and_its_truth():
-    rec = sim.simulate(1000, 1e-3, 2 * np.pi * 5, amplitude=0.01, phase=0.2,
-                       acceleration=sim.acceleration_profile(np.arange(1, 1001) * 1e-3,
-                                                             "steps", 0.5, steps=((0.5, 0.1),)),
-                       k_alpha=10.0, sigma_white=1e-6, lsb=1e-9, seed=4)
+    rec = sim.simulate(
+        1000,
+        1e-3,
+        2 * np.pi * 5,
+        amplitude=0.01,
+        phase=0.2,
+        acceleration=sim.acceleration_profile(
+            np.arange(1, 1001) * 1e-3, "steps", 0.5, steps=((0.5, 0.1),)
+        ),
+        k_alpha=10.0,
+        sigma_white=1e-6,
+        lsb=1e-9,
+        seed=4,
+    )
     assert rec.alpha_h[0] == pytest.approx(0.05)
     assert rec.alpha_h[-1] == pytest.approx(0.06)
     np.testing.assert_allclose(rec.angle, rec.alpha_h + rec.alpha_v + rec.noise, atol=5.1e-10)
     assert np.all(np.abs(rec.angle / 1e-9 - np.round(rec.angle / 1e-9)) < 1e-6)
-    again = sim.simulate(1000, 1e-3, 2 * np.pi * 5, amplitude=0.01, phase=0.2, sigma_white=1e-6,
-                         seed=4)
-    same = sim.simulate(1000, 1e-3, 2 * np.pi * 5, amplitude=0.01, phase=0.2, sigma_white=1e-6,
-                        seed=4)
+    again = sim.simulate(
+        1000, 1e-3, 2 * np.pi * 5, amplitude=0.01, phase=0.2, sigma_white=1e-6, seed=4
+    )
+    same = sim.simulate(
+        1000, 1e-3, 2 * np.pi * 5, amplitude=0.01, phase=0.2, sigma_white=1e-6, seed=4
+    )
     np.testing.assert_array_equal(again.angle, same.angle)

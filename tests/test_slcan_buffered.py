@@ -75,8 +75,15 @@ def open_bus(cls, adapter, **kw):
 
 
 def fields(m: can.Message):
-    return (m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.is_fd,
-            m.bitrate_switch, m.dlc, bytes(m.data))
+    return (
+        m.arbitration_id,
+        m.is_extended_id,
+        m.is_remote_frame,
+        m.is_fd,
+        m.bitrate_switch,
+        m.dlc,
+        bytes(m.data),
+    )
 
 
 def drain(bus, timeout=0.3):
@@ -101,20 +108,34 @@ def traffic():
     for i in range(40):
         d = bytes((i * 7 + k) & 0xFF for k in range(i % 9))
         frame(slcan_line(CanFrame(0x100 + i, d, False, False)), 0x100 + i, data=d)
-        frame(slcan_line(CanFrame(0x1ABC000 + i, d, False, True)), 0x1ABC000 + i, ext=True,
-              data=d)
+        frame(slcan_line(CanFrame(0x1ABC000 + i, d, False, True)), 0x1ABC000 + i, ext=True, data=d)
         n = FD_LENGTHS[i % 16]
         fdd = bytes((i + k) & 0xFF for k in range(n))
-        frame(slcan_line(CanFrame(0x200 + i, fdd, True, False)), 0x200 + i, fd=True,
-              brs=True, data=fdd)
-        frame(slcan_line(CanFrame(0x1000 + i, fdd, True, True)), 0x1000 + i, ext=True, fd=True,
-              brs=True, data=fdd)
+        frame(
+            slcan_line(CanFrame(0x200 + i, fdd, True, False)),
+            0x200 + i,
+            fd=True,
+            brs=True,
+            data=fdd,
+        )
+        frame(
+            slcan_line(CanFrame(0x1000 + i, fdd, True, True)),
+            0x1000 + i,
+            ext=True,
+            fd=True,
+            brs=True,
+            data=fdd,
+        )
         frame(f"d{0x300 + i:03X}{i % 16:X}{fdd.hex()}\r".encode(), 0x300 + i, fd=True, data=fdd)
-        frame(f"D{0x2000 + i:08X}{i % 16:X}{fdd.hex().upper()}\r".encode(), 0x2000 + i,
-              ext=True, fd=True, data=fdd)
+        frame(
+            f"D{0x2000 + i:08X}{i % 16:X}{fdd.hex().upper()}\r".encode(),
+            0x2000 + i,
+            ext=True,
+            fd=True,
+            data=fdd,
+        )
         frame(f"r{0x400 + i:03X}{i % 9}\r".encode(), 0x400 + i, remote=True, dlc=i % 9)
-        frame(f"R{0x3000 + i:08X}{i % 9}\r".encode(), 0x3000 + i, ext=True, remote=True,
-              dlc=i % 9)
+        frame(f"R{0x3000 + i:08X}{i % 9}\r".encode(), 0x3000 + i, ext=True, remote=True, dlc=i % 9)
         frame(f"x{0x4000 + i:08X}{i % 9}{d.hex()}\r".encode(), 0x4000 + i, ext=True, data=d)
         lines += [b"z\r", b"Z\r", b"\r", b"\a", b"F00\r", b"hello\r", b"\x07"]
     return b"".join(lines), want
@@ -142,22 +163,32 @@ def _dribble(adapter, data):
     i, k = 0, 0
     while i < len(data):
         n = (37, 1, 500, 3, 4096)[k % 5]
-        adapter.write(data[i:i + n])
+        adapter.write(data[i : i + n])
         i, k = i + n, k + 1
         if k % 7 == 0:
             time.sleep(0.002)
 
 
-@pytest.mark.parametrize("kw", [
-    {},
-    {"bitrate": 500000},
-    {"bitrate": 1000000, "listen_only": True},
-    {"timing": can.BitTiming(f_clock=8_000_000, brp=1, tseg1=5, tseg2=2, sjw=1)},
-    {"timing": can.BitTimingFd.from_sample_point(
-        f_clock=80_000_000, nom_bitrate=500_000, nom_sample_point=80.0,
-        data_bitrate=2_000_000, data_sample_point=80.0)},
-    {"btr": "0314"},
-], ids=["plain", "bitrate", "listen-only", "btr-timing", "fd-timing", "btr"])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {},
+        {"bitrate": 500000},
+        {"bitrate": 1000000, "listen_only": True},
+        {"timing": can.BitTiming(f_clock=8_000_000, brp=1, tseg1=5, tseg2=2, sjw=1)},
+        {
+            "timing": can.BitTimingFd.from_sample_point(
+                f_clock=80_000_000,
+                nom_bitrate=500_000,
+                nom_sample_point=80.0,
+                data_bitrate=2_000_000,
+                data_sample_point=80.0,
+            )
+        },
+        {"btr": "0314"},
+    ],
+    ids=["plain", "bitrate", "listen-only", "btr-timing", "fd-timing", "btr"],
+)
 def test_open_and_close_command_lines_are_the_stock_ones(adapters, kw, request):
     kind = request.node.callspec.id
     seen = {}
@@ -175,9 +206,13 @@ def test_open_and_close_command_lines_are_the_stock_ones(adapters, kw, request):
     assert seen[slcanBus] == seen[BufferedSlcanBus]
     opened, rate, closed = seen[BufferedSlcanBus]
     o = b"L\r" if kw.get("listen_only") else b"O\r"
-    assert opened == {"plain": o, "bitrate": b"C\rS6\r\r" + o + o,
-                      "listen-only": b"C\rS8\r\r" + o + o, "btr": b"C\rs0314\r" + o + o,
-                      "fd-timing": b"C\rS6\rY2\r" + o + o}.get(kind, opened)
+    assert opened == {
+        "plain": o,
+        "bitrate": b"C\rS6\r\r" + o + o,
+        "listen-only": b"C\rS8\r\r" + o + o,
+        "btr": b"C\rs0314\r" + o + o,
+        "fd-timing": b"C\rS6\rY2\r" + o + o,
+    }.get(kind, opened)
     assert opened.endswith(o)
     assert rate == b"C\rS5\r\r" + o
     assert closed == b"C\r"
@@ -196,7 +231,8 @@ def test_version_and_serial_number_queue_frames_like_stock(adapters):
         msgs = drain(bus, 0.1)  # the frames read while waiting for the answers
         assert [fields(m) for m in msgs] == [
             (0x123, False, False, False, False, 2, b"\xaa\xbb"),
-            (0x345, False, False, False, False, 1, b"\xcc")], cls.__name__
+            (0x345, False, False, False, False, 1, b"\xcc"),
+        ], cls.__name__
         assert bus.get_version(0.05) == (None, None)  # no answer: timeout
         bus.shutdown()
 
@@ -221,11 +257,21 @@ def messages_to_send():
         d = bytes(range(i % 9))
         out.append(can.Message(arbitration_id=0x700 + i, data=d, is_extended_id=False))
         out.append(can.Message(arbitration_id=0x1F000000 + i, data=d, is_extended_id=True))
-        out.append(can.Message(arbitration_id=0x10 + i, dlc=i % 9, is_remote_frame=True,
-                               is_extended_id=bool(i % 2)))
+        out.append(
+            can.Message(
+                arbitration_id=0x10 + i, dlc=i % 9, is_remote_frame=True, is_extended_id=bool(i % 2)
+            )
+        )
         n = FD_LENGTHS[i + 4]
-        out.append(can.Message(arbitration_id=0x20 + i, data=bytes(n), is_fd=True,
-                               bitrate_switch=bool(i % 2), is_extended_id=bool(i % 3)))
+        out.append(
+            can.Message(
+                arbitration_id=0x20 + i,
+                data=bytes(n),
+                is_fd=True,
+                bitrate_switch=bool(i % 2),
+                is_extended_id=bool(i % 3),
+            )
+        )
     return out
 
 
@@ -263,8 +309,12 @@ def test_same_bytes_written_and_one_drain_per_batch(adapters):
     msgs = messages_to_send()
     want = expected_lines(msgs)
     written = {}
-    for cls, how in ((slcanBus, "send"), (BufferedSlcanBus, "send"),
-                     (BufferedSlcanBus, "send_batch"), (slcanBus, "send_messages")):
+    for cls, how in (
+        (slcanBus, "send"),
+        (BufferedSlcanBus, "send"),
+        (BufferedSlcanBus, "send_batch"),
+        (slcanBus, "send_messages"),
+    ):
         a = adapters()
         bus = open_bus(cls, a)
         a.host_bytes()
@@ -303,8 +353,10 @@ def test_batch_with_an_unformattable_message_sends_those_before_it(adapters):
 
 def test_burst_in_far_fewer_reads(adapters):
     n = 3000
-    data = b"".join(slcan_line(CanFrame(0x100 + i % 0x600, bytes((i & 0xFF, 1, 2)), False,
-                                        False)) for i in range(n))
+    data = b"".join(
+        slcan_line(CanFrame(0x100 + i % 0x600, bytes((i & 0xFF, 1, 2)), False, False))
+        for i in range(n)
+    )
     reads = {}
     for cls in BUSES:
         a = adapters()
@@ -375,8 +427,7 @@ def test_entry_point_and_open_can_bus_resolution(adapters, monkeypatch):
         assert e.value == value
     a = adapters()
     with open_can_bus(interface="slcan", channel=a.path, sleep_after_open=0) as bus:
-        assert type(bus) is (slcanBus if slcan_mod.STOCK_SLCAN_READS_BUFFERED
-                             else BufferedSlcanBus)
+        assert type(bus) is (slcanBus if slcan_mod.STOCK_SLCAN_READS_BUFFERED else BufferedSlcanBus)
     monkeypatch.setattr(slcan_mod, "STOCK_SLCAN_READS_BUFFERED", True)
     with open_can_bus(interface="slcan", channel=a.path, sleep_after_open=0) as bus:
         assert type(bus) is slcanBus  # a python-can with the fix: the stock bus
@@ -398,8 +449,14 @@ def test_can_source_sends_an_output_frame_with_one_drain(adapters):
     from accel_rt.drivers import CanSource
     from firmware_protocol import CanEncoder, Output
 
-    out = Output(sequence=3, sample_index=7, acceleration_nms2=9_806_650_000, sigma=0.01,
-                 amplitude=0.03, flags=0)
+    out = Output(
+        sequence=3,
+        sample_index=7,
+        acceleration_nms2=9_806_650_000,
+        sigma=0.01,
+        amplitude=0.03,
+        flags=0,
+    )
     msgs = CanEncoder().encode_messages(out)
     assert len(msgs) == 3
     for cls in BUSES:

@@ -23,9 +23,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _run_serial(pty_name: str, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "accel_rt.cli", "run", "--serial", pty_name, "--no-status",
-         *extra], cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE, text=True)
+        [sys.executable, "-m", "accel_rt.cli", "run", "--serial", pty_name, "--no-status", *extra],
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def test_bytes_that_never_decode_are_said_and_the_run_ends_with_status_1():
@@ -51,8 +55,7 @@ def test_bytes_that_never_decode_are_said_and_the_run_ends_with_status_1():
         os.close(master)
         os.close(slave)
     assert host.returncode == 1, err
-    assert f"accel-rt run: bytes arrive on {name} but none decodes as accel-rt frames (" \
-        in err, err
+    assert f"accel-rt run: bytes arrive on {name} but none decodes as accel-rt frames (" in err, err
     assert "wrong baud rate or protocol?" in err
     assert "accel-rt run: no data: not one sample decoded" in err
     assert "Traceback" not in err
@@ -82,8 +85,7 @@ def test_a_can_bus_with_only_foreign_ids_names_them(capsys):
         try:
             while not stop.is_set():
                 for mid in (0x123, 0x7E8):
-                    bus.send(can.Message(arbitration_id=mid, data=bytes(8),
-                                         is_extended_id=False))
+                    bus.send(can.Message(arbitration_id=mid, data=bytes(8), is_extended_id=False))
                 time.sleep(0.01)
         finally:
             bus.shutdown()
@@ -91,15 +93,18 @@ def test_a_can_bus_with_only_foreign_ids_names_them(capsys):
     th = threading.Thread(target=foreign, daemon=True)
     th.start()
     try:
-        rc = cli.main(["run", "-i", "virtual", "-c", "stall-test", "--duration", "4.5",
-                       "--no-status"])
+        rc = cli.main(
+            ["run", "-i", "virtual", "-c", "stall-test", "--duration", "4.5", "--no-status"]
+        )
     finally:
         stop.set()
         th.join(2)
     err = capsys.readouterr().err
     assert rc == 1, err
-    assert ("accel-rt run: no frames with ids 0x100–0x101, 0x105–0x107 on CAN bus "
-            "virtual:stall-test for 3 s (ids seen: 0x123, 0x7E8)") in err, err
+    assert (
+        "accel-rt run: no frames with ids 0x100–0x101, 0x105–0x107 on CAN bus "
+        "virtual:stall-test for 3 s (ids seen: 0x123, 0x7E8)"
+    ) in err, err
     assert "Traceback" not in err
 
 

@@ -27,8 +27,9 @@ HEAVY = ("numpy", "scipy", "numba", "can", "serial", "cantools", "pyarrow", "mat
 def _modules_after(code: str) -> set[str]:
     """Top-level packages imported by ``code`` in a fresh interpreter."""
     probe = code + "\nimport sys; print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))"
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                         check=True, env=os.environ).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, env=os.environ
+    ).stdout
     return set(out.split())
 
 
@@ -49,10 +50,12 @@ def test_version_and_help_import_no_heavy_module(argv):
 
 
 def test_building_the_parser_imports_no_command():
-    loaded = _modules_after("from accel_rt.cli import build_parser; build_parser()\n"
-                            "import sys; assert not [m for m in sys.modules "
-                            "if m.startswith('accel_rt.commands.') and "
-                            "m != 'accel_rt.commands._common']")
+    loaded = _modules_after(
+        "from accel_rt.cli import build_parser; build_parser()\n"
+        "import sys; assert not [m for m in sys.modules "
+        "if m.startswith('accel_rt.commands.') and "
+        "m != 'accel_rt.commands._common']"
+    )
     assert not loaded & set(HEAVY), sorted(loaded & set(HEAVY))
 
 
@@ -90,8 +93,10 @@ def test_discovery_reads_what_the_modules_say():
 
 def test_lazy_and_complete_parsers_parse_alike():
     argv = ["replay", "a.artcap", "--hop", "5", "--csv", "o.csv"]
-    lazy, full = build_parser(argv).parse_args(argv), \
-        build_parser(argv, complete=True).parse_args(argv)
+    lazy, full = (
+        build_parser(argv).parse_args(argv),
+        build_parser(argv, complete=True).parse_args(argv),
+    )
     assert vars(lazy) == vars(full)
 
 
@@ -112,7 +117,7 @@ def test_interrupt_while_a_command_imports(monkeypatch, capsys):
 
 # -- accel_rt.jit ----------------------------------------------------------------------
 
-KERNEL = '''
+KERNEL = """
 import numpy as np
 from numba import njit
 
@@ -126,17 +131,23 @@ def twice(x):
 
 def warm():
     assert twice(np.arange(3.0))[2] == 4.0
-'''
+"""
 
-LOADER = ("from accel_rt.jit import load_compiled; "
-          "m = load_compiled('startup_kernel', 'the test kernel'); print(m.twice(2.0))")
+LOADER = (
+    "from accel_rt.jit import load_compiled; "
+    "m = load_compiled('startup_kernel', 'the test kernel'); print(m.twice(2.0))"
+)
 
 
 def _load_in_fresh_process(src_dir, cache_dir) -> subprocess.CompletedProcess:
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir),
-               PYTHONPATH=os.pathsep.join([str(src_dir), os.environ.get("PYTHONPATH", "")]))
-    return subprocess.run([sys.executable, "-c", LOADER], capture_output=True, text=True,
-                          env=env, timeout=300)
+    env = dict(
+        os.environ,
+        NUMBA_CACHE_DIR=str(cache_dir),
+        PYTHONPATH=os.pathsep.join([str(src_dir), os.environ.get("PYTHONPATH", "")]),
+    )
+    return subprocess.run(
+        [sys.executable, "-c", LOADER], capture_output=True, text=True, env=env, timeout=300
+    )
 
 
 NOTICE = "accel-rt: compiling the test kernel once (a few seconds; cached for later runs)"
@@ -171,17 +182,26 @@ def _fake_module(tmp_path, monkeypatch, name: str, body: str):
 
 
 def test_loaded_and_warmed_once_across_threads(tmp_path, monkeypatch, capsys):
-    _fake_module(tmp_path, monkeypatch, "startup_slow", """
+    _fake_module(
+        tmp_path,
+        monkeypatch,
+        "startup_slow",
+        """
         import time
         calls = []
 
         def warm():
             calls.append(1)
             time.sleep(0.2)
-        """)
+        """,
+    )
     got = []
-    threads = [threading.Thread(target=lambda: got.append(
-        jit.load_compiled("startup_slow", "the slow one"))) for _ in range(4)]
+    threads = [
+        threading.Thread(
+            target=lambda: got.append(jit.load_compiled("startup_slow", "the slow one"))
+        )
+        for _ in range(4)
+    ]
     for t in threads:
         t.start()
     for t in threads:
@@ -194,14 +214,23 @@ def test_loaded_and_warmed_once_across_threads(tmp_path, monkeypatch, capsys):
 def test_notice_only_for_the_modules_own_compiles(tmp_path, monkeypatch, capsys):
     """In-process (no cache): compiling the module's kernel says it, once; compiling
     another module's kernel during the warm-up is not announced as this one's."""
-    _fake_module(tmp_path, monkeypatch, "startup_other", """
+    _fake_module(
+        tmp_path,
+        monkeypatch,
+        "startup_other",
+        """
         from numba import njit
 
         @njit
         def inc(x):
             return x + 1
-        """)
-    _fake_module(tmp_path, monkeypatch, "startup_own", """
+        """,
+    )
+    _fake_module(
+        tmp_path,
+        monkeypatch,
+        "startup_own",
+        """
         from numba import njit
         import startup_other
 
@@ -213,16 +242,23 @@ def test_notice_only_for_the_modules_own_compiles(tmp_path, monkeypatch, capsys)
             assert startup_other.inc(1) == 2
             assert dec(1) == 0
             assert dec(2) == 1
-        """)
-    _fake_module(tmp_path, monkeypatch, "startup_foreign", """
+        """,
+    )
+    _fake_module(
+        tmp_path,
+        monkeypatch,
+        "startup_foreign",
+        """
         import startup_other
 
         def warm():
             assert startup_other.inc(1.5) == 2.5
-        """)
+        """,
+    )
     jit.load_compiled("startup_own", "the own one")
     assert capsys.readouterr().err.splitlines() == [
-        "accel-rt: compiling the own one once (a few seconds; cached for later runs)"]
+        "accel-rt: compiling the own one once (a few seconds; cached for later runs)"
+    ]
     jit.load_compiled("startup_own", "the own one")
     jit.load_compiled("startup_foreign", "the foreign one")
     assert capsys.readouterr().err == ""

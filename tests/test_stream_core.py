@@ -13,16 +13,37 @@ OMEGA = 2 * np.pi * 5.0
 
 
 def _stream(n, seed=1, delta0=1e-3):
-    rec = sim.simulate(n, delta0, OMEGA, amplitude=np.deg2rad(2), phase=0.3, xi=1e-3,
-                       acceleration=9.80665, k_alpha=100.0, sigma_white=1e-6,
-                       sigma_ar1=5e-7, rho=0.95, lsb=1e-9, seed=seed)
+    rec = sim.simulate(
+        n,
+        delta0,
+        OMEGA,
+        amplitude=np.deg2rad(2),
+        phase=0.3,
+        xi=1e-3,
+        acceleration=9.80665,
+        k_alpha=100.0,
+        sigma_white=1e-6,
+        sigma_ar1=5e-7,
+        rho=0.95,
+        lsb=1e-9,
+        seed=seed,
+    )
     return rec.angle
 
 
 def _est(K=200, noise=None, compensation="refined", **kw):
     noise = noise if noise is not None else WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95)
-    return WindowEstimator(OMEGA, 1e-3, K, noise=noise, xi=1e-3, basis="damped",
-                           compensation=compensation, k_alpha=100.0, **kw)
+    return WindowEstimator(
+        OMEGA,
+        1e-3,
+        K,
+        noise=noise,
+        xi=1e-3,
+        basis="damped",
+        compensation=compensation,
+        k_alpha=100.0,
+        **kw,
+    )
 
 
 def test_ring_buffer_blocks_wrap_and_views():
@@ -34,14 +55,14 @@ def test_ring_buffer_blocks_wrap_and_views():
     pos = 0
     while pos < data.size:
         m = min(int(rng.integers(1, 90)), data.size - pos)
-        ring.write(data[pos:pos + m], ok[pos:pos + m], 1000 + pos)
+        ring.write(data[pos : pos + m], ok[pos : pos + m], 1000 + pos)
         pos += m
         n = min(pos, 37)
         for L in (1, n // 2, n):
             x, v, idx = ring.tail(L)
-            want_ok = ok[pos - L:pos]
+            want_ok = ok[pos - L : pos]
             assert np.array_equal(v, want_ok)
-            assert np.array_equal(x, np.where(want_ok, data[pos - L:pos], 0.0))
+            assert np.array_equal(x, np.where(want_ok, data[pos - L : pos], 0.0))
             assert np.array_equal(idx, np.arange(1000 + pos - L, 1000 + pos))
             assert x.base is ring._x  # a view, not a copy
     assert ring.count == data.size
@@ -50,8 +71,11 @@ def test_ring_buffer_blocks_wrap_and_views():
         ring.tail(38)
 
 
-@pytest.mark.parametrize("noise", [WhiteNoise(1e-6), WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95)],
-                         ids=["white-sliding-plan", "white+ar1-fft-plan"])
+@pytest.mark.parametrize(
+    "noise",
+    [WhiteNoise(1e-6), WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95)],
+    ids=["white-sliding-plan", "white+ar1-fft-plan"],
+)
 @pytest.mark.parametrize("hop", [1, 7])
 def test_sliding_equals_batch_process(noise, hop):
     est = _est(200, noise)
@@ -62,7 +86,7 @@ def test_sliding_equals_batch_process(noise, hop):
     parts, pos = [], 0
     while pos < x.size:
         m = int(rng.choice([1, 2, 10, 33, 256, 1500]))
-        parts.append(sl.push(pos, x[pos:pos + m]))
+        parts.append(sl.push(pos, x[pos : pos + m]))
         pos += m
     r = Estimates.concat(parts)
     assert np.array_equal(r.index, np.arange(199, x.size, hop))
@@ -76,7 +100,7 @@ def test_sliding_equals_batch_default_instrument_k2000():
     x = _stream(7000)
     full = est.process(x)
     sl = SlidingEstimator(est)
-    r = Estimates.concat([sl.push(p, x[p:p + 10]) for p in range(0, x.size, 10)])
+    r = Estimates.concat([sl.push(p, x[p : p + 10]) for p in range(0, x.size, 10)])
     assert len(r) == full.acceleration.size
     np.testing.assert_allclose(r.acceleration, full.acceleration, rtol=0, atol=1e-12)
     np.testing.assert_allclose(r.sigma_acceleration, full.sigma_acceleration, rtol=1e-15)
@@ -87,8 +111,14 @@ def test_finish_hook_matches_process():
     x = _stream(400)
     r = est.process(x)
     f = est.finish(r.alpha_h, r.alpha_c, r.alpha_s)
-    for k in ("amplitude", "phase", "delta_alpha_h", "alpha_0h", "acceleration",
-              "sigma_acceleration"):
+    for k in (
+        "amplitude",
+        "phase",
+        "delta_alpha_h",
+        "alpha_0h",
+        "acceleration",
+        "sigma_acceleration",
+    ):
         np.testing.assert_allclose(getattr(f, k), getattr(r, k), rtol=0, atol=1e-15)
 
 
@@ -107,10 +137,16 @@ def _dense_masked(est, x, missing):
     return beta[:3], np.sqrt(np.linalg.inv(B)[0, 0]), full_w
 
 
-@pytest.mark.parametrize("noise", [
-    WhiteNoise(1e-6), AR1Noise(5e-7, 0.95), WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
-    AutocovarianceNoise(1e-12 * 0.9 ** np.arange(30)) + WhiteNoise(1e-6),
-], ids=["white", "ar1", "white+ar1", "autocovariance"])
+@pytest.mark.parametrize(
+    "noise",
+    [
+        WhiteNoise(1e-6),
+        AR1Noise(5e-7, 0.95),
+        WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
+        AutocovarianceNoise(1e-12 * 0.9 ** np.arange(30)) + WhiteNoise(1e-6),
+    ],
+    ids=["white", "ar1", "white+ar1", "autocovariance"],
+)
 def test_masked_gls_equals_dense_reference(noise):
     est = _est(120, noise, nuisance_hz=(50.0,), drift=True)
     ms = MaskedSolver(est)
@@ -136,18 +172,17 @@ def test_sliding_with_missing_samples_uses_masked_gls():
     ok = np.ones(x.size, dtype=bool)
     ok[300:304] = False
     sl = SlidingEstimator(est, hop=1)
-    r = Estimates.concat([sl.push(p, x[p:p + 7], ok[p:p + 7]) for p in range(0, x.size, 7)])
+    r = Estimates.concat([sl.push(p, x[p : p + 7], ok[p : p + 7]) for p in range(0, x.size, 7)])
     full = est.process(x)
     clean = r.missing == 0
     # windows not touching the gap equal the batch result; the others the dense reference
-    np.testing.assert_allclose(r.acceleration[clean], full.acceleration[clean], atol=1e-12,
-                               rtol=0)
+    np.testing.assert_allclose(r.acceleration[clean], full.acceleration[clean], atol=1e-12, rtol=0)
     deg = np.flatnonzero(~clean)
     assert deg.size == 150 + 4 - 1
     for k in deg[::17]:
         j = int(r.index[k]) - 149
-        M = np.flatnonzero(~ok[j:j + 150])
-        z_ref, sig_ref, _ = _dense_masked(est, x[j:j + 150], M)
+        M = np.flatnonzero(~ok[j : j + 150])
+        z_ref, sig_ref, _ = _dense_masked(est, x[j : j + 150], M)
         assert abs(r.alpha_h[k] - z_ref[0]) < 1e-12
         assert abs(r.sigma_acceleration[k] - 100.0 * sig_ref) < 1e-9 * 100.0 * sig_ref
 

@@ -25,15 +25,35 @@ K = 120
 
 @pytest.fixture(scope="module")
 def est():
-    return WindowEstimator(OMEGA, 1e-3, K, noise=WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
-                           xi=1e-3, basis="damped", compensation="refined", k_alpha=100.0)
+    return WindowEstimator(
+        OMEGA,
+        1e-3,
+        K,
+        noise=WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
+        xi=1e-3,
+        basis="damped",
+        compensation="refined",
+        k_alpha=100.0,
+    )
 
 
 @pytest.fixture(scope="module")
 def counts():
-    rec = sim.simulate(3000, 1e-3, OMEGA, amplitude=np.deg2rad(2), phase=0.3, xi=1e-3,
-                       acceleration=9.80665, k_alpha=100.0, sigma_white=1e-6,
-                       sigma_ar1=5e-7, rho=0.95, lsb=1e-9, seed=4)
+    rec = sim.simulate(
+        3000,
+        1e-3,
+        OMEGA,
+        amplitude=np.deg2rad(2),
+        phase=0.3,
+        xi=1e-3,
+        acceleration=9.80665,
+        k_alpha=100.0,
+        sigma_white=1e-6,
+        sigma_ar1=5e-7,
+        rho=0.95,
+        lsb=1e-9,
+        seed=4,
+    )
     return np.rint(rec.angle / 1e-9).astype(np.int64)
 
 
@@ -41,8 +61,12 @@ INFO = DeviceInfo(7, sample_interval_ns=1_000_000, flags=InfoFlags.BOOT)
 
 
 def blocks(counts, start, stop, n=10, status=SampleStatus.VALID, bits=32):
-    return [SampleBlock((i) & ((1 << bits) - 1), tuple(int(c) for c in counts[i:min(i + n, stop)]),
-                        status) for i in range(start, stop, n)]
+    return [
+        SampleBlock(
+            (i) & ((1 << bits) - 1), tuple(int(c) for c in counts[i : min(i + n, stop)]), status
+        )
+        for i in range(start, stop, n)
+    ]
 
 
 def test_contiguous_stream_equals_batch(est, counts):
@@ -64,8 +88,9 @@ def test_samples_before_device_info_are_discarded(est, counts):
     assert p.state == HealthState.INIT and p.stats.samples_before_info == 100
     r = p.feed([DeviceInfo(7, 1_000_000, next_sample_index=100)] + blocks(counts, 100, 400))
     assert len(r) == 300 - K + 1
-    np.testing.assert_allclose(r.acceleration, est.process(counts[100:400] * 1e-9).acceleration,
-                               atol=1e-12, rtol=0)
+    np.testing.assert_allclose(
+        r.acceleration, est.process(counts[100:400] * 1e-9).acceleration, atol=1e-12, rtol=0
+    )
 
 
 def test_short_gap_masked_and_flagged(est, counts):
@@ -82,8 +107,7 @@ def test_short_gap_masked_and_flagged(est, counts):
     assert flagged == deg.tolist()
     assert np.all(r.sigma_acceleration[deg] > r.sigma_acceleration[~deg][0])
     full = est.process(counts[:1000] * 1e-9)
-    np.testing.assert_allclose(r.acceleration[~deg], full.acceleration[~deg], atol=1e-12,
-                               rtol=0)
+    np.testing.assert_allclose(r.acceleration[~deg], full.acceleration[~deg], atol=1e-12, rtol=0)
     # masked estimates stay close to the truth of the clean ones
     assert np.max(np.abs(r.acceleration[deg] - full.acceleration[deg])) < 1e-3
 
@@ -96,9 +120,12 @@ def test_long_gap_restarts_window(est, counts):
     assert len(r) == (500 - K + 1) + (490 - K + 1)
     assert not r.missing.any()
     second = r.index >= 510
-    np.testing.assert_allclose(r.acceleration[second],
-                               est.process(counts[510:1000] * 1e-9).acceleration, atol=1e-12,
-                               rtol=0)
+    np.testing.assert_allclose(
+        r.acceleration[second],
+        est.process(counts[510:1000] * 1e-9).acceleration,
+        atol=1e-12,
+        rtol=0,
+    )
 
 
 def test_duplicates_out_of_order_and_overlap(est, counts):
@@ -157,8 +184,9 @@ def test_16_bit_index_wraps_on_can(est, counts):
     p = Pipeline(est, index_bits=16)
     x = np.tile(counts, 30)[:70000]
     items = [DeviceInfo(7, 1_000_000, next_sample_index=0)]
-    items += [SampleBlock(i & 0xFFFF, tuple(int(c) for c in x[i:i + 14]))
-              for i in range(0, x.size, 14)]
+    items += [
+        SampleBlock(i & 0xFFFF, tuple(int(c) for c in x[i : i + 14])) for i in range(0, x.size, 14)
+    ]
     r = p.feed(items)
     assert len(r) == x.size - K + 1 and p.stats.gaps == 0 and p.stats.restarts == 1
     assert r.index[-1] == x.size - 1  # unwrapped
@@ -167,7 +195,7 @@ def test_16_bit_index_wraps_on_can(est, counts):
 
 def test_samples_without_info_dbc_style(est, counts):
     p = Pipeline(est, require_info=False)
-    r = p.feed([Samples(None, counts[i:i + 1] * 1e-9) for i in range(400)])
+    r = p.feed([Samples(None, counts[i : i + 1] * 1e-9) for i in range(400)])
     assert len(r) == 400 - K + 1
     r = p.feed([Samples(None, np.array([np.nan]))])
     assert p.stats.samples_invalid == 1 and r.missing[-1] == 1
@@ -197,9 +225,21 @@ def test_single_sample_frames_scalar_path_equals_batch_k2000():
     from accel_rt.config import DEFAULT
 
     est = DEFAULT.build_estimator()  # K = 2000, white + AR(1), refined compensation
-    rec = sim.simulate(3000, 1e-3, DEFAULT.instrument.omega, amplitude=np.deg2rad(2),
-                       phase=0.3, xi=1e-3, acceleration=9.80665, k_alpha=100.0,
-                       sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95, lsb=1e-9, seed=8)
+    rec = sim.simulate(
+        3000,
+        1e-3,
+        DEFAULT.instrument.omega,
+        amplitude=np.deg2rad(2),
+        phase=0.3,
+        xi=1e-3,
+        acceleration=9.80665,
+        k_alpha=100.0,
+        sigma_white=1e-6,
+        sigma_ar1=5e-7,
+        rho=0.95,
+        lsb=1e-9,
+        seed=8,
+    )
     counts = np.rint(rec.angle / 1e-9).astype(np.int64)
     p = Pipeline(est)
 

@@ -15,16 +15,27 @@ FIELDS = tuple(Estimates.__dataclass_fields__)
 def _estimators():
     return {
         "default": load_config(None).build_estimator(),  # damped, robust, white + AR(1)
-        "white_linear_refined": WindowEstimator(31.4, 1e-3, 301, WhiteNoise(1e-6),
-                                                compensation="refined"),
-        "ar1_drift_paper": WindowEstimator(31.4, 1e-3, 400, AR1Noise(1e-6, 0.9),
-                                           drift=True, compensation="paper"),
-        "white_ar1_odd_K": WindowEstimator(31.4, 1e-3, 333,
-                                           WhiteNoise(1e-6) + AR1Noise(2e-6, 0.95),
-                                           nuisance_hz=(50.0,), robust=True),
+        "white_linear_refined": WindowEstimator(
+            31.4, 1e-3, 301, WhiteNoise(1e-6), compensation="refined"
+        ),
+        "ar1_drift_paper": WindowEstimator(
+            31.4, 1e-3, 400, AR1Noise(1e-6, 0.9), drift=True, compensation="paper"
+        ),
+        "white_ar1_odd_K": WindowEstimator(
+            31.4,
+            1e-3,
+            333,
+            WhiteNoise(1e-6) + AR1Noise(2e-6, 0.95),
+            nuisance_hz=(50.0,),
+            robust=True,
+        ),
         "general_toeplitz": WindowEstimator(
-            31.4, 1e-3, 200, WhiteNoise(1e-6) + AR1Noise(1e-6, 0.9) + AR1Noise(1e-6, 0.5),
-            compensation="none"),
+            31.4,
+            1e-3,
+            200,
+            WhiteNoise(1e-6) + AR1Noise(1e-6, 0.9) + AR1Noise(1e-6, 0.5),
+            compensation="none",
+        ),
     }
 
 
@@ -48,11 +59,11 @@ def _run(est, x, sizes, hop=1, valid=None, restart_at=None):
             n = max(1, restart_at - pos) if restart_at > pos else n
             if restart_at == pos:
                 se.restart()
-        v = True if valid is None else valid[pos:pos + n]
+        v = True if valid is None else valid[pos : pos + n]
         if n == 1 and (valid is None or valid[pos]):
             out.append(se.push_one(pos, x[pos]))
         else:
-            out.append(se.push(pos, x[pos:pos + n], v))
+            out.append(se.push(pos, x[pos : pos + n], v))
         pos += n
     return Estimates.concat(out)
 
@@ -65,8 +76,12 @@ def _partitions(n, seed):
     rng = np.random.default_rng(seed)
     mixed = rng.integers(1, 700, size=n)
     mixed[rng.random(n) < 0.4] = 1
-    return {"one_block": [n], "single_samples": [1] * n, "mixed": mixed,
-            "frames_of_256": [256] * (n // 256 + 1)}
+    return {
+        "one_block": [n],
+        "single_samples": [1] * n,
+        "mixed": mixed,
+        "frames_of_256": [256] * (n // 256 + 1),
+    }
 
 
 @pytest.mark.parametrize("name", list(ESTIMATORS))
@@ -110,11 +125,12 @@ def test_restart_starts_the_grid_again():
     se = SlidingEstimator(est)
     se.push(0, x[:cut])
     se.restart()
-    parts = [se.push(cut + a, x[cut + a:cut + a + 50]) for a in range(0, x.size - cut, 50)]
+    parts = [se.push(cut + a, x[cut + a : cut + a + 50]) for a in range(0, x.size - cut, 50)]
     after = Estimates.concat(parts)
     fresh = _run(est, x[cut:], [x.size - cut])
-    assert _same(Estimates(after.index - cut, *(getattr(after, f) for f in FIELDS[1:])),
-                 fresh) == []
+    assert (
+        _same(Estimates(after.index - cut, *(getattr(after, f) for f in FIELDS[1:])), fresh) == []
+    )
 
 
 PATHS = {  # (COMPILED_MIN, _PARALLEL_MIN, workers)
@@ -137,7 +153,7 @@ def test_numpy_compiled_and_threaded_paths_agree_bit_for_bit(name, hop, monkeypa
     n = 3 * K + 5000
     x = _signal(n, 8)
     valid = np.ones(n, bool)
-    valid[2 * K + 100:2 * K + 104] = False
+    valid[2 * K + 100 : 2 * K + 104] = False
     monkeypatch.setattr(plan, "COMPILED_MIN", 1 << 60)
     ref = _run(est, x, [1] * n, hop, valid)  # reference: one sample at a time (scalar)
     for path, (cmin, pmin, workers) in PATHS.items():

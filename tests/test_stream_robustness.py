@@ -30,20 +30,41 @@ INFO = DeviceInfo(7, sample_interval_ns=1_000_000, flags=InfoFlags.BOOT)
 
 @pytest.fixture(scope="module")
 def est():
-    return WindowEstimator(OMEGA, 1e-3, K, noise=WhiteNoise(1e-6), xi=1e-3, basis="damped",
-                           compensation="refined", k_alpha=100.0)
+    return WindowEstimator(
+        OMEGA,
+        1e-3,
+        K,
+        noise=WhiteNoise(1e-6),
+        xi=1e-3,
+        basis="damped",
+        compensation="refined",
+        k_alpha=100.0,
+    )
 
 
 @pytest.fixture(scope="module")
 def counts():
-    rec = sim.simulate(600, 1e-3, OMEGA, amplitude=np.deg2rad(2), phase=0.3, xi=1e-3,
-                       acceleration=9.80665, k_alpha=100.0, sigma_white=1e-6, lsb=1e-9, seed=4)
+    rec = sim.simulate(
+        600,
+        1e-3,
+        OMEGA,
+        amplitude=np.deg2rad(2),
+        phase=0.3,
+        xi=1e-3,
+        acceleration=9.80665,
+        k_alpha=100.0,
+        sigma_white=1e-6,
+        lsb=1e-9,
+        seed=4,
+    )
     return np.rint(rec.angle / 1e-9).astype(np.int64)
 
 
 def blocks(counts, start, stop, n=10):
-    return [SampleBlock(i, tuple(int(c) for c in counts[i:min(i + n, stop)]),
-                        SampleStatus.VALID) for i in range(start, stop, n)]
+    return [
+        SampleBlock(i, tuple(int(c) for c in counts[i : min(i + n, stop)]), SampleStatus.VALID)
+        for i in range(start, stop, n)
+    ]
 
 
 def _with_acceleration(r, values):
@@ -51,8 +72,11 @@ def _with_acceleration(r, values):
     return dataclasses.replace(r, acceleration=np.resize(acc, r.acceleration.shape))
 
 
-@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e11, -1e11, 9.3e9],
-                         ids=["nan", "inf", "-inf", "1e11", "-1e11", "just-over"])
+@pytest.mark.parametrize(
+    "bad",
+    [math.nan, math.inf, -math.inf, 1e11, -1e11, 9.3e9],
+    ids=["nan", "inf", "-inf", "1e11", "-1e11", "just-over"],
+)
 def test_non_finite_or_out_of_range_estimate_is_clamped_with_fault(est, counts, bad):
     p = Pipeline(est)
     r = p.feed([INFO] + blocks(counts, 0, K + 3))
@@ -91,8 +115,20 @@ def _acc(nm: float) -> float:
 
 
 # NaN, ±inf, the int64 ends (2**63 - 1024 and 2**63 do not fit), far out, ordinary, halves
-EDGES = [math.nan, math.inf, -math.inf, _acc(-(2.0**63)), _acc(2.0**63 - 2048),
-         _acc(2.0**63 - 1024), _acc(2.0**63), 1e11, -1e11, 9.80665, -1.5e-9, 2.5e-9]
+EDGES = [
+    math.nan,
+    math.inf,
+    -math.inf,
+    _acc(-(2.0**63)),
+    _acc(2.0**63 - 2048),
+    _acc(2.0**63 - 1024),
+    _acc(2.0**63),
+    1e11,
+    -1e11,
+    9.80665,
+    -1.5e-9,
+    2.5e-9,
+]
 
 
 def test_frames_and_bulk_flags_follow_one_rule(est, counts):
@@ -106,8 +142,9 @@ def test_frames_and_bulk_flags_follow_one_rule(est, counts):
     n = len(r)
     assert n == len(EDGES)
     rng = np.random.default_rng(3)
-    r = dataclasses.replace(_with_acceleration(r, EDGES),
-                            missing=rng.integers(0, 3, n), fault=rng.random(n) < 0.5)
+    r = dataclasses.replace(
+        _with_acceleration(r, EDGES), missing=rng.integers(0, 3, n), fault=rng.random(n) < 0.5
+    )
     a, b = Pipeline(est), Pipeline(est)
     frames = a.outputs(r)
     flags = b.output_flags(r)
@@ -121,8 +158,20 @@ def test_frames_and_bulk_flags_follow_one_rule(est, counts):
     sent = [f.acceleration_nms2 for f in frames]
     top = int(EDGES[4] * 1e9)
     assert 2**63 - 4096 <= top <= 2**63 - 2048
-    assert sent == [0, 2**63 - 1, -(2**63), -(2**63), top, 2**63 - 1, 2**63 - 1,
-                    2**63 - 1, -(2**63), 9_806_650_000, -2, 2]  # halves to even
+    assert sent == [
+        0,
+        2**63 - 1,
+        -(2**63),
+        -(2**63),
+        top,
+        2**63 - 1,
+        2**63 - 1,
+        2**63 - 1,
+        -(2**63),
+        9_806_650_000,
+        -2,
+        2,
+    ]  # halves to even
     clamped = [True] * 3 + [False] * 2 + [True] * 4 + [False] * 3
     for f, c, fault in zip(frames, clamped, r.fault, strict=True):
         assert bool(f.flags & OutputFlags.FAULT) == (c or fault)

@@ -33,6 +33,7 @@ def _dense_ar1(sigma, rho, n):
 
 # -- negative ρ: the noise model and the estimator -------------------------------------
 
+
 @pytest.mark.parametrize("white", [0.0, 1e-6])
 @pytest.mark.parametrize("rho", [-0.9, -0.4])
 def test_process_with_negative_rho_equals_dense_gls(white, rho):
@@ -61,8 +62,7 @@ def test_process_with_negative_rho_equals_dense_gls(white, rho):
 @pytest.mark.parametrize("rho", [-0.9, -0.5])
 def test_fit_noise_recovers_negative_rho(rho):
     # 50 s of σ_AS = 1e-6 + σ_d = 2e-6 rad: σ_ρ ≈ 0.002 (ρ = −0.9) … 0.01 (ρ = −0.5)
-    rec = sim.simulate(50_000, D0, W, sigma_white=1e-6, sigma_ar1=2e-6, rho=rho, lsb=1e-9,
-                       seed=11)
+    rec = sim.simulate(50_000, D0, W, sigma_white=1e-6, sigma_ar1=2e-6, rho=rho, lsb=1e-9, seed=11)
     r = fit_noise(rec.angle, D0, allan=False)
     assert r.terms == "white+ar1" and r.notes == ()
     assert abs(r.rho - rho) < 0.03
@@ -76,6 +76,7 @@ def test_fit_noise_recovers_negative_rho(rho):
 
 # -- records that cannot separate the terms --------------------------------------------
 
+
 def test_white_only_record_drops_the_ar1_term_with_a_note():
     rec = sim.simulate(30_000, D0, W, sigma_white=1e-6, lsb=1e-9, seed=2)
     r = fit_noise(rec.angle, D0, allan=False)
@@ -85,8 +86,11 @@ def test_white_only_record_drops_the_ar1_term_with_a_note():
     assert "σ_d = 0 is used" in r.notes[0]
     assert isinstance(r.noise_model(), WhiteNoise)
     # asked for both terms, the same record is refused with what cannot be separated
-    with pytest.raises(ValueError, match="cannot separate the white noise from the AR"
-                                         r"\(1\) disturbance.*record longer"):
+    with pytest.raises(
+        ValueError,
+        match="cannot separate the white noise from the AR"
+        r"\(1\) disturbance.*record longer",
+    ):
         fit_noise(rec.angle, D0, allan=False, terms="white+ar1")
 
 
@@ -101,8 +105,7 @@ def test_ar1_only_record_drops_the_white_term():
 def test_loosely_separated_record_says_so():
     # small |ρ|: to first order white + AR(1) looks like an AR(1) of smaller ρ; the split
     # comes from second-order terms only (Fisher: variances correlate −0.991 at ρ = −0.3)
-    rec = sim.simulate(50_000, D0, W, sigma_white=1e-6, sigma_ar1=1e-6, rho=-0.3,
-                       lsb=1e-9, seed=4)
+    rec = sim.simulate(50_000, D0, W, sigma_white=1e-6, sigma_ar1=1e-6, rho=-0.3, lsb=1e-9, seed=4)
     r = fit_noise(rec.angle, D0, allan=False)
     assert r.terms == "white+ar1"
     assert r.correlation[0, 1] < -0.95
@@ -120,14 +123,14 @@ def test_fixed_terms_and_bad_terms():
 
 # -- the measured autocovariance --------------------------------------------------------
 
+
 @pytest.mark.parametrize("detrend", ["constant", "linear"])
 def test_expected_sample_autocovariance_is_exact(detrend):
     # E[Σ_i y_i y_(i+k)] with y the demeaned (detrended) samples, against the dense
     # trace formula tr(S_k P R P), P the residual projector
     n, lags = 300, 40
     R = _dense_ar1(1.0, 0.9, n) + 0.5 * np.eye(n)
-    X = np.ones((n, 1)) if detrend == "constant" else np.column_stack([np.ones(n),
-                                                                         np.arange(n)])
+    X = np.ones((n, 1)) if detrend == "constant" else np.column_stack([np.ones(n), np.arange(n)])
     P = np.eye(n) - X @ np.linalg.pinv(X)
     M = P @ R @ P
     ref = np.array([np.trace(M, offset=k) for k in range(lags)])
@@ -155,14 +158,25 @@ def test_measured_autocovariance_is_the_model_plus_a_tapered_deviation():
 
 # -- ring-down under coloured noise -----------------------------------------------------
 
+
 def test_ringdown_uncertainties_hold_under_white_plus_ar1_noise():
     # 12 seeded records: RMS of error/σ for ω within a wide band around 1 (the HAC
     # sandwich used before gave ≈ 1.5–1.7 on this noise; the benchmark has 100 records)
     z = []
     for seed in range(12):
-        rec = sim.simulate(6000, D0, W, amplitude=np.deg2rad(2.0), phase=0.37 * seed,
-                           xi=1e-3, lsb=1e-9, seed=800 + seed, sigma_white=1e-6,
-                           sigma_ar1=5e-7, rho=0.95)
+        rec = sim.simulate(
+            6000,
+            D0,
+            W,
+            amplitude=np.deg2rad(2.0),
+            phase=0.37 * seed,
+            xi=1e-3,
+            lsb=1e-9,
+            seed=800 + seed,
+            sigma_white=1e-6,
+            sigma_ar1=5e-7,
+            rho=0.95,
+        )
         r = fit_ringdown(rec.angle, D0, t=rec.t, frequency_check=False)
         z.append((r.omega - W) / r.omega_stderr)
     rms = math.sqrt(np.mean(np.square(z)))
@@ -173,8 +187,9 @@ def test_streaming_with_a_negative_edge_root_equals_process():
     # the streaming plan's one-pole edge filters with r < 0, pushed in mixed pieces
     from accel_rt.stream.sliding import Estimates, SlidingEstimator
 
-    est = WindowEstimator(W, D0, 200, noise=WhiteNoise(1e-6) + AR1Noise(7e-7, -0.9),
-                          compensation="none")
+    est = WindowEstimator(
+        W, D0, 200, noise=WhiteNoise(1e-6) + AR1Noise(7e-7, -0.9), compensation="none"
+    )
     rng = np.random.default_rng(5)
     x = 0.01 + 0.02 * np.sin(W * D0 * np.arange(1100) + 0.4) + 1e-6 * rng.standard_normal(1100)
     runs = []
@@ -184,7 +199,7 @@ def test_streaming_with_a_negative_edge_root_equals_process():
             n = min(n, x.size - pos)
             if n <= 0:
                 break
-            out.append(se.push_one(pos, x[pos]) if n == 1 else se.push(pos, x[pos:pos + n]))
+            out.append(se.push_one(pos, x[pos]) if n == 1 else se.push(pos, x[pos : pos + n]))
             pos += n
         runs.append(Estimates.concat(out))
     ref = est.process(x)

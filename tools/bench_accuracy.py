@@ -59,8 +59,12 @@ ALPHA_H = 0.01  # rad, the true constant deflection
 N_PHASES = 12
 METHODS = ("none", "paper", "ref-lin", "ref-damp", "mean", "sine4", "butter", "ode-nls")
 
-FULL = dict(freqs=(2.0, 5.0, 10.0), windows=(1000, 1234, 3210), amps_deg=(0.5, 1.0, 2.0),
-            xis=(0.0, 1e-3, 1e-2))
+FULL = dict(
+    freqs=(2.0, 5.0, 10.0),
+    windows=(1000, 1234, 3210),
+    amps_deg=(0.5, 1.0, 2.0),
+    xis=(0.0, 1e-3, 1e-2),
+)
 QUICK = dict(freqs=(5.0,), windows=(1000, 1234), amps_deg=(0.5, 2.0), xis=(0.0, 1e-3, 1e-2))
 
 
@@ -128,8 +132,16 @@ class OdeSwingFit:
         _, A, phi, omega, xi = p
         th0, v0 = A * math.sin(phi), A * omega * math.cos(phi)
         y0 = [th0, v0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]
-        sol = solve_ivp(self._rhs, (0.0, self.t[-1]), y0, method="DOP853", t_eval=self.t,
-                        args=(omega, xi), rtol=self.rtol, atol=1e-16)
+        sol = solve_ivp(
+            self._rhs,
+            (0.0, self.t[-1]),
+            y0,
+            method="DOP853",
+            t_eval=self.t,
+            args=(omega, xi),
+            rtol=self.rtol,
+            atol=1e-16,
+        )
         if not sol.success:
             raise RuntimeError(sol.message)
         self._key, self._sol = key, sol.y
@@ -151,8 +163,17 @@ class OdeSwingFit:
         return J
 
     def fit(self, p0):
-        r = least_squares(self.fun, np.asarray(p0, dtype=float), jac=self.jac, method="lm",
-                          x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=60)
+        r = least_squares(
+            self.fun,
+            np.asarray(p0, dtype=float),
+            jac=self.jac,
+            method="lm",
+            x_scale="jac",
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+            max_nfev=60,
+        )
         return r.x, r.nfev
 
 
@@ -164,8 +185,12 @@ def paper_eq17(est, x):
     t = np.arange(1, x.size + 1) * DELTA0
     w, xi = est.omega, est.xi if est.basis == "linear" else 0.0
     th = w * t + phi
-    h = (A**3 / 192 * np.sin(3 * th) - A**3 / 16 * w * t * np.cos(th)
-         - A * xi * w * t * np.sin(th) + A * est.delta_omega * t * np.cos(th))
+    h = (
+        A**3 / 192 * np.sin(3 * th)
+        - A**3 / 16 * w * t * np.cos(th)
+        - A * xi * w * t * np.sin(th)
+        + A * est.delta_omega * t * np.cos(th)
+    )
     return float(d_h @ h)
 
 
@@ -178,9 +203,12 @@ def run(cfg, nls_phases, verbose=True):
     rows, precompute, nls_times, nls_nfev = [], [], [], []
     eq17_err = 0.0
     # a bar over the configurations on a TTY only (stderr; tqdm's disable=None)
-    bar = tqdm(total=len(cfg["freqs"]) * len(cfg["xis"]) * len(cfg["amps_deg"])
-               * len(cfg["windows"]), unit=" config", leave=False,
-               disable=None if verbose else True)
+    bar = tqdm(
+        total=len(cfg["freqs"]) * len(cfg["xis"]) * len(cfg["amps_deg"]) * len(cfg["windows"]),
+        unit=" config",
+        leave=False,
+        disable=None if verbose else True,
+    )
     for f in cfg["freqs"]:
         omega = 2 * np.pi * f
         bw = Butterworth(f)
@@ -188,27 +216,60 @@ def run(cfg, nls_phases, verbose=True):
         for xi in cfg["xis"]:
             ests = {}
             for K in cfg["windows"]:
-                lin = WindowEstimator(omega, DELTA0, K, noise=WhiteNoise(1e-6), xi=xi,
-                                      basis="linear", compensation="paper")
+                lin = WindowEstimator(
+                    omega,
+                    DELTA0,
+                    K,
+                    noise=WhiteNoise(1e-6),
+                    xi=xi,
+                    basis="linear",
+                    compensation="paper",
+                )
                 t0 = time.perf_counter()
-                rl = WindowEstimator(omega, DELTA0, K, noise=WhiteNoise(1e-6), xi=xi,
-                                     basis="linear", compensation="refined")
+                rl = WindowEstimator(
+                    omega,
+                    DELTA0,
+                    K,
+                    noise=WhiteNoise(1e-6),
+                    xi=xi,
+                    basis="linear",
+                    compensation="refined",
+                )
                 t1 = time.perf_counter()
-                rd = WindowEstimator(omega, DELTA0, K, noise=WhiteNoise(1e-6), xi=xi,
-                                     basis="damped", compensation="refined")
+                rd = WindowEstimator(
+                    omega,
+                    DELTA0,
+                    K,
+                    noise=WhiteNoise(1e-6),
+                    xi=xi,
+                    basis="damped",
+                    compensation="refined",
+                )
                 t2 = time.perf_counter()
-                dn = WindowEstimator(omega, DELTA0, K, noise=WhiteNoise(1e-6), xi=xi,
-                                     basis="damped", compensation="none")
+                dn = WindowEstimator(
+                    omega,
+                    DELTA0,
+                    K,
+                    noise=WhiteNoise(1e-6),
+                    xi=xi,
+                    basis="damped",
+                    compensation="none",
+                )
                 ests[K] = (lin, rl, rd, dn)
-                precompute.append((f, K, xi, t1 - t0, t2 - t1, rl.refined_fit_error,
-                                   rd.refined_fit_error))
+                precompute.append(
+                    (f, K, xi, t1 - t0, t2 - t1, rl.refined_fit_error, rd.refined_fit_error)
+                )
             for A_deg in cfg["amps_deg"]:
                 A = np.deg2rad(A_deg)
                 swings = np.array([sim.swing(t_all, A, p, omega, xi) for p in phases])
                 # Butterworth: settled history + window, one filter run per phase for all K.
                 hist = np.array([sim.swing(t_hist, A, p, omega, 0.0) for p in phases])
-                bw_out = np.array([bw.outputs(ALPHA_H + np.concatenate([h, s]))
-                                   for h, s in zip(hist, swings, strict=True)])
+                bw_out = np.array(
+                    [
+                        bw.outputs(ALPHA_H + np.concatenate([h, s]))
+                        for h, s in zip(hist, swings, strict=True)
+                    ]
+                )
                 for K in cfg["windows"]:
                     lin, rl, rd, dn = ests[K]
                     t = t_all[:K]
@@ -234,8 +295,7 @@ def run(cfg, nls_phases, verbose=True):
                             bias["ode-nls"].append(pz[0] - ALPHA_H)
                     worst = {m: float(np.max(np.abs(v))) for m, v in bias.items()}
                     rows.append(dict(f=f, K=K, A=A_deg, xi=xi, **worst))
-                    bar.set_postfix_str(f"f={f:g} Hz K={K} A={A_deg:g}° ξ={xi:g}",
-                                        refresh=False)
+                    bar.set_postfix_str(f"f={f:g} Hz K={K} A={A_deg:g}° ξ={xi:g}", refresh=False)
                     bar.update()
     bar.close()
     return rows, precompute, nls_times, nls_nfev, eq17_err
@@ -244,8 +304,13 @@ def run(cfg, nls_phases, verbose=True):
 # -- sensitivity to the a-priori ω, ξ ------------------------------------------------------
 SENS_METHODS = ("none", "paper", "ref-lin", "ref-damp", "ref-robust", "sine4", "ode-nls")
 # (true ξ, a-priori ξ given to the estimators, relative error of the a-priori ω)
-SENS_CASES = ((1e-2, 1e-2, 0.0), (1e-2, 0.99e-2, 0.0), (1e-3, 0.99e-3, 0.0),
-              (0.0, 0.0, 1e-4), (1e-2, 1e-2, 1e-4))
+SENS_CASES = (
+    (1e-2, 1e-2, 0.0),
+    (1e-2, 0.99e-2, 0.0),
+    (1e-3, 0.99e-3, 0.0),
+    (0.0, 0.0, 1e-4),
+    (1e-2, 1e-2, 1e-4),
+)
 
 
 def sensitivity(nls_phases, f=5.0, K=1234, A_deg=2.0):
@@ -256,15 +321,17 @@ def sensitivity(nls_phases, f=5.0, K=1234, A_deg=2.0):
     A = np.deg2rad(A_deg)
     omega_e = 2 * np.pi * f  # what the estimators are told
     rows = []
-    for xi_t, xi_e, eps in tqdm(SENS_CASES, desc="sensitivity", unit=" case", leave=False,
-                                disable=None):
+    for xi_t, xi_e, eps in tqdm(
+        SENS_CASES, desc="sensitivity", unit=" case", leave=False, disable=None
+    ):
         omega_t = omega_e * (1.0 + eps)
         mk = dict(noise=WhiteNoise(1e-6), xi=xi_e)
         lin = WindowEstimator(omega_e, DELTA0, K, basis="linear", compensation="paper", **mk)
         rl = WindowEstimator(omega_e, DELTA0, K, basis="linear", compensation="refined", **mk)
         rd = WindowEstimator(omega_e, DELTA0, K, basis="damped", compensation="refined", **mk)
-        rr = WindowEstimator(omega_e, DELTA0, K, basis="damped", compensation="refined",
-                             robust=True, **mk)
+        rr = WindowEstimator(
+            omega_e, DELTA0, K, basis="damped", compensation="refined", robust=True, **mk
+        )
         dn = WindowEstimator(omega_e, DELTA0, K, basis="damped", compensation="none", **mk)
         bias = {m: [] for m in SENS_METHODS}
         for k, p in enumerate(phases):
@@ -286,14 +353,19 @@ def sensitivity(nls_phases, f=5.0, K=1234, A_deg=2.0):
 
 def print_sensitivity(rows, f=5.0, K=1234, A_deg=2.0):
     print()
-    print(f"Sensitivity to the a-priori parameters (f = {f:g} Hz, K = {K}, A = {A_deg:g}°, "
-          "worst over the phases as above; Δω not told to the estimators):")
+    print(
+        f"Sensitivity to the a-priori parameters (f = {f:g} Hz, K = {K}, A = {A_deg:g}°, "
+        "worst over the phases as above; Δω not told to the estimators):"
+    )
     print()
     print("| true ξ | a-priori ξ | ω error | " + " | ".join(SENS_METHODS) + " |")
     print("|" + "---|" * (3 + len(SENS_METHODS)))
     for xi_t, xi_e, eps, worst in rows:
-        print(f"| {xi_t:g} | {xi_e:g} | {eps:g} | "
-              + " | ".join(fmt(worst[m]) for m in SENS_METHODS) + " |")
+        print(
+            f"| {xi_t:g} | {xi_e:g} | {eps:g} | "
+            + " | ".join(fmt(worst[m]) for m in SENS_METHODS)
+            + " |"
+        )
 
 
 def fmt(v):
@@ -302,18 +374,25 @@ def fmt(v):
 
 def print_report(rows, precompute, nls_times, nls_nfev, eq17_err, nls_phases, cfg):
     print()
-    print(f"Worst |bias of α̂_H| (rad) over {N_PHASES} phases φ = k·2π/12; δ0 = 1 ms, "
-          f"α_H = {ALPHA_H} rad, noise-free.")
-    print(f"ode-nls: worst over {nls_phases} of the 12 phases "
-          f"(k = {', '.join(str(int(k)) for k in np.linspace(0, 12, nls_phases, endpoint=False))})"
-          " per configuration.")
+    print(
+        f"Worst |bias of α̂_H| (rad) over {N_PHASES} phases φ = k·2π/12; δ0 = 1 ms, "
+        f"α_H = {ALPHA_H} rad, noise-free."
+    )
+    print(
+        f"ode-nls: worst over {nls_phases} of the 12 phases "
+        f"(k = {', '.join(str(int(k)) for k in np.linspace(0, 12, nls_phases, endpoint=False))})"
+        " per configuration."
+    )
     print()
     head = "| f Hz | K | A ° | ξ | " + " | ".join(METHODS) + " |"
     print(head)
     print("|" + "---|" * (4 + len(METHODS)))
     for r in rows:
-        print(f"| {r['f']:g} | {r['K']} | {r['A']:g} | {r['xi']:g} | "
-              + " | ".join(fmt(r[m]) for m in METHODS) + " |")
+        print(
+            f"| {r['f']:g} | {r['K']} | {r['A']:g} | {r['xi']:g} | "
+            + " | ".join(fmt(r[m]) for m in METHODS)
+            + " |"
+        )
     print()
     print("Worst |bias| (rad) per method, by damping:")
     print()
@@ -322,29 +401,38 @@ def print_report(rows, precompute, nls_times, nls_nfev, eq17_err, nls_phases, cf
     print("|" + "---|" * (2 + len(xis)))
     for m in METHODS:
         by = [max(r[m] for r in rows if r["xi"] == x) for x in xis]
-        print(f"| {m} | " + " | ".join(fmt(v) for v in by)
-              + f" | {fmt(max(r[m] for r in rows))} |")
+        print(f"| {m} | " + " | ".join(fmt(v) for v in by) + f" | {fmt(max(r[m] for r in rows))} |")
     print()
     ref = max(max(r["ref-lin"], r["ref-damp"]) for r in rows)
     ref_lo = max(max(r["ref-lin"], r["ref-damp"]) for r in rows if r["xi"] <= 1e-3)
     paper = max(r["paper"] for r in rows)
     paper_lo = max(r["paper"] for r in rows if r["xi"] <= 1e-3)
     ok1, ok2 = ref <= 1e-8, ref_lo <= 1e-9
-    print(f"worst refined bias (both bases), whole grid: {ref:.2e} rad  "
-          f"(target ≤ 1e-8: {'PASS' if ok1 else 'FAIL'})")
-    print(f"worst refined bias (both bases), ξ ≤ 1e-3:   {ref_lo:.2e} rad  "
-          f"(target ≤ 1e-9: {'PASS' if ok2 else 'FAIL'})")
+    print(
+        f"worst refined bias (both bases), whole grid: {ref:.2e} rad  "
+        f"(target ≤ 1e-8: {'PASS' if ok1 else 'FAIL'})"
+    )
+    print(
+        f"worst refined bias (both bases), ξ ≤ 1e-3:   {ref_lo:.2e} rad  "
+        f"(target ≤ 1e-9: {'PASS' if ok2 else 'FAIL'})"
+    )
     print(f"worst paper bias, whole grid:                {paper:.2e} rad")
     print(f"worst paper bias, ξ ≤ 1e-3:                  {paper_lo:.2e} rad")
-    print(f"paper vs eq. (17) computed directly (d_H·h from Â, φ̂): max |difference| = "
-          f"{eq17_err:.1e} rad")
+    print(
+        f"paper vs eq. (17) computed directly (d_H·h from Â, φ̂): max |difference| = "
+        f"{eq17_err:.1e} rad"
+    )
     nt = np.array(nls_times)
-    print(f"ode-nls: {nt.size} fits, time per window median {np.median(nt):.2f} s, "
-          f"max {nt.max():.2f} s, total {nt.sum():.0f} s; evaluations median "
-          f"{int(np.median(nls_nfev))}, max {max(nls_nfev)}")
+    print(
+        f"ode-nls: {nt.size} fits, time per window median {np.median(nt):.2f} s, "
+        f"max {nt.max():.2f} s, total {nt.sum():.0f} s; evaluations median "
+        f"{int(np.median(nls_nfev))}, max {max(nls_nfev)}"
+    )
     print()
-    print("Refined precompute (WindowEstimator construction, s) and the fit's own floor "
-          "refined_fit_error (rad):")
+    print(
+        "Refined precompute (WindowEstimator construction, s) and the fit's own floor "
+        "refined_fit_error (rad):"
+    )
     print()
     print("| f Hz | K | ξ | linear s | damped s | fit err linear | fit err damped |")
     print("|---|---|---|---|---|---|---|")
@@ -352,20 +440,31 @@ def print_report(rows, precompute, nls_times, nls_nfev, eq17_err, nls_phases, cf
         print(f"| {f:g} | {K} | {xi:g} | {tl:.3f} | {td:.3f} | {el:.1e} | {ed:.1e} |")
     tp = np.array([(p[3], p[4]) for p in precompute])
     print()
-    print(f"refined precompute: median {np.median(tp):.3f} s, max {tp.max():.3f} s "
-          f"over {tp.size} estimators")
+    print(
+        f"refined precompute: median {np.median(tp):.3f} s, max {tp.max():.3f} s "
+        f"over {tp.size} estimators"
+    )
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true",
-                    help="f = 5 Hz, K ∈ {1000, 1234}, A ∈ {0.5°, 2°}, ξ ∈ {0, 1e-3, 1e-2}, "
-                         "ode-nls on 1 phase")
-    ap.add_argument("--nls-phases", type=int, default=None,
-                    help="phases per configuration for ode-nls (default 2; 1 with --quick)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="f = 5 Hz, K ∈ {1000, 1234}, A ∈ {0.5°, 2°}, ξ ∈ {0, 1e-3, 1e-2}, ode-nls on 1 phase",
+    )
+    ap.add_argument(
+        "--nls-phases",
+        type=int,
+        default=None,
+        help="phases per configuration for ode-nls (default 2; 1 with --quick)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress bar (shown on a TTY)")
-    ap.add_argument("--sensitivity-only", action="store_true",
-                    help="only the table of sensitivity to the a-priori ω, ξ")
+    ap.add_argument(
+        "--sensitivity-only",
+        action="store_true",
+        help="only the table of sensitivity to the a-priori ω, ξ",
+    )
     args = ap.parse_args(argv)
     cfg = QUICK if args.quick else FULL
     nls_phases = args.nls_phases or (1 if args.quick else 2)

@@ -82,15 +82,22 @@ def _encode(counts, start: int, per_frame: int, boot: bool) -> bytes:
     return b"".join(encode_serial(f) for _, fr in units for f in fr)
 
 
-def burst(samples: int = 3_000_000, per_frame: int = 256, max_lag: float = 2.0,
-          rate: float = 2e6, warm_s: float = 1.0, extra_args=(),
-          timeout: float = 120.0) -> dict:
+def burst(
+    samples: int = 3_000_000,
+    per_frame: int = 256,
+    max_lag: float = 2.0,
+    rate: float = 2e6,
+    warm_s: float = 1.0,
+    extra_args=(),
+    timeout: float = 120.0,
+) -> dict:
     """Run one burst against a host process; return the figures (see the module doc)."""
     rng = np.random.default_rng(5)
     n_warm = int(warm_s * 1000)
     t = np.arange(n_warm + samples) * 1e-3
-    counts = np.round(2e-3 * np.sin(2 * np.pi * 5 * t) / 1e-9 +
-                      rng.normal(0, 50, t.size)).astype(np.int64)
+    counts = np.round(2e-3 * np.sin(2 * np.pi * 5 * t) / 1e-9 + rng.normal(0, 50, t.size)).astype(
+        np.int64
+    )
     warm = _encode(counts[:n_warm], 0, 10, True)
     data = _encode(counts[n_warm:], n_warm, per_frame, False)
     master, slave = os.openpty()
@@ -98,12 +105,28 @@ def burst(samples: int = 3_000_000, per_frame: int = 256, max_lag: float = 2.0,
     name = os.ttyname(slave)
     with tempfile.TemporaryDirectory() as tmp:
         summary = Path(tmp) / "summary.json"
-        cmd = [sys.executable, "-m", "accel_rt.cli", "run", "--serial", name,
-               "--max-lag", str(max_lag), "--summary-json", str(summary), "--no-status",
-               *extra_args]
-        host = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                text=True)
+        cmd = [
+            sys.executable,
+            "-m",
+            "accel_rt.cli",
+            "run",
+            "--serial",
+            name,
+            "--max-lag",
+            str(max_lag),
+            "--summary-json",
+            str(summary),
+            "--no-status",
+            *extra_args,
+        ]
+        host = subprocess.Popen(
+            cmd,
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             err_lines: list = []
             t_lines: list = []
@@ -124,7 +147,7 @@ def burst(samples: int = 3_000_000, per_frame: int = 256, max_lag: float = 2.0,
                 time.sleep(0.02)
             time.sleep(0.2)
             for k in range(0, len(warm), 4096):  # 1 kHz-ish, 10 samples per frame
-                os.write(master, warm[k:k + 4096])
+                os.write(master, warm[k : k + 4096])
                 time.sleep(0.005)
             time.sleep(1.0)  # settled: warm-up estimated, RSS steady
             before = vm(host.pid)
@@ -138,7 +161,7 @@ def burst(samples: int = 3_000_000, per_frame: int = 256, max_lag: float = 2.0,
                 per_byte = samples / len(data)
                 k = 0
                 while k < len(view):
-                    k += os.write(master, view[k:k + (1 << 16)])
+                    k += os.write(master, view[k : k + (1 << 16)])
                     if rate:  # paced: never ahead of ``rate`` samples/s
                         ahead = k * per_byte / rate - (time.monotonic() - t0)
                         if ahead > 0:
@@ -168,8 +191,14 @@ def burst(samples: int = 3_000_000, per_frame: int = 256, max_lag: float = 2.0,
                 time.sleep(0.005)
             stop_s = time.monotonic() - t_term
             reader.join(5.0)
-            summary_s = next((t - t_term for t, line in zip(t_lines, err_lines, strict=True)
-                              if line.startswith("accel-rt run summary:")), None)
+            summary_s = next(
+                (
+                    t - t_term
+                    for t, line in zip(t_lines, err_lines, strict=True)
+                    if line.startswith("accel-rt run summary:")
+                ),
+                None,
+            )
             s = json.loads(summary.read_text()) if summary.exists() else {}
         finally:
             if host.poll() is None:
@@ -179,25 +208,37 @@ def burst(samples: int = 3_000_000, per_frame: int = 256, max_lag: float = 2.0,
             os.close(slave)
     sent = n_warm + samples
     return {
-        "python": platform.python_version(), "cores": os.cpu_count(),
-        "load_avg": os.getloadavg()[0], "samples_burst": samples, "per_frame": per_frame,
-        "burst_bytes": len(data), "max_lag_s": max_lag, "samples_sent": sent,
+        "python": platform.python_version(),
+        "cores": os.cpu_count(),
+        "load_avg": os.getloadavg()[0],
+        "samples_burst": samples,
+        "per_frame": per_frame,
+        "burst_bytes": len(data),
+        "max_lag_s": max_lag,
+        "samples_sent": sent,
         "rate_asked_sps": rate,
         "burst_write_s": wrote.get("s"),
         "burst_rate_sps": samples / wrote["s"] if wrote.get("s") else None,
         "drain_after_write_s": t_drained - t_written if t_written else None,
-        "rss_before_kib": before.get("VmRSS"), "hwm_before_kib": before.get("VmHWM"),
-        "rss_peak_kib": peak_rss, "hwm_after_kib": after.get("VmHWM"),
+        "rss_before_kib": before.get("VmRSS"),
+        "hwm_before_kib": before.get("VmHWM"),
+        "rss_peak_kib": peak_rss,
+        "hwm_after_kib": after.get("VmHWM"),
         "rss_growth_kib": peak_rss - before.get("VmRSS", 0),
-        "stop_after_sigterm_s": stop_s, "summary_after_sigterm_s": summary_s,
+        "stop_after_sigterm_s": stop_s,
+        "summary_after_sigterm_s": summary_s,
         "rc": host.returncode,
-        "samples_in": s.get("samples_in"), "samples_used": s.get("samples_used"),
+        "samples_in": s.get("samples_in"),
+        "samples_used": s.get("samples_used"),
         "samples_behind": s.get("samples_behind"),
         "samples_skipped_at_stop": s.get("samples_skipped_at_stop"),
         "samples_before_info": s.get("samples_before_info"),
-        "outputs": s.get("outputs"), "restarts": s.get("restarts"),
-        "gaps": s.get("gaps"), "samples_lost": s.get("samples_lost"),
-        "crc_failures": s.get("crc_failures"), "stderr": "".join(err_lines),
+        "outputs": s.get("outputs"),
+        "restarts": s.get("restarts"),
+        "gaps": s.get("gaps"),
+        "samples_lost": s.get("samples_lost"),
+        "crc_failures": s.get("crc_failures"),
+        "stderr": "".join(err_lines),
     }
 
 
@@ -206,16 +247,21 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=3_000_000)
     ap.add_argument("--per-frame", type=int, default=256)
     ap.add_argument("--max-lag", type=float, default=2.0)
-    ap.add_argument("--rate", type=float, default=2e6,
-                    help="samples/s the burst is written at, at most (0: as fast as the "
-                    "pty takes it)")
+    ap.add_argument(
+        "--rate",
+        type=float,
+        default=2e6,
+        help="samples/s the burst is written at, at most (0: as fast as the pty takes it)",
+    )
     ap.add_argument("--json", metavar="F", help="also write the figures as JSON")
     a = ap.parse_args(argv)
     r = burst(a.samples, a.per_frame, a.max_lag, a.rate)
-    print(f"python {r['python']}, {r['cores']} cores, load {r['load_avg']:.2f}; burst of "
-          f"{a.samples} samples ({a.per_frame} per frame, {r['burst_bytes']} bytes, written "
-          f"at ≤ {a.rate / 1e6:g} M samples/s) after 1 s at 1 kHz, default configuration, "
-          f"--max-lag {a.max_lag:g}\n")
+    print(
+        f"python {r['python']}, {r['cores']} cores, load {r['load_avg']:.2f}; burst of "
+        f"{a.samples} samples ({a.per_frame} per frame, {r['burst_bytes']} bytes, written "
+        f"at ≤ {a.rate / 1e6:g} M samples/s) after 1 s at 1 kHz, default configuration, "
+        f"--max-lag {a.max_lag:g}\n"
+    )
     rate = r["burst_rate_sps"]
     rows = [
         ("burst written in (s)", f"{r['burst_write_s']:.2f}"),
@@ -224,16 +270,20 @@ def main(argv=None) -> int:
         ("RSS peak during burst and stop (KiB)", r["rss_peak_kib"]),
         ("RSS growth (KiB)", r["rss_growth_kib"]),
         ("VmHWM before → after (KiB)", f"{r['hwm_before_kib']} → {r['hwm_after_kib']}"),
-        ("stop after SIGTERM: summary said, process ended (s)",
-         f"{r['summary_after_sigterm_s']:.3f}, {r['stop_after_sigterm_s']:.3f}"),
+        (
+            "stop after SIGTERM: summary said, process ended (s)",
+            f"{r['summary_after_sigterm_s']:.3f}, {r['stop_after_sigterm_s']:.3f}",
+        ),
         ("exit status", r["rc"]),
         ("samples sent / received (samples_in)", f"{r['samples_sent']} / {r['samples_in']}"),
         ("samples estimated (samples_used)", r["samples_used"]),
         ("samples skipped (samples_behind)", r["samples_behind"]),
         ("… of them at the stop (samples_skipped_at_stop)", r["samples_skipped_at_stop"]),
         ("outputs", r["outputs"]),
-        ("gaps / samples lost / CRC failures",
-         f"{r['gaps']} / {r['samples_lost']} / {r['crc_failures']}"),
+        (
+            "gaps / samples lost / CRC failures",
+            f"{r['gaps']} / {r['samples_lost']} / {r['crc_failures']}",
+        ),
     ]
     print("| figure | value |\n| --- | ---: |")
     for k, v in rows:

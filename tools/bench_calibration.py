@@ -41,8 +41,10 @@ def _row(bar, text: str) -> None:
 def ringdown_rows(lengths, seeds, xis):
     w = 2 * np.pi * F
     print("## Ring-down (f = 5 Hz, 2°, δ0 = 1 ms)\n")
-    print("| ξ | length s | periods | max |Δω/ω| | mean σ_ω/ω | max |Δξ/ξ| | mean σ_ξ/ξ "
-          "| c (1/16 = 0.0625) ± σ, mean | fit s |")
+    print(
+        "| ξ | length s | periods | max |Δω/ω| | mean σ_ω/ω | max |Δξ/ξ| | mean σ_ξ/ξ "
+        "| c (1/16 = 0.0625) ± σ, mean | fit s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|", flush=True)
     bar = _bar(len(xis) * len(lengths) * len(seeds), "ring-down")
     for xi in xis:
@@ -50,9 +52,19 @@ def ringdown_rows(lengths, seeds, xis):
             n = int(round(T / D0))
             ew, sw, ex, sx, cs, css, el = [], [], [], [], [], [], []
             for seed in seeds:
-                rec = sim.simulate(n, D0, w, amplitude=np.deg2rad(2.0), phase=0.37 * seed,
-                                   xi=xi, acceleration=0.3, k_alpha=100.0, lsb=1e-9,
-                                   seed=1000 + seed, **NOISE)
+                rec = sim.simulate(
+                    n,
+                    D0,
+                    w,
+                    amplitude=np.deg2rad(2.0),
+                    phase=0.37 * seed,
+                    xi=xi,
+                    acceleration=0.3,
+                    k_alpha=100.0,
+                    lsb=1e-9,
+                    seed=1000 + seed,
+                    **NOISE,
+                )
                 t0 = time.perf_counter()
                 r = fit_ringdown(rec.angle, D0, t=rec.t)
                 el.append(time.perf_counter() - t0)
@@ -65,24 +77,37 @@ def ringdown_rows(lengths, seeds, xis):
                     cs.append(r.frequency_check.coefficient)
                     css.append(r.frequency_check.coefficient_stderr)
             c = f"{np.mean(cs):.4f} ± {np.mean(css):.4f}" if cs else "—"
-            _row(bar, f"| {xi:g} | {T:g} | {F * T:.0f} | {max(ew):.1e} | {np.mean(sw):.1e} "
-                 f"| {max(ex):.1e} | {np.mean(sx):.1e} | {c} | {np.mean(el):.2f} |")
+            _row(
+                bar,
+                f"| {xi:g} | {T:g} | {F * T:.0f} | {max(ew):.1e} | {np.mean(sw):.1e} "
+                f"| {max(ex):.1e} | {np.mean(sx):.1e} | {c} | {np.mean(el):.2f} |",
+            )
     bar.close()
     print()
 
 
 def noise_rows(lengths, seeds):
     print("## Static record (σ_AS = 1e-6, σ_d = 5e-7 rad, ρ = 0.95, δ0 = 1 ms)\n")
-    print("| length s | samples | max |Δσ_AS|/σ_AS | mean σ/σ_AS | max |Δσ_d|/σ_d | mean σ/σ_d "
-          "| max |Δρ| | mean σ_ρ | fit s |")
+    print(
+        "| length s | samples | max |Δσ_AS|/σ_AS | mean σ/σ_AS | max |Δσ_d|/σ_d | mean σ/σ_d "
+        "| max |Δρ| | mean σ_ρ | fit s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|", flush=True)
     bar = _bar(len(lengths) * len(seeds), "noise")
     for T in lengths:
         n = int(round(T / D0))
         es, ss, ed, sd, er, sr, el = [], [], [], [], [], [], []
         for seed in seeds:
-            rec = sim.simulate(n, D0, 2 * np.pi * F, acceleration=0.3, k_alpha=100.0,
-                               lsb=1e-9, seed=2000 + seed, **NOISE)
+            rec = sim.simulate(
+                n,
+                D0,
+                2 * np.pi * F,
+                acceleration=0.3,
+                k_alpha=100.0,
+                lsb=1e-9,
+                seed=2000 + seed,
+                **NOISE,
+            )
             t0 = time.perf_counter()
             r = fit_noise(rec.angle, D0)
             el.append(time.perf_counter() - t0)
@@ -93,8 +118,11 @@ def noise_rows(lengths, seeds):
             sd.append(r.sigma_ar1_stderr / 5e-7)
             er.append(abs(r.rho - 0.95))
             sr.append(r.rho_stderr)
-        _row(bar, f"| {T:g} | {n} | {max(es):.2%} | {np.mean(ss):.2%} | {max(ed):.2%} | "
-             f"{np.mean(sd):.2%} | {max(er):.4f} | {np.mean(sr):.4f} | {np.mean(el):.2f} |")
+        _row(
+            bar,
+            f"| {T:g} | {n} | {max(es):.2%} | {np.mean(ss):.2%} | {max(ed):.2%} | "
+            f"{np.mean(sd):.2%} | {max(er):.4f} | {np.mean(sr):.4f} | {np.mean(el):.2f} |",
+        )
     bar.close()
     print()
 

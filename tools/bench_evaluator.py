@@ -50,15 +50,20 @@ def main(argv=None):
     knobs._POOL_WORKERS = 1  # one thread: thread CPU time is the whole cost
     n = args.samples
     omega, d0 = 2 * np.pi * 5, 1e-3
-    x = (0.01 + 0.017 * np.sin(omega * d0 * np.arange(n))
-         + 1e-6 * np.random.default_rng(0).standard_normal(n))
+    x = (
+        0.01
+        + 0.017 * np.sin(omega * d0 * np.arange(n))
+        + 1e-6 * np.random.default_rng(0).standard_normal(n)
+    )
     lags = np.arange(30)
     acov = AutocovarianceNoise(1e-12 * 0.9**lags + 1e-12 * (lags == 0))
     cases = {
-        "white K2000 refined": WindowEstimator(omega, d0, 2000, WhiteNoise(1e-6),
-                                               compensation="refined"),
+        "white K2000 refined": WindowEstimator(
+            omega, d0, 2000, WhiteNoise(1e-6), compensation="refined"
+        ),
         "white+AR(1) K2000 refined": WindowEstimator(
-            omega, d0, 2000, WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95), compensation="refined"),
+            omega, d0, 2000, WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95), compensation="refined"
+        ),
         "default instrument": load_config(None).build_estimator(),
         "autocovariance K500": WindowEstimator(omega, d0, 500, acov, compensation="refined"),
         "autocovariance K2000": WindowEstimator(omega, d0, 2000, acov, compensation="refined"),
@@ -81,8 +86,11 @@ def main(argv=None):
             return est.finish_states(z) if NEW else knobs.finish(est, z)
 
         r = args.repeats
-        print(f"{name:28} {n / cpu(windows, r) / 1e6:>10.2f} {n / cpu(fin, r) / 1e6:>10.2f} "
-              f"{n / cpu(lambda est=est: est.process(x), r) / 1e6:>10.2f}", flush=True)
+        print(
+            f"{name:28} {n / cpu(windows, r) / 1e6:>10.2f} {n / cpu(fin, r) / 1e6:>10.2f} "
+            f"{n / cpu(lambda est=est: est.process(x), r) / 1e6:>10.2f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

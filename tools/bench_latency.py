@@ -78,11 +78,11 @@ while True:
 
 # accel-rt run as `python -m accel_rt.cli` runs it; and with -i slcan on the stock bus
 RUN = "import sys; from accel_rt.cli import main; sys.exit(main(sys.argv[1:]))"
-STOCK_SLCAN = ("import accel_rt.drivers.slcan as s; s.STOCK_SLCAN_READS_BUFFERED = True; "
-               + RUN)
+STOCK_SLCAN = "import accel_rt.drivers.slcan as s; s.STOCK_SLCAN_READS_BUFFERED = True; " + RUN
 # python-can main's slcanBus._read after PR #2028 (hardbyte/python-can e3d2655c), restated:
 # read what is waiting (or wait up to the port timeout for one byte), return the first line
-PR2028_SLCAN = """
+PR2028_SLCAN = (
+    """
 import serial
 from can.exceptions import error_check
 from can.interfaces.slcan import slcanBus
@@ -106,7 +106,9 @@ class Pr2028SlcanBus(slcanBus):
 
 s.STOCK_SLCAN_READS_BUFFERED = True
 s.slcanBus = Pr2028SlcanBus
-""" + RUN
+"""
+    + RUN
+)
 
 
 def slcan_line(frame) -> bytes:
@@ -127,7 +129,7 @@ class SlcanParser:
                 continue
             try:
                 cid, n = int(ln[1:4], 16), int(ln[4:5])
-                payload = bytes.fromhex(ln[5:5 + 2 * n].decode())
+                payload = bytes.fromhex(ln[5 : 5 + 2 * n].decode())
             except ValueError:
                 continue
             out += self.dec.feed_frame(cid, payload, False)
@@ -223,6 +225,7 @@ def serial_keys(dec, kind):
             elif kind == "echo" and isinstance(fr, SampleBlock):
                 out.append(fr.first_index)
         return out
+
     return f
 
 
@@ -237,6 +240,7 @@ def can_keys(parser, kind):
             elif kind == "echo" and isinstance(fr, SampleBlock):
                 out.append(fr.first_index)
         return out
+
     return f
 
 
@@ -247,11 +251,13 @@ def build_frames(transport, x):
         keys = list(range(x.size))
     else:
         enc = CanEncoder()
-        info = b"".join(slcan_line(f) for f in enc.encode(DeviceInfo(1, 1_000_000,
-                                                                      flags=InfoFlags.BOOT)))
-        frames = [b"".join(slcan_line(f) for f in enc.encode(SampleBlock(i & 0xFFFF,
-                                                                          (int(x[i]),))))
-                  for i in range(x.size)]
+        info = b"".join(
+            slcan_line(f) for f in enc.encode(DeviceInfo(1, 1_000_000, flags=InfoFlags.BOOT))
+        )
+        frames = [
+            b"".join(slcan_line(f) for f in enc.encode(SampleBlock(i & 0xFFFF, (int(x[i]),))))
+            for i in range(x.size)
+        ]
         keys = [i & 0xFFFF for i in range(x.size)]
     return info, frames, keys
 
@@ -282,22 +288,56 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
     if mode == "echo":
         cmd = [sys.executable, "-c", ECHO, a_name, b_name if transport == "serial" else "-"]
     elif transport == "serial":
-        cmd = [sys.executable, "-m", "accel_rt.cli", "run", "--serial", a_name, "--publish",
-               f"serial:{b_name}", "--config", str(cfg_path), "--no-status"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "accel_rt.cli",
+            "run",
+            "--serial",
+            a_name,
+            "--publish",
+            f"serial:{b_name}",
+            "--config",
+            str(cfg_path),
+            "--no-status",
+        ]
     else:
-        cmd = [sys.executable, "-c", host, "run", "-i", "slcan",
-               "-c", a_name, "--bus-kwargs", "sleep_after_open=0", "--publish", "can",
-               "--config", str(cfg_path), "--no-status"]
+        cmd = [
+            sys.executable,
+            "-c",
+            host,
+            "run",
+            "-i",
+            "slcan",
+            "-c",
+            a_name,
+            "--bus-kwargs",
+            "sleep_after_open=0",
+            "--publish",
+            "can",
+            "--config",
+            str(cfg_path),
+            "--no-status",
+        ]
     out_fd = b_m if transport == "serial" else a_m
     kind = "echo" if mode == "echo" else "output"
-    decode = (serial_keys(SerialDecoder(), kind) if transport == "serial"
-              else can_keys(SlcanParser(), kind))
+    decode = (
+        serial_keys(SerialDecoder(), kind)
+        if transport == "serial"
+        else can_keys(SlcanParser(), kind)
+    )
     reader = Reader(out_fd, decode)
     req_reader = None
     if transport == "serial" and mode != "echo":
         req_reader = Reader(a_m, serial_keys(SerialDecoder(), "none"))
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         # wait for the far side to have the port open
         end = time.monotonic() + 60
@@ -347,6 +387,7 @@ def _counting(f, calls, key):
     def counted(*a, **k):
         calls[key] += 1
         return f(*a, **k)
+
     return counted
 
 
@@ -360,10 +401,19 @@ def bus_costs(n=20000, m=2000):
     from accel_rt.drivers.slcan import BufferedSlcanBus, send_messages
 
     enc = CanEncoder()
-    data = b"".join(slcan_line(f) for i in range(n)
-                    for f in enc.encode(SampleBlock(i & 0xFFFF, (i,))))
-    out = enc.encode_messages(Output(sequence=1, sample_index=7, acceleration_nms2=9806650000,
-                                     sigma=0.01, amplitude=0.03, flags=0))
+    data = b"".join(
+        slcan_line(f) for i in range(n) for f in enc.encode(SampleBlock(i & 0xFFFF, (i,)))
+    )
+    out = enc.encode_messages(
+        Output(
+            sequence=1,
+            sample_index=7,
+            acceleration_nms2=9806650000,
+            sigma=0.01,
+            amplitude=0.03,
+            flags=0,
+        )
+    )
     rows = []
     for cls in (slcanBus, BufferedSlcanBus):
         master, slave, name = raw_pty()
@@ -401,31 +451,43 @@ def bus_costs(n=20000, m=2000):
         bus.shutdown()
         os.close(master)
         os.close(slave)
-        rows.append(f"| {cls.__name__} | {got} | {(c1 - c0) / got * 1e6:.1f} | "
-                    f"{reads / got:.2f} | {(c3 - c2) / m * 1e6:.1f} | {drains / m:g} |")
+        rows.append(
+            f"| {cls.__name__} | {got} | {(c1 - c0) / got * 1e6:.1f} | "
+            f"{reads / got:.2f} | {(c3 - c2) / m * 1e6:.1f} | {drains / m:g} |"
+        )
     return rows
 
 
 def fmt(lat):
     ms = lat * 1e3
-    return (f"{np.percentile(ms, 50):.3f} | {np.percentile(ms, 99):.3f} | "
-            f"{ms.max():.3f}")
+    return f"{np.percentile(ms, 50):.3f} | {np.percentile(ms, 99):.3f} | {ms.max():.3f}"
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="measured seconds per case")
     ap.add_argument("--window", type=int, default=2000)
-    ap.add_argument("--bus-only", action="store_true",
-                    help="only the slcan bus I/O costs (in-process, a few seconds)")
-    ap.add_argument("--transport", nargs="+", default=["serial", "slcan", "slcan-stock"],
-                    choices=["serial", "slcan", "slcan-stock", "slcan-pr2028"])
+    ap.add_argument(
+        "--bus-only",
+        action="store_true",
+        help="only the slcan bus I/O costs (in-process, a few seconds)",
+    )
+    ap.add_argument(
+        "--transport",
+        nargs="+",
+        default=["serial", "slcan", "slcan-stock"],
+        choices=["serial", "slcan", "slcan-stock", "slcan-pr2028"],
+    )
     a = ap.parse_args()
     if a.bus_only or any(t.startswith("slcan") for t in a.transport):
-        print(f"slcan bus I/O in-process (load {os.getloadavg()[0]:.2f}): a burst of sample "
-              "frames received, Output frames sent (3 messages each)\n")
-        print("| bus | messages | CPU µs/message received | read() calls/message | "
-              "CPU µs/Output frame sent | drains/frame |")
+        print(
+            f"slcan bus I/O in-process (load {os.getloadavg()[0]:.2f}): a burst of sample "
+            "frames received, Output frames sent (3 messages each)\n"
+        )
+        print(
+            "| bus | messages | CPU µs/message received | read() calls/message | "
+            "CPU µs/Output frame sent | drains/frame |"
+        )
         print("| --- | ---: | ---: | ---: | ---: | ---: |")
         print("\n".join(bus_costs()) + "\n", flush=True)
         if a.bus_only:
@@ -437,28 +499,39 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         cfg_path = Path(tmp) / "inst.toml"
         cfg_path.write_text(cfg.to_toml())
-        print(f"python {platform.python_version()}, {os.cpu_count()} cores, load "
-              f"{os.getloadavg()[0]:.2f}; 1 kHz single-sample frames, K = {a.window}, "
-              f"compensation {cfg.estimator.compensation}, hop 1, {a.seconds:g} s measured "
-              f"after {warm:g} s warm-up\n")
-        print("| transport | path | outputs | p50 ms | p99 ms | max ms | host CPU | "
-              "host CPU µs/sample | device lateness p99 ms | load |")
+        print(
+            f"python {platform.python_version()}, {os.cpu_count()} cores, load "
+            f"{os.getloadavg()[0]:.2f}; 1 kHz single-sample frames, K = {a.window}, "
+            f"compensation {cfg.estimator.compensation}, hop 1, {a.seconds:g} s measured "
+            f"after {warm:g} s warm-up\n"
+        )
+        print(
+            "| transport | path | outputs | p50 ms | p99 ms | max ms | host CPU | "
+            "host CPU µs/sample | device lateness p99 ms | load |"
+        )
         print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         for tr in a.transport:
             # slcan and slcan-stock share one floor (the same echo): measured once
-            modes = ("host",) if tr.startswith("slcan-") and "slcan" in a.transport \
+            modes = (
+                ("host",)
+                if tr.startswith("slcan-") and "slcan" in a.transport
                 else ("echo", "host")
+            )
             for mode in modes:
                 lat, cpu, late, per = measure(tr, mode, cfg_path, x, a.seconds, warm)
                 name = "bare echo (floor)" if mode == "echo" else "accel-rt run"
                 load = f"{os.getloadavg()[0]:.1f}"
                 if lat.size == 0:
-                    print(f"| {tr} | {name} | 0 | — | — | — | {cpu:.1%} | {per * 1e6:.0f} | "
-                          f"— | {load} |")
+                    print(
+                        f"| {tr} | {name} | 0 | — | — | — | {cpu:.1%} | {per * 1e6:.0f} | "
+                        f"— | {load} |"
+                    )
                     continue
-                print(f"| {tr} | {name} | {lat.size} | {fmt(lat)} | {cpu:.1%} | "
-                      f"{per * 1e6:.0f} | {np.percentile(late, 99) * 1e3:.3f} | {load} |",
-                      flush=True)
+                print(
+                    f"| {tr} | {name} | {lat.size} | {fmt(lat)} | {cpu:.1%} | "
+                    f"{per * 1e6:.0f} | {np.percentile(late, 99) * 1e3:.3f} | {load} |",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

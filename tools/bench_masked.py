@@ -49,8 +49,13 @@ def run(K: int, xi: float, repeats: int):
     offsets = (np.arange(N_PHASES) * period) // N_PHASES
     n = K + int(offsets[-1])
     t = np.arange(1, n + 1) * est.delta0
-    X = np.stack([ALPHA_H + sim.swing(t, np.deg2rad(a), 0.0, est.omega, xi)[o:o + K]
-                  for a in AMPLITUDES_DEG for o in offsets])
+    X = np.stack(
+        [
+            ALPHA_H + sim.swing(t, np.deg2rad(a), 0.0, est.omega, xi)[o : o + K]
+            for a in AMPLITUDES_DEG
+            for o in offsets
+        ]
+    )
     positions = sorted({0, 200, K // 3, K // 2 - GAP // 2, K - GAP - 200, K - GAP})
     before, after = [], []
     t_plain = t_comp = 0.0
@@ -70,11 +75,20 @@ def run(K: int, xi: float, repeats: int):
     before, after = np.concatenate(before), np.concatenate(after)
     n_win = len(positions) * X.shape[0] * repeats
     comp = solver.compensation
-    return dict(before_worst=np.max(np.abs(before)), before_rms=np.sqrt(np.mean(before**2)),
-                after_worst=np.max(np.abs(after)), after_rms=np.sqrt(np.mean(after**2)),
-                us_plain=1e6 * t_plain / n_win, us_comp=1e6 * t_comp / n_win,
-                n=before.size, order=comp.order, terms=comp.columns.shape[1],
-                fit=comp.fit_error, build=build, model=model)
+    return dict(
+        before_worst=np.max(np.abs(before)),
+        before_rms=np.sqrt(np.mean(before**2)),
+        after_worst=np.max(np.abs(after)),
+        after_rms=np.sqrt(np.mean(after**2)),
+        us_plain=1e6 * t_plain / n_win,
+        us_comp=1e6 * t_comp / n_win,
+        n=before.size,
+        order=comp.order,
+        terms=comp.columns.shape[1],
+        fit=comp.fit_error,
+        build=build,
+        model=model,
+    )
 
 
 def main(argv=None):
@@ -83,23 +97,32 @@ def main(argv=None):
     ap.add_argument("--xi", type=float, nargs="+", default=[0.0, 1e-3, 1e-2])
     ap.add_argument("--repeats", type=int, default=3, help="timing repeats per gap position")
     args = ap.parse_args(argv)
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; gap {GAP} "
-          f"samples at 6 positions, amplitudes {AMPLITUDES_DEG}°, {N_PHASES} phases")
-    print("| K | ξ | windows | worst before | RMS before | worst after | RMS after | "
-          "terms (order) | µs/window plain | µs/window compensated | solver build s | "
-          "of which model s |")
+    print(
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; gap {GAP} "
+        f"samples at 6 positions, amplitudes {AMPLITUDES_DEG}°, {N_PHASES} phases"
+    )
+    print(
+        "| K | ξ | windows | worst before | RMS before | worst after | RMS after | "
+        "terms (order) | µs/window plain | µs/window compensated | solver build s | "
+        "of which model s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     worst = 0.0
     for K in args.windows:
         for xi in args.xi:
             r = run(K, xi, args.repeats)
             worst = max(worst, r["after_worst"])
-            print(f"| {K} | {xi:g} | {r['n']} | {r['before_worst']:.2e} | "
-                  f"{r['before_rms']:.2e} | {r['after_worst']:.2e} | {r['after_rms']:.2e} | "
-                  f"{r['terms']} ({r['order']}) | {r['us_plain']:.0f} | {r['us_comp']:.0f} | "
-                  f"{r['build']:.2f} | {r['model']:.2f} |", flush=True)
-    print(f"worst masked bias after compensation: {worst:.2e} rad (target ≤ 1e-8: "
-          f"{'PASS' if worst <= 1e-8 else 'FAIL'})")
+            print(
+                f"| {K} | {xi:g} | {r['n']} | {r['before_worst']:.2e} | "
+                f"{r['before_rms']:.2e} | {r['after_worst']:.2e} | {r['after_rms']:.2e} | "
+                f"{r['terms']} ({r['order']}) | {r['us_plain']:.0f} | {r['us_comp']:.0f} | "
+                f"{r['build']:.2f} | {r['model']:.2f} |",
+                flush=True,
+            )
+    print(
+        f"worst masked bias after compensation: {worst:.2e} rad (target ≤ 1e-8: "
+        f"{'PASS' if worst <= 1e-8 else 'FAIL'})"
+    )
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ import os
 import subprocess
 import sys
 
-CHILD = r'''
+CHILD = r"""
 import json, sys, tracemalloc
 from accel_rt.config import from_dict
 from accel_rt.stream import pipeline_for
@@ -25,7 +25,7 @@ cfg = from_dict(json.loads(sys.argv[1]))
 base = rss("VmRSS:"); tracemalloc.start()
 pipeline_for(cfg, cfg.build_estimator(), Src, cfg.estimator.hop, cfg.estimator.max_gap)
 print(json.dumps([tracemalloc.get_traced_memory()[1], rss("VmHWM:") - base]))
-'''
+"""
 
 
 def main() -> None:
@@ -40,11 +40,18 @@ def main() -> None:
     for k in map(int, a.windows.split(",")):
         d = {"estimator": {"window": k}}
         est = estimator_memory_bytes(from_dict(d))
-        out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(d)], env=env,
-                             capture_output=True, text=True, check=True).stdout
+        out = subprocess.run(
+            [sys.executable, "-c", CHILD, json.dumps(d)],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         traced, rss = json.loads(out.splitlines()[-1])
-        print(f"| default, K = {k} | {est / 1e6:.1f} MB | {rss / 1e6:.1f} MB | "
-              f"{traced / 1e6:.1f} MB |")
+        print(
+            f"| default, K = {k} | {est / 1e6:.1f} MB | {rss / 1e6:.1f} MB | "
+            f"{traced / 1e6:.1f} MB |"
+        )
 
 
 if __name__ == "__main__":

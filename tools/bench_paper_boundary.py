@@ -40,10 +40,19 @@ def worst_biases(f, K, xi, basis, robust):
     omega = 2 * np.pi * f
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        est = WindowEstimator(omega, DELTA0, K, DEFAULT.noise.model(), xi=xi, basis=basis,
-                              compensation="none", robust=robust)
-    paper = paper_compensation(est.weights[0], est.design.time, omega, xi, 0.0,
-                               include_xi=(basis == "linear"))
+        est = WindowEstimator(
+            omega,
+            DELTA0,
+            K,
+            DEFAULT.noise.model(),
+            xi=xi,
+            basis=basis,
+            compensation="none",
+            robust=robust,
+        )
+    paper = paper_compensation(
+        est.weights[0], est.design.time, omega, xi, 0.0, include_xi=(basis == "linear")
+    )
     period = int(np.ceil(2 * np.pi / (omega * DELTA0)))
     t = np.arange(K + period) * DELTA0
     swing = _pendulum_swings([AMPLITUDE], omega, xi, t)[0]
@@ -61,11 +70,14 @@ def main(argv=None):
     t0 = time.perf_counter()
     crossing, clearly, worst = {}, {}, {}
     print("ratio = worst |bias| paper / worst |bias| none at each ξ (A = 2°, δ0 = 1 ms)")
-    print("basis   f   K    robust  " + " ".join(f"{x:>7.0e}" for x in XIS)
-          + "   first ξωT0: ratio ≥ 1, > 1.2")
-    for basis, f, K, robust in itertools.product(("damped", "linear"), freqs,
-                                                 (500, 1000, 1234, 2000, 3210),
-                                                 (False, True)):
+    print(
+        "basis   f   K    robust  "
+        + " ".join(f"{x:>7.0e}" for x in XIS)
+        + "   first ξωT0: ratio ≥ 1, > 1.2"
+    )
+    for basis, f, K, robust in itertools.product(
+        ("damped", "linear"), freqs, (500, 1000, 1234, 2000, 3210), (False, True)
+    ):
         ratios, first, first2 = [], None, None
         key = (basis, robust)
         for xi in XIS:
@@ -82,16 +94,22 @@ def main(argv=None):
             if v is not None:
                 table[key] = min(table.get(key, np.inf), v)
         marks = [f"{v:.3g}" if v is not None else "never" for v in (first, first2)]
-        print(f"{basis:7s} {f:2d} {K:5d}  {robust!s:6s}  "
-              + " ".join(f"{q:7.2g}" for q in ratios) + f"   {marks[0]}, {marks[1]}",
-              flush=True)
+        print(
+            f"{basis:7s} {f:2d} {K:5d}  {robust!s:6s}  "
+            + " ".join(f"{q:7.2g}" for q in ratios)
+            + f"   {marks[0]}, {marks[1]}",
+            flush=True,
+        )
     print()
-    for (basis, robust) in itertools.product(("damped", "linear"), (False, True)):
+    for basis, robust in itertools.product(("damped", "linear"), (False, True)):
         key = (basis, robust)
-        v, v2 = (f"{t[key]:.3g}" if key in t else f"never (ξ ≤ {XIS[-1]:g})"
-                 for t in (crossing, clearly))
-        print(f"basis={basis}, robust={robust!s:5s}: smallest ξωT0 with paper ≥ none {v}, "
-              f"with paper > 1.2 × none {v2}; largest ratio {worst[key]:.3g}")
+        v, v2 = (
+            f"{t[key]:.3g}" if key in t else f"never (ξ ≤ {XIS[-1]:g})" for t in (crossing, clearly)
+        )
+        print(
+            f"basis={basis}, robust={robust!s:5s}: smallest ξωT0 with paper ≥ none {v}, "
+            f"with paper > 1.2 × none {v2}; largest ratio {worst[key]:.3g}"
+        )
     print(f"elapsed {time.perf_counter() - t0:.0f} s")
 
 

@@ -38,14 +38,15 @@ def stream(n, per_frame, gap_every=0):
     for k, i in enumerate(range(0, n, per_frame)):
         if gap_every and k % gap_every == gap_every - 1:
             continue
-        frames.append(encode_serial(SampleBlock(i, tuple(int(c) for c in x[i:i + per_frame]))))
+        frames.append(encode_serial(SampleBlock(i, tuple(int(c) for c in x[i : i + per_frame]))))
     return frames
 
 
 def run_case(est, per_frame, frames_per_read, hop, n, gap_every=0, seconds=5.0):
     frames = stream(n, per_frame, gap_every)
-    reads = [b"".join(frames[i:i + frames_per_read])
-             for i in range(0, len(frames), frames_per_read)]
+    reads = [
+        b"".join(frames[i : i + frames_per_read]) for i in range(0, len(frames), frames_per_read)
+    ]
     best = 0.0
     t_end = time.perf_counter() + seconds
     while True:
@@ -73,19 +74,31 @@ def main():
     a = ap.parse_args()
     cfg = replace(DEFAULT, estimator=replace(DEFAULT.estimator, window=a.window))
     est = cfg.build_estimator()
-    print(f"python {platform.python_version()} on {platform.machine()}, numpy "
-          f"{np.__version__}; K = {a.window}, compensation {cfg.estimator.compensation}, "
-          f"{a.samples} samples per run, best of repeats over {a.seconds:g} s\n")
+    print(
+        f"python {platform.python_version()} on {platform.machine()}, numpy "
+        f"{np.__version__}; K = {a.window}, compensation {cfg.estimator.compensation}, "
+        f"{a.samples} samples per run, best of repeats over {a.seconds:g} s\n"
+    )
     print("| samples/frame | frames/read | hop | gaps | samples/s | µs/sample |")
     print("| ---: | ---: | ---: | --- | ---: | ---: |")
-    cases = [(1, 1, 1, 0), (10, 1, 1, 0), (10, 1, 10, 0), (10, 100, 1, 0), (256, 1, 1, 0),
-             (256, 40, 1, 0), (256, 40, 10, 0), (10, 1, 10, 50)]
+    cases = [
+        (1, 1, 1, 0),
+        (10, 1, 1, 0),
+        (10, 1, 10, 0),
+        (10, 100, 1, 0),
+        (256, 1, 1, 0),
+        (256, 40, 1, 0),
+        (256, 40, 10, 0),
+        (10, 1, 10, 50),
+    ]
     for per_frame, fpr, hop, gap in cases:
         n = a.samples if per_frame > 1 else a.samples // 5
         rate, _ = run_case(est, per_frame, fpr, hop, n, gap, a.seconds)
         g = f"10 lost every {gap} frames" if gap else "none"
-        print(f"| {per_frame} | {fpr} | {hop} | {g} | {rate / 1e3:,.0f} k | "
-              f"{1e6 / rate:.2f} |", flush=True)
+        print(
+            f"| {per_frame} | {fpr} | {hop} | {g} | {rate / 1e3:,.0f} k | {1e6 / rate:.2f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

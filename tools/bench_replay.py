@@ -86,10 +86,15 @@ def main(argv=None) -> int:
     est = _estimator(load_config(None))
     x = np.random.default_rng(0).normal(size=1_000_000) * 1e-6
     ref = min(_timed(est.process, x) for _ in range(3))
-    print(f"machine reference: WindowEstimator.process over 1 M samples {ref:.3f} s "
-          f"(0.13-0.15 s when this machine runs at its usual speed)")
-    print(f"{'file':<28} {'MB':>6} {'bare LogReader':>16} {'replay':>16} {'ratio':>6} "
-          f"{'M samples/s':>12} {'estimates':>10}", flush=True)
+    print(
+        f"machine reference: WindowEstimator.process over 1 M samples {ref:.3f} s "
+        f"(0.13-0.15 s when this machine runs at its usual speed)"
+    )
+    print(
+        f"{'file':<28} {'MB':>6} {'bare LogReader':>16} {'replay':>16} {'ratio':>6} "
+        f"{'M samples/s':>12} {'estimates':>10}",
+        flush=True,
+    )
     # a bar over the runs on a TTY only (stderr; tqdm's disable=None): logs stay clean
     bar = tqdm(total=len(files) * a.repeat, unit=" run", leave=False, disable=None)
     for fmt, p in files.items():
@@ -113,8 +118,11 @@ def main(argv=None) -> int:
         else:
             bare_s = f"{nb / tb / 1e3:.0f} k msg/s"
             ratio = f"{tb / tr:.0%}"
-        bar.write(f"{p.name:<28} {mb:6.1f} {bare_s:>16} {ns / tr / 1e3:>11.0f} k/s "
-                  f"{ratio:>6} {ns / tr / 1e6:12.2f} {len(res):10d}", file=sys.stdout)
+        bar.write(
+            f"{p.name:<28} {mb:6.1f} {bare_s:>16} {ns / tr / 1e3:>11.0f} k/s "
+            f"{ratio:>6} {ns / tr / 1e6:12.2f} {len(res):10d}",
+            file=sys.stdout,
+        )
     bar.close()
     return 0
 

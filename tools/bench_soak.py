@@ -70,16 +70,38 @@ def main():
         em = Emulator(sc, tr, pacing="realtime", truth=Truth(sc))
         cap = tmp / "cap.artcap"
         summary = tmp / "summary.json"
-        cmd = [sys.executable, "-m", "accel_rt.cli", "run", "--serial", str(link),
-               "--config", str(tmp / "inst.toml"), "--hop", str(a.hop), "--publish", "serial",
-               "--capture", str(cap), "--capture-max-bytes", str(a.capture_max_bytes),
-               "--summary-json", str(summary), "--no-status"]
-        host = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        cmd = [
+            sys.executable,
+            "-m",
+            "accel_rt.cli",
+            "run",
+            "--serial",
+            str(link),
+            "--config",
+            str(tmp / "inst.toml"),
+            "--hop",
+            str(a.hop),
+            "--publish",
+            "serial",
+            "--capture",
+            str(cap),
+            "--capture-max-bytes",
+            str(a.capture_max_bytes),
+            "--summary-json",
+            str(summary),
+            "--no-status",
+        ]
+        host = subprocess.Popen(
+            cmd,
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         stop = threading.Event()
         rep_box = {}
-        th = threading.Thread(target=lambda: rep_box.setdefault("rep", em.run(stop)),
-                              daemon=True)
+        th = threading.Thread(target=lambda: rep_box.setdefault("rep", em.run(stop)), daemon=True)
         th.start()
         samples = []
         t0 = time.monotonic()
@@ -115,29 +137,45 @@ def main():
     growth_kib = int(rss[-1] - rss[i1]) if rss.size else 0
     cpu_share = (cpu[-1] - cpu[i1]) / (t[-1] - t[i1]) if t.size > i1 + 1 else float("nan")
     res = {
-        "python": platform.python_version(), "cores": os.cpu_count(),
-        "load_avg": os.getloadavg()[0], "minutes": a.minutes, "rate_hz": 1 / cfg.instrument.delta0,
-        "window": cfg.estimator.window, "hop": a.hop,
+        "python": platform.python_version(),
+        "cores": os.cpu_count(),
+        "load_avg": os.getloadavg()[0],
+        "minutes": a.minutes,
+        "rate_hz": 1 / cfg.instrument.delta0,
+        "window": cfg.estimator.window,
+        "hop": a.hop,
         "emulator_samples_sent": rep.samples_sent if rep else None,
         "emulator_frames_sent": rep.units_sent if rep else None,
         "emulator_undelivered": rep.samples_undelivered if rep else None,
         "emulator_lateness_p99_us": rep.jitter().get("p99", float("nan")) * 1e6 if rep else None,
-        "host_samples_in": s.get("samples_in"), "host_frames_ok": s.get("frames_ok"),
-        "host_gaps": s.get("gaps"), "host_samples_lost": s.get("samples_lost"),
-        "host_crc_failures": s.get("crc_failures"), "host_samples_behind": s.get("samples_behind"),
-        "host_outputs": s.get("outputs"), "host_restarts": s.get("restarts"),
-        "host_rate_hz": s.get("mean_rate_hz"), "host_jitter_rms_s": s.get("jitter_rms_s"),
-        "capture_files": len(files), "capture_bytes": cap_bytes, "capture_samples": cap_samples,
-        "capture_frames": cap_blocks, "capture_in_order": in_order,
+        "host_samples_in": s.get("samples_in"),
+        "host_frames_ok": s.get("frames_ok"),
+        "host_gaps": s.get("gaps"),
+        "host_samples_lost": s.get("samples_lost"),
+        "host_crc_failures": s.get("crc_failures"),
+        "host_samples_behind": s.get("samples_behind"),
+        "host_outputs": s.get("outputs"),
+        "host_restarts": s.get("restarts"),
+        "host_rate_hz": s.get("mean_rate_hz"),
+        "host_jitter_rms_s": s.get("jitter_rms_s"),
+        "capture_files": len(files),
+        "capture_bytes": cap_bytes,
+        "capture_samples": cap_samples,
+        "capture_frames": cap_blocks,
+        "capture_in_order": in_order,
         "rss_start_kib": int(rss[i1]) if rss.size else None,
-        "rss_end_kib": int(rss[-1]) if rss.size else None, "rss_growth_kib": growth_kib,
-        "cpu_share": cpu_share, "host_rc": host.returncode,
+        "rss_end_kib": int(rss[-1]) if rss.size else None,
+        "rss_growth_kib": growth_kib,
+        "cpu_share": cpu_share,
+        "host_rc": host.returncode,
     }
     lost = (res["emulator_samples_sent"] or 0) - (res["host_samples_in"] or 0)
     res["samples_lost_host"] = lost
-    print(f"python {res['python']}, {res['cores']} cores, load {res['load_avg']:.2f}; "
-          f"{res['rate_hz']:.0f} Hz, 10 samples/frame, K = {res['window']}, hop {a.hop}, "
-          f"{a.minutes:g} min\n")
+    print(
+        f"python {res['python']}, {res['cores']} cores, load {res['load_avg']:.2f}; "
+        f"{res['rate_hz']:.0f} Hz, 10 samples/frame, K = {res['window']}, hop {a.hop}, "
+        f"{a.minutes:g} min\n"
+    )
     print("| figure | value |\n| --- | ---: |")
     rows = [
         ("frames sent by the emulator", res["emulator_frames_sent"]),
@@ -152,8 +190,10 @@ def main():
         ("RSS at 1 min → end (KiB)", f"{res['rss_start_kib']} → {res['rss_end_kib']}"),
         ("RSS growth (KiB)", growth_kib),
         ("host CPU share (one core)", f"{cpu_share:.1%}"),
-        ("host achieved input rate (Hz)", f"{res['host_rate_hz']:.1f}"
-         if res["host_rate_hz"] is not None else "—"),
+        (
+            "host achieved input rate (Hz)",
+            f"{res['host_rate_hz']:.1f}" if res["host_rate_hz"] is not None else "—",
+        ),
         ("emulator lateness p99 (µs)", f"{res['emulator_lateness_p99_us']:.0f}"),
     ]
     for k, v in rows:

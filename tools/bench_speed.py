@@ -40,8 +40,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--no-baselines", action="store_true",
-                    help="skip the oaconvolve and per-window loop columns")
+    ap.add_argument(
+        "--no-baselines",
+        action="store_true",
+        help="skip the oaconvolve and per-window loop columns",
+    )
     args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     n = args.samples
@@ -61,26 +64,30 @@ def main(argv=None):
     def row(K, name, mode, est):
         t_proc = best_time(lambda est=est: est.process(x), args.repeats)
         nw = n - K + 1
-        line = (f"{K:>6} {name:>16} {mode:>8} {nw / t_proc / 1e6:>13.2f} "
-                f"{nw / t_proc / memcpy:>9.2%}")
+        line = (
+            f"{K:>6} {name:>16} {mode:>8} {nw / t_proc / 1e6:>13.2f} {nw / t_proc / memcpy:>9.2%}"
+        )
         if args.no_baselines:
             print(line)
             return
         D = est.weights
         t_oa = best_time(
-            lambda D=D: [ss.oaconvolve(x, r[::-1], mode="valid") for r in D], args.repeats)
+            lambda D=D: [ss.oaconvolve(x, r[::-1], mode="valid") for r in D], args.repeats
+        )
         m = 20_000  # per-window loop over a slice (it is slow), scaled to N windows
         xs = x[: m + K - 1]
 
         def loop(D=D, xs=xs, m=m, K=K):
             out = np.empty((3, m))
             for j in range(m):
-                out[:, j] = D @ xs[j:j + K]
+                out[:, j] = D @ xs[j : j + K]
             return out
 
         t_loop = best_time(loop, 1) * nw / m
-        print(f"{line} {nw / t_oa / 1e6:>16.2f} {nw / t_loop / 1e6:>10.3f} "
-              f"{t_oa / t_proc:>9.2f}x {t_loop / t_proc:>7.0f}x")
+        print(
+            f"{line} {nw / t_oa / 1e6:>16.2f} {nw / t_loop / 1e6:>10.3f} "
+            f"{t_oa / t_proc:>9.2f}x {t_loop / t_proc:>7.0f}x"
+        )
 
     head = f"{'K':>6} {'noise':>16} {'mode':>8} {'process MS/s':>13} {'of memcpy':>9}"
     if not args.no_baselines:
@@ -93,17 +100,24 @@ def main(argv=None):
     for K in (500, 2000, 10_000):
         for name, noise in noises.items():
             for mode in ("paper", "refined"):
-                row(K, name, mode, WindowEstimator(omega, delta0, K, noise=noise,
-                                                   compensation=mode))
+                row(
+                    K, name, mode, WindowEstimator(omega, delta0, K, noise=noise, compensation=mode)
+                )
     default = load_config(None).build_estimator()
     row(default.window, "default instr.", default.compensation, default)
     lags = np.arange(30)
     acov = AutocovarianceNoise(1e-12 * 0.9**lags + 1e-12 * (lags == 0))
     for K in (500, 2000):
-        row(K, "Autocovariance", "refined",
-            WindowEstimator(omega, delta0, K, noise=acov, compensation="refined"))
-    print("(default instr.: white+AR(1), damped basis, robust, refined, K = "
-          f"{default.window}; Autocovariance: 30 lags, no sliding structure)")
+        row(
+            K,
+            "Autocovariance",
+            "refined",
+            WindowEstimator(omega, delta0, K, noise=acov, compensation="refined"),
+        )
+    print(
+        "(default instr.: white+AR(1), damped basis, robust, refined, K = "
+        f"{default.window}; Autocovariance: 30 lags, no sliding structure)"
+    )
     print()
     print("weight precompute at K = 20 000 (f = 5 Hz, δ0 = 1 ms), compensation='none':")
     K = 20_000
@@ -114,11 +128,14 @@ def main(argv=None):
         "White+AR1(ρ=0.95)": WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
         "White+AR1+AR1": WhiteNoise(1e-6) + AR1Noise(5e-7, 0.9) + AR1Noise(3e-7, 0.99),
         "Autocovariance(400 lags)": AutocovarianceNoise(
-            1e-12 * 0.97**lags * np.cos(0.05 * lags) + 1e-12 * (lags == 0)),
+            1e-12 * 0.97**lags * np.cos(0.05 * lags) + 1e-12 * (lags == 0)
+        ),
     }
     for name, noise in models.items():
-        t = best_time(lambda noise=noise: WindowEstimator(omega, delta0, K, noise=noise,
-                                                          compensation="none"), 2)
+        t = best_time(
+            lambda noise=noise: WindowEstimator(omega, delta0, K, noise=noise, compensation="none"),
+            2,
+        )
         print(f"  {name:<26} {t:7.3f} s")
 
 

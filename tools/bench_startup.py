@@ -109,12 +109,20 @@ def run_start_can(env: dict, timeout: float = 60.0) -> float:
 
     group = f"239.74.163.{100 + os.getpid() % 100}"
     bus = can.Bus(interface="udp_multicast", channel=group, receive_own_messages=False)
-    cmd = [*_accel_rt(), "run", "-i", "udp_multicast", "-c", group, "--no-status",
-           "--duration", "60"]
+    cmd = [
+        *_accel_rt(),
+        "run",
+        "-i",
+        "udp_multicast",
+        "-c",
+        group,
+        "--no-status",
+        "--duration",
+        "60",
+    ]
     try:
         t0 = time.perf_counter()
-        p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE)
+        p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             while time.perf_counter() - t0 < timeout:
                 if bus.recv(0.005) is not None:
@@ -147,13 +155,19 @@ CASES = [
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=7, help="runs per case (7)")
-    ap.add_argument("--repo", action="append", type=Path,
-                    help="a checkout to measure (repeatable; default: this one)")
+    ap.add_argument(
+        "--repo",
+        action="append",
+        type=Path,
+        help="a checkout to measure (repeatable; default: this one)",
+    )
     ap.add_argument("--no-run", action="store_true", help="skip accel-rt run's start")
     a = ap.parse_args()
     repos = a.repo or [HERE]
-    print(f"# {a.n} fresh processes per case; load average "
-          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}; {os.cpu_count()} CPUs")
+    print(
+        f"# {a.n} fresh processes per case; load average "
+        f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}; {os.cpu_count()} CPUs"
+    )
     print("| checkout | case | best s | median s | median CPU s | max RSS MB |")
     print("| --- | --- | ---: | ---: | ---: | ---: |")
     for repo in repos:
@@ -162,16 +176,23 @@ def main() -> None:
             runs = [one(cmd, env) for _ in range(a.n)]
             ts = [t for t, _, _ in runs]
             cpu = statistics.median(c for _, c, _ in runs)
-            print(f"| {repo} | {name} | {min(ts):.3f} | {statistics.median(ts):.3f} | "
-                  f"{cpu:.3f} | {max(m for _, _, m in runs) / 2**20:.0f} |", flush=True)
+            print(
+                f"| {repo} | {name} | {min(ts):.3f} | {statistics.median(ts):.3f} | "
+                f"{cpu:.3f} | {max(m for _, _, m in runs) / 2**20:.0f} |",
+                flush=True,
+            )
         if not a.no_run:
             starts = [run_start(env) for _ in range(a.n)]
             cans = [run_start_can(env) for _ in range(a.n)]
-            for what, ts in (("run --serial PTY: port open", [s[0] for s in starts]),
-                             ("run --serial PTY: first bytes sent", [s[1] for s in starts]),
-                             ("run -i udp_multicast: first message sent", cans)):
-                print(f"| {repo} | {what} | {min(ts):.3f} | {statistics.median(ts):.3f} | | |",
-                      flush=True)
+            for what, ts in (
+                ("run --serial PTY: port open", [s[0] for s in starts]),
+                ("run --serial PTY: first bytes sent", [s[1] for s in starts]),
+                ("run -i udp_multicast: first message sent", cans),
+            ):
+                print(
+                    f"| {repo} | {what} | {min(ts):.3f} | {statistics.median(ts):.3f} | | |",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

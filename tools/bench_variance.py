@@ -81,8 +81,10 @@ def main(argv=None):
     signal = ALPHA_H + AMP * np.sin(omega * t + PHASE)
     u = 1.0 / np.sqrt(2.0 * (n - 1))  # relative standard error of a sample std
     ols = WindowEstimator(omega, DELTA0, K, noise=WhiteNoise(1e-6), compensation="none")
-    print(f"Monte Carlo: f = {F_HZ:g} Hz, δ0 = {DELTA0 * 1e3:g} ms, K = {K}, "
-          f"n = {n} independent windows per case, seed = {args.seed}")
+    print(
+        f"Monte Carlo: f = {F_HZ:g} Hz, δ0 = {DELTA0 * 1e3:g} ms, K = {K}, "
+        f"n = {n} independent windows per case, seed = {args.seed}"
+    )
     print(f"statistical uncertainty of each std ratio: 1/√(2(n−1)) = {u:.4f}")
     if n < 20_000:
         print(f"NOTE: n = {n} < 20 000, below the benchmark's requirement")
@@ -108,9 +110,12 @@ def main(argv=None):
             a_ols[lo:hi] = x @ d_ols
             if lo == 0:
                 m = min(50, hi)
-                checks.append(max(
-                    max(abs(gls.estimate(x[j]).alpha_h - a_gls[j]) for j in range(m)),
-                    max(abs(ols.estimate(x[j]).alpha_h - a_ols[j]) for j in range(m))))
+                checks.append(
+                    max(
+                        max(abs(gls.estimate(x[j]).alpha_h - a_gls[j]) for j in range(m)),
+                        max(abs(ols.estimate(x[j]).alpha_h - a_ols[j]) for j in range(m)),
+                    )
+                )
         r = model.autocovariance(2)
         acov_ratio = (var0 / (n * K) / r[0], lag1 / (n * (K - 1)) / r[1] if r[1] else 0.0)
         s_gls, s_ols = float(np.std(a_gls, ddof=1)), float(np.std(a_ols, ddof=1))
@@ -120,32 +125,46 @@ def main(argv=None):
 
     print("GLS (estimator built with the true noise model): std(α̂_H) vs √covariance[0,0]")
     print()
-    print("| noise | √cov₀₀ (rad) | MC std (rad) | ratio ± u | in [0.98, 1.02] | "
-          "mean-bias z | noise r₀, r₁ / model |")
+    print(
+        "| noise | √cov₀₀ (rad) | MC std (rad) | ratio ± u | in [0.98, 1.02] | "
+        "mean-bias z | noise r₀, r₁ / model |"
+    )
     print("|---|---|---|---|---|---|---|")
     ok_all = True
     for name, crlb, s, ratio, z, (a0, a1) in gls_rows:
         ok = 0.98 <= ratio <= 1.02
         ok_all &= ok
         r1 = f"{a1:.4f}" if a1 else "—"
-        print(f"| {name} | {crlb:.4e} | {s:.4e} | {ratio:.4f} ± {u:.4f} | "
-              f"{'yes' if ok else 'NO'} | {z:+.2f} | {a0:.4f}, {r1} |")
+        print(
+            f"| {name} | {crlb:.4e} | {s:.4e} | {ratio:.4f} ± {u:.4f} | "
+            f"{'yes' if ok else 'NO'} | {z:+.2f} | {a0:.4f}, {r1} |"
+        )
     print()
-    print("OLS (estimator built with WhiteNoise) on the same windows: measured vs its theory "
-          "√(d_H R_true d_Hᵀ), and its loss against the GLS CRLB")
+    print(
+        "OLS (estimator built with WhiteNoise) on the same windows: measured vs its theory "
+        "√(d_H R_true d_Hᵀ), and its loss against the GLS CRLB"
+    )
     print()
-    print("| noise | OLS theory (rad) | OLS MC std (rad) | MC / theory ± u | "
-          "OLS theory / GLS CRLB | GLS efficiency gain (variance) |")
+    print(
+        "| noise | OLS theory (rad) | OLS MC std (rad) | MC / theory ± u | "
+        "OLS theory / GLS CRLB | GLS efficiency gain (variance) |"
+    )
     print("|---|---|---|---|---|---|")
     for name, th, s, ratio, loss in ols_rows:
-        print(f"| {name} | {th:.4e} | {s:.4e} | {ratio:.4f} ± {u:.4f} | {loss:.3f} | "
-              f"{loss * loss:.2f}× |")
+        print(
+            f"| {name} | {th:.4e} | {s:.4e} | {ratio:.4f} ± {u:.4f} | {loss:.3f} | "
+            f"{loss * loss:.2f}× |"
+        )
     print()
     worst = max(abs(r[3] - 1) for r in gls_rows)
-    print(f"GLS std / CRLB: all cases within [0.98, 1.02]: {'PASS' if ok_all else 'FAIL'} "
-          f"(largest |ratio − 1| = {worst:.4f})")
-    print(f"estimate() vs weights[0] @ x on the first 50 windows: max |difference| = "
-          f"{max(checks):.1e} rad")
+    print(
+        f"GLS std / CRLB: all cases within [0.98, 1.02]: {'PASS' if ok_all else 'FAIL'} "
+        f"(largest |ratio − 1| = {worst:.4f})"
+    )
+    print(
+        f"estimate() vs weights[0] @ x on the first 50 windows: max |difference| = "
+        f"{max(checks):.1e} rad"
+    )
     print(f"total runtime {time.perf_counter() - t_start:.0f} s")
 
 

@@ -1,7 +1,7 @@
 """Regenerate firmware_protocol/vectors.json and firmware_protocol/accel_rt.dbc.
 
-    python tools/gen_protocol_vectors.py          # write both files
-    python tools/gen_protocol_vectors.py --check  # exit 1 if a committed file is stale
+python tools/gen_protocol_vectors.py          # write both files
+python tools/gen_protocol_vectors.py --check  # exit 1 if a committed file is stale
 """
 
 from __future__ import annotations

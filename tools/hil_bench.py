@@ -80,8 +80,9 @@ class _PublishPty:
         os.close(self._slave)
 
 
-def run_scenario(path: Path, transport: str | None, duration: float | None, config: str | None,
-                 workdir: Path) -> dict:
+def run_scenario(
+    path: Path, transport: str | None, duration: float | None, config: str | None, workdir: Path
+) -> dict:
     cfg = load_config(config)
     sc = load_scenario(path, cfg)
     if duration is not None:
@@ -92,30 +93,63 @@ def run_scenario(path: Path, transport: str | None, duration: float | None, conf
     summary_path = workdir / f"{sc.name}.summary.json"
     host_cfg = workdir / f"{sc.name}.config.toml"  # the scenario's instrument, for the host
     host_cfg.write_text(sc.config.to_toml())
-    cmd = [sys.executable, "-m", "accel_rt.cli", "emulate", "--scenario", str(path),
-           "--transport", transport, "--link", str(link), "--truth", str(truth_path),
-           "--duration", str(sc.duration), "--linger", "1.0",
-           "--host-timeout", "120"]  # the host process may take a while to start
+    cmd = [
+        sys.executable,
+        "-m",
+        "accel_rt.cli",
+        "emulate",
+        "--scenario",
+        str(path),
+        "--transport",
+        transport,
+        "--link",
+        str(link),
+        "--truth",
+        str(truth_path),
+        "--duration",
+        str(sc.duration),
+        "--linger",
+        "1.0",
+        "--host-timeout",
+        "120",
+    ]  # the host process may take a while to start
     if config:
         cmd += ["--config", config]
     delta0 = sc.config.instrument.delta0
     hop = max(1, round(0.01 / delta0))  # 100 outputs/s
     t0 = time.monotonic()
-    emu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           cwd=ROOT)
+    emu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     first = emu.stdout.readline()
     if not first:
         raise RuntimeError(f"emulator failed: {emu.stderr.read()}")
     pub = _PublishPty()
-    src = ["--serial", str(link)] if transport == "serial-pty" else \
-        ["-i", "slcan", "-c", str(link), "--bus-kwargs", "sleep_after_open=0"]
-    host_cmd = [sys.executable, "-m", "accel_rt.cli", "run", *src, "--hop", str(hop),
-                "--max-gap", str(sc.config.estimator.max_gap),
-                "--publish", f"serial:{pub.path}", "--summary-json", str(summary_path),
-                "--health-period", "0.1", "--no-status"]
+    src = (
+        ["--serial", str(link)]
+        if transport == "serial-pty"
+        else ["-i", "slcan", "-c", str(link), "--bus-kwargs", "sleep_after_open=0"]
+    )
+    host_cmd = [
+        sys.executable,
+        "-m",
+        "accel_rt.cli",
+        "run",
+        *src,
+        "--hop",
+        str(hop),
+        "--max-gap",
+        str(sc.config.estimator.max_gap),
+        "--publish",
+        f"serial:{pub.path}",
+        "--summary-json",
+        str(summary_path),
+        "--health-period",
+        "0.1",
+        "--no-status",
+    ]
     host_cmd += ["--config", str(host_cfg)]
-    host = subprocess.Popen(host_cmd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    host = subprocess.Popen(
+        host_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT
+    )
     deadline = time.monotonic() + sc.duration + 60
     while time.monotonic() < deadline:  # "end": the device is done, the port still open
         line = emu.stdout.readline()
@@ -154,8 +188,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scenarios", nargs="*", type=Path, help="scenario TOML files")
     ap.add_argument("--all", action="store_true", help="every file in tools/scenarios/")
-    ap.add_argument("--transport", choices=("serial-pty", "slcan-pty"),
-                    help="override the scenario's transport")
+    ap.add_argument(
+        "--transport", choices=("serial-pty", "slcan-pty"), help="override the scenario's transport"
+    )
     ap.add_argument("--duration", type=float, help="override the scenarios' duration, s")
     ap.add_argument("--config", help="instrument TOML")
     ap.add_argument("--json", type=Path, help="write all reports here")
@@ -174,10 +209,12 @@ def main(argv=None) -> int:
             print(format_report(rep))
             pc = rep["pacing"]
             if pc:
-                print(f"  emulator pacing: {pc.get('achieved_rate', 0):.3f}/s vs "
-                      f"{pc.get('nominal_rate', 0):.3f}/s, lateness p50 "
-                      f"{pc.get('p50', 0) * 1e6:.0f} µs, p99 {pc.get('p99', 0) * 1e6:.0f} µs, "
-                      f"max {pc.get('max', 0) * 1e6:.0f} µs ({rep['transport']})")
+                print(
+                    f"  emulator pacing: {pc.get('achieved_rate', 0):.3f}/s vs "
+                    f"{pc.get('nominal_rate', 0):.3f}/s, lateness p50 "
+                    f"{pc.get('p50', 0) * 1e6:.0f} µs, p99 {pc.get('p99', 0) * 1e6:.0f} µs, "
+                    f"max {pc.get('max', 0) * 1e6:.0f} µs ({rep['transport']})"
+                )
             print(f"  faults accounted: {'yes' if rep['faults_accounted'] else 'NO'}\n")
             print(f"  host: {rep['host_log']}")
             if not rep["faults_accounted"]:

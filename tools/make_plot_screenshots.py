@@ -45,17 +45,28 @@ def replay_recording(path: Path) -> None:
     status[80_000:82_000] |= int(SampleStatus.SENSOR_FAULT)
     units = synth.frames(counts, dt, 10, status=status)
     lost = range(40_000, 40_030)  # three frames of 10 samples never arrive: a masked gap
-    units = [u for u in units
-             if not any(type(f) is SampleBlock and f.first_index in lost for f in u[1])]
+    units = [
+        u for u in units if not any(type(f) is SampleBlock and f.first_index in lost for f in u[1])
+    ]
     synth.write_serial_capture(path, units)
 
 
 def calibration_records(d: Path) -> tuple[Path, Path]:
     w = 2 * np.pi * F
-    rd = sim.simulate(20_000, D0, w, amplitude=np.deg2rad(2.0), phase=0.4, xi=5e-3,
-                      acceleration=0.3, k_alpha=100.0, lsb=1e-9, seed=11, **NOISE)
-    st = sim.simulate(60_000, D0, w, acceleration=0.3, k_alpha=100.0, lsb=1e-9, seed=12,
-                      **NOISE)
+    rd = sim.simulate(
+        20_000,
+        D0,
+        w,
+        amplitude=np.deg2rad(2.0),
+        phase=0.4,
+        xi=5e-3,
+        acceleration=0.3,
+        k_alpha=100.0,
+        lsb=1e-9,
+        seed=11,
+        **NOISE,
+    )
+    st = sim.simulate(60_000, D0, w, acceleration=0.3, k_alpha=100.0, lsb=1e-9, seed=12, **NOISE)
     p_rd, p_st = d / "ringdown.npz", d / "static.npz"
     np.savez(p_rd, angle=rd.angle, delta0=D0)
     np.savez(p_st, angle=st.angle, delta0=D0)
@@ -74,10 +85,14 @@ def shrink(png: Path) -> int:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "docs"
-                                         / "img"), help="directory of the PNGs")
-    ap.add_argument("--keep", metavar="DIR", help="keep the recordings here (default: a "
-                    "temporary directory)")
+    ap.add_argument(
+        "--out",
+        default=str(Path(__file__).resolve().parent.parent / "docs" / "img"),
+        help="directory of the PNGs",
+    )
+    ap.add_argument(
+        "--keep", metavar="DIR", help="keep the recordings here (default: a temporary directory)"
+    )
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -94,8 +109,18 @@ def main(argv=None) -> int:
         p_rd, p_st = calibration_records(d)
         for kind, p in (("ringdown", p_rd), ("noise", p_st)):
             png = out / f"calibrate_{kind}.png"
-            rc = cli(["calibrate", kind, str(p), "--out", str(d / f"{kind}.toml"), "--plot",
-                      str(png), "--no-progress"])
+            rc = cli(
+                [
+                    "calibrate",
+                    kind,
+                    str(p),
+                    "--out",
+                    str(d / f"{kind}.toml"),
+                    "--plot",
+                    str(png),
+                    "--no-progress",
+                ]
+            )
             if rc != 0:
                 print(f"calibrate {kind} failed ({rc})", file=sys.stderr)
                 return rc

@@ -31,8 +31,9 @@ def bus_config(args) -> dict | None:
 # option ranges: one sentence (ValueError) before any work
 
 
-def check_number(option: str, value, *, lo=None, hi=None, lo_open: bool = False,
-                 unit: str = "", why: str = "") -> None:
+def check_number(
+    option: str, value, *, lo=None, hi=None, lo_open: bool = False, unit: str = "", why: str = ""
+) -> None:
     """Refuse ``value`` of ``option`` unless it is finite and within [lo, hi] (``lo_open``:
     strictly above lo). None (the option not given) passes."""
     if value is None:
@@ -50,13 +51,15 @@ def check_number(option: str, value, *, lo=None, hi=None, lo_open: bool = False,
         finite = math.isfinite(value)
     except OverflowError:
         finite = False
-    ok = finite and (lo is None or (value > lo if lo_open else value >= lo)) \
+    ok = (
+        finite
+        and (lo is None or (value > lo if lo_open else value >= lo))
         and (hi is None or value <= hi)
+    )
     if not ok:
         what = "a finite number " if not finite else ""
         shown = value if isinstance(value, int) else _num(value)
-        raise ValueError(f"{option} {shown}: must be {what}{want}" + (f" ({why})" if why
-                                                                     else ""))
+        raise ValueError(f"{option} {shown}: must be {what}{want}" + (f" ({why})" if why else ""))
 
 
 def _num(x) -> str:
@@ -73,9 +76,13 @@ MEMORY_BUDGET_ENV = "ACCEL_RT_MEMORY_BUDGET_MB"
 
 
 def add_memory_budget_argument(p) -> None:
-    p.add_argument("--memory-budget", type=float, metavar="MB",
-                   help="refuse an estimator whose weights and buffers would need more "
-                   f"(default {DEFAULT_MEMORY_BUDGET_MB:g} MB, or ${MEMORY_BUDGET_ENV})")
+    p.add_argument(
+        "--memory-budget",
+        type=float,
+        metavar="MB",
+        help="refuse an estimator whose weights and buffers would need more "
+        f"(default {DEFAULT_MEMORY_BUDGET_MB:g} MB, or ${MEMORY_BUDGET_ENV})",
+    )
 
 
 def check_estimator_options(args) -> None:
@@ -83,10 +90,15 @@ def check_estimator_options(args) -> None:
     from ..config import MAX_GAP, MAX_HOP
 
     check_number("--hop", getattr(args, "hop", None), lo=1, hi=MAX_HOP)
-    check_number("--max-gap", getattr(args, "max_gap", None), lo=0, hi=MAX_GAP,
-                 unit="samples")
-    check_number("--memory-budget", getattr(args, "memory_budget", None), lo=0,
-                 lo_open=True, hi=1e7, unit="MB")
+    check_number("--max-gap", getattr(args, "max_gap", None), lo=0, hi=MAX_GAP, unit="samples")
+    check_number(
+        "--memory-budget",
+        getattr(args, "memory_budget", None),
+        lo=0,
+        lo_open=True,
+        hi=1e7,
+        unit="MB",
+    )
     for opt, attr in (("--bitrate", "bitrate"), ("--data-bitrate", "data_bitrate")):
         v = getattr(args, attr, None)
         if isinstance(v, int | float):

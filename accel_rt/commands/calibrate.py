@@ -43,32 +43,69 @@ HELP = "measure ω, ξ (ring-down record) or the noise model (static record) fro
 
 
 def add_arguments(p):
-    p.add_argument("kind", choices=("ringdown", "noise"),
-                   help="ringdown: free swing after a kick; noise: static record")
-    p.add_argument("file", metavar="FILE", help="record (CSV, NPZ/NPY, serial stream or "
-                   "capture, CAN log)")
-    p.add_argument("--out", "-o", metavar="CFG", required=True,
-                   help="write the calibrated configuration (TOML) here")
-    p.add_argument("--config", metavar="BASE", help="base instrument TOML: write the full "
-                   "configuration with the calibrated keys replaced (also supplies δ0, the "
-                   "angle LSB and the CAN ids)")
-    p.add_argument("--delta0", type=float, metavar="S",
-                   help="sample interval, s (for files that do not state it)")
+    p.add_argument(
+        "kind",
+        choices=("ringdown", "noise"),
+        help="ringdown: free swing after a kick; noise: static record",
+    )
+    p.add_argument(
+        "file", metavar="FILE", help="record (CSV, NPZ/NPY, serial stream or capture, CAN log)"
+    )
+    p.add_argument(
+        "--out",
+        "-o",
+        metavar="CFG",
+        required=True,
+        help="write the calibrated configuration (TOML) here",
+    )
+    p.add_argument(
+        "--config",
+        metavar="BASE",
+        help="base instrument TOML: write the full "
+        "configuration with the calibrated keys replaced (also supplies δ0, the "
+        "angle LSB and the CAN ids)",
+    )
+    p.add_argument(
+        "--delta0",
+        type=float,
+        metavar="S",
+        help="sample interval, s (for files that do not state it)",
+    )
     p.add_argument("--start", type=float, metavar="S", help="use samples from S seconds on")
     p.add_argument("--stop", type=float, metavar="S", help="use samples before S seconds")
-    p.add_argument("--plot", metavar="F.png", help="plot the fit (needs matplotlib: "
-                   "pip install 'accel-rt[plot]')")
-    p.add_argument("--keep-autocovariance", nargs="?", type=int, const=0, metavar="LAGS",
-                   help="noise: write the measured autocovariance as noise.autocovariance "
-                   "(the fitted model corrected by the data over LAGS lags, default 20 "
-                   "correlation times; the model's tail beyond)")
-    p.add_argument("--allow-lines", action="store_true",
-                   help="noise: leave spectral lines (vibration) out of the fit instead of "
-                   "refusing the record")
-    p.add_argument("--detrend", choices=("constant", "linear"), default="constant",
-                   help="noise: remove the mean (default) or also a linear drift")
-    p.add_argument("--progress", action=__import__("argparse").BooleanOptionalAction,
-                   default=None, help="progress line (default: on a TTY)")
+    p.add_argument(
+        "--plot",
+        metavar="F.png",
+        help="plot the fit (needs matplotlib: pip install 'accel-rt[plot]')",
+    )
+    p.add_argument(
+        "--keep-autocovariance",
+        nargs="?",
+        type=int,
+        const=0,
+        metavar="LAGS",
+        help="noise: write the measured autocovariance as noise.autocovariance "
+        "(the fitted model corrected by the data over LAGS lags, default 20 "
+        "correlation times; the model's tail beyond)",
+    )
+    p.add_argument(
+        "--allow-lines",
+        action="store_true",
+        help="noise: leave spectral lines (vibration) out of the fit instead of "
+        "refusing the record",
+    )
+    p.add_argument(
+        "--detrend",
+        choices=("constant", "linear"),
+        default="constant",
+        help="noise: remove the mean (default) or also a linear drift",
+    )
+    p.add_argument(
+        "--progress",
+        action=__import__("argparse").BooleanOptionalAction,
+        default=None,
+        help="progress line (default: on a TTY)",
+    )
 
 
 class _Progress:
@@ -83,8 +120,15 @@ class _Progress:
         self.bar = None
         self.counting = False
 
-    def __call__(self, text: str, force: bool = False, *, done: int | None = None,
-                 total: int | None = None, unit: str = "B") -> None:
+    def __call__(
+        self,
+        text: str,
+        force: bool = False,
+        *,
+        done: int | None = None,
+        total: int | None = None,
+        unit: str = "B",
+    ) -> None:
         if not self.enabled:
             return
         from tqdm import tqdm
@@ -93,8 +137,15 @@ class _Progress:
         if self.bar is None or counting != self.counting:
             self.done()
             fmt = None if counting else "{desc} [{elapsed}]"
-            self.bar = tqdm(total=total, desc=f"{self.label}: {text}", unit=unit,
-                            unit_scale=True, leave=False, dynamic_ncols=True, bar_format=fmt)
+            self.bar = tqdm(
+                total=total,
+                desc=f"{self.label}: {text}",
+                unit=unit,
+                unit_scale=True,
+                leave=False,
+                dynamic_ncols=True,
+                bar_format=fmt,
+            )
             self.counting = counting
         else:
             self.bar.set_description_str(f"{self.label}: {text}", refresh=False)
@@ -115,8 +166,10 @@ class _Progress:
 def _select(s, delta0, start, stop):
     """The samples of the AngleRecord ``s`` within --start/--stop (index, angle)."""
     if delta0 is None:
-        raise ValueError(f"{s.source}: the file does not state the sample interval; give "
-                         "--delta0 S (or --config with instrument.delta0)")
+        raise ValueError(
+            f"{s.source}: the file does not state the sample interval; give "
+            "--delta0 S (or --config with instrument.delta0)"
+        )
     t = s.index * delta0
     keep = np.ones(t.size, dtype=bool)
     if start is not None:
@@ -124,8 +177,9 @@ def _select(s, delta0, start, stop):
     if stop is not None:
         keep &= t < stop
     if not np.any(keep):
-        raise ValueError(f"--start/--stop leave no samples (the record spans 0 … "
-                         f"{t[-1] + delta0:.6g} s)")
+        raise ValueError(
+            f"--start/--stop leave no samples (the record spans 0 … {t[-1] + delta0:.6g} s)"
+        )
     angle, index = s.angle[keep], s.index[keep]
     if s.saturated is not None and np.any(s.saturated[keep]):
         sat = s.saturated[keep]
@@ -134,7 +188,8 @@ def _select(s, delta0, start, stop):
         raise ValueError(
             f"the record saturates: {int(sat.sum())} samples are flagged SATURATED by the "
             f"sensor, between {first:.6g} s and {last:.6g} s; cut them off with --start / "
-            "--stop")
+            "--stop"
+        )
     return angle, index
 
 
@@ -153,8 +208,7 @@ def check_options(args) -> None:
     check_number("--stop", args.stop, lo=0, lo_open=True, hi=1e9, unit="s")
     if args.start is not None and args.stop is not None and args.stop <= args.start:
         raise ValueError(f"--stop {args.stop} must be after --start {args.start}")
-    check_number("--keep-autocovariance", args.keep_autocovariance, lo=0, hi=1_000_000,
-                 unit="lags")
+    check_number("--keep-autocovariance", args.keep_autocovariance, lo=0, hi=1_000_000, unit="lags")
     input_file(args.file, "file")
 
 
@@ -166,8 +220,9 @@ def run(args) -> int:
         try:
             import matplotlib  # noqa: F401
         except ImportError:
-            raise ValueError("--plot needs matplotlib, which is not installed: "
-                             "pip install 'accel-rt[plot]'") from None
+            raise ValueError(
+                "--plot needs matplotlib, which is not installed: pip install 'accel-rt[plot]'"
+            ) from None
     show = args.progress if args.progress is not None else sys.stderr.isatty()
     progress = _Progress(bool(show), f"accel-rt calibrate {args.kind}")
     from firmware_protocol import CanLayout
@@ -183,8 +238,9 @@ def run(args) -> int:
     if s.saturated is not None:  # frames: counts → rad
         if lsb is None:
             lsb = cfg0.instrument.angle_lsb
-            s.notes.append(f"no DeviceInfo in the record; angle LSB {lsb:g} rad from the "
-                           "configuration")
+            s.notes.append(
+                f"no DeviceInfo in the record; angle LSB {lsb:g} rad from the configuration"
+            )
         s.angle = s.angle * lsb
     delta0 = args.delta0 if args.delta0 is not None else s.delta0
     if delta0 is None and base is not None:
@@ -198,8 +254,10 @@ def run(args) -> int:
         instrument["delta0"] = float(delta0)
     if s.angle_lsb is not None:
         instrument["angle_lsb"] = float(s.angle_lsb)
-    lines = [f"# accel-rt calibrate {args.kind} {Path(args.file).name}: "
-             f"{angle.size} samples, δ0 = {delta0:.6g} s"]
+    lines = [
+        f"# accel-rt calibrate {args.kind} {Path(args.file).name}: "
+        f"{angle.size} samples, δ0 = {delta0:.6g} s"
+    ]
     try:
         if args.kind == "ringdown":
             res = fit_ringdown(angle, delta0, t=index * delta0, progress=progress)
@@ -208,18 +266,25 @@ def run(args) -> int:
                 if xi < -3 * res.xi_stderr:
                     raise ValueError(
                         f"the fitted damping is negative (ξ = {xi:.3g} ± {res.xi_stderr:.2g}): "
-                        "the swing grows, so this is not a free ring-down")
+                        "the swing grows, so this is not a free ring-down"
+                    )
                 xi = 0.0
-                s.notes.append(f"ξ = {res.xi:.3g} ± {res.xi_stderr:.2g} is consistent with 0; "
-                               "writing xi = 0")
+                s.notes.append(
+                    f"ξ = {res.xi:.3g} ± {res.xi_stderr:.2g} is consistent with 0; writing xi = 0"
+                )
             data = {"instrument": {"frequency_hz": res.frequency_hz, "xi": xi, **instrument}}
             summary = _ringdown_summary(res)
         else:
-            res = fit_noise(angle, delta0, index=index, detrend=args.detrend,
-                            allow_lines=args.allow_lines, progress=progress)
+            res = fit_noise(
+                angle,
+                delta0,
+                index=index,
+                detrend=args.detrend,
+                allow_lines=args.allow_lines,
+                progress=progress,
+            )
             s.notes.extend(res.notes)  # a term dropped or loosely separated: say so
-            noise = {"sigma_white": res.sigma_white, "sigma_ar1": res.sigma_ar1,
-                     "rho": res.rho}
+            noise = {"sigma_white": res.sigma_white, "sigma_ar1": res.sigma_ar1, "rho": res.rho}
             if args.keep_autocovariance is not None:
                 lags = args.keep_autocovariance or None
                 noise["autocovariance"] = [float(v) for v in res.measured_autocovariance(lags)]
@@ -229,14 +294,15 @@ def run(args) -> int:
             summary = _noise_summary(res)
     finally:
         progress.done()
-    for note in s.notes[len(notes_printed):]:
+    for note in s.notes[len(notes_printed) :]:
         print(f"note: {note}", file=sys.stderr)
     lines += ["# " + ln for ln in summary]
     try:
         cfg = from_dict(data, args.out, base=base if base is not None else cfg0)
     except ConfigError as exc:
-        raise ValueError(f"the calibrated values do not make a valid configuration: {exc}") \
-            from None
+        raise ValueError(
+            f"the calibrated values do not make a valid configuration: {exc}"
+        ) from None
     if base is not None:
         body = cfg.to_toml()
     else:
@@ -274,34 +340,41 @@ def _fragment(data):
 
 
 def _ringdown_summary(r):
-    out = [f"f = ω/2π = {_fmt(r.frequency_hz, r.frequency_hz_stderr)} Hz  "
-           f"(ω = {_fmt(r.omega, r.omega_stderr)} rad/s)",
-           f"ξ = {_fmt(r.xi, r.xi_stderr)}",
-           f"α_H = {_fmt(r.alpha_h, r.alpha_h_stderr)} rad, amplitude {r.amplitude:.4g} → "
-           f"{r.final_amplitude:.4g} rad over {r.duration:.4g} s",
-           f"residual RMS {r.residual_rms:.3g} rad ({r.n_samples} samples)"]
+    out = [
+        f"f = ω/2π = {_fmt(r.frequency_hz, r.frequency_hz_stderr)} Hz  "
+        f"(ω = {_fmt(r.omega, r.omega_stderr)} rad/s)",
+        f"ξ = {_fmt(r.xi, r.xi_stderr)}",
+        f"α_H = {_fmt(r.alpha_h, r.alpha_h_stderr)} rad, amplitude {r.amplitude:.4g} → "
+        f"{r.final_amplitude:.4g} rad over {r.duration:.4g} s",
+        f"residual RMS {r.residual_rms:.3g} rad ({r.n_samples} samples)",
+    ]
     c = r.frequency_check
     if c is None:
         out.append("frequency vs amplitude: too few periods for the sub-window check")
     else:
-        out.append(f"frequency vs amplitude: ω_j = Ω(1 − c·A²) over {c.times.size} "
-                   f"sub-windows, c = {c.coefficient:.5g} ± {c.coefficient_stderr:.2g} "
-                   f"(1/16 = 0.0625; exact pendulum over these amplitudes {c.exact:.5g}; "
-                   f"{c.deviation_sigma:+.1f} σ)")
+        out.append(
+            f"frequency vs amplitude: ω_j = Ω(1 − c·A²) over {c.times.size} "
+            f"sub-windows, c = {c.coefficient:.5g} ± {c.coefficient_stderr:.2g} "
+            f"(1/16 = 0.0625; exact pendulum over these amplitudes {c.exact:.5g}; "
+            f"{c.deviation_sigma:+.1f} σ)"
+        )
     return out
 
 
 def _noise_summary(r):
-    out = [f"σ_AS = {_fmt(r.sigma_white, r.sigma_white_stderr)} rad",
-           f"σ_d = {_fmt(r.sigma_ar1, r.sigma_ar1_stderr)} rad, ρ = {_fmt(r.rho, r.rho_stderr)}"
-           f" (correlation time {r.correlation_time:.3g} s)",
-           f"{r.n_samples} samples in {r.n_segments} gap-free piece(s), mean "
-           f"{r.mean:.6g} rad"]
+    out = [
+        f"σ_AS = {_fmt(r.sigma_white, r.sigma_white_stderr)} rad",
+        f"σ_d = {_fmt(r.sigma_ar1, r.sigma_ar1_stderr)} rad, ρ = {_fmt(r.rho, r.rho_stderr)}"
+        f" (correlation time {r.correlation_time:.3g} s)",
+        f"{r.n_samples} samples in {r.n_segments} gap-free piece(s), mean {r.mean:.6g} rad",
+    ]
     a = r.allan
     if a is not None:
         b = "≤ " if a.bias_instability_bounded else ""
-        out.append(f"Allan deviation: white noise N = {a.white_noise:.3g} rad·√s, bias "
-                   f"instability B {b}{a.bias_instability:.3g} rad (at τ = "
-                   f"{a.bias_instability_tau:.3g} s), random walk K = {a.random_walk:.3g} "
-                   "rad/√s")
+        out.append(
+            f"Allan deviation: white noise N = {a.white_noise:.3g} rad·√s, bias "
+            f"instability B {b}{a.bias_instability:.3g} rad (at τ = "
+            f"{a.bias_instability_tau:.3g} s), random walk K = {a.random_walk:.3g} "
+            "rad/√s"
+        )
     return out

@@ -48,8 +48,11 @@ def add_arguments(d):
     d.add_argument("--frequency", type=float, help="swing frequency f, Hz (config: 5)")
     d.add_argument("--window", type=int, help="window K, samples (config: 2000)")
     d.add_argument("--xi", type=float, help="damping ξ (config: 1e-3)")
-    d.add_argument("--compensation", choices=("none", "paper", "refined"),
-                   help="compensation mode (config: refined)")
+    d.add_argument(
+        "--compensation",
+        choices=("none", "paper", "refined"),
+        help="compensation mode (config: refined)",
+    )
     d.add_argument("--sigma-white", type=float, help="sensor noise σ_AS, rad (config: 1e-6)")
     d.add_argument("--amplitude", type=float, default=2.0, help="initial swing, degrees (2)")
     d.add_argument("--g", type=float, default=1.0, help="true acceleration in g (1)")
@@ -62,10 +65,13 @@ def add_arguments(d):
 def _scenario(args):
     cfg = load_config(args.config)
     over = {}
-    for key, section, name in (("frequency", "instrument", "frequency_hz"),
-                               ("xi", "instrument", "xi"), ("window", "estimator", "window"),
-                               ("compensation", "estimator", "compensation"),
-                               ("sigma_white", "noise", "sigma_white")):
+    for key, section, name in (
+        ("frequency", "instrument", "frequency_hz"),
+        ("xi", "instrument", "xi"),
+        ("window", "estimator", "window"),
+        ("compensation", "estimator", "compensation"),
+        ("sigma_white", "noise", "sigma_white"),
+    ):
         v = getattr(args, key)
         if v is not None:
             over.setdefault(section, {})[name] = v
@@ -75,15 +81,24 @@ def _scenario(args):
         return replace(load_scenario(args.scenario, cfg), duration=args.duration)
     sc = load_scenario(None, cfg)
     T = args.duration
-    faults = () if args.clean else (
-        FaultSpec("bit_flip", probability=0.005),
-        FaultSpec("duplicate_frame", at=(0.45 * T,)),
-        FaultSpec("garbage", rate=0.5, options={"min_bytes": 1, "max_bytes": 40}),
+    faults = (
+        ()
+        if args.clean
+        else (
+            FaultSpec("bit_flip", probability=0.005),
+            FaultSpec("duplicate_frame", at=(0.45 * T,)),
+            FaultSpec("garbage", rate=0.5, options={"min_bytes": 1, "max_bytes": 40}),
+        )
     )
-    return replace(sc, name="demo", duration=T, seed=args.seed,
-                   profile=Profile(value=G * args.g, steps=((0.5 * T, 0.01),)),
-                   swing=Swing(amplitude_deg=args.amplitude, kicks=((0.92 * T, 1.0),)),
-                   faults=faults)
+    return replace(
+        sc,
+        name="demo",
+        duration=T,
+        seed=args.seed,
+        profile=Profile(value=G * args.g, steps=((0.5 * T, 0.01),)),
+        swing=Swing(amplitude_deg=args.amplitude, kicks=((0.92 * T, 1.0),)),
+        faults=faults,
+    )
 
 
 def _source(kind: str, path: str, cfg):
@@ -106,8 +121,7 @@ def check_options(args) -> None:
     check_number("--amplitude", args.amplitude, lo=0, lo_open=True, hi=90, unit="degrees")
     check_number("--g", args.g, lo=-1000, hi=1000, unit="g")
     check_number("--seed", args.seed, lo=0, hi=2**63 - 1)
-    check_number("--memory-budget", args.memory_budget, lo=0, lo_open=True, hi=1e7,
-                 unit="MB")
+    check_number("--memory-budget", args.memory_budget, lo=0, lo_open=True, hi=1e7, unit="MB")
 
 
 def run(args) -> int:
@@ -118,41 +132,62 @@ def run(args) -> int:
     K = cfg.estimator.window
     delta0 = cfg.instrument.delta0
     if args.duration < 1.5 * K * delta0:
-        raise ValueError(f"--duration {args.duration} s is shorter than 1.5 windows "
-                         f"({1.5 * K * delta0:g} s): nothing to score; use a longer duration")
+        raise ValueError(
+            f"--duration {args.duration} s is shorter than 1.5 windows "
+            f"({1.5 * K * delta0:g} s): nothing to score; use a longer duration"
+        )
     tr = SerialPty() if args.transport == "serial-pty" else SlcanPty()
     kind = "serial" if args.transport == "serial-pty" else "slcan"
     truth = Truth(sc)
-    em = Emulator(sc, tr, pacing="fast" if args.fast else "realtime", truth=truth,
-                  wait_for_host=10.0)
+    em = Emulator(
+        sc, tr, pacing="fast" if args.fast else "realtime", truth=truth, wait_for_host=10.0
+    )
     i = cfg.instrument
     hop = max(1, round(0.01 / delta0))  # 100 outputs/s
-    print(f"accel-rt {__version__} demo: emulated instrument on {tr.path} ({args.transport}), "
-          f"f = {i.frequency_hz:g} Hz, δ0 = {delta0 * 1e3:g} ms, K = {K}, ξ = {i.xi:g}, "
-          f"swing {sc.swing.amplitude_deg:g}°, compensation = {cfg.estimator.compensation}, "
-          f"{len(sc.faults)} fault kinds; host: the streaming runtime (accel-rt run), "
-          f"hop {hop}", flush=True)
+    print(
+        f"accel-rt {__version__} demo: emulated instrument on {tr.path} ({args.transport}), "
+        f"f = {i.frequency_hz:g} Hz, δ0 = {delta0 * 1e3:g} ms, K = {K}, ξ = {i.xi:g}, "
+        f"swing {sc.swing.amplitude_deg:g}°, compensation = {cfg.estimator.compensation}, "
+        f"{len(sc.faults)} fault kinds; host: the streaming runtime (accel-rt run), "
+        f"hop {hop}",
+        flush=True,
+    )
     source = _source(kind, tr.path, cfg)
-    pipeline = Pipeline(cfg.build_estimator(), hop=hop, max_gap=cfg.estimator.max_gap,
-                        index_bits=source.index_bits, angle_lsb=i.angle_lsb)
+    pipeline = Pipeline(
+        cfg.build_estimator(),
+        hop=hop,
+        max_gap=cfg.estimator.max_gap,
+        index_bits=source.index_bits,
+        angle_lsb=i.angle_lsb,
+    )
 
     def live(frame, info, sink):
         rate = info.get("rate_hz", math.nan)
         est = sink.last
         if pipeline.sliding.warming_up or est is None or not len(est):
             have = min(pipeline.sliding.filled, K)
-            a = f"{HealthState(frame.state).name.lower().replace('_', ' ')} " \
-                f"({have}/{K} samples)"
+            a = f"{HealthState(frame.state).name.lower().replace('_', ' ')} ({have}/{K} samples)"
         else:
-            a = f"a = {est.acceleration[-1]:.7f} ± {est.sigma_acceleration[-1]:.1e} m/s²  " \
+            a = (
+                f"a = {est.acceleration[-1]:.7f} ± {est.sigma_acceleration[-1]:.1e} m/s²  "
                 f"swing {math.degrees(est.amplitude[-1]):.3f}°"
+            )
         rate_s = f"{rate:7.0f}" if math.isfinite(rate) else "      —"
-        print(f"  {rate_s} samples/s  {a}  gaps {info.get('gaps', 0)}  CRC errors "
-              f"{info.get('crc_failures', 0)}  resets {info.get('resets', 0)}", flush=True)
+        print(
+            f"  {rate_s} samples/s  {a}  gaps {info.get('gaps', 0)}  CRC errors "
+            f"{info.get('crc_failures', 0)}  resets {info.get('resets', 0)}",
+            flush=True,
+        )
 
     sink = RecordingSink(on_health=live)
-    rt = Runtime(source, pipeline, [sink], health_period=1.0, max_lag=2.0,
-                 log=lambda m: print(f"  host: {m}", flush=True))
+    rt = Runtime(
+        source,
+        pipeline,
+        [sink],
+        health_period=1.0,
+        max_lag=2.0,
+        log=lambda m: print(f"  host: {m}", flush=True),
+    )
     pacing = {}
     dev_stop = threading.Event()
 

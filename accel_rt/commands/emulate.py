@@ -51,32 +51,63 @@ HELP = "run the emulated accelerometer (serial pty, slcan pty or a python-can bu
 
 def add_arguments(p):
     p.add_argument("--config", metavar="F", help="instrument TOML (default: built-in)")
-    p.add_argument("--scenario", metavar="F", help="scenario TOML (default: built-in: 1 g, 2° "
-                   "swing, no faults)")
-    p.add_argument("--transport", choices=("serial-pty", "slcan-pty", "can"),
-                   default="serial-pty", help="serial-pty (default), slcan-pty, or can "
-                   "(python-can: --interface/--channel)")
-    p.add_argument("--interface", default=None, help="python-can interface for --transport "
-                   f"can (default: {DEFAULT_INTERFACE}, reachable from other processes; "
-                   "virtual: this process only)")
-    p.add_argument("--channel", default=None, help="python-can channel (default: "
-                   f"{DEFAULT_GROUP} for udp_multicast, {VIRTUAL_CHANNEL} otherwise)")
+    p.add_argument(
+        "--scenario",
+        metavar="F",
+        help="scenario TOML (default: built-in: 1 g, 2° swing, no faults)",
+    )
+    p.add_argument(
+        "--transport",
+        choices=("serial-pty", "slcan-pty", "can"),
+        default="serial-pty",
+        help="serial-pty (default), slcan-pty, or can (python-can: --interface/--channel)",
+    )
+    p.add_argument(
+        "--interface",
+        default=None,
+        help="python-can interface for --transport "
+        f"can (default: {DEFAULT_INTERFACE}, reachable from other processes; "
+        "virtual: this process only)",
+    )
+    p.add_argument(
+        "--channel",
+        default=None,
+        help="python-can channel (default: "
+        f"{DEFAULT_GROUP} for udp_multicast, {VIRTUAL_CHANNEL} otherwise)",
+    )
     p.add_argument("--fd", action="store_true", help="CAN FD sample messages (14 per message)")
     p.add_argument("--truth", metavar="FILE", help="write the truth here (.npz or .csv)")
-    p.add_argument("--duration", type=float, metavar="S",
-                   help="seconds to run (default: the scenario's; 0 = until stopped); the "
-                   "wait for the host counts: no host within S s ends it with status 1")
-    p.add_argument("--host-timeout", type=float, metavar="S",
-                   help="give up (exit 1) when no host opened the port within S s "
-                   "(default: the duration; 0 = wait until stopped)")
-    p.add_argument("--fast", action="store_true", help="as fast as the transport accepts "
-                   "instead of real time")
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="seconds to run (default: the scenario's; 0 = until stopped); the "
+        "wait for the host counts: no host within S s ends it with status 1",
+    )
+    p.add_argument(
+        "--host-timeout",
+        type=float,
+        metavar="S",
+        help="give up (exit 1) when no host opened the port within S s "
+        "(default: the duration; 0 = wait until stopped)",
+    )
+    p.add_argument(
+        "--fast", action="store_true", help="as fast as the transport accepts instead of real time"
+    )
     p.add_argument("--link", metavar="PATH", help="keep a symlink to the current pty here")
-    p.add_argument("--no-wait", action="store_true",
-                   help="start sampling at once instead of when the host opens the port")
-    p.add_argument("--linger", type=float, default=0.0, metavar="S",
-                   help="keep the port open S seconds after the last frame (prints 'end' "
-                   "first), so a host can drain it before the pty closes")
+    p.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="start sampling at once instead of when the host opens the port",
+    )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="keep the port open S seconds after the last frame (prints 'end' "
+        "first), so a host can drain it before the pty closes",
+    )
     p.add_argument("--quiet", action="store_true", help="print only the path line")
 
 
@@ -85,26 +116,30 @@ def _can_bus(args, fd: bool):
     import can
 
     interface = args.interface or DEFAULT_INTERFACE
-    channel = args.channel or (DEFAULT_GROUP if interface == "udp_multicast"
-                               else VIRTUAL_CHANNEL)
+    channel = args.channel or (DEFAULT_GROUP if interface == "udp_multicast" else VIRTUAL_CHANNEL)
     notes = []
     try:
         bus = can.Bus(interface=interface, channel=channel, fd=fd)
     except (can.CanError, OSError, ImportError, ValueError) as exc:
         if args.interface is not None:  # asked for: say why it cannot be opened
-            raise ValueError(f"--interface {interface} --channel {channel}: cannot open the "
-                             f"bus ({exc})") from None
-        notes.append(f"emulate: python-can's {interface} bus is unavailable here ({exc}); "
-                     f"falling back to the virtual bus")
+            raise ValueError(
+                f"--interface {interface} --channel {channel}: cannot open the bus ({exc})"
+            ) from None
+        notes.append(
+            f"emulate: python-can's {interface} bus is unavailable here ({exc}); "
+            f"falling back to the virtual bus"
+        )
         interface, channel = "virtual", args.channel or VIRTUAL_CHANNEL
         bus = can.Bus(interface=interface, channel=channel, fd=fd)
     hint = f"can: python-can {interface} channel {channel}"
     if interface == "virtual":
-        notes.append(f"emulate: python-can's virtual bus is in-process only: no other process "
-                     f"can open channel {channel!r}. To attach from another process use "
-                     f"--interface {DEFAULT_INTERFACE} (then: accel-rt run -i "
-                     f"{DEFAULT_INTERFACE} -c {DEFAULT_GROUP}; needs msgpack) or --transport "
-                     f"slcan-pty (then: accel-rt run -i slcan -c PTY)")
+        notes.append(
+            f"emulate: python-can's virtual bus is in-process only: no other process "
+            f"can open channel {channel!r}. To attach from another process use "
+            f"--interface {DEFAULT_INTERFACE} (then: accel-rt run -i "
+            f"{DEFAULT_INTERFACE} -c {DEFAULT_GROUP}; needs msgpack) or --transport "
+            f"slcan-pty (then: accel-rt run -i slcan -c PTY)"
+        )
     else:
         hint += f"; attach with: accel-rt run -i {interface} -c {channel}"
     return bus, hint, notes
@@ -118,17 +153,22 @@ def run(args) -> int:
         scenario = replace(scenario, config=config)
     if args.duration is not None:
         if not args.duration >= 0 or math.isinf(args.duration):
-            raise ValueError(f"--duration {args.duration}: must be a finite number ≥ 0 "
-                             "(0: until stopped)")
+            raise ValueError(
+                f"--duration {args.duration}: must be a finite number ≥ 0 (0: until stopped)"
+            )
         scenario = replace(scenario, duration=args.duration or math.inf)
-    if args.host_timeout is not None and not (args.host_timeout >= 0
-                                              and math.isfinite(args.host_timeout)):
-        raise ValueError(f"--host-timeout {args.host_timeout}: must be a finite number ≥ 0 "
-                         "(0: wait until stopped)")
+    if args.host_timeout is not None and not (
+        args.host_timeout >= 0 and math.isfinite(args.host_timeout)
+    ):
+        raise ValueError(
+            f"--host-timeout {args.host_timeout}: must be a finite number ≥ 0 "
+            "(0: wait until stopped)"
+        )
     if args.truth and math.isinf(scenario.duration):
         raise ValueError("--truth needs a bounded --duration (the truth is kept in memory)")
-    host_timeout = scenario.duration if args.host_timeout is None else \
-        (args.host_timeout or math.inf)
+    host_timeout = (
+        scenario.duration if args.host_timeout is None else (args.host_timeout or math.inf)
+    )
     # from here on SIGINT and SIGTERM only ask the device to stop (it ends within 1 s,
     # waiting for the host or running), so nothing is left half done
     stop = threading.Event()
@@ -154,8 +194,9 @@ def _about_to_exit() -> None:
     longer-lived process (tests): its objects stay collectable there."""
     main = sys.modules.get("__main__")
     spec = getattr(main, "__spec__", None)
-    if (spec is not None and spec.name == "accel_rt.cli") or \
-            os.path.basename(sys.argv[0] if sys.argv else "") == "accel-rt":
+    if (spec is not None and spec.name == "accel_rt.cli") or os.path.basename(
+        sys.argv[0] if sys.argv else ""
+    ) == "accel-rt":
         gc.freeze()
 
 
@@ -168,8 +209,7 @@ def _emulate(args, scenario, host_timeout: float, stop: threading.Event, caught:
         hint = f"serial-pty: open {tr.path} (pyserial)"
     elif args.transport == "slcan-pty":
         tr = SlcanPty(link=args.link, fd=fd)
-        hint = (f'slcan-pty: can.Bus(interface="slcan", channel="{tr.path}", '
-                "sleep_after_open=0)")
+        hint = f'slcan-pty: can.Bus(interface="slcan", channel="{tr.path}", sleep_after_open=0)'
     else:
         bus, hint, notes = _can_bus(args, fd)
         tr = CanBusTransport(bus, fd=fd)
@@ -177,8 +217,14 @@ def _emulate(args, scenario, host_timeout: float, stop: threading.Event, caught:
     for n in notes:
         print(n, file=sys.stderr, flush=True)
     truth = Truth(scenario, record=bool(args.truth))
-    em = Emulator(scenario, tr, pacing="fast" if args.fast else "realtime", truth=truth,
-                  wait_for_host=0 if args.no_wait else host_timeout, give_up=True)
+    em = Emulator(
+        scenario,
+        tr,
+        pacing="fast" if args.fast else "realtime",
+        truth=truth,
+        wait_for_host=0 if args.no_wait else host_timeout,
+        give_up=True,
+    )
     try:
         rep = em.run(stop)
         if rep.started and args.linger > 0 and not rep.stopped:
@@ -194,11 +240,13 @@ def _emulate(args, scenario, host_timeout: float, stop: threading.Event, caught:
         if rep.stopped:  # a signal while waiting: nothing was emulated
             sig = caught[0] if caught else signal.SIGTERM
             if not args.quiet:
-                print(f"emulate: stopped by {signal.Signals(sig).name} while waiting for "
-                      f"the host on {tr.path}", file=sys.stderr)
+                print(
+                    f"emulate: stopped by {signal.Signals(sig).name} while waiting for "
+                    f"the host on {tr.path}",
+                    file=sys.stderr,
+                )
             return 128 + int(sig)
-        print(f"emulate: no host opened {tr.path} within {host_timeout:g} s",
-              file=sys.stderr)
+        print(f"emulate: no host opened {tr.path} within {host_timeout:g} s", file=sys.stderr)
         return NO_HOST
     if args.truth:
         path = truth.save(args.truth)

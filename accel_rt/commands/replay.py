@@ -58,30 +58,48 @@ def add_arguments(p):
 
     p.add_argument("inputs", nargs="+", metavar="FILE|DIR", help="captures, logs, folders")
     add_estimator_arguments(p)
-    p.add_argument("--exact", action="store_true",
-                   help="read by read through the live loop and its decoder (slow; the "
-                        "default bulk path gives the same numbers)")
+    p.add_argument(
+        "--exact",
+        action="store_true",
+        help="read by read through the live loop and its decoder (slow; the "
+        "default bulk path gives the same numbers)",
+    )
     src = p.add_argument_group("third-party sensor (DBC)")
     src.add_argument("--dbc", metavar="FILE", help="DBC describing the angle signal")
     src.add_argument("--dbc-message", metavar="NAME", help="DBC message (name or id)")
     src.add_argument("--dbc-angle", metavar="SIGNAL", help="signal with the angle")
     src.add_argument("--dbc-counter", metavar="SIGNAL", help="signal with a sample counter")
     src.add_argument("--dbc-unit", metavar="UNIT", help="angle unit if the DBC has none")
-    src.add_argument("--dbc-max-angle", type=float, metavar="RAD",
-                     help="largest |angle| accepted from the DBC signal, rad (0.5): "
-                          "beyond it, or outside the signal's DBC minimum/maximum, a sample "
-                          "is invalid (masked, counted)")
+    src.add_argument(
+        "--dbc-max-angle",
+        type=float,
+        metavar="RAD",
+        help="largest |angle| accepted from the DBC signal, rad (0.5): "
+        "beyond it, or outside the signal's DBC minimum/maximum, a sample "
+        "is invalid (masked, counted)",
+    )
     out = p.add_argument_group("outputs (with several inputs: a directory or a {name} pattern)")
     out.add_argument("--csv", metavar="F", help="every estimate as CSV")
     out.add_argument("--parquet", metavar="F", help="every estimate as Parquet (pyarrow)")
-    out.add_argument("--can-log", metavar="F", help="the Output frames as a CAN log "
-                     "(python-can writer by suffix: .blf .asc .log .trc .csv)")
-    out.add_argument("--plot", metavar="F.png", help="acceleration ± σ, amplitude, flagged "
-                     "spans, Allan deviation (matplotlib)")
+    out.add_argument(
+        "--can-log",
+        metavar="F",
+        help="the Output frames as a CAN log "
+        "(python-can writer by suffix: .blf .asc .log .trc .csv)",
+    )
+    out.add_argument(
+        "--plot",
+        metavar="F.png",
+        help="acceleration ± σ, amplitude, flagged spans, Allan deviation (matplotlib)",
+    )
     out.add_argument("--summary-json", metavar="F", help="the summary as JSON")
     out.add_argument("--jobs", type=int, default=2, help="parallel workers (2)")
-    out.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                     help="progress bar (default: on a TTY)")
+    out.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar (default: on a TTY)",
+    )
     pub = p.add_argument_group("publish the Output frames on a CAN bus (python-can)")
     pub.add_argument("--publish", action="store_true", help="send them on the bus -i/-c")
     pub.add_argument("--realtime", action="store_true", help="at the recorded pace")
@@ -89,9 +107,13 @@ def add_arguments(p):
 
 
 #: (option, attribute, extension of DIR/REL.EXT)
-_OUTPUTS = (("--csv", "csv", ".csv"), ("--parquet", "parquet", ".parquet"),
-            ("--plot", "plot", ".png"), ("--can-log", "can_log", ".blf"),
-            ("--summary-json", "summary_json", ".summary.json"))
+_OUTPUTS = (
+    ("--csv", "csv", ".csv"),
+    ("--parquet", "parquet", ".parquet"),
+    ("--plot", "plot", ".png"),
+    ("--can-log", "can_log", ".blf"),
+    ("--summary-json", "summary_json", ".summary.json"),
+)
 _CAN_WRITERS = (".asc", ".blf", ".csv", ".log", ".trc", ".mf4", ".txt")
 
 
@@ -122,8 +144,10 @@ def _plan_outputs(args, paths) -> dict:
         if many and not pattern:
             base = Path(spec)
             if base.exists() and not base.is_dir():
-                raise ValueError(f"{opt} {spec}: is a file; with several inputs give a "
-                                 "directory or a pattern with {name} or {relpath}")
+                raise ValueError(
+                    f"{opt} {spec}: is a file; with several inputs give a "
+                    "directory or a pattern with {name} or {relpath}"
+                )
             anchor = _existing_parent(base)
             _writable_dir(opt, spec, anchor)
         for p, r in zip(paths, rel, strict=True):
@@ -154,11 +178,14 @@ def _plan_outputs(args, paths) -> dict:
                 o_opt, o_in = owner[key]
                 if o_in == str(p):
                     if o_opt == opt:
-                        raise ValueError(f"{p} is given twice (its {opt} output would be "
-                                         "written twice)")
+                        raise ValueError(
+                            f"{p} is given twice (its {opt} output would be written twice)"
+                        )
                     raise ValueError(f"{o_opt} and {opt} would both write {t}")
-                raise ValueError(f"{o_in} and {p} would both write {opt} {t}; "
-                                 "name outputs after {relpath} or use a directory")
+                raise ValueError(
+                    f"{o_in} and {p} would both write {opt} {t}; "
+                    "name outputs after {relpath} or use a directory"
+                )
             owner[key] = (opt, str(p))
             plan[str(p)][attr] = str(t)
             if t.parent != fixed:
@@ -167,8 +194,9 @@ def _plan_outputs(args, paths) -> dict:
         try:
             d.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise ValueError(f"cannot create the output directory {d}: "
-                             f"{exc.strerror or exc}") from None
+            raise ValueError(
+                f"cannot create the output directory {d}: {exc.strerror or exc}"
+            ) from None
     return plan
 
 
@@ -190,20 +218,25 @@ def _writable_dir(opt: str, target: str, d: Path) -> None:
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise ValueError(f"{opt} {target}: the directory {d} is not writable "
-                         f"({exc.strerror or exc})") from None
+        raise ValueError(
+            f"{opt} {target}: the directory {d} is not writable ({exc.strerror or exc})"
+        ) from None
 
 
 def _check_can_log(t: Path) -> None:
     name = t.name.lower()
     suffix = Path(name[:-3] if name.endswith(".gz") else name).suffix
     if suffix == ".db":
-        raise ValueError(f"--can-log {t}: python-can's SQLite writer (.db) drops frames on "
-                         "stop; write .blf, .asc or .log")
+        raise ValueError(
+            f"--can-log {t}: python-can's SQLite writer (.db) drops frames on "
+            "stop; write .blf, .asc or .log"
+        )
     if suffix not in _CAN_WRITERS:
-        raise ValueError(f"--can-log {t}: python-can has no writer for "
-                         f"{suffix or 'a file without suffix'!r} (use .blf, .asc, .log, "
-                         ".trc or .csv)")
+        raise ValueError(
+            f"--can-log {t}: python-can has no writer for "
+            f"{suffix or 'a file without suffix'!r} (use .blf, .asc, .log, "
+            ".trc or .csv)"
+        )
 
 
 class _Writer:
@@ -290,35 +323,57 @@ def run(args) -> int:
         try:
             import matplotlib  # noqa: F401
         except ImportError:
-            raise ValueError("--plot needs matplotlib, which is not installed: "
-                             "pip install 'accel-rt[plot]'") from None
+            raise ValueError(
+                "--plot needs matplotlib, which is not installed: pip install 'accel-rt[plot]'"
+            ) from None
     if args.parquet:
         from ..replay.report import have_pyarrow
 
         if not have_pyarrow():
-            raise ValueError("--parquet needs pyarrow, which is not installed: "
-                             "pip install 'accel-rt[parquet]'")
+            raise ValueError(
+                "--parquet needs pyarrow, which is not installed: pip install 'accel-rt[parquet]'"
+            )
     from ..config import check_memory, load_config
 
     check_memory(load_config(args.config))  # a bad config is one sentence, before any work
     progress = args.progress if args.progress is not None else sys.stderr.isatty()
-    opt = ReplayOptions(config=args.config, hop=args.hop, max_gap=args.max_gap,
-                        exact=args.exact, dbc=args.dbc, dbc_message=args.dbc_message,
-                        dbc_angle=args.dbc_angle, dbc_counter=args.dbc_counter,
-                        dbc_unit=args.dbc_unit, dbc_max_angle=dbc_limit(args).get("max_abs_angle"),
-                        keep_outputs=bool(args.can_log or args.publish),
-                        progress=progress and not many)
+    opt = ReplayOptions(
+        config=args.config,
+        hop=args.hop,
+        max_gap=args.max_gap,
+        exact=args.exact,
+        dbc=args.dbc,
+        dbc_message=args.dbc_message,
+        dbc_angle=args.dbc_angle,
+        dbc_counter=args.dbc_counter,
+        dbc_unit=args.dbc_unit,
+        dbc_max_angle=dbc_limit(args).get("max_abs_angle"),
+        keep_outputs=bool(args.can_log or args.publish),
+        progress=progress and not many,
+    )
     if args.dbc:
         # a wrong DBC is the same sentence for every file: check it once, up front
         from ..drivers import DbcSource
 
         if not (args.dbc_message and args.dbc_angle):
             raise ValueError("--dbc needs --dbc-message and --dbc-angle")
-        DbcSource(lambda: None, args.dbc, args.dbc_message, args.dbc_angle, args.dbc_counter,
-                  args.dbc_unit, **dbc_limit(args))
+        DbcSource(
+            lambda: None,
+            args.dbc,
+            args.dbc_message,
+            args.dbc_angle,
+            args.dbc_counter,
+            args.dbc_unit,
+            **dbc_limit(args),
+        )
     writer = _Writer(args, _plan_outputs(args, paths))
-    results = replay_files(paths, opt, jobs=max(1, args.jobs),
-                           writer=None if args.publish else writer, progress=progress)
+    results = replay_files(
+        paths,
+        opt,
+        jobs=max(1, args.jobs),
+        writer=None if args.publish else writer,
+        progress=progress,
+    )
     status = 0
     for _path, res, err, nothing in results:
         if res is None:

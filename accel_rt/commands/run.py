@@ -66,26 +66,50 @@ def add_arguments(p):
     src.add_argument("--dbc-angle", metavar="SIGNAL", help="DBC signal with the angle")
     src.add_argument("--dbc-counter", metavar="SIGNAL", help="DBC signal with a sample counter")
     src.add_argument("--dbc-unit", metavar="UNIT", help="angle unit if the DBC has none")
-    src.add_argument("--dbc-max-angle", type=float, metavar="RAD",
-                     help="largest |angle| accepted from the DBC signal, rad (0.5): "
-                          "beyond it, or outside the signal's DBC minimum/maximum, a sample "
-                          "is invalid (masked, counted)")
+    src.add_argument(
+        "--dbc-max-angle",
+        type=float,
+        metavar="RAD",
+        help="largest |angle| accepted from the DBC signal, rad (0.5): "
+        "beyond it, or outside the signal's DBC minimum/maximum, a sample "
+        "is invalid (masked, counted)",
+    )
     add_estimator_arguments(p)
     out = p.add_argument_group("outputs")
-    out.add_argument("--publish", action="append", default=[], metavar="serial[:URL]|can",
-                     help="output/health frames: serial (same port), serial:URL, can")
+    out.add_argument(
+        "--publish",
+        action="append",
+        default=[],
+        metavar="serial[:URL]|can",
+        help="output/health frames: serial (same port), serial:URL, can",
+    )
     out.add_argument("--csv", metavar="F", help="write every estimate to a CSV file")
     out.add_argument("--jsonl", metavar="F", help="estimates and health as JSON lines")
     out.add_argument("--capture", metavar="F", help="record the raw input (lossless)")
-    out.add_argument("--capture-max-bytes", type=int, metavar="N",
-                     help="rotate the capture file at N bytes")
-    out.add_argument("--status", action=argparse.BooleanOptionalAction,
-                     default=None, help="live status line (default: on a TTY)")
+    out.add_argument(
+        "--capture-max-bytes", type=int, metavar="N", help="rotate the capture file at N bytes"
+    )
+    out.add_argument(
+        "--status",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="live status line (default: on a TTY)",
+    )
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument("--health-period", type=float, default=1.0, metavar="S",
-                   help="health frames and status every S seconds (1)")
-    p.add_argument("--max-lag", type=float, default=2.0, metavar="S",
-                   help="input older than S seconds is captured but not estimated (2)")
+    p.add_argument(
+        "--health-period",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="health frames and status every S seconds (1)",
+    )
+    p.add_argument(
+        "--max-lag",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="input older than S seconds is captured but not estimated (2)",
+    )
     p.add_argument("--summary-json", metavar="F", help="write the final summary as JSON")
 
 
@@ -137,8 +161,12 @@ def check_output_path(option: str, path) -> None:
 
 def _check_outputs(args) -> None:
     seen: dict = {}
-    for opt, path in (("--csv", args.csv), ("--jsonl", args.jsonl),
-                      ("--capture", args.capture), ("--summary-json", args.summary_json)):
+    for opt, path in (
+        ("--csv", args.csv),
+        ("--jsonl", args.jsonl),
+        ("--capture", args.capture),
+        ("--summary-json", args.summary_json),
+    ):
         if not path:
             continue
         check_output_path(opt, path)
@@ -153,12 +181,17 @@ def check_options(args) -> None:
     check_estimator_options(args)
     check_number("--duration", args.duration, lo=0, lo_open=True, hi=1e9, unit="s")
     check_number("--max-lag", args.max_lag, lo=0, lo_open=True, hi=86400, unit="s")
-    check_number("--health-period", args.health_period, lo=0, lo_open=True, hi=3600,
-                 unit="s")
+    check_number("--health-period", args.health_period, lo=0, lo_open=True, hi=3600, unit="s")
     check_number("--baud", args.baud, lo=1, hi=100_000_000, unit="bit/s")
-    check_number("--capture-max-bytes", args.capture_max_bytes, lo=CAPTURE_MIN_BYTES,
-                 hi=2**62, unit="bytes", why="a smaller piece holds about one read: the "
-                 "capture would open a new file for every read")
+    check_number(
+        "--capture-max-bytes",
+        args.capture_max_bytes,
+        lo=CAPTURE_MIN_BYTES,
+        hi=2**62,
+        unit="bytes",
+        why="a smaller piece holds about one read: the "
+        "capture would open a new file for every read",
+    )
     if args.dbc:
         dbc_file(args.dbc)
 
@@ -195,9 +228,16 @@ def run(args) -> int:
         if args.dbc:
             if not (args.dbc_message and args.dbc_angle):
                 raise ValueError("--dbc needs --dbc-message and --dbc-angle")
-            source = DbcSource(_bus_factory(bus_cfg), args.dbc, args.dbc_message,
-                               args.dbc_angle, args.dbc_counter, args.dbc_unit,
-                               describe=desc, **dbc_limit(args))
+            source = DbcSource(
+                _bus_factory(bus_cfg),
+                args.dbc,
+                args.dbc_message,
+                args.dbc_angle,
+                args.dbc_counter,
+                args.dbc_unit,
+                describe=desc,
+                **dbc_limit(args),
+            )
         else:
             source = CanSource(_bus_factory(bus_cfg), layout, fd, describe=desc)
     else:
@@ -231,8 +271,12 @@ def run(args) -> int:
         sinks.append(status)
         capture = None
         if args.capture:
-            capture = open_capture(args.capture, source.kind if source.kind == "serial"
-                                   else "can", args.capture_max_bytes, layout=layout)
+            capture = open_capture(
+                args.capture,
+                source.kind if source.kind == "serial" else "can",
+                args.capture_max_bytes,
+                layout=layout,
+            )
     except BaseException:
         for s in sinks:
             s.close()
@@ -254,15 +298,24 @@ def run(args) -> int:
             for w in extra:
                 w.close()
             source.close()
-            raise ValueError(f"--summary-json {args.summary_json}: cannot write it "
-                             f"({exc.strerror})") from None
+            raise ValueError(
+                f"--summary-json {args.summary_json}: cannot write it ({exc.strerror})"
+            ) from None
 
     def log(msg: str) -> None:
         status.interrupt()
         print(f"accel-rt run: {msg}", file=sys.stderr, flush=True)
 
-    rt = Runtime(source, pipeline, sinks, capture, health_period=args.health_period,
-                 duration=args.duration, max_lag=args.max_lag, log=log)
+    rt = Runtime(
+        source,
+        pipeline,
+        sinks,
+        capture,
+        health_period=args.health_period,
+        duration=args.duration,
+        max_lag=args.max_lag,
+        log=log,
+    )
     old = {s: signal.signal(s, rt.stop) for s in (signal.SIGINT, signal.SIGTERM)}
     sys.setswitchinterval(0.0001)  # the reader thread gets the GIL back quickly
     try:
@@ -294,18 +347,29 @@ def run(args) -> int:
                 json.dump(_clean(summary), summary_f, indent=1, default=_plain)
                 summary_f.write("\n")
         except OSError as exc:
-            print(f"accel-rt run: cannot write {args.summary_json}: {exc.strerror}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"accel-rt run: cannot write {args.summary_json}: {exc.strerror}",
+                file=sys.stderr,
+                flush=True,
+            )
             return EXIT_OUTPUT_FAILED
     if summary["output_failed"]:
-        print(f"accel-rt run: an output failed ({summary['output_errors']} failed "
-              f"writes), exit status {EXIT_OUTPUT_FAILED}; latest: "
-              f"{summary['output_error']}", file=sys.stderr, flush=True)
+        print(
+            f"accel-rt run: an output failed ({summary['output_errors']} failed "
+            f"writes), exit status {EXIT_OUTPUT_FAILED}; latest: "
+            f"{summary['output_error']}",
+            file=sys.stderr,
+            flush=True,
+        )
         return EXIT_OUTPUT_FAILED
     if not summary.get("samples_in"):
         why = f": {summary['stall']}" if summary.get("stall") else ""
-        print(f"accel-rt run: no data: not one sample decoded in {summary['elapsed_s']:.1f} "
-              f"s{why}; exit status {EXIT_NO_DATA}", file=sys.stderr, flush=True)
+        print(
+            f"accel-rt run: no data: not one sample decoded in {summary['elapsed_s']:.1f} "
+            f"s{why}; exit status {EXIT_NO_DATA}",
+            file=sys.stderr,
+            flush=True,
+        )
         return EXIT_NO_DATA
     return EXIT_OK
 
@@ -346,14 +410,14 @@ def _publisher(spec: str, args, source, bus_cfg, layout, fd, extra: list):
 
     if spec == "serial":
         if not isinstance(source, SerialSource):
-            raise ValueError("--publish serial answers on the serial source; use "
-                             "serial:URL for another port")
+            raise ValueError(
+                "--publish serial answers on the serial source; use serial:URL for another port"
+            )
         return SerialPublisher(source)
     if spec.startswith("serial:"):
-        url = spec[len("serial:"):]
+        url = spec[len("serial:") :]
         try:
-            port = serial.serial_for_url(url, baudrate=args.baud, timeout=0.1,
-                                         write_timeout=1.0)
+            port = serial.serial_for_url(url, baudrate=args.baud, timeout=0.1, write_timeout=1.0)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise ValueError(f"--publish {spec}: cannot open {url} ({exc})") from None
         return SerialPublisher(port, owns=True, name=spec)
@@ -364,18 +428,42 @@ def _publisher(spec: str, args, source, bus_cfg, layout, fd, extra: list):
             raise ValueError("--publish can needs a CAN bus (-i IFACE -c CHANNEL)")
         w = _BusWriter(_bus_factory(bus_cfg)(), layout, fd)
         extra.append(w)
-        return CanPublisher(w, own=True, name=f"CAN bus {bus_cfg.get('interface', '')}:"
-                            f"{bus_cfg.get('channel', '')}")
+        return CanPublisher(
+            w, own=True, name=f"CAN bus {bus_cfg.get('interface', '')}:{bus_cfg.get('channel', '')}"
+        )
     raise ValueError(f"--publish {spec!r}: use serial, serial:URL or can")
 
 
 def _print_summary(d: dict) -> None:
-    keys = ("state", "elapsed_s", "frames_ok", "crc_failures", "resyncs", "samples_in",
-            "samples_used", "samples_invalid", "samples_before_info", "samples_behind",
-            "gaps", "samples_lost", "gaps_masked", "duplicates", "out_of_order", "resets",
-            "restarts", "windows", "windows_degraded", "outputs", "reconnects",
-            "publish_errors", "capture_records", "unsupported_version", "outputs_clamped",
-            "mean_rate_hz", "jitter_rms_s")
+    keys = (
+        "state",
+        "elapsed_s",
+        "frames_ok",
+        "crc_failures",
+        "resyncs",
+        "samples_in",
+        "samples_used",
+        "samples_invalid",
+        "samples_before_info",
+        "samples_behind",
+        "gaps",
+        "samples_lost",
+        "gaps_masked",
+        "duplicates",
+        "out_of_order",
+        "resets",
+        "restarts",
+        "windows",
+        "windows_degraded",
+        "outputs",
+        "reconnects",
+        "publish_errors",
+        "capture_records",
+        "unsupported_version",
+        "outputs_clamped",
+        "mean_rate_hz",
+        "jitter_rms_s",
+    )
     parts = []
     for k in keys:
         if k in d:
@@ -383,9 +471,13 @@ def _print_summary(d: dict) -> None:
             parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
     print("accel-rt run summary: " + " ".join(parts), file=sys.stderr, flush=True)
     if d.get("samples_skipped_at_stop"):
-        print(f"accel-rt run: at the stop, {d['samples_skipped_at_stop']} samples still "
-              "queued were not estimated (counted in samples_behind, recorded as skipped "
-              "in the capture)", file=sys.stderr, flush=True)
+        print(
+            f"accel-rt run: at the stop, {d['samples_skipped_at_stop']} samples still "
+            "queued were not estimated (counted in samples_behind, recorded as skipped "
+            "in the capture)",
+            file=sys.stderr,
+            flush=True,
+        )
     outs = [_describe_output(o) for o in d.get("outputs_written", [])]
     if outs:
         print("accel-rt run outputs: " + "; ".join(outs), file=sys.stderr, flush=True)
@@ -396,9 +488,10 @@ def _describe_output(o: dict) -> str:
     if kind == "capture":
         files = o.get("files") or [o.get("file")]
         more = f" ({len(files)} files)" if len(files) > 1 else ""
-        return (f"capture {o['file']}{more}: {o['records']} records ({o['bytes']} bytes) "
-                f"written, {o['records_lost']} records ({o['bytes_lost']} bytes) lost")
+        return (
+            f"capture {o['file']}{more}: {o['records']} records ({o['bytes']} bytes) "
+            f"written, {o['records_lost']} records ({o['bytes_lost']} bytes) lost"
+        )
     if kind == "publish":
-        return (f"publish {o['file']}: {o['frames']} frames sent, {o['frames_lost']} "
-                "lost")
+        return f"publish {o['file']}: {o['frames']} frames sent, {o['frames_lost']} lost"
     return f"{kind} {o['file']}: {o['rows']} rows written, {o['rows_lost']} lost"

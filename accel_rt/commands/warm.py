@@ -28,6 +28,9 @@ def run(args) -> int:
     for module, what in jit.COMPILED_MODULES.items():
         t0 = time.perf_counter()
         jit.load_compiled(module, what)
-        print(f"accel-rt warm: {what}: ready in {time.perf_counter() - t0:.2f} s",
-              file=sys.stderr, flush=True)
+        print(
+            f"accel-rt warm: {what}: ready in {time.perf_counter() - t0:.2f} s",
+            file=sys.stderr,
+            flush=True,
+        )
     return 0

@@ -34,8 +34,10 @@ _SENSOR_IDS = [m for m in CAN_MESSAGES if m.sender == "SENSOR"]
 def protocol_filters(layout: CanLayout) -> list[dict]:
     """python-can ``can_filters`` passing only the sensor's messages of ``layout``."""
     mask = 0x1FFFFFFF if layout.extended_id else 0x7FF
-    return [{"can_id": layout.arbitration_id(m), "can_mask": mask,
-             "extended": layout.extended_id} for m in _SENSOR_IDS]
+    return [
+        {"can_id": layout.arbitration_id(m), "can_mask": mask, "extended": layout.extended_id}
+        for m in _SENSOR_IDS
+    ]
 
 
 class CanSource(SourceBase):
@@ -49,9 +51,16 @@ class CanSource(SourceBase):
     index_bits = 16
     kind = "can"
 
-    def __init__(self, bus_factory, layout: CanLayout = DEFAULT_LAYOUT, fd: bool = False,
-                 filters: list[dict] | None = None, timeout: float = 0.02,
-                 max_batch: int = 4096, describe: str = "CAN bus") -> None:
+    def __init__(
+        self,
+        bus_factory,
+        layout: CanLayout = DEFAULT_LAYOUT,
+        fd: bool = False,
+        filters: list[dict] | None = None,
+        timeout: float = 0.02,
+        max_batch: int = 4096,
+        describe: str = "CAN bus",
+    ) -> None:
         self.bus_factory = bus_factory
         self.layout = layout
         self.fd = fd
@@ -134,9 +143,11 @@ class CanSource(SourceBase):
         ids arrive (with the foreign ids seen, when the filtering is ours to see them)."""
         ids = _id_ranges(f["can_id"] for f in self.filters) if self.filters else "any id"
         if kind == "garbage":
-            return (f"frames with ids {ids} arrive on {self.describe} but none decodes as "
-                    f"accel-rt frames ({int(amount)} messages in {seconds:.0f} s): wrong "
-                    "CAN layout (base id, extended ids, FD) or protocol?")
+            return (
+                f"frames with ids {ids} arrive on {self.describe} but none decodes as "
+                f"accel-rt frames ({int(amount)} messages in {seconds:.0f} s): wrong "
+                "CAN layout (base id, extended ids, FD) or protocol?"
+            )
         if self._soft is None and self.filters:
             seen = "other ids are filtered out by the interface, not seen"
         elif self.ids_seen:
@@ -177,8 +188,11 @@ class CanSource(SourceBase):
 
     def link_stats(self) -> dict:
         s = self.decoder.stats
-        return {"frames_ok": s.frames_ok, "crc_failures": s.bad_crc,
-                "resyncs": s.counter_jumps + s.incomplete}
+        return {
+            "frames_ok": s.frames_ok,
+            "crc_failures": s.bad_crc,
+            "resyncs": s.counter_jumps + s.incomplete,
+        }
 
     def decoder_stats(self) -> dict:
         d = self.decoder.stats.as_dict()
@@ -194,8 +208,10 @@ def _software_filtering(bus) -> bool:
     in the kernel or the hardware ("Extending the BusABC class", Internal API:
     https://python-can.readthedocs.io/en/stable/internal-api.html); python-can offers no
     public way to ask whether a bus overrides it, so we compare with the base's."""
-    return isinstance(bus, can.BusABC) and \
-        getattr(type(bus), "_apply_filters", None) is can.BusABC._apply_filters
+    return (
+        isinstance(bus, can.BusABC)
+        and getattr(type(bus), "_apply_filters", None) is can.BusABC._apply_filters
+    )
 
 
 def _id_ranges(ids) -> str:

@@ -70,11 +70,32 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["SerialCapture", "CanCapture", "read_capture", "CAPTURE_MAGIC", "open_capture",
-           "LINK_LOST", "LINK_RESTORED", "CONTEXT", "SKIPPED", "FLUSH", "PIECE", "DATA",
-           "EVENT_FLAG", "CaptureScan", "CaptureEvent", "scan_capture", "CaptureError",
-           "event_value", "piece_path",
-           "rotation_set", "recording_members", "piece_number", "CAPTURE_VERSION", "plausible_time"]
+__all__ = [
+    "SerialCapture",
+    "CanCapture",
+    "read_capture",
+    "CAPTURE_MAGIC",
+    "open_capture",
+    "LINK_LOST",
+    "LINK_RESTORED",
+    "CONTEXT",
+    "SKIPPED",
+    "FLUSH",
+    "PIECE",
+    "DATA",
+    "EVENT_FLAG",
+    "CaptureScan",
+    "CaptureEvent",
+    "scan_capture",
+    "CaptureError",
+    "event_value",
+    "piece_path",
+    "rotation_set",
+    "recording_members",
+    "piece_number",
+    "CAPTURE_VERSION",
+    "plausible_time",
+]
 
 CAPTURE_MAGIC = b"ACCELRT-CAP\x00"
 CAPTURE_VERSION = 3
@@ -149,8 +170,13 @@ def rotation_set(first: Path, siblings=None) -> tuple[list[Path], list[str]]:
         if base.name in names:
             return [first], []
         stem, ext, lo = m["stem"], m["ext"], int(m["n"])
-        pieces, notes = [], [f"{base.name}, the first piece of the recording, is missing; "
-                                f"replaying from {first.name}"]
+        pieces, notes = (
+            [],
+            [
+                f"{base.name}, the first piece of the recording, is missing; "
+                f"replaying from {first.name}"
+            ],
+        )
     else:
         pc = _pycan_set(first, names)
         if pc is not None:
@@ -166,8 +192,10 @@ def rotation_set(first: Path, siblings=None) -> tuple[list[Path], list[str]]:
         if n in nums:
             pieces.append(nums[n])
         else:
-            notes.append(f"{piece_path(first.with_name(stem + ext), n).name} is missing from "
-                         f"the recording {stem + ext} (its data are a gap)")
+            notes.append(
+                f"{piece_path(first.with_name(stem + ext), n).name} is missing from "
+                f"the recording {stem + ext} (its data are a gap)"
+            )
     return pieces, notes
 
 
@@ -210,6 +238,7 @@ def recording_members(names) -> dict[str, list[str]]:
 
 
 # -- writing ---------------------------------------------------------------------------
+
 
 def _errtext(exc: BaseException) -> str:
     return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
@@ -282,8 +311,10 @@ class _Writer:
             self._failing = False
             if self.on_error is not None:
                 try:
-                    self.on_error(f"{self.what} {self.current}: writing again "
-                                  f"({self.records_lost} records lost so far)")
+                    self.on_error(
+                        f"{self.what} {self.current}: writing again "
+                        f"({self.records_lost} records lost so far)"
+                    )
                 except Exception:  # noqa: BLE001
                     pass
 
@@ -297,11 +328,14 @@ class _Writer:
         return self._q.qsize()
 
     def counts(self) -> dict:
-        return {"capture_records": self.records, "capture_bytes": self.bytes,
-                "capture_records_lost": self.records_lost,
-                "capture_bytes_lost": self.bytes_lost,
-                "capture_write_errors": self.write_errors,
-                "capture_files": len(self.files)}
+        return {
+            "capture_records": self.records,
+            "capture_bytes": self.bytes,
+            "capture_records_lost": self.records_lost,
+            "capture_bytes_lost": self.bytes_lost,
+            "capture_write_errors": self.write_errors,
+            "capture_files": len(self.files),
+        }
 
 
 def _info_frame(buf) -> bytes | None:
@@ -314,7 +348,7 @@ def _info_frame(buf) -> bytes | None:
     at = buf.rfind(pat)
     while at >= 0:
         if at + 8 <= len(buf):
-            n = int.from_bytes(buf[at + 4:at + 6], "little")
+            n = int.from_bytes(buf[at + 4 : at + 6], "little")
             end = at + 12 + n
             if n <= 1036 and end <= len(buf):
                 frame = bytes(buf[at:end])
@@ -356,8 +390,15 @@ class SerialCapture(_Writer):
         fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         if p not in self.files:
             self.files.append(p)
-        start = [_HEADER, self._record(PIECE, 0.0, self._seq, _PIECE.pack(self._n)
-                                       + self.path.name.encode("utf-8", "replace"))]
+        start = [
+            _HEADER,
+            self._record(
+                PIECE,
+                0.0,
+                self._seq,
+                _PIECE.pack(self._n) + self.path.name.encode("utf-8", "replace"),
+            ),
+        ]
         if self._info is not None:
             start.append(self._record(CONTEXT, 0.0, self._seq, self._info))
         head = b"".join(start)
@@ -389,8 +430,11 @@ class SerialCapture(_Writer):
                 self._seq += 1
                 self._scan_info(payload)
                 r = rec(DATA, t, self._seq - 1, payload)
-                if (self.max_bytes and self._piece_data
-                        and self._size + size + len(r) > self.max_bytes):
+                if (
+                    self.max_bytes
+                    and self._piece_data
+                    and self._size + size + len(r) > self.max_bytes
+                ):
                     self._flush_parts(parts, ends)
                     parts, ends, size = [], [], 0
                     try:
@@ -463,8 +507,9 @@ class SerialCapture(_Writer):
 
     def _scan_info(self, chunk) -> None:
         # the latest DeviceInfo, for the CONTEXT record of the next piece
-        if b"\xa5\x5a\x01" in chunk or (self._tail and b"\xa5\x5a\x01" in
-                                        self._tail + bytes(chunk[:64])):
+        if b"\xa5\x5a\x01" in chunk or (
+            self._tail and b"\xa5\x5a\x01" in self._tail + bytes(chunk[:64])
+        ):
             f = _info_frame(self._tail + bytes(chunk))
             if f is not None:
                 self._info = f
@@ -509,8 +554,10 @@ class CanCapture(_Writer):
         self.current = self.path
         suffix = self.path.suffix.lower()
         if suffix == ".db":
-            raise ValueError(f"{path}: .db capture is not supported (python-can's SQLite "
-                             "writer drops frames on stop); use .blf, .asc or .log")
+            raise ValueError(
+                f"{path}: .db capture is not supported (python-can's SQLite "
+                "writer drops frames on stop); use .blf, .asc or .log"
+            )
         self.max_bytes = max_bytes
         self.files = [self.path]
         self._n = 0
@@ -524,8 +571,10 @@ class CanCapture(_Writer):
             raise ValueError(f"cannot write CAN capture {path}: {_errtext(exc)}") from None
         if max_bytes and not hasattr(self._log, "file_size"):
             self._log.stop()
-            raise ValueError(f"{path}: python-can's {suffix} writer cannot rotate (it does "
-                             "not report its size); use .blf, .asc, .log, .csv or .trc")
+            raise ValueError(
+                f"{path}: python-can's {suffix} writer cannot rotate (it does "
+                "not report its size); use .blf, .asc, .log, .csv or .trc"
+            )
         self.messages = 0
         super().__init__()
 
@@ -547,7 +596,7 @@ class CanCapture(_Writer):
                 for a in range(0, n, 256):
                     if self.max_bytes and self._log.file_size() >= self.max_bytes:
                         self._rotate()
-                    part = msgs[a:a + 256]
+                    part = msgs[a : a + 256]
                     for m in part:
                         self._log.on_message_received(m)
                         if m.arbitration_id in ids:  # in the order last received
@@ -619,6 +668,7 @@ def open_capture(path, kind: str, max_bytes: int | None = None, info_ids=(), lay
 
 # -- reading ---------------------------------------------------------------------------
 
+
 def event_value(kind: int, payload: bytes):
     """What an event record's payload says (the inverse of the writer's packing):
     LINK_LOST/LINK_RESTORED the text, SKIPPED (first, last) data record numbers, FLUSH the
@@ -633,8 +683,10 @@ def event_value(kind: int, payload: bytes):
     if kind == PIECE:
         if len(payload) < _PIECE.size:
             return None
-        return (_PIECE.unpack_from(payload)[0],
-                bytes(payload[_PIECE.size:]).decode("utf-8", "replace"))
+        return (
+            _PIECE.unpack_from(payload)[0],
+            bytes(payload[_PIECE.size :]).decode("utf-8", "replace"),
+        )
     return bytes(payload)
 
 
@@ -682,13 +734,13 @@ class CaptureScan:
         offs, lens, times = self.offs, self.lens, self.times
         for k in range(a, b):
             o = offs[k]
-            yield times[k], bytes(mv[o:o + lens[k]])
+            yield times[k], bytes(mv[o : o + lens[k]])
 
     def data_stream(self, data, a: int, b: int) -> tuple[bytes, np.ndarray]:
         """The payloads of data records a … b-1 back to back, and where each ends in it."""
         mv = memoryview(data)
         lens = self.lens[a:b]
-        stream = b"".join(mv[o:o + n] for o, n in zip(self.offs[a:b], lens, strict=True))
+        stream = b"".join(mv[o : o + n] for o, n in zip(self.offs[a:b], lens, strict=True))
         return stream, np.cumsum(np.asarray(lens, dtype=np.int64))
 
     def skip(self, pos: int, to: int) -> None:
@@ -707,35 +759,43 @@ class CaptureScan:
     def defects(self) -> list[str]:
         out = []
         if self.damaged:
-            out.append(f"{self.name}: {self.damaged} damaged stretch"
-                       f"{'es' if self.damaged > 1 else ''} skipped ({self.skipped_bytes} "
-                       "bytes); the records after each were recovered")
+            out.append(
+                f"{self.name}: {self.damaged} damaged stretch"
+                f"{'es' if self.damaged > 1 else ''} skipped ({self.skipped_bytes} "
+                "bytes); the records after each were recovered"
+            )
         if self.bad_timestamps:
-            out.append(f"{self.name}: {self.bad_timestamps} records with unusable "
-                       f"timestamps (first: record {self.first_bad_timestamp}); the "
-                       "previous record's time was used")
+            out.append(
+                f"{self.name}: {self.bad_timestamps} records with unusable "
+                f"timestamps (first: record {self.first_bad_timestamp}); the "
+                "previous record's time was used"
+            )
         if self.truncated_at is not None:
-            out.append(f"{self.name} is truncated at byte {self.truncated_at} (of "
-                       f"{self.size}) after {len(self.offs)} records")
+            out.append(
+                f"{self.name} is truncated at byte {self.truncated_at} (of "
+                f"{self.size}) after {len(self.offs)} records"
+            )
         return out
 
 
 def scan_capture(data, name: str = "capture") -> CaptureScan:
     """Index every record of a serial capture held in ``data`` (bytes)."""
     L = len(data)
-    if L < HEADER_LEN or data[:len(CAPTURE_MAGIC)] != CAPTURE_MAGIC:
+    if L < HEADER_LEN or data[: len(CAPTURE_MAGIC)] != CAPTURE_MAGIC:
         raise CaptureError(f"{name}: not an accel-rt serial capture (bad header)")
     s = CaptureScan(name, size=L)
     pos = 0
     while pos < L:
-        if data[pos:pos + len(CAPTURE_MAGIC)] != CAPTURE_MAGIC or pos + HEADER_LEN > L:
+        if data[pos : pos + len(CAPTURE_MAGIC)] != CAPTURE_MAGIC or pos + HEADER_LEN > L:
             s.truncated_at = pos
             break
         version = struct.unpack_from("<H", data, pos + len(CAPTURE_MAGIC))[0]
         if version not in (1, 2, 3):
             if not s.versions:
-                raise CaptureError(f"{name}: capture format version {version} is not "
-                                   "supported (this accel-rt reads versions 1 to 3)")
+                raise CaptureError(
+                    f"{name}: capture format version {version} is not "
+                    "supported (this accel-rt reads versions 1 to 3)"
+                )
             s.damaged += 1
             nxt = data.find(CAPTURE_MAGIC, pos + 1)
             s.skipped_bytes += (L if nxt < 0 else nxt) - pos
@@ -765,7 +825,7 @@ def _v3_ok(data, pos: int, L: int):
     if end > L:
         return None
     crc = _CRC.unpack_from(data, end - 4)[0]
-    if zlib.crc32(memoryview(data)[pos:end - 4]) != crc:
+    if zlib.crc32(memoryview(data)[pos : end - 4]) != crc:
         return None
     return kind, t, seq, n, end
 
@@ -785,9 +845,10 @@ def _scan_v3(data, pos: int, s: CaptureScan, version: int) -> int:
                 s.seqs.append(seq)
             elif kind < _KINDS:
                 if kind == PIECE:
-                    s.pieces.append((len(s.offs), _PIECE.unpack_from(data, body)[0]
-                                     if n >= 4 else 0))
-                s.events.append(CaptureEvent(len(s.offs), t, kind, bytes(mv[body:body + n])))
+                    s.pieces.append(
+                        (len(s.offs), _PIECE.unpack_from(data, body)[0] if n >= 4 else 0)
+                    )
+                s.events.append(CaptureEvent(len(s.offs), t, kind, bytes(mv[body : body + n])))
             else:
                 s.unknown += 1
             pos = end
@@ -819,7 +880,7 @@ def _scan_v3(data, pos: int, s: CaptureScan, version: int) -> int:
 
 def _cut_v3(data, pos: int, L: int) -> bool:
     """A record header (or its start) whose record the end of the file cut off."""
-    tail = data[pos:pos + 4]
+    tail = data[pos : pos + 4]
     if pos + 28 > L:
         return MARKER.startswith(tail)
     mark, kind, _r1, _r2, t, seq, n = _V3.unpack_from(data, pos)
@@ -889,8 +950,7 @@ def _scan_v12(data, pos: int, s: CaptureScan, version: int) -> int:
                 if kind is None:
                     s.unknown += 1
                 else:
-                    s.events.append(CaptureEvent(len(s.offs), t, kind,
-                                                 bytes(data[pos + 13:end])))
+                    s.events.append(CaptureEvent(len(s.offs), t, kind, bytes(data[pos + 13 : end])))
             else:
                 s.times.append(t)
                 s.offs.append(pos + 12)
@@ -902,8 +962,11 @@ def _scan_v12(data, pos: int, s: CaptureScan, version: int) -> int:
             continue
         # a bad length (or the cut end): the next position that starts a plausible chain
         q = pos + 1
-        while q + 12 <= L and not _header_at(data, q) and \
-                _v12_accept(data, q, L, version, t_ref) is None:
+        while (
+            q + 12 <= L
+            and not _header_at(data, q)
+            and _v12_accept(data, q, L, version, t_ref) is None
+        ):
             q += 1
         if q + 12 > L:
             return s.stop_at(pos, L, _v12_cut(data, pos, L, version))
@@ -927,8 +990,11 @@ def _fix_times(s: CaptureScan) -> None:
         return
     t = np.asarray(s.times, float)
     bad = ~(np.isfinite(t) & (t >= 0) & (t <= MAX_TIME))
-    ev_bad = [k for k, e in enumerate(s.events) if not plausible_time(e[1])
-              and e[2] != PIECE and e[2] != CONTEXT]
+    ev_bad = [
+        k
+        for k, e in enumerate(s.events)
+        if not plausible_time(e[1]) and e[2] != PIECE and e[2] != CONTEXT
+    ]
     if not bad.any() and not ev_bad:
         return
     s.bad_timestamps = int(np.count_nonzero(bad)) + len(ev_bad)

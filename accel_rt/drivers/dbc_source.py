@@ -46,40 +46,55 @@ UNIT_TO_RAD = {
 class DbcSource(CanSource):
     kind = "dbc"
 
-    def __init__(self, bus_factory, dbc_path: str, message: str, angle_signal: str,
-                 counter_signal: str | None = None, unit: str | None = None,
-                 max_abs_angle: float | None = DEFAULT_MAX_ABS_ANGLE, **kwargs) -> None:
+    def __init__(
+        self,
+        bus_factory,
+        dbc_path: str,
+        message: str,
+        angle_signal: str,
+        counter_signal: str | None = None,
+        unit: str | None = None,
+        max_abs_angle: float | None = DEFAULT_MAX_ABS_ANGLE,
+        **kwargs,
+    ) -> None:
         try:
             self.db = cantools.database.load_file(dbc_path)
         except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
             raise ValueError(f"{dbc_path}: cannot read the DBC file ({exc})") from None
         try:
-            self.message = (self.db.get_message_by_name(message) if not message.isdigit()
-                            and not message.lower().startswith("0x")
-                            else self.db.get_message_by_frame_id(int(message, 0)))
+            self.message = (
+                self.db.get_message_by_name(message)
+                if not message.isdigit() and not message.lower().startswith("0x")
+                else self.db.get_message_by_frame_id(int(message, 0))
+            )
         except KeyError:
             raise ValueError(f"{dbc_path}: no message {message!r}") from None
         names = {s.name: s for s in self.message.signals}
         if angle_signal not in names:
-            raise ValueError(f"{self.message.name}: no signal {angle_signal!r} (signals: "
-                             f"{', '.join(names)})")
+            raise ValueError(
+                f"{self.message.name}: no signal {angle_signal!r} (signals: {', '.join(names)})"
+            )
         sig = names[angle_signal]
         u = (unit if unit is not None else (sig.unit or "")).strip()
         if u not in UNIT_TO_RAD:
-            raise ValueError(f"{self.message.name}.{angle_signal}: unit {u!r} is not an "
-                             f"angle unit ({', '.join(k for k in UNIT_TO_RAD if k)})")
+            raise ValueError(
+                f"{self.message.name}.{angle_signal}: unit {u!r} is not an "
+                f"angle unit ({', '.join(k for k in UNIT_TO_RAD if k)})"
+            )
         self.scale = UNIT_TO_RAD[u]
         self.angle_signal = angle_signal
         if max_abs_angle is not None and not (max_abs_angle > 0):  # NaN too
-            raise ValueError(f"max_abs_angle = {max_abs_angle}: must be > 0 rad (None: no "
-                             "limit)")
+            raise ValueError(f"max_abs_angle = {max_abs_angle}: must be > 0 rad (None: no limit)")
         self.max_abs_angle = math.inf if max_abs_angle is None else float(max_abs_angle)
         # the DBC range [minimum|maximum] in the signal's own unit ([0|0]: none given)
         lo, hi = sig.minimum, sig.maximum
         if lo is not None and hi is not None and lo == hi:
             lo = hi = None
-        span = abs(hi - lo) if lo is not None and hi is not None else \
-            abs(lo if lo is not None else hi or 0.0)
+        span = (
+            abs(hi - lo)
+            if lo is not None and hi is not None
+            else abs(lo if lo is not None else hi or 0.0)
+        )
         tol = 1e-9 * max(span, 1.0)  # decoding rounds: an end value itself is in range
         self.range_min = -math.inf if lo is None else float(lo) - tol
         self.range_max = math.inf if hi is None else float(hi) + tol
@@ -92,9 +107,13 @@ class DbcSource(CanSource):
         else:
             self.index_bits = 32
             self._counter_bits = 0
-        filt = [{"can_id": self.message.frame_id,
-                 "can_mask": 0x1FFFFFFF if self.message.is_extended_frame else 0x7FF,
-                 "extended": self.message.is_extended_frame}]
+        filt = [
+            {
+                "can_id": self.message.frame_id,
+                "can_mask": 0x1FFFFFFF if self.message.is_extended_frame else 0x7FF,
+                "extended": self.message.is_extended_frame,
+            }
+        ]
         super().__init__(bus_factory, filters=filt, **kwargs)
         self.frames_ok = 0
         self.decode_failures = 0
@@ -165,11 +184,15 @@ class DbcSource(CanSource):
         return self._index_u & 0xFFFF
 
     def link_stats(self) -> dict:
-        return {"frames_ok": self.frames_ok, "crc_failures": self.decode_failures,
-                "resyncs": 0}
+        return {"frames_ok": self.frames_ok, "crc_failures": self.decode_failures, "resyncs": 0}
 
     def decoder_stats(self) -> dict:
-        return {"frames_ok": self.frames_ok, "decode_failures": self.decode_failures,
-                "foreign_ids": self.foreign, "receive_errors": self.receive_errors,
-                "out_of_range": self.out_of_range, "duplicates": self.duplicates,
-                "counter_restarts": self.counter_restarts}
+        return {
+            "frames_ok": self.frames_ok,
+            "decode_failures": self.decode_failures,
+            "foreign_ids": self.foreign,
+            "receive_errors": self.receive_errors,
+            "out_of_range": self.out_of_range,
+            "duplicates": self.duplicates,
+            "counter_restarts": self.counter_restarts,
+        }

@@ -35,8 +35,9 @@ class SerialSource(SourceBase):
 
     def open(self) -> None:
         try:
-            self.port = serial.serial_for_url(self.url, baudrate=self.baudrate,
-                                              timeout=self.timeout, write_timeout=1.0)
+            self.port = serial.serial_for_url(
+                self.url, baudrate=self.baudrate, timeout=self.timeout, write_timeout=1.0
+            )
         except (serial.SerialException, OSError, ValueError) as exc:
             raise LinkError(f"cannot open serial port {self.url}: {_reason(exc)}") from None
 
@@ -97,8 +98,11 @@ class SerialSource(SourceBase):
 
     def link_stats(self) -> dict:
         s = self.decoder.stats
-        return {"frames_ok": s.frames_ok, "crc_failures": s.bad_crc + s.bad_header,
-                "resyncs": s.resyncs}
+        return {
+            "frames_ok": s.frames_ok,
+            "crc_failures": s.bad_crc + s.bad_header,
+            "resyncs": s.resyncs,
+        }
 
     def decoder_stats(self) -> dict:
         return self.decoder.stats.as_dict()

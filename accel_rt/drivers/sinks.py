@@ -25,8 +25,14 @@ from firmware_protocol import HealthState, encode_serial
 from ..interfaces import SinkBase
 from .serial_source import LinkError
 
-__all__ = ["SerialPublisher", "CanPublisher", "CsvSink", "JsonLinesSink", "StatusLine",
-           "format_status"]
+__all__ = [
+    "SerialPublisher",
+    "CanPublisher",
+    "CsvSink",
+    "JsonLinesSink",
+    "StatusLine",
+    "format_status",
+]
 
 
 class _Sink(SinkBase):
@@ -66,8 +72,14 @@ class _Publisher(_Sink):
         return bool(self.own and self.errors)
 
     def stats(self) -> dict:
-        return {"output": "publish", "file": self.name, "frames": self.frames,
-                "frames_lost": self.errors, "own": self.own, "error": self.error}
+        return {
+            "output": "publish",
+            "file": self.name,
+            "frames": self.frames,
+            "frames_lost": self.errors,
+            "own": self.own,
+            "error": self.error,
+        }
 
 
 class SerialPublisher(_Publisher):
@@ -142,8 +154,19 @@ class CanPublisher(_Publisher):
 #: (equal to ``accel_rt.replay.engine.COLUMNS``; tests/test_output_schema.py checks it).
 #: ``time``: Unix time of the host receive (``time.time()`` of the read that carried the
 #: window's newest sample, the capture record's time); floats in shortest round-trip text.
-COLUMNS = ("sample_index", "time", "alpha_h", "alpha_0h", "acceleration",
-           "sigma_acceleration", "amplitude", "phase", "flags", "missing", "delta_alpha_h")
+COLUMNS = (
+    "sample_index",
+    "time",
+    "alpha_h",
+    "alpha_0h",
+    "acceleration",
+    "sigma_acceleration",
+    "amplitude",
+    "phase",
+    "flags",
+    "missing",
+    "delta_alpha_h",
+)
 _INT_COLS = frozenset(("sample_index", "flags", "missing"))
 _NONFINITE = frozenset(("nan", "inf", "-inf"))
 
@@ -153,11 +176,18 @@ def output_columns(est, flags, t) -> dict:
     frame's flags; ``t``: per estimate, the Unix receive time). ``phase`` is
     ``arctan2(alpha_s, alpha_c)``, as replay computes it."""
     return {
-        "sample_index": est.index, "time": np.asarray(t, float), "alpha_h": est.alpha_h,
-        "alpha_0h": est.alpha_0h, "acceleration": est.acceleration,
-        "sigma_acceleration": est.sigma_acceleration, "amplitude": est.amplitude,
-        "phase": np.arctan2(est.alpha_s, est.alpha_c), "flags": flags,
-        "missing": est.missing, "delta_alpha_h": est.delta_alpha_h}
+        "sample_index": est.index,
+        "time": np.asarray(t, float),
+        "alpha_h": est.alpha_h,
+        "alpha_0h": est.alpha_0h,
+        "acceleration": est.acceleration,
+        "sigma_acceleration": est.sigma_acceleration,
+        "amplitude": est.amplitude,
+        "phase": np.arctan2(est.alpha_s, est.alpha_c),
+        "flags": flags,
+        "missing": est.missing,
+        "delta_alpha_h": est.delta_alpha_h,
+    }
 
 
 def _text(col, name: str) -> list:
@@ -236,7 +266,7 @@ def csv_bytes(cols: dict, lo: int = 0, hi: int | None = None) -> bytes:
     last = pc.binary_join_element_wise(texts[-1], pa.scalar(""), "\n")  # "x\n"
     rows = pc.binary_join_element_wise(*texts[:-1], last, ",")
     off = np.frombuffer(rows.buffers()[1], np.int32, n + 1, rows.offset * 4)
-    return rows.buffers()[2].to_pybytes()[off[0]:off[-1]]
+    return rows.buffers()[2].to_pybytes()[off[0] : off[-1]]
 
 
 def csv_header() -> str:
@@ -322,8 +352,7 @@ class _BlockFile:
                 self._count(n, is_rows)
             if self._failing:
                 self._failing = False
-                self._tell(f"{self.name}: writing again ({self.rows_lost} rows lost so "
-                           "far)")
+                self._tell(f"{self.name}: writing again ({self.rows_lost} rows lost so far)")
             return True
         # keep the whole lines written, cut the file back to the last one
         keep = data.rfind(b"\n", 0, done) + 1 if done else 0
@@ -425,9 +454,15 @@ class _BlockFile:
         self._close_fd()
 
     def stats(self) -> dict:
-        return {"output": self.what, "file": self.name, "rows": self.rows,
-                "rows_lost": self.rows_lost, "bytes": self.bytes,
-                "write_errors": self.write_errors, "error": self.error}
+        return {
+            "output": self.what,
+            "file": self.name,
+            "rows": self.rows,
+            "rows_lost": self.rows_lost,
+            "bytes": self.bytes,
+            "write_errors": self.write_errors,
+            "error": self.error,
+        }
 
 
 def _reason(exc: BaseException) -> str:
@@ -516,13 +551,22 @@ class JsonLinesSink(_FileSink):
             return
         flags = [f.flags for f in frames]
         cols = output_columns(est, flags, t_host)
-        texts = [[("null" if v in _NONFINITE else v) for v in _text(cols[k], k)]
-                 if k not in _INT_COLS else _text(cols[k], k) for k in COLUMNS]
+        texts = [
+            [("null" if v in _NONFINITE else v) for v in _text(cols[k], k)]
+            if k not in _INT_COLS
+            else _text(cols[k], k)
+            for k in COLUMNS
+        ]
         keys = self._keys
         seq = [str(f.sequence) for f in frames]
-        lines = ['{"type": "output", ' + ", ".join(map(str.__add__, keys, vals))
-                 + ', "sequence": ' + q + "}"
-                 for *vals, q in zip(*texts, seq, strict=True)]
+        lines = [
+            '{"type": "output", '
+            + ", ".join(map(str.__add__, keys, vals))
+            + ', "sequence": '
+            + q
+            + "}"
+            for *vals, q in zip(*texts, seq, strict=True)
+        ]
         self.file.add("\n".join(lines) + "\n", n)
         self.frames += n
 
@@ -551,14 +595,19 @@ def format_status(state, info: dict, last_acc: float | None) -> str:
     jit = info.get("jitter_rms_s")
     rate_s = "—" if rate is None or not math.isfinite(rate) else f"{rate:.0f} Hz"
     jit_s = "—" if jit is None or not math.isfinite(jit) else f"{jit * 1e6:.0f} µs"
-    return (f"{HealthState(state).name:<10} a={acc}  in={rate_s} jitter={jit_s}  "
-            f"gaps={info.get('gaps', 0)} lost={info.get('samples_lost', 0)} "
-            f"dup={info.get('duplicates', 0)} crc={info.get('crc_failures', 0)} "
-            f"restarts={info.get('restarts', 0)} out={info.get('outputs', 0)}"
-            + (f" behind={info['samples_behind']}" if info.get("samples_behind") else "")
-            + (f"  STALL: {info['stall']}" if info.get("stall") else "")
-            + (f"  OUTPUT FAILED ({info.get('output_errors', 0)}): {info['output_error']}"
-               if info.get("output_error") else ""))
+    return (
+        f"{HealthState(state).name:<10} a={acc}  in={rate_s} jitter={jit_s}  "
+        f"gaps={info.get('gaps', 0)} lost={info.get('samples_lost', 0)} "
+        f"dup={info.get('duplicates', 0)} crc={info.get('crc_failures', 0)} "
+        f"restarts={info.get('restarts', 0)} out={info.get('outputs', 0)}"
+        + (f" behind={info['samples_behind']}" if info.get("samples_behind") else "")
+        + (f"  STALL: {info['stall']}" if info.get("stall") else "")
+        + (
+            f"  OUTPUT FAILED ({info.get('output_errors', 0)}): {info['output_error']}"
+            if info.get("output_error")
+            else ""
+        )
+    )
 
 
 class StatusLine(_Sink):

@@ -55,8 +55,14 @@ import serial
 from can.exceptions import error_check
 from can.interfaces.slcan import slcanBus
 
-__all__ = ["BufferedSlcanBus", "STOCK_SLCAN_READS_BUFFERED", "FIRST_FIXED_RELEASE",
-           "open_can_bus", "send_messages", "slcan_bus_class"]
+__all__ = [
+    "BufferedSlcanBus",
+    "STOCK_SLCAN_READS_BUFFERED",
+    "FIRST_FIXED_RELEASE",
+    "open_can_bus",
+    "send_messages",
+    "slcan_bus_class",
+]
 
 #: The first python-can release expected to carry PR #2028's buffered read (see above).
 FIRST_FIXED_RELEASE = (4, 7, 0)
@@ -177,8 +183,13 @@ def slcan_bus_class() -> type[slcanBus]:
     return slcanBus if STOCK_SLCAN_READS_BUFFERED else BufferedSlcanBus
 
 
-def open_can_bus(channel=None, interface: str | None = None, config_context=None,
-                 ignore_config: bool = False, **kwargs) -> can.BusABC:
+def open_can_bus(
+    channel=None,
+    interface: str | None = None,
+    config_context=None,
+    ignore_config: bool = False,
+    **kwargs,
+) -> can.BusABC:
     """``can.Bus(...)``, the same arguments and configuration files, with ``slcan`` on
     :func:`slcan_bus_class` and ``slcan_buffered`` on :class:`BufferedSlcanBus` (found
     without the installed entry point)."""

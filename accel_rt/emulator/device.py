@@ -86,8 +86,14 @@ class Device:
     ``tail_guard`` s before the end no frame fault fires, so every loss is observable.
     """
 
-    def __init__(self, scenario: Scenario, max_per_unit: int = 256, truth: Truth | None = None,
-                 block: int | None = None, tail_guard: float = 0.3) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        max_per_unit: int = 256,
+        truth: Truth | None = None,
+        block: int | None = None,
+        tail_guard: float = 0.3,
+    ) -> None:
         self.scenario = scenario
         cfg = scenario.config
         self.inst = cfg.instrument
@@ -103,16 +109,24 @@ class Device:
         self.serial = scenario.device_serial
         self.interval_ns = int(round(self.inst.delta0 * 1e9))
         self.lsb_frad = int(round(self.lsb * 1e15))
-        self.schedules = {f.kind: _Schedule(f, np.random.default_rng([scenario.seed, 3, k]))
-                          for k, f in enumerate(scenario.faults)}
+        self.schedules = {
+            f.kind: _Schedule(f, np.random.default_rng([scenario.seed, 3, k]))
+            for k, f in enumerate(scenario.faults)
+        }
         self.frame_faults = [f for f in scenario.faults if f.kind in FRAME_FAULTS]
         self.epoch = 0
         self.index = 0  # wire index of the next sample
 
     # -- frames --------------------------------------------------------------------------
     def device_info(self, flags: int = 0, next_index: int | None = None) -> DeviceInfo:
-        return DeviceInfo(self.serial, self.interval_ns, self.lsb_frad, 1, flags,
-                          (self.index if next_index is None else next_index) & 0xFFFF_FFFF)
+        return DeviceInfo(
+            self.serial,
+            self.interval_ns,
+            self.lsb_frad,
+            1,
+            flags,
+            (self.index if next_index is None else next_index) & 0xFFFF_FFFF,
+        )
 
     def _counts(self, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         c = np.round(angle / self.lsb) if self.scenario.noise.quantize else angle / self.lsb
@@ -124,8 +138,9 @@ class Device:
         sc = self.scenario
         dt = self.dt
         # an unbounded run (duration inf: `emulate --duration 0`) goes on until stopped
-        end_slot = int(math.floor(sc.duration / dt + 1e-9)) if math.isfinite(sc.duration) \
-            else math.inf
+        end_slot = (
+            int(math.floor(sc.duration / dt + 1e-9)) if math.isfinite(sc.duration) else math.inf
+        )
         guard_t = sc.duration - self.tail_guard
         info_period = sc.device.info_period
         sched = self.schedules
@@ -173,9 +188,11 @@ class Device:
                             lo, hi = sch.spec.option("min_bytes"), sch.spec.option("max_bytes")
                             nbytes = int(self.rng.integers(lo, hi + 1))
                             truth.set_event(ev, nbytes=nbytes)
-                            yield Unit(max(t, stall_until), faults=[("garbage",
-                                       int(self.rng.integers(2**31)), ev, nbytes)],
-                                       epoch=self.epoch)
+                            yield Unit(
+                                max(t, stall_until),
+                                faults=[("garbage", int(self.rng.integers(2**31)), ev, nbytes)],
+                                epoch=self.epoch,
+                            )
                 if down_until >= 0 and t >= down_until:
                     yield Unit(down_until, control="reconnect", epoch=self.epoch)
                     down_until = -1.0
@@ -211,8 +228,12 @@ class Device:
                 time_us = None
                 if ts_on:
                     time_us = int(round((self.index * self.interval_ns) / 1000)) & 0xFFFF_FFFF
-                block = SampleBlock(self.index & 0xFFFF_FFFF,
-                                    tuple(int(c) for c in counts[k:k + n]), int(status), time_us)
+                block = SampleBlock(
+                    self.index & 0xFFFF_FFFF,
+                    tuple(int(c) for c in counts[k : k + n]),
+                    int(status),
+                    time_us,
+                )
                 truth.set_wire(s, n, self.epoch, self.index)
                 unit = Unit(t_last, [block], s, n, self.epoch)
                 self.index += n
@@ -253,8 +274,9 @@ class Device:
                 fire += 1
             if not fire:
                 continue
-            ev = self.truth.event(kind, unit.slot0, unit.deadline, unit.epoch,
-                                  unit.frames[0].first_index, n=unit.n)
+            ev = self.truth.event(
+                kind, unit.slot0, unit.deadline, unit.epoch, unit.frames[0].first_index, n=unit.n
+            )
             unit.faults.append((kind, int(rng.integers(2**31)), ev, 0))
             if kind == "drop_frame":
                 self.truth.mark(unit.slot0, unit.n, "dropped")

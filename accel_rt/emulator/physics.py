@@ -112,8 +112,9 @@ class Physics:
         self._rng_ar1 = np.random.default_rng([scenario.seed, 11])
         # Static events (breakpoints, scheduled kicks) and lazily drawn random kicks;
         # kicks carry Δθ'.
-        events: list[tuple[float, str, float]] = [(t, "break", 0.0)
-                                                  for t in self.profile.breakpoints()]
+        events: list[tuple[float, str, float]] = [
+            (t, "break", 0.0) for t in self.profile.breakpoints()
+        ]
         sw = scenario.swing
         for t_k, amp_deg in sw.kicks:
             events.append((t_k, "kick", self.omega * math.radians(amp_deg)))
@@ -166,6 +167,7 @@ class Physics:
             def rhs(t, y):
                 ah = float(prof.value_at(t)) / k
                 return (y[1], -two_xw * (y[1] - prof.slope_at(t) / k) - w2 * sin(y[0] - ah))
+
         return rhs
 
     def _integrate(self, t_end: float, t_eval: np.ndarray) -> np.ndarray:
@@ -173,8 +175,15 @@ class Physics:
         if t_end <= self._t:
             return np.full(t_eval.shape, self._y[0]) if t_eval.size else t_eval
         self.solver_calls += 1
-        sol = solve_ivp(self._segment_rhs(self._t), (self._t, t_end), self._y, method="DOP853",
-                        rtol=1e-11, atol=1e-14, dense_output=True)
+        sol = solve_ivp(
+            self._segment_rhs(self._t),
+            (self._t, t_end),
+            self._y,
+            method="DOP853",
+            rtol=1e-11,
+            atol=1e-14,
+            dense_output=True,
+        )
         if not sol.success:  # pragma: no cover
             raise RuntimeError(f"pendulum integration failed: {sol.message}")
         self._t = t_end

@@ -127,10 +127,22 @@ class CanLink:
                 count = max(1, nbytes // 8)
                 span = (1 << 29 if self.layout.extended_id else 1 << 11) - 1
                 for _ in range(count):
-                    cid = rng.choice([i for i in (rng.randrange(span + 1) for _ in range(8))
-                                      if not 0 <= i - self.layout.base_id < 16] or [0])
-                    out.append(CanFrame(cid, bytes(rng.randrange(256) for _ in range(8)),
-                                        False, self.layout.extended_id))
+                    cid = rng.choice(
+                        [
+                            i
+                            for i in (rng.randrange(span + 1) for _ in range(8))
+                            if not 0 <= i - self.layout.base_id < 16
+                        ]
+                        or [0]
+                    )
+                    out.append(
+                        CanFrame(
+                            cid,
+                            bytes(rng.randrange(256) for _ in range(8)),
+                            False,
+                            self.layout.extended_id,
+                        )
+                    )
                 truth.set_event(ev, messages=count)
         return out
 
@@ -164,18 +176,27 @@ class PacingReport:
         x = self.lateness
         if x.size == 0:
             return {}
-        return {"mean": float(x.mean()), "p50": float(np.percentile(x, 50)),
-                "p99": float(np.percentile(x, 99)), "p999": float(np.percentile(x, 99.9)),
-                "max": float(x.max()), "std": float(x.std())}
+        return {
+            "mean": float(x.mean()),
+            "p50": float(np.percentile(x, 50)),
+            "p99": float(np.percentile(x, 99)),
+            "p999": float(np.percentile(x, 99.9)),
+            "max": float(x.max()),
+            "std": float(x.std()),
+        }
 
     def summary(self) -> str:
         j = self.jitter()
-        s = (f"{self.samples_sent} samples in {self.units_sent} transmissions, "
-             f"{self.wall_time:.2f} s")
+        s = (
+            f"{self.samples_sent} samples in {self.units_sent} transmissions, "
+            f"{self.wall_time:.2f} s"
+        )
         if self.pacing == "realtime" and j:
-            s += (f"; rate {self.achieved_rate:.3f}/s vs nominal {self.nominal_rate:.3f}/s "
-                  f"({self.rate_error * 100:+.4f} %); lateness p50 {j['p50'] * 1e6:.0f} µs, "
-                  f"p99 {j['p99'] * 1e6:.0f} µs, max {j['max'] * 1e6:.0f} µs")
+            s += (
+                f"; rate {self.achieved_rate:.3f}/s vs nominal {self.nominal_rate:.3f}/s "
+                f"({self.rate_error * 100:+.4f} %); lateness p50 {j['p50'] * 1e6:.0f} µs, "
+                f"p99 {j['p99'] * 1e6:.0f} µs, max {j['max'] * 1e6:.0f} µs"
+            )
         if self.samples_undelivered:
             s += f"; {self.samples_undelivered} samples found no host"
         return s
@@ -194,9 +215,17 @@ class Emulator:
     watches ``stop`` (every 50 ms), so a stop request ends it promptly.
     """
 
-    def __init__(self, scenario: Scenario, transport, *, pacing: str = "realtime",
-                 truth: Truth | None = None, wait_for_host: float = 30.0,
-                 give_up: bool = False, lookahead: float = 0.5) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        transport,
+        *,
+        pacing: str = "realtime",
+        truth: Truth | None = None,
+        wait_for_host: float = 30.0,
+        give_up: bool = False,
+        lookahead: float = 0.5,
+    ) -> None:
         if pacing not in ("realtime", "fast"):
             raise ValueError(f"pacing = {pacing!r}: choose realtime or fast")
         self.scenario = scenario
@@ -287,8 +316,9 @@ class Emulator:
         rep.started = True
         old_switch = sys.getswitchinterval()
         q: queue.Queue = queue.Queue(maxsize=self._qsize)
-        producer = threading.Thread(target=self._produce, args=(q, stop), daemon=True,
-                                    name="emulator-physics")
+        producer = threading.Thread(
+            target=self._produce, args=(q, stop), daemon=True, name="emulator-physics"
+        )
         if realtime:
             sys.setswitchinterval(2e-4)
             producer.start()
@@ -385,10 +415,16 @@ class Emulator:
         rep.wall_time = time.monotonic() - mono0
         rep.lateness = np.asarray(late)
         if first_send is not None and last_send > first_send:
-            rep.achieved_rate = (last_slot - first_slot) / (last_send - first_send) \
-                if realtime else rep.samples_sent / max(rep.wall_time, 1e-9)
-        truth.meta["pacing"] = {"achieved_rate": rep.achieved_rate,
-                                "nominal_rate": rep.nominal_rate, **rep.jitter()}
+            rep.achieved_rate = (
+                (last_slot - first_slot) / (last_send - first_send)
+                if realtime
+                else rep.samples_sent / max(rep.wall_time, 1e-9)
+            )
+        truth.meta["pacing"] = {
+            "achieved_rate": rep.achieved_rate,
+            "nominal_rate": rep.nominal_rate,
+            **rep.jitter(),
+        }
         self._mark_not_sent()
         return rep
 
@@ -404,7 +440,7 @@ class Emulator:
             nbytes, unit = recent.pop()
             pending -= nbytes
             if unit.n and self.truth.record:
-                seg = self.truth.cols["status"].a[unit.slot0:unit.slot0 + unit.n]
+                seg = self.truth.cols["status"].a[unit.slot0 : unit.slot0 + unit.n]
                 seg[seg == LOST["sent"]] = LOST["in_flight"]
             for _, _, ev, _ in unit.faults:
                 self.truth.set_event(ev, delivered=False)
@@ -413,7 +449,7 @@ class Emulator:
     def _mark_undelivered(self, unit: Unit) -> None:
         st = self.truth.cols["status"].a if self.truth.record else None
         if st is not None:
-            seg = st[unit.slot0:unit.slot0 + unit.n]
+            seg = st[unit.slot0 : unit.slot0 + unit.n]
             seg[seg == LOST["sent"]] = LOST["no_host"]
         for _, _, ev, _ in unit.faults:
             self.truth.set_event(ev, delivered=False)

@@ -64,8 +64,20 @@ from pathlib import Path
 
 from ..config import DEFAULT, Config, ConfigError, from_dict, read_toml
 
-__all__ = ["FAULT_KINDS", "FAULT_KEYS", "FRAME_FAULTS", "Device", "Profile", "Swing",
-           "SensorNoise", "FaultSpec", "Phase", "Scenario", "load_scenario", "scenario_from_dict"]
+__all__ = [
+    "FAULT_KINDS",
+    "FAULT_KEYS",
+    "FRAME_FAULTS",
+    "Device",
+    "Profile",
+    "Swing",
+    "SensorNoise",
+    "FaultSpec",
+    "Phase",
+    "Scenario",
+    "load_scenario",
+    "scenario_from_dict",
+]
 
 #: Faults applied to one sample frame (or CAN message) each.
 FRAME_FAULTS = ("bit_flip", "dropped_bytes", "drop_frame", "duplicate_frame")
@@ -158,8 +170,11 @@ class Scenario:
 
     @property
     def device_serial(self) -> int:
-        return self.device.serial if self.device.serial is not None \
+        return (
+            self.device.serial
+            if self.device.serial is not None
             else self.config.instrument.device_serial
+        )
 
     def fault(self, kind: str) -> FaultSpec | None:
         return next((f for f in self.faults if f.kind == kind), None)
@@ -168,12 +183,14 @@ class Scenario:
         """The [[phases]] given, or phases split at every step and ramp corner."""
         if self.phases:
             return self.phases
-        cuts = sorted({t for t, _ in self.profile.steps}
-                      | {t for r in self.profile.ramps for t in r[:2]})
+        cuts = sorted(
+            {t for t, _ in self.profile.steps} | {t for r in self.profile.ramps for t in r[:2]}
+        )
         cuts = [c for c in cuts if 0 < c < self.duration]
         edges = [0.0, *cuts, self.duration]
-        return tuple(Phase(f"{a:g}–{b:g} s", a, b) for a, b in zip(edges, edges[1:], strict=False)
-                     if b > a)
+        return tuple(
+            Phase(f"{a:g}–{b:g} s", a, b) for a, b in zip(edges, edges[1:], strict=False) if b > a
+        )
 
     def with_config(self, config: Config) -> Scenario:
         """The scenario on another instrument config (noise follows unless overridden)."""
@@ -185,8 +202,11 @@ def _err(key, value, reason):
 
 
 def _num(key, v, *, lo=None, hi=None, lo_open=False, integer=False):
-    if isinstance(v, bool) or not isinstance(v, int | float) or (
-            integer and not isinstance(v, int)):
+    if (
+        isinstance(v, bool)
+        or not isinstance(v, int | float)
+        or (integer and not isinstance(v, int))
+    ):
         raise _err(key, v, "must be an integer" if integer else "must be a number")
     if not math.isfinite(v):
         raise _err(key, v, "must be finite")
@@ -199,8 +219,11 @@ def _num(key, v, *, lo=None, hi=None, lo_open=False, integer=False):
 
 def _rows(key, v, width):
     if not isinstance(v, list) or not all(
-            isinstance(r, list) and len(r) == width
-            and all(isinstance(x, int | float) and not isinstance(x, bool) for x in r) for r in v):
+        isinstance(r, list)
+        and len(r) == width
+        and all(isinstance(x, int | float) and not isinstance(x, bool) for x in r)
+        for r in v
+    ):
         raise _err(key, v, f"must be a list of [{', '.join(['number'] * width)}] rows")
     return tuple(tuple(float(x) for x in r) for r in v)
 
@@ -234,15 +257,19 @@ def _read_csv(path: Path, key: str):
     return tuple(t), tuple(a)
 
 
-def scenario_from_dict(data: dict, source: str = "<dict>", base_dir: Path | None = None,
-                       config: Config = DEFAULT) -> Scenario:
+def scenario_from_dict(
+    data: dict, source: str = "<dict>", base_dir: Path | None = None, config: Config = DEFAULT
+) -> Scenario:
     """Build and validate a Scenario from a parsed TOML document."""
     top = {"scenario", "config", "device", "profile", "swing", "noise", "faults", "phases"}
     for k in data:
         if k not in top:
             raise ConfigError(f"{k}: unknown section in {source} (known: {', '.join(sorted(top))})")
-    s = _table("scenario", data.get("scenario", {}),
-               ("name", "description", "duration", "seed", "transport"))
+    s = _table(
+        "scenario",
+        data.get("scenario", {}),
+        ("name", "description", "duration", "seed", "transport"),
+    )
     transport = s.get("transport", "serial-pty")
     if transport not in ("serial-pty", "slcan-pty"):
         raise _err("scenario.transport", transport, "choose serial-pty or slcan-pty")
@@ -250,15 +277,19 @@ def scenario_from_dict(data: dict, source: str = "<dict>", base_dir: Path | None
     duration = _num("scenario.duration", s.get("duration", 10.0), lo=0, lo_open=True)
     seed = _num("scenario.seed", s.get("seed", 1), lo=0, integer=True)
     if "config" in data:
-        config = from_dict(_table("config", data["config"], ("instrument", "noise", "estimator",
-                                                           "protocol")),
-                           f"{source} [config]", base=config)
+        config = from_dict(
+            _table("config", data["config"], ("instrument", "noise", "estimator", "protocol")),
+            f"{source} [config]",
+            base=config,
+        )
     d = _table("device", data.get("device", {}), Device.__dataclass_fields__)
     dev = Device(
-        serial=None if "serial" not in d else _num("device.serial", d["serial"], lo=0,
-                                                   hi=2**32 - 1, integer=True),
-        samples_per_frame=_num("device.samples_per_frame", d.get("samples_per_frame", 10),
-                               lo=1, hi=256, integer=True),
+        serial=None
+        if "serial" not in d
+        else _num("device.serial", d["serial"], lo=0, hi=2**32 - 1, integer=True),
+        samples_per_frame=_num(
+            "device.samples_per_frame", d.get("samples_per_frame", 10), lo=1, hi=256, integer=True
+        ),
         info_period=_num("device.info_period", d.get("info_period", 1.0), lo=0, lo_open=True),
         clock_ppm=_num("device.clock_ppm", d.get("clock_ppm", 0.0), lo=-1e5, hi=1e5),
         boot_time=_num("device.boot_time", d.get("boot_time", 0.05), lo=0),
@@ -275,8 +306,13 @@ def scenario_from_dict(data: dict, source: str = "<dict>", base_dir: Path | None
         if not path.is_absolute() and base_dir is not None:
             path = base_dir / path
         table = _read_csv(path, "profile.csv")
-    prof = Profile(_num("profile.value", p.get("value", 9.80665)),
-                   _rows("profile.steps", p.get("steps", []), 2), ramps, p.get("csv", ""), table)
+    prof = Profile(
+        _num("profile.value", p.get("value", 9.80665)),
+        _rows("profile.steps", p.get("steps", []), 2),
+        ramps,
+        p.get("csv", ""),
+        table,
+    )
     w = _table("swing", data.get("swing", {}), Swing.__dataclass_fields__)
     swing = Swing(
         _num("swing.amplitude_deg", w.get("amplitude_deg", 2.0), lo=0, hi=30),
@@ -302,7 +338,8 @@ def scenario_from_dict(data: dict, source: str = "<dict>", base_dir: Path | None
         spec = _table(key, spec, ("probability", "rate", "at", *extra))
         at = spec.get("at", [])
         if not isinstance(at, list) or not all(
-                isinstance(x, int | float) and not isinstance(x, bool) and x >= 0 for x in at):
+            isinstance(x, int | float) and not isinstance(x, bool) and x >= 0 for x in at
+        ):
             raise _err(f"{key}.at", at, "must be a list of times ≥ 0 (s)")
         opts = {}
         for k2, default in extra.items():
@@ -313,18 +350,26 @@ def scenario_from_dict(data: dict, source: str = "<dict>", base_dir: Path | None
                         raise _err(f"{key}.{k2}", v, "must be true or false")
                     opts[k2] = v
                 else:
-                    opts[k2] = _num(f"{key}.{k2}", v, lo=0, lo_open=True,
-                                    integer=isinstance(default, int))
-        fs = FaultSpec(kind, _num(f"{key}.probability", spec.get("probability", 0.0), lo=0, hi=1),
-                       _num(f"{key}.rate", spec.get("rate", 0.0), lo=0),
-                       tuple(float(x) for x in sorted(at)), opts)
+                    opts[k2] = _num(
+                        f"{key}.{k2}", v, lo=0, lo_open=True, integer=isinstance(default, int)
+                    )
+        fs = FaultSpec(
+            kind,
+            _num(f"{key}.probability", spec.get("probability", 0.0), lo=0, hi=1),
+            _num(f"{key}.rate", spec.get("rate", 0.0), lo=0),
+            tuple(float(x) for x in sorted(at)),
+            opts,
+        )
         if kind in ("garbage",) and fs.option("min_bytes") > fs.option("max_bytes"):
             raise _err(f"{key}.min_bytes", fs.option("min_bytes"), "must be ≤ max_bytes")
         if not (fs.probability or fs.rate or fs.at):
             raise ConfigError(f"{key}: give probability, rate or at (the fault never fires)")
         if kind not in FRAME_FAULTS and fs.probability:
-            raise _err(f"{key}.probability", fs.probability,
-                       "only frame faults have a per-frame probability; use rate or at")
+            raise _err(
+                f"{key}.probability",
+                fs.probability,
+                "only frame faults have a per-frame probability; use rate or at",
+            )
         faults.append(fs)
     phases = []
     ph = data.get("phases", [])
@@ -337,8 +382,21 @@ def scenario_from_dict(data: dict, source: str = "<dict>", base_dir: Path | None
         if end <= start:
             raise _err(f"phases[{k}].end", end, f"must be > start = {start:g}")
         phases.append(Phase(str(item.get("name", f"phase {k + 1}")), start, end))
-    scen = Scenario(str(name), str(s.get("description", "")), duration, seed, config, dev, prof,
-                    swing, noise, tuple(faults), tuple(phases), source, transport)
+    scen = Scenario(
+        str(name),
+        str(s.get("description", "")),
+        duration,
+        seed,
+        config,
+        dev,
+        prof,
+        swing,
+        noise,
+        tuple(faults),
+        tuple(phases),
+        source,
+        transport,
+    )
     _check_device(scen)
     return scen
 
@@ -347,12 +405,16 @@ def _check_device(s: Scenario) -> None:
     inst = s.config.instrument
     ns = inst.delta0 * 1e9
     if abs(ns - round(ns)) > 1e-6 * ns or round(ns) >= 2**32:
-        raise _err("instrument.delta0", inst.delta0,
-                   "the device sends δ0 in whole nanoseconds (uint32)")
+        raise _err(
+            "instrument.delta0", inst.delta0, "the device sends δ0 in whole nanoseconds (uint32)"
+        )
     fr = inst.angle_lsb * 1e15
     if abs(fr - round(fr)) > 1e-6 * fr or not 1 <= round(fr) < 2**32:
-        raise _err("instrument.angle_lsb", inst.angle_lsb,
-                   "the device sends the LSB in whole femtoradians (uint32)")
+        raise _err(
+            "instrument.angle_lsb",
+            inst.angle_lsb,
+            "the device sends the LSB in whole femtoradians (uint32)",
+        )
 
 
 def load_scenario(path: str | Path | None, config: Config = DEFAULT) -> Scenario:

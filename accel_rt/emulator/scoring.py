@@ -35,11 +35,20 @@ from ..interfaces import SinkBase
 from .device import LOST
 from .truth import TruthData
 
-__all__ = ["HostRecord", "score", "format_report", "decode_outputs", "account_faults",
-           "faults_accounted", "map_slots", "RecordingSink"]
+__all__ = [
+    "HostRecord",
+    "score",
+    "format_report",
+    "decode_outputs",
+    "account_faults",
+    "faults_accounted",
+    "map_slots",
+    "RecordingSink",
+]
 
-_DESTROYED = {LOST[k] for k in ("corrupted", "dropped", "disconnected", "stalled", "no_host",
-                                "in_flight")}
+_DESTROYED = {
+    LOST[k] for k in ("corrupted", "dropped", "disconnected", "stalled", "no_host", "in_flight")
+}
 _LINK_DOWN = {LOST[k] for k in ("disconnected", "in_flight", "no_host")}
 
 
@@ -80,8 +89,9 @@ class HostRecord:
                     health.append((t, f))
         summary = dict(summary)
         decoder = summary.pop("decoder", {}) or {}
-        return cls(b"".join(wire), np.asarray(times, dtype=float), health, summary, decoder,
-                   index_bits)
+        return cls(
+            b"".join(wire), np.asarray(times, dtype=float), health, summary, decoder, index_bits
+        )
 
     @property
     def outputs(self) -> list[OutputFrame]:
@@ -126,7 +136,7 @@ def map_slots(truth: TruthData, sample_index: np.ndarray, bits: int) -> np.ndarr
     out = np.full(sample_index.size, -1, dtype=np.int64)
     prev = -1
     for n in range(sample_index.size):
-        cand = slots_sorted[lo[n]:hi[n]]
+        cand = slots_sorted[lo[n] : hi[n]]
         j = int(np.searchsorted(cand, prev, "right"))
         if j < cand.size:
             prev = out[n] = int(cand[j])
@@ -136,22 +146,51 @@ def map_slots(truth: TruthData, sample_index: np.ndarray, bits: int) -> np.ndarr
 def _stats(err: np.ndarray) -> dict:
     if err.size == 0:
         return {"n": 0}
-    return {"n": int(err.size), "bias": float(err.mean()), "rms": float(np.sqrt(np.mean(err**2))),
-            "max": float(np.max(np.abs(err)))}
+    return {
+        "n": int(err.size),
+        "bias": float(err.mean()),
+        "rms": float(np.sqrt(np.mean(err**2))),
+        "max": float(np.max(np.abs(err))),
+    }
 
 
 def _pct(x: np.ndarray) -> dict:
     if x.size == 0:
         return {"n": 0}
-    return {"n": int(x.size), "p50": float(np.percentile(x, 50)),
-            "p99": float(np.percentile(x, 99)), "max": float(x.max())}
+    return {
+        "n": int(x.size),
+        "p50": float(np.percentile(x, 50)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(x.max()),
+    }
 
 
-_SHOWN = ("state", "frames_ok", "crc_failures", "resyncs", "samples_in", "samples_used",
-          "samples_invalid", "samples_before_info", "samples_behind", "gaps", "samples_lost",
-          "gaps_masked", "duplicates", "out_of_order", "resets", "restarts", "windows",
-          "windows_degraded", "outputs", "outputs_clamped", "unsupported_version",
-          "link_failures", "reconnects", "publish_errors")
+_SHOWN = (
+    "state",
+    "frames_ok",
+    "crc_failures",
+    "resyncs",
+    "samples_in",
+    "samples_used",
+    "samples_invalid",
+    "samples_before_info",
+    "samples_behind",
+    "gaps",
+    "samples_lost",
+    "gaps_masked",
+    "duplicates",
+    "out_of_order",
+    "resets",
+    "restarts",
+    "windows",
+    "windows_degraded",
+    "outputs",
+    "outputs_clamped",
+    "unsupported_version",
+    "link_failures",
+    "reconnects",
+    "publish_errors",
+)
 
 
 def score(truth: TruthData, host: HostRecord, scenario, window: int) -> dict:
@@ -163,9 +202,9 @@ def score(truth: TruthData, host: HostRecord, scenario, window: int) -> dict:
     idx = np.array([f.sample_index for f in frames], dtype=np.int64)
     slots = map_slots(truth, idx, host.index_bits)
     t_out = np.asarray(host.times, dtype=float)
-    report["output_frames_match"] = bool(t_out.size == len(frames)
-                                         and int(host.counters.get("outputs", len(frames)))
-                                         == len(frames))
+    report["output_frames_match"] = bool(
+        t_out.size == len(frames) and int(host.counters.get("outputs", len(frames))) == len(frames)
+    )
     if t_out.size != len(frames):
         t_out = np.full(len(frames), np.nan)
     flags = np.array([f.flags for f in frames], dtype=int)
@@ -186,8 +225,9 @@ def score(truth: TruthData, host: HostRecord, scenario, window: int) -> dict:
     err = accel - true_win
     t_end = a["t"][np.clip(s_ok, 0, nslots - 1)]
     t_start = a["t"][np.clip(s_ok - window + 1, 0, nslots - 1)]
-    cuts = sorted({t for t, _ in scenario.profile.steps}
-                  | {t for r in scenario.profile.ramps for t in r[:2]})
+    cuts = sorted(
+        {t for t, _ in scenario.profile.steps} | {t for r in scenario.profile.ramps for t in r[:2]}
+    )
     straddle = np.zeros(slots.size, dtype=bool)
     for c in cuts:
         straddle |= (t_start < c) & (t_end >= c)
@@ -200,16 +240,24 @@ def score(truth: TruthData, host: HostRecord, scenario, window: int) -> dict:
     phases = []
     for ph in scenario.scoring_phases():
         inside = (t_start >= ph.start) & (t_end < ph.end) & ~straddle_or_kick
-        row = {"phase": ph.name, "start": ph.start, "end": ph.end,
-               "clean": _stats(err[clean & inside]), "degraded": _stats(err[degraded & inside])}
+        row = {
+            "phase": ph.name,
+            "start": ph.start,
+            "end": ph.end,
+            "clean": _stats(err[clean & inside]),
+            "degraded": _stats(err[degraded & inside]),
+        }
         phases.append(row)
     report["phases"] = phases
     report["all_clean"] = _stats(err[clean & ~straddle_or_kick])
     report["transition_outputs"] = int(np.sum(tracking & straddle))
-    report["flags"] = {"warming_up": int(np.sum((flags & OutputFlags.WARMING_UP) != 0)),
-                       "estimates": int(np.sum(tracking)), "degraded": int(np.sum(degraded)),
-                       "gap_degraded": int(np.sum((flags & OutputFlags.GAP_DEGRADED) != 0)),
-                       "fault": int(np.sum((flags & OutputFlags.FAULT) != 0))}
+    report["flags"] = {
+        "warming_up": int(np.sum((flags & OutputFlags.WARMING_UP) != 0)),
+        "estimates": int(np.sum(tracking)),
+        "degraded": int(np.sum(degraded)),
+        "gap_degraded": int(np.sum((flags & OutputFlags.GAP_DEGRADED) != 0)),
+        "fault": int(np.sum((flags & OutputFlags.FAULT) != 0)),
+    }
     sig = sigma[clean]
     report["sigma_reported"] = float(np.median(sig)) if sig.size else None
     # -- latency ---------------------------------------------------------------------------
@@ -225,8 +273,7 @@ def score(truth: TruthData, host: HostRecord, scenario, window: int) -> dict:
     return report
 
 
-def account_faults(truth: TruthData, host: HostRecord, scenario, *, slots=None,
-                   times=None) -> dict:
+def account_faults(truth: TruthData, host: HostRecord, scenario, *, slots=None, times=None) -> dict:
     """Per fault kind: injected, accounted, and how; plus the lost-sample count check.
 
     ``slots``/``times``: the outputs' truth slots and host times (from :func:`score`;
@@ -238,8 +285,9 @@ def account_faults(truth: TruthData, host: HostRecord, scenario, *, slots=None,
     is_can = host.index_bits == 16
     if slots is None:
         frames = host.outputs
-        slots = map_slots(truth, np.array([f.sample_index for f in frames], np.int64),
-                          host.index_bits)
+        slots = map_slots(
+            truth, np.array([f.sample_index for f in frames], np.int64), host.index_bits
+        )
         times = np.asarray(host.times, dtype=float)
     # samples the host can see missing: destroyed on a live link, with a sample of the same
     # epoch delivered before and after (a loss at the very end of an epoch is invisible)
@@ -250,15 +298,26 @@ def account_faults(truth: TruthData, host: HostRecord, scenario, *, slots=None,
         last_recv[int(e)] = int(np.max(np.nonzero(delivered & (ep == e))[0]))
     destroyed = np.isin(st, list(_DESTROYED - _LINK_DOWN)) & (idx >= 0)
     where = np.nonzero(destroyed)[0]
-    observable = np.array([first_recv <= s < last_recv.get(int(e), -1)
-                           for s, e in zip(where, ep[where], strict=True)], dtype=bool)
+    observable = np.array(
+        [
+            first_recv <= s < last_recv.get(int(e), -1)
+            for s, e in zip(where, ep[where], strict=True)
+        ],
+        dtype=bool,
+    )
     dev_lost = int(np.sum(observable))
     link_down = int(np.sum(np.isin(st, list(_LINK_DOWN)) & (idx >= 0)))
     host_lost = int(c.get("samples_lost", 0))
     lost_ok = host_lost == dev_lost
-    out: dict = {"lost_samples": {"device_destroyed": dev_lost, "host_counted": host_lost,
-                                  "while_link_down": link_down,
-                                  "difference": host_lost - dev_lost, "ok": bool(lost_ok)}}
+    out: dict = {
+        "lost_samples": {
+            "device_destroyed": dev_lost,
+            "host_counted": host_lost,
+            "while_link_down": link_down,
+            "difference": host_lost - dev_lost,
+            "ok": bool(lost_ok),
+        }
+    }
     kinds = {}
     for e in truth.events:
         if e["kind"] == "kick" or e.get("delivered") is False:
@@ -311,9 +370,12 @@ def account_faults(truth: TruthData, host: HostRecord, scenario, *, slots=None,
                     row["accounted"] = 0
                 # accel-rt run's CanSource sets id filters (python-can applies them), so
                 # foreign ids never reach its decoder; an unfiltered host counts them
-                row["how"] = (f"foreign_ids = {fid} ≥ {msgs} messages" if fid else
-                              f"{msgs} foreign-id messages dropped by the host's CAN id "
-                              f"filters, none reached the decoder")
+                row["how"] = (
+                    f"foreign_ids = {fid} ≥ {msgs} messages"
+                    if fid
+                    else f"{msgs} foreign-id messages dropped by the host's CAN id "
+                    f"filters, none reached the decoder"
+                )
             else:
                 row["accounted"] = len(evs) if bytes_ok else 0
                 row["how"] = bytes_how
@@ -356,27 +418,35 @@ def _no_data_periods(health) -> int:
 def faults_accounted(report: dict) -> bool:
     """Every injected fault of the report accounted for (and the lost-sample count)."""
     fa = report["faults"]
-    return bool(fa["lost_samples"]["ok"] and all(
-        row["ok"] for k, row in fa.items() if k != "lost_samples"))
+    return bool(
+        fa["lost_samples"]["ok"] and all(row["ok"] for k, row in fa.items() if k != "lost_samples")
+    )
 
 
 def _frame_damage(kinds: dict, e: dict) -> set:
     """The frame-fault kinds that hit the same frame as event e."""
     key = (e["epoch"], e["slot"])
-    return {k for k in ("bit_flip", "dropped_bytes", "drop_frame", "duplicate_frame")
-            for x in kinds.get(k, []) if (x["epoch"], x["slot"]) == key}
+    return {
+        k
+        for k in ("bit_flip", "dropped_bytes", "drop_frame", "duplicate_frame")
+        for x in kinds.get(k, [])
+        if (x["epoch"], x["slot"]) == key
+    }
 
 
 def format_report(r: dict, unit: str = "m/s²") -> str:
     """The report as text lines."""
-    lines = [f"scenario {r['scenario']}: {r['outputs']} output frames "
-             f"(decoded with firmware_protocol{'' if r['output_frames_match'] else ', MISMATCH'})"]
+    lines = [
+        f"scenario {r['scenario']}: {r['outputs']} output frames "
+        f"(decoded with firmware_protocol{'' if r['output_frames_match'] else ', MISMATCH'})"
+    ]
 
     def fmt(s):
         if not s.get("n"):
             return "—"
-        return (f"n {s['n']:5d}  bias {s['bias']:+.2e}  RMS {s['rms']:.2e}  "
-                f"max {s['max']:.2e} {unit}")
+        return (
+            f"n {s['n']:5d}  bias {s['bias']:+.2e}  RMS {s['rms']:.2e}  max {s['max']:.2e} {unit}"
+        )
 
     lines.append("  accuracy (estimate − true window mean), TRACKING/GAP_DEGRADED outputs:")
     for ph in r["phases"]:
@@ -387,23 +457,31 @@ def format_report(r: dict, unit: str = "m/s²") -> str:
     if r["kicked"].get("n"):
         lines.append(f"    {'windows with a kick':<22} any      {fmt(r['kicked'])}")
     f = r["flags"]
-    lines.append(f"  flags: estimates {f['estimates']}, degraded {f['degraded']} "
-                 f"(gap {f['gap_degraded']}, fault {f['fault']}), warming up {f['warming_up']}, "
-                 f"transition windows {r['transition_outputs']}")
+    lines.append(
+        f"  flags: estimates {f['estimates']}, degraded {f['degraded']} "
+        f"(gap {f['gap_degraded']}, fault {f['fault']}), warming up {f['warming_up']}, "
+        f"transition windows {r['transition_outputs']}"
+    )
     if "latency" in r and r["latency"].get("n"):
         L = r["latency"]
-        lines.append(f"  latency sample → output frame: p50 {L['p50'] * 1e3:.2f} ms, "
-                     f"p99 {L['p99'] * 1e3:.2f} ms, max {L['max'] * 1e3:.2f} ms")
+        lines.append(
+            f"  latency sample → output frame: p50 {L['p50'] * 1e3:.2f} ms, "
+            f"p99 {L['p99'] * 1e3:.2f} ms, max {L['max'] * 1e3:.2f} ms"
+        )
     lines.append("  host counters: " + ", ".join(f"{k} {v}" for k, v in r["counters"].items()))
     lines.append("  decoder: " + ", ".join(f"{k} {v}" for k, v in r["decoder"].items()))
     fa = r["faults"]
     ls = fa["lost_samples"]
-    lines.append(f"  lost samples: device destroyed {ls['device_destroyed']}, host counted "
-                 f"{ls['host_counted']} (besides {ls['while_link_down']} sent while the link "
-                 f"was down) → {'OK' if ls['ok'] else 'MISMATCH'}")
+    lines.append(
+        f"  lost samples: device destroyed {ls['device_destroyed']}, host counted "
+        f"{ls['host_counted']} (besides {ls['while_link_down']} sent while the link "
+        f"was down) → {'OK' if ls['ok'] else 'MISMATCH'}"
+    )
     for kind, row in fa.items():
         if kind == "lost_samples":
             continue
-        lines.append(f"  fault {kind:<16} injected {row['injected']:4d}  accounted "
-                     f"{row['accounted']:4d}  {'OK' if row['ok'] else 'MISSING'}  ({row['how']})")
+        lines.append(
+            f"  fault {kind:<16} injected {row['injected']:4d}  accounted "
+            f"{row['accounted']:4d}  {'OK' if row['ok'] else 'MISSING'}  ({row['how']})"
+        )
     return "\n".join(lines)

@@ -44,8 +44,17 @@ from firmware_protocol import (
 
 from ..interfaces import TransportBase
 
-__all__ = ["SerialPty", "SlcanPty", "CanBusTransport", "MemorySerial", "MemoryCan",
-           "FD_LENGTHS", "fd_dlc", "slcan_line", "parse_slcan_frame"]
+__all__ = [
+    "SerialPty",
+    "SlcanPty",
+    "CanBusTransport",
+    "MemorySerial",
+    "MemoryCan",
+    "FD_LENGTHS",
+    "fd_dlc",
+    "slcan_line",
+    "parse_slcan_frame",
+]
 
 #: CAN FD payload lengths and their DLC codes.
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -76,12 +85,12 @@ def parse_slcan_frame(line: str) -> CanFrame | None:
         ext = c in "TDB"
         fd = c in "dDbB"
         w = 8 if ext else 3
-        can_id = int(line[1:1 + w], 16)
+        can_id = int(line[1 : 1 + w], 16)
         code = int(line[1 + w], 16)
         n = FD_LENGTHS[code] if fd else code
         if not fd and n > 8:
             return None
-        hexdata = line[2 + w:]
+        hexdata = line[2 + w :]
         if len(hexdata) != 2 * n:
             return None
         return CanFrame(can_id, bytes.fromhex(hexdata), fd, ext)
@@ -305,6 +314,7 @@ class SerialPty(_OnPty):
         self.pty.reopen()
         self._decoder = SerialDecoder()
 
+
 class SlcanPty(_OnPty):
     """A Lawicel/slcan USB-CAN adapter on a pty, with the device on its CAN bus.
 
@@ -320,8 +330,9 @@ class SlcanPty(_OnPty):
 
     kind = "can"
 
-    def __init__(self, link: str | Path | None = None, fd: bool = False,
-                 layout: CanLayout | None = None) -> None:
+    def __init__(
+        self, link: str | Path | None = None, fd: bool = False, layout: CanLayout | None = None
+    ) -> None:
         self.fd = fd
         self.max_per_unit = CAN_FD_SAMPLES if fd else 1
         self.pty = _Pty(link)
@@ -403,9 +414,13 @@ class SlcanPty(_OnPty):
                 self._reply(b"Z\r" if c in "TDB" else b"z\r")
                 if frame is not None:
                     self.host_frames.append(frame)
-                    out = [f for f in self._decoder.feed_frame(frame.arbitration_id, frame.data,
-                                                               frame.is_extended_id)
-                           if isinstance(f, Request)]
+                    out = [
+                        f
+                        for f in self._decoder.feed_frame(
+                            frame.arbitration_id, frame.data, frame.is_extended_id
+                        )
+                        if isinstance(f, Request)
+                    ]
         else:
             self._reply(err)
         return out
@@ -436,6 +451,7 @@ class SlcanPty(_OnPty):
         self.pty.reopen()
         self._line.clear()
         self._decoder = CanDecoder(self.layout)
+
 
 class _InProcessLink(TransportBase):
     """A link with nothing to open: disconnect/reconnect only flip ``down``."""
@@ -494,12 +510,13 @@ class CanBusTransport(_InProcessLink):
             f = from_can_message(msg)
             if (f.arbitration_id, f.is_extended_id) in self._own_ids:
                 continue  # our own message, looped back by the bus
-            out += [x for x in self._decoder.feed_frame(f.arbitration_id, f.data,
-                                                        f.is_extended_id)
-                    if isinstance(x, Request)]
+            out += [
+                x
+                for x in self._decoder.feed_frame(f.arbitration_id, f.data, f.is_extended_id)
+                if isinstance(x, Request)
+            ]
             if out:
                 return out
-
 
 
 class MemorySerial(_InProcessLink):
@@ -530,7 +547,6 @@ class MemorySerial(_InProcessLink):
         if timeout > 0:
             time.sleep(timeout)
         return []
-
 
 
 class MemoryCan(MemorySerial):

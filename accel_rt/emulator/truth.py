@@ -23,8 +23,7 @@ import numpy as np
 
 __all__ = ["Truth", "TruthData", "load_truth"]
 
-_COLUMNS = ("t", "alpha_h", "acceleration", "swing", "angle", "counts", "epoch", "index",
-            "status")
+_COLUMNS = ("t", "alpha_h", "acceleration", "swing", "angle", "counts", "epoch", "index", "status")
 _DTYPES = {"counts": np.int64, "epoch": np.int32, "index": np.int64, "status": np.uint8}
 
 
@@ -50,15 +49,22 @@ class Truth:
 
     def __init__(self, scenario=None, record: bool = True) -> None:
         self.record = record  # False: events only (an unbounded run keeps no per-slot rows)
-        self.cols = {c: _Grow(_DTYPES.get(c, np.float64), -1 if c == "index" else 0)
-                     for c in _COLUMNS}
+        self.cols = {
+            c: _Grow(_DTYPES.get(c, np.float64), -1 if c == "index" else 0) for c in _COLUMNS
+        }
         self.events: list[dict] = []
         self.meta: dict = {}
         if scenario is not None:
             inst = scenario.config.instrument
-            self.meta.update(scenario=scenario.name, source=scenario.source, seed=scenario.seed,
-                             duration=scenario.duration, delta0=inst.delta0,
-                             k_alpha=inst.k_alpha, clock_ppm=scenario.device.clock_ppm)
+            self.meta.update(
+                scenario=scenario.name,
+                source=scenario.source,
+                seed=scenario.seed,
+                duration=scenario.duration,
+                delta0=inst.delta0,
+                k_alpha=inst.k_alpha,
+                clock_ppm=scenario.device.clock_ppm,
+            )
 
     def add_block(self, pb, counts) -> None:
         if not self.record:
@@ -66,27 +72,43 @@ class Truth:
         s0, n = pb.slot0, pb.t.size
         for c in self.cols.values():
             c.ensure(s0 + n)
-        for name, v in (("t", pb.t), ("alpha_h", pb.alpha_h), ("acceleration", pb.acceleration),
-                        ("swing", pb.swing), ("angle", pb.angle), ("counts", counts)):
-            self.cols[name].a[s0:s0 + n] = v
+        for name, v in (
+            ("t", pb.t),
+            ("alpha_h", pb.alpha_h),
+            ("acceleration", pb.acceleration),
+            ("swing", pb.swing),
+            ("angle", pb.angle),
+            ("counts", counts),
+        ):
+            self.cols[name].a[s0 : s0 + n] = v
 
     def set_wire(self, slot: int, n: int, epoch: int, index: int) -> None:
         if not self.record:
             return
-        self.cols["epoch"].a[slot:slot + n] = epoch
-        self.cols["index"].a[slot:slot + n] = np.arange(index, index + n)
+        self.cols["epoch"].a[slot : slot + n] = epoch
+        self.cols["index"].a[slot : slot + n] = np.arange(index, index + n)
 
     def mark(self, slot: int, n: int, status: str) -> None:
         from .device import LOST
 
         if not self.record:
             return
-        self.cols["status"].a[slot:slot + n] = LOST[status]
+        self.cols["status"].a[slot : slot + n] = LOST[status]
 
-    def event(self, kind: str, slot: int, t: float, epoch: int, index: int, n: int = 0,
-              **detail) -> int:
-        self.events.append(dict(kind=kind, slot=int(slot), t=float(t), epoch=int(epoch),
-                                index=int(index), n=int(n), **detail))
+    def event(
+        self, kind: str, slot: int, t: float, epoch: int, index: int, n: int = 0, **detail
+    ) -> int:
+        self.events.append(
+            dict(
+                kind=kind,
+                slot=int(slot),
+                t=float(t),
+                epoch=int(epoch),
+                index=int(index),
+                n=int(n),
+                **detail,
+            )
+        )
         return len(self.events) - 1
 
     def set_event(self, ev: int, **detail) -> None:
@@ -94,8 +116,17 @@ class Truth:
 
     def set_kicks(self, kicks) -> None:
         for t, amp in kicks:
-            self.events.append(dict(kind="kick", slot=-1, t=float(t), epoch=-1, index=-1, n=0,
-                                    amplitude_deg=float(np.rad2deg(amp))))
+            self.events.append(
+                dict(
+                    kind="kick",
+                    slot=-1,
+                    t=float(t),
+                    epoch=-1,
+                    index=-1,
+                    n=0,
+                    amplitude_deg=float(np.rad2deg(amp)),
+                )
+            )
 
     def data(self) -> TruthData:
         n = self.cols["t"].n
@@ -141,8 +172,10 @@ class TruthData:
                 w.writerow(("slot",) + _COLUMNS)
                 cols = [self.arrays[c] for c in _COLUMNS]
                 for k in range(cols[0].size):
-                    w.writerow([k] + [repr(float(c[k])) if c.dtype.kind == "f" else int(c[k])
-                                      for c in cols])
+                    w.writerow(
+                        [k]
+                        + [repr(float(c[k])) if c.dtype.kind == "f" else int(c[k]) for c in cols]
+                    )
             keys = sorted({k for e in self.events for k in e})
             with path.with_suffix(".events.csv").open("w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=keys)
@@ -150,8 +183,9 @@ class TruthData:
                 w.writerows(self.events)
             path.with_suffix(".meta.json").write_text(json.dumps(self.meta, indent=1))
         else:
-            np.savez_compressed(path, **self.arrays, events=json.dumps(self.events),
-                                meta=json.dumps(self.meta))
+            np.savez_compressed(
+                path, **self.arrays, events=json.dumps(self.events), meta=json.dumps(self.meta)
+            )
             if path.suffix != ".npz":
                 path = path.with_name(path.name + ".npz")
         return path
@@ -163,8 +197,10 @@ def load_truth(path: str | Path) -> TruthData:
     if path.suffix == ".csv":
         with path.open(newline="") as f:
             rows = list(csv.DictReader(f))
-        arrays = {c: np.array([float(r[c]) for r in rows], dtype=_DTYPES.get(c, np.float64))
-                  for c in _COLUMNS}
+        arrays = {
+            c: np.array([float(r[c]) for r in rows], dtype=_DTYPES.get(c, np.float64))
+            for c in _COLUMNS
+        }
         ev_path = path.with_suffix(".events.csv")
         events = []
         if ev_path.exists():

@@ -18,8 +18,16 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["extend_chunk", "project", "project_strided", "edge_blocks", "edge_terms",
-           "finish", "direct", "warm"]
+__all__ = [
+    "extend_chunk",
+    "project",
+    "project_strided",
+    "edge_blocks",
+    "edge_terms",
+    "finish",
+    "direct",
+    "warm",
+]
 
 _opts = {"cache": True, "nogil": True, "error_model": "numpy", "boundscheck": False}
 
@@ -80,8 +88,9 @@ def _prefix(y, f, P, zr, zi):
 
 
 @njit(**_opts)
-def project_strided(l0, l1, hop, K, P, real, flat, base, line_offset, TA, TB, xs, taps,
-                    tap_w, x0, level, out):
+def project_strided(
+    l0, l1, hop, K, P, real, flat, base, line_offset, TA, TB, xs, taps, tap_w, x0, level, out
+):
     """``Evaluator._project``: out (rows, n) for windows l0 … l1 (step hop) of the chunk;
     xs the chunk's samples from l0 (for the taps). The general case (hop > 1); ``project``
     is the same arithmetic for hop 1 written for the compiler to vectorize."""
@@ -123,8 +132,7 @@ def project_strided(l0, l1, hop, K, P, real, flat, base, line_offset, TA, TB, xs
 
 
 @njit(**_opts)
-def project(l0, n, K, P, real, flat, base, line_offset, TA, TB, xs, taps, tap_w, x0,
-            level, out):
+def project(l0, n, K, P, real, flat, base, line_offset, TA, TB, xs, taps, tap_w, x0, level, out):
     """``project_strided`` for hop 1 (windows l0 … l0+n−1 of the chunk): in blocks of
     windows, one term at a time over unit-stride, C-contiguous arrays, so that each step
     is a loop the compiler vectorizes. Same operations, same order, per window (a term
@@ -210,15 +218,17 @@ def direct(x, D, hop, out):
                 d2 = D[r, i + 2]
                 d3 = D[r, i + 3]
                 if hop == 1:
-                    xv = x[b0 + i:b0 + i + m + 3]
+                    xv = x[b0 + i : b0 + i + m + 3]
                     for w in range(m):
-                        acc[w] = (((acc[w] + d0 * xv[w]) + d1 * xv[w + 1]) + d2 * xv[w + 2]) \
-                            + d3 * xv[w + 3]
+                        acc[w] = (
+                            ((acc[w] + d0 * xv[w]) + d1 * xv[w + 1]) + d2 * xv[w + 2]
+                        ) + d3 * xv[w + 3]
                 else:
                     for w in range(m):
                         p = (b0 + w) * hop + i
-                        acc[w] = (((acc[w] + d0 * x[p]) + d1 * x[p + 1]) + d2 * x[p + 2]) \
-                            + d3 * x[p + 3]
+                        acc[w] = (((acc[w] + d0 * x[p]) + d1 * x[p + 1]) + d2 * x[p + 2]) + d3 * x[
+                            p + 3
+                        ]
                 i += 4
             while i < K:
                 d0 = D[r, i]
@@ -283,8 +293,7 @@ def edge_blocks(x, xs0, m0, B, L, r, fwd, bwd, Q, G, HB, RB, Hb, Tb, NB, qc, g):
 
 
 @njit(**_opts)
-def edge_terms(j0, j1, hop, K, B, L, NB, HB, RB, Q, G, Hb, Tb, tA, tB, tG, tC, tD, wh, wt,
-               out):
+def edge_terms(j0, j1, hop, K, B, L, NB, HB, RB, Q, G, Hb, Tb, tA, tB, tG, tC, tD, wh, wt, out):
     """``Evaluator._edge_terms`` for one root: out (rows, n) += the edge transients."""
     o1 = j0 % B
     b1 = j0 // B
@@ -381,7 +390,7 @@ def warm() -> None:
     zr = np.ones((nt, C + K))
     zi = np.zeros((nt, C + K))
     ramp = np.arange(C + K, dtype=float)
-    extend_chunk(x[:C + K - 1], 0.5, 0, P, source, real, zr, zi, ramp)
+    extend_chunk(x[: C + K - 1], 0.5, 0, P, source, real, zr, zi, ramp)
     line_offset = np.arange(C, dtype=float)
     TA = np.ones((nt, rows, C))
     TB = np.ones((nt, rows, C))
@@ -390,10 +399,10 @@ def warm() -> None:
     level = np.ones(rows)
     wide = np.empty((rows, 2 * C))
     for out in (np.empty((rows, 2)), wide[:, :2]):  # C and A layouts
-        project(0, 2, K, P, real, real, base, line_offset, TA, TB, x, taps, tap_w, 0.5,
-                level, out)
-        project_strided(0, 2, 2, K, P, real, real, base, line_offset, TA, TB, x, taps,
-                        tap_w, 0.5, level, out)
+        project(0, 2, K, P, real, real, base, line_offset, TA, TB, x, taps, tap_w, 0.5, level, out)
+        project_strided(
+            0, 2, 2, K, P, real, real, base, line_offset, TA, TB, x, taps, tap_w, 0.5, level, out
+        )
         direct(x, np.ones((rows, K)), 1, out)
         B, L = 2, 16
         NB = L // B + 4
@@ -402,8 +411,7 @@ def warm() -> None:
         fwd = np.ones(B)
         edge_blocks(x[:8], 0, 0, B, L, 0.5, fwd, fwd, *arrs, Hb, Tb, NB, 0.0, 0.0)
         tab = np.ones(B)
-        edge_terms(0, 1, 1, K, B, L, NB, *arrs, Hb, Tb, tab, tab, tab, tab, tab, level,
-                   level, out)
+        edge_terms(0, 1, 1, K, B, L, NB, *arrs, Hb, Tb, tab, tab, tab, tab, tab, level, level, out)
     z = np.ones((rows, 2 * C))
     cf = np.zeros((2, 2))
     for zz in (z[:, :2], np.ones((rows, 2))):

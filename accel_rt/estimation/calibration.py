@@ -82,11 +82,11 @@ def _series_div(a, b):
     """Power series a/b (b[0] ≠ 0), truncated to _ORDER terms."""
     q = np.zeros(_ORDER)
     r = np.zeros(_ORDER)
-    r[:min(len(a), _ORDER)] = a[:_ORDER]
+    r[: min(len(a), _ORDER)] = a[:_ORDER]
     for k in range(_ORDER):
         q[k] = r[k] / b[0]
         n = min(len(b), _ORDER - k)
-        r[k:k + n] -= q[k] * b[:n]
+        r[k : k + n] -= q[k] * b[:n]
     return q
 
 
@@ -98,10 +98,10 @@ def _slow_flow_series():
         c[k] = c[k - 1] * (2 * k - 1) / (2 * k)
     a = c * c
     kt = a[:_ORDER]
-    et = (a / (1 - 2 * n))
+    et = a / (1 - 2 * n)
     # E − (1 − m)K = π/2·m·Ñ(m)
     num = et - a + np.r_[0.0, a[:-1]]
-    nt = num[1:_ORDER + 1]
+    nt = num[1 : _ORDER + 1]
     # F(m) = ∫ dm/(4g) = ½ ln m + h(m),  h' = (K̃ − 2Ñ)/(4mÑ)
     hp = _series_div((kt - 2 * nt)[1:], 4 * nt)[: _ORDER - 1]
     h = np.r_[0.0, hp / np.arange(1, _ORDER)]
@@ -160,8 +160,9 @@ def _slow_flow(t, m0, lam):
     return r, phase_time
 
 
-def ringdown_model(t, alpha_h: float, amplitude: float, phase: float, omega: float,
-                   xi: float) -> np.ndarray:
+def ringdown_model(
+    t, alpha_h: float, amplitude: float, phase: float, omega: float, xi: float
+) -> np.ndarray:
     """α(t) = α_H + α_v(t) of a swing of eq. (1): envelope amplitude A and phase θ at t = 0.
 
     The closed-form averaged solution described in the module docstring (exact for ξ = 0;
@@ -171,8 +172,10 @@ def ringdown_model(t, alpha_h: float, amplitude: float, phase: float, omega: flo
     t = np.asarray(t, dtype=float)
     amplitude = abs(float(amplitude))
     if amplitude >= MAX_AMPLITUDE:
-        raise ValueError(f"amplitude = {amplitude:.3g} rad: the ring-down model is built for "
-                         f"swings below {MAX_AMPLITUDE} rad")
+        raise ValueError(
+            f"amplitude = {amplitude:.3g} rad: the ring-down model is built for "
+            f"swings below {MAX_AMPLITUDE} rad"
+        )
     m0 = math.sin(amplitude / 2.0) ** 2
     lam = xi * omega
     r, tau = _slow_flow(t, m0, lam)
@@ -217,12 +220,15 @@ def _envelope(t, amplitude, omega, xi):
 def _as_record(angle, name="angle"):
     x = np.asarray(angle, dtype=float)
     if x.ndim != 1:
-        raise ValueError(f"{name}: need a one-dimensional sequence of angle samples, got shape "
-                         f"{x.shape}")
+        raise ValueError(
+            f"{name}: need a one-dimensional sequence of angle samples, got shape {x.shape}"
+        )
     if not np.all(np.isfinite(x)):
         bad = int(np.count_nonzero(~np.isfinite(x)))
-        raise ValueError(f"{name}: {bad} samples are not finite numbers (NaN or inf); drop "
-                         "them or pass the sample times/indices of the valid ones")
+        raise ValueError(
+            f"{name}: {bad} samples are not finite numbers (NaN or inf); drop "
+            "them or pass the sample times/indices of the valid ones"
+        )
     return x
 
 
@@ -251,7 +257,8 @@ def check_saturation(angle, *, min_run: int = 5, min_samples: int = 10) -> None:
                 f"the record saturates: {int(long_runs.sum())} samples in {long_runs.size} "
                 f"runs sit at the sensor's {label} limit {extreme:+.6g} rad (first at sample "
                 f"{first}); cut the saturated part off (e.g. start after it) or record with "
-                "a smaller excitation")
+                "a smaller excitation"
+            )
 
 
 def _time_axis(n, delta0, t, t0):
@@ -362,8 +369,7 @@ class RingdownResult:
     def model(self, t=None) -> np.ndarray:
         """The fitted swing α_H + α_v(t) (at the record's times by default)."""
         t = self.t if t is None else np.asarray(t, dtype=float)
-        return ringdown_model(t, self.alpha_h, self.amplitude, self.phase, self.omega,
-                              self.xi)
+        return ringdown_model(t, self.alpha_h, self.amplitude, self.phase, self.omega, self.xi)
 
 
 def _fill_gaps(t, x, d0):
@@ -394,8 +400,9 @@ def _initial_guess(t, x, d0):
         raise ValueError(
             f"no swing found in the record: its largest spectral peak ({f[k]:.4g} Hz) stands "
             f"only {snr:.1f}× above the median noise level; a ring-down record needs a free "
-            "swing decaying after a kick")
-    a, b, c = np.log(spec[k - 1:k + 2] + 1e-300)
+            "swing decaying after a kick"
+        )
+    a, b, c = np.log(spec[k - 1 : k + 2] + 1e-300)
     den = a - 2 * b + c
     shift = 0.5 * (a - c) / den if den < 0 else 0.0
     f_peak = f[k] + shift * (f[1] - f[0])
@@ -403,7 +410,8 @@ def _initial_guess(t, x, d0):
     if periods < 10:
         raise ValueError(
             f"the record is too short: it holds {periods:.1f} periods of the {f_peak:.4g} Hz "
-            f"swing ({n} samples); the ring-down fit needs at least 10")
+            f"swing ({n} samples); the ring-down fit needs at least 10"
+        )
     # analytic signal of the band around the peak (one-sided spectrum → complex envelope)
     Y = np.fft.fft(y)
     fr = np.fft.fftfreq(n, d0)
@@ -414,12 +422,12 @@ def _initial_guess(t, x, d0):
     i0, i1 = int(0.05 * n), int(0.95 * n)
     sel = np.arange(i0, i1)
     # stop where the swing has decayed into the noise of the band
-    noise_band = math.sqrt(2.0 * bw * d0) * float(np.std(y[-max(n // 10, 16):]))
+    noise_band = math.sqrt(2.0 * bw * d0) * float(np.std(y[-max(n // 10, 16) :]))
     strong = env[sel] > max(0.05 * env[sel].max(), 10 * noise_band)
     if not strong[0]:
         strong[0] = True
     stop = np.argmin(strong) if not np.all(strong) else strong.size
-    sel = sel[:max(stop, 16)]
+    sel = sel[: max(stop, 16)]
     tt = np.arange(n)[sel] * d0
     w = env[sel] ** 2
     ph = np.unwrap(np.angle(z[sel]))
@@ -435,9 +443,14 @@ def _initial_guess(t, x, d0):
     phase = c_ph[0] + np.pi / 2 - w_mean * t[0]  # phase at t = 0 of the caller's axis
     # amplitude at t = 0 of the caller's axis (the envelope fit is relative to t[0])
     a0 = a0 * math.exp(lam * t[0])
-    return dict(omega=float(omega), xi=float(xi), amplitude=float(a0),
-                phase=float(np.angle(np.exp(1j * phase))), frequency_fft_hz=float(f_peak),
-                snr=float(snr))
+    return dict(
+        omega=float(omega),
+        xi=float(xi),
+        amplitude=float(a0),
+        phase=float(np.angle(np.exp(1j * phase))),
+        frequency_fft_hz=float(f_peak),
+        snr=float(snr),
+    )
 
 
 def _andrews_lags(r, n):
@@ -463,7 +476,7 @@ def _hac_covariance(J, r):
     L = _andrews_lags(r, n)
     g = _acov(r - r.mean(), L + 1) * (1.0 - np.arange(L + 1) / (L + 1))
     col = np.zeros(n)
-    col[:L + 1] = g
+    col[: L + 1] = g
     SJ = sla.matmul_toeplitz(col, J, check_finite=False)
     meat = J.T @ SJ
     bread = np.linalg.pinv(J.T @ J)
@@ -479,8 +492,9 @@ def _residual_noise(r, idx):
         return None
     pieces = [r[s] - np.mean(r[s]) for s in segs]
     w, per, Is = _periodograms(pieces, taper=False)
-    level = np.concatenate([ndimage.median_filter(i, size=min(101, i.size), mode="mirror")
-                            for i in Is]) / math.log(2.0)
+    level = np.concatenate(
+        [ndimage.median_filter(i, size=min(101, i.size), mode="mirror") for i in Is]
+    ) / math.log(2.0)
     theta = _whittle_fit(w, per, level, "white+ar1")[0]
     s2, d2, rho = math.exp(theta[0]), math.exp(theta[1]), math.tanh(theta[2])
     acov = d2 * rho ** np.arange(int(idx[-1] - idx[0]) + 1, dtype=float)
@@ -494,7 +508,7 @@ def _model_sandwich(J, idx, acov):
     pos = np.asarray(idx - idx[0], dtype=np.int64)
     grid = np.zeros((int(pos[-1]) + 1, J.shape[1]))
     grid[pos] = J
-    RJ = sla.matmul_toeplitz(acov[:grid.shape[0]], grid, check_finite=False)
+    RJ = sla.matmul_toeplitz(acov[: grid.shape[0]], grid, check_finite=False)
     RJ = RJ.reshape(grid.shape)[pos]
     meat = J.T @ RJ
     bread = np.linalg.pinv(J.T @ J)
@@ -514,7 +528,7 @@ def _local_frequency(t, x, theta, env, idx=None, acov=None):
     ic = t.size // 2
     tc = t[ic]
     tau = t - tc
-    slope = float(np.polyfit(tau[ic - 2:ic + 3], theta[ic - 2:ic + 3], 2)[1])
+    slope = float(np.polyfit(tau[ic - 2 : ic + 3], theta[ic - 2 : ic + 3], 2)[1])
     q = theta - theta[ic] - slope * tau
     dec = env / env[ic]
 
@@ -526,8 +540,9 @@ def _local_frequency(t, x, theta, env, idx=None, acov=None):
     psi0 = slope * tau + q
     H = np.column_stack([np.ones_like(tau), dec * np.sin(psi0), dec * np.cos(psi0)])
     coef = np.linalg.lstsq(H, x, rcond=None)[0]
-    sol = sopt.least_squares(resid, np.r_[coef, slope], method="lm", x_scale="jac",
-                             xtol=1e-14, ftol=1e-14)
+    sol = sopt.least_squares(
+        resid, np.r_[coef, slope], method="lm", x_scale="jac", xtol=1e-14, ftol=1e-14
+    )
     if acov is None:
         cov = _hac_covariance(sol.jac, sol.fun)
     else:
@@ -562,12 +577,18 @@ def _frequency_check(t, x, sol, sub_windows, idx=None, acov=None):
     theta, env = _phase_envelope(t, amplitude, phase, omega, xi)
     rows = []
     for j in range(sub_windows):
-        sel = (t >= edges[j]) & (t <= edges[j + 1]) if j == sub_windows - 1 else \
-            (t >= edges[j]) & (t < edges[j + 1])
+        sel = (
+            (t >= edges[j]) & (t <= edges[j + 1])
+            if j == sub_windows - 1
+            else (t >= edges[j]) & (t < edges[j + 1])
+        )
         if np.count_nonzero(sel) < 32:
             continue
-        rows.append(_local_frequency(t[sel], x[sel], theta[sel], env[sel],
-                                     None if idx is None else idx[sel], acov))
+        rows.append(
+            _local_frequency(
+                t[sel], x[sel], theta[sel], env[sel], None if idx is None else idx[sel], acov
+            )
+        )
     if len(rows) < 3:
         return None
     tc, wj, sj, aj = (np.array(v) for v in zip(*rows, strict=True))
@@ -584,15 +605,30 @@ def _frequency_check(t, x, sol, sub_windows, idx=None, acov=None):
     pe, _, _ = _weighted_line(aj**2, exact_w, sj)
     scale = 1.0 / math.sqrt(1.0 - xi * xi)
     return FrequencyCheck(
-        coefficient=float(c), coefficient_stderr=c_err, nominal=1.0 / 16.0,
-        exact=float(-pe[1] / pe[0]), omega=float(big_omega * scale),
-        omega_stderr=float(math.sqrt(cov[0, 0]) * scale), times=tc, amplitudes=aj,
-        frequencies=wj, frequencies_stderr=sj, birge_ratio=birge)
+        coefficient=float(c),
+        coefficient_stderr=c_err,
+        nominal=1.0 / 16.0,
+        exact=float(-pe[1] / pe[0]),
+        omega=float(big_omega * scale),
+        omega_stderr=float(math.sqrt(cov[0, 0]) * scale),
+        times=tc,
+        amplitudes=aj,
+        frequencies=wj,
+        frequencies_stderr=sj,
+        birge_ratio=birge,
+    )
 
 
-def fit_ringdown(angle, delta0: float | None = None, *, t=None, t0: float = 0.0,
-                 frequency_check: bool = True, sub_windows: int | None = None,
-                 progress=None) -> RingdownResult:
+def fit_ringdown(
+    angle,
+    delta0: float | None = None,
+    *,
+    t=None,
+    t0: float = 0.0,
+    frequency_check: bool = True,
+    sub_windows: int | None = None,
+    progress=None,
+) -> RingdownResult:
     """Fit the nonlinear damped swing of eq. (1) to a ring-down record.
 
     ``angle``: samples (rad). Times: ``t0 + i·delta0`` or explicit ``t`` (gaps allowed;
@@ -612,16 +648,20 @@ def fit_ringdown(angle, delta0: float | None = None, *, t=None, t0: float = 0.0,
     """
     x = _as_record(angle)
     if x.size < 64:
-        raise ValueError(f"the record is too short: {x.size} samples; the ring-down fit needs "
-                         "at least 64 (and 10 periods of the swing)")
+        raise ValueError(
+            f"the record is too short: {x.size} samples; the ring-down fit needs "
+            "at least 64 (and 10 periods of the swing)"
+        )
     t, d0 = _time_axis(x.size, delta0, t, t0)
     check_saturation(x)
     if progress:
         progress("ring-down: initial guess (FFT peak, log-decrement)")
     g = _initial_guess(t, x, d0)
     if g["amplitude"] >= MAX_AMPLITUDE:
-        raise ValueError(f"the swing amplitude ≈ {g['amplitude']:.3g} rad is beyond the "
-                         f"ring-down model's range (< {MAX_AMPLITUDE} rad)")
+        raise ValueError(
+            f"the swing amplitude ≈ {g['amplitude']:.3g} rad is beyond the "
+            f"ring-down model's range (< {MAX_AMPLITUDE} rad)"
+        )
     p0 = np.array([float(np.mean(x)), g["amplitude"], g["phase"], g["omega"], g["xi"]])
 
     def resid(p):
@@ -631,8 +671,9 @@ def fit_ringdown(angle, delta0: float | None = None, *, t=None, t0: float = 0.0,
         progress("ring-down: nonlinear least squares")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        sol = sopt.least_squares(resid, p0, method="lm", x_scale="jac", xtol=1e-12,
-                                 ftol=1e-14, gtol=1e-14, max_nfev=2000)
+        sol = sopt.least_squares(
+            resid, p0, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-14, gtol=1e-14, max_nfev=2000
+        )
     p = sol.x.copy()
     if p[1] < 0:  # A·sin θ = (−A)·sin(θ + π)
         p[1], p[2] = -p[1], p[2] + np.pi
@@ -642,10 +683,13 @@ def fit_ringdown(angle, delta0: float | None = None, *, t=None, t0: float = 0.0,
     if not np.isfinite(rms) or rms > 0.2 * abs(p[1]) or not (0 < p[3] < np.pi / d0):
         raise ValueError(
             f"the ring-down fit did not converge (residual RMS {rms:.3g} rad against a swing "
-            f"of {abs(p[1]):.3g} rad): is this a free swing of a single frequency?")
+            f"of {abs(p[1]):.3g} rad): is this a free swing of a single frequency?"
+        )
     if p[1] >= MAX_AMPLITUDE:
-        raise ValueError(f"the fitted amplitude {p[1]:.3g} rad is beyond the ring-down "
-                         f"model's range (< {MAX_AMPLITUDE} rad)")
+        raise ValueError(
+            f"the fitted amplitude {p[1]:.3g} rad is beyond the ring-down "
+            f"model's range (< {MAX_AMPLITUDE} rad)"
+        )
     J = sol.jac
     # Uncertainties: a sandwich with the white + AR(1) noise model fitted to the residuals
     # (a Bartlett HAC estimate with a data-driven bandwidth reads the lag-1 correlation,
@@ -661,15 +705,30 @@ def fit_ringdown(angle, delta0: float | None = None, *, t=None, t0: float = 0.0,
     if frequency_check:
         if progress:
             progress("ring-down: frequency against amplitude over sub-windows")
-        check = _frequency_check(t, x, p, sub_windows, idx if acov is not None else None,
-                                 acov)
+        check = _frequency_check(t, x, p, sub_windows, idx if acov is not None else None, acov)
     return RingdownResult(
-        alpha_h=float(p[0]), alpha_h_stderr=float(err[0]), amplitude=float(p[1]),
-        amplitude_stderr=float(err[1]), phase=float(p[2]), phase_stderr=float(err[2]),
-        omega=float(p[3]), omega_stderr=float(err[3]), xi=float(p[4]),
-        xi_stderr=float(err[4]), covariance=cov, residual_rms=rms, n_samples=int(x.size),
-        duration=float(t[-1] - t[0] + d0), delta0=d0, initial=g, frequency_check=check,
-        nfev=int(sol.nfev), message=str(sol.message), t=t, residuals=r)
+        alpha_h=float(p[0]),
+        alpha_h_stderr=float(err[0]),
+        amplitude=float(p[1]),
+        amplitude_stderr=float(err[1]),
+        phase=float(p[2]),
+        phase_stderr=float(err[2]),
+        omega=float(p[3]),
+        omega_stderr=float(err[3]),
+        xi=float(p[4]),
+        xi_stderr=float(err[4]),
+        covariance=cov,
+        residual_rms=rms,
+        n_samples=int(x.size),
+        duration=float(t[-1] - t[0] + d0),
+        delta0=d0,
+        initial=g,
+        frequency_check=check,
+        nfev=int(sol.nfev),
+        message=str(sol.message),
+        t=t,
+        residuals=r,
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -713,9 +772,17 @@ class AllanResult:
     def model(self, tau=None) -> np.ndarray:
         """Allan deviation of the fitted terms at ``tau`` (default: the measured τ)."""
         tau = self.tau if tau is None else np.asarray(tau, dtype=float)
-        return np.sqrt(_allan_basis(tau, self.delta0, self.correlation_time) @ np.array(
-            [self.fit_white_noise**2, self.fit_bias_instability**2, self.fit_random_walk**2,
-             self.fit_markov**2]))
+        return np.sqrt(
+            _allan_basis(tau, self.delta0, self.correlation_time)
+            @ np.array(
+                [
+                    self.fit_white_noise**2,
+                    self.fit_bias_instability**2,
+                    self.fit_random_walk**2,
+                    self.fit_markov**2,
+                ]
+            )
+        )
 
 
 _FLICKER = 2.0 * math.log(2.0) / math.pi  # Allan variance of bias instability B: 0.4413·B²
@@ -758,7 +825,7 @@ def allan_variance_theory(noise, m, delta0: float | None = None) -> np.ndarray:
     else:
         r = np.zeros(n_max)
         a = np.asarray(noise, dtype=float).ravel()[:n_max]
-        r[:a.size] = a
+        r[: a.size] = a
     k = np.arange(n_max, dtype=float)
     s1 = np.r_[0.0, np.cumsum(r[1:])]  # Σ_{1≤k<n} r_k at index n−1
     s2 = np.r_[0.0, np.cumsum(k[1:] * r[1:])]
@@ -771,13 +838,17 @@ def allan_variance_theory(noise, m, delta0: float | None = None) -> np.ndarray:
 
 def _default_m(n):
     top = max((n - 1) // 4, 1)
-    m = np.unique(np.rint(np.logspace(0, math.log10(top), max(int(8 * math.log10(top)) + 1,
-                                                                 2))).astype(np.int64))
+    m = np.unique(
+        np.rint(np.logspace(0, math.log10(top), max(int(8 * math.log10(top)) + 1, 2))).astype(
+            np.int64
+        )
+    )
     return m[m >= 1]
 
 
-def allan_deviation(y, delta0: float, *, m=None, correlation_time: float | None = None
-                    ) -> AllanResult:
+def allan_deviation(
+    y, delta0: float, *, m=None, correlation_time: float | None = None
+) -> AllanResult:
     """Overlapping Allan deviation of rate-like data ``y`` sampled every ``delta0`` s.
 
     Phase x_k = δ0·Σ_{i<k} y_i (x_0 = 0); at τ = m·δ0,
@@ -790,8 +861,9 @@ def allan_deviation(y, delta0: float, *, m=None, correlation_time: float | None 
         raise ValueError(f"delta0 = {delta0!r}: the sample interval must be a number > 0 (s)")
     n = y.size
     if n < 16:
-        raise ValueError(f"the record is too short for an Allan deviation: {n} samples (need "
-                         "at least 16)")
+        raise ValueError(
+            f"the record is too short for an Allan deviation: {n} samples (need at least 16)"
+        )
     m = _default_m(n) if m is None else np.unique(np.asarray(m, dtype=np.int64))
     m = m[(m >= 1) & (2 * m <= n - 1)]
     if m.size == 0:
@@ -801,7 +873,7 @@ def allan_deviation(y, delta0: float, *, m=None, correlation_time: float | None 
     adev = np.empty(m.size)
     nt = np.empty(m.size, dtype=np.int64)
     for j, mj in enumerate(m):
-        d = x[2 * mj:] - 2.0 * x[mj:-mj] + x[:-2 * mj]
+        d = x[2 * mj :] - 2.0 * x[mj:-mj] + x[: -2 * mj]
         nt[j] = d.size
         adev[j] = math.sqrt(float(d @ d) / (2.0 * d.size)) / (mj * delta0)
     tau = m * delta0
@@ -813,12 +885,22 @@ def allan_deviation(y, delta0: float, *, m=None, correlation_time: float | None 
     i_min = int(np.argmin(adev))
     white = math.sqrt(coef[0])
     return AllanResult(
-        tau=tau, adev=adev, adev_err=err, n_terms=nt, white_noise=white,
-        bias_instability=float(adev[i_min] / 0.664), bias_instability_tau=float(tau[i_min]),
+        tau=tau,
+        adev=adev,
+        adev_err=err,
+        n_terms=nt,
+        white_noise=white,
+        bias_instability=float(adev[i_min] / 0.664),
+        bias_instability_tau=float(tau[i_min]),
         bias_instability_bounded=bool(i_min == m.size - 1),
-        random_walk=math.sqrt(coef[2]), fit_white_noise=white,
-        fit_bias_instability=math.sqrt(coef[1]), fit_random_walk=math.sqrt(coef[2]),
-        fit_markov=math.sqrt(coef[3]), correlation_time=correlation_time, delta0=delta0)
+        random_walk=math.sqrt(coef[2]),
+        fit_white_noise=white,
+        fit_bias_instability=math.sqrt(coef[1]),
+        fit_random_walk=math.sqrt(coef[2]),
+        fit_markov=math.sqrt(coef[3]),
+        correlation_time=correlation_time,
+        delta0=delta0,
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -912,11 +994,17 @@ class NoiseResult:
         computed).
         """
         if lags is None:
-            lags = int(min(max(math.ceil(20 * self.correlation_time / self.delta0), 16),
-                           self.autocovariance.size))
+            lags = int(
+                min(
+                    max(math.ceil(20 * self.correlation_time / self.delta0), 16),
+                    self.autocovariance.size,
+                )
+            )
         if not 2 <= lags <= self.autocovariance.size:
-            raise ValueError(f"lags = {lags}: choose 2 … {self.autocovariance.size} (the lags "
-                             "computed from this record)")
+            raise ValueError(
+                f"lags = {lags}: choose 2 … {self.autocovariance.size} (the lags "
+                "computed from this record)"
+            )
         s2, d2, a = self.sigma_white**2, self.sigma_ar1**2, abs(self.rho)
         tail = 1
         if d2 > 0 and 0 < a < 1:
@@ -988,10 +1076,10 @@ def _periodograms(pieces, taper):
         nk = (v.size - 1) // 2
         if taper:
             h = np.hanning(v.size)
-            X = np.fft.rfft(v * h)[1:nk + 1]
+            X = np.fft.rfft(v * h)[1 : nk + 1]
             norm = float(h @ h)
         else:
-            X = np.fft.rfft(v)[1:nk + 1]
+            X = np.fft.rfft(v)[1 : nk + 1]
             norm = float(v.size)
         ws.append(2 * np.pi * np.arange(1, nk + 1) / v.size)
         Is.append((X.real**2 + X.imag**2) / norm)
@@ -1000,13 +1088,36 @@ def _periodograms(pieces, taper):
 
 def _theta(s2, d2, rho):
     """(ln σ², ln σ_d², atanh ρ); a zero variance is −inf (a term fixed at zero)."""
-    return np.array([math.log(s2) if s2 > 0 else -math.inf,
-                     math.log(d2) if d2 > 0 else -math.inf,
-                     math.atanh(min(max(rho, -0.9995), 0.9995))])
+    return np.array(
+        [
+            math.log(s2) if s2 > 0 else -math.inf,
+            math.log(d2) if d2 > 0 else -math.inf,
+            math.atanh(min(max(rho, -0.9995), 0.9995)),
+        ]
+    )
 
 
-_RHO_GRID = (0.0, 0.3, 0.6, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999,
-             -0.3, -0.6, -0.8, -0.9, -0.95, -0.98, -0.99, -0.995, -0.999)
+_RHO_GRID = (
+    0.0,
+    0.3,
+    0.6,
+    0.8,
+    0.9,
+    0.95,
+    0.98,
+    0.99,
+    0.995,
+    0.999,
+    -0.3,
+    -0.6,
+    -0.8,
+    -0.9,
+    -0.95,
+    -0.98,
+    -0.99,
+    -0.995,
+    -0.999,
+)
 
 
 def _noise_starts(w, level, terms):
@@ -1065,8 +1176,7 @@ def _fisher_scoring(objective, theta, per, free, floor=-math.inf):
             break
         # converged: the parameters stand still, or a full step no longer changes the
         # likelihood (a flat direction, e.g. a term the data do not hold going to zero)
-        done = np.max(np.abs(cand[free] - theta[free])) < 1e-10 or (lam == 1.0 and
-                                                                 f - fc < 1e-7)
+        done = np.max(np.abs(cand[free] - theta[free])) < 1e-10 or (lam == 1.0 and f - fc < 1e-7)
         theta, f, S, G = cand, fc, Sc, Gc
         if done:
             break
@@ -1161,43 +1271,63 @@ def _separation(cov_t, theta):
 
 
 def _inseparable_sentence(fit, n_used, delta0, lr):
-    s2, d2, rho = math.exp(fit["theta"][0]), math.exp(fit["theta"][1]), \
-        math.tanh(fit["theta"][2])
+    s2, d2, rho = math.exp(fit["theta"][0]), math.exp(fit["theta"][1]), math.tanh(fit["theta"][2])
     cov = fit["cov"]
     e_w = math.sqrt(s2) * fit["rel_w"]
     e_d = math.sqrt(d2) * fit["rel_d"]
     e_r = math.sqrt(cov[2, 2]) * (1 - rho * rho) if np.isfinite(cov[2, 2]) else math.inf
-    c = cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1]) if np.all(np.isfinite(cov[:2, :2])) \
-        and cov[0, 0] * cov[1, 1] > 0 else float("nan")
+    c = (
+        cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1])
+        if np.all(np.isfinite(cov[:2, :2])) and cov[0, 0] * cov[1, 1] > 0
+        else float("nan")
+    )
     worst = max(fit["rel_w"], fit["rel_d"])
     longer = "record longer"
     if np.isfinite(worst) and not fit["boundary"]:
-        longer = (f"record longer (the uncertainties fall as 1/√N: about "
-                  f"{n_used * (worst / 0.1) ** 2 * delta0:.3g} s would give both σ to 10 %)")
-    where = (f"the fit gives σ_AS = {math.sqrt(s2):.3g} ± {e_w:.2g} rad and σ_d = "
-             f"{math.sqrt(d2):.3g} ± {e_d:.2g} rad, ρ = {rho:.6g} ± {e_r:.2g}")
+        longer = (
+            f"record longer (the uncertainties fall as 1/√N: about "
+            f"{n_used * (worst / 0.1) ** 2 * delta0:.3g} s would give both σ to 10 %)"
+        )
+    where = (
+        f"the fit gives σ_AS = {math.sqrt(s2):.3g} ± {e_w:.2g} rad and σ_d = "
+        f"{math.sqrt(d2):.3g} ± {e_d:.2g} rad, ρ = {rho:.6g} ± {e_r:.2g}"
+    )
     if fit["boundary"]:
         where += " at the bound of the search (|ρ| → 1)"
     elif np.isfinite(c):
-        where += f"; the two variances correlate {c:+.3f}: the likelihood is flat along " \
-                 "their trade-off"
+        where += (
+            f"; the two variances correlate {c:+.3f}: the likelihood is flat along their trade-off"
+        )
     if fit["boundary"]:
         span = n_used * delta0
-        return (f"the record cannot pin down the AR(1) disturbance: {where}, i.e. a "
-                f"correlation time far beyond the record ({span:.3g} s), so its variance "
-                "cannot be told from its correlation nor from the white noise; record much "
-                "longer than the correlation time, or remove a slow drift (detrend linear)")
+        return (
+            f"the record cannot pin down the AR(1) disturbance: {where}, i.e. a "
+            f"correlation time far beyond the record ({span:.3g} s), so its variance "
+            "cannot be told from its correlation nor from the white noise; record much "
+            "longer than the correlation time, or remove a slow drift (detrend linear)"
+        )
     text = f"the record cannot separate the white noise from the AR(1) disturbance: {where}"
     if lr is None:
         return text + f"; {longer}, or fit one term alone (terms 'white' or 'ar1')"
-    return (text + f", and neither term alone explains the spectrum (likelihood ratio "
-            f"{lr[0]:.3g} for white noise alone, {lr[1]:.3g} for AR(1) alone, limits "
-            f"{_LR_LIMIT[2]} and {_LR_LIMIT[1]}); {longer}")
+    return (
+        text + f", and neither term alone explains the spectrum (likelihood ratio "
+        f"{lr[0]:.3g} for white noise alone, {lr[1]:.3g} for AR(1) alone, limits "
+        f"{_LR_LIMIT[2]} and {_LR_LIMIT[1]}); {longer}"
+    )
 
 
-def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
-              max_lag: int | None = None, allan: bool = True, allow_lines: bool = False,
-              terms: str = "auto", progress=None) -> NoiseResult:
+def fit_noise(
+    angle,
+    delta0: float,
+    *,
+    index=None,
+    detrend: str = "constant",
+    max_lag: int | None = None,
+    allan: bool = True,
+    allow_lines: bool = False,
+    terms: str = "auto",
+    progress=None,
+) -> NoiseResult:
     """White + AR(1) noise model of a static record (no swing, constant acceleration).
 
     ``angle`` samples (rad) every ``delta0`` s; ``index`` (optional) their integer sample
@@ -1238,7 +1368,8 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
         raise ValueError(
             f"the record is too short for a noise fit: {n_used} usable samples "
             f"({n_used * delta0:.3g} s) in gap-free pieces of ≥ {_MIN_SEGMENT}; need at least "
-            f"{_MIN_NOISE_SAMPLES}")
+            f"{_MIN_NOISE_SAMPLES}"
+        )
     check_saturation(x)
     if progress:
         progress("noise: periodogram and autocovariance")
@@ -1264,39 +1395,45 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
         progress("noise: maximum-likelihood fit (Whittle)")
     # A swing or vibration shows as a line far above the local level of the periodogram
     # (its running median / ln 2 estimates the spectrum: I_k/S_k is ≈ Exp(1) for noise).
-    level = np.concatenate([ndimage.median_filter(i, size=min(101, i.size), mode="mirror")
-                            for i in Is]) / math.log(2.0)
+    level = np.concatenate(
+        [ndimage.median_filter(i, size=min(101, i.size), mode="mirror") for i in Is]
+    ) / math.log(2.0)
     ratio = per / np.maximum(level, 1e-300)
     limit = math.log(per.size) + 40.0
     lines = np.flatnonzero(ratio > limit)
     if lines.size and not allow_lines:
         k_line = int(lines[np.argmax(ratio[lines])])
         f_line = w[k_line] / (2 * np.pi * delta0)
-        seg_n = pieces[int(np.searchsorted(np.cumsum([i.size for i in Is]), k_line,
-                                           side="right"))].size
+        seg_n = pieces[
+            int(np.searchsorted(np.cumsum([i.size for i in Is]), k_line, side="right"))
+        ].size
         amp = 2.0 * math.sqrt(per[k_line] / seg_n)
         raise ValueError(
             f"not a static record: a spectral line at {f_line:.4g} Hz stands "
             f"{ratio[k_line]:.3g}× above the noise around it (a swing or vibration of about "
             f"{amp:.3g} rad); calibrate the noise from a record without swing (let the "
-            "swing decay first), or allow lines to leave them out of the fit")
+            "swing decay first), or allow lines to leave them out of the fit"
+        )
     inflation = 1.0
     if lines.size:
         # Hann-tapered periodogram: leakage falls to −31.5 dB at 2.5 bins and 18 dB per
         # octave beyond, so each line is left out down to 1 % of the noise within a few
         # bins. The taper costs efficiency: variances grow by Σh⁴·N/(Σh²)² ≈ 1.94.
         w, per, Is = _periodograms(pieces, taper=True)
-        level = np.concatenate([ndimage.median_filter(i, size=min(101, i.size),
-                                                      mode="mirror") for i in Is])
+        level = np.concatenate(
+            [ndimage.median_filter(i, size=min(101, i.size), mode="mirror") for i in Is]
+        )
         ratio = per / np.maximum(level / math.log(2.0), 1e-300)
         inflation = 35.0 / 18.0
         for k in np.flatnonzero(ratio > math.log(per.size) + 20.0):
             half = int(math.ceil(2.5 * (100.0 * ratio[k] / 1400.0) ** (1 / 6))) + 2
-            keep[max(k - half, 0):k + half + 1] = False
+            keep[max(k - half, 0) : k + half + 1] = False
         level = level / math.log(2.0)
     if np.count_nonzero(keep) < 0.5 * keep.size:
-        raise ValueError("the record's spectrum is dominated by lines (swing, vibration): "
-                         "too little of it is noise to fit a noise model")
+        raise ValueError(
+            "the record's spectrum is dominated by lines (swing, vibration): "
+            "too little of it is noise to fit a noise model"
+        )
 
     def fit(kind, extra=()):
         theta, f, S, G, it = _whittle_fit(w[keep], per[keep], level[keep], kind, extra)
@@ -1319,14 +1456,16 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
                 f"AR(1) fit: σ_d = {math.sqrt(d2f):.3g} ± {math.sqrt(d2f) * rel_d:.2g} rad, "
                 f"ρ = {math.tanh(full['theta'][2]):.4g}): white noise alone explains the "
                 f"spectrum (likelihood ratio {lr['white']:.3g} < {_LR_LIMIT[2]}), so σ_d = 0 "
-                "is used")
+                "is used"
+            )
         elif lr["ar1"] < _LR_LIMIT[1]:
             chosen = fits["ar1"]
             notes.append(
                 f"the record shows no white noise beside the AR(1) disturbance (white + "
                 f"AR(1) fit: σ_AS = {math.sqrt(s2f):.3g} ± {math.sqrt(s2f) * rel_w:.2g} rad): "
                 f"AR(1) alone explains the spectrum (likelihood ratio {lr['ar1']:.3g} < "
-                f"{_LR_LIMIT[1]}), so σ_AS = 0 is used")
+                f"{_LR_LIMIT[1]}), so σ_AS = 0 is used"
+            )
         else:
             chosen = full
             lr_text = (lr["white"], lr["ar1"])
@@ -1335,8 +1474,9 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
         lr_text = None
     if chosen["kind"] == "white+ar1":
         rel_w, rel_d, ok = _separation(chosen["cov"], chosen["theta"])
-        chosen.update(rel_w=rel_w, rel_d=rel_d,
-                      boundary=abs(chosen["theta"][2]) >= _RHO_BOUND - 1e-6)
+        chosen.update(
+            rel_w=rel_w, rel_d=rel_d, boundary=abs(chosen["theta"][2]) >= _RHO_BOUND - 1e-6
+        )
         if not ok:
             raise ValueError(_inseparable_sentence(chosen, n_used, delta0, lr_text))
         cov_t = chosen["cov"]
@@ -1349,7 +1489,8 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
                 f"variances correlate {c:+.3f} (the likelihood is nearly flat along their "
                 f"trade-off; the fitted spectrum, and so R, is still well determined); a "
                 f"record about {n_used * (worst / 0.03) ** 2 * delta0:.3g} s long would give "
-                "both σ to 3 %")
+                "both σ to 3 %"
+            )
     theta, it, cov_t = chosen["theta"], chosen["it"], chosen["cov"]
     s2, d2, rho = math.exp(theta[0]), math.exp(theta[1]), math.tanh(theta[2])
     if chosen["kind"] == "white":
@@ -1389,15 +1530,30 @@ def fit_noise(angle, delta0: float, *, index=None, detrend: str = "constant",
     edges = np.unique(np.rint(np.logspace(0, math.log10(w.size), nb + 1)).astype(int)) - 1
     fw, pw, sw = [], [], []
     for a, b in zip(edges[:-1], edges[1:], strict=True):
-        sel = order[a:max(b, a + 1)]
+        sel = order[a : max(b, a + 1)]
         fw.append(np.mean(w[sel]))
         pw.append(np.mean(per[sel]))
         sw.append(np.mean(S[sel]))
     return NoiseResult(
-        sigma_white=math.sqrt(s2), sigma_white_stderr=float(err[0]), sigma_ar1=math.sqrt(d2),
-        sigma_ar1_stderr=float(err[1]), rho=rho, rho_stderr=float(err[2]), correlation=corr,
-        mean=float(np.mean(x)), autocovariance=acov, n_samples=int(n_used),
-        n_segments=len(pieces), delta0=float(delta0), allan=allan_res, iterations=it,
-        max_line_ratio=max_ratio, frequencies=np.array(fw) / (2 * np.pi * delta0),
-        periodogram=2.0 * delta0 * np.array(pw), spectrum=2.0 * delta0 * np.array(sw),
-        expected_autocovariance=expected, terms=chosen["kind"], notes=tuple(notes))
+        sigma_white=math.sqrt(s2),
+        sigma_white_stderr=float(err[0]),
+        sigma_ar1=math.sqrt(d2),
+        sigma_ar1_stderr=float(err[1]),
+        rho=rho,
+        rho_stderr=float(err[2]),
+        correlation=corr,
+        mean=float(np.mean(x)),
+        autocovariance=acov,
+        n_samples=int(n_used),
+        n_segments=len(pieces),
+        delta0=float(delta0),
+        allan=allan_res,
+        iterations=it,
+        max_line_ratio=max_ratio,
+        frequencies=np.array(fw) / (2 * np.pi * delta0),
+        periodogram=2.0 * delta0 * np.array(pw),
+        spectrum=2.0 * delta0 * np.array(sw),
+        expected_autocovariance=expected,
+        terms=chosen["kind"],
+        notes=tuple(notes),
+    )

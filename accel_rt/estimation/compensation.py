@@ -81,8 +81,9 @@ class OddPolynomial:
         if fl is None:
             fl = self._float_coef = (self.f.tolist(), self.g.tolist())
         c2, s2 = c * c, s * s
-        return (c * self._horner(fl[0], c2, s2, self.order)
-                + s * self._horner(fl[1], c2, s2, self.order))
+        return c * self._horner(fl[0], c2, s2, self.order) + s * self._horner(
+            fl[1], c2, s2, self.order
+        )
 
     def __call__(self, c, s, c2=None, s2=None, out=None):
         c = np.asarray(c, dtype=float)
@@ -117,10 +118,18 @@ def paper_compensation(d_h, t, omega, xi, delta_omega, include_xi=True) -> OddPo
     tc = d_h @ (t * np.cos(wt))
     ts = d_h @ (t * np.sin(wt))
     xw = xi * omega if include_xi else 0.0
-    f = np.array([[tc * delta_omega - xw * ts, -3 * s3 / 192 - omega * tc / 16],
-                  [s3 / 192 - omega * tc / 16, 0.0]])
-    g = np.array([[-ts * delta_omega - xw * tc, -c3 / 192 + omega * ts / 16],
-                  [3 * c3 / 192 + omega * ts / 16, 0.0]])
+    f = np.array(
+        [
+            [tc * delta_omega - xw * ts, -3 * s3 / 192 - omega * tc / 16],
+            [s3 / 192 - omega * tc / 16, 0.0],
+        ]
+    )
+    g = np.array(
+        [
+            [-ts * delta_omega - xw * tc, -c3 / 192 + omega * ts / 16],
+            [3 * c3 / 192 + omega * ts / 16, 0.0],
+        ]
+    )
     return OddPolynomial(f, g)
 
 
@@ -134,8 +143,7 @@ def _pendulum_swings(amplitudes, omega, xi, t):
         return np.concatenate([v, -2.0 * xi * omega * v - omega * omega * np.sin(th)])
 
     y0 = np.concatenate([amplitudes, np.zeros(n)])
-    sol = solve_ivp(rhs, (0.0, t[-1]), y0, method="DOP853", t_eval=t,
-                    rtol=1e-12, atol=1e-15)
+    sol = solve_ivp(rhs, (0.0, t[-1]), y0, method="DOP853", t_eval=t, rtol=1e-12, atol=1e-15)
     if not sol.success:  # pragma: no cover - DOP853 on a smooth pendulum does not fail
         raise RuntimeError(f"pendulum integration failed: {sol.message}")
     return sol.y[:n]
@@ -151,8 +159,7 @@ class RefinedCompensation(OddPolynomial):
     that fits them to ``tolerance`` is kept; ``fit_error`` is its worst misfit.
     """
 
-    def __init__(self, weights, delta0, omega_true, xi, max_amplitude, levels=10,
-                 tolerance=1e-11):
+    def __init__(self, weights, delta0, omega_true, xi, max_amplitude, levels=10, tolerance=1e-11):
         K = weights.shape[1]
         period = int(np.ceil(2 * np.pi / (omega_true * delta0)))
         shifts = max(period, 64)

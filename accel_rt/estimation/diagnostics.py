@@ -52,8 +52,15 @@ import scipy.linalg as sla
 from .design import Design
 from .noise import AR1Noise, WhiteNoise
 
-__all__ = ["AccuracyWarning", "DesignReport", "check_design", "check_compensation",
-           "IDENTITY_ERROR_LIMIT", "CONDITION_LIMIT", "PAPER_DAMPED_LIMIT"]
+__all__ = [
+    "AccuracyWarning",
+    "DesignReport",
+    "check_design",
+    "check_compensation",
+    "IDENTITY_ERROR_LIMIT",
+    "CONDITION_LIMIT",
+    "PAPER_DAMPED_LIMIT",
+]
 
 #: refuse a design whose max |D̂Ĥ − I| (columns scaled to peak 1) exceeds this
 IDENTITY_ERROR_LIMIT = 1e-6
@@ -99,8 +106,9 @@ class DesignReport:
 def column_names(design: Design) -> tuple[str, ...]:
     """Names of H's columns in the words of the model (design.py's column order)."""
     names = ["level α_H", "swing sin", "swing cos"]
-    names += [f"{w} at {f:g} Hz" for f in design.nuisance_hz for w in ("nuisance sin",
-                                                                       "nuisance cos")]
+    names += [
+        f"{w} at {f:g} Hz" for f in design.nuisance_hz for w in ("nuisance sin", "nuisance cos")
+    ]
     if design.drift:
         names.append("drift t")
     if design.robust:
@@ -150,8 +158,10 @@ def _advice(design: Design, noise) -> str:
     out = []
     K = design.window
     comps = noise.components()
-    if not (all(isinstance(c, WhiteNoise | AR1Noise) for c in comps)
-            and sum(isinstance(c, AR1Noise) for c in comps) <= 1):
+    if not (
+        all(isinstance(c, WhiteNoise | AR1Noise) for c in comps)
+        and sum(isinstance(c, AR1Noise) for c in comps) <= 1
+    ):
         # a general autocovariance solves in O(K²): judge the alternatives on white noise
         # (the conditioning is a property of the columns far more than of R)
         noise = WhiteNoise(1.0)
@@ -171,34 +181,50 @@ def _advice(design: Design, noise) -> str:
                 hi = mid
             else:
                 lo = mid
-        out.append(f"lengthen the window to K ≥ {hi} samples ({hi * design.delta0:.3g} s, "
-                   f"{hi * design.delta0 * design.omega / (2 * math.pi):.3g} swing periods)")
-    for flag, label in (("robust", "robust=False (drop the robust τ·sin, τ·cos columns)"),
-                        ("drift", "drift=False (drop the drift column)")):
+        out.append(
+            f"lengthen the window to K ≥ {hi} samples ({hi * design.delta0:.3g} s, "
+            f"{hi * design.delta0 * design.omega / (2 * math.pi):.3g} swing periods)"
+        )
+    for flag, label in (
+        ("robust", "robust=False (drop the robust τ·sin, τ·cos columns)"),
+        ("drift", "drift=False (drop the drift column)"),
+    ):
         if getattr(design, flag) and _passes(_try(_replace(design, **{flag: False}), noise)):
             out.append(f"or set {label}")
     if design.nuisance_hz and _passes(_try(_replace(design, nuisance_hz=()), noise)):
         out.append(f"or drop nuisance_hz {design.nuisance_hz}")
     if design.omega * design.delta0 > 2.5:
-        out.append("or raise the sampling rate (ω·δ0 = "
-                   f"{design.omega * design.delta0:.3g} is close to the Nyquist limit π)")
+        out.append(
+            "or raise the sampling rate (ω·δ0 = "
+            f"{design.omega * design.delta0:.3g} is close to the Nyquist limit π)"
+        )
     if not out:
-        out.append("change the window or the model: no single change tried (K up to "
-                   f"{min(K * _LONGEST_SUGGESTION, _LONGEST_WINDOW)}, dropping robust, drift "
-                   "or the nuisance terms) makes it pass")
+        out.append(
+            "change the window or the model: no single change tried (K up to "
+            f"{min(K * _LONGEST_SUGGESTION, _LONGEST_WINDOW)}, dropping robust, drift "
+            "or the nuisance terms) makes it pass"
+        )
     return "; ".join(out)
 
 
 def _replace(design: Design, **kw) -> Design:
-    fields = dict(omega=design.omega, delta0=design.delta0, window=design.window,
-                  xi=design.xi, basis=design.basis, nuisance_hz=design.nuisance_hz,
-                  drift=design.drift, robust=design.robust)
+    fields = dict(
+        omega=design.omega,
+        delta0=design.delta0,
+        window=design.window,
+        xi=design.xi,
+        basis=design.basis,
+        nuisance_hz=design.nuisance_hz,
+        drift=design.drift,
+        robust=design.robust,
+    )
     fields.update(kw)
     return Design(**fields)
 
 
-def check_design(H, RiH, B, D_full, design: Design | None = None, noise=None,
-                 refuse: bool = True) -> DesignReport:
+def check_design(
+    H, RiH, B, D_full, design: Design | None = None, noise=None, refuse: bool = True
+) -> DesignReport:
     """κ and η of a built design (H (K, p), R⁻¹H, B = HᵀR⁻¹H, D = B⁻¹HᵀR⁻¹ (p, K)).
 
     η > IDENTITY_ERROR_LIMIT: ValueError naming the cause and what to change (or, with
@@ -207,8 +233,11 @@ def check_design(H, RiH, B, D_full, design: Design | None = None, noise=None,
     the alternatives; silent and cheap (O(K·p²)) for a healthy design.
     """
     kappa, eta, weak = _measures(np.asarray(H, float), RiH, B, D_full)
-    names = column_names(design) if design is not None else tuple(
-        f"column {j}" for j in range(H.shape[1]))
+    names = (
+        column_names(design)
+        if design is not None
+        else tuple(f"column {j}" for j in range(H.shape[1]))
+    )
     weakest = tuple(names[j] for j in weak)
     report = DesignReport(kappa, eta, names, weakest)
     if not (report.refused or report.ill_conditioned):
@@ -217,26 +246,39 @@ def check_design(H, RiH, B, D_full, design: Design | None = None, noise=None,
     span = ""
     if design is not None:
         periods = design.window * design.delta0 * design.omega / (2 * math.pi)
-        span = (f" over K = {design.window} samples ({periods:.3g} swing periods, "
-                f"f·δ0 = {design.omega * design.delta0 / (2 * math.pi):.3g})")
-    reason = (f"the window cannot separate {what}{span}: cond(HᵀR⁻¹H) = {kappa:.2g} after "
-              f"column scaling and max |D·H − I| = {eta:.2g} (limits {CONDITION_LIMIT:g}, "
-              f"{IDENTITY_ERROR_LIMIT:g})")
-    advice = _advice(design, noise) if design is not None and noise is not None \
+        span = (
+            f" over K = {design.window} samples ({periods:.3g} swing periods, "
+            f"f·δ0 = {design.omega * design.delta0 / (2 * math.pi):.3g})"
+        )
+    reason = (
+        f"the window cannot separate {what}{span}: cond(HᵀR⁻¹H) = {kappa:.2g} after "
+        f"column scaling and max |D·H − I| = {eta:.2g} (limits {CONDITION_LIMIT:g}, "
+        f"{IDENTITY_ERROR_LIMIT:g})"
+    )
+    advice = (
+        _advice(design, noise)
+        if design is not None and noise is not None
         else "lengthen the window or drop model columns"
+    )
     report = DesignReport(kappa, eta, names, weakest, reason, advice)
     if report.refused and refuse:
-        raise ValueError(f"{reason}: rounding alone would hand part of one column to "
-                         f"another estimate. To fix: {advice}")
+        raise ValueError(
+            f"{reason}: rounding alone would hand part of one column to "
+            f"another estimate. To fix: {advice}"
+        )
     if report.ill_conditioned and not report.refused:
-        warnings.warn(f"{reason}: rounding has eaten ten of sixteen digits of the weights "
-                      f"and may exceed the refusal limit on other data. To fix: {advice}",
-                      AccuracyWarning, stacklevel=3)
+        warnings.warn(
+            f"{reason}: rounding has eaten ten of sixteen digits of the weights "
+            f"and may exceed the refusal limit on other data. To fix: {advice}",
+            AccuracyWarning,
+            stacklevel=3,
+        )
     return report
 
 
-def check_compensation(compensation: str, basis: str, xi: float, omega: float, T0: float,
-                       robust: bool) -> bool:
+def check_compensation(
+    compensation: str, basis: str, xi: float, omega: float, T0: float, robust: bool
+) -> bool:
     """Warn (``AccuracyWarning``) where ``compensation="paper"`` is known to leave more
     bias than no compensation: the damped basis with ξωT0 ≥ PAPER_DAMPED_LIMIT[robust]
     (T0 = K·δ0). Returns True when it warned."""
@@ -251,5 +293,7 @@ def check_compensation(compensation: str, basis: str, xi: float, omega: float, T
         f"at ξωT0 = {x:.3g} (≥ {limit:g}): eq. (17)'s first-order terms leave more bias "
         "than no compensation here (tools/bench_paper_boundary.py: from 1× at the limit to "
         "2× and more, growing with ξωT0); use compensation='refined' (or 'none')",
-        AccuracyWarning, stacklevel=3)
+        AccuracyWarning,
+        stacklevel=3,
+    )
     return True

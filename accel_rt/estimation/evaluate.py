@@ -77,8 +77,15 @@ from scipy.signal import lfilter
 
 from .plan import WeightPlan
 
-__all__ = ["Evaluator", "ArrayStore", "SampleStore", "Finisher", "backend", "kernels",
-           "COMPILED_MIN"]
+__all__ = [
+    "Evaluator",
+    "ArrayStore",
+    "SampleStore",
+    "Finisher",
+    "backend",
+    "kernels",
+    "COMPILED_MIN",
+]
 
 #: Batches of at least this many windows (or samples) take the compiled loops (set it
 #: huge to force the numpy path; tests compare the two).
@@ -187,14 +194,17 @@ class Evaluator:
         self._k_real = np.asarray([t.real for t in terms], dtype=np.bool_)
         self._k_base = np.asarray([t.base for t in terms], dtype=np.int64)
         # real terms whose fold table is one value per row (const, line): read it once
-        self._k_flat = np.asarray([t.real and bool(np.all(t.TA == t.TA[:, :1]))
-                                   for t in terms], dtype=np.bool_)
+        self._k_flat = np.asarray(
+            [t.real and bool(np.all(t.TA == t.TA[:, :1])) for t in terms], dtype=np.bool_
+        )
         self._k_zr = np.ascontiguousarray(np.stack([t.zr for t in terms]))
-        self._k_zi = np.ascontiguousarray(np.stack(
-            [np.zeros(n) if t.real else t.zi for t in terms]))
+        self._k_zi = np.ascontiguousarray(
+            np.stack([np.zeros(n) if t.real else t.zi for t in terms])
+        )
         self._k_TA = np.ascontiguousarray(np.stack([t.TA for t in terms]))
-        self._k_TB = np.ascontiguousarray(np.stack(
-            [np.zeros_like(t.TA) if t.real else t.TB for t in terms]))
+        self._k_TB = np.ascontiguousarray(
+            np.stack([np.zeros_like(t.TA) if t.real else t.TB for t in terms])
+        )
         self._k_tap_w = np.ascontiguousarray(plan.tap_w)
         self._k_dummy = np.zeros(1)
         self._ramp_used = bool(np.any(self._k_source == 1))
@@ -230,11 +240,22 @@ class Evaluator:
             split = _split(n - m) and m < mid
             for ed in self._edges:
                 e = ed.root
-                args = (B, self.L, e.r, e.fwd, e.bwd, ed.Q, ed.G, ed.HB, ed.RB, ed.Hb,
-                        ed.Tb, self.NB)
+                args = (
+                    B,
+                    self.L,
+                    e.r,
+                    e.fwd,
+                    e.bwd,
+                    ed.Q,
+                    ed.G,
+                    ed.HB,
+                    ed.RB,
+                    ed.Hb,
+                    ed.Tb,
+                    self.NB,
+                )
                 if split:
-                    fut = _pool().submit(kn.edge_blocks, span(mid, n), mid, mid, *args,
-                                         0.0, 0.0)
+                    fut = _pool().submit(kn.edge_blocks, span(mid, n), mid, mid, *args, 0.0, 0.0)
                     kn.edge_blocks(span(xs0, mid), xs0, m, *args, ed.qc, ed.g)
                     ed.qc, ed.g = fut.result()
                 else:
@@ -270,8 +291,29 @@ class Evaluator:
             kn = kernels()
             for ed in self._edges:
                 e = ed.root
-                kn.edge_terms(j0, j1, hop, K, B, L, NB, ed.HB, ed.RB, ed.Q, ed.G, ed.Hb,
-                              ed.Tb, e.tA, e.tB, e.tG, e.tC, e.tD, e.wh, e.wt, out)
+                kn.edge_terms(
+                    j0,
+                    j1,
+                    hop,
+                    K,
+                    B,
+                    L,
+                    NB,
+                    ed.HB,
+                    ed.RB,
+                    ed.Q,
+                    ed.G,
+                    ed.Hb,
+                    ed.Tb,
+                    e.tA,
+                    e.tB,
+                    e.tG,
+                    e.tC,
+                    e.tD,
+                    e.wh,
+                    e.wt,
+                    out,
+                )
             return
         j = np.arange(j0, j1 + 1, hop)
         o1 = j % B
@@ -313,14 +355,14 @@ class Evaluator:
                 v = np.multiply(src, t.zr[f:upto])
                 if f:
                     v[0] += P[f].real
-                np.cumsum(v, out=P.real[f + 1:upto + 1])
+                np.cumsum(v, out=P.real[f + 1 : upto + 1])
             else:
                 v = np.empty(n, dtype=complex)
                 np.multiply(src, t.zr[f:upto], out=v.real)
                 np.multiply(src, t.zi[f:upto], out=v.imag)
                 if f:
                     v[0] += P[f]
-                np.cumsum(v, out=P[f + 1:upto + 1])
+                np.cumsum(v, out=P[f + 1 : upto + 1])
         cs.fill = upto
 
     def _project(self, cs: _Chunk, l0: int, l1: int, hop: int, out: np.ndarray) -> None:
@@ -348,22 +390,44 @@ class Evaluator:
             s = cs.c * self.C
             xs = self.store.span(s + l0, s + l1 + K)
             for k, tap in enumerate(self.taps):
-                y = xs[tap:tap + (l1 - l0) + 1:hop] - cs.x0
-                out += plan.tap_w[:, k:k + 1] * y
+                y = xs[tap : tap + (l1 - l0) + 1 : hop] - cs.x0
+                out += plan.tap_w[:, k : k + 1] * y
         out += cs.x0 * plan.level[:, None]
 
-    def _chunk_compiled(self, cs: _Chunk, s: int, upto: int, l0: int, l1: int, hop: int,
-                        out) -> None:
+    def _chunk_compiled(
+        self, cs: _Chunk, s: int, upto: int, l0: int, l1: int, hop: int, out
+    ) -> None:
         kn = kernels()
         f = cs.fill
         if upto > f:
-            kn.extend_chunk(self.store.span(s + f, s + upto), cs.x0, f, cs.P,
-                            self._k_source, self._k_real, self._k_zr, self._k_zi,
-                            self.plan.ramp)
+            kn.extend_chunk(
+                self.store.span(s + f, s + upto),
+                cs.x0,
+                f,
+                cs.P,
+                self._k_source,
+                self._k_real,
+                self._k_zr,
+                self._k_zi,
+                self.plan.ramp,
+            )
             cs.fill = upto
         xs = self.store.span(s + l0, s + l1 + self.K) if self.taps else self._k_dummy
-        args = (cs.P, self._k_real, self._k_flat, self._k_base, self.plan.line_offset, self._k_TA,
-                self._k_TB, xs, self.plan.taps, self._k_tap_w, cs.x0, self.plan.level, out)
+        args = (
+            cs.P,
+            self._k_real,
+            self._k_flat,
+            self._k_base,
+            self.plan.line_offset,
+            self._k_TA,
+            self._k_TB,
+            xs,
+            self.plan.taps,
+            self._k_tap_w,
+            cs.x0,
+            self.plan.level,
+            out,
+        )
         if hop == 1:
             kn.project(l0, l1 - l0 + 1, self.K, *args)
         else:
@@ -422,11 +486,12 @@ class Evaluator:
             s = c * C
             m = (hi - j) // hop + 1
             if compiled:
-                self._chunk_compiled(cs, s, min(count - s, C + K - 1), j - s, hi - s, hop,
-                                     out[:, pos:pos + m])
+                self._chunk_compiled(
+                    cs, s, min(count - s, C + K - 1), j - s, hi - s, hop, out[:, pos : pos + m]
+                )
             else:
                 self._extend_chunk(cs, min(count - s, C + K - 1))
-                self._project(cs, j - s, hi - s, hop, out[:, pos:pos + m])
+                self._project(cs, j - s, hi - s, hop, out[:, pos : pos + m])
             pos += m
             j = hi + hop
 
@@ -469,7 +534,7 @@ class Evaluator:
         n = out.shape[1]
         if _split(n):
             h = n // 2
-            fut = _pool().submit(kn.direct, x[h * hop:], self._D, hop, out[:, h:])
+            fut = _pool().submit(kn.direct, x[h * hop :], self._D, hop, out[:, h:])
             kn.direct(x, self._D, hop, out[:, :h])
             fut.result()
         else:
@@ -483,8 +548,7 @@ class _Edge:
         self.root = root
         self.r, self.B, self.L, self.NB = root.r, B, L, NB
         self.wl = (root.wh.tolist(), root.wt.tolist())
-        self.lists = {k: getattr(root, k).tolist() for k in ("tA", "tB", "tG", "tC", "tD",
-                                                              "fwd")}
+        self.lists = {k: getattr(root, k).tolist() for k in ("tA", "tB", "tG", "tC", "tD", "fwd")}
         self.HB, self.RB, self.Q, self.G = (np.zeros(2 * L) for _ in range(4))
         self.Hb, self.Tb = np.zeros(NB), np.zeros(NB)
         self.qc = 0.0  # Q at the last sample seen
@@ -516,7 +580,7 @@ class _Edge:
         """Samples m … of one block (offset o); ``whole`` is the complete block when x
         completes it."""
         L = self.L
-        t = x * self.root.fwd[o:o + x.size]
+        t = x * self.root.fwd[o : o + x.size]
         if o:
             t[0] += self.qc
         q = np.cumsum(t)
@@ -568,13 +632,23 @@ class _Scalars:
         if plan.rows != 3:
             raise NotImplementedError(
                 f"plan.rows = {plan.rows}: the one-sample path has the 3 state rows "
-                "unrolled; extend _Scalars.project_one for extra rows")
+                "unrolled; extend _Scalars.project_one for extra rows"
+            )
         self.ev = ev
         # per term: (source, real, base, zr, zi, TA rows, TB rows) as lists (indexing a
         # list is ~20× a numpy item() call)
-        self.terms = [(t.source, t.real, t.base, t.zr.tolist(),
-                       None if t.real else t.zi.tolist(), *t.TA.tolist(),
-                       *([None] * 3 if t.real else t.TB.tolist())) for t in plan.terms]
+        self.terms = [
+            (
+                t.source,
+                t.real,
+                t.base,
+                t.zr.tolist(),
+                None if t.real else t.zi.tolist(),
+                *t.TA.tolist(),
+                *([None] * 3 if t.real else t.TB.tolist()),
+            )
+            for t in plan.terms
+        ]
         self.ramp = plan.ramp.tolist()
         self.line_offset = plan.line_offset.tolist()
         self.level = plan.level.tolist()
@@ -680,8 +754,12 @@ class Finisher:
         if compensate is None:
             self._coef = (0, np.zeros((1, 1)), np.zeros((1, 1)), 0)
         else:
-            self._coef = (compensate.order, np.ascontiguousarray(compensate.f, float),
-                          np.ascontiguousarray(compensate.g, float), 1)
+            self._coef = (
+                compensate.order,
+                np.ascontiguousarray(compensate.f, float),
+                np.ascontiguousarray(compensate.g, float),
+                1,
+            )
 
     def scalar(self, h: float, c: float, s: float):
         """(amplitude, Δα_H, α̂_0H, acceleration) of one window in floats."""
@@ -695,11 +773,23 @@ class Finisher:
         n = z.shape[1]
         if _split(n):
             h = n // 2
-            fut = _pool().submit(self._fill, z[:, h:], amplitude[h:], delta[h:],
-                                 alpha_0h[h:], acceleration[h:],
-                                 None if phase is None else phase[h:])
-            self._fill(z[:, :h], amplitude[:h], delta[:h], alpha_0h[:h], acceleration[:h],
-                       None if phase is None else phase[:h])
+            fut = _pool().submit(
+                self._fill,
+                z[:, h:],
+                amplitude[h:],
+                delta[h:],
+                alpha_0h[h:],
+                acceleration[h:],
+                None if phase is None else phase[h:],
+            )
+            self._fill(
+                z[:, :h],
+                amplitude[:h],
+                delta[:h],
+                alpha_0h[:h],
+                acceleration[:h],
+                None if phase is None else phase[:h],
+            )
             fut.result()
         else:
             self._fill(z, amplitude, delta, alpha_0h, acceleration, phase)
@@ -707,8 +797,7 @@ class Finisher:
     def _fill(self, z, amplitude, delta, alpha_0h, acceleration, phase) -> None:
         n = z.shape[1]
         if backend(n) == "compiled":
-            kernels().finish(z, *self._coef, self.k_alpha, amplitude, delta, alpha_0h,
-                             acceleration)
+            kernels().finish(z, *self._coef, self.k_alpha, amplitude, delta, alpha_0h, acceleration)
         else:
             for a in range(0, n, _FINISH_CHUNK):  # pieces: temporaries stay in cache
                 b = min(a + _FINISH_CHUNK, n)
@@ -732,15 +821,15 @@ _FINISH_CHUNK = 16384
 def _view(arr, a: int, n: int, L: int):
     """n consecutive positions from a of a mirrored array (length 2L)."""
     p = a % L
-    return arr[p:p + n]
+    return arr[p : p + n]
 
 
 def _put(arr: np.ndarray, p: int, v: np.ndarray, L: int) -> None:
     """Write v at ring position p of a mirrored array (length 2L)."""
     m = v.size
     n1 = min(m, L - p)
-    arr[p:p + n1] = v[:n1]
-    arr[p + L:p + L + n1] = v[:n1]
+    arr[p : p + n1] = v[:n1]
+    arr[p + L : p + L + n1] = v[:n1]
     if n1 < m:
-        arr[:m - n1] = v[n1:]
-        arr[L:L + m - n1] = v[n1:]
+        arr[: m - n1] = v[n1:]
+        arr[L : L + m - n1] = v[n1:]

@@ -111,8 +111,8 @@ class WeightPlan:
             # The structure is exact over the whole window: fit everything at once.
             G = np.column_stack([H, *edges])
             coef, *_ = np.linalg.lstsq(G, D.T, rcond=None)
-            self.edge_w = np.ascontiguousarray(coef[H.shape[1]:].T)  # (rows, 2·n_roots)
-            coef = coef[:H.shape[1]]
+            self.edge_w = np.ascontiguousarray(coef[H.shape[1] :].T)  # (rows, 2·n_roots)
+            coef = coef[: H.shape[1]]
             resid = D - (G @ np.vstack([coef, self.edge_w.T])).T
         else:
             self.edge_w = np.zeros((rows, 0))
@@ -165,9 +165,20 @@ class WeightPlan:
             wh = np.ascontiguousarray(self.edge_w[:, 2 * k])
             wt = np.ascontiguousarray(self.edge_w[:, 2 * k + 1])
             level -= float(np.sum(r ** np.arange(K, dtype=float))) * (wh + wt)
-            self.edges.append(EdgeRoot(r, wh, wt, tA=rp[B - o1], tB=rp[2 * B - o1] * has3,
-                                       tG=has3, tC=rp[o3 + 1], tD=rp[o3 + 1 + B],
-                                       fwd=rp[:B].copy(), bwd=rp[:B][::-1].copy()))
+            self.edges.append(
+                EdgeRoot(
+                    r,
+                    wh,
+                    wt,
+                    tA=rp[B - o1],
+                    tB=rp[2 * B - o1] * has3,
+                    tG=has3,
+                    tC=rp[o3 + 1],
+                    tD=rp[o3 + 1 + B],
+                    fwd=rp[:B].copy(),
+                    bwd=rp[:B][::-1].copy(),
+                )
+            )
         self.edges = tuple(self.edges)
         self.level = level
 
@@ -189,28 +200,52 @@ def _terms(plan: WeightPlan) -> tuple[Term, ...]:
     index = {}
     for f in plan.families:
         if f.kind == "const":
-            TA = np.ascontiguousarray(np.repeat(coef[:, f.columns[0]:f.columns[0] + 1], C, 1))
+            TA = np.ascontiguousarray(np.repeat(coef[:, f.columns[0] : f.columns[0] + 1], C, 1))
             index[("const",)] = len(terms)
             terms.append(Term("const", 0, ones, None, TA, None))
     for f in plan.families:
         if f.kind == "line":
-            c = coef[:, f.columns[0]:f.columns[0] + 1] * plan.delta0
-            terms.append(Term("line", 1, ones, None,
-                              np.ascontiguousarray(np.repeat(c, C, 1)), None,
-                              base=index[("const",)]))
+            c = coef[:, f.columns[0] : f.columns[0] + 1] * plan.delta0
+            terms.append(
+                Term(
+                    "line",
+                    1,
+                    ones,
+                    None,
+                    np.ascontiguousarray(np.repeat(c, C, 1)),
+                    None,
+                    base=index[("const",)],
+                )
+            )
         elif f.kind == "exp":
             zpow, zback = plan.tables[f.columns]
             TA, TB = _fold(coef, f.columns, zback, 1.0)
             index[("exp", f.lam)] = len(terms)
-            terms.append(Term(f"exp{f.columns}", 0, np.ascontiguousarray(zpow.real),
-                              np.ascontiguousarray(zpow.imag), TA, TB))
+            terms.append(
+                Term(
+                    f"exp{f.columns}",
+                    0,
+                    np.ascontiguousarray(zpow.real),
+                    np.ascontiguousarray(zpow.imag),
+                    TA,
+                    TB,
+                )
+            )
     for f in plan.families:
         if f.kind == "texp":
             zpow, zback = plan.tables[f.columns]
             TA, TB = _fold(coef, f.columns, zback, 1.0 / K)
-            terms.append(Term(f"texp{f.columns}", 1, np.ascontiguousarray(zpow.real),
-                              np.ascontiguousarray(zpow.imag), TA, TB,
-                              base=index[("exp", f.lam)]))
+            terms.append(
+                Term(
+                    f"texp{f.columns}",
+                    1,
+                    np.ascontiguousarray(zpow.real),
+                    np.ascontiguousarray(zpow.imag),
+                    TA,
+                    TB,
+                    base=index[("exp", f.lam)],
+                )
+            )
     for t in terms:
         if t.base >= 0 and terms[t.base].real != t.real:
             raise AssertionError(f"term {t.name}: its base must be as real as itself")
@@ -220,7 +255,7 @@ def _terms(plan: WeightPlan) -> tuple[Term, ...]:
 def _fold(coef, columns, zback, scale):
     """(TA, TB) (rows, C): a·(zi, zr)·scale + b·(zr, −zi)·scale for the family's columns
     (a: the Im column's coefficients, b: the Re column's)."""
-    a = coef[:, columns[0]:columns[0] + 1]
-    b = coef[:, columns[1]:columns[1] + 1]
+    a = coef[:, columns[0] : columns[0] + 1]
+    b = coef[:, columns[1] : columns[1] + 1]
     zr, zi = zback.real[None, :] * scale, zback.imag[None, :] * scale
     return np.ascontiguousarray(a * zi + b * zr), np.ascontiguousarray(a * zr - b * zi)

@@ -47,8 +47,11 @@ class WindowEstimate:
 
 
 def _check_positive(name, value):
-    if not (isinstance(value, int | float | np.floating | np.integer) and np.isfinite(value)
-            and value > 0):
+    if not (
+        isinstance(value, int | float | np.floating | np.integer)
+        and np.isfinite(value)
+        and value > 0
+    ):
         raise ValueError(f"{name} = {value!r}: must be a finite number > 0")
 
 
@@ -130,9 +133,7 @@ class WindowEstimator:
         if isinstance(window, bool) or not isinstance(window, int | np.integer):
             raise ValueError(f"window = {window!r}: must be an integer number of samples")
         if window < 4:
-            raise ValueError(
-                f"window = {window}: need at least 4 samples to identify 3 unknowns"
-            )
+            raise ValueError(f"window = {window}: need at least 4 samples to identify 3 unknowns")
         if omega * delta0 >= np.pi:
             raise ValueError(
                 f"omega·delta0 = {omega * delta0:.4g} ≥ π: the swing is above the Nyquist "
@@ -172,8 +173,16 @@ class WindowEstimator:
         self.compensation = compensation
         self.delta_omega = float(delta_omega)
         self.k_alpha = float(k_alpha)
-        self.design = Design(self.omega, self.delta0, self.window, self.xi, basis,
-                             nuisance_hz, bool(drift), bool(robust))
+        self.design = Design(
+            self.omega,
+            self.delta0,
+            self.window,
+            self.xi,
+            basis,
+            nuisance_hz,
+            bool(drift),
+            bool(robust),
+        )
 
         H = self.design.matrix()
         RiH = noise.solve(H)  # R⁻¹H by a structured solve, never by inverting R
@@ -202,18 +211,27 @@ class WindowEstimator:
         t = self.design.time
         if compensation == "paper":
             self._compensate = paper_compensation(
-                self._D[0], t, self.omega, self.xi, self.delta_omega,
+                self._D[0],
+                t,
+                self.omega,
+                self.xi,
+                self.delta_omega,
                 include_xi=(basis == "linear"),
             )
         elif compensation == "refined":
             self._compensate = RefinedCompensation(
-                self._D, self.delta0, self.omega + self.delta_omega, self.xi, max_amplitude,
+                self._D,
+                self.delta0,
+                self.omega + self.delta_omega,
+                self.xi,
+                max_amplitude,
                 tolerance=refined_tolerance,
             )
         else:
             self._compensate = None
-        check_compensation(compensation, basis, self.xi, self.omega, self.window * self.delta0,
-                           bool(robust))
+        check_compensation(
+            compensation, basis, self.xi, self.omega, self.window * self.delta0, bool(robust)
+        )
         self._finisher = Finisher(self._compensate, self.k_alpha)
         #: How the weights are applied to every window (see ``WeightPlan``).
         self.plan = WeightPlan(self._D, self.design, H, noise.edge_roots())
@@ -244,23 +262,34 @@ class WindowEstimator:
         """Output arrays for the states z (≥ 3, n), to be finished (no phase: None)."""
         n = z.shape[1]
         return WindowEstimate(
-            alpha_h=z[0], alpha_c=z[1], alpha_s=z[2], amplitude=np.empty(n),
-            phase=np.empty(n) if phase else None, delta_alpha_h=np.empty(n),
-            alpha_0h=np.empty(n), acceleration=np.empty(n),
+            alpha_h=z[0],
+            alpha_c=z[1],
+            alpha_s=z[2],
+            amplitude=np.empty(n),
+            phase=np.empty(n) if phase else None,
+            delta_alpha_h=np.empty(n),
+            alpha_0h=np.empty(n),
+            acceleration=np.empty(n),
             # σ is the same for every window: read-only broadcast views, no copies.
             sigma_alpha_h=np.broadcast_to(self.sigma_alpha_h, (n,)),
             sigma_acceleration=np.broadcast_to(abs(self.k_alpha) * self.sigma_alpha_h, (n,)),
         )
 
     def _fill(self, r: WindowEstimate, z, lo: int, hi: int) -> None:
-        self._finisher.fill(z[:, lo:hi], r.amplitude[lo:hi], r.delta_alpha_h[lo:hi],
-                            r.alpha_0h[lo:hi], r.acceleration[lo:hi],
-                            None if r.phase is None else r.phase[lo:hi])
+        self._finisher.fill(
+            z[:, lo:hi],
+            r.amplitude[lo:hi],
+            r.delta_alpha_h[lo:hi],
+            r.alpha_0h[lo:hi],
+            r.acceleration[lo:hi],
+            None if r.phase is None else r.phase[lo:hi],
+        )
 
     def compensate(self, alpha_c, alpha_s):
         """Δα_H for linear-fit states (α̂_C, α̂_S): floats (fast, pure Python) or arrays."""
-        if (type(alpha_c) is float and type(alpha_s) is float) or \
-                (np.ndim(alpha_c) == 0 and np.ndim(alpha_s) == 0):
+        if (type(alpha_c) is float and type(alpha_s) is float) or (
+            np.ndim(alpha_c) == 0 and np.ndim(alpha_s) == 0
+        ):
             if self._compensate is None:
                 return 0.0
             return self._compensate.scalar(float(alpha_c), float(alpha_s))
@@ -274,13 +303,20 @@ class WindowEstimator:
         closed form ``process`` applies; σ is the full-window value. Floats take a
         pure-Python path (a few µs) and give floats, bitwise those of the array path.
         ``phase=False`` (arrays) leaves ``phase`` None (saves an arctan2 per window)."""
-        if (type(alpha_h) is float and type(alpha_c) is float and type(alpha_s) is float) \
-                or np.ndim(alpha_h) == np.ndim(alpha_c) == np.ndim(alpha_s) == 0:
+        if (
+            type(alpha_h) is float and type(alpha_c) is float and type(alpha_s) is float
+        ) or np.ndim(alpha_h) == np.ndim(alpha_c) == np.ndim(alpha_s) == 0:
             h, c, s = float(alpha_h), float(alpha_c), float(alpha_s)
             amp, delta, a0, acc = self._finisher.scalar(h, c, s)
             return WindowEstimate(
-                alpha_h=h, alpha_c=c, alpha_s=s, amplitude=amp, phase=math.atan2(s, c),
-                delta_alpha_h=delta, alpha_0h=a0, acceleration=acc,
+                alpha_h=h,
+                alpha_c=c,
+                alpha_s=s,
+                amplitude=amp,
+                phase=math.atan2(s, c),
+                delta_alpha_h=delta,
+                alpha_0h=a0,
+                acceleration=acc,
                 sigma_alpha_h=self.sigma_alpha_h,
                 sigma_acceleration=abs(self.k_alpha) * self.sigma_alpha_h,
             )
@@ -289,8 +325,9 @@ class WindowEstimator:
         for k, v in enumerate((alpha_h, alpha_c, alpha_s)):
             z[k] = np.broadcast_to(np.asarray(v, dtype=float), shape).ravel()
         r = self.finish_states(z, phase=phase)
-        return WindowEstimate(**{k: None if v is None else v.reshape(shape)
-                                 for k, v in r.__dict__.items()})
+        return WindowEstimate(
+            **{k: None if v is None else v.reshape(shape) for k, v in r.__dict__.items()}
+        )
 
     def finish_states(self, z, phase: bool = False) -> WindowEstimate:
         """``finish`` for states z (≥ 3, n) (rows α̂_H, α̂_C, α̂_S, as the evaluator gives
@@ -308,8 +345,9 @@ class WindowEstimator:
         """Estimate one window x of exactly K samples (§5 steps 3–5)."""
         x = np.asarray(x, dtype=float)
         if x.shape != (self.window,):
-            raise ValueError(f"x has shape {x.shape}: estimate() needs one window of shape "
-                             f"({self.window},)")
+            raise ValueError(
+                f"x has shape {x.shape}: estimate() needs one window of shape ({self.window},)"
+            )
         _check_finite(x)
         h, c, s = (self._D @ x).tolist()
         return self.finish(h, c, s)
@@ -356,5 +394,3 @@ def _check_finite(x):
             f"x[{bad}] = {float(x[bad])}: samples must be finite (mask or drop missing samples "
             "before estimating)"
         )
-
-

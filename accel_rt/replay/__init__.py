@@ -33,7 +33,21 @@ from .report import (
 )
 from .sources import ReplayInputError, input_kind
 
-__all__ = ["COLUMNS", "NothingUsable", "ReplayOptions", "ReplayResult", "ReplayInputError",
-           "expand_inputs", "replay_file", "replay_files", "acceleration_adev",
-           "format_summary", "plot", "write_can_log", "write_csv", "write_parquet",
-           "write_summary", "input_kind"]
+__all__ = [
+    "COLUMNS",
+    "NothingUsable",
+    "ReplayOptions",
+    "ReplayResult",
+    "ReplayInputError",
+    "expand_inputs",
+    "replay_file",
+    "replay_files",
+    "acceleration_adev",
+    "format_summary",
+    "plot",
+    "write_can_log",
+    "write_csv",
+    "write_parquet",
+    "write_summary",
+    "input_kind",
+]

@@ -98,9 +98,12 @@ def scan(buf, pos, min_len, t16, t32, start, kind, count):
             k = 1
         elif plen < min_len[ftype]:
             break
-        want = (np.uint32(buf[end - 4]) | (np.uint32(buf[end - 3]) << np.uint32(8))
-                | (np.uint32(buf[end - 2]) << np.uint32(16))
-                | (np.uint32(buf[end - 1]) << np.uint32(24)))
+        want = (
+            np.uint32(buf[end - 4])
+            | (np.uint32(buf[end - 3]) << np.uint32(8))
+            | (np.uint32(buf[end - 2]) << np.uint32(16))
+            | (np.uint32(buf[end - 1]) << np.uint32(24))
+        )
         if _crc32c(buf, pos, end - 4, t32) != want:
             break
         start[n] = pos
@@ -109,8 +112,6 @@ def scan(buf, pos, min_len, t16, t32, start, kind, count):
         n += 1
         pos = end
     return n, pos
-
-
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
@@ -141,11 +142,12 @@ def warm() -> None:
     start, kind, count = (np.zeros(4, np.int64) for _ in range(3))
     for data, want in ((frame + frame, 2), (_flip(frame, 6), 0), (_flip(frame, -5), 0)):
         # two good frames; a bad header CRC-16 byte; a bad payload byte (CRC-32C)
-        n, pos = scan(np.frombuffer(data, dtype=np.uint8), 0, min_len, T16, T32, start,
-                      kind, count)
+        n, pos = scan(np.frombuffer(data, dtype=np.uint8), 0, min_len, T16, T32, start, kind, count)
         if n != want or (want and (pos != len(data) or kind[0] != 1 or count[0] != 3)):
-            raise RuntimeError("the compiled frame scan disagrees with the protocol's "
-                               "encoder (CRC-16/CCITT-FALSE or CRC-32C table)")
+            raise RuntimeError(
+                "the compiled frame scan disagrees with the protocol's "
+                "encoder (CRC-16/CCITT-FALSE or CRC-32C table)"
+            )
     payload = bytes(range(1, 8))
     rows = np.frombuffer(b"\0" + payload, dtype=np.uint8).reshape(1, 8)
     for r in (rows, rows.copy()):

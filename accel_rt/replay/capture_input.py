@@ -62,8 +62,18 @@ class SkipRead:
 
 
 class _Piece:
-    __slots__ = ("path", "scan", "times", "lens", "seqs", "events", "number", "skip",
-                 "flush", "gap_before")
+    __slots__ = (
+        "path",
+        "scan",
+        "times",
+        "lens",
+        "seqs",
+        "events",
+        "number",
+        "skip",
+        "flush",
+        "gap_before",
+    )
 
 
 class SerialCaptureInput(InputBase):
@@ -105,8 +115,10 @@ class SerialCaptureInput(InputBase):
             except OSError as exc:
                 if i == 0:
                     raise ReplayInputError(f"{p.name}: cannot read ({exc.strerror})") from None
-                self.defects.append(f"{p.name}: cannot read ({exc.strerror}); its records "
-                                    "are a gap in the recording")
+                self.defects.append(
+                    f"{p.name}: cannot read ({exc.strerror}); its records "
+                    "are a gap in the recording"
+                )
                 pieces.append(None)
                 continue
             try:
@@ -137,8 +149,9 @@ class SerialCaptureInput(InputBase):
                 before, t, kind = ev.before, ev.time, ev.kind
                 value = ev.value
                 if kind in (LINK_LOST, LINK_RESTORED):
-                    pc.events.append((before, t, LinkEvent(
-                        "lost" if kind == LINK_LOST else "restored", value)))
+                    pc.events.append(
+                        (before, t, LinkEvent("lost" if kind == LINK_LOST else "restored", value))
+                    )
                 elif kind == SKIPPED and value is not None:
                     skips.append(value)
                 elif kind == FLUSH and value is not None:
@@ -158,9 +171,11 @@ class SerialCaptureInput(InputBase):
                 holes = int(np.sum(d[d > 1] - 1)) if d.size else 0
                 if holes:
                     self.skipped["records_missing"] += holes
-                    self.defects.append(f"{p.name}: {holes} records missing (their numbers "
-                                        "are absent: the live run lost them or the file is "
-                                        "damaged)")
+                    self.defects.append(
+                        f"{p.name}: {holes} records missing (their numbers "
+                        "are absent: the live run lost them or the file is "
+                        "damaged)"
+                    )
                 prev_seq = seqs[-1]
             pieces.append(pc)
             self.link_events += sum(1 for e in pc.events if type(e[2]) is LinkEvent)
@@ -235,8 +250,7 @@ class SerialCaptureInput(InputBase):
     def flushes_recorded(self) -> bool:
         """True when the capture records the live run's silence flushes (version 3):
         replay then flushes exactly there, not where the recorded times suggest."""
-        return any(pc is not None and pc.seqs and pc.seqs[0] is not None
-                   for pc in self._index())
+        return any(pc is not None and pc.seqs and pc.seqs[0] is not None for pc in self._index())
 
     @property
     def missing_pieces(self) -> bool:

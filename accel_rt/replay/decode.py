@@ -36,8 +36,12 @@ _SAMPLES = 0x02
 _MAX_PAYLOAD = 1036
 _TIME_VALID = 0x08
 # minimum payload lengths (SPEC §3.2) of the other frame types
-_MIN_LEN = {int(FrameType.DEVICE_INFO): 20, int(FrameType.OUTPUT): 28,
-            int(FrameType.HEALTH): 32, int(FrameType.REQUEST): 4}
+_MIN_LEN = {
+    int(FrameType.DEVICE_INFO): 20,
+    int(FrameType.OUTPUT): 28,
+    int(FrameType.HEALTH): 32,
+    int(FrameType.REQUEST): 4,
+}
 _MIN_LEN_T = np.full(256, _MAX_PAYLOAD + 1, dtype=np.int64)
 for _k, _v in _MIN_LEN.items():
     _MIN_LEN_T[_k] = _v
@@ -122,8 +126,7 @@ class SerialBulkDecoder:
             if sc is not None:
                 # the compiled scan: a run of well-formed frames, then the checks below
                 # (which that frame fails) send the rest to the live decoder as before
-                nf, stop = sc.scan(buf, pos, _MIN_LEN_T, sc.T16, sc.T32, f_start, f_kind,
-                                   f_count)
+                nf, stop = sc.scan(buf, pos, _MIN_LEN_T, sc.T16, sc.T32, f_start, f_kind, f_count)
                 if nf:
                     starts = f_start[:nf]
                     kinds = f_kind[:nf].tolist()
@@ -139,9 +142,17 @@ class SerialBulkDecoder:
                         p0, end, rr = st_list[q], fe[q], recs[q]
                         if kinds[q] == 1:
                             _f, status, count, first, time_us = shdr(stream, p0 + 8)
-                            app((rr, make_block(first, frombuffer(stream, i4, count, p0 + 20),
-                                                status & 0x07,
-                                                time_us if status & _TIME_VALID else None)))
+                            app(
+                                (
+                                    rr,
+                                    make_block(
+                                        first,
+                                        frombuffer(stream, i4, count, p0 + 20),
+                                        status & 0x07,
+                                        time_us if status & _TIME_VALID else None,
+                                    ),
+                                )
+                            )
                             fast.samples_ok += count
                             self.fast_frames += 1
                         else:
@@ -169,16 +180,26 @@ class SerialBulkDecoder:
             other = None
             if pos + 8 <= L:
                 sync, ftype, _res, plen, hcrc = hdr(stream, pos)
-                if (sync == _SYNC and plen <= _MAX_PAYLOAD and pos + 12 + plen <= L
-                        and crc16_ccitt_false(mv[pos:pos + 6]) == hcrc):
+                if (
+                    sync == _SYNC
+                    and plen <= _MAX_PAYLOAD
+                    and pos + 12 + plen <= L
+                    and crc16_ccitt_false(mv[pos : pos + 6]) == hcrc
+                ):
                     end = pos + 12 + plen
                     if ftype == _SAMPLES and plen >= 16:
                         fmt, status, count, first, time_us = shdr(stream, pos + 8)
-                        if (fmt == 1 and plen == 12 + 4 * count and 1 <= count <= 256
-                                and crc32c(mv[pos:end - 4]) == u32(stream, end - 4)[0]):
+                        if (
+                            fmt == 1
+                            and plen == 12 + 4 * count
+                            and 1 <= count <= 256
+                            and crc32c(mv[pos : end - 4]) == u32(stream, end - 4)[0]
+                        ):
                             ok = True
-                    elif (plen >= _MIN_LEN.get(ftype, _MAX_PAYLOAD + 1)
-                          and crc32c(mv[pos:end - 4]) == u32(stream, end - 4)[0]):
+                    elif (
+                        plen >= _MIN_LEN.get(ftype, _MAX_PAYLOAD + 1)
+                        and crc32c(mv[pos : end - 4]) == u32(stream, end - 4)[0]
+                    ):
                         item = parse_payload(ftype, stream, pos + 8, plen)
                         if type(item) is not tuple and type(item) is not UnknownFrame:
                             other = item
@@ -198,8 +219,14 @@ class SerialBulkDecoder:
                 while ends[rr] < end:
                     rr += 1
                 angles = frombuffer(stream, i4, count, pos + 20)
-                app((rr, make_block(first, angles, status & 0x07,
-                                    time_us if status & _TIME_VALID else None)))
+                app(
+                    (
+                        rr,
+                        make_block(
+                            first, angles, status & 0x07, time_us if status & _TIME_VALID else None
+                        ),
+                    )
+                )
                 fast.frames_ok += 1
                 fast.samples_ok += count
                 fast.bytes_accepted += end - pos
@@ -240,6 +267,7 @@ class SerialBulkDecoder:
 
 
 # -- CAN: CRC-8/AUTOSAR over many payloads at once ---------------------------------------
+
 
 def crc8_table() -> np.ndarray:
     """The 256-entry table of CRC-8/AUTOSAR (poly 0x2F, MSB first)."""

@@ -49,11 +49,29 @@ from .capture_input import LinkEvent, SkipRead
 from .decode import make_block
 from .inputs import DbcSignal, ReplayInput, expand_inputs, open_replay_input
 
-__all__ = ["ReplayOptions", "ReplayResult", "NothingUsable", "replay_file", "replay_files",
-           "COLUMNS", "expand_inputs"]
+__all__ = [
+    "ReplayOptions",
+    "ReplayResult",
+    "NothingUsable",
+    "replay_file",
+    "replay_files",
+    "COLUMNS",
+    "expand_inputs",
+]
 
-COLUMNS = ("sample_index", "time", "alpha_h", "alpha_0h", "acceleration",
-           "sigma_acceleration", "amplitude", "phase", "flags", "missing", "delta_alpha_h")
+COLUMNS = (
+    "sample_index",
+    "time",
+    "alpha_h",
+    "alpha_0h",
+    "acceleration",
+    "sigma_acceleration",
+    "amplitude",
+    "phase",
+    "flags",
+    "missing",
+    "delta_alpha_h",
+)
 _GOOD = 1  # SampleStatus.VALID alone
 _FAULT = int(OutputFlags.FAULT)
 _TRACKING = int(OutputFlags.TRACKING)
@@ -97,6 +115,7 @@ class ReplayResult:
 
 # --------------------------------------------------------------------------------------
 
+
 class _Collector(SinkBase):
     """A runtime sink keeping every estimate with its flags and time."""
 
@@ -135,9 +154,11 @@ class _Adapter(SourceBase):
 
     def link_stats(self) -> dict:
         s = self.inp.decoder_stats()
-        return {"frames_ok": s.get("frames_ok", 0),
-                "crc_failures": s.get("bad_crc", s.get("decode_failures", 0)),
-                "resyncs": s.get("resyncs", s.get("counter_jumps", 0))}
+        return {
+            "frames_ok": s.get("frames_ok", 0),
+            "crc_failures": s.get("bad_crc", s.get("decode_failures", 0)),
+            "resyncs": s.get("resyncs", s.get("counter_jumps", 0)),
+        }
 
     def decoder_stats(self) -> dict:
         return self.inp.decoder_stats()
@@ -146,8 +167,14 @@ class _Adapter(SourceBase):
 def _open_input(path: Path, opt: ReplayOptions, cfg) -> ReplayInput:
     dbc = None
     if opt.dbc:
-        dbc = DbcSignal(opt.dbc, opt.dbc_message, opt.dbc_angle, opt.dbc_counter,
-                        opt.dbc_unit, opt.dbc_max_angle)
+        dbc = DbcSignal(
+            opt.dbc,
+            opt.dbc_message,
+            opt.dbc_angle,
+            opt.dbc_counter,
+            opt.dbc_unit,
+            opt.dbc_max_angle,
+        )
     return open_replay_input(path, cfg.protocol.can_layout(), dbc)
 
 
@@ -225,20 +252,28 @@ def replay_file(path, opt: ReplayOptions | None = None) -> ReplayResult:
         said = "".join(f"; {d}" for d in inp.defects)
         raise NothingUsable(_nothing_message(path, inp, cfg) + said)
     if pipe.require_info and pipe.info is None:
-        raise NothingUsable(f"{path.name}: {pipe.stats.samples_in} accel-rt samples but no "
-                            "DeviceInfo frame, so their sample interval and scale are unknown")
+        raise NothingUsable(
+            f"{path.name}: {pipe.stats.samples_in} accel-rt samples but no "
+            "DeviceInfo frame, so their sample interval and scale are unknown"
+        )
     return ReplayResult(str(path), inp.kind, cols, summary, pipe.delta0, outputs)
 
 
-_LABEL = {"error_frame": "error frames", "remote_frame": "remote frames",
-          "fd_foreign": "CAN FD frames not ours", "foreign_id": "frames of other ids"}
+_LABEL = {
+    "error_frame": "error frames",
+    "remote_frame": "remote frames",
+    "fd_foreign": "CAN FD frames not ours",
+    "foreign_id": "frames of other ids",
+}
 
 
 def _nothing_message(path: Path, inp, cfg) -> str:
     if inp.kind == "serial":
         st = inp.decoder_stats()
-        return (f"no accel-rt sample frames in {path.name} ({inp.bytes} bytes, "
-                f"{st.get('frames_ok', 0)} valid frames)")
+        return (
+            f"no accel-rt sample frames in {path.name} ({inp.bytes} bytes, "
+            f"{st.get('frames_ok', 0)} valid frames)"
+        )
     if not inp.ids_seen:
         return f"{path.name}: the log holds no CAN messages"
     seen = inp.data_ids()
@@ -248,23 +283,32 @@ def _nothing_message(path: Path, inp, cfg) -> str:
     if inp.kind == "dbc":
         fid = inp.fid
         if inp.data_frames_with(fid, inp.ext) == 0:
-            return (f"no frames with id 0x{fid:X} ({inp.src.message.name}) in {path.name} "
-                    f"(ids seen: {ids or 'none'}{extra})")
+            return (
+                f"no frames with id 0x{fid:X} ({inp.src.message.name}) in {path.name} "
+                f"(ids seen: {ids or 'none'}{extra})"
+            )
         st = inp.decoder_stats()
-        return (f"{path.name}: {inp.ids_seen[fid]} frames with id 0x{fid:X}, none decoded "
-                f"with DBC message {inp.src.message.name} ({st['decode_failures']} failures)")
+        return (
+            f"{path.name}: {inp.ids_seen[fid]} frames with id 0x{fid:X}, none decoded "
+            f"with DBC message {inp.src.message.name} ({st['decode_failures']} failures)"
+        )
     sid, fid = inp.sid, inp.fid
     st = inp.decoder_stats()
     if inp.data_frames_with(sid, inp.ext) or inp.data_frames_with(fid, inp.ext):
-        return (f"no valid accel-rt sample frames in {path.name}: the frames with id "
-                f"0x{sid:X}/0x{fid:X} fail the protocol checks ({st['bad_crc']} bad E2E "
-                f"CRC, {st['bad_length']} bad length; ids seen: {ids})")
-    return (f"no frames with id 0x{sid:X} or 0x{fid:X} (accel-rt samples, base "
-            f"0x{cfg.protocol.can_base_id:X}) in {path.name} (ids seen: {ids or 'none'}"
-            f"{extra})")
+        return (
+            f"no valid accel-rt sample frames in {path.name}: the frames with id "
+            f"0x{sid:X}/0x{fid:X} fail the protocol checks ({st['bad_crc']} bad E2E "
+            f"CRC, {st['bad_length']} bad length; ids seen: {ids})"
+        )
+    return (
+        f"no frames with id 0x{sid:X} or 0x{fid:X} (accel-rt samples, base "
+        f"0x{cfg.protocol.can_base_id:X}) in {path.name} (ids seen: {ids or 'none'}"
+        f"{extra})"
+    )
 
 
 # -- exact: the live loop ---------------------------------------------------------------
+
 
 def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     dec = inp.live_decoder()  # a byte stream's live decoder, or None: messages
@@ -276,8 +320,9 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     def timed(chunk):
         items = decode(chunk)
         if items:
-            timing.add(np.full(len(items), clock.now), items,
-                       [type(it) is SampleBlock for it in items])
+            timing.add(
+                np.full(len(items), clock.now), items, [type(it) is SampleBlock for it in items]
+            )
         return items
 
     src = _Adapter(inp, timed, dec)
@@ -308,6 +353,7 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
 
 
 # -- fast: bulk decode, merged runs ------------------------------------------------------
+
 
 def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     parts: list = []
@@ -355,14 +401,20 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                     sizes = np.array([len(blk.angles)])
                 else:
                     sizes = np.fromiter((len(b.angles) for b in run), np.int64, len(run))
-                    blk = make_block(run[0].first_index,
-                                     np.concatenate([np.asarray(b.angles) for b in run]), _GOOD)
+                    blk = make_block(
+                        run[0].first_index,
+                        np.concatenate([np.asarray(b.angles) for b in run]),
+                        _GOOD,
+                    )
                 clock.now = tl[j - 1]
                 for t_h, it_h in hoisted:
                     pipe.account(it_h, t_h)
                 # frames, as the live loop counts them (a CAN item is a run of messages)
-                frames = len(run) if not stimes else sum(
-                    stimes[q].size if q in stimes else 1 for q in sel)
+                frames = (
+                    len(run)
+                    if not stimes
+                    else sum(stimes[q].size if q in stimes else 1 for q in sel)
+                )
                 r = pipe.feed_merged(blk, tl[j - 1], frames)
                 if len(r):
                     pos = int(sizes.sum()) - 1 - (pipe.tracker.next_index - 1 - r.index)
@@ -372,10 +424,10 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                         at = np.concatenate(([0], np.cumsum(sizes)))
                         for w, q in enumerate(sel):
                             if q in st:
-                                t_samples[at[w]:at[w + 1]] = st[q]
+                                t_samples[at[w] : at[w + 1]] = st[q]
                     p0, p1 = int(pos[0]), int(pos[-1])
                     if p1 - p0 == pos.size - 1 and p0 >= 0 and p1 < t_samples.size:
-                        t_est = t_samples[p0:p1 + 1]  # consecutive windows: a slice
+                        t_est = t_samples[p0 : p1 + 1]  # consecutive windows: a slice
                     else:
                         t_est = t_samples[np.clip(pos, 0, t_samples.size - 1)]
                     parts.append(_emit(pipe, r, t_est, opt.keep_outputs, outputs))
@@ -399,8 +451,12 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                 continue
             if type(it) is Samples and it.first_index is None and it.valid is True:
                 j = k + 1
-                while j < n_items and type(items[j]) is Samples and \
-                        items[j].first_index is None and items[j].valid is True:
+                while (
+                    j < n_items
+                    and type(items[j]) is Samples
+                    and items[j].first_index is None
+                    and items[j].valid is True
+                ):
                     j += 1
                 vals = np.concatenate([np.asarray(s.values, float) for s in items[k:j]])
                 sizes = np.fromiter((np.size(s.values) for s in items[k:j]), np.int64, j - k)
@@ -410,8 +466,15 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
                     n = int(sizes.sum())
                     pos = n - 1 - (pipe.tracker.next_index - 1 - r.index)
                     where = np.searchsorted(np.cumsum(sizes), pos, side="right")
-                    parts.append(_emit(pipe, r, times[k:j][np.minimum(where, j - k - 1)],
-                                       opt.keep_outputs, outputs))
+                    parts.append(
+                        _emit(
+                            pipe,
+                            r,
+                            times[k:j][np.minimum(where, j - k - 1)],
+                            opt.keep_outputs,
+                            outputs,
+                        )
+                    )
                 last_t = tl[j - 1]
                 k = j
                 continue
@@ -441,10 +504,13 @@ def _transparent(item, info, nxt: int) -> bool:
     state, so the run of samples around it can be one step."""
     tp = type(item)
     if tp is DeviceInfo:
-        return (info is not None and not item.flags & _BOOT
-                and item.sample_interval_ns == info.sample_interval_ns
-                and item.angle_lsb_frad == info.angle_lsb_frad
-                and item.next_sample_index == nxt)
+        return (
+            info is not None
+            and not item.flags & _BOOT
+            and item.sample_interval_ns == info.sample_interval_ns
+            and item.angle_lsb_frad == info.angle_lsb_frad
+            and item.next_sample_index == nxt
+        )
     return tp is DecodeError and item.reason != ErrorReason.UNSUPPORTED_VERSION
 
 
@@ -467,11 +533,20 @@ def _columns(parts) -> dict:
     else:
         est, flags, t = Estimates.empty(), np.empty(0, np.int64), np.empty(0)
     return _Columns(
-        dict(sample_index=est.index, time=t, alpha_h=est.alpha_h, alpha_0h=est.alpha_0h,
-             acceleration=est.acceleration, sigma_acceleration=est.sigma_acceleration,
-             amplitude=est.amplitude, flags=flags, missing=est.missing,
-             delta_alpha_h=est.delta_alpha_h),
-        (est.alpha_s, est.alpha_c))
+        dict(
+            sample_index=est.index,
+            time=t,
+            alpha_h=est.alpha_h,
+            alpha_0h=est.alpha_0h,
+            acceleration=est.acceleration,
+            sigma_acceleration=est.sigma_acceleration,
+            amplitude=est.amplitude,
+            flags=flags,
+            missing=est.missing,
+            delta_alpha_h=est.delta_alpha_h,
+        ),
+        (est.alpha_s, est.alpha_c),
+    )
 
 
 class _Columns(dict):
@@ -511,6 +586,7 @@ class _Columns(dict):
 
 
 # -- timing: receive-time jitter and gaps ------------------------------------------------
+
 
 class _Timing:
     """Receive times against sample indices: jitter of (Δt − Δindex·δ0) between
@@ -559,8 +635,10 @@ class _Timing:
             dev = dt - n[1:] * delta0
         dev = dev - np.median(dev) if dev.size else dev
         out.update(
-            duration_s=float(t[-1] - t[0]), interval_median_s=med,
-            interval_mean_s=float(dt.mean()), interval_std_s=float(dt.std()),
+            duration_s=float(t[-1] - t[0]),
+            interval_median_s=med,
+            interval_mean_s=float(dt.mean()),
+            interval_std_s=float(dt.std()),
             interval_max_s=float(dt.max()),
             jitter_rms_s=float(np.sqrt(np.mean(dev**2))) if dev.size else math.nan,
             jitter_max_s=float(np.abs(dev).max()) if dev.size else math.nan,
@@ -577,8 +655,16 @@ def _timing_from_pipeline(timing: _Timing, pipe: Pipeline) -> None:
     timing.delta0 = pipe.delta0
 
 
-def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elapsed: float,
-             hop: int, opt: ReplayOptions) -> dict:
+def _summary(
+    path: Path,
+    inp,
+    pipe: Pipeline,
+    cols: dict,
+    timing: _Timing,
+    elapsed: float,
+    hop: int,
+    opt: ReplayOptions,
+) -> dict:
     st = pipe.stats.as_dict()
     dec = inp.decoder_stats()
     d: dict = {"file": path.name, "kind": inp.kind, "mode": "exact" if opt.exact else "fast"}
@@ -590,8 +676,16 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
     d["frames_read"] = inp.frames_read
     d["frames_used"] = frames_used
     skipped = dict(sorted(inp.skipped.items()))
-    for k in ("bad_crc", "bad_length", "bad_header", "truncated", "unknown_type",
-              "unsupported_version", "incomplete", "decode_failures"):
+    for k in (
+        "bad_crc",
+        "bad_length",
+        "bad_header",
+        "truncated",
+        "unknown_type",
+        "unsupported_version",
+        "incomplete",
+        "decode_failures",
+    ):
         if dec.get(k):
             skipped[k] = dec[k]
     d["skipped"] = skipped
@@ -602,13 +696,19 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
     if inp.records_skipped:
         d["records_skipped_live"] = inp.records_skipped
     if isinstance(pipe.info, DeviceInfo):
-        d["device_info"] = {"serial": pipe.info.device_serial,
-                            "delta0_s": pipe.info.sample_interval_s,
-                            "angle_lsb_rad": pipe.info.angle_lsb_rad}
+        d["device_info"] = {
+            "serial": pipe.info.device_serial,
+            "delta0_s": pipe.info.sample_interval_s,
+            "angle_lsb_rad": pipe.info.angle_lsb_rad,
+        }
     d["pipeline"] = st
-    d.update(gaps=pipe.tracker.gaps, samples_lost=pipe.tracker.samples_lost,
-             resets=st["resets"], restarts=st["restarts"],
-             duplicates=st["duplicates"] + st["out_of_order"])
+    d.update(
+        gaps=pipe.tracker.gaps,
+        samples_lost=pipe.tracker.samples_lost,
+        resets=st["resets"],
+        restarts=st["restarts"],
+        duplicates=st["duplicates"] + st["out_of_order"],
+    )
     n = len(cols["sample_index"])
     d["estimates"] = n
     d["hop"] = hop
@@ -620,14 +720,18 @@ def _summary(path: Path, inp, pipe: Pipeline, cols: dict, timing: _Timing, elaps
         if not fin.all():
             a = a[fin]
         d["acceleration"] = {
-            "mean": float(np.mean(a)), "std": float(np.std(a)),
-            "min": float(np.min(a)), "max": float(np.max(a)),
+            "mean": float(np.mean(a)),
+            "std": float(np.std(a)),
+            "min": float(np.min(a)),
+            "max": float(np.max(a)),
             "sigma_median": _median(cols["sigma_acceleration"]),
             "amplitude_median": float(np.median(cols["amplitude"])),
         }
-        d["flags"] = {"tracking": int(np.count_nonzero(f & _TRACKING)),
-                      "gap_degraded": int(np.count_nonzero(f & _DEGRADED)),
-                      "fault": int(np.count_nonzero(f & _FAULT))}
+        d["flags"] = {
+            "tracking": int(np.count_nonzero(f & _TRACKING)),
+            "gap_degraded": int(np.count_nonzero(f & _DEGRADED)),
+            "fault": int(np.count_nonzero(f & _FAULT)),
+        }
     arrays = inp.timing_arrays()
     d["timing"] = timing.stats(pipe.delta0, arrays)
     d["delta0_s"] = pipe.delta0
@@ -652,8 +756,14 @@ def _progress(it, show: bool, inp, pipe):
     from tqdm import tqdm
 
     total = inp.progress()[1]  # a capture's index knows every record's length
-    bar = tqdm(total=total, desc=inp.path.name, unit=inp.progress_unit,
-               unit_scale=True, leave=False, dynamic_ncols=True)
+    bar = tqdm(
+        total=total,
+        desc=inp.path.name,
+        unit=inp.progress_unit,
+        unit_scale=True,
+        leave=False,
+        dynamic_ncols=True,
+    )
 
     def reads():
         last = 0.0
@@ -678,8 +788,15 @@ def _files_progress(results, total: int, show: bool | None):
         return results
     from tqdm import tqdm
 
-    bar = tqdm(results, total=total, desc="replay", unit=" file", leave=False,
-               disable=None if show is None else False, dynamic_ncols=True)
+    bar = tqdm(
+        results,
+        total=total,
+        desc="replay",
+        unit=" file",
+        leave=False,
+        disable=None if show is None else False,
+        dynamic_ncols=True,
+    )
 
     def done():
         samples = 0
@@ -694,6 +811,7 @@ def _files_progress(results, total: int, show: bool | None):
 
 # -- several files -----------------------------------------------------------------------
 
+
 def _one(args):
     path, opt, writer = args
     try:
@@ -705,8 +823,14 @@ def _one(args):
     return str(path), res, extra, False
 
 
-def replay_files(paths, opt: ReplayOptions | None = None, *, jobs: int | None = None,
-                 writer=None, progress: bool | None = None) -> list:
+def replay_files(
+    paths,
+    opt: ReplayOptions | None = None,
+    *,
+    jobs: int | None = None,
+    writer=None,
+    progress: bool | None = None,
+) -> list:
     """Replay each file independently, in parallel (processes) when there are several.
 
     Returns ``[(path, ReplayResult | None, error_or_writer_result, nothing_usable)]`` in

@@ -40,9 +40,23 @@ if TYPE_CHECKING:
 
     import numpy as np
 
-__all__ = ["CAPTURE", "CAN_LOG", "SAMPLES", "SERIAL_STREAM", "REPLAY_KINDS", "InputFormat",
-           "input_formats", "identify", "open_replay_input", "expand_inputs", "DbcSignal",
-           "ReplayInput", "InputBase", "ReplayInputError", "NOT_RECORDINGS"]
+__all__ = [
+    "CAPTURE",
+    "CAN_LOG",
+    "SAMPLES",
+    "SERIAL_STREAM",
+    "REPLAY_KINDS",
+    "InputFormat",
+    "input_formats",
+    "identify",
+    "open_replay_input",
+    "expand_inputs",
+    "DbcSignal",
+    "ReplayInput",
+    "InputBase",
+    "ReplayInputError",
+    "NOT_RECORDINGS",
+]
 
 CAPTURE = "capture"
 CAN_LOG = "can_log"
@@ -53,8 +67,14 @@ REPLAY_KINDS = frozenset({CAPTURE, CAN_LOG})
 #: Files a directory of recordings may hold beside them (not replayed).
 NOT_RECORDINGS = (".md", ".txt", ".toml", ".dbc")
 
-_SAMPLE_SUFFIXES = {".csv": "CSV table", ".txt": "text table", ".tsv": "text table",
-                    ".dat": "text table", ".npz": "NumPy archive", ".npy": "NumPy array"}
+_SAMPLE_SUFFIXES = {
+    ".csv": "CSV table",
+    ".txt": "text table",
+    ".tsv": "text table",
+    ".dat": "text table",
+    ".npz": "NumPy archive",
+    ".npy": "NumPy array",
+}
 #: python-can readers that need the real file (no gzip stream): asammdf seeks, SQLite
 #: opens the path.
 _NO_GZIP = frozenset({".mf4", ".db"})
@@ -85,8 +105,14 @@ def _can_formats() -> dict[str, InputFormat]:
     for suffix, reader in can.io.MESSAGE_READERS.items():
         text = issubclass(reader, TextIOMessageReader)
         stream = text or issubclass(reader, BinaryIOMessageReader)
-        out[suffix] = InputFormat(CAN_LOG, suffix, f"python-can {suffix[1:].upper()} log",
-                                  reader, text=text, gzip=stream and suffix not in _NO_GZIP)
+        out[suffix] = InputFormat(
+            CAN_LOG,
+            suffix,
+            f"python-can {suffix[1:].upper()} log",
+            reader,
+            text=text,
+            gzip=stream and suffix not in _NO_GZIP,
+        )
     return out
 
 
@@ -127,15 +153,16 @@ def _csv_is_can_log(path: Path, gz: bool) -> bool:
     import gzip
 
     try:
-        with (gzip.open(path, "rb") if gz else open(path, "rb")) as f:
+        with gzip.open(path, "rb") if gz else open(path, "rb") as f:
             line = f.readline(4096)
     except (OSError, EOFError):
         return True
     return _CSV_HEADER.encode() in line
 
 
-def identify(path, kinds=REPLAY_KINDS, default: str | None = None,
-             reader: str = "replay") -> InputFormat:
+def identify(
+    path, kinds=REPLAY_KINDS, default: str | None = None, reader: str = "replay"
+) -> InputFormat:
     """The format of ``path`` among ``kinds`` (content first, then suffix); a file of no
     known suffix is of kind ``default`` if given. Raises :class:`ReplayInputError` (one
     sentence: the file, and what ``reader`` reads) for a missing file, a directory, a
@@ -160,21 +187,27 @@ def identify(path, kinds=REPLAY_KINDS, default: str | None = None,
             fmt = InputFormat(SAMPLES, ".csv", _SAMPLE_SUFFIXES[".csv"])
         if fmt is None or (gz and not fmt.gzip and fmt.kind == CAN_LOG):
             if fmt is not None:
-                raise ReplayInputError(f"{path.name}: python-can cannot read a "
-                                       f"gzip-compressed {suffix} file")
+                raise ReplayInputError(
+                    f"{path.name}: python-can cannot read a gzip-compressed {suffix} file"
+                )
             if default is not None:
                 return InputFormat(default, Path(name).suffix, "file of an unknown suffix")
             raise ReplayInputError(
                 f"{path.name}: unknown log format {Path(name).suffix or '(no suffix)'!r} "
-                f"({reader} reads {_kinds_text(kinds)})")
+                f"({reader} reads {_kinds_text(kinds)})"
+            )
         if gz:
             if fmt.kind != CAN_LOG:
-                raise ReplayInputError(f"{path.name}: a gzip-compressed {suffix} file is not "
-                                       f"read ({reader} reads {_kinds_text(kinds)})")
+                raise ReplayInputError(
+                    f"{path.name}: a gzip-compressed {suffix} file is not "
+                    f"read ({reader} reads {_kinds_text(kinds)})"
+                )
             fmt = replace(fmt, compressed=True)
     if fmt.kind not in kinds:
-        raise ReplayInputError(f"{path.name}: a {fmt.description}, which {reader} does not read "
-                               f"({reader} reads {_kinds_text(kinds)})")
+        raise ReplayInputError(
+            f"{path.name}: a {fmt.description}, which {reader} does not read "
+            f"({reader} reads {_kinds_text(kinds)})"
+        )
     return fmt
 
 
@@ -204,8 +237,17 @@ def open_replay_input(path, layout=None, dbc: DbcSignal | None = None) -> Replay
             raise ReplayInputError(f"{path.name}: --dbc reads CAN logs, not a serial capture")
         if not (dbc.message and dbc.angle):
             raise ReplayInputError("--dbc needs --dbc-message and --dbc-angle")
-        return DbcLogInput(path, dbc.dbc, dbc.message, dbc.angle, dbc.counter, dbc.unit,
-                           pieces=pieces, notes=notes, max_abs_angle=dbc.max_abs_angle)
+        return DbcLogInput(
+            path,
+            dbc.dbc,
+            dbc.message,
+            dbc.angle,
+            dbc.counter,
+            dbc.unit,
+            pieces=pieces,
+            notes=notes,
+            max_abs_angle=dbc.max_abs_angle,
+        )
     if fmt.kind == CAPTURE:
         from .capture_input import SerialCaptureInput
 
@@ -214,8 +256,9 @@ def open_replay_input(path, layout=None, dbc: DbcSignal | None = None) -> Replay
 
     from .sources import CanLogInput
 
-    return CanLogInput(path, layout if layout is not None else CanLayout(), pieces=pieces,
-                       notes=notes)
+    return CanLogInput(
+        path, layout if layout is not None else CanLayout(), pieces=pieces, notes=notes
+    )
 
 
 def expand_inputs(paths) -> list[Path]:
@@ -224,9 +267,13 @@ def expand_inputs(paths) -> list[Path]:
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            kids = sorted(q.name for q in p.iterdir() if q.is_file()
-                          and not q.name.startswith(".")
-                          and q.suffix.lower() not in NOT_RECORDINGS)
+            kids = sorted(
+                q.name
+                for q in p.iterdir()
+                if q.is_file()
+                and not q.name.startswith(".")
+                and q.suffix.lower() not in NOT_RECORDINGS
+            )
             if not kids:
                 raise ReplayInputError(f"{p}: the directory holds no log files")
             out += [p / name for name in recording_members(kids)]
@@ -236,6 +283,7 @@ def expand_inputs(paths) -> list[Path]:
 
 
 # -- what the replay engine needs from an input -------------------------------------------
+
 
 @runtime_checkable
 class ReplayInput(Protocol):

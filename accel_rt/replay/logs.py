@@ -73,6 +73,7 @@ def _kind(path: Path) -> str:
 
 # -- streams that stop at the last complete line ---------------------------------------
 
+
 class _Prefix(io.RawIOBase):
     """The first ``limit`` bytes of a file."""
 
@@ -86,7 +87,7 @@ class _Prefix(io.RawIOBase):
     def readinto(self, b) -> int:
         if self._left <= 0:
             return 0
-        n = self._f.readinto(memoryview(b)[:min(len(b), self._left)])
+        n = self._f.readinto(memoryview(b)[: min(len(b), self._left)])
         self._left -= n
         return n
 
@@ -121,9 +122,9 @@ class _Gunzip(io.RawIOBase):
                     self._out, self._tail = self._tail, b""
                 else:
                     at = self.text_bytes
-                    self.cut = ("the compressed data ends early"
-                                + (f"; an incomplete line at byte {at} of the text"
-                                   if self._tail else ""))
+                    self.cut = "the compressed data ends early" + (
+                        f"; an incomplete line at byte {at} of the text" if self._tail else ""
+                    )
                 return
             data = self._z.decompress(raw)
             while self._z.eof and self._z.unused_data:  # a further gzip member
@@ -149,8 +150,9 @@ class _Gunzip(io.RawIOBase):
 
 def _text(raw) -> io.TextIOWrapper:
     # the encoding python-can's text readers open files with
-    return io.TextIOWrapper(io.BufferedReader(raw, _BLOCK),
-                            encoding=locale.getpreferredencoding(False))
+    return io.TextIOWrapper(
+        io.BufferedReader(raw, _BLOCK), encoding=locale.getpreferredencoding(False)
+    )
 
 
 def _last_newline(path: Path, size: int) -> int:
@@ -169,6 +171,7 @@ def _last_newline(path: Path, size: int) -> int:
 
 # -- what the binary formats' headers say ------------------------------------------------
 
+
 def _blf_cut(path: Path) -> str | None:
     """Where a BLF file stops being whole: a container (object) cut off, or a file
     shorter than its header says."""
@@ -178,8 +181,8 @@ def _blf_cut(path: Path) -> str | None:
             head = f.read(144)
             if len(head) < 40 or head[:4] != b"LOGG":
                 return None
-            hsize, = struct.unpack_from("<L", head, 4)
-            file_size, = struct.unpack_from("<Q", head, 16)
+            (hsize,) = struct.unpack_from("<L", head, 4)
+            (file_size,) = struct.unpack_from("<Q", head, 16)
             pos = hsize
             while pos < size:
                 f.seek(pos)
@@ -218,6 +221,7 @@ def _sqlite_cut(path: Path) -> str | None:
 
 # -- the reader ---------------------------------------------------------------------------
 
+
 def _open(path: Path):
     """(python-can reader, check) where ``check()`` after reading says how the file was
     cut (or None). The reader class is the input registry's for the suffix
@@ -228,8 +232,9 @@ def _open(path: Path):
     suffix, gz = _base_suffix(path)
     fmt = input_formats().get(suffix)
     if fmt is None or fmt.can_reader is None:
-        raise ReplayInputError(f"{path.name}: not a python-can log (no reader for "
-                               f"{suffix or 'a file without suffix'})")
+        raise ReplayInputError(
+            f"{path.name}: not a python-can log (no reader for {suffix or 'a file without suffix'})"
+        )
     reader_cls = fmt.can_reader
     check = lambda: None  # noqa: E731
     try:
@@ -250,11 +255,13 @@ def _open(path: Path):
     except (OSError, EOFError, gzip.BadGzipFile, zlib.error) as exc:
         raise ReplayInputError(f"{path.name}: cannot read ({_reason(exc)})") from None
     except ImportError as exc:
-        raise ReplayInputError(f"{path.name}: python-can needs an optional package for this "
-                               f"format ({exc.name or exc})") from None
+        raise ReplayInputError(
+            f"{path.name}: python-can needs an optional package for this format ({exc.name or exc})"
+        ) from None
     except Exception as exc:  # noqa: BLE001 - python-can raises many kinds on bad headers
-        raise ReplayInputError(f"{path.name}: not a readable {path.suffix} log "
-                               f"({_reason(exc)})") from None
+        raise ReplayInputError(
+            f"{path.name}: not a readable {path.suffix} log ({_reason(exc)})"
+        ) from None
     if suffix == ".blf":
         check = lambda: _blf_cut(path)  # noqa: E731
     elif suffix == ".db":
@@ -297,8 +304,7 @@ class LogChunks:
 
     def _cut(self, reason: str) -> None:
         if self.messages == 0:
-            raise ReplayInputError(f"{self.path} is truncated before its first message "
-                                   f"({reason})")
+            raise ReplayInputError(f"{self.path} is truncated before its first message ({reason})")
         self.truncated = f"{self.path} is truncated after {self.messages} messages ({reason})"
         self.defects.append(self.truncated)
 
@@ -324,11 +330,15 @@ class LogChunks:
                     yield buf
                 if failed is not None:
                     if self.messages == 0:
-                        raise ReplayInputError(f"{self.path.name}: not a readable "
-                                               f"{_kind(self.path)} file "
-                                               f"({_reason(failed)})") from None
-                    self._cut(f"the {_kind(self.path)} reader fails there: "
-                              f"{type(failed).__name__}: {_reason(failed)}")
+                        raise ReplayInputError(
+                            f"{self.path.name}: not a readable "
+                            f"{_kind(self.path)} file "
+                            f"({_reason(failed)})"
+                        ) from None
+                    self._cut(
+                        f"the {_kind(self.path)} reader fails there: "
+                        f"{type(failed).__name__}: {_reason(failed)}"
+                    )
                     return
                 if len(buf) < chunk:
                     break
@@ -348,7 +358,8 @@ class LogChunks:
                 self.defects.append(
                     f"{self.path}: {self.bad_timestamps} messages with unusable timestamps "
                     f"(first at message {self.first_bad_timestamp}; not finite, negative or "
-                    "after 2200: given the previous message's time)")
+                    "after 2200: given the previous message's time)"
+                )
 
     def _times(self, buf: list) -> None:
         ts = list(map(_TS, buf))
@@ -365,8 +376,14 @@ class LogChunks:
                 good = t
                 continue
             if good is None:  # nothing before it: the next good one, else 0
-                good = next((u for u in ts[k + 1:] if isinstance(u, (int, float))
-                             and 0.0 <= u <= MAX_TIMESTAMP), 0.0)
+                good = next(
+                    (
+                        u
+                        for u in ts[k + 1 :]
+                        if isinstance(u, (int, float)) and 0.0 <= u <= MAX_TIMESTAMP
+                    ),
+                    0.0,
+                )
             buf[k].timestamp = good
             self.bad_timestamps += 1
             if self.first_bad_timestamp is None:

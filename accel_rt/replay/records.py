@@ -74,14 +74,17 @@ def read_samples(path, *, layout=None, progress=None) -> AngleRecord:
 
 # -- tables of samples ----------------------------------------------------------------------
 
+
 def _read_array(a, source, delta0):
     a = np.asarray(a, dtype=float)
     if a.ndim == 1:
         return AngleRecord(a, np.arange(a.size), delta0, None, source)
     if a.ndim == 2 and a.shape[1] == 2:
         return _from_times(a[:, 0], a[:, 1], source)
-    raise ValueError(f"{source}: expected one column of angles or two (time, angle), got an "
-                     f"array of shape {a.shape}")
+    raise ValueError(
+        f"{source}: expected one column of angles or two (time, angle), got an "
+        f"array of shape {a.shape}"
+    )
 
 
 def _from_times(t, angle, source):
@@ -93,8 +96,10 @@ def _from_times(t, angle, source):
     d0 = float(f"{np.median(dt):.12g}")
     idx = np.rint((t - t[0]) / d0).astype(np.int64)
     if np.any(np.diff(idx) <= 0) or np.max(np.abs(t - t[0] - idx * d0)) > 0.25 * d0:
-        raise ValueError(f"{source}: the sample times are not on a regular grid of "
-                         f"δ0 = {d0:.6g} s (jitter above a quarter sample)")
+        raise ValueError(
+            f"{source}: the sample times are not on a regular grid of "
+            f"δ0 = {d0:.6g} s (jitter above a quarter sample)"
+        )
     return AngleRecord(np.asarray(angle, dtype=float), idx, d0, None, source)
 
 
@@ -140,6 +145,7 @@ def _read_text(path):
 
 # -- frames ---------------------------------------------------------------------------------
 
+
 class FrameCollector:
     """SampleBlocks → angle counts at unwrapped indices, per boot epoch (DeviceInfo with
     BOOT starts one); duplicates and samples not VALID or SENSOR_FAULT are dropped."""
@@ -161,8 +167,9 @@ class FrameCollector:
         tp = type(item)
         if tp is DeviceInfo:
             if self.info is not None and (
-                    item.sample_interval_ns != self.info.sample_interval_ns
-                    or item.angle_lsb_frad != self.info.angle_lsb_frad):
+                item.sample_interval_ns != self.info.sample_interval_ns
+                or item.angle_lsb_frad != self.info.angle_lsb_frad
+            ):
                 self.lsb_changed = True
             if item.flags & InfoFlags.BOOT and self.epochs[-1]:
                 self.epochs.append([])
@@ -188,18 +195,23 @@ class FrameCollector:
     def result(self, kind: str) -> AngleRecord:
         epochs = [e for e in self.epochs if e]
         if not epochs:
-            raise ValueError(f"{self.source}: no accel-rt sample frames found ({kind}; "
-                             f"{self.frames} sample frames decoded)")
+            raise ValueError(
+                f"{self.source}: no accel-rt sample frames found ({kind}; "
+                f"{self.frames} sample frames decoded)"
+            )
         notes = []
         best = max(epochs, key=lambda e: sum(c.size for _, c, _ in e))
         if len(epochs) > 1:
-            notes.append(f"the device rebooted {len(epochs) - 1}× in the record; using the "
-                         "longest stretch between boots")
+            notes.append(
+                f"the device rebooted {len(epochs) - 1}× in the record; using the "
+                "longest stretch between boots"
+            )
         if self.invalid:
             notes.append(f"{self.invalid} samples flagged invalid or faulty were dropped")
         if self.lsb_changed:
-            notes.append("DeviceInfo changed δ0 or the angle LSB during the record; the "
-                         "last values are used")
+            notes.append(
+                "DeviceInfo changed δ0 or the angle LSB during the record; the last values are used"
+            )
         idx = np.concatenate([i for i, _, _ in best])
         counts = np.concatenate([c for _, c, _ in best])
         sat = np.concatenate([np.full(c.size, s) for _, c, s in best])
@@ -227,20 +239,27 @@ def _read_input(path: Path, layout, progress, kind: str) -> AngleRecord:
     for _times, items in inp.batches():
         _feed_batch(col, items, inp.stimes)
         if progress:
-            progress(f"reading {100 * inp.bytes / max(size, 1):.0f} %" if kind == CAPTURE
-                     else f"reading {inp.messages} CAN messages")
+            progress(
+                f"reading {100 * inp.bytes / max(size, 1):.0f} %"
+                if kind == CAPTURE
+                else f"reading {inp.messages} CAN messages"
+            )
     if kind == CAPTURE:
         if col.frames == 0:
-            raise ValueError(f"{path}: no accel-rt frames found in {size} bytes (not a serial "
-                             "stream or capture; CSV, NPZ and CAN logs are recognised by "
-                             "suffix)")
+            raise ValueError(
+                f"{path}: no accel-rt frames found in {size} bytes (not a serial "
+                "stream or capture; CSV, NPZ and CAN logs are recognised by "
+                "suffix)"
+            )
         s = col.result("serial stream")
         _bad_crc_note(s, inp.decoder_stats())
     else:
         if col.frames == 0:
-            raise ValueError(f"{path}: no accel-rt sample frames among {inp.messages} CAN "
-                             "messages (ids from protocol.can_base_id; foreign ids: "
-                             f"{inp.decoder_stats()['foreign_ids']})")
+            raise ValueError(
+                f"{path}: no accel-rt sample frames among {inp.messages} CAN "
+                "messages (ids from protocol.can_base_id; foreign ids: "
+                f"{inp.decoder_stats()['foreign_ids']})"
+            )
         s = col.result("CAN log")
     s.defects = list(inp.defects)
     return s
@@ -264,8 +283,10 @@ def _read_stream(path: Path, progress) -> AngleRecord:
     for item in bulk.flush():
         col.feed(item)
     if col.frames == 0:
-        raise ValueError(f"{path}: no accel-rt frames found in {size} bytes (not a serial "
-                         "stream or capture; CSV, NPZ and CAN logs are recognised by suffix)")
+        raise ValueError(
+            f"{path}: no accel-rt frames found in {size} bytes (not a serial "
+            "stream or capture; CSV, NPZ and CAN logs are recognised by suffix)"
+        )
     s = col.result("serial stream")
     _bad_crc_note(s, bulk.stats())
     return s

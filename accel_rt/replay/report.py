@@ -16,8 +16,16 @@ from ..drivers.sinks import csv_bytes, csv_header
 from ..estimation.calibration import allan_deviation
 from .engine import COLUMNS, ReplayResult
 
-__all__ = ["write_csv", "write_parquet", "write_can_log", "format_summary", "write_summary",
-           "plot", "acceleration_adev", "have_pyarrow"]
+__all__ = [
+    "write_csv",
+    "write_parquet",
+    "write_can_log",
+    "format_summary",
+    "write_summary",
+    "plot",
+    "acceleration_adev",
+    "have_pyarrow",
+]
 
 _INT_COLS = ("sample_index", "flags", "missing")
 
@@ -34,8 +42,9 @@ def _table(res: ReplayResult):
     import pyarrow as pa
 
     c = res.columns
-    return pa.table({k: pa.array(np.asarray(c[k], np.int64 if k in _INT_COLS else float))
-                     for k in COLUMNS})
+    return pa.table(
+        {k: pa.array(np.asarray(c[k], np.int64 if k in _INT_COLS else float)) for k in COLUMNS}
+    )
 
 
 def write_csv(res: ReplayResult, path) -> None:
@@ -63,8 +72,9 @@ def write_csv(res: ReplayResult, path) -> None:
 
 def write_parquet(res: ReplayResult, path) -> None:
     if not have_pyarrow():
-        raise ValueError("--parquet needs pyarrow, which is not installed: "
-                         "pip install 'accel-rt[parquet]'")
+        raise ValueError(
+            "--parquet needs pyarrow, which is not installed: pip install 'accel-rt[parquet]'"
+        )
     import pyarrow.parquet as pq
 
     try:
@@ -73,8 +83,9 @@ def write_parquet(res: ReplayResult, path) -> None:
         raise ValueError(f"cannot write {path}: {exc}") from None
 
 
-def write_can_log(res: ReplayResult, path, layout: CanLayout | None = None,
-                  fd: bool = False) -> int:
+def write_can_log(
+    res: ReplayResult, path, layout: CanLayout | None = None, fd: bool = False
+) -> int:
     """The Output frames as CAN messages in a python-can log (writer by suffix), each at
     the receive time of the frame that completed its window. Returns the message count."""
     import can
@@ -104,35 +115,45 @@ def _fmt(v) -> str:
 
 def format_summary(s: dict) -> str:
     """A few readable lines."""
-    lines = [f"{s['file']} ({s['kind']}, {s['mode']}): read {s['frames_read']} "
-             f"{'records' if s['kind'] == 'serial' else 'messages'}, used "
-             f"{s['frames_used']} frames, {s['pipeline']['samples_in']} samples, "
-             f"{s['estimates']} estimates in {s['elapsed_s']:.3g} s "
-             f"({s['samples_per_s'] / 1e6:.3g} M samples/s)"]
+    lines = [
+        f"{s['file']} ({s['kind']}, {s['mode']}): read {s['frames_read']} "
+        f"{'records' if s['kind'] == 'serial' else 'messages'}, used "
+        f"{s['frames_used']} frames, {s['pipeline']['samples_in']} samples, "
+        f"{s['estimates']} estimates in {s['elapsed_s']:.3g} s "
+        f"({s['samples_per_s'] / 1e6:.3g} M samples/s)"
+    ]
     if s["skipped"]:
         lines.append("  skipped: " + ", ".join(f"{k} {v}" for k, v in s["skipped"].items()))
     p = s["pipeline"]
-    lines.append(f"  gaps {s['gaps']} (samples lost {s['samples_lost']}, masked "
-                 f"{p['gaps_masked']}), resets {s['resets']}, restarts {s['restarts']}, "
-                 f"duplicates {s['duplicates']}, invalid samples {p['samples_invalid']}, "
-                 f"before DeviceInfo {p['samples_before_info']}")
+    lines.append(
+        f"  gaps {s['gaps']} (samples lost {s['samples_lost']}, masked "
+        f"{p['gaps_masked']}), resets {s['resets']}, restarts {s['restarts']}, "
+        f"duplicates {s['duplicates']}, invalid samples {p['samples_invalid']}, "
+        f"before DeviceInfo {p['samples_before_info']}"
+    )
     if "acceleration" in s:
         a, f = s["acceleration"], s["flags"]
-        lines.append(f"  acceleration mean {a['mean']:.9g} m/s², std {_fmt(a['std'])}, "
-                     f"range [{_fmt(a['min'])}, {_fmt(a['max'])}], median σ "
-                     f"{_fmt(a['sigma_median'])}, median amplitude "
-                     f"{_fmt(a['amplitude_median'])} rad; flags: tracking {f['tracking']}, "
-                     f"degraded {f['gap_degraded']}, fault {f['fault']}")
+        lines.append(
+            f"  acceleration mean {a['mean']:.9g} m/s², std {_fmt(a['std'])}, "
+            f"range [{_fmt(a['min'])}, {_fmt(a['max'])}], median σ "
+            f"{_fmt(a['sigma_median'])}, median amplitude "
+            f"{_fmt(a['amplitude_median'])} rad; flags: tracking {f['tracking']}, "
+            f"degraded {f['gap_degraded']}, fault {f['fault']}"
+        )
     elif s["pipeline"]["samples_used"]:
-        lines.append(f"  no window completed (window needs more valid contiguous samples "
-                     f"than the {s['pipeline']['samples_used']} used)")
+        lines.append(
+            f"  no window completed (window needs more valid contiguous samples "
+            f"than the {s['pipeline']['samples_used']} used)"
+        )
     t = s.get("timing", {})
     if "interval_median_s" in t:
-        lines.append(f"  timing: frame interval median {_fmt(t['interval_median_s'])} s "
-                     f"(std {_fmt(t['interval_std_s'])}, max {_fmt(t['interval_max_s'])}), "
-                     f"jitter rms {_fmt(t['jitter_rms_s'])} s, max {_fmt(t['jitter_max_s'])} s"
-                     f"; time gaps {t.get('time_gaps', 0)} (≈{t.get('time_gap_missing_frames', 0)}"
-                     f" frames, longest {_fmt(t.get('time_gap_max_s', 0.0))} s)")
+        lines.append(
+            f"  timing: frame interval median {_fmt(t['interval_median_s'])} s "
+            f"(std {_fmt(t['interval_std_s'])}, max {_fmt(t['interval_max_s'])}), "
+            f"jitter rms {_fmt(t['jitter_rms_s'])} s, max {_fmt(t['jitter_max_s'])} s"
+            f"; time gaps {t.get('time_gaps', 0)} (≈{t.get('time_gap_missing_frames', 0)}"
+            f" frames, longest {_fmt(t.get('time_gap_max_s', 0.0))} s)"
+        )
     return "\n".join(lines)
 
 

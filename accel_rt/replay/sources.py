@@ -33,8 +33,16 @@ from .decode import crc8_rows, make_block
 from .inputs import CAPTURE, InputBase, identify, input_formats
 from .logs import ReplayInputError, iter_log, open_log  # noqa: F401 - re-exported
 
-__all__ = ["CAN_SUFFIXES", "input_kind", "LinkEvent", "SerialCaptureInput", "CanLogInput",
-           "DbcLogInput", "ReplayInputError", "SkipRead"]
+__all__ = [
+    "CAN_SUFFIXES",
+    "input_kind",
+    "LinkEvent",
+    "SerialCaptureInput",
+    "CanLogInput",
+    "DbcLogInput",
+    "ReplayInputError",
+    "SkipRead",
+]
 
 #: python-can's log suffixes (``can.io.MESSAGE_READERS``, through the input registry)
 CAN_SUFFIXES = tuple(s for s, f in input_formats().items() if f.can_reader is not None)
@@ -55,6 +63,7 @@ def input_kind(path: Path) -> str:
 # -- accel-rt serial capture: accel_rt.replay.capture_input -----------------------
 
 # -- python-can logs -------------------------------------------------------------------
+
 
 class _Skips(InputBase):
     """Classifies the messages that are not for the decoder, counting by reason."""
@@ -93,8 +102,10 @@ class _Skips(InputBase):
                 n[aid] -= k
             elif is_ext:
                 ext.add(aid)
-        return [f"0x{a:08X}" if (a in ext or a > 0x7FF) else f"0x{a:X}"
-                for a in sorted(a for a, k in n.items() if k > 0)]
+        return [
+            f"0x{a:08X}" if (a in ext or a > 0x7FF) else f"0x{a:X}"
+            for a in sorted(a for a, k in n.items() if k > 0)
+        ]
 
     def data_frames_with(self, aid: int, extended: bool) -> int:
         n = self.ids_seen.get(aid, 0)
@@ -111,18 +122,19 @@ class CanLogInput(_Skips):
     kind = "can"
     index_bits = 16
 
-    def __init__(self, path: Path, layout: CanLayout, chunk: int = 1024, *, pieces=None,
-                 notes=()) -> None:
+    def __init__(
+        self, path: Path, layout: CanLayout, chunk: int = 1024, *, pieces=None, notes=()
+    ) -> None:
         super().__init__(path, pieces, notes)
         self.layout = layout
-        self._info_ids = {layout.arbitration_id(m)
-                          for m in (INFO_IDENTITY, INFO_TIMING, INFO_SCALE)}
+        self._info_ids = {
+            layout.arbitration_id(m) for m in (INFO_IDENTITY, INFO_TIMING, INFO_SCALE)
+        }
         self.dec = CanDecoder(layout)
         self.chunk = chunk
         self.sid = layout.arbitration_id(SAMPLES)
         self.fid = layout.arbitration_id(SAMPLES_FD)
-        self.ours = {layout.arbitration_id(m) for m in
-                     __import__("firmware_protocol").CAN_MESSAGES}
+        self.ours = {layout.arbitration_id(m) for m in __import__("firmware_protocol").CAN_MESSAGES}
         self.ext = layout.extended_id
         self.messages = 0
         self.carried = 0  # DeviceInfo messages repeated at the start of a piece (dropped)
@@ -147,8 +159,11 @@ class CanLogInput(_Skips):
                 if lead:
                     k = 0
                     info = self._info_ids
-                    while k < len(buf) and buf[k].arbitration_id in info and \
-                            buf[k].timestamp <= last_t:
+                    while (
+                        k < len(buf)
+                        and buf[k].arbitration_id in info
+                        and buf[k].timestamp <= last_t
+                    ):
                         k += 1
                     if k < len(buf):
                         lead = False
@@ -205,11 +220,18 @@ class CanLogInput(_Skips):
             # once per message of the log, next to python-can's own parsing
             ids = list(map(_AID, buf))
             datas = list(map(_DATA, buf))
-            odd_any = (any(map(_ERR, buf)) or any(map(_RTR, buf))
-                       or (not all(map(_EXT, buf)) if ext else any(map(_EXT, buf))))
+            odd_any = (
+                any(map(_ERR, buf))
+                or any(map(_RTR, buf))
+                or (not all(map(_EXT, buf)) if ext else any(map(_EXT, buf)))
+            )
             n_sid = ids.count(sid)
-            if (n_sid == n and not odd_any and len(blob := b"".join(datas)) == 8 * n
-                    and min(map(len, datas)) == 8):
+            if (
+                n_sid == n
+                and not odd_any
+                and len(blob := b"".join(datas)) == 8 * n
+                and min(map(len, datas)) == 8
+            ):
                 # the common case: a chunk of our classic sample messages only
                 ids_seen[sid] += n
                 rows = np.frombuffer(blob, np.uint8).reshape(n, 8)
@@ -222,7 +244,8 @@ class CanLogInput(_Skips):
                     ids_seen.update([ids[i] for i in np.flatnonzero(~ok).tolist()])
                 if odd_any:  # error/remote frames or the other id format: find them
                     odd = np.fromiter(map(_ERR, buf), bool, n) | np.fromiter(
-                        map(_RTR, buf), bool, n)
+                        map(_RTR, buf), bool, n
+                    )
                     extd = np.fromiter(map(_EXT, buf), bool, n)
                     odd |= ~extd if ext else extd
                     ok &= ~odd
@@ -252,13 +275,20 @@ class CanLogInput(_Skips):
             self.dec.account_foreign()
             return
         data = m.data
-        if (aid == self.fid and len(data) == 64 and 1 <= data[4] <= 14
-                and crc8_rows(SAMPLES_FD.offset, np.frombuffer(bytes(data), np.uint8)[None])[0]
-                == data[0]):
+        if (
+            aid == self.fid
+            and len(data) == 64
+            and 1 <= data[4] <= 14
+            and crc8_rows(SAMPLES_FD.offset, np.frombuffer(bytes(data), np.uint8)[None])[0]
+            == data[0]
+        ):
             self._rows(SAMPLES_FD.offset, [m], times, items)
             return
-        if aid == self.layout.arbitration_id(INFO_IDENTITY) and len(data) == 8 \
-                and data[1] & BOOT_BIT:
+        if (
+            aid == self.layout.arbitration_id(INFO_IDENTITY)
+            and len(data) == 8
+            and data[1] & BOOT_BIT
+        ):
             self._last = {k: None for k in self._last}
         out = self.dec.feed(m)
         times.extend([m.timestamp] * len(out))
@@ -314,9 +344,15 @@ class CanLogInput(_Skips):
             angles = rows[:, 8:64].copy().view("<i4").reshape(n, 14)
         ts = np.asarray(ts, float)  # once: the timing and the runs' sample times use it
         self._timed.append((ts[ok], index[ok], counts[ok]))
-        self.dec.account_samples(n, int(np.count_nonzero(ok)), int(counts[ok].sum()),
-                                 bad_crc=bad_crc, bad_length=bad_length,
-                                 counter_jumps=jumps, counter_repeats=repeats)
+        self.dec.account_samples(
+            n,
+            int(np.count_nonzero(ok)),
+            int(counts[ok].sum()),
+            bad_crc=bad_crc,
+            bad_length=bad_length,
+            counter_jumps=jumps,
+            counter_repeats=repeats,
+        )
         # one SampleBlock per message, merged later by the engine; angles as arrays
         if offset == SAMPLES.offset:
             # runs of contiguous good messages of equal status become one block here
@@ -329,8 +365,9 @@ class CanLogInput(_Skips):
                     continue
                 c = int(counts[k])
                 times.append(ts[k])
-                items.append(make_block(int(index[k]), angles[k, :c].astype(np.int64),
-                                        int(status[k])))
+                items.append(
+                    make_block(int(index[k]), angles[k, :c].astype(np.int64), int(status[k]))
+                )
                 if jumps_at[k]:
                     times.append(ts[k])
                     items.append(DecodeError(ErrorReason.COUNTER_JUMP, 64, "counter"))
@@ -341,8 +378,13 @@ class CanLogInput(_Skips):
         # message is bad or a counter event must be placed after its frame
         brk = np.ones(n, dtype=bool)
         if n > 1:
-            brk[1:] = ((index[1:] != ((index[:-1] + 1) & 0xFFFF)) | (status[1:] != status[:-1])
-                       | ~ok[1:] | ~ok[:-1] | jumps_at[:-1])
+            brk[1:] = (
+                (index[1:] != ((index[:-1] + 1) & 0xFFFF))
+                | (status[1:] != status[:-1])
+                | ~ok[1:]
+                | ~ok[:-1]
+                | jumps_at[:-1]
+            )
         starts = np.flatnonzero(brk).tolist()
         ends = starts[1:] + [n]
         okl = ok.tolist()
@@ -375,9 +417,19 @@ class DbcLogInput(_Skips):
 
     kind = "dbc"
 
-    def __init__(self, path: Path, dbc: str, message: str, angle: str,
-                 counter: str | None = None, unit: str | None = None, *, pieces=None,
-                 notes=(), max_abs_angle: float | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        dbc: str,
+        message: str,
+        angle: str,
+        counter: str | None = None,
+        unit: str | None = None,
+        *,
+        pieces=None,
+        notes=(),
+        max_abs_angle: float | None = None,
+    ) -> None:
         from ..drivers import DbcSource
 
         super().__init__(path, pieces, notes)
@@ -414,7 +466,7 @@ class DbcLogInput(_Skips):
     def decode_live(self, messages) -> list:
         out = self.src.decode(messages)
         if out:
-            self.timestamps.extend(m.timestamp for m in messages[-len(out):])
+            self.timestamps.extend(m.timestamp for m in messages[-len(out) :])
         return out
 
     def batches(self):

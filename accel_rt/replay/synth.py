@@ -20,35 +20,55 @@ def angles(n: int, seed: int = 1, duration_hint: float | None = None, config=Non
 
     cfg = config or load_config(None)
     dt = cfg.instrument.delta0
-    sc = scenario_from_dict({"scenario": {"duration": duration_hint or n * dt + 1.0,
-                                          "seed": seed}}, config=cfg)
+    sc = scenario_from_dict(
+        {"scenario": {"duration": duration_hint or n * dt + 1.0, "seed": seed}}, config=cfg
+    )
     pb = Physics(sc, np.random.default_rng([seed, 0])).block(n)
     return np.round(pb.angle / cfg.instrument.angle_lsb).astype(np.int64), dt
 
 
-def frames(counts: np.ndarray, delta0: float, per_frame: int, *, t0: float = 1.7e9,
-           info_period: float = 1.0, status=None, index0: int = 0, mask: int = 0xFFFF_FFFF):
+def frames(
+    counts: np.ndarray,
+    delta0: float,
+    per_frame: int,
+    *,
+    t0: float = 1.7e9,
+    info_period: float = 1.0,
+    status=None,
+    index0: int = 0,
+    mask: int = 0xFFFF_FFFF,
+):
     """[(t, [frames])] one unit per sample frame (DeviceInfo with BOOT first, then every
     ``info_period`` s); ``status`` optionally per sample (frames end on a change)."""
     n = counts.size
-    info = DeviceInfo(1, int(round(delta0 * 1e9)), 1_000_000, 1, InfoFlags.BOOT,
-                      index0 & 0xFFFF_FFFF)
+    info = DeviceInfo(
+        1, int(round(delta0 * 1e9)), 1_000_000, 1, InfoFlags.BOOT, index0 & 0xFFFF_FFFF
+    )
     units = [(t0, [info])]
     next_info = t0 + info_period
     st = np.ones(n, np.int64) if status is None else np.asarray(status, np.int64)
     k = 0
     while k < n:
         m = min(per_frame, n - k)
-        same = np.flatnonzero(st[k:k + m] != st[k])
+        same = np.flatnonzero(st[k : k + m] != st[k])
         if same.size:
             m = int(same[0])
         t = t0 + (k + m) * delta0
         if t >= next_info:
-            units.append((t, [DeviceInfo(1, info.sample_interval_ns, 1_000_000, 1, 0,
-                                         (index0 + k) & 0xFFFF_FFFF)]))
+            units.append(
+                (
+                    t,
+                    [
+                        DeviceInfo(
+                            1, info.sample_interval_ns, 1_000_000, 1, 0, (index0 + k) & 0xFFFF_FFFF
+                        )
+                    ],
+                )
+            )
             next_info += info_period
-        units.append((t, [SampleBlock((index0 + k) & mask,
-                                      tuple(counts[k:k + m].tolist()), int(st[k]))]))
+        units.append(
+            (t, [SampleBlock((index0 + k) & mask, tuple(counts[k : k + m].tolist()), int(st[k]))])
+        )
         k += m
     return units
 
@@ -87,8 +107,9 @@ def can_messages(units, *, layout: CanLayout | None = None, fd: bool = False) ->
     return msgs
 
 
-def write_can_capture(path, units, *, layout: CanLayout | None = None, fd: bool = False,
-                      extra=()) -> int:
+def write_can_capture(
+    path, units, *, layout: CanLayout | None = None, fd: bool = False, extra=()
+) -> int:
     """A CAN capture (python-can writer by suffix, as ``accel-rt run --capture``);
     ``extra`` messages (can.Message) are written in timestamp order among ours."""
     msgs = can_messages(units, layout=layout, fd=fd)
@@ -96,7 +117,7 @@ def write_can_capture(path, units, *, layout: CanLayout | None = None, fd: bool 
         msgs = sorted([*msgs, *extra], key=lambda m: m.timestamp)
     cap = CanCapture(path)
     for a in range(0, len(msgs), 4096):
-        cap.put(msgs[a].timestamp, msgs[a:a + 4096])
+        cap.put(msgs[a].timestamp, msgs[a : a + 4096])
     cap.close()
     if cap.error:
         raise OSError(cap.error)

@@ -65,8 +65,9 @@ def swing_state(amplitude: float, phase: float, omega: float) -> tuple[float, fl
     return float(th[0]), float(v[0])
 
 
-def swing(t, amplitude: float, phase: float, omega: float, xi: float = 0.0,
-          rtol: float = 1e-12) -> np.ndarray:
+def swing(
+    t, amplitude: float, phase: float, omega: float, xi: float = 0.0, rtol: float = 1e-12
+) -> np.ndarray:
     """α_v(t) of eq. (1) for amplitude A (rad), phase φ (rad) at t = 0, ω (rad/s), ξ."""
     t = np.asarray(t, dtype=float)
     if amplitude == 0:
@@ -85,8 +86,15 @@ def swing(t, amplitude: float, phase: float, omega: float, xi: float = 0.0,
         return [y[1], -2.0 * xi * omega * y[1] - omega * omega * np.sin(y[0])]
 
     order = np.argsort(t)
-    sol = solve_ivp(rhs, (0.0, float(t.max())), [th0, v0], method="DOP853",
-                    t_eval=t[order], rtol=rtol, atol=1e-16)
+    sol = solve_ivp(
+        rhs,
+        (0.0, float(t.max())),
+        [th0, v0],
+        method="DOP853",
+        t_eval=t[order],
+        rtol=rtol,
+        atol=1e-16,
+    )
     if not sol.success:  # pragma: no cover
         raise RuntimeError(f"pendulum integration failed: {sol.message}")
     out = np.empty_like(t)
@@ -94,9 +102,13 @@ def swing(t, amplitude: float, phase: float, omega: float, xi: float = 0.0,
     return out
 
 
-def acceleration_profile(t, kind: str = "constant", value: float = 0.0,
-                         steps: tuple[tuple[float, float], ...] = (),
-                         ramps: tuple[tuple[float, float, float], ...] = ()) -> np.ndarray:
+def acceleration_profile(
+    t,
+    kind: str = "constant",
+    value: float = 0.0,
+    steps: tuple[tuple[float, float], ...] = (),
+    ramps: tuple[tuple[float, float, float], ...] = (),
+) -> np.ndarray:
     """Acceleration a(t): ``value`` plus steps (t_k, Δa) and ramps (t_start, t_end, Δa)."""
     t = np.asarray(t, dtype=float)
     a = np.full_like(t, float(value))
@@ -147,11 +159,24 @@ class Record:
     params: dict = field(default_factory=dict)
 
 
-def simulate(n: int, delta0: float, omega: float, *, amplitude: float = 0.0,
-             phase: float = 0.0, xi: float = 0.0, acceleration: float | np.ndarray = 0.0,
-             k_alpha: float = 1.0, sigma_white: float = 0.0, sigma_ar1: float = 0.0,
-             rho: float = 0.0, harmonic=(), lsb: float | None = None,
-             seed: int = 0, t0: float | None = None) -> Record:
+def simulate(
+    n: int,
+    delta0: float,
+    omega: float,
+    *,
+    amplitude: float = 0.0,
+    phase: float = 0.0,
+    xi: float = 0.0,
+    acceleration: float | np.ndarray = 0.0,
+    k_alpha: float = 1.0,
+    sigma_white: float = 0.0,
+    sigma_ar1: float = 0.0,
+    rho: float = 0.0,
+    harmonic=(),
+    lsb: float | None = None,
+    seed: int = 0,
+    t0: float | None = None,
+) -> Record:
     """Samples i = 1..n at t_i = i·δ0 (t0 overrides the first time); seeded."""
     rng = np.random.default_rng(seed)
     t = (np.arange(n) + 1.0) * delta0 if t0 is None else t0 + np.arange(n) * delta0
@@ -167,6 +192,20 @@ def simulate(n: int, delta0: float, omega: float, *, amplitude: float = 0.0,
     angle = alpha_h + alpha_v + noise
     if lsb:
         angle = quantize(angle, lsb)
-    return Record(t, angle, alpha_h, alpha_v, a, noise,
-                  dict(delta0=delta0, omega=omega, amplitude=amplitude, phase=phase, xi=xi,
-                       k_alpha=k_alpha, seed=seed))
+    return Record(
+        t,
+        angle,
+        alpha_h,
+        alpha_v,
+        a,
+        noise,
+        dict(
+            delta0=delta0,
+            omega=omega,
+            amplitude=amplitude,
+            phase=phase,
+            xi=xi,
+            k_alpha=k_alpha,
+            seed=seed,
+        ),
+    )

@@ -43,8 +43,9 @@ def frame_fields(a_nm: float, missing, fault) -> tuple[int, int, bool]:
 
 
 # the flags of a value that fits, by (missing > 0) + 2·fault: the rule's, tabulated
-_FLAGS = np.array([frame_fields(0.0, m, f)[1] for f in (False, True) for m in (False, True)],
-                  dtype=np.int64)
+_FLAGS = np.array(
+    [frame_fields(0.0, m, f)[1] for f in (False, True) for m in (False, True)], dtype=np.int64
+)
 
 
 class OutputFraming:
@@ -61,8 +62,14 @@ class OutputFraming:
         clamped = 0
         seq = self.sequence
         for idx, acc, sig, amp, miss, fault in zip(
-                r.index.tolist(), r.acceleration.tolist(), r.sigma_acceleration.tolist(),
-                r.amplitude.tolist(), r.missing.tolist(), r.fault.tolist(), strict=True):
+            r.index.tolist(),
+            r.acceleration.tolist(),
+            r.sigma_acceleration.tolist(),
+            r.amplitude.tolist(),
+            r.missing.tolist(),
+            r.fault.tolist(),
+            strict=True,
+        ):
             a, fl, c = frame_fields(acc * 1e9, miss, fault)
             clamped += c
             frames.append(Output(seq, idx & _U32, a, sig, amp, fl))

@@ -78,8 +78,11 @@ class MaskedSolver:
         comp = est.bias_map
         #: the masked windows' exact refined compensation (None for "none" / "paper": those
         #: keep the full-window closed form)
-        self.compensation = (MaskedCompensation(comp, self.D, A, self._solve)
-                             if isinstance(comp, RefinedCompensation) else None)
+        self.compensation = (
+            MaskedCompensation(comp, self.D, A, self._solve)
+            if isinstance(comp, RefinedCompensation)
+            else None
+        )
 
     def _solve(self, rhs: np.ndarray) -> np.ndarray:
         if self._factor is not None:

@@ -52,8 +52,14 @@ from .metering import RateMeter
 from .restarts import RestartReason
 from .sliding import Estimates, SlidingEstimator
 
-__all__ = ["PipelineStats", "Pipeline", "Samples", "RestartReason", "hop_and_max_gap",
-           "pipeline_for"]
+__all__ = [
+    "PipelineStats",
+    "Pipeline",
+    "Samples",
+    "RestartReason",
+    "hop_and_max_gap",
+    "pipeline_for",
+]
 
 _U32 = 0xFFFF_FFFF
 _BAD_STATUS = int(SampleStatus.SATURATED | SampleStatus.SENSOR_FAULT)
@@ -348,9 +354,14 @@ class Pipeline:
         """Does this DeviceInfo restart the window: the first one, BOOT, changed timing or
         scale, or an announced next index behind the expected one by more than the
         duplicate window (the device's counter went backwards: it restarted)."""
-        if prev is None or info.flags & _BOOT or (
+        if (
+            prev is None
+            or info.flags & _BOOT
+            or (
                 prev.sample_interval_ns != info.sample_interval_ns
-                or prev.angle_lsb_frad != info.angle_lsb_frad):
+                or prev.angle_lsb_frad != info.angle_lsb_frad
+            )
+        ):
             return True
         nxt = self.tracker.next_index
         if nxt is None:
@@ -490,8 +501,7 @@ class Pipeline:
         else:
             self._restart(RestartReason.GAP, out)
 
-    def _take(self, start: int, vals: np.ndarray, okarr: np.ndarray, n_bad: int,
-              out) -> None:
+    def _take(self, start: int, vals: np.ndarray, okarr: np.ndarray, n_bad: int, out) -> None:
         """Queue a block's new samples (``okarr``: valid ones; ``n_bad`` invalid): its
         leading invalid samples continue the window's trailing run of missing samples, and
         a run longer than ``max_gap`` restarts the window; a window never starts on a
@@ -573,8 +583,7 @@ class Pipeline:
     @property
     def mean_rate_hz(self) -> float:
         """Samples received per second of host time, first block to latest."""
-        if self.first_data is None or self.last_data is None or \
-                self.last_data <= self.first_data:
+        if self.first_data is None or self.last_data is None or self.last_data <= self.first_data:
             return math.nan
         return self.stats.samples_in / (self.last_data - self.first_data)
 
@@ -612,7 +621,8 @@ class Pipeline:
             frames_ok=u32(link.get("frames_ok", 0)),
             crc_failures=u32(link.get("crc_failures", 0)),
             resyncs=u32(link.get("resyncs", 0)),
-            gaps=u32(t.gaps), samples_lost=u32(t.samples_lost),
+            gaps=u32(t.gaps),
+            samples_lost=u32(t.samples_lost),
             duplicates=u32(st.duplicates + st.out_of_order),
             resets=u32(st.resets),
         )
@@ -630,14 +640,28 @@ def hop_and_max_gap(cfg, hop: int | None = None, max_gap: int | None = None) -> 
     return hop, max_gap
 
 
-def pipeline_for(cfg, est: WindowEstimator, source, hop: int, max_gap: int,
-                 clock=time.monotonic, capacity: int | None = None) -> Pipeline:
+def pipeline_for(
+    cfg,
+    est: WindowEstimator,
+    source,
+    hop: int,
+    max_gap: int,
+    clock=time.monotonic,
+    capacity: int | None = None,
+) -> Pipeline:
     """The pipeline ``accel-rt run`` and ``replay`` put behind a source (anything with
     ``index_bits`` and ``kind``; a DBC source sends no DeviceInfo). ``capacity``: a
     larger ring for a bulk replay (``Pipeline``), the same estimates."""
-    return Pipeline(est, hop=hop, max_gap=max_gap, index_bits=source.index_bits,
-                    require_info=source.kind != "dbc", angle_lsb=cfg.instrument.angle_lsb,
-                    clock=clock, capacity=capacity)
+    return Pipeline(
+        est,
+        hop=hop,
+        max_gap=max_gap,
+        index_bits=source.index_bits,
+        require_info=source.kind != "dbc",
+        angle_lsb=cfg.instrument.angle_lsb,
+        clock=clock,
+        capacity=capacity,
+    )
 
 
 def _warn_dup_window(bits: int, dup_window: int) -> None:
@@ -652,4 +676,6 @@ def _warn_dup_window(bits: int, dup_window: int) -> None:
             f"(CAN): a block that jumps back by less than the window is taken as a duplicate, "
             f"so a device restart can no longer be seen from the index alone; use a smaller "
             f"window (ring capacity / dup_window < {half}) or rely on DeviceInfo with BOOT",
-            RuntimeWarning, stacklevel=3)
+            RuntimeWarning,
+            stacklevel=3,
+        )

@@ -79,11 +79,11 @@ class RingBuffer:
         idx = np.arange(first_index, first_index + m, dtype=np.int64)
         n1 = min(m, C - h)  # up to the wrap point
         for arr, src in ((self._x, values), (self._ok, valid), (self._idx, idx)):
-            arr[h:h + n1] = src[:n1]
-            arr[h + C:h + C + n1] = src[:n1]
+            arr[h : h + n1] = src[:n1]
+            arr[h + C : h + C + n1] = src[:n1]
             if n1 < m:
-                arr[:m - n1] = src[n1:]
-                arr[C:C + m - n1] = src[n1:]
+                arr[: m - n1] = src[n1:]
+                arr[C : C + m - n1] = src[n1:]
         if not valid.all():
             bad = h + np.flatnonzero(~valid)
             bad %= C
@@ -105,7 +105,7 @@ class RingBuffer:
     def tail_values(self, n: int):
         """View of the newest ``n`` ≤ len values (no checks: the hot path)."""
         end = self._head + self.capacity
-        return self._x[end - n:end]
+        return self._x[end - n : end]
 
     def span(self, a: int, b: int) -> np.ndarray:
         """View of the values of samples a … b−1 (counted from the last clear); they must
@@ -117,7 +117,7 @@ class RingBuffer:
                 f" … {count - 1}"
             )
         end = self._head + self.capacity - (count - b)
-        return self._x[end - (b - a):end]
+        return self._x[end - (b - a) : end]
 
     def tail(self, n: int):
         """Views of the newest ``n`` samples: (values, valid, indices), oldest first."""

@@ -79,12 +79,24 @@ def _times_of(index, ends: list, walls: list) -> np.ndarray:
 
 
 class Runtime:
-    def __init__(self, source, pipeline: Pipeline, sinks=(), capture=None, *,
-                 health_period: float = 1.0, duration: float | None = None,
-                 max_lag: float = 2.0, backoff: tuple[float, float] = (0.05, 2.0),
-                 log=None, open_timeout: float | None = None,
-                 max_step_samples: int = 32768, stop_budget: float = 0.15,
-                 stall_after: float = 3.0, stall_repeat: float = 30.0) -> None:
+    def __init__(
+        self,
+        source,
+        pipeline: Pipeline,
+        sinks=(),
+        capture=None,
+        *,
+        health_period: float = 1.0,
+        duration: float | None = None,
+        max_lag: float = 2.0,
+        backoff: tuple[float, float] = (0.05, 2.0),
+        log=None,
+        open_timeout: float | None = None,
+        max_step_samples: int = 32768,
+        stop_budget: float = 0.15,
+        stall_after: float = 3.0,
+        stall_repeat: float = 30.0,
+    ) -> None:
         self.source = source
         self.pipeline = pipeline
         self.sinks = list(sinks)
@@ -297,8 +309,9 @@ class Runtime:
             if kind == "data":
                 self.chunks += 1
                 self._handled += len(payload)
-                if not final and (now - t > self.max_lag or self._past_stop(now)
-                                  or self._hopeless()):
+                if not final and (
+                    now - t > self.max_lag or self._past_stop(now) or self._hopeless()
+                ):
                     if feed:  # in order: what came before is estimated first
                         self._feed(feed, walls)
                         feed, walls, n_feed = [], [], 0
@@ -456,10 +469,15 @@ class Runtime:
         d.update(self.source.link_stats())
         d.update(gaps=pipe.tracker.gaps, samples_lost=pipe.tracker.samples_lost)
         d.update(pipe.stats.as_dict())
-        d.update(rate_hz=pipe.rate_hz, mean_rate_hz=pipe.mean_rate_hz,
-                 jitter_rms_s=pipe.jitter_rms,
-                 jitter_max_s=pipe.jitter_max, outputs=self.outputs,
-                 reconnects=self.reconnects, link_failures=self.link_failures)
+        d.update(
+            rate_hz=pipe.rate_hz,
+            mean_rate_hz=pipe.mean_rate_hz,
+            jitter_rms_s=pipe.jitter_rms,
+            jitter_max_s=pipe.jitter_max,
+            outputs=self.outputs,
+            reconnects=self.reconnects,
+            link_failures=self.link_failures,
+        )
         d["decoder"] = self.source.decoder_stats()
         d["publish_errors"] = sum(s.errors for s in self.sinks)
         d["sink_errors"] = self.sink_errors
@@ -480,12 +498,19 @@ class Runtime:
         if cap is not None:
             d.update(cap.counts())
             errors += cap.write_errors
-            outs.append({"output": "capture", "file": str(cap.path),
-                         "files": [str(p) for p in cap.files],
-                         "records": cap.records, "bytes": cap.bytes,
-                         "records_lost": cap.records_lost,
-                         "bytes_lost": cap.bytes_lost,
-                         "write_errors": cap.write_errors, "error": cap.error})
+            outs.append(
+                {
+                    "output": "capture",
+                    "file": str(cap.path),
+                    "files": [str(p) for p in cap.files],
+                    "records": cap.records,
+                    "bytes": cap.bytes,
+                    "records_lost": cap.records_lost,
+                    "bytes_lost": cap.bytes_lost,
+                    "write_errors": cap.write_errors,
+                    "error": cap.error,
+                }
+            )
             if cap.records_lost and not cap.write_errors:
                 errors += 1
             d["capture_backlog"] = cap.backlog

@@ -63,8 +63,19 @@ class Estimates:
     @classmethod
     def empty(cls) -> Estimates:
         f = np.empty(0)
-        return cls(np.empty(0, dtype=np.int64), f, f, f, f, f, f, f, f,
-                   np.empty(0, dtype=np.int64), np.empty(0, dtype=bool))
+        return cls(
+            np.empty(0, dtype=np.int64),
+            f,
+            f,
+            f,
+            f,
+            f,
+            f,
+            f,
+            f,
+            np.empty(0, dtype=np.int64),
+            np.empty(0, dtype=bool),
+        )
 
     @classmethod
     def concat(cls, parts: list[Estimates]) -> Estimates:
@@ -73,8 +84,9 @@ class Estimates:
             return cls.empty()
         if len(parts) == 1:
             return parts[0]
-        return cls(*(np.concatenate([getattr(p, f) for p in parts])
-                     for f in cls.__dataclass_fields__))
+        return cls(
+            *(np.concatenate([getattr(p, f) for p in parts]) for f in cls.__dataclass_fields__)
+        )
 
 
 _EMPTY = Estimates.empty()
@@ -106,8 +118,13 @@ class SlidingEstimator:
     True
     """
 
-    def __init__(self, est: WindowEstimator, hop: int = 1, capacity: int | None = None,
-                 masked: MaskedSolver | None = None) -> None:
+    def __init__(
+        self,
+        est: WindowEstimator,
+        hop: int = 1,
+        capacity: int | None = None,
+        masked: MaskedSolver | None = None,
+    ) -> None:
         if hop < 1:
             raise ValueError(f"hop = {hop}: must be ≥ 1")
         self.est = est
@@ -185,19 +202,29 @@ class SlidingEstimator:
         h, c, s = self.evaluator.one(j)
         r = self.est.finish(h, c, s)
         self.windows += 1
-        vals = np.array((h, c, s, r.amplitude, r.delta_alpha_h, r.alpha_0h, r.acceleration,
-                         self._sigma_acc))
-        return Estimates(np.array((index,), dtype=np.int64), vals[0:1], vals[1:2],
-                         vals[2:3], vals[3:4], vals[4:5], vals[5:6], vals[6:7], vals[7:8],
-                         _ZERO1, _FALSE1)
+        vals = np.array(
+            (h, c, s, r.amplitude, r.delta_alpha_h, r.alpha_0h, r.acceleration, self._sigma_acc)
+        )
+        return Estimates(
+            np.array((index,), dtype=np.int64),
+            vals[0:1],
+            vals[1:2],
+            vals[2:3],
+            vals[3:4],
+            vals[4:5],
+            vals[5:6],
+            vals[6:7],
+            vals[7:8],
+            _ZERO1,
+            _FALSE1,
+        )
 
     def push(self, first_index: int, values, valid=True) -> Estimates:
         """Append consecutive samples (unwrapped indices from ``first_index``); return
         the estimates of the windows they complete."""
         values = np.asarray(values, dtype=float)
         if not (valid is True or (np.ndim(valid) == 0 and bool(valid))):
-            bad = np.flatnonzero(~np.broadcast_to(np.asarray(valid, dtype=bool),
-                                                  values.shape))
+            bad = np.flatnonzero(~np.broadcast_to(np.asarray(valid, dtype=bool), values.shape))
             if bad.size:
                 self._last_bad = self.ring.count + int(bad[-1])
         # new windows one ring tail can hold (less a hop: the evaluator's chunk may start at
@@ -248,7 +275,7 @@ class SlidingEstimator:
             view = sliding_window_view(x, K)
             bad_pos = np.flatnonzero(~ok)
             for c in range(0, deg.size, _MASK_CHUNK):
-                ks = deg[c:c + _MASK_CHUNK]
+                ks = deg[c : c + _MASK_CHUNK]
                 starts = sel[ks]
                 X = np.ascontiguousarray(view[starts])
                 lo = np.searchsorted(bad_pos, starts)
@@ -270,12 +297,18 @@ class SlidingEstimator:
         self.windows += n
         a = j0 - j_lo + K - 1
         out = Estimates(
-            index=idx[a:a + (n - 1) * hop + 1:hop].copy(), alpha_h=r.alpha_h,
-            alpha_c=r.alpha_c, alpha_s=r.alpha_s, amplitude=r.amplitude,
-            delta_alpha_h=r.delta_alpha_h, alpha_0h=r.alpha_0h, acceleration=r.acceleration,
-            sigma_acceleration=sigma, missing=missing, fault=np.zeros(n, dtype=bool),
+            index=idx[a : a + (n - 1) * hop + 1 : hop].copy(),
+            alpha_h=r.alpha_h,
+            alpha_c=r.alpha_c,
+            alpha_s=r.alpha_s,
+            amplitude=r.amplitude,
+            delta_alpha_h=r.delta_alpha_h,
+            alpha_0h=r.alpha_0h,
+            acceleration=r.acceleration,
+            sigma_acceleration=sigma,
+            missing=missing,
+            fault=np.zeros(n, dtype=bool),
         )
         if keep is not None and not keep.all():
             out = Estimates(*(getattr(out, f)[keep] for f in Estimates.__dataclass_fields__))
         return out
-
