@@ -41,6 +41,7 @@ from firmware_protocol import (
 )
 
 from ..config import load_config
+from ..drivers.sinks import COLUMNS  # the one output schema, live and replay
 from ..interfaces import SinkBase, SourceBase
 from ..stream import Pipeline, Samples, hop_and_max_gap, pipeline_for
 from ..stream.runtime import Runtime
@@ -59,19 +60,6 @@ __all__ = [
     "expand_inputs",
 ]
 
-COLUMNS = (
-    "sample_index",
-    "time",
-    "alpha_h",
-    "alpha_0h",
-    "acceleration",
-    "sigma_acceleration",
-    "amplitude",
-    "phase",
-    "flags",
-    "missing",
-    "delta_alpha_h",
-)
 _GOOD = 1  # SampleStatus.VALID alone
 _FAULT = int(OutputFlags.FAULT)
 _TRACKING = int(OutputFlags.TRACKING)
