@@ -28,7 +28,7 @@ import sys
 import threading
 from types import ModuleType
 
-__all__ = ["load_compiled", "COMPILED_MODULES"]
+__all__ = ["load_compiled", "warm_estimator", "COMPILED_MODULES"]
 
 #: every compiled module of accel-rt and what its notice calls it (``accel-rt warm``)
 COMPILED_MODULES = {
@@ -63,6 +63,15 @@ def load_compiled(module: str, what: str) -> ModuleType:
             mod.warm()
         _loaded[module] = mod
         return mod
+
+
+def warm_estimator() -> None:
+    """Load (or compile, saying so) the window estimator's kernels now: ``accel-rt run`` and
+    ``demo`` call it while they set up, so a cold cache's compile happens before the
+    reader starts, not as a stall of seconds in the middle of the stream (a backlog
+    beyond ``--max-lag``, counted in samples_behind)."""
+    name = "accel_rt.estimation._kernels"
+    load_compiled(name, COMPILED_MODULES[name])
 
 
 def _compile_notice(module: str, what: str):

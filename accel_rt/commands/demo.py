@@ -160,6 +160,9 @@ def run(args) -> int:
         index_bits=source.index_bits,
         angle_lsb=i.angle_lsb,
     )
+    from ..jit import warm_estimator
+
+    warm_estimator()  # a cold numba cache compiles now (one line says so), not mid-stream
 
     def live(frame, info, sink):
         rate = info.get("rate_hz", math.nan)

@@ -208,6 +208,7 @@ def run(args) -> int:
         StatusLine,
         open_capture,
     )
+    from ..jit import warm_estimator
     from ..stream import hop_and_max_gap, pipeline_for
     from ..stream.runtime import Runtime
 
@@ -254,6 +255,7 @@ def run(args) -> int:
     try:
         est = cfg.build_estimator()
         pipeline = pipeline_for(cfg, est, source, hop, max_gap)
+        warm_estimator()  # a cold cache compiles now, not mid-stream
     except BaseException:
         source.close()
         raise
