@@ -149,7 +149,17 @@ def burst(
             for k in range(0, len(warm), 4096):  # 1 kHz-ish, 10 samples per frame
                 os.write(master, warm[k : k + 4096])
                 time.sleep(0.005)
-            time.sleep(1.0)  # settled: warm-up estimated, RSS steady
+            time.sleep(1.0)
+            # settled: the host opens its port before it builds the estimator and loads
+            # the compiled kernels (seconds on a loaded machine, tens of MB): the baseline
+            # waits until its RSS has held within 1 MB for a second (at most 30 s)
+            last, steady_since, t_settle = vm(host.pid).get("VmRSS", 0), time.monotonic(), 0.0
+            while time.monotonic() - steady_since < 1.0 and t_settle < 30.0:
+                time.sleep(0.1)
+                t_settle += 0.1
+                now_rss = vm(host.pid).get("VmRSS", 0)
+                if abs(now_rss - last) > 1024:
+                    last, steady_since = now_rss, time.monotonic()
             before = vm(host.pid)
             peak_rss = before.get("VmRSS", 0)
             done = threading.Event()
