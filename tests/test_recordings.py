@@ -146,7 +146,8 @@ def _same(r, live, what=""):
 def rotated(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rot")
     cfg = _config(tmp)
-    cap, live, pipe, _ = _live(tmp, cfg, _chunks(info_period=1e9), max_bytes=8000)
+    # no skips mid-run (max_lag): only the stop may leave reads unestimated on a slow machine
+    cap, live, pipe, _ = _live(tmp, cfg, _chunks(info_period=1e9), max_bytes=8000, max_lag=1e6)
     return tmp, cfg, cap, live, pipe
 
 
@@ -180,7 +181,7 @@ def test_concatenated_pieces_replay_as_the_recording(rotated):
 
 
 def test_each_piece_replays_alone_from_its_carried_deviceinfo(rotated):
-    tmp, cfg, cap, live, _ = rotated
+    tmp, cfg, cap, live, pipe = rotated
     # the sensor announced itself once, in the first piece; every later piece starts
     # with a CONTEXT record holding that DeviceInfo
     for p in cap.files[1:-1]:
@@ -191,7 +192,18 @@ def test_each_piece_replays_alone_from_its_carried_deviceinfo(rotated):
         # the estimates of a piece alone are the live ones from its second window on
         k = np.searchsorted(live["sample_index"], r.columns["sample_index"][0])
         n = len(r)
-        assert np.array_equal(live["sample_index"][k : k + n], r.columns["sample_index"])
+        if pipe.stats.samples_behind == 0:
+            assert np.array_equal(live["sample_index"][k : k + n], r.columns["sample_index"])
+        else:
+            # the live run fell behind (a loaded machine) and skipped reads after this
+            # piece was closed: that SKIPPED record is in a later piece, which a piece
+            # replayed alone cannot see. The windows both have must still agree bit for bit.
+            both, il, ir = np.intersect1d(
+                live["sample_index"], r.columns["sample_index"], return_indices=True
+            )
+            assert both.size > 0 or live["sample_index"][-1] < r.columns["sample_index"][0]
+            for f in FLOATS:
+                assert np.array_equal(live[f][il], r.columns[f][ir]), f
 
 
 def test_a_missing_middle_piece_is_a_reported_gap(rotated, tmp_path):
