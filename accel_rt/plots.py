@@ -514,17 +514,15 @@ def ringdown_plot(res, angle, t, path):
         )
         ax[2].legend(loc="lower left", fontsize="small")
     else:
-        ax[2].text(
-            0.5,
-            0.5,
-            "too few periods for the frequency-against-amplitude check",
-            ha="center",
-            va="center",
-            transform=ax[2].transAxes,
-        )
-        ax[2].set_axis_off()
+        _note_panel(ax[2], "too few periods for the frequency-against-amplitude check")
     _plain(*ax)
     return _save(fig, path)
+
+
+def _note_panel(ax, text: str) -> None:
+    """A panel that has nothing to plot: say why in it, no axes."""
+    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes)
+    ax.set_axis_off()
 
 
 def noise_plot(res, path):
@@ -581,15 +579,7 @@ def noise_plot(res, path):
         )
         ax[2].legend(loc="upper right", fontsize="small")
     else:
-        ax[2].text(
-            0.5,
-            0.5,
-            "record too short for an Allan deviation",
-            ha="center",
-            va="center",
-            transform=ax[2].transAxes,
-        )
-        ax[2].set_axis_off()
+        _note_panel(ax[2], "record too short for an Allan deviation")
     _plain(*ax)
     return _save(fig, path)
 
