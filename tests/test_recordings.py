@@ -109,7 +109,7 @@ class _Sink(SinkBase):
         self.parts.append((est, [f.flags for f in frames], np.asarray(t, float)))
 
 
-def _live(tmp_path, cfg_path, chunks, *, max_bytes=None, max_lag=2.0, **hooks):
+def _live(tmp_path, cfg_path, chunks, *, max_bytes=None, max_lag=2.0, stop_budget=0.15, **hooks):
     cfg = load_config(cfg_path)
     pipe = Pipeline(
         cfg.build_estimator(),
@@ -125,7 +125,16 @@ def _live(tmp_path, cfg_path, chunks, *, max_bytes=None, max_lag=2.0, **hooks):
     sink = _Sink()
     rt = None
     src = _Source(chunks, lambda: rt.stop(), **hooks)
-    rt = Runtime(src, pipe, [sink], cap, health_period=0.5, max_lag=max_lag, log=lambda m: None)
+    rt = Runtime(
+        src,
+        pipe,
+        [sink],
+        cap,
+        health_period=0.5,
+        max_lag=max_lag,
+        stop_budget=stop_budget,
+        log=lambda m: None,
+    )
     rt.run()
     live = {
         "sample_index": np.concatenate([p[0].index for p in sink.parts]),
@@ -146,8 +155,13 @@ def _same(r, live, what=""):
 def rotated(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rot")
     cfg = _config(tmp)
-    # no skips mid-run (max_lag): only the stop may leave reads unestimated on a slow machine
-    cap, live, pipe, _ = _live(tmp, cfg, _chunks(info_period=1e9), max_bytes=8000, max_lag=1e6)
+    # nothing skipped, however loaded the machine: not mid-run (max_lag), and not at the
+    # stop the source's end asks for while the reader is ahead of the estimator
+    # (stop_budget; a fresh-clone CI estimated 2701 of 5590 samples with the default)
+    cap, live, pipe, _ = _live(
+        tmp, cfg, _chunks(info_period=1e9), max_bytes=8000, max_lag=1e6, stop_budget=1e6
+    )
+    assert pipe.stats.samples_behind == 0
     return tmp, cfg, cap, live, pipe
 
 
@@ -192,18 +206,7 @@ def test_each_piece_replays_alone_from_its_carried_deviceinfo(rotated):
         # the estimates of a piece alone are the live ones from its second window on
         k = np.searchsorted(live["sample_index"], r.columns["sample_index"][0])
         n = len(r)
-        if pipe.stats.samples_behind == 0:
-            assert np.array_equal(live["sample_index"][k : k + n], r.columns["sample_index"])
-        else:
-            # the live run fell behind (a loaded machine) and skipped reads after this
-            # piece was closed: that SKIPPED record is in a later piece, which a piece
-            # replayed alone cannot see. The windows both have must still agree bit for bit.
-            both, il, ir = np.intersect1d(
-                live["sample_index"], r.columns["sample_index"], return_indices=True
-            )
-            assert both.size > 0 or live["sample_index"][-1] < r.columns["sample_index"][0]
-            for f in FLOATS:
-                assert np.array_equal(live[f][il], r.columns[f][ir]), f
+        assert np.array_equal(live["sample_index"][k : k + n], r.columns["sample_index"])
 
 
 def test_a_missing_middle_piece_is_a_reported_gap(rotated, tmp_path):
