@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
 
+from .chi2 import MISMATCH_P, Chi2Form, mismatch_threshold
 from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
 from .diagnostics import check_compensation, check_design
@@ -31,7 +33,10 @@ class WindowEstimate:
 
     alpha_h, alpha_c, alpha_s — Ẑ = D·α* (eq. 9); amplitude, phase — Â, φ̂ (§5 step 4);
     delta_alpha_h — Δα_H; alpha_0h = α̂_H − Δα_H; acceleration = K_α·α̂_0H;
-    sigma_alpha_h — √cov(ΔZ)₀₀ (eq. 10); sigma_acceleration = |K_α|·sigma_alpha_h.
+    sigma_alpha_h — √cov(ΔZ)₀₀ (eq. 10); sigma_acceleration = |K_α|·sigma_alpha_h;
+    chi2 — the GLS residual form rᵀR⁻¹r of the window (``WindowEstimator.dof`` degrees
+    of freedom), mismatch — chi2 beyond ``WindowEstimator.mismatch_threshold`` (None
+    where not computed, e.g. by ``finish``).
     """
 
     alpha_h: float | np.ndarray
@@ -44,6 +49,8 @@ class WindowEstimate:
     acceleration: float | np.ndarray
     sigma_alpha_h: float | np.ndarray
     sigma_acceleration: float | np.ndarray
+    chi2: float | np.ndarray | None = None
+    mismatch: bool | np.ndarray | None = None
 
 
 def _check_positive(name, value):
@@ -83,6 +90,9 @@ class WindowEstimator:
         R of eq. (5); ``WhiteNoise(1.0)`` when omitted.
     xi, basis, compensation, delta_omega, k_alpha, nuisance_hz, drift, robust, max_amplitude
         As above.
+    mismatch_p : float
+        Tail probability of the χ²(K − p) law beyond which a window's ``mismatch`` is
+        True (default ``chi2.MISMATCH_P`` = 1e-4: ≤ 0.01 % false alarms on clean data).
 
     Returns
     -------
@@ -127,6 +137,7 @@ class WindowEstimator:
         robust: bool = False,
         max_amplitude: float = float(np.deg2rad(2.5)),
         refined_tolerance: float = 1e-11,
+        mismatch_p: float = MISMATCH_P,
     ):
         _check_positive("omega", omega)
         _check_positive("delta0", delta0)
@@ -201,6 +212,15 @@ class WindowEstimator:
         cov_full = sla.cho_solve(chol, np.eye(B.shape[0]))
         self.design_report = check_design(H, RiH, B, D_full, self.design, noise)
         self._D = np.ascontiguousarray(D_full[:3])
+        # χ² of a window: the full fit (all p columns), B, its degrees of freedom and the
+        # χ²(K − p) quantile at mismatch_p, computed once here.
+        self._D_full = np.ascontiguousarray(D_full)
+        self._B_full = B
+        self._H = H
+        self.dof = self.window - H.shape[1]
+        self.mismatch_p = float(mismatch_p)
+        self.mismatch_threshold = mismatch_threshold(self.dof, self.mismatch_p)
+        self._chi2_form = None
         self._cov = cov_full[:3, :3].copy()
         if not np.all(np.diag(self._cov) > 0):
             raise ValueError(f"noise = {noise!r}: the estimate covariance is not positive")
@@ -257,6 +277,14 @@ class WindowEstimator:
     def refined_fit_error(self) -> float | None:
         """Worst misfit (rad) of the refined bias map over its training swings."""
         return getattr(self._compensate, "fit_error", None)
+
+    @property
+    def chi2_form(self) -> Chi2Form:
+        """yᵀR⁻¹y of a window under the configured noise (built on first use: general
+        noise factors the dense R, O(K³))."""
+        if self._chi2_form is None:
+            self._chi2_form = Chi2Form(self.noise, self.window)
+        return self._chi2_form
 
     def _result(self, z, phase: bool) -> WindowEstimate:
         """Output arrays for the states z (≥ 3, n), to be finished (no phase: None)."""
@@ -350,7 +378,11 @@ class WindowEstimator:
             )
         _check_finite(x)
         h, c, s = (self._D @ x).tolist()
-        return self.finish(h, c, s)
+        r = self.finish(h, c, s)
+        # χ² directly from the residual of the full fit (no cancellation): O(K·p).
+        resid = x - self._H @ (self._D_full @ x)
+        chi2 = self.chi2_form.window(resid)
+        return dataclasses.replace(r, chi2=chi2, mismatch=bool(chi2 > self.mismatch_threshold))
 
     def process(self, x) -> WindowEstimate:
         """Estimates of every complete window of the stream x (N ≥ K): N − K + 1 of them.

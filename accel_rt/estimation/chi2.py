@@ -1,0 +1,129 @@
+"""The GLS residual quadratic form of a window: χ² = rᵀR⁻¹r, r = x − H·ẑ (issue 14).
+
+With ẑ = D_full·x the full p-vector of the fit and B = HᵀR⁻¹H,
+
+    χ² = yᵀR⁻¹y − ẑ_yᵀ·B·ẑ_y,   y = x − x0,  ẑ_y = ẑ − x0·e_const
+
+(the constant column is in H, so the residual of y is that of x; a level x0 near the
+window's keeps both terms small). Degrees of freedom K − p. ``Q1 = yᵀR⁻¹y`` has a
+closed form per window for the structured models (``Chi2Form``):
+
+* white σ²:   Q1 = Σ y² / σ²;
+* AR(1) σ², ρ (stationary):
+  Q1 = [Σ_{i=1}^{K−1} (y_i − ρ·y_{i−1})² + (1 − ρ²)·y_0²] / (σ²(1 − ρ²));
+* white s² + AR(1) σ_d², ρ: R⁻¹ = (I − σ_d²·M⁻¹)/s², M = s²P + σ_d²I tridiagonal
+  (P the precision of the unit correlation ρ^|i−k|), and M⁻¹ = c·r^|i−k| + V·β·Vᵀ
+  exactly, V = [r^i, r^(K−1−i)]
+  (r the edge root of ``NoiseModel.edge_roots``, c = 1/(a + 2br), β 2×2 from two
+  banded solves), so yᵀM⁻¹y = c·(Σy² + 2·Σ_k y_k·F_k) + [h, t]·β·[h, t]ᵀ with F_k the
+  causal one-pole Σ_{i<k} r^(k−i)·y_i inside the window and h, t the edge sums
+  Σ r^i·y_i, Σ r^(K−1−i)·y_i.
+
+Precision: Q1 and Q2 each carry the swing's energy A²K/(2σ²); χ² ≈ K is their
+difference, so its absolute error is ~1e-16·A²K/σ² times the prefix sums' growth:
+negligible at σ = 1e-6 rad, a swing of 0.02 rad; at σ ≲ 1e-8 rad it reaches percent.
+
+General noise (a measured autocovariance): no sliding form; ``window`` solves with a
+Cholesky factor of R computed once (O(K²) a window).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.signal import lfilter
+
+from .noise import AR1Noise, NoiseModel, WhiteNoise
+
+__all__ = ["Chi2Form", "mismatch_threshold", "MISMATCH_P"]
+
+#: Default tail probability of the χ²(K − p) law beyond which a window is flagged as a
+#: model mismatch: 1e-4, so clean windows raise at most 0.01 % false alarms (10× under
+#: the 0.1 % budget of issue 14, leaving room for a noise model a few % off).
+MISMATCH_P = 1e-4
+
+
+def mismatch_threshold(dof: int, p: float = MISMATCH_P) -> float:
+    """The χ²(dof) quantile with upper-tail probability p (computed once, at build)."""
+    if not (0.0 < p < 1.0):
+        raise ValueError(f"mismatch_p = {p!r}: must be a probability in (0, 1)")
+    if dof < 1:
+        raise ValueError(f"dof = {dof}: the window has no residual degrees of freedom")
+    from scipy.stats import chi2
+
+    return float(chi2.isf(p, dof))
+
+
+class Chi2Form:
+    """Q1 = yᵀR⁻¹y for windows of K samples under ``noise``: ``kind`` "white", "ar1",
+    "white_ar1" (closed forms above) or "general" (a dense factor of R)."""
+
+    def __init__(self, noise: NoiseModel, K: int) -> None:
+        self.K = K = int(K)
+        parts = noise.components()
+        white = [c for c in parts if isinstance(c, WhiteNoise)]
+        ar1 = [c for c in parts if isinstance(c, AR1Noise)]
+        other = [c for c in parts if not isinstance(c, WhiteNoise | AR1Noise)]
+        s2 = float(sum(c.sigma**2 for c in white))
+        if not other and len(ar1) == 1 and ar1[0].rho == 0.0:
+            s2 += ar1[0].sigma ** 2  # ρ = 0: white after all
+            ar1 = []
+        self.s2 = s2
+        if other or len(ar1) > 1:
+            self.kind = "general"
+            self._factor = sla.cho_factor(noise.covariance(K), check_finite=False)
+            return
+        if not ar1:
+            if s2 <= 0:
+                raise ValueError(f"noise = {noise!r}: total variance is zero, R is singular")
+            self.kind = "white"
+            return
+        a = ar1[0]
+        self.sd2, self.rho = float(a.sigma**2), float(a.rho)
+        rho = self.rho
+        if s2 == 0:
+            self.kind = "ar1"
+            self.scale = 1.0 / (self.sd2 * (1.0 - rho * rho))
+            return
+        self.kind = "white_ar1"
+        (r,) = noise.edge_roots()
+        self.r = r
+        # M = s²P + σ_d²I (P the precision of the unit AR(1) correlation ρ^|i−k|):
+        # tridiagonal, interior a, off-diagonal b.
+        q = 1.0 / (1.0 - rho * rho)
+        av = s2 * (1.0 + rho * rho) * q + self.sd2
+        bv = -s2 * rho * q
+        self.c = 1.0 / (av + 2.0 * bv * r)
+        ab = np.empty((2, K))
+        ab[0, :] = bv
+        ab[1, :] = av
+        ab[1, 0] = ab[1, -1] = s2 * q + self.sd2
+        i = np.arange(K, dtype=float)
+        E = np.zeros((K, 2))
+        E[0, 0] = E[-1, 1] = 1.0
+        cols = sla.solveh_banded(ab, E, check_finite=False)  # M⁻¹[e_0, e_(K−1)]
+        V = np.stack([r**i, r ** (K - 1 - i)], 1)
+        delta = cols - self.c * V  # the Toeplitz part's columns 0 and K−1 are c·V
+        W = np.array([[1.0, r ** (K - 1)], [r ** (K - 1), 1.0]])  # Vᵀ[e_0, e_(K−1)]
+        beta = np.linalg.lstsq(V, delta, rcond=None)[0] @ np.linalg.inv(W)
+        self.beta = 0.5 * (beta + beta.T)
+        self.edge_sum = float(np.sum(r**i))  # Σ r^i = Σ r^(K−1−i): a level's edge sums
+
+    # -- one window -----------------------------------------------------------------------
+    def window(self, y: np.ndarray) -> float:
+        """Q1 = yᵀR⁻¹y of one window y (K,), directly (O(K); general noise O(K²))."""
+        if self.kind == "general":
+            return float(y @ sla.cho_solve(self._factor, y, check_finite=False))
+        if self.kind == "white":
+            return float(y @ y) / self.s2
+        if self.kind == "ar1":
+            e = y[1:] - self.rho * y[:-1]
+            return (float(e @ e) + (1.0 - self.rho**2) * float(y[0]) ** 2) * self.scale
+        K, r = self.K, self.r
+        G = lfilter([1.0], [1.0, -r], y)  # G_k = Σ_{i≤k} r^(k−i) y_i
+        cross = float(y[1:] @ (r * G[:-1]))  # Σ_k y_k·F_k, F_k = r·G_(k−1)
+        i = np.arange(K, dtype=float)
+        ht = np.array([float(y @ r**i), float(y @ r ** (K - 1 - i))])
+        yy = float(y @ y)
+        yMy = self.c * (yy + 2.0 * cross) + float(ht @ self.beta @ ht)
+        return (yy - self.sd2 * yMy) / self.s2

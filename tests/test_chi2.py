@@ -1,0 +1,97 @@
+"""χ² of a window (issue 14 item 1) against an independent dense reference: R from
+``noise.covariance(K)``, the GLS fit and the residual form by np.linalg.solve."""
+
+import numpy as np
+import pytest
+
+from accel_rt.estimation import AR1Noise, AutocovarianceNoise, WhiteNoise, WindowEstimator
+from accel_rt.estimation.chi2 import Chi2Form, mismatch_threshold
+
+OMEGA, DELTA0 = 2 * np.pi * 5.0, 1e-3
+
+NOISES = {
+    "white": WhiteNoise(1e-6),
+    "ar1+": AR1Noise(1e-6, 0.95),
+    "ar1-": AR1Noise(1e-6, -0.6),
+    "white+ar1": WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
+    "white+ar1-": WhiteNoise(1e-6) + AR1Noise(8e-7, -0.5),
+}
+
+
+def chi2_dense(est, x):
+    """rᵀR⁻¹r with the dense R, the GLS fit solved from scratch."""
+    K = est.window
+    R = est.noise.covariance(K)
+    H = est.design.matrix()
+    RiH = np.linalg.solve(R, H)
+    z = np.linalg.solve(H.T @ RiH, RiH.T @ x)
+    r = x - H @ z
+    return float(r @ np.linalg.solve(R, r))
+
+
+def _stream(noise, n, seed, level=0.01, amp=0.02):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DELTA0
+    acov = noise.autocovariance(n)
+    # exact stationary noise by a Cholesky factor of the Toeplitz covariance (small n)
+    L = np.linalg.cholesky(noise.covariance(n))
+    return level + amp * np.sin(OMEGA * t + 0.3) + L @ rng.standard_normal(n), acov
+
+
+@pytest.mark.parametrize("name", sorted(NOISES))
+@pytest.mark.parametrize("K", [37, 300])
+def test_q1_closed_form_matches_dense(name, K):
+    noise = NOISES[name]
+    form = Chi2Form(noise, K)
+    assert form.kind == {"white": "white", "ar1+": "ar1", "ar1-": "ar1"}.get(name, "white_ar1")
+    rng = np.random.default_rng(K)
+    y = 0.02 * np.sin(0.03 * np.arange(K)) + 1e-6 * rng.standard_normal(K)
+    R = noise.covariance(K)
+    ref = float(y @ np.linalg.solve(R, y))
+    assert form.window(y) == pytest.approx(ref, rel=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(NOISES))
+def test_estimate_chi2_matches_dense(name):
+    noise = NOISES[name]
+    est = WindowEstimator(OMEGA, DELTA0, 300, noise=noise, compensation="none")
+    assert est.dof == 300 - 3
+    x, _ = _stream(noise, 300, seed=3)
+    e = est.estimate(x)
+    ref = chi2_dense(est, x)
+    assert e.chi2 == pytest.approx(ref, rel=1e-6)
+    assert 0.5 * est.dof < ref < 1.5 * est.dof  # a clean window: χ² ≈ dof
+    assert e.mismatch is False
+
+
+def test_estimate_chi2_nuisance_columns_use_all_rows():
+    """p > 3: the χ² uses the full fit (nuisance and drift columns), dof = K − p."""
+    noise = WhiteNoise(1e-6) + AR1Noise(5e-7, 0.9)
+    est = WindowEstimator(
+        OMEGA, DELTA0, 200, noise=noise, compensation="none", nuisance_hz=(13.0,), drift=True
+    )
+    assert est.dof == 200 - 6
+    x, _ = _stream(noise, 200, seed=4)
+    x = x + 3e-4 * np.sin(2 * np.pi * 13.0 * np.arange(200) * DELTA0) + 1e-3 * np.arange(200) / 200
+    assert est.estimate(x).chi2 == pytest.approx(chi2_dense(est, x), rel=1e-6)
+
+
+def test_estimate_chi2_general_noise():
+    acov = 1e-12 * np.array([1.0, 0.5, 0.2, 0.05])
+    est = WindowEstimator(OMEGA, DELTA0, 120, noise=AutocovarianceNoise(acov), compensation="none")
+    x, _ = _stream(est.noise, 120, seed=5)
+    assert est.estimate(x).chi2 == pytest.approx(chi2_dense(est, x), rel=1e-8)
+
+
+def test_mismatch_flags_a_step_and_threshold_is_the_quantile():
+    noise = WhiteNoise(1e-6)
+    est = WindowEstimator(OMEGA, DELTA0, 300, noise=noise, compensation="none")
+    from scipy.stats import chi2
+
+    assert est.mismatch_threshold == pytest.approx(chi2.isf(est.mismatch_p, 297), rel=1e-12)
+    x, _ = _stream(noise, 300, seed=6)
+    x[150:] += 10e-6  # a level step of 10 σ inside the window
+    e = est.estimate(x)
+    assert e.chi2 > est.mismatch_threshold and e.mismatch is True
+    with pytest.raises(ValueError, match="mismatch_p"):
+        mismatch_threshold(297, 0.0)
