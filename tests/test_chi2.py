@@ -95,3 +95,55 @@ def test_mismatch_flags_a_step_and_threshold_is_the_quantile():
     assert e.chi2 > est.mismatch_threshold and e.mismatch is True
     with pytest.raises(ValueError, match="mismatch_p"):
         mismatch_threshold(297, 0.0)
+
+
+@pytest.mark.parametrize("name", sorted(NOISES))
+@pytest.mark.parametrize("model", [dict(), dict(drift=True, nuisance_hz=(13.0,))])
+def test_process_chi2_matches_dense_and_estimate(name, model):
+    noise = NOISES[name]
+    est = WindowEstimator(OMEGA, DELTA0, 200, noise=noise, compensation="none", **model)
+    x, _ = _stream(noise, 700, seed=1)
+    r = est.process(x)
+    js = range(0, 501, 50)
+    ref = np.array([chi2_dense(est, x[j : j + 200]) for j in js])
+    # Q1 − Q2 cancels the swing's energy (~1e8 × χ² here): relative 1e-5 is its floor
+    np.testing.assert_allclose(r.chi2[::50], ref, rtol=1e-5)
+    np.testing.assert_allclose(
+        r.chi2[::50], [est.estimate(x[j : j + 200]).chi2 for j in js], rtol=1e-5
+    )
+    assert r.mismatch.dtype == bool and not r.mismatch.any()
+    # the state rows are those of the plan without χ²
+    plain = est.process(x, chi2=False)
+    assert plain.chi2 is None
+    for f in ("alpha_h", "alpha_c", "alpha_s", "acceleration", "phase"):
+        assert np.array_equal(getattr(r, f), getattr(plain, f)), f
+
+
+@pytest.mark.parametrize("name", ["white", "ar1-", "white+ar1"])
+def test_process_chi2_pieces_backends_and_threads_do_not_change_a_bit(name, monkeypatch):
+    import accel_rt.estimation.evaluate as evaluate
+    import accel_rt.estimation.window as window
+
+    noise = NOISES[name]
+    est = WindowEstimator(OMEGA, DELTA0, 100, noise=noise, compensation="none", drift=True)
+    rng = np.random.default_rng(9)
+    n = 20000
+    x = 0.01 + 0.02 * np.sin(OMEGA * DELTA0 * np.arange(n)) + 1e-6 * rng.standard_normal(n)
+    ref = est.process(x).chi2
+    monkeypatch.setattr(window, "_PROCESS_PIECE", 777)
+    assert np.array_equal(est.process(x).chi2, ref)
+    monkeypatch.setattr(evaluate, "COMPILED_MIN", 1 << 40)  # numpy for the linear rows
+    assert np.array_equal(est.process(x).chi2, ref)
+    monkeypatch.setattr(evaluate, "COMPILED_MIN", 16)
+    monkeypatch.setattr(evaluate, "_PARALLEL_MIN", 512)
+    assert np.array_equal(est.process(x).chi2, ref)
+
+
+def test_process_general_noise_dense_on_request():
+    acov = 1e-12 * np.array([1.0, 0.5, 0.2, 0.05])
+    est = WindowEstimator(OMEGA, DELTA0, 60, noise=AutocovarianceNoise(acov), compensation="none")
+    x, _ = _stream(est.noise, 200, seed=2)
+    assert est.process(x).chi2 is None  # no sliding form: not by default
+    r = est.process(x, chi2=True)
+    ref = [chi2_dense(est, x[j : j + 60]) for j in range(141)]
+    np.testing.assert_allclose(r.chi2, ref, rtol=1e-8)

@@ -71,7 +71,7 @@ class Chi2Form:
         self.s2 = s2
         if other or len(ar1) > 1:
             self.kind = "general"
-            self._factor = sla.cho_factor(noise.covariance(K), check_finite=False)
+            self._noise, self._factor = noise, None  # factored on first use, O(K³)
             return
         if not ar1:
             if s2 <= 0:
@@ -109,10 +109,39 @@ class Chi2Form:
         self.beta = 0.5 * (beta + beta.T)
         self.edge_sum = float(np.sum(r**i))  # Σ r^i = Σ r^(K−1−i): a level's edge sums
 
+    @property
+    def n_rows(self) -> int:
+        """Rows of per-window sums the evaluator adds for this form (``q1_rows``)."""
+        return {"white": 2, "ar1": 3, "white_ar1": 4}.get(self.kind, 0)
+
+    def q1_rows(self, rows: np.ndarray, edges: np.ndarray | None = None) -> np.ndarray:
+        """Q1 of every window from the evaluator's χ² rows (elementwise, so batch-
+        invariant): rows[0] the chunk level x0, then white: Σy²; AR(1): Σ_(i≥1)
+        (y_i − ρy_(i−1))², y_0²; white + AR(1): Σy², Σ y_k·F_k (F the one-pole from the
+        chunk start), F at the window's start — with ``edges`` (2, n) the head and tail
+        sums of x (the plan's edge rows)."""
+        if self.kind == "white":
+            return rows[1] / self.s2
+        if self.kind == "ar1":
+            return (rows[1] + (1.0 - self.rho**2) * rows[2]) * self.scale
+        if self.kind != "white_ar1":
+            raise NotImplementedError(f"{self.kind} noise: no sliding form for Q1")
+        level = rows[0] * self.edge_sum
+        h = edges[0] - level
+        t = edges[1] - level
+        b = self.beta
+        inner = rows[2] - rows[3] * h
+        yMy = self.c * (rows[1] + 2.0 * inner) + (
+            b[0, 0] * h * h + 2.0 * b[0, 1] * h * t + b[1, 1] * t * t
+        )
+        return (rows[1] - self.sd2 * yMy) / self.s2
+
     # -- one window -----------------------------------------------------------------------
     def window(self, y: np.ndarray) -> float:
         """Q1 = yᵀR⁻¹y of one window y (K,), directly (O(K); general noise O(K²))."""
         if self.kind == "general":
+            if self._factor is None:
+                self._factor = sla.cho_factor(self._noise.covariance(self.K), check_finite=False)
             return float(y @ sla.cho_solve(self._factor, y, check_finite=False))
         if self.kind == "white":
             return float(y @ y) / self.s2

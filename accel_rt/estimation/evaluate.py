@@ -152,13 +152,19 @@ class ArrayStore:
 
 
 class _Chunk:
-    """Prefix sums of one chunk: P (terms, C+K+1), chunk index c, samples in, level x0."""
+    """Prefix sums of one chunk: P (terms, C+K+1), chunk index c, samples in, level x0;
+    for the χ² sums (``quad``): S (sums, C+K+1), F (the one-pole, C+K), their fill and
+    carries (the last y, the last one-pole value G)."""
 
-    __slots__ = ("P", "c", "fill", "x0")
+    __slots__ = ("P", "c", "fill", "x0", "S", "F", "qfill", "ylast", "glast")
 
-    def __init__(self, P) -> None:
+    def __init__(self, P, quad=None, C=0, K=0) -> None:
         self.P = P
         self.c, self.fill, self.x0 = -1, 0, 0.0
+        self.qfill, self.ylast, self.glast = 0, 0.0, 0.0
+        if quad is not None:
+            self.S = np.zeros((2, C + K + 1))
+            self.F = np.zeros(C + K)
 
 
 class Evaluator:
@@ -170,12 +176,19 @@ class Evaluator:
     back before a window already computed.
     """
 
-    def __init__(self, plan: WeightPlan, store: SampleStore) -> None:
+    def __init__(self, plan: WeightPlan, store: SampleStore, quad=None) -> None:
         self.plan = plan
         self.store = store
         self.K = K = plan.K
-        self.rows = plan.rows
+        self.quad = quad
+        self._lin = plan.rows
+        self.rows = plan.rows + (0 if quad is None else quad.n_rows)
         self.sliding = plan.sliding
+        if quad is not None and not plan.sliding:
+            raise NotImplementedError(
+                "the χ² sums need a sliding plan (white, AR(1) or white + AR(1) noise); "
+                "for general noise compute χ² window by window (Chi2Form.window)"
+            )
         self._edges = []
         self._e_fill = 0
         self._cs = None
@@ -216,13 +229,15 @@ class Evaluator:
 
     # -- state ---------------------------------------------------------------------------
     def _new_chunk(self) -> _Chunk:
-        return _Chunk(np.zeros((self.n_terms, self.C + self.K + 1), dtype=complex))
+        P = np.zeros((self.n_terms, self.C + self.K + 1), dtype=complex)
+        return _Chunk(P, self.quad, self.C, self.K)
 
     def restart(self) -> None:
         """Start again from sample 0 (the store was cleared)."""
         if self._cs is not None:
             self._cs.c = -1
             self._cs.fill = 0
+            self._cs.qfill = 0
         self._e_fill = 0
 
     # -- edges ---------------------------------------------------------------------------
@@ -286,6 +301,7 @@ class Evaluator:
 
     def _edge_terms(self, j0: int, j1: int, hop: int, out: np.ndarray) -> None:
         K, B, L, NB = self.K, self.B, self.L, self.NB
+        out = out[: self._lin]
         n = out.shape[1]
         if backend(n) == "compiled":
             kn = kernels()
@@ -337,6 +353,7 @@ class Evaluator:
     def _start_chunk(self, cs: _Chunk, c: int) -> None:
         cs.c = c
         cs.fill = 0
+        cs.qfill = 0
         cs.x0 = float(self.store.span(c * self.C, c * self.C + 1)[0])
 
     def _extend_chunk(self, cs: _Chunk, upto: int) -> None:
@@ -485,20 +502,81 @@ class Evaluator:
             hi -= (hi - j) % hop
             s = c * C
             m = (hi - j) // hop + 1
+            lin = out[: self._lin, pos : pos + m]
+            upto = min(count - s, C + K - 1)
             if compiled:
-                self._chunk_compiled(
-                    cs, s, min(count - s, C + K - 1), j - s, hi - s, hop, out[:, pos : pos + m]
-                )
+                self._chunk_compiled(cs, s, upto, j - s, hi - s, hop, lin)
             else:
-                self._extend_chunk(cs, min(count - s, C + K - 1))
-                self._project(cs, j - s, hi - s, hop, out[:, pos : pos + m])
+                self._extend_chunk(cs, upto)
+                self._project(cs, j - s, hi - s, hop, lin)
+            if self.quad is not None:
+                self._quad_extend(cs, upto)
+                self._quad_project(cs, j - s, hi - s, hop, out[self._lin :, pos : pos + m])
             pos += m
             j = hi + hop
+
+    # -- χ² sums (numpy on every backend: cumsum and lfilter extend bit for bit) -----------
+    def _quad_extend(self, cs: _Chunk, upto: int) -> None:
+        """The chunk's χ² prefix sums up to (local) position upto: S[0] of y² (white,
+        white + AR(1)) or of (y_q − ρ·y_(q−1))² (AR(1), q ≥ 1), and for white + AR(1)
+        the one-pole F_q = r·G_(q−1), G_q = y_q + r·G_(q−1), and S[1] of y·F."""
+        f = cs.qfill
+        if upto <= f:
+            return
+        q = self.quad
+        s = cs.c * self.C
+        y = self.store.span(s + f, s + upto) - cs.x0
+        S = cs.S
+        if q.kind == "ar1":
+            prev = np.empty_like(y)
+            prev[0] = cs.ylast
+            prev[1:] = y[:-1]
+            e = y - q.rho * prev
+            if not f:
+                e[0] = 0.0
+            v = e * e
+        else:
+            v = y * y
+        if f:
+            v[0] += S[0, f]
+        np.cumsum(v, out=S[0, f + 1 : upto + 1])
+        if q.kind == "white_ar1":
+            r = q.r
+            G = lfilter(_ONE, (1.0, -r), y, zi=np.array([r * cs.glast]) if f else np.zeros(1))[0]
+            F = cs.F[f:upto]
+            F[0] = r * cs.glast if f else 0.0
+            np.multiply(G[:-1], r, out=F[1:])
+            v = y * F
+            if f:
+                v[0] += S[1, f]
+            np.cumsum(v, out=S[1, f + 1 : upto + 1])
+            cs.glast = float(G[-1])
+        cs.ylast = float(y[-1])
+        cs.qfill = upto
+
+    def _quad_project(self, cs: _Chunk, l0: int, l1: int, hop: int, out: np.ndarray) -> None:
+        """The χ² rows of windows l0 … l1 of the chunk (see ``Chi2Form.ROWS``)."""
+        K, S, q = self.K, cs.S, self.quad
+        sl = slice(l0, l1 + 1, hop)
+        sk = slice(l0 + K, l1 + 1 + K, hop)
+        out[0] = cs.x0
+        if q.kind == "ar1":
+            np.subtract(S[0, sk], S[0, l0 + 1 : l1 + 2 : hop], out=out[1])
+            s = cs.c * self.C
+            y = self.store.span(s + l0, s + l1 + 1)[::hop] - cs.x0
+            np.multiply(y, y, out=out[2])
+        else:
+            np.subtract(S[0, sk], S[0, sl], out=out[1])
+        if q.kind == "white_ar1":
+            np.subtract(S[1, sk], S[1, sl], out=out[2])
+            out[3] = cs.F[sl]
 
     def one(self, j: int) -> tuple[float, ...]:
         """Ẑ of window j, the newest (j + K = store.count), in Python floats: bitwise
         ``windows(j, j)[:, 0]`` (tested), at a fraction of its cost when samples arrive
         one at a time."""
+        if self.quad is not None:
+            raise NotImplementedError("one(): the one-sample path has no χ² sums; use windows()")
         if not self.sliding:
             return tuple(self.windows(j, j)[:, 0].tolist())
         store = self.store

@@ -98,37 +98,48 @@ class WeightPlan:
     (z^m, z^(1−j))}.
     """
 
-    def __init__(self, D: np.ndarray, design, H: np.ndarray, edge_roots=()) -> None:
-        rows, K = D.shape
+    def __init__(
+        self, D: np.ndarray, design, H: np.ndarray, edge_roots=(), extra=None, edge_rows=False
+    ) -> None:
+        K = D.shape[1]
         self.K = K
-        self.rows = rows
-        self.weights = D
-        self.dsum = D.sum(axis=1)
-        i = np.arange(K)
+        dsum = [D.sum(axis=1)]
         self.edge_roots = tuple(float(r) for r in edge_roots)
-        edges = [c for r in self.edge_roots for c in (r**i, r ** (K - 1 - i))]
-        if edges:
-            # The structure is exact over the whole window: fit everything at once.
-            G = np.column_stack([H, *edges])
-            coef, *_ = np.linalg.lstsq(G, D.T, rcond=None)
-            self.edge_w = np.ascontiguousarray(coef[H.shape[1] :].T)  # (rows, 2·n_roots)
-            coef = coef[: H.shape[1]]
-            resid = D - (G @ np.vstack([coef, self.edge_w.T])).T
-        else:
-            self.edge_w = np.zeros((rows, 0))
-            mid = slice(K // 4, K - K // 4)
-            coef, *_ = np.linalg.lstsq(H[mid], D[:, mid].T, rcond=None)
-            resid = D - (H @ coef).T
-        # Drop the smallest residual entries while their total stays below _TAP_MASS of the
-        # row's ℓ1 norm: that changes any output by at most _TAP_MASS·Σ|d_r|·max|x|.
-        mag = np.abs(resid)
-        order = np.argsort(mag, axis=1)
-        cum = np.cumsum(np.take_along_axis(mag, order, axis=1), axis=1)
-        keep = np.zeros_like(mag, dtype=bool)
-        budget = _TAP_MASS * np.abs(D).sum(axis=1, keepdims=True)
-        np.put_along_axis(keep, order, cum > budget, axis=1)
+        coef, self.edge_w, resid, keep = _decompose(D, H, self.edge_roots)
         taps = np.nonzero(np.any(keep, axis=0))[0]
         self.sliding = bool(taps.size <= _MAX_TAPS and K >= 8)
+        # Extra rows (the rest of the full fit, the edge sums: for the χ²) are decomposed
+        # on their own and appended, so that the first rows' floats are those of the plan
+        # without them: their coefficients are the same, and a tap only they need gets
+        # the weight 0.0 in the first rows (adding 0.0·y changes no float).
+        n_main = D.shape[0]
+        i = np.arange(K)
+        heads = [c for r in self.edge_roots for c in (r**i, r ** (K - 1 - i))]
+        n_extra = 0 if extra is None else extra.shape[0]
+        n_edge = len(heads) if edge_rows else 0
+        if n_extra:
+            c2, w2, r2, k2 = _decompose(extra, H, self.edge_roots)
+            old = np.zeros(K, dtype=bool)
+            old[taps] = True
+            taps = np.nonzero(old | np.any(k2, axis=0))[0]
+            resid = np.vstack([np.where(old, resid, 0.0), r2])
+            coef = np.hstack([coef, c2])
+            self.edge_w = np.vstack([self.edge_w, w2])
+            D = np.vstack([D, extra])
+            dsum.append(extra.sum(axis=1))
+        if n_edge:
+            # the edge sums themselves: exactly the edge filters (no terms, taps, level)
+            D = np.vstack([D, np.asarray(heads)])
+            dsum.append(np.asarray(heads).sum(axis=1))
+            coef = np.hstack([coef, np.zeros((coef.shape[0], n_edge))])
+            resid = np.vstack([resid, np.zeros((n_edge, K))])
+            self.edge_w = np.vstack([self.edge_w, np.eye(n_edge)])
+        rows = D.shape[0]
+        self.rows = rows
+        #: rows: the given D's first, then ``extra``'s, then the edge sums (2 per root).
+        self.n_main, self.n_extra, self.n_edge = n_main, n_extra, n_edge
+        self.weights = D
+        self.dsum = np.concatenate(dsum)
         self.families = design.families()
         if not self.sliding:
             return
@@ -180,7 +191,38 @@ class WeightPlan:
                 )
             )
         self.edges = tuple(self.edges)
+        if n_edge:
+            level[rows - n_edge :] = 0.0
         self.level = level
+
+
+def _decompose(D, H, edge_roots):
+    """(coef (p, rows), edge_w (rows, 2·roots), resid (rows, K), keep (rows, K)) of
+    d_r = H·c_r + edges + e_r; keep marks the residual entries that are structure."""
+    rows, K = D.shape
+    i = np.arange(K)
+    edges = [c for r in edge_roots for c in (r**i, r ** (K - 1 - i))]
+    if edges:
+        # The structure is exact over the whole window: fit everything at once.
+        G = np.column_stack([H, *edges])
+        coef, *_ = np.linalg.lstsq(G, D.T, rcond=None)
+        edge_w = np.ascontiguousarray(coef[H.shape[1] :].T)  # (rows, 2·n_roots)
+        coef = coef[: H.shape[1]]
+        resid = D - (G @ np.vstack([coef, edge_w.T])).T
+    else:
+        edge_w = np.zeros((rows, 0))
+        mid = slice(K // 4, K - K // 4)
+        coef, *_ = np.linalg.lstsq(H[mid], D[:, mid].T, rcond=None)
+        resid = D - (H @ coef).T
+    # Drop the smallest residual entries while their total stays below _TAP_MASS of the
+    # row's ℓ1 norm: that changes any output by at most _TAP_MASS·Σ|d_r|·max|x|.
+    mag = np.abs(resid)
+    order = np.argsort(mag, axis=1)
+    cum = np.cumsum(np.take_along_axis(mag, order, axis=1), axis=1)
+    keep = np.zeros_like(mag, dtype=bool)
+    budget = _TAP_MASS * np.abs(D).sum(axis=1, keepdims=True)
+    np.put_along_axis(keep, order, cum > budget, axis=1)
+    return coef, edge_w, resid, keep
 
 
 def _terms(plan: WeightPlan) -> tuple[Term, ...]:

@@ -255,6 +255,7 @@ class WindowEstimator:
         self._finisher = Finisher(self._compensate, self.k_alpha)
         #: How the weights are applied to every window (see ``WeightPlan``).
         self.plan = WeightPlan(self._D, self.design, H, noise.edge_roots())
+        self._chi2_plan = None
 
     # -- eq. (9), (10) -------------------------------------------------------------------
     @property
@@ -285,6 +286,55 @@ class WindowEstimator:
         if self._chi2_form is None:
             self._chi2_form = Chi2Form(self.noise, self.window)
         return self._chi2_form
+
+    @property
+    def chi2_plan(self) -> WeightPlan:
+        """The plan ``process`` evaluates when it computes χ²: the 3 state rows (their
+        floats those of ``plan``), the other p − 3 rows of the full fit, and for white +
+        AR(1) noise the edge sums of x (built on first use)."""
+        if self._chi2_plan is None:
+            extra = self._D_full[3:] if self._D_full.shape[0] > 3 else None
+            self._chi2_plan = WeightPlan(
+                self._D,
+                self.design,
+                self._H,
+                self.noise.edge_roots(),
+                extra=extra,
+                edge_rows=self.chi2_form.kind == "white_ar1",
+            )
+        return self._chi2_plan
+
+    def chi2_states(self, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """χ² of every window from the rows of an evaluator over ``chi2_plan`` with
+        ``quad=chi2_form`` (elementwise: the floats of a window whatever the batch):
+        Q1 = yᵀR⁻¹y from the χ² sums less ẑ_yᵀBẑ_y (ẑ_y the full fit of y = x − x0)."""
+        plan, form = self.chi2_plan, self.chi2_form
+        p = self._D_full.shape[0]
+        lin = plan.rows
+        q = rows[lin:]
+        edges = rows[lin - plan.n_edge : lin] if plan.n_edge else None
+        zy = rows[:p].copy()
+        zy[0] -= q[0]  # the constant column takes the level
+        Bz = self._B_full @ zy
+        Bz *= zy
+        q2 = Bz.sum(axis=0)
+        out = np.empty(rows.shape[1]) if out is None else out
+        np.subtract(form.q1_rows(q, edges), q2, out=out)
+        return out
+
+    def _chi2_dense(self, x: np.ndarray, lo: int, hi: int, out: np.ndarray) -> None:
+        """General noise: χ² of windows lo … hi−1 by the residual and a dense R⁻¹ —
+        O(K² + K·p) a window (no sliding form)."""
+        Ri = self._dense_precision()
+        Y = np.lib.stride_tricks.sliding_window_view(x, self.window)[lo:hi]
+        resid = Y - (Y @ self._D_full.T) @ self._H.T
+        out[:] = np.einsum("wk,wk->w", resid @ Ri, resid)
+
+    def _dense_precision(self):
+        if getattr(self, "_Ri", None) is None:
+            self._Ri = np.linalg.inv(self.noise.covariance(self.window))
+            self._Ri = 0.5 * (self._Ri + self._Ri.T)
+        return self._Ri
 
     def _result(self, z, phase: bool) -> WindowEstimate:
         """Output arrays for the states z (≥ 3, n), to be finished (no phase: None)."""
@@ -384,7 +434,7 @@ class WindowEstimator:
         chi2 = self.chi2_form.window(resid)
         return dataclasses.replace(r, chi2=chi2, mismatch=bool(chi2 > self.mismatch_threshold))
 
-    def process(self, x) -> WindowEstimate:
+    def process(self, x, chi2: bool | None = None) -> WindowEstimate:
         """Estimates of every complete window of the stream x (N ≥ K): N − K + 1 of them.
 
         Element j belongs to the window x[j : j+K]. The streaming evaluator over x in
@@ -393,6 +443,10 @@ class WindowEstimator:
         bit for bit what a streaming estimator fed x in any batching gives (hop 1), and
         equal to ``estimate`` window by window to rounding. Memory beyond the output:
         O(piece), not O(N).
+
+        ``chi2``: each window's χ² and ``mismatch`` (None: for white, AR(1) and white +
+        AR(1) noise, by sliding sums in the same evaluator; True also for general noise,
+        by a dense product, O(K²) a window; False: none, the fields stay None).
         """
         x = np.asarray(x, dtype=float)
         if x.ndim != 1:
@@ -408,15 +462,33 @@ class WindowEstimator:
         r = self._result(z, phase=True)
         piece = _PROCESS_PIECE
         store = ArrayStore(x, capacity=piece + self.window)
-        ev = Evaluator(self.plan, store)
+        general = self.plan.sliding is False or self.chi2_form.kind == "general"
+        sliding_chi2 = chi2 is not False and not general
+        dense_chi2 = bool(chi2) and general
+        if sliding_chi2:
+            ev = Evaluator(self.chi2_plan, store, quad=self.chi2_form)
+            buf = np.empty((ev.rows, min(piece, n_out)))
+        else:
+            ev = Evaluator(self.plan, store)
+        c2 = np.empty(n_out) if sliding_chi2 or dense_chi2 else None
         # Weights and finishing piece by piece, so that each piece's states are still in
         # cache when they are finished.
         for lo in range(0, n_out, piece):
             hi = min(lo + piece, n_out)
             store.count = hi + self.window - 1
-            ev.windows(lo, hi - 1, 1, out=z[:, lo:hi])
+            if sliding_chi2:
+                b = buf[:, : hi - lo]
+                ev.windows(lo, hi - 1, 1, out=b)
+                z[:, lo:hi] = b[:3]
+                self.chi2_states(b, out=c2[lo:hi])
+            else:
+                ev.windows(lo, hi - 1, 1, out=z[:, lo:hi])
+                if dense_chi2:
+                    self._chi2_dense(x, lo, hi, c2[lo:hi])
             self._fill(r, z, lo, hi)
-        return r
+        if c2 is None:
+            return r
+        return dataclasses.replace(r, chi2=c2, mismatch=c2 > self.mismatch_threshold)
 
 
 def _check_finite(x):
