@@ -26,6 +26,7 @@ __all__ = [
     "edge_terms",
     "finish",
     "direct",
+    "chi2_rows",
     "warm",
 ]
 
@@ -377,6 +378,42 @@ def finish(z, order, fcoef, gcoef, kind, k_alpha, amplitude, delta, alpha_0h, ac
             acceleration[a0 + w] = a0h * k_alpha
 
 
+@njit(**_opts)
+def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, beta, out):
+    """``WindowEstimator.chi2_states``: per window, ẑ_y = rows[:p] less the level x0
+    (rows[lin]) in the constant column; Q2 = Σ_a zy_a·(Σ_b B[a, b]·zy_b) (a, b
+    ascending); Q1 from the χ² rows (``Chi2Form.q1_rows``: kind 0 white, 1 AR(1),
+    2 white + AR(1) with the edge rows lin − 2, lin − 1); out = Q1 − Q2. Elementwise:
+    the floats of a window whatever the batch (always this kernel)."""
+    n = out.shape[0]
+    zy = np.empty(p)
+    for w in range(n):
+        x0 = rows[lin, w]
+        for a in range(p):
+            zy[a] = rows[a, w]
+        zy[0] = zy[0] - x0
+        q2 = 0.0
+        for a in range(p):
+            bz = 0.0
+            for b in range(p):
+                bz += B[a, b] * zy[b]
+            q2 += zy[a] * bz
+        s1 = rows[lin + 1, w]
+        if kind == 0:
+            q1 = s1 * inv_s2
+        elif kind == 1:
+            q1 = (s1 + (1.0 - rho * rho) * rows[lin + 2, w]) * scale
+        else:
+            level = x0 * esum
+            h = rows[lin - 2, w] - level
+            t = rows[lin - 1, w] - level
+            inner = rows[lin + 2, w] - rows[lin + 3, w] * h
+            quad = beta[0, 0] * h * h + 2.0 * beta[0, 1] * h * t + beta[1, 1] * t * t
+            ymy = c * (s1 + 2.0 * inner) + quad
+            q1 = (s1 - sd2 * ymy) * inv_s2
+        out[w] = q1 - q2
+
+
 def warm() -> None:
     """Call every kernel once on tiny inputs of the types the evaluator passes (output
     blocks both contiguous and sliced), so that a loader compiles them, or loads them
@@ -412,6 +449,11 @@ def warm() -> None:
         edge_blocks(x[:8], 0, 0, B, L, 0.5, fwd, fwd, *arrs, Hb, Tb, NB, 0.0, 0.0)
         tab = np.ones(B)
         edge_terms(0, 1, 1, K, B, L, NB, *arrs, Hb, Tb, tab, tab, tab, tab, tab, level, level, out)
+    for kind in (0, 1, 2):  # χ² rows: sliced (A) and contiguous (C) blocks
+        for rr in (np.ones((8, 2 * C))[:, :2], np.ones((8, 2))):
+            chi2_rows(
+                rr, 3, 3, 2, np.eye(3), kind, 1.0, 0.5, 1.0, 1.0, 1.0, 1.0, np.eye(2), np.empty(2)
+            )
     z = np.ones((rows, 2 * C))
     cf = np.zeros((2, 2))
     for zz in (z[:, :2], np.ones((rows, 2))):

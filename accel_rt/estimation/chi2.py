@@ -111,30 +111,11 @@ class Chi2Form:
 
     @property
     def n_rows(self) -> int:
-        """Rows of per-window sums the evaluator adds for this form (``q1_rows``)."""
+        """Rows of per-window sums the evaluator adds for this form: the chunk level x0,
+        then white: Σy²; AR(1): Σ_(i≥1) (y_i − ρy_(i−1))², y_0²; white + AR(1): Σy²,
+        Σ y_k·F_k (F the one-pole from the chunk start), F at the window's start — Q1 from
+        them (with the plan's edge rows) in ``_kernels.chi2_rows``."""
         return {"white": 2, "ar1": 3, "white_ar1": 4}.get(self.kind, 0)
-
-    def q1_rows(self, rows: np.ndarray, edges: np.ndarray | None = None) -> np.ndarray:
-        """Q1 of every window from the evaluator's χ² rows (elementwise, so batch-
-        invariant): rows[0] the chunk level x0, then white: Σy²; AR(1): Σ_(i≥1)
-        (y_i − ρy_(i−1))², y_0²; white + AR(1): Σy², Σ y_k·F_k (F the one-pole from the
-        chunk start), F at the window's start — with ``edges`` (2, n) the head and tail
-        sums of x (the plan's edge rows)."""
-        if self.kind == "white":
-            return rows[1] / self.s2
-        if self.kind == "ar1":
-            return (rows[1] + (1.0 - self.rho**2) * rows[2]) * self.scale
-        if self.kind != "white_ar1":
-            raise NotImplementedError(f"{self.kind} noise: no sliding form for Q1")
-        level = rows[0] * self.edge_sum
-        h = edges[0] - level
-        t = edges[1] - level
-        b = self.beta
-        inner = rows[2] - rows[3] * h
-        yMy = self.c * (rows[1] + 2.0 * inner) + (
-            b[0, 0] * h * h + 2.0 * b[0, 1] * h * t + b[1, 1] * t * t
-        )
-        return (rows[1] - self.sd2 * yMy) / self.s2
 
     # -- one window -----------------------------------------------------------------------
     def window(self, y: np.ndarray) -> float:

@@ -13,7 +13,7 @@ from .chi2 import MISMATCH_P, Chi2Form, mismatch_threshold
 from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
 from .diagnostics import check_compensation, check_design
-from .evaluate import ArrayStore, Evaluator, Finisher
+from .evaluate import ArrayStore, Evaluator, Finisher, kernels
 from .noise import NoiseModel, WhiteNoise
 from .plan import WeightPlan
 
@@ -25,6 +25,7 @@ COMPENSATIONS = ("none", "paper", "refined")
 # (its edge filters keep 8 floats a sample of capacity) and keeps each piece's states
 # in cache until they are finished; large enough for the two-thread split.
 _PROCESS_PIECE = 1 << 17
+_NO_BETA = np.zeros((2, 2))
 
 
 @dataclass(frozen=True)
@@ -309,17 +310,25 @@ class WindowEstimator:
         ``quad=chi2_form`` (elementwise: the floats of a window whatever the batch):
         Q1 = yᵀR⁻¹y from the χ² sums less ẑ_yᵀBẑ_y (ẑ_y the full fit of y = x − x0)."""
         plan, form = self.chi2_plan, self.chi2_form
-        p = self._D_full.shape[0]
-        lin = plan.rows
-        q = rows[lin:]
-        edges = rows[lin - plan.n_edge : lin] if plan.n_edge else None
-        zy = rows[:p].copy()
-        zy[0] -= q[0]  # the constant column takes the level
-        Bz = self._B_full @ zy
-        Bz *= zy
-        q2 = Bz.sum(axis=0)
         out = np.empty(rows.shape[1]) if out is None else out
-        np.subtract(form.q1_rows(q, edges), q2, out=out)
+        kind = {"white": 0, "ar1": 1, "white_ar1": 2}[form.kind]
+        g = lambda name: float(getattr(form, name, 0.0))  # noqa: E731
+        kernels().chi2_rows(
+            rows,
+            self._D_full.shape[0],
+            plan.rows,
+            plan.n_edge,
+            self._B_full,
+            kind,
+            1.0 / form.s2 if form.s2 > 0 else 0.0,
+            g("rho"),
+            g("scale"),
+            g("c"),
+            g("sd2"),
+            g("edge_sum"),
+            getattr(form, "beta", _NO_BETA),
+            out,
+        )
         return out
 
     def _chi2_dense(self, x: np.ndarray, lo: int, hi: int, out: np.ndarray) -> None:
