@@ -386,32 +386,46 @@ def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, b
     2 white + AR(1) with the edge rows lin − 2, lin − 1); out = Q1 − Q2. Elementwise:
     the floats of a window whatever the batch (always this kernel)."""
     n = out.shape[0]
-    zy = np.empty(p)
-    for w in range(n):
-        x0 = rows[lin, w]
+    NBK = 256  # blocks of windows: each step below is a loop over windows (vectorized)
+    zy = np.empty((p, NBK))
+    bz = np.empty(NBK)
+    q2 = np.empty(NBK)
+    for b0 in range(0, n, NBK):
+        m = min(NBK, n - b0)
         for a in range(p):
-            zy[a] = rows[a, w]
-        zy[0] = zy[0] - x0
-        q2 = 0.0
+            for w in range(m):
+                zy[a, w] = rows[a, b0 + w]
+        for w in range(m):
+            zy[0, w] = zy[0, w] - rows[lin, b0 + w]
+            q2[w] = 0.0
         for a in range(p):
-            bz = 0.0
+            for w in range(m):
+                bz[w] = 0.0
             for b in range(p):
-                bz += B[a, b] * zy[b]
-            q2 += zy[a] * bz
-        s1 = rows[lin + 1, w]
+                c_ab = B[a, b]
+                for w in range(m):
+                    bz[w] += c_ab * zy[b, w]
+            for w in range(m):
+                q2[w] += zy[a, w] * bz[w]
         if kind == 0:
-            q1 = s1 * inv_s2
+            for w in range(m):
+                out[b0 + w] = rows[lin + 1, b0 + w] * inv_s2 - q2[w]
         elif kind == 1:
-            q1 = (s1 + (1.0 - rho * rho) * rows[lin + 2, w]) * scale
+            e0 = 1.0 - rho * rho
+            for w in range(m):
+                q1 = (rows[lin + 1, b0 + w] + e0 * rows[lin + 2, b0 + w]) * scale
+                out[b0 + w] = q1 - q2[w]
         else:
-            level = x0 * esum
-            h = rows[lin - 2, w] - level
-            t = rows[lin - 1, w] - level
-            inner = rows[lin + 2, w] - rows[lin + 3, w] * h
-            quad = beta[0, 0] * h * h + 2.0 * beta[0, 1] * h * t + beta[1, 1] * t * t
-            ymy = c * (s1 + 2.0 * inner) + quad
-            q1 = (s1 - sd2 * ymy) * inv_s2
-        out[w] = q1 - q2
+            b00, b01, b11 = beta[0, 0], beta[0, 1], beta[1, 1]
+            for w in range(m):
+                s1 = rows[lin + 1, b0 + w]
+                level = rows[lin, b0 + w] * esum
+                h = rows[lin - 2, b0 + w] - level
+                t = rows[lin - 1, b0 + w] - level
+                inner = rows[lin + 2, b0 + w] - rows[lin + 3, b0 + w] * h
+                quad = b00 * h * h + 2.0 * b01 * h * t + b11 * t * t
+                ymy = c * (s1 + 2.0 * inner) + quad
+                out[b0 + w] = (s1 - sd2 * ymy) * inv_s2 - q2[w]
 
 
 def warm() -> None:

@@ -85,6 +85,7 @@ __all__ = [
     "backend",
     "kernels",
     "COMPILED_MIN",
+    "chi2_finish",
 ]
 
 #: Batches of at least this many windows (or samples) take the compiled loops (set it
@@ -890,6 +891,21 @@ class Finisher:
                 np.multiply(alpha_0h[a:b], self.k_alpha, out=acceleration[a:b])
         if phase is not None:
             np.arctan2(z[2], z[1], out=phase)
+
+
+def chi2_finish(rows: np.ndarray, params: tuple, out: np.ndarray) -> None:
+    """χ² of every window from an evaluator's rows (``_kernels.chi2_rows`` with
+    ``params``), halves on two threads for large batches: elementwise, so the floats of
+    a window are the same either way."""
+    n = out.shape[0]
+    kn = kernels()
+    if _split(n):
+        h = n // 2
+        fut = _pool().submit(kn.chi2_rows, rows[:, h:], *params, out[h:])
+        kn.chi2_rows(rows[:, :h], *params, out[:h])
+        fut.result()
+    else:
+        kn.chi2_rows(rows, *params, out)
 
 
 # Windows finished per numpy step: keeps the compensation's temporaries in cache.

@@ -13,7 +13,7 @@ from .chi2 import MISMATCH_P, Chi2Form, mismatch_threshold
 from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
 from .diagnostics import check_compensation, check_design
-from .evaluate import ArrayStore, Evaluator, Finisher, kernels
+from .evaluate import ArrayStore, Evaluator, Finisher, chi2_finish
 from .noise import NoiseModel, WhiteNoise
 from .plan import WeightPlan
 
@@ -313,8 +313,7 @@ class WindowEstimator:
         out = np.empty(rows.shape[1]) if out is None else out
         kind = {"white": 0, "ar1": 1, "white_ar1": 2}[form.kind]
         g = lambda name: float(getattr(form, name, 0.0))  # noqa: E731
-        kernels().chi2_rows(
-            rows,
+        params = (
             self._D_full.shape[0],
             plan.rows,
             plan.n_edge,
@@ -327,8 +326,8 @@ class WindowEstimator:
             g("sd2"),
             g("edge_sum"),
             getattr(form, "beta", _NO_BETA),
-            out,
         )
+        chi2_finish(rows, params, out)
         return out
 
     def _chi2_dense(self, x: np.ndarray, lo: int, hi: int, out: np.ndarray) -> None:
