@@ -29,13 +29,15 @@ def chi2_dense(est, x):
     return float(r @ np.linalg.solve(R, r))
 
 
-def _stream(noise, n, seed, level=0.01, amp=0.02):
+def _stream(noise, n, seed, level=0.01, amp=0.02, xi=0.0):
     rng = np.random.default_rng(seed)
     t = np.arange(n) * DELTA0
+    amp = amp * np.exp(-xi * OMEGA * t)  # a damped swing: what the damped basis models
+    wd = OMEGA * np.sqrt(1 - xi * xi)
     acov = noise.autocovariance(n)
     # exact stationary noise by a Cholesky factor of the Toeplitz covariance (small n)
     L = np.linalg.cholesky(noise.covariance(n))
-    return level + amp * np.sin(OMEGA * t + 0.3) + L @ rng.standard_normal(n), acov
+    return level + amp * np.sin(wd * t + 0.3) + L @ rng.standard_normal(n), acov
 
 
 @pytest.mark.parametrize("name", sorted(NOISES))
@@ -98,19 +100,24 @@ def test_mismatch_flags_a_step_and_threshold_is_the_quantile():
 
 
 @pytest.mark.parametrize("name", sorted(NOISES))
-@pytest.mark.parametrize("model", [dict(), dict(drift=True, nuisance_hz=(13.0,))])
+@pytest.mark.parametrize(
+    "model",
+    [dict(), dict(drift=True, nuisance_hz=(13.0,)), dict(basis="damped", xi=0.01, robust=True)],
+    ids=["linear", "drift-nuisance", "damped-robust"],
+)
 def test_process_chi2_matches_dense_and_estimate(name, model):
     noise = NOISES[name]
-    est = WindowEstimator(OMEGA, DELTA0, 200, noise=noise, compensation="none", **model)
-    x, _ = _stream(noise, 700, seed=1)
+    est = WindowEstimator(OMEGA, DELTA0, 200, noise=noise, compensation="refined", **model)
+    x, _ = _stream(noise, 700, seed=1, xi=model.get("xi", 0.0))
     r = est.process(x)
     js = range(0, 501, 50)
     ref = np.array([chi2_dense(est, x[j : j + 200]) for j in js])
-    # Q1 − Q2 cancels the swing's energy (~1e8 × χ² here): relative 1e-5 is its floor
-    np.testing.assert_allclose(r.chi2[::50], ref, rtol=1e-5)
-    np.testing.assert_allclose(
-        r.chi2[::50], [est.estimate(x[j : j + 200]).chi2 for j in js], rtol=1e-5
-    )
+    # Q1 − Q2 cancels the swing's energy (Q ≈ 4e10 ≈ 2e8 × χ² here): ~1e-13 of Q from
+    # the sliding sums is 1e-5 of χ²; the robust columns' ramped sums lose more (≤ 1e-4)
+    rtol = 3e-4 if model.get("robust") else 1e-5
+    np.testing.assert_allclose(r.chi2[::50], ref, rtol=rtol)
+    one = [est.estimate(x[j : j + 200]).chi2 for j in js]
+    np.testing.assert_allclose(r.chi2[::50], one, rtol=rtol)
     assert r.mismatch.dtype == bool and not r.mismatch.any()
     # the state rows are those of the plan without χ²
     plain = est.process(x, chi2=False)
