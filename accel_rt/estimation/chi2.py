@@ -41,6 +41,7 @@ __all__ = ["Chi2Form", "mismatch_threshold", "MISMATCH_P"]
 #: model mismatch: 1e-4, so clean windows raise at most 0.01 % false alarms (10× under
 #: the 0.1 % budget of issue 14, leaving room for a noise model a few % off).
 MISMATCH_P = 1e-4
+_ONE = np.ones(1)
 
 
 def mismatch_threshold(dof: int, p: float = MISMATCH_P) -> float:
@@ -107,6 +108,7 @@ class Chi2Form:
         W = np.array([[1.0, r ** (K - 1)], [r ** (K - 1), 1.0]])  # Vᵀ[e_0, e_(K−1)]
         beta = np.linalg.lstsq(V, delta, rcond=None)[0] @ np.linalg.inv(W)
         self.beta = 0.5 * (beta + beta.T)
+        self._V = np.ascontiguousarray(V)  # the edge sums of one window: y @ V
         self.edge_sum = float(np.sum(r**i))  # Σ r^i = Σ r^(K−1−i): a level's edge sums
 
     @property
@@ -129,11 +131,10 @@ class Chi2Form:
         if self.kind == "ar1":
             e = y[1:] - self.rho * y[:-1]
             return (float(e @ e) + (1.0 - self.rho**2) * float(y[0]) ** 2) * self.scale
-        K, r = self.K, self.r
-        G = lfilter([1.0], [1.0, -r], y)  # G_k = Σ_{i≤k} r^(k−i) y_i
-        cross = float(y[1:] @ (r * G[:-1]))  # Σ_k y_k·F_k, F_k = r·G_(k−1)
-        i = np.arange(K, dtype=float)
-        ht = np.array([float(y @ r**i), float(y @ r ** (K - 1 - i))])
+        r = self.r
+        G = lfilter(_ONE, (1.0, -r), y)  # G_k = Σ_{i≤k} r^(k−i) y_i
+        cross = r * float(y[1:] @ G[:-1])  # Σ_k y_k·F_k, F_k = r·G_(k−1)
+        ht = y @ self._V
         yy = float(y @ y)
         yMy = self.c * (yy + 2.0 * cross) + float(ht @ self.beta @ ht)
         return (yy - self.sd2 * yMy) / self.s2

@@ -36,9 +36,18 @@ of a chunk (local index; j = cC + l) and each output row r:
 5. for each edge root (white + AR(1)), with head, tail as below:
    ``acc += wh[r]·head``, then ``acc += wt[r]·tail``.
 
-Extra per-window sums (a χ², a sum of squares) go in as more terms and more output
-rows (``plan.rows``; the backends loop over rows and terms, and a new ``source`` is the
-one thing each backend would learn).
+Extra linear rows (the rest of the full fit, the edge sums for the χ²: see
+``WindowEstimator.chi2_plan``) are more rows of the same plan; the backends loop over
+rows, so the first rows' floats do not change.
+
+χ² sums (``Evaluator(plan, store, quad=Chi2Form)``), after the linear rows of each chunk
+segment, in numpy on every backend (cumsum and lfilter extend a prefix bit for bit): on
+y = x − x0 of the chunk, S0[m+1] = S0[m] + v_m with v = y² (white, white + AR(1)) or
+(y_q − ρ·y_(q−1))², q ≥ 1, v_0 = 0 (AR(1)); for white + AR(1) G_q = y_q + r·G_(q−1),
+F_q = r·G_(q−1) (F_0 = 0) and S1 of y·F. Rows after the linear ones: x0, then
+S0[l+K] − S0[l] (AR(1): S0[l+K] − S0[l+1], then y_l·y_l), for white + AR(1) also
+S1[l+K] − S1[l] and F_l. ``chi2_finish`` turns them into χ² elementwise
+(``_kernels.chi2_rows``, the one implementation).
 
 Edges (root r, see ``NoiseModel.edge_roots``): the rows hold a·r^i + b·r^(K−1−i), i.e.
 head(j) = Σ_{i<K} r^i x_{j+i}, tail(j) = Σ_{i<K} r^(K−1−i) x_{j+i}, on blocks of

@@ -218,6 +218,7 @@ class WindowEstimator:
         self._D_full = np.ascontiguousarray(D_full)
         self._B_full = B
         self._H = H
+        self._HT = np.ascontiguousarray(H.T)  # Hᵀ rows: H·ẑ as one contiguous product
         self.dof = self.window - H.shape[1]
         self.mismatch_p = float(mismatch_p)
         self.mismatch_threshold = mismatch_threshold(self.dof, self.mismatch_p)
@@ -436,11 +437,24 @@ class WindowEstimator:
             )
         _check_finite(x)
         h, c, s = (self._D @ x).tolist()
-        r = self.finish(h, c, s)
         # χ² directly from the residual of the full fit (no cancellation): O(K·p).
-        resid = x - self._H @ (self._D_full @ x)
+        resid = x - self._HT.T @ (self._D_full @ x)
         chi2 = self.chi2_form.window(resid)
-        return dataclasses.replace(r, chi2=chi2, mismatch=bool(chi2 > self.mismatch_threshold))
+        amp, delta, a0, acc = self._finisher.scalar(h, c, s)
+        return WindowEstimate(  # finish()'s float path, with the χ²
+            alpha_h=h,
+            alpha_c=c,
+            alpha_s=s,
+            amplitude=amp,
+            phase=math.atan2(s, c),
+            delta_alpha_h=delta,
+            alpha_0h=a0,
+            acceleration=acc,
+            sigma_alpha_h=self.sigma_alpha_h,
+            sigma_acceleration=abs(self.k_alpha) * self.sigma_alpha_h,
+            chi2=chi2,
+            mismatch=chi2 > self.mismatch_threshold,
+        )
 
     def process(self, x, chi2: bool | None = None) -> WindowEstimate:
         """Estimates of every complete window of the stream x (N ≥ K): N − K + 1 of them.
