@@ -154,3 +154,30 @@ def test_process_general_noise_dense_on_request():
     r = est.process(x, chi2=True)
     ref = [chi2_dense(est, x[j : j + 60]) for j in range(141)]
     np.testing.assert_allclose(r.chi2, ref, rtol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["white", "ar1-", "white+ar1"])
+def test_clean_data_chi2_per_dof_is_one_and_alarms_are_rare(name):
+    """On data drawn from the configured R, χ²/dof averages 1 (its law's mean) over
+    disjoint windows, and mismatch (p = 1e-4) almost never fires."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(11)
+    K, n_win = 200, 2000
+    n = K * n_win
+    noise = NOISES[name]
+    e = np.zeros(n)
+    for part in noise.components():
+        if isinstance(part, WhiteNoise):
+            e += part.sigma * rng.standard_normal(n)
+        else:  # stationary AR(1): the first sample from the stationary law
+            w = part.sigma * np.sqrt(1 - part.rho**2) * rng.standard_normal(n)
+            w[0] = part.sigma * rng.standard_normal()
+            e += lfilter([1.0], [1.0, -part.rho], w)
+    t = np.arange(n) * DELTA0
+    x = 0.01 + 0.02 * np.sin(OMEGA * t + 0.3) + e
+    est = WindowEstimator(OMEGA, DELTA0, K, noise=noise, compensation="none")
+    r = est.process(x)
+    c = r.chi2[::K] / est.dof  # disjoint windows: independent
+    assert abs(c.mean() - 1.0) < 0.01  # σ of the mean ≈ √(2/197)/√2000 = 0.0023
+    assert r.mismatch[::K].sum() <= 3  # expected 0.2
