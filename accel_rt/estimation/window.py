@@ -335,9 +335,13 @@ class WindowEstimator:
         """General noise: χ² of windows lo … hi−1 by the residual and a dense R⁻¹ —
         O(K² + K·p) a window (no sliding form)."""
         Ri = self._dense_precision()
-        Y = np.lib.stride_tricks.sliding_window_view(x, self.window)[lo:hi]
-        resid = Y - (Y @ self._D_full.T) @ self._H.T
-        out[:] = np.einsum("wk,wk->w", resid @ Ri, resid)
+        windows = np.lib.stride_tricks.sliding_window_view(x, self.window)
+        step = 4096  # windows a block: K floats of residual each, a few MB
+        for a in range(lo, hi, step):
+            b = min(a + step, hi)
+            Y = windows[a:b]
+            resid = Y - (Y @ self._D_full.T) @ self._HT
+            out[a - lo : b - lo] = np.einsum("wk,wk->w", resid @ Ri, resid)
 
     def _dense_precision(self):
         if getattr(self, "_Ri", None) is None:
