@@ -382,7 +382,7 @@ def finish(z, order, fcoef, gcoef, kind, k_alpha, amplitude, delta, alpha_0h, ac
 def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, beta, out):
     """``WindowEstimator.chi2_states``: per window, ẑ_y = rows[:p] less the level x0
     (rows[lin]) in the constant column; Q2 = Σ_a zy_a·(Σ_b B[a, b]·zy_b) (a, b
-    ascending); Q1 from the χ² rows (``Chi2Form.q1_rows``: kind 0 white, 1 AR(1),
+    ascending); Q1 from the χ² rows (``Chi2Form.n_rows``: kind 0 white, 1 AR(1),
     2 white + AR(1) with the edge rows lin − 2, lin − 1); out = Q1 − Q2. Elementwise:
     the floats of a window whatever the batch (always this kernel)."""
     n = out.shape[0]
@@ -392,13 +392,30 @@ def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, b
     q2 = np.empty(NBK)
     for b0 in range(0, n, NBK):
         m = min(NBK, n - b0)
-        for a in range(p):
+        if p == 3:
+            # the same operations in the same order, unrolled (no temporaries: the
+            # compiler vectorizes this loop, not the general one)
+            b00, b01, b02 = B[0, 0], B[0, 1], B[0, 2]
+            b10, b11, b12 = B[1, 0], B[1, 1], B[1, 2]
+            b20, b21, b22 = B[2, 0], B[2, 1], B[2, 2]
+            for w in range(m):
+                z0 = rows[0, b0 + w] - rows[lin, b0 + w]
+                z1 = rows[1, b0 + w]
+                z2 = rows[2, b0 + w]
+                q2[w] = (
+                    z0 * ((b00 * z0 + b01 * z1) + b02 * z2)
+                    + z1 * ((b10 * z0 + b11 * z1) + b12 * z2)
+                ) + z2 * ((b20 * z0 + b21 * z1) + b22 * z2)
+            m_general = 0
+        else:
+            m_general = m
+        for a in range(p if m_general else 0):
             for w in range(m):
                 zy[a, w] = rows[a, b0 + w]
-        for w in range(m):
+        for w in range(m_general):
             zy[0, w] = zy[0, w] - rows[lin, b0 + w]
             q2[w] = 0.0
-        for a in range(p):
+        for a in range(p if m_general else 0):
             for w in range(m):
                 bz[w] = 0.0
             for b in range(p):
