@@ -26,6 +26,7 @@ __all__ = [
     "edge_terms",
     "finish",
     "direct",
+    "chi2_rows",
     "warm",
 ]
 
@@ -377,6 +378,73 @@ def finish(z, order, fcoef, gcoef, kind, k_alpha, amplitude, delta, alpha_0h, ac
             acceleration[a0 + w] = a0h * k_alpha
 
 
+@njit(**_opts)
+def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, beta, out):
+    """``WindowEstimator.chi2_states``: per window, ẑ_y = rows[:p] less the level x0
+    (rows[lin]) in the constant column; Q2 = Σ_a zy_a·(Σ_b B[a, b]·zy_b) (a, b
+    ascending); Q1 from the χ² rows (``Chi2Form.n_rows``: kind 0 white, 1 AR(1),
+    2 white + AR(1) with the edge rows lin − 2, lin − 1); out = Q1 − Q2. Elementwise:
+    the floats of a window whatever the batch (always this kernel)."""
+    n = out.shape[0]
+    NBK = 256  # blocks of windows: each step below is a loop over windows (vectorized)
+    zy = np.empty((p, NBK))
+    bz = np.empty(NBK)
+    q2 = np.empty(NBK)
+    for b0 in range(0, n, NBK):
+        m = min(NBK, n - b0)
+        if p == 3:
+            # the same operations in the same order, unrolled (no temporaries: the
+            # compiler vectorizes this loop, not the general one)
+            b00, b01, b02 = B[0, 0], B[0, 1], B[0, 2]
+            b10, b11, b12 = B[1, 0], B[1, 1], B[1, 2]
+            b20, b21, b22 = B[2, 0], B[2, 1], B[2, 2]
+            for w in range(m):
+                z0 = rows[0, b0 + w] - rows[lin, b0 + w]
+                z1 = rows[1, b0 + w]
+                z2 = rows[2, b0 + w]
+                q2[w] = (
+                    z0 * ((b00 * z0 + b01 * z1) + b02 * z2)
+                    + z1 * ((b10 * z0 + b11 * z1) + b12 * z2)
+                ) + z2 * ((b20 * z0 + b21 * z1) + b22 * z2)
+            m_general = 0
+        else:
+            m_general = m
+        for a in range(p if m_general else 0):
+            for w in range(m):
+                zy[a, w] = rows[a, b0 + w]
+        for w in range(m_general):
+            zy[0, w] = zy[0, w] - rows[lin, b0 + w]
+            q2[w] = 0.0
+        for a in range(p if m_general else 0):
+            for w in range(m):
+                bz[w] = 0.0
+            for b in range(p):
+                c_ab = B[a, b]
+                for w in range(m):
+                    bz[w] += c_ab * zy[b, w]
+            for w in range(m):
+                q2[w] += zy[a, w] * bz[w]
+        if kind == 0:
+            for w in range(m):
+                out[b0 + w] = rows[lin + 1, b0 + w] * inv_s2 - q2[w]
+        elif kind == 1:
+            e0 = 1.0 - rho * rho
+            for w in range(m):
+                q1 = (rows[lin + 1, b0 + w] + e0 * rows[lin + 2, b0 + w]) * scale
+                out[b0 + w] = q1 - q2[w]
+        else:
+            b00, b01, b11 = beta[0, 0], beta[0, 1], beta[1, 1]
+            for w in range(m):
+                s1 = rows[lin + 1, b0 + w]
+                level = rows[lin, b0 + w] * esum
+                h = rows[lin - 2, b0 + w] - level
+                t = rows[lin - 1, b0 + w] - level
+                inner = rows[lin + 2, b0 + w] - rows[lin + 3, b0 + w] * h
+                quad = b00 * h * h + 2.0 * b01 * h * t + b11 * t * t
+                ymy = c * (s1 + 2.0 * inner) + quad
+                out[b0 + w] = (s1 - sd2 * ymy) * inv_s2 - q2[w]
+
+
 def warm() -> None:
     """Call every kernel once on tiny inputs of the types the evaluator passes (output
     blocks both contiguous and sliced), so that a loader compiles them, or loads them
@@ -412,6 +480,11 @@ def warm() -> None:
         edge_blocks(x[:8], 0, 0, B, L, 0.5, fwd, fwd, *arrs, Hb, Tb, NB, 0.0, 0.0)
         tab = np.ones(B)
         edge_terms(0, 1, 1, K, B, L, NB, *arrs, Hb, Tb, tab, tab, tab, tab, tab, level, level, out)
+    for kind in (0, 1, 2):  # χ² rows: sliced (A) and contiguous (C) blocks
+        for rr in (np.ones((8, 2 * C))[:, :2], np.ones((8, 2))):
+            chi2_rows(
+                rr, 3, 3, 2, np.eye(3), kind, 1.0, 0.5, 1.0, 1.0, 1.0, 1.0, np.eye(2), np.empty(2)
+            )
     z = np.ones((rows, 2 * C))
     cf = np.zeros((2, 2))
     for zz in (z[:, :2], np.ones((rows, 2))):

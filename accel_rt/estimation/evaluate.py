@@ -36,9 +36,18 @@ of a chunk (local index; j = cC + l) and each output row r:
 5. for each edge root (white + AR(1)), with head, tail as below:
    ``acc += wh[r]·head``, then ``acc += wt[r]·tail``.
 
-Extra per-window sums (a χ², a sum of squares) go in as more terms and more output
-rows (``plan.rows``; the backends loop over rows and terms, and a new ``source`` is the
-one thing each backend would learn).
+Extra linear rows (the rest of the full fit, the edge sums for the χ²: see
+``WindowEstimator.chi2_plan``) are more rows of the same plan; the backends loop over
+rows, so the first rows' floats do not change.
+
+χ² sums (``Evaluator(plan, store, quad=Chi2Form)``), after the linear rows of each chunk
+segment, in numpy on every backend (cumsum and lfilter extend a prefix bit for bit): on
+y = x − x0 of the chunk, S0[m+1] = S0[m] + v_m with v = y² (white, white + AR(1)) or
+(y_q − ρ·y_(q−1))², q ≥ 1, v_0 = 0 (AR(1)); for white + AR(1) G_q = y_q + r·G_(q−1),
+F_q = r·G_(q−1) (F_0 = 0) and S1 of y·F. Rows after the linear ones: x0, then
+S0[l+K] − S0[l] (AR(1): S0[l+K] − S0[l+1], then y_l·y_l), for white + AR(1) also
+S1[l+K] − S1[l] and F_l. ``chi2_finish`` turns them into χ² elementwise
+(``_kernels.chi2_rows``, the one implementation).
 
 Edges (root r, see ``NoiseModel.edge_roots``): the rows hold a·r^i + b·r^(K−1−i), i.e.
 head(j) = Σ_{i<K} r^i x_{j+i}, tail(j) = Σ_{i<K} r^(K−1−i) x_{j+i}, on blocks of
@@ -85,6 +94,7 @@ __all__ = [
     "backend",
     "kernels",
     "COMPILED_MIN",
+    "chi2_finish",
 ]
 
 #: Batches of at least this many windows (or samples) take the compiled loops (set it
@@ -152,13 +162,19 @@ class ArrayStore:
 
 
 class _Chunk:
-    """Prefix sums of one chunk: P (terms, C+K+1), chunk index c, samples in, level x0."""
+    """Prefix sums of one chunk: P (terms, C+K+1), chunk index c, samples in, level x0;
+    for the χ² sums (``quad``): S (sums, C+K+1), F (the one-pole, C+K), their fill and
+    carries (the last y, the last one-pole value G)."""
 
-    __slots__ = ("P", "c", "fill", "x0")
+    __slots__ = ("P", "c", "fill", "x0", "S", "F", "qfill", "ylast", "glast")
 
-    def __init__(self, P) -> None:
+    def __init__(self, P, quad=None, C=0, K=0) -> None:
         self.P = P
         self.c, self.fill, self.x0 = -1, 0, 0.0
+        self.qfill, self.ylast, self.glast = 0, 0.0, 0.0
+        if quad is not None:
+            self.S = np.zeros((2, C + K + 1))
+            self.F = np.zeros(C + K)
 
 
 class Evaluator:
@@ -170,12 +186,19 @@ class Evaluator:
     back before a window already computed.
     """
 
-    def __init__(self, plan: WeightPlan, store: SampleStore) -> None:
+    def __init__(self, plan: WeightPlan, store: SampleStore, quad=None) -> None:
         self.plan = plan
         self.store = store
         self.K = K = plan.K
-        self.rows = plan.rows
+        self.quad = quad
+        self._lin = plan.rows
+        self.rows = plan.rows + (0 if quad is None else quad.n_rows)
         self.sliding = plan.sliding
+        if quad is not None and not plan.sliding:
+            raise NotImplementedError(
+                "the χ² sums need a sliding plan (white, AR(1) or white + AR(1) noise); "
+                "for general noise compute χ² window by window (Chi2Form.window)"
+            )
         self._edges = []
         self._e_fill = 0
         self._cs = None
@@ -216,13 +239,15 @@ class Evaluator:
 
     # -- state ---------------------------------------------------------------------------
     def _new_chunk(self) -> _Chunk:
-        return _Chunk(np.zeros((self.n_terms, self.C + self.K + 1), dtype=complex))
+        P = np.zeros((self.n_terms, self.C + self.K + 1), dtype=complex)
+        return _Chunk(P, self.quad, self.C, self.K)
 
     def restart(self) -> None:
         """Start again from sample 0 (the store was cleared)."""
         if self._cs is not None:
             self._cs.c = -1
             self._cs.fill = 0
+            self._cs.qfill = 0
         self._e_fill = 0
 
     # -- edges ---------------------------------------------------------------------------
@@ -286,6 +311,7 @@ class Evaluator:
 
     def _edge_terms(self, j0: int, j1: int, hop: int, out: np.ndarray) -> None:
         K, B, L, NB = self.K, self.B, self.L, self.NB
+        out = out[: self._lin]
         n = out.shape[1]
         if backend(n) == "compiled":
             kn = kernels()
@@ -337,6 +363,7 @@ class Evaluator:
     def _start_chunk(self, cs: _Chunk, c: int) -> None:
         cs.c = c
         cs.fill = 0
+        cs.qfill = 0
         cs.x0 = float(self.store.span(c * self.C, c * self.C + 1)[0])
 
     def _extend_chunk(self, cs: _Chunk, upto: int) -> None:
@@ -485,20 +512,81 @@ class Evaluator:
             hi -= (hi - j) % hop
             s = c * C
             m = (hi - j) // hop + 1
+            lin = out[: self._lin, pos : pos + m]
+            upto = min(count - s, C + K - 1)
             if compiled:
-                self._chunk_compiled(
-                    cs, s, min(count - s, C + K - 1), j - s, hi - s, hop, out[:, pos : pos + m]
-                )
+                self._chunk_compiled(cs, s, upto, j - s, hi - s, hop, lin)
             else:
-                self._extend_chunk(cs, min(count - s, C + K - 1))
-                self._project(cs, j - s, hi - s, hop, out[:, pos : pos + m])
+                self._extend_chunk(cs, upto)
+                self._project(cs, j - s, hi - s, hop, lin)
+            if self.quad is not None:
+                self._quad_extend(cs, upto)
+                self._quad_project(cs, j - s, hi - s, hop, out[self._lin :, pos : pos + m])
             pos += m
             j = hi + hop
+
+    # -- χ² sums (numpy on every backend: cumsum and lfilter extend bit for bit) -----------
+    def _quad_extend(self, cs: _Chunk, upto: int) -> None:
+        """The chunk's χ² prefix sums up to (local) position upto: S[0] of y² (white,
+        white + AR(1)) or of (y_q − ρ·y_(q−1))² (AR(1), q ≥ 1), and for white + AR(1)
+        the one-pole F_q = r·G_(q−1), G_q = y_q + r·G_(q−1), and S[1] of y·F."""
+        f = cs.qfill
+        if upto <= f:
+            return
+        q = self.quad
+        s = cs.c * self.C
+        y = self.store.span(s + f, s + upto) - cs.x0
+        S = cs.S
+        if q.kind == "ar1":
+            prev = np.empty_like(y)
+            prev[0] = cs.ylast
+            prev[1:] = y[:-1]
+            e = y - q.rho * prev
+            if not f:
+                e[0] = 0.0
+            v = e * e
+        else:
+            v = y * y
+        if f:
+            v[0] += S[0, f]
+        np.cumsum(v, out=S[0, f + 1 : upto + 1])
+        if q.kind == "white_ar1":
+            r = q.r
+            G = lfilter(_ONE, (1.0, -r), y, zi=np.array([r * cs.glast]) if f else np.zeros(1))[0]
+            F = cs.F[f:upto]
+            F[0] = r * cs.glast if f else 0.0
+            np.multiply(G[:-1], r, out=F[1:])
+            v = y * F
+            if f:
+                v[0] += S[1, f]
+            np.cumsum(v, out=S[1, f + 1 : upto + 1])
+            cs.glast = float(G[-1])
+        cs.ylast = float(y[-1])
+        cs.qfill = upto
+
+    def _quad_project(self, cs: _Chunk, l0: int, l1: int, hop: int, out: np.ndarray) -> None:
+        """The χ² rows of windows l0 … l1 of the chunk (see ``Chi2Form.ROWS``)."""
+        K, S, q = self.K, cs.S, self.quad
+        sl = slice(l0, l1 + 1, hop)
+        sk = slice(l0 + K, l1 + 1 + K, hop)
+        out[0] = cs.x0
+        if q.kind == "ar1":
+            np.subtract(S[0, sk], S[0, l0 + 1 : l1 + 2 : hop], out=out[1])
+            s = cs.c * self.C
+            y = self.store.span(s + l0, s + l1 + 1)[::hop] - cs.x0
+            np.multiply(y, y, out=out[2])
+        else:
+            np.subtract(S[0, sk], S[0, sl], out=out[1])
+        if q.kind == "white_ar1":
+            np.subtract(S[1, sk], S[1, sl], out=out[2])
+            out[3] = cs.F[sl]
 
     def one(self, j: int) -> tuple[float, ...]:
         """Ẑ of window j, the newest (j + K = store.count), in Python floats: bitwise
         ``windows(j, j)[:, 0]`` (tested), at a fraction of its cost when samples arrive
         one at a time."""
+        if self.quad is not None:
+            raise NotImplementedError("one(): the one-sample path has no χ² sums; use windows()")
         if not self.sliding:
             return tuple(self.windows(j, j)[:, 0].tolist())
         store = self.store
@@ -812,6 +900,21 @@ class Finisher:
                 np.multiply(alpha_0h[a:b], self.k_alpha, out=acceleration[a:b])
         if phase is not None:
             np.arctan2(z[2], z[1], out=phase)
+
+
+def chi2_finish(rows: np.ndarray, params: tuple, out: np.ndarray) -> None:
+    """χ² of every window from an evaluator's rows (``_kernels.chi2_rows`` with
+    ``params``), halves on two threads for large batches: elementwise, so the floats of
+    a window are the same either way."""
+    n = out.shape[0]
+    kn = kernels()
+    if _split(n):
+        h = n // 2
+        fut = _pool().submit(kn.chi2_rows, rows[:, h:], *params, out[h:])
+        kn.chi2_rows(rows[:, :h], *params, out[:h])
+        fut.result()
+    else:
+        kn.chi2_rows(rows, *params, out)
 
 
 # Windows finished per numpy step: keeps the compensation's temporaries in cache.

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
 
+from .chi2 import MISMATCH_P, Chi2Form, mismatch_threshold
 from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
 from .diagnostics import check_compensation, check_design
-from .evaluate import ArrayStore, Evaluator, Finisher
+from .evaluate import ArrayStore, Evaluator, Finisher, chi2_finish
 from .noise import NoiseModel, WhiteNoise
 from .plan import WeightPlan
 
@@ -23,6 +25,7 @@ COMPENSATIONS = ("none", "paper", "refined")
 # (its edge filters keep 8 floats a sample of capacity) and keeps each piece's states
 # in cache until they are finished; large enough for the two-thread split.
 _PROCESS_PIECE = 1 << 17
+_NO_BETA = np.zeros((2, 2))
 
 
 @dataclass(frozen=True)
@@ -31,7 +34,10 @@ class WindowEstimate:
 
     alpha_h, alpha_c, alpha_s — Ẑ = D·α* (eq. 9); amplitude, phase — Â, φ̂ (§5 step 4);
     delta_alpha_h — Δα_H; alpha_0h = α̂_H − Δα_H; acceleration = K_α·α̂_0H;
-    sigma_alpha_h — √cov(ΔZ)₀₀ (eq. 10); sigma_acceleration = |K_α|·sigma_alpha_h.
+    sigma_alpha_h — √cov(ΔZ)₀₀ (eq. 10); sigma_acceleration = |K_α|·sigma_alpha_h;
+    chi2 — the GLS residual form rᵀR⁻¹r of the window (``WindowEstimator.dof`` degrees
+    of freedom), mismatch — chi2 beyond ``WindowEstimator.mismatch_threshold`` (None
+    where not computed, e.g. by ``finish``).
     """
 
     alpha_h: float | np.ndarray
@@ -44,6 +50,8 @@ class WindowEstimate:
     acceleration: float | np.ndarray
     sigma_alpha_h: float | np.ndarray
     sigma_acceleration: float | np.ndarray
+    chi2: float | np.ndarray | None = None
+    mismatch: bool | np.ndarray | None = None
 
 
 def _check_positive(name, value):
@@ -83,6 +91,9 @@ class WindowEstimator:
         R of eq. (5); ``WhiteNoise(1.0)`` when omitted.
     xi, basis, compensation, delta_omega, k_alpha, nuisance_hz, drift, robust, max_amplitude
         As above.
+    mismatch_p : float
+        Tail probability of the χ²(K − p) law beyond which a window's ``mismatch`` is
+        True (default ``chi2.MISMATCH_P`` = 1e-4: ≤ 0.01 % false alarms on clean data).
 
     Returns
     -------
@@ -127,6 +138,7 @@ class WindowEstimator:
         robust: bool = False,
         max_amplitude: float = float(np.deg2rad(2.5)),
         refined_tolerance: float = 1e-11,
+        mismatch_p: float = MISMATCH_P,
     ):
         _check_positive("omega", omega)
         _check_positive("delta0", delta0)
@@ -201,6 +213,16 @@ class WindowEstimator:
         cov_full = sla.cho_solve(chol, np.eye(B.shape[0]))
         self.design_report = check_design(H, RiH, B, D_full, self.design, noise)
         self._D = np.ascontiguousarray(D_full[:3])
+        # χ² of a window: the full fit (all p columns), B, its degrees of freedom and the
+        # χ²(K − p) quantile at mismatch_p, computed once here.
+        self._D_full = np.ascontiguousarray(D_full)
+        self._B_full = B
+        self._H = H
+        self._HT = np.ascontiguousarray(H.T)  # Hᵀ rows: H·ẑ as one contiguous product
+        self.dof = self.window - H.shape[1]
+        self.mismatch_p = float(mismatch_p)
+        self.mismatch_threshold = mismatch_threshold(self.dof, self.mismatch_p)
+        self._chi2_form = None
         self._cov = cov_full[:3, :3].copy()
         if not np.all(np.diag(self._cov) > 0):
             raise ValueError(f"noise = {noise!r}: the estimate covariance is not positive")
@@ -235,6 +257,7 @@ class WindowEstimator:
         self._finisher = Finisher(self._compensate, self.k_alpha)
         #: How the weights are applied to every window (see ``WeightPlan``).
         self.plan = WeightPlan(self._D, self.design, H, noise.edge_roots())
+        self._chi2_plan = None
 
     # -- eq. (9), (10) -------------------------------------------------------------------
     @property
@@ -257,6 +280,74 @@ class WindowEstimator:
     def refined_fit_error(self) -> float | None:
         """Worst misfit (rad) of the refined bias map over its training swings."""
         return getattr(self._compensate, "fit_error", None)
+
+    @property
+    def chi2_form(self) -> Chi2Form:
+        """yᵀR⁻¹y of a window under the configured noise (built on first use: general
+        noise factors the dense R, O(K³))."""
+        if self._chi2_form is None:
+            self._chi2_form = Chi2Form(self.noise, self.window)
+        return self._chi2_form
+
+    @property
+    def chi2_plan(self) -> WeightPlan:
+        """The plan ``process`` evaluates when it computes χ²: the 3 state rows (their
+        floats those of ``plan``), the other p − 3 rows of the full fit, and for white +
+        AR(1) noise the edge sums of x (built on first use)."""
+        if self._chi2_plan is None:
+            extra = self._D_full[3:] if self._D_full.shape[0] > 3 else None
+            self._chi2_plan = WeightPlan(
+                self._D,
+                self.design,
+                self._H,
+                self.noise.edge_roots(),
+                extra=extra,
+                edge_rows=self.chi2_form.kind == "white_ar1",
+            )
+        return self._chi2_plan
+
+    def chi2_states(self, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """χ² of every window from the rows of an evaluator over ``chi2_plan`` with
+        ``quad=chi2_form`` (elementwise: the floats of a window whatever the batch):
+        Q1 = yᵀR⁻¹y from the χ² sums less ẑ_yᵀBẑ_y (ẑ_y the full fit of y = x − x0)."""
+        plan, form = self.chi2_plan, self.chi2_form
+        out = np.empty(rows.shape[1]) if out is None else out
+        kind = {"white": 0, "ar1": 1, "white_ar1": 2}[form.kind]
+        g = lambda name: float(getattr(form, name, 0.0))  # noqa: E731
+        params = (
+            self._D_full.shape[0],
+            plan.rows,
+            plan.n_edge,
+            self._B_full,
+            kind,
+            1.0 / form.s2 if form.s2 > 0 else 0.0,
+            g("rho"),
+            g("scale"),
+            g("c"),
+            g("sd2"),
+            g("edge_sum"),
+            getattr(form, "beta", _NO_BETA),
+        )
+        chi2_finish(rows, params, out)
+        return out
+
+    def _chi2_dense(self, x: np.ndarray, lo: int, hi: int, out: np.ndarray) -> None:
+        """General noise: χ² of windows lo … hi−1 by the residual and a dense R⁻¹ —
+        O(K² + K·p) a window (no sliding form)."""
+        Ri = self._dense_precision()
+        windows = np.lib.stride_tricks.sliding_window_view(x, self.window)
+        step = 4096  # windows a block: K floats of residual each, a few MB
+        for a in range(lo, hi, step):
+            b = min(a + step, hi)
+            Y = windows[a:b]
+            resid = Y - (Y @ self._D_full.T) @ self._HT
+            out[a - lo : b - lo] = np.einsum("wk,wk->w", resid @ Ri, resid)
+
+    def _dense_precision(self):
+        if getattr(self, "_Ri", None) is None:
+            self._Ri = np.linalg.inv(self.noise.covariance(self.window))
+            self._Ri = 0.5 * (self._Ri + self._Ri.T)
+        return self._Ri
 
     def _result(self, z, phase: bool) -> WindowEstimate:
         """Output arrays for the states z (≥ 3, n), to be finished (no phase: None)."""
@@ -350,9 +441,26 @@ class WindowEstimator:
             )
         _check_finite(x)
         h, c, s = (self._D @ x).tolist()
-        return self.finish(h, c, s)
+        # χ² directly from the residual of the full fit (no cancellation): O(K·p).
+        resid = x - self._HT.T @ (self._D_full @ x)
+        chi2 = self.chi2_form.window(resid)
+        amp, delta, a0, acc = self._finisher.scalar(h, c, s)
+        return WindowEstimate(  # finish()'s float path, with the χ²
+            alpha_h=h,
+            alpha_c=c,
+            alpha_s=s,
+            amplitude=amp,
+            phase=math.atan2(s, c),
+            delta_alpha_h=delta,
+            alpha_0h=a0,
+            acceleration=acc,
+            sigma_alpha_h=self.sigma_alpha_h,
+            sigma_acceleration=abs(self.k_alpha) * self.sigma_alpha_h,
+            chi2=chi2,
+            mismatch=chi2 > self.mismatch_threshold,
+        )
 
-    def process(self, x) -> WindowEstimate:
+    def process(self, x, chi2: bool | None = None) -> WindowEstimate:
         """Estimates of every complete window of the stream x (N ≥ K): N − K + 1 of them.
 
         Element j belongs to the window x[j : j+K]. The streaming evaluator over x in
@@ -361,6 +469,10 @@ class WindowEstimator:
         bit for bit what a streaming estimator fed x in any batching gives (hop 1), and
         equal to ``estimate`` window by window to rounding. Memory beyond the output:
         O(piece), not O(N).
+
+        ``chi2``: each window's χ² and ``mismatch`` (None: for white, AR(1) and white +
+        AR(1) noise, by sliding sums in the same evaluator; True also for general noise,
+        by a dense product, O(K²) a window; False: none, the fields stay None).
         """
         x = np.asarray(x, dtype=float)
         if x.ndim != 1:
@@ -376,15 +488,33 @@ class WindowEstimator:
         r = self._result(z, phase=True)
         piece = _PROCESS_PIECE
         store = ArrayStore(x, capacity=piece + self.window)
-        ev = Evaluator(self.plan, store)
+        general = self.plan.sliding is False or self.chi2_form.kind == "general"
+        sliding_chi2 = chi2 is not False and not general
+        dense_chi2 = bool(chi2) and general
+        if sliding_chi2:
+            ev = Evaluator(self.chi2_plan, store, quad=self.chi2_form)
+            buf = np.empty((ev.rows, min(piece, n_out)))
+        else:
+            ev = Evaluator(self.plan, store)
+        c2 = np.empty(n_out) if sliding_chi2 or dense_chi2 else None
         # Weights and finishing piece by piece, so that each piece's states are still in
         # cache when they are finished.
         for lo in range(0, n_out, piece):
             hi = min(lo + piece, n_out)
             store.count = hi + self.window - 1
-            ev.windows(lo, hi - 1, 1, out=z[:, lo:hi])
+            if sliding_chi2:
+                b = buf[:, : hi - lo]
+                ev.windows(lo, hi - 1, 1, out=b)
+                z[:, lo:hi] = b[:3]
+                self.chi2_states(b, out=c2[lo:hi])
+            else:
+                ev.windows(lo, hi - 1, 1, out=z[:, lo:hi])
+                if dense_chi2:
+                    self._chi2_dense(x, lo, hi, c2[lo:hi])
             self._fill(r, z, lo, hi)
-        return r
+        if c2 is None:
+            return r
+        return dataclasses.replace(r, chi2=c2, mismatch=c2 > self.mismatch_threshold)
 
 
 def _check_finite(x):

@@ -1,0 +1,183 @@
+"""χ² of a window (issue 14 item 1) against an independent dense reference: R from
+``noise.covariance(K)``, the GLS fit and the residual form by np.linalg.solve."""
+
+import numpy as np
+import pytest
+
+from accel_rt.estimation import AR1Noise, AutocovarianceNoise, WhiteNoise, WindowEstimator
+from accel_rt.estimation.chi2 import Chi2Form, mismatch_threshold
+
+OMEGA, DELTA0 = 2 * np.pi * 5.0, 1e-3
+
+NOISES = {
+    "white": WhiteNoise(1e-6),
+    "ar1+": AR1Noise(1e-6, 0.95),
+    "ar1-": AR1Noise(1e-6, -0.6),
+    "white+ar1": WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
+    "white+ar1-": WhiteNoise(1e-6) + AR1Noise(8e-7, -0.5),
+}
+
+
+def chi2_dense(est, x):
+    """rᵀR⁻¹r with the dense R, the GLS fit solved from scratch."""
+    K = est.window
+    R = est.noise.covariance(K)
+    H = est.design.matrix()
+    RiH = np.linalg.solve(R, H)
+    z = np.linalg.solve(H.T @ RiH, RiH.T @ x)
+    r = x - H @ z
+    return float(r @ np.linalg.solve(R, r))
+
+
+def _stream(noise, n, seed, level=0.01, amp=0.02, xi=0.0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DELTA0
+    amp = amp * np.exp(-xi * OMEGA * t)  # a damped swing: what the damped basis models
+    wd = OMEGA * np.sqrt(1 - xi * xi)
+    acov = noise.autocovariance(n)
+    # exact stationary noise by a Cholesky factor of the Toeplitz covariance (small n)
+    L = np.linalg.cholesky(noise.covariance(n))
+    return level + amp * np.sin(wd * t + 0.3) + L @ rng.standard_normal(n), acov
+
+
+@pytest.mark.parametrize("name", sorted(NOISES))
+@pytest.mark.parametrize("K", [37, 300])
+def test_q1_closed_form_matches_dense(name, K):
+    noise = NOISES[name]
+    form = Chi2Form(noise, K)
+    assert form.kind == {"white": "white", "ar1+": "ar1", "ar1-": "ar1"}.get(name, "white_ar1")
+    rng = np.random.default_rng(K)
+    y = 0.02 * np.sin(0.03 * np.arange(K)) + 1e-6 * rng.standard_normal(K)
+    R = noise.covariance(K)
+    ref = float(y @ np.linalg.solve(R, y))
+    assert form.window(y) == pytest.approx(ref, rel=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(NOISES))
+def test_estimate_chi2_matches_dense(name):
+    noise = NOISES[name]
+    est = WindowEstimator(OMEGA, DELTA0, 300, noise=noise, compensation="none")
+    assert est.dof == 300 - 3
+    x, _ = _stream(noise, 300, seed=3)
+    e = est.estimate(x)
+    ref = chi2_dense(est, x)
+    assert e.chi2 == pytest.approx(ref, rel=1e-6)
+    assert 0.5 * est.dof < ref < 1.5 * est.dof  # a clean window: χ² ≈ dof
+    assert e.mismatch is False
+
+
+def test_estimate_chi2_nuisance_columns_use_all_rows():
+    """p > 3: the χ² uses the full fit (nuisance and drift columns), dof = K − p."""
+    noise = WhiteNoise(1e-6) + AR1Noise(5e-7, 0.9)
+    est = WindowEstimator(
+        OMEGA, DELTA0, 200, noise=noise, compensation="none", nuisance_hz=(13.0,), drift=True
+    )
+    assert est.dof == 200 - 6
+    x, _ = _stream(noise, 200, seed=4)
+    x = x + 3e-4 * np.sin(2 * np.pi * 13.0 * np.arange(200) * DELTA0) + 1e-3 * np.arange(200) / 200
+    assert est.estimate(x).chi2 == pytest.approx(chi2_dense(est, x), rel=1e-6)
+
+
+def test_estimate_chi2_general_noise():
+    acov = 1e-12 * np.array([1.0, 0.5, 0.2, 0.05])
+    est = WindowEstimator(OMEGA, DELTA0, 120, noise=AutocovarianceNoise(acov), compensation="none")
+    x, _ = _stream(est.noise, 120, seed=5)
+    assert est.estimate(x).chi2 == pytest.approx(chi2_dense(est, x), rel=1e-8)
+
+
+def test_mismatch_flags_a_step_and_threshold_is_the_quantile():
+    noise = WhiteNoise(1e-6)
+    est = WindowEstimator(OMEGA, DELTA0, 300, noise=noise, compensation="none")
+    from scipy.stats import chi2
+
+    assert est.mismatch_threshold == pytest.approx(chi2.isf(est.mismatch_p, 297), rel=1e-12)
+    x, _ = _stream(noise, 300, seed=6)
+    x[150:] += 10e-6  # a level step of 10 σ inside the window
+    e = est.estimate(x)
+    assert e.chi2 > est.mismatch_threshold and e.mismatch is True
+    with pytest.raises(ValueError, match="mismatch_p"):
+        mismatch_threshold(297, 0.0)
+
+
+@pytest.mark.parametrize("name", sorted(NOISES))
+@pytest.mark.parametrize(
+    "model",
+    [dict(), dict(drift=True, nuisance_hz=(13.0,)), dict(basis="damped", xi=0.01, robust=True)],
+    ids=["linear", "drift-nuisance", "damped-robust"],
+)
+def test_process_chi2_matches_dense_and_estimate(name, model):
+    noise = NOISES[name]
+    est = WindowEstimator(OMEGA, DELTA0, 200, noise=noise, compensation="refined", **model)
+    x, _ = _stream(noise, 700, seed=1, xi=model.get("xi", 0.0))
+    r = est.process(x)
+    js = range(0, 501, 50)
+    ref = np.array([chi2_dense(est, x[j : j + 200]) for j in js])
+    # Q1 − Q2 cancels the swing's energy (Q ≈ 4e10 ≈ 2e8 × χ² here): ~1e-13 of Q from
+    # the sliding sums is 1e-5 of χ²; the robust columns' ramped sums lose more (≤ 1e-4)
+    rtol = 3e-4 if model.get("robust") else 1e-5
+    np.testing.assert_allclose(r.chi2[::50], ref, rtol=rtol)
+    one = [est.estimate(x[j : j + 200]).chi2 for j in js]
+    np.testing.assert_allclose(r.chi2[::50], one, rtol=rtol)
+    assert r.mismatch.dtype == bool and not r.mismatch.any()
+    # the state rows are those of the plan without χ²
+    plain = est.process(x, chi2=False)
+    assert plain.chi2 is None
+    for f in ("alpha_h", "alpha_c", "alpha_s", "acceleration", "phase"):
+        assert np.array_equal(getattr(r, f), getattr(plain, f)), f
+
+
+@pytest.mark.parametrize("name", ["white", "ar1-", "white+ar1"])
+def test_process_chi2_pieces_backends_and_threads_do_not_change_a_bit(name, monkeypatch):
+    import accel_rt.estimation.evaluate as evaluate
+    import accel_rt.estimation.window as window
+
+    noise = NOISES[name]
+    est = WindowEstimator(OMEGA, DELTA0, 100, noise=noise, compensation="none", drift=True)
+    rng = np.random.default_rng(9)
+    n = 20000
+    x = 0.01 + 0.02 * np.sin(OMEGA * DELTA0 * np.arange(n)) + 1e-6 * rng.standard_normal(n)
+    ref = est.process(x).chi2
+    monkeypatch.setattr(window, "_PROCESS_PIECE", 777)
+    assert np.array_equal(est.process(x).chi2, ref)
+    monkeypatch.setattr(evaluate, "COMPILED_MIN", 1 << 40)  # numpy for the linear rows
+    assert np.array_equal(est.process(x).chi2, ref)
+    monkeypatch.setattr(evaluate, "COMPILED_MIN", 16)
+    monkeypatch.setattr(evaluate, "_PARALLEL_MIN", 512)
+    assert np.array_equal(est.process(x).chi2, ref)
+
+
+def test_process_general_noise_dense_on_request():
+    acov = 1e-12 * np.array([1.0, 0.5, 0.2, 0.05])
+    est = WindowEstimator(OMEGA, DELTA0, 60, noise=AutocovarianceNoise(acov), compensation="none")
+    x, _ = _stream(est.noise, 200, seed=2)
+    assert est.process(x).chi2 is None  # no sliding form: not by default
+    r = est.process(x, chi2=True)
+    ref = [chi2_dense(est, x[j : j + 60]) for j in range(141)]
+    np.testing.assert_allclose(r.chi2, ref, rtol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["white", "ar1-", "white+ar1"])
+def test_clean_data_chi2_per_dof_is_one_and_alarms_are_rare(name):
+    """On data drawn from the configured R, χ²/dof averages 1 (its law's mean) over
+    disjoint windows, and mismatch (p = 1e-4) almost never fires."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(11)
+    K, n_win = 200, 2000
+    n = K * n_win
+    noise = NOISES[name]
+    e = np.zeros(n)
+    for part in noise.components():
+        if isinstance(part, WhiteNoise):
+            e += part.sigma * rng.standard_normal(n)
+        else:  # stationary AR(1): the first sample from the stationary law
+            w = part.sigma * np.sqrt(1 - part.rho**2) * rng.standard_normal(n)
+            w[0] = part.sigma * rng.standard_normal()
+            e += lfilter([1.0], [1.0, -part.rho], w)
+    t = np.arange(n) * DELTA0
+    x = 0.01 + 0.02 * np.sin(OMEGA * t + 0.3) + e
+    est = WindowEstimator(OMEGA, DELTA0, K, noise=noise, compensation="none")
+    r = est.process(x)
+    c = r.chi2[::K] / est.dof  # disjoint windows: independent
+    assert abs(c.mean() - 1.0) < 0.01  # σ of the mean ≈ √(2/197)/√2000 = 0.0023
+    assert r.mismatch[::K].sum() <= 3  # expected 0.2
