@@ -150,7 +150,7 @@ def test_process_general_noise_dense_on_request():
     acov = 1e-12 * np.array([1.0, 0.5, 0.2, 0.05])
     est = WindowEstimator(OMEGA, DELTA0, 60, noise=AutocovarianceNoise(acov), compensation="none")
     x, _ = _stream(est.noise, 200, seed=2)
-    assert est.process(x).chi2 is None  # no sliding form: not by default
+    assert np.isnan(est.process(x).chi2).all()  # no sliding form: not by default (NaN)
     r = est.process(x, chi2=True)
     ref = [chi2_dense(est, x[j : j + 60]) for j in range(141)]
     np.testing.assert_allclose(r.chi2, ref, rtol=1e-8)

@@ -69,7 +69,7 @@ def _run(est, x, sizes, hop=1, valid=None, restart_at=None):
 
 
 def _same(a, b):
-    return [f for f in FIELDS if not np.array_equal(getattr(a, f), getattr(b, f))]
+    return [f for f in FIELDS if not np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)]
 
 
 def _partitions(n, seed):
@@ -97,8 +97,9 @@ def test_batch_invariant_and_equal_to_process(name, hop):
     for k, r in runs.items():
         assert _same(ref, r) == [], f"{k}: fields differ"
     p = est.process(x)
-    for f in FIELDS[1:-2]:
-        assert np.array_equal(getattr(ref, f), getattr(p, f)[::hop]), f"{f}: process() differs"
+    for f in [f for f in FIELDS[1:] if f not in ("missing", "fault")]:
+        a, b = getattr(ref, f), getattr(p, f)[::hop]
+        assert np.array_equal(a, b, equal_nan=True), f"{f}: process() differs"
 
 
 def test_masked_windows_batch_invariant():

@@ -585,8 +585,6 @@ class Evaluator:
         """Ẑ of window j, the newest (j + K = store.count), in Python floats: bitwise
         ``windows(j, j)[:, 0]`` (tested), at a fraction of its cost when samples arrive
         one at a time."""
-        if self.quad is not None:
-            raise NotImplementedError("one(): the one-sample path has no χ² sums; use windows()")
         if not self.sliding:
             return tuple(self.windows(j, j)[:, 0].tolist())
         store = self.store
@@ -613,7 +611,13 @@ class Evaluator:
             sc.extend_one(cs)
         else:
             self._extend_chunk(cs, need)
-        return sc.project_one(cs, j - s, j)
+        if self.quad is None:
+            return sc.project_one(cs, j - s, j)
+        if cs.qfill == need - 1:
+            sc.quad_extend_one(cs)
+        else:
+            self._quad_extend(cs, need)
+        return sc.project_rows(cs, j - s, j) + sc.quad_row(cs, j - s)
 
     def _direct(self, j0: int, j1: int, hop: int, out: np.ndarray) -> None:
         """General noise: each window's weighted sum on its own (compiled, i ascending)."""
@@ -717,12 +721,30 @@ class _Scalars:
 
     def __init__(self, ev: Evaluator) -> None:
         plan = ev.plan
-        if plan.rows != 3:
-            raise NotImplementedError(
-                f"plan.rows = {plan.rows}: the one-sample path has the 3 state rows "
-                "unrolled; extend _Scalars.project_one for extra rows"
-            )
         self.ev = ev
+        self.n_rows = R = plan.rows
+        # any number of rows (``project_rows``: the χ² plan's full fit and edge sums)
+        # per term the tables by window position (C, R): row l is one window's weights
+        self.rterms = [
+            (
+                t.source,
+                t.real,
+                t.base,
+                np.ascontiguousarray(t.TA.T),
+                None if t.real else np.ascontiguousarray(t.TB.T),
+            )
+            for t in plan.terms
+        ]
+        self.zero_rows = [0.0] * R
+        self.level_rows = plan.level.tolist()
+        self.tap_rows = plan.tap_w.T.tolist() if ev.taps else []  # per tap: R weights
+        self.edge_w = [(ed.root.wh[:R].tolist(), ed.root.wt[:R].tolist()) for ed in ev._edges]
+        q = ev.quad
+        if q is not None:
+            self.qkind = q.kind
+            self.rho = float(getattr(q, "rho", 0.0))
+            self.qr = float(getattr(q, "r", 0.0))
+        # below: the tables of ``extend_one`` and, unrolled, of ``project_one`` (3 rows)
         # per term: (source, real, base, zr, zi, TA rows, TB rows) as lists (indexing a
         # list is ~20× a numpy item() call)
         self.terms = [
@@ -828,6 +850,104 @@ class _Scalars:
                 a2 += wh[2] * head
                 a2 += wt[2] * tail
         return a0, a1, a2
+
+    def project_rows(self, cs: _Chunk, l: int, j: int) -> tuple:
+        """``project_one`` for any number of rows: the same operations, each row's in
+        the same order (a list comprehension per step: one Python loop over the rows)."""
+        ev = self.ev
+        K = ev.K
+        lk = l + K
+        P = cs.P
+        acc = self.zero_rows
+        diffs = []
+        lo = ev.plan.line_offset.item(l)
+        for k, (_, real, base, TAT, TBT) in enumerate(self.rterms):
+            a, b = P.item(k, lk), P.item(k, l)
+            dr = a.real - b.real
+            if real:
+                diffs.append((dr, None))
+                if base >= 0:
+                    dr = dr - lo * diffs[base][0]
+                acc = [v + dr * w for v, w in zip(acc, TAT[l].tolist(), strict=True)]
+            else:
+                di = a.imag - b.imag
+                diffs.append((dr, di))
+                if base >= 0:
+                    br, bi = diffs[base]
+                    dr = dr - lo * br
+                    di = di - lo * bi
+                acc = [
+                    (v + dr * wa) + di * wb
+                    for v, wa, wb in zip(acc, TAT[l].tolist(), TBT[l].tolist(), strict=True)
+                ]
+        x0 = cs.x0
+        if self.tap_rows:
+            s = cs.c * ev.C
+            xs = ev.store.span(s + l, s + l + K)
+            for tap, w in zip(ev.taps, self.tap_rows, strict=True):
+                y = xs.item(tap) - x0
+                acc = [v + wr * y for v, wr in zip(acc, w, strict=True)]
+        acc = [v + x0 * lv for v, lv in zip(acc, self.level_rows, strict=True)]
+        if ev._edges:
+            B, L = ev.B, ev.L
+            o1 = j % B
+            nb = (j // B + 1) % ev.NB
+            pj = j % L
+            pe = (j + K - 1) % L
+            for ed, (wh, wt) in zip(ev._edges, self.edge_w, strict=True):
+                t = ed.lists
+                head = ed.HB.item(pj) + t["tA"][o1] * ed.Hb.item(nb)
+                head = head + t["tB"][o1] * ed.Q.item(pe)
+                tail = t["tG"][o1] * ed.G.item(pe)
+                tail = tail + t["tC"][o1] * ed.Tb.item(nb)
+                tail = tail + t["tD"][o1] * ed.RB.item(pj)
+                acc = [(v + h * head) + u * tail for v, h, u in zip(acc, wh, wt, strict=True)]
+        return tuple(acc)
+
+    # -- χ² sums, one sample (the operations of ``Evaluator._quad_extend``) ---------------
+    def quad_extend_one(self, cs: _Chunk) -> None:
+        ev = self.ev
+        f = cs.qfill
+        s = cs.c * ev.C
+        y = ev.store.span(s + f, s + f + 1).item(0) - cs.x0
+        S = cs.S
+        if self.qkind == "ar1":
+            e = y - self.rho * cs.ylast
+            v = e * e if f else 0.0
+        else:
+            v = y * y
+        S[0, f + 1] = (S.item(0, f) + v) if f else v
+        if self.qkind == "white_ar1":
+            r = self.qr
+            if f:
+                zi = r * cs.glast
+                g = 1.0 * y + zi  # lfilter's y = b0·x + z, z = r·G_(q−1)
+                F = zi
+            else:
+                g = 1.0 * y + 0.0
+                F = 0.0
+            cs.F[f] = F
+            v = y * F
+            S[1, f + 1] = (S.item(1, f) + v) if f else v
+            cs.glast = g
+        cs.ylast = y
+        cs.qfill = f + 1
+
+    def quad_row(self, cs: _Chunk, l: int) -> tuple:
+        """The χ² rows of window l of the chunk (``Evaluator._quad_project`` for one)."""
+        K, S = self.ev.K, cs.S
+        if self.qkind == "ar1":
+            s = cs.c * self.ev.C
+            y = self.ev.store.span(s + l, s + l + 1).item(0) - cs.x0
+            return (cs.x0, S.item(0, l + K) - S.item(0, l + 1), y * y)
+        if self.qkind == "white_ar1":
+            return (
+                cs.x0,
+                S.item(0, l + K) - S.item(0, l),
+                S.item(1, l + K) - S.item(1, l),
+                cs.F.item(l),
+            )
+        return (cs.x0, S.item(0, l + K) - S.item(0, l))
 
 
 class Finisher:

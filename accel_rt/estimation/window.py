@@ -290,6 +290,23 @@ class WindowEstimator:
         return self._chi2_form
 
     @property
+    def chi2_sliding(self) -> bool:
+        """χ² by sliding sums in the one evaluator (white, AR(1), white + AR(1) noise);
+        False for general noise (a measured autocovariance: O(K²) a window, dense)."""
+        return bool(self.plan.sliding) and self.chi2_form.kind != "general"
+
+    def mismatch_threshold_for(self, dof: int) -> float:
+        """The χ²(dof) threshold at ``mismatch_p`` (a masked window: K − p − missing),
+        cached."""
+        if dof == self.dof:
+            return self.mismatch_threshold
+        cache = self.__dict__.setdefault("_thresholds", {})
+        t = cache.get(dof)
+        if t is None:
+            t = cache[dof] = mismatch_threshold(dof, self.mismatch_p)
+        return t
+
+    @property
     def chi2_plan(self) -> WeightPlan:
         """The plan ``process`` evaluates when it computes χ²: the 3 state rows (their
         floats those of ``plan``), the other p − 3 rows of the full fit, and for white +
@@ -471,8 +488,9 @@ class WindowEstimator:
         O(piece), not O(N).
 
         ``chi2``: each window's χ² and ``mismatch`` (None: for white, AR(1) and white +
-        AR(1) noise, by sliding sums in the same evaluator; True also for general noise,
-        by a dense product, O(K²) a window; False: none, the fields stay None).
+        AR(1) noise, by sliding sums in the same evaluator, NaN and False for general
+        noise, as streaming gives them; True: also for general noise, by a dense product,
+        O(K²) a window; False: none, the fields stay None).
         """
         x = np.asarray(x, dtype=float)
         if x.ndim != 1:
@@ -497,6 +515,8 @@ class WindowEstimator:
         else:
             ev = Evaluator(self.plan, store)
         c2 = np.empty(n_out) if sliding_chi2 or dense_chi2 else None
+        if c2 is None and chi2 is None:
+            c2 = np.full(n_out, np.nan)  # general noise: not computed (as streaming gives)
         # Weights and finishing piece by piece, so that each piece's states are still in
         # cache when they are finished.
         for lo in range(0, n_out, piece):

@@ -63,6 +63,7 @@ class MaskedSolver:
         if not structured and K <= 3000:
             # a general Toeplitz R: factor once here instead of once per solve
             self._factor = sla.cho_factor(est.noise.covariance(K), check_finite=False)
+        self.H = H
         A = self._solve(H)  # R⁻¹H (K, p)
         B = H.T @ A
         B = 0.5 * (B + B.T)
@@ -177,14 +178,40 @@ class MaskedSolver:
         r.alpha_0h[windows] = a0
         r.acceleration[windows] = a0 * self._est.k_alpha
 
-    def estimate_many(self, X: np.ndarray, missing: list, delta: bool = False):
+    def chi2_many(self, X: np.ndarray, missing: list, beta: np.ndarray) -> np.ndarray:
+        """χ² of masked windows X (n, K) with their fits ``beta`` (n, p): the GLS residual
+        form of the samples present, r_pᵀ·(R_pp)⁻¹·r_p (K − p − g degrees of freedom).
+
+        With r0 the residual, 0 at the missing positions M, and w = R⁻¹·r0 (one
+        structured solve), r_pᵀ(R_pp)⁻¹r_p = r0ᵀw − w_Mᵀ·((R⁻¹)_MM)⁻¹·w_M (the Schur
+        complement: R_pp⁻¹ is R⁻¹ with M eliminated). Window by window (a window's floats
+        whatever the batch); the values stored at M never enter."""
+        n = X.shape[0]
+        out = np.empty(n)
+        HT = self.H.T
+        for j in range(n):
+            r0 = X[j] - beta[j] @ HT
+            M = np.asarray(missing[j], dtype=np.intp)
+            r0[M] = 0.0
+            w = self._solve(r0)
+            q = float(r0 @ w)
+            if M.size:
+                wM = w[M]
+                q -= float(wM @ np.linalg.solve(self.rinv_block(M), wM))
+            out[j] = q
+        return out
+
+    def estimate_many(
+        self, X: np.ndarray, missing: list, delta: bool = False, chi2: bool = False
+    ):
         """Masked estimates of the windows X (n, K), each with its own missing positions.
 
         Window by window, with products of fixed shapes, so that a window's floats do not
         depend on which other windows share the call (a replay batches differently from
         the live loop). Returns (Z (n, 3), sigma (n,), ok (n,) bool — False where the
         samples present do not identify the model), and with ``delta=True`` also Δα_H (n,)
-        of each window (its masked refined compensation, NaN where not ok)."""
+        of each window (its masked refined compensation, NaN where not ok), then with
+        ``chi2=True`` each window's χ² (``chi2_many``; NaN where not ok)."""
         D, A = self.D, self.A
         n = X.shape[0]
         BF = np.empty((n, D.shape[0]))
@@ -196,11 +223,14 @@ class MaskedSolver:
         sig = np.empty(n)
         ok = np.ones(n, dtype=bool)
         dl = np.empty(n) if delta else None
+        beta = np.empty((n, D.shape[0])) if chi2 else None
         c00 = self.cov[0, 0]
         for j in range(n):
             M = np.asarray(missing[j], dtype=np.intp)
             if M.size == 0:
                 Z[j] = BF[j, :3]
+                if chi2:
+                    beta[j] = BF[j]
                 sig[j] = np.sqrt(c00)
                 if delta:
                     dl[j] = self._est.compensate(float(Z[j, 1]), float(Z[j, 2]))
@@ -215,19 +245,26 @@ class MaskedSolver:
                 ok[j] = False
                 Z[j] = np.nan
                 sig[j] = np.nan
+                if chi2:
+                    beta[j] = 0.0
                 if delta:
                     dl[j] = np.nan
                 continue
             u = (Ri[M] @ X[j] if Y is None else Y[M, j]) - AM @ BF[j]
             y = sla.cho_solve(chol, u, check_finite=False)
             Z[j] = BF[j, :3] - DM[:3] @ y
+            if chi2:
+                beta[j] = BF[j] - DM @ y
             d0 = DM[0]
             sig[j] = np.sqrt(c00 + d0 @ sla.cho_solve(chol, d0, check_finite=False))
             if delta:
                 dl[j] = self._masked_delta(Z[j], M, chol, DM)
-        if delta:
-            return Z, sig, ok, dl
-        return Z, sig, ok
+        out = (Z, sig, ok) + ((dl,) if delta else ())
+        if chi2:
+            c2 = self.chi2_many(X, missing, beta)
+            c2[~ok] = np.nan
+            out += (c2,)
+        return out
 
     def estimate(self, x: np.ndarray, missing: np.ndarray, delta: bool = False):
         """(α̂_H, α̂_C, α̂_S) and σ(α̂_H) of window x with the samples at ``missing``

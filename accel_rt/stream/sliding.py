@@ -14,6 +14,7 @@ window by window) and flagged degraded.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,7 +39,11 @@ class Estimates:
     estimate "belongs" to it); ``missing`` the number of missing samples in the window
     (0: clean; > 0: masked GLS, degraded); ``fault`` set by the pipeline where the block
     that completed the window reported a sensor fault (or the device's δ0 disagrees with
-    the configuration): the Output frame's FAULT flag.
+    the configuration): the Output frame's FAULT flag. ``chi2``: the window's GLS
+    residual form rᵀR⁻¹r (``WindowEstimator.dof`` − missing degrees of freedom; NaN where
+    not computed: general noise), ``mismatch`` where it lies beyond the χ² law's
+    ``mismatch_p`` tail — the model does not explain the window (a kick, a step, a
+    glitch, a wrong R): the Output frame's MODEL_MISMATCH flag.
     """
 
     index: np.ndarray
@@ -52,6 +57,8 @@ class Estimates:
     sigma_acceleration: np.ndarray
     missing: np.ndarray
     fault: np.ndarray
+    chi2: np.ndarray
+    mismatch: np.ndarray
 
     def __len__(self) -> int:
         return int(self.index.size)
@@ -75,6 +82,8 @@ class Estimates:
             f,
             np.empty(0, dtype=np.int64),
             np.empty(0, dtype=bool),
+            f,
+            np.empty(0, dtype=bool),
         )
 
     @classmethod
@@ -94,6 +103,8 @@ _ZERO1 = np.zeros(1, dtype=np.int64)
 _ZERO1.setflags(write=False)
 _FALSE1 = np.zeros(1, dtype=bool)
 _FALSE1.setflags(write=False)
+_TRUE1 = np.ones(1, dtype=bool)
+_TRUE1.setflags(write=False)
 
 
 class SlidingEstimator:
@@ -101,7 +112,10 @@ class SlidingEstimator:
 
     ``hop``: emit the windows whose position since the last restart is a multiple of
     hop (window 0 ends at the K-th sample). ``capacity`` of the ring buffer (≥ 2K).
-    ``restart()`` empties the window (warm-up until K samples again).
+    ``restart()`` empties the window (warm-up until K samples again). ``chi2``: each
+    window's χ² and mismatch (white, AR(1) and white + AR(1) noise: sliding sums in the
+    one evaluator, the floats of ``WindowEstimator.process``; general noise: NaN, not
+    flagged). ``inflate_sigma``: a mismatched window's σ times √(χ²/dof).
 
     Examples
     --------
@@ -124,6 +138,8 @@ class SlidingEstimator:
         hop: int = 1,
         capacity: int | None = None,
         masked: MaskedSolver | None = None,
+        chi2: bool = True,
+        inflate_sigma: bool = False,
     ) -> None:
         if hop < 1:
             raise ValueError(f"hop = {hop}: must be ≥ 1")
@@ -135,7 +151,16 @@ class SlidingEstimator:
         if cap < 2 * K:
             raise ValueError(f"capacity = {cap}: must be ≥ 2K = {2 * K}")
         self.ring = RingBuffer(cap)
-        self.evaluator = Evaluator(est.plan, self.ring)
+        self.chi2 = bool(chi2) and est.chi2_sliding
+        self.inflate_sigma = bool(inflate_sigma)
+        if self.chi2:
+            self.evaluator = Evaluator(est.chi2_plan, self.ring, quad=est.chi2_form)
+        else:
+            self.evaluator = Evaluator(est.plan, self.ring)
+        self._rows1 = np.empty((self.evaluator.rows, 1))  # one window's rows, preallocated
+        self._chi2_1 = np.empty(1)
+        self._threshold = est.mismatch_threshold
+        self._dof = est.dof
         self._D = est.weights
         self._sigma = est.sigma_alpha_h
         self._masked = masked
@@ -143,6 +168,7 @@ class SlidingEstimator:
         self.windows = 0  # windows computed since construction (emitted ones)
         self.masked_windows = 0
         self.unidentifiable = 0  # windows whose samples present could not be fitted
+        self.mismatched = 0  # windows flagged as a model mismatch (emitted ones)
         self._last_bad = -1  # ring position (since restart) of the newest missing sample
         self._sigma_acc = abs(est.k_alpha) * self._sigma
 
@@ -199,11 +225,24 @@ class SlidingEstimator:
         """Estimate of one clean window: the evaluator's arithmetic for window j, then the
         estimator's float finishing (``WindowEstimator.finish`` on floats: the same
         operations as on arrays, without numpy call overhead)."""
-        h, c, s = self.evaluator.one(j)
+        if self.chi2:
+            rows = self.evaluator.one(j)  # the states, the full fit, the χ² sums
+            h, c, s = rows[0], rows[1], rows[2]
+            self._rows1[:, 0] = rows
+            q = float(self.est.chi2_states(self._rows1, out=self._chi2_1)[0])
+            bad = q > self._threshold
+        else:
+            h, c, s = self.evaluator.one(j)
+            q, bad = math.nan, False
         r = self.est.finish(h, c, s)
         self.windows += 1
+        sig = self._sigma_acc
+        if bad:
+            self.mismatched += 1
+            if self.inflate_sigma:
+                sig = sig * math.sqrt(q / self._dof)
         vals = np.array(
-            (h, c, s, r.amplitude, r.delta_alpha_h, r.alpha_0h, r.acceleration, self._sigma_acc)
+            (h, c, s, r.amplitude, r.delta_alpha_h, r.alpha_0h, r.acceleration, sig, q)
         )
         return Estimates(
             np.array((index,), dtype=np.int64),
@@ -217,6 +256,8 @@ class SlidingEstimator:
             vals[7:8],
             _ZERO1,
             _FALSE1,
+            vals[8:9],
+            _TRUE1 if bad else _FALSE1,
         )
 
     def push(self, first_index: int, values, valid=True) -> Estimates:
@@ -263,7 +304,12 @@ class SlidingEstimator:
         else:
             bad = np.concatenate(([0], np.cumsum(~ok)))
             missing = (bad[sel + K] - bad[sel]).astype(np.int64)
-        z = self.evaluator.windows(j0, j_hi, hop)  # (3, n)
+        z = self.evaluator.windows(j0, j_hi, hop)  # (rows, n): the states first
+        if self.chi2:
+            chi2 = self.est.chi2_states(z)
+            z = z[:3]
+        else:
+            chi2 = np.full(n, np.nan)
         sigma_acc = abs(self.est.k_alpha)
         deg = np.flatnonzero(missing) if missing.any() else ()
         keep = None
@@ -281,7 +327,12 @@ class SlidingEstimator:
                 lo = np.searchsorted(bad_pos, starts)
                 hi = np.searchsorted(bad_pos, starts + K)
                 masks = [bad_pos[a:b] - s0 for a, b, s0 in zip(lo, hi, starts, strict=True)]
-                Z, sg, good, delta[ks] = solver.estimate_many(X, masks, delta=True)
+                if self.chi2:
+                    Z, sg, good, delta[ks], chi2[ks] = solver.estimate_many(
+                        X, masks, delta=True, chi2=True
+                    )
+                else:
+                    Z, sg, good, delta[ks] = solver.estimate_many(X, masks, delta=True)
                 z[:, ks] = Z.T
                 sigma[ks] = sg
                 if not good.all():
@@ -291,6 +342,17 @@ class SlidingEstimator:
             sigma *= sigma_acc
         else:
             sigma = np.full(n, sigma_acc * self._sigma)
+        if self.chi2:
+            limit = np.full(n, self._threshold)
+            for k in deg:  # a masked window: K − p − missing degrees of freedom
+                limit[k] = self.est.mismatch_threshold_for(self._dof - int(missing[k]))
+            mismatch = chi2 > limit
+            m = int(np.count_nonzero(mismatch))
+            if m and self.inflate_sigma:
+                dof = self._dof - missing[mismatch]
+                sigma[mismatch] *= np.sqrt(chi2[mismatch] / dof)
+        else:
+            mismatch = np.zeros(n, dtype=bool)
         r = self.est.finish_states(z)  # elementwise: each window's floats whatever the batch
         if len(deg):
             self.masked_solver.set_compensation(r, deg, delta[deg])
@@ -308,7 +370,11 @@ class SlidingEstimator:
             sigma_acceleration=sigma,
             missing=missing,
             fault=np.zeros(n, dtype=bool),
+            chi2=chi2,
+            mismatch=mismatch,
         )
         if keep is not None and not keep.all():
             out = Estimates(*(getattr(out, f)[keep] for f in Estimates.__dataclass_fields__))
+        if self.chi2:
+            self.mismatched += int(np.count_nonzero(out.mismatch))
         return out
