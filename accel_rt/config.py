@@ -27,6 +27,8 @@ instrument) applies. A file only needs the keys it changes::
     robust = true             # absorb first-order errors in ω and ξ (≈0.7 % more noise)
     hop = 1                   # emit every hop-th window
     max_gap = 50              # gaps up to this many samples are masked, longer restart
+    mismatch_p = 1e-4         # χ² tail probability beyond which a window is MODEL_MISMATCH
+    inflate_sigma = false     # true: σ of a mismatched window × √(χ²/dof)
 
     [protocol]
     can_base_id = 0x100
@@ -115,6 +117,8 @@ class Estimator:
     robust: bool = True
     hop: int = 1
     max_gap: int = 50
+    mismatch_p: float = 1e-4
+    inflate_sigma: bool = False
 
 
 @dataclass(frozen=True)
@@ -155,6 +159,8 @@ class Config:
             nuisance_hz=e.nuisance_hz,
             drift=e.drift,
             robust=e.robust,
+            mismatch_p=e.mismatch_p,
+            inflate_sigma=e.inflate_sigma,
         )
         kwargs.update(overrides)
         return WindowEstimator(**kwargs)
@@ -373,6 +379,12 @@ def _validate(cfg: Config) -> Config:
             "estimator.max_gap",
             e.max_gap,
             f"must be in [0, {MAX_GAP}] samples",
+        ),
+        (
+            0.0 < e.mismatch_p < 0.5,
+            "estimator.mismatch_p",
+            e.mismatch_p,
+            "a tail probability must lie in (0, 0.5), e.g. 1e-4",
         ),
         (
             0 <= p.can_base_id < (1 << (29 if p.can_extended_id else 11)) - 0x10,

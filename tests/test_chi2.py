@@ -181,3 +181,84 @@ def test_clean_data_chi2_per_dof_is_one_and_alarms_are_rare(name):
     c = r.chi2[::K] / est.dof  # disjoint windows: independent
     assert abs(c.mean() - 1.0) < 0.01  # σ of the mean ≈ √(2/197)/√2000 = 0.0023
     assert r.mismatch[::K].sum() <= 3  # expected 0.2
+
+
+# -- streaming: the one evaluator's χ², masked windows ------------------------------------
+def _push_mixed(s, x, valid, seed):
+    """Feed x in reads of mixed sizes (many single samples: the one-sample path)."""
+    from accel_rt.stream.sliding import Estimates
+
+    rng = np.random.default_rng(seed)
+    parts, i = [], 0
+    while i < x.size:
+        n = 1 if rng.random() < 0.5 else int(rng.integers(2, 400))
+        v = valid[i : i + n]
+        if n == 1 and v.all():
+            parts.append(s.push_one(i, float(x[i])))
+        else:
+            parts.append(s.push(i, x[i : i + n], v))
+        i += n
+    return Estimates.concat(parts)
+
+
+@pytest.mark.parametrize("name", ["white", "ar1+", "white+ar1"])
+def test_streaming_chi2_is_process_bit_for_bit_and_masked_windows_use_the_samples_present(name):
+    from accel_rt.stream.sliding import SlidingEstimator
+
+    noise = NOISES[name]
+    K = 120
+    est = WindowEstimator(
+        OMEGA, DELTA0, K, noise=noise, compensation="refined", basis="damped", xi=0.01
+    )
+    x, _ = _stream(noise, 900, seed=5, xi=0.01)
+    clean = _push_mixed(SlidingEstimator(est), x, np.ones(x.size, bool), seed=1)
+    p = est.process(x)
+    assert np.array_equal(clean.chi2, p.chi2) and np.array_equal(clean.mismatch, p.mismatch)
+    # a gap of 6 samples: the windows holding it are fitted on the samples present,
+    # with K − p − 6 degrees of freedom (dense reference on the present samples)
+    valid = np.ones(x.size, bool)
+    valid[500:506] = False
+    xs = x.copy()
+    xs[500:506] = 123.0  # whatever is stored there must not enter
+    r = _push_mixed(SlidingEstimator(est), xs, valid, seed=2)
+    deg = np.flatnonzero(r.missing)
+    assert deg.size == K + 5
+    R = noise.covariance(K)
+    H = est.design.matrix()
+    for k in deg[:: max(1, deg.size // 12)]:
+        j = int(r.index[k]) - K + 1
+        keep = valid[j : j + K]
+        Rp, Hp, xp = R[np.ix_(keep, keep)], H[keep], x[j : j + K][keep]
+        RiH = np.linalg.solve(Rp, Hp)
+        z = np.linalg.solve(Hp.T @ RiH, RiH.T @ xp)
+        res = xp - Hp @ z
+        ref = float(res @ np.linalg.solve(Rp, res))
+        assert r.chi2[k] == pytest.approx(ref, rel=1e-7, abs=1e-6)
+        dof = est.dof - int(r.missing[k])
+        assert r.mismatch[k] == (r.chi2[k] > mismatch_threshold(dof, est.mismatch_p))
+    # the clean windows are those of the clean run, to the rounding of the chunk's prefix
+    # sums (Q1 − Q2 carries the swing's energy A²K/σ²: here ≈ 1e7 against χ² ≈ 100;
+    # the gap's stored zeros round differently in the sums of the windows after it)
+    ok = r.missing == 0
+    m = np.isin(clean.index, r.index[ok])
+    assert np.allclose(r.chi2[ok], clean.chi2[m], rtol=1e-6, atol=0)
+    assert np.array_equal(r.mismatch[ok], clean.mismatch[m])
+
+
+def test_streaming_flags_a_kick_and_inflates_sigma_on_request():
+    from accel_rt.stream.sliding import SlidingEstimator
+
+    noise = WhiteNoise(1e-6)
+    K = 200
+    est = WindowEstimator(OMEGA, DELTA0, K, noise=noise, compensation="none")
+    x, _ = _stream(noise, 1200, seed=7)
+    x[700:] += 20e-6  # a level step of 20 σ at sample 700
+    plain = SlidingEstimator(est).push(0, x)
+    inflated = SlidingEstimator(est, inflate_sigma=True).push(0, x)
+    hit = (plain.index >= 700) & (plain.index - K + 1 < 700)  # windows holding the step
+    assert plain.mismatch[hit].mean() > 0.99
+    assert plain.mismatch[~hit].sum() <= 1
+    m = plain.mismatch
+    expect = plain.sigma_acceleration[m] * np.sqrt(plain.chi2[m] / est.dof)
+    assert np.allclose(inflated.sigma_acceleration[m], expect, rtol=1e-15)
+    assert np.array_equal(inflated.sigma_acceleration[~m], plain.sigma_acceleration[~m])

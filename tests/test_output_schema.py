@@ -148,7 +148,7 @@ def test_replay_csv_text_without_pyarrow(tmp_path, monkeypatch):
     row = a.splitlines()[1].split(",")
     c = r.columns
     want = [str(int(c["sample_index"][0]))] + [
-        repr(float(c[k][0])) if k not in ("flags", "missing") else str(int(c[k][0]))
+        repr(float(c[k][0])) if k not in ("flags", "missing", "mismatch") else str(int(c[k][0]))
         for k in COLUMNS[1:]
     ]
     assert row == want

@@ -457,6 +457,7 @@ def _print_summary(d: dict) -> None:
         "restarts",
         "windows",
         "windows_degraded",
+        "windows_mismatch",
         "outputs",
         "reconnects",
         "publish_errors",

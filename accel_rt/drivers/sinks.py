@@ -166,8 +166,10 @@ COLUMNS = (
     "flags",
     "missing",
     "delta_alpha_h",
+    "chi2",
+    "mismatch",
 )
-_INT_COLS = frozenset(("sample_index", "flags", "missing"))
+_INT_COLS = frozenset(("sample_index", "flags", "missing", "mismatch"))
 _NONFINITE = frozenset(("nan", "inf", "-inf"))
 
 
@@ -187,6 +189,8 @@ def output_columns(est, flags, t) -> dict:
         "flags": flags,
         "missing": est.missing,
         "delta_alpha_h": est.delta_alpha_h,
+        "chi2": est.chi2,
+        "mismatch": est.mismatch,
     }
 
 
@@ -599,7 +603,8 @@ def format_status(state, info: dict, last_acc: float | None) -> str:
         f"{HealthState(state).name:<10} a={acc}  in={rate_s} jitter={jit_s}  "
         f"gaps={info.get('gaps', 0)} lost={info.get('samples_lost', 0)} "
         f"dup={info.get('duplicates', 0)} crc={info.get('crc_failures', 0)} "
-        f"restarts={info.get('restarts', 0)} out={info.get('outputs', 0)}"
+        f"restarts={info.get('restarts', 0)} mismatch={info.get('windows_mismatch', 0)} "
+        f"out={info.get('outputs', 0)}"
         + (f" behind={info['samples_behind']}" if info.get("samples_behind") else "")
         + (f"  STALL: {info['stall']}" if info.get("stall") else "")
         + (

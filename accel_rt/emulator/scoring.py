@@ -184,6 +184,7 @@ _SHOWN = (
     "restarts",
     "windows",
     "windows_degraded",
+    "windows_mismatch",
     "outputs",
     "outputs_clamped",
     "unsupported_version",

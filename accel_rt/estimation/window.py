@@ -94,6 +94,9 @@ class WindowEstimator:
     mismatch_p : float
         Tail probability of the χ²(K − p) law beyond which a window's ``mismatch`` is
         True (default ``chi2.MISMATCH_P`` = 1e-4: ≤ 0.01 % false alarms on clean data).
+    inflate_sigma : bool
+        σ of a mismatched window times √(χ²/dof) (``process`` and streaming alike);
+        default False: σ stays the Cramér–Rao bound and the flag says it does not hold.
 
     Returns
     -------
@@ -139,6 +142,7 @@ class WindowEstimator:
         max_amplitude: float = float(np.deg2rad(2.5)),
         refined_tolerance: float = 1e-11,
         mismatch_p: float = MISMATCH_P,
+        inflate_sigma: bool = False,
     ):
         _check_positive("omega", omega)
         _check_positive("delta0", delta0)
@@ -221,6 +225,7 @@ class WindowEstimator:
         self._HT = np.ascontiguousarray(H.T)  # Hᵀ rows: H·ẑ as one contiguous product
         self.dof = self.window - H.shape[1]
         self.mismatch_p = float(mismatch_p)
+        self.inflate_sigma = bool(inflate_sigma)
         self.mismatch_threshold = mismatch_threshold(self.dof, self.mismatch_p)
         self._chi2_form = None
         self._cov = cov_full[:3, :3].copy()
@@ -534,7 +539,15 @@ class WindowEstimator:
             self._fill(r, z, lo, hi)
         if c2 is None:
             return r
-        return dataclasses.replace(r, chi2=c2, mismatch=c2 > self.mismatch_threshold)
+        mismatch = c2 > self.mismatch_threshold
+        if self.inflate_sigma and mismatch.any():
+            sa = np.broadcast_to(r.sigma_alpha_h, c2.shape).copy()
+            sc = np.broadcast_to(r.sigma_acceleration, c2.shape).copy()
+            f = np.sqrt(c2[mismatch] / self.dof)
+            sa[mismatch] *= f
+            sc[mismatch] *= f
+            r = dataclasses.replace(r, sigma_alpha_h=sa, sigma_acceleration=sc)
+        return dataclasses.replace(r, chi2=c2, mismatch=mismatch)
 
 
 def _check_finite(x):

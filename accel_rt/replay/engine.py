@@ -532,6 +532,8 @@ def _columns(parts) -> dict:
             flags=flags,
             missing=est.missing,
             delta_alpha_h=est.delta_alpha_h,
+            chi2=est.chi2,
+            mismatch=est.mismatch,
         ),
         (est.alpha_s, est.alpha_c),
     )
@@ -719,6 +721,7 @@ def _summary(
             "tracking": int(np.count_nonzero(f & _TRACKING)),
             "gap_degraded": int(np.count_nonzero(f & _DEGRADED)),
             "fault": int(np.count_nonzero(f & _FAULT)),
+            "mismatch": int(np.count_nonzero(cols["mismatch"])),
         }
     arrays = inp.timing_arrays()
     d["timing"] = timing.stats(pipe.delta0, arrays)

@@ -138,7 +138,8 @@ def format_summary(s: dict) -> str:
             f"range [{_fmt(a['min'])}, {_fmt(a['max'])}], median σ "
             f"{_fmt(a['sigma_median'])}, median amplitude "
             f"{_fmt(a['amplitude_median'])} rad; flags: tracking {f['tracking']}, "
-            f"degraded {f['gap_degraded']}, fault {f['fault']}"
+            f"degraded {f['gap_degraded']}, fault {f['fault']}, model mismatch "
+            f"{f.get('mismatch', 0)}"
         )
     elif s["pipeline"]["samples_used"]:
         lines.append(

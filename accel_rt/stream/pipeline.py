@@ -113,6 +113,7 @@ class PipelineStats:
     windows: int = 0  # estimates produced
     windows_degraded: int = 0  # estimates with masked samples
     windows_skipped: int = 0  # windows whose samples present did not identify the model
+    windows_mismatch: int = 0  # estimates whose χ² the model does not explain (MODEL_MISMATCH)
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -411,6 +412,8 @@ class Pipeline:
                     st.windows += 1
                     if r.missing[0]:
                         st.windows_degraded += 1
+                    if r.mismatch[0]:
+                        st.windows_mismatch += 1
                     out.append(r)
                 return
         if self.require_info and self.info is None:
@@ -556,6 +559,7 @@ class Pipeline:
                 r.fault = np.ones(len(r), dtype=bool)
             self.stats.windows += len(r)
             self.stats.windows_degraded += int(np.count_nonzero(r.missing))
+            self.stats.windows_mismatch += int(np.count_nonzero(r.mismatch))
             out.append(r)
 
     def _restart(self, reason: RestartReason, out) -> None:

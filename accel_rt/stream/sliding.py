@@ -115,7 +115,8 @@ class SlidingEstimator:
     ``restart()`` empties the window (warm-up until K samples again). ``chi2``: each
     window's χ² and mismatch (white, AR(1) and white + AR(1) noise: sliding sums in the
     one evaluator, the floats of ``WindowEstimator.process``; general noise: NaN, not
-    flagged). ``inflate_sigma``: a mismatched window's σ times √(χ²/dof).
+    flagged). ``inflate_sigma``: a mismatched window's σ times √(χ²/dof) (default: the
+    estimator's ``inflate_sigma``, as ``process`` does).
 
     Examples
     --------
@@ -139,7 +140,7 @@ class SlidingEstimator:
         capacity: int | None = None,
         masked: MaskedSolver | None = None,
         chi2: bool = True,
-        inflate_sigma: bool = False,
+        inflate_sigma: bool | None = None,
     ) -> None:
         if hop < 1:
             raise ValueError(f"hop = {hop}: must be ≥ 1")
@@ -152,7 +153,7 @@ class SlidingEstimator:
             raise ValueError(f"capacity = {cap}: must be ≥ 2K = {2 * K}")
         self.ring = RingBuffer(cap)
         self.chi2 = bool(chi2) and est.chi2_sliding
-        self.inflate_sigma = bool(inflate_sigma)
+        self.inflate_sigma = est.inflate_sigma if inflate_sigma is None else bool(inflate_sigma)
         if self.chi2:
             self.evaluator = Evaluator(est.chi2_plan, self.ring, quad=est.chi2_form)
         else:
