@@ -42,6 +42,9 @@ def test_toml_round_trip(tmp_path):
         ({"estimator": {"compensation": "magic"}}, "estimator.compensation = 'magic'"),
         ({"estimator": {"window": "2000"}}, "estimator.window = '2000': must be an integer"),
         ({"noise": {"sigma_white": 0.0, "sigma_ar1": 0.0}}, "zero variance"),
+        ({"estimator": {"mismatch_p": 0.0}}, "estimator.mismatch_p = 0.0: a tail probability"),
+        ({"estimator": {"mismatch_p": 0.7}}, "estimator.mismatch_p = 0.7: a tail probability"),
+        ({"estimator": {"inflate_sigma": 1}}, "estimator.inflate_sigma = 1"),
     ],
 )
 def test_bad_values_name_the_key_the_value_and_the_reason(doc, message):
@@ -68,3 +71,12 @@ def test_a_zero_sample_interval_is_refused_in_words(tmp_path):
     path.write_text("[instrument]\ndelta0 = 0\n[estimator]\nnuisance_hz = [50.0]\n")
     with pytest.raises(ValueError, match=r"instrument\.delta0 = 0"):
         load_config(path)
+
+
+def test_mismatch_keys_reach_the_estimator():
+    from scipy.stats import chi2
+
+    cfg = from_dict({"estimator": {"window": 400, "mismatch_p": 1e-3, "inflate_sigma": True}})
+    est = cfg.build_estimator()
+    assert est.mismatch_p == 1e-3 and est.inflate_sigma is True
+    assert est.mismatch_threshold == pytest.approx(chi2.isf(1e-3, est.dof), rel=1e-12)
