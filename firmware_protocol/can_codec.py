@@ -9,7 +9,9 @@ Every CAN message is little-endian (DBC "Intel") and starts with the E2E header:
 
 Identifiers are ``base_id + offset``. Logical frames that do not fit 8 bytes (DeviceInfo,
 Output, Health) are split over several classic messages sent back to back in offset
-order with the same counter; the decoder reassembles them. Samples go one per classic
+order with the same counter; the decoder reassembles them (in any order: it groups the
+parts by counter). Health has an optional third part (since 1.1), ART_HealthModel, that
+ART_HealthSamples announces with its ModelPart bit. Samples go one per classic
 message or 1..CAN_FD_SAMPLES per 64-byte FD message. An Output acceleration outside
 int48 is sent saturated, with the Fault flag set. The table ``CAN_MESSAGES`` is the single
 source of the layouts: the codec, the DBC file and SPEC.md's tables come from it.
@@ -35,9 +37,12 @@ from .frames import (
     DeviceInfo,
     Frame,
     Health,
+    HealthState,
     Output,
     OutputFlags,
     Request,
+    RequestCommand,
+    SampleFormat,
     SampleBlock,
 )
 
@@ -50,6 +55,7 @@ __all__ = [
     "CanLayout",
     "CanFrame",
     "BOOT_BIT",
+    "MODEL_PART_BIT",
     "CanEncoder",
     "CanDecoder",
     "encode_can",
@@ -63,7 +69,8 @@ DEFAULT_BASE_ID = 0x100
 
 @dataclass(frozen=True, slots=True)
 class CanSignal:
-    """One DBC signal: Intel bit position, width, raw type, scale and unit."""
+    """One DBC signal: Intel bit position, width, raw type, scale and unit; ``choices``:
+    the value table of an enum or flag signal ((raw value, name) pairs; the DBC's VAL_)."""
 
     name: str
     start: int
@@ -73,6 +80,7 @@ class CanSignal:
     scale: float = 1
     unit: str = ""
     comment: str = ""
+    choices: tuple[tuple[int, str], ...] = ()
 
     @property
     def mask(self) -> int:
@@ -99,10 +107,22 @@ _E2E = (
     CanSignal("E2E_CRC", 0, 8, comment="CRC-8/AUTOSAR over DataID (id offset) and bytes 1..len-1"),
     CanSignal("E2E_Counter", 8, 4, comment="+1 mod 16 per logical frame"),
 )
+
+
+def _flag(name: str, start: int, clear: str, set_: str, comment: str = "") -> CanSignal:
+    """A one-bit flag with its value table (0 = ``clear``, 1 = ``set_``)."""
+    return CanSignal(name, start, 1, comment=comment, choices=((0, clear), (1, set_)))
+
+
+def _enum(cls: type) -> tuple[tuple[int, str], ...]:
+    """The value table of a protocol enum: its members by value."""
+    return tuple((int(m), m.name) for m in cls)
+
+
 _STATUS = (
-    CanSignal("Valid", 12, 1, comment="samples are valid"),
-    CanSignal("Saturated", 13, 1, comment="sensor saturated"),
-    CanSignal("SensorFault", 14, 1, comment="sensor fault"),
+    _flag("Valid", 12, "Invalid", "Valid", "samples are valid"),
+    _flag("Saturated", 13, "InRange", "Saturated", "sensor saturated"),
+    _flag("SensorFault", 14, "Ok", "SensorFault", "sensor fault"),
     CanSignal("FirstSampleIndex", 16, 16, comment="low 16 bits of the first sample's index"),
 )
 
@@ -128,8 +148,10 @@ SAMPLES_FD = CanMessageSpec(
 OUTPUT_ACCEL = CanMessageSpec(
     "ART_OutputAccel", 0x02, 8, False, "HOST",
     _E2E + (
-        CanSignal("WarmingUp", 12, 1), CanSignal("Tracking", 13, 1),
-        CanSignal("GapDegraded", 14, 1), CanSignal("Fault", 15, 1),
+        _flag("WarmingUp", 12, "WindowFull", "WarmingUp"),
+        _flag("Tracking", 13, "NotTracking", "Tracking"),
+        _flag("GapDegraded", 14, "NoGap", "GapDegraded"),
+        _flag("Fault", 15, "Ok", "Fault"),
         CanSignal("Acceleration", 16, 48, signed=True, scale=1e-9, unit="m/s^2"),
     ),
     "Compensated output, part 1 of 3.",
@@ -137,6 +159,8 @@ OUTPUT_ACCEL = CanMessageSpec(
 OUTPUT_QUALITY = CanMessageSpec(
     "ART_OutputQuality", 0x03, 8, False, "HOST",
     _E2E + (
+        _flag("ModelMismatch", 12, "Consistent", "ModelMismatch",
+              "window chi-square beyond the configured tail probability: sigma not trustworthy"),
         CanSignal("Sigma", 16, 32, is_float=True, unit="m/s^2", comment="1-sigma uncertainty"),
         CanSignal("OutputSequence", 48, 16, comment="low 16 bits of the output counter"),
     ),
@@ -153,8 +177,8 @@ OUTPUT_SWING = CanMessageSpec(
 INFO_IDENTITY = CanMessageSpec(
     "ART_InfoIdentity", 0x05, 8, False, "SENSOR",
     _E2E + (
-        CanSignal("Boot", 12, 1, comment="first DeviceInfo since reset"),
-        CanSignal("Reply", 13, 1, comment="answer to a Request"),
+        _flag("Boot", 12, "Running", "Boot", "first DeviceInfo since reset"),
+        _flag("Reply", 13, "Periodic", "Reply", "answer to a Request"),
         CanSignal("ProtocolMajor", 16, 8), CanSignal("ProtocolMinor", 24, 8),
         CanSignal("DeviceSerial", 32, 32),
     ),
@@ -163,7 +187,7 @@ INFO_IDENTITY = CanMessageSpec(
 INFO_TIMING = CanMessageSpec(
     "ART_InfoTiming", 0x06, 8, False, "SENSOR",
     _E2E + (
-        CanSignal("SampleFormat", 12, 4),
+        CanSignal("SampleFormat", 12, 4, choices=_enum(SampleFormat)),
         CanSignal("SampleInterval", 16, 32, unit="ns", comment="delta_0"),
         CanSignal("NextSampleIndex", 48, 16, comment="low 16 bits"),
     ),
@@ -177,7 +201,7 @@ INFO_SCALE = CanMessageSpec(
 HEALTH_LINK = CanMessageSpec(
     "ART_HealthLink", 0x08, 8, False, "HOST",
     _E2E + (
-        CanSignal("State", 12, 4, comment="HealthState"),
+        CanSignal("State", 12, 4, comment="HealthState", choices=_enum(HealthState)),
         CanSignal("FramesOk", 16, 16), CanSignal("CrcFailures", 32, 16),
         CanSignal("Resyncs", 48, 16),
     ),
@@ -186,14 +210,25 @@ HEALTH_LINK = CanMessageSpec(
 HEALTH_SAMPLES = CanMessageSpec(
     "ART_HealthSamples", 0x09, 8, False, "HOST",
     _E2E + (
+        _flag("ModelPart", 12, "Absent", "Follows",
+              "1: ART_HealthModel with this counter completes the Health (since 1.1)"),
         CanSignal("Gaps", 16, 16), CanSignal("SamplesLost", 32, 16),
         CanSignal("Duplicates", 48, 8), CanSignal("Resets", 56, 8),
     ),
-    "Health, part 2 of 2 (counters mod 2^16, duplicates and resets mod 2^8).",
+    "Health, part 2 (counters mod 2^16, duplicates and resets mod 2^8).",
+)  # fmt: skip
+HEALTH_MODEL = CanMessageSpec(
+    "ART_HealthModel", 0x0B, 8, False, "HOST",
+    _E2E + (
+        CanSignal("WindowsMismatch", 16, 32,
+                  comment="estimates sent with ModelMismatch, mod 2^32"),
+    ),
+    "Health, optional part 3 (since 1.1), announced by ART_HealthSamples.ModelPart.",
 )  # fmt: skip
 REQUEST = CanMessageSpec(
     "ART_Request", 0x0A, 8, False, "HOST",
-    _E2E + (CanSignal("Command", 16, 8, comment="1 = send device info"),),
+    _E2E + (CanSignal("Command", 16, 8, comment="1 = send device info",
+                      choices=_enum(RequestCommand)),),
     "Host request to the device.",
 )  # fmt: skip
 
@@ -201,6 +236,7 @@ REQUEST = CanMessageSpec(
 CAN_MESSAGES: tuple[CanMessageSpec, ...] = (
     SAMPLES, SAMPLES_FD, OUTPUT_ACCEL, OUTPUT_QUALITY, OUTPUT_SWING,
     INFO_IDENTITY, INFO_TIMING, INFO_SCALE, HEALTH_LINK, HEALTH_SAMPLES, REQUEST,
+    HEALTH_MODEL,
 )  # fmt: skip
 _BY_OFFSET = {m.offset: m for m in CAN_MESSAGES}
 #: Offsets 0x00-0x0F are reserved for this protocol.
@@ -216,10 +252,26 @@ ACCEL_MIN, ACCEL_MAX = -(2**47), 2**47 - 1
 _GROUPS = {
     OUTPUT_ACCEL.offset: (OUTPUT_ACCEL, OUTPUT_QUALITY, OUTPUT_SWING),
     INFO_IDENTITY.offset: (INFO_IDENTITY, INFO_TIMING, INFO_SCALE),
-    HEALTH_LINK.offset: (HEALTH_LINK, HEALTH_SAMPLES),
+    HEALTH_LINK.offset: (HEALTH_LINK, HEALTH_SAMPLES, HEALTH_MODEL),
     REQUEST.offset: (REQUEST,),
 }
 _GROUP_OF = {spec.offset: key for key, parts in _GROUPS.items() for spec in parts}
+#: Bit of ART_HealthSamples' byte 1 that announces the ART_HealthModel part.
+MODEL_PART_BIT = 1 << (HEALTH_SAMPLES.signal("ModelPart").start - 8)
+
+
+def _complete(key: int, got: dict[int, dict[str, Any]]) -> bool:
+    """Whether the parts ``got`` (by offset) make a whole frame: all of them, except that a
+    Health needs its ART_HealthModel part only when ART_HealthSamples announces it (a 1.0
+    sender has no such part; a 1.1 receiver cannot know before ModelPart arrives)."""
+    if key == HEALTH_LINK.offset:
+        samples = got.get(HEALTH_SAMPLES.offset)
+        return (
+            HEALTH_LINK.offset in got
+            and samples is not None
+            and (not samples["ModelPart"] or HEALTH_MODEL.offset in got)
+        )
+    return len(got) == len(_GROUPS[key])
 
 _F32 = struct.Struct("<f")
 _U32 = struct.Struct("<I")
@@ -344,7 +396,8 @@ def _frame_parts(frame: Frame) -> list[tuple[CanMessageSpec, dict[str, Any]]]:
                 "WarmingUp": f & 1, "Tracking": f >> 1 & 1, "GapDegraded": f >> 2 & 1,
                 "Fault": f >> 3 & 1, "Acceleration": accel,
             }),
-            (OUTPUT_QUALITY, {"Sigma": frame.sigma, "OutputSequence": frame.sequence & 0xFFFF}),
+            (OUTPUT_QUALITY, {"ModelMismatch": f >> 4 & 1, "Sigma": frame.sigma,
+                              "OutputSequence": frame.sequence & 0xFFFF}),
             (OUTPUT_SWING, {"Amplitude": frame.amplitude,
                             "SampleIndex": frame.sample_index & 0xFFFF}),
         ]  # fmt: skip
@@ -364,16 +417,21 @@ def _frame_parts(frame: Frame) -> list[tuple[CanMessageSpec, dict[str, Any]]]:
             (INFO_SCALE, {"AngleLsb": frame.angle_lsb_frad}),
         ]  # fmt: skip
     if type(frame) is Health:
-        return [
+        model = frame.windows_mismatch is not None
+        parts = [
             (HEALTH_LINK, {
                 "State": frame.state, "FramesOk": frame.frames_ok & 0xFFFF,
                 "CrcFailures": frame.crc_failures & 0xFFFF, "Resyncs": frame.resyncs & 0xFFFF,
             }),
             (HEALTH_SAMPLES, {
+                "ModelPart": int(model),
                 "Gaps": frame.gaps & 0xFFFF, "SamplesLost": frame.samples_lost & 0xFFFF,
                 "Duplicates": frame.duplicates & 0xFF, "Resets": frame.resets & 0xFF,
             }),
         ]  # fmt: skip
+        if model:  # sent last, in offset order: a priority-ordered TX queue keeps it so
+            parts.append((HEALTH_MODEL, {"WindowsMismatch": frame.windows_mismatch}))
+        return parts
     if type(frame) is Request:
         return [(REQUEST, {"Command": frame.command})]
     raise TypeError(f"not a protocol frame: {frame!r}")
@@ -382,7 +440,8 @@ def _frame_parts(frame: Frame) -> list[tuple[CanMessageSpec, dict[str, Any]]]:
 def _from_parts(key: int, raw: dict[int, dict[str, Any]]) -> Frame:
     if key == OUTPUT_ACCEL.offset:
         a, q, s = raw[OUTPUT_ACCEL.offset], raw[OUTPUT_QUALITY.offset], raw[OUTPUT_SWING.offset]
-        flags = a["WarmingUp"] | a["Tracking"] << 1 | a["GapDegraded"] << 2 | a["Fault"] << 3
+        flags = (a["WarmingUp"] | a["Tracking"] << 1 | a["GapDegraded"] << 2 | a["Fault"] << 3
+                 | q["ModelMismatch"] << 4)  # fmt: skip
         return Output(
             q["OutputSequence"], s["SampleIndex"], a["Acceleration"], q["Sigma"],
             s["Amplitude"], flags,
@@ -396,9 +455,11 @@ def _from_parts(key: int, raw: dict[int, dict[str, Any]]) -> Frame:
         )  # fmt: skip
     if key == HEALTH_LINK.offset:
         h, s = raw[HEALTH_LINK.offset], raw[HEALTH_SAMPLES.offset]
+        model = raw.get(HEALTH_MODEL.offset) if s["ModelPart"] else None
         return Health(
             h["State"], h["FramesOk"], h["CrcFailures"], h["Resyncs"], s["Gaps"],
             s["SamplesLost"], s["Duplicates"], s["Resets"],
+            None if model is None else model["WindowsMismatch"],
         )  # fmt: skip
     return Request(raw[REQUEST.offset]["Command"])
 
@@ -647,7 +708,7 @@ class CanDecoder:
             if abandoned:
                 stats.incomplete += 1
                 self._event(out, ErrorReason.INCOMPLETE, 0, f"{parts[0].name}: part missing")
-            if len(pending[1]) == len(parts):
+            if _complete(key, pending[1]):
                 del self._pending[key]
                 problem = _check_parts(key, pending[1])
                 if problem is None:

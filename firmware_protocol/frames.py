@@ -22,6 +22,7 @@ __all__ = [
     "SampleStatus",
     "InfoFlags",
     "OutputFlags",
+    "OUTPUT_FLAGS_MASK",
     "HealthState",
     "RequestCommand",
     "DeviceInfo",
@@ -34,7 +35,8 @@ __all__ = [
 ]
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 0
+#: 1.1: Output flag MODEL_MISMATCH; Health counter windows_mismatch (SPEC.md §12).
+PROTOCOL_MINOR = 1
 #: Angle LSB is carried in femtoradians per count; 1_000_000 frad = 1 nrad (the default).
 DEFAULT_ANGLE_LSB_FRAD = 1_000_000
 #: 10 kHz sampling.
@@ -86,12 +88,19 @@ class InfoFlags(enum.IntFlag):
 
 class OutputFlags(enum.IntFlag):
     """Quality flags of a compensated output: exactly one of WARMING_UP, TRACKING,
-    GAP_DEGRADED, optionally with FAULT (SPEC.md §3.3)."""
+    GAP_DEGRADED, optionally with FAULT and/or MODEL_MISMATCH (SPEC.md §3.3)."""
 
     WARMING_UP = 0x01  # estimator window not yet full
     TRACKING = 0x02  # estimate is valid and the estimator is locked
     GAP_DEGRADED = 0x04  # window contains lost or invalid samples
     FAULT = 0x08  # estimate unusable (sensor fault, divergence)
+    # since 1.1: the window's chi-square is beyond the configured tail probability, so the
+    # model (noise R, basis) does not explain the data and sigma is not trustworthy
+    MODEL_MISMATCH = 0x10
+
+
+#: Every Output flag bit defined (bits 5-7 are reserved, ignored on reception).
+OUTPUT_FLAGS_MASK = 0x1F
 
 
 class HealthState(enum.IntEnum):
@@ -208,7 +217,7 @@ class Output:
         _check("sequence", self.sequence, 0, _U32)
         _check("sample_index", self.sample_index, 0, _U32)
         _check("acceleration_nms2", self.acceleration_nms2, -(2**63), 2**63 - 1)
-        _check("flags", self.flags, 0, 0x0F)
+        _check("flags", self.flags, 0, OUTPUT_FLAGS_MASK)
 
     @property
     def acceleration(self) -> float:
@@ -221,7 +230,9 @@ class Health:
     """Host link and pipeline health (host -> bus, ~1 Hz).
 
     Counters are free-running modulo 2**32 on serial and modulo 2**16 (duplicates and
-    resets: 2**8) on CAN; consumers use modular differences.
+    resets: 2**8) on CAN; consumers use modular differences. ``windows_mismatch`` (since
+    1.1: estimates sent with MODEL_MISMATCH, mod 2**32 on both transports) is None for a
+    frame without it: encoded so, a frame has the 1.0 layout; a 1.0 frame decodes so.
     """
 
     state: int
@@ -232,11 +243,14 @@ class Health:
     samples_lost: int = 0
     duplicates: int = 0
     resets: int = 0
+    windows_mismatch: int | None = None
 
     def __post_init__(self) -> None:
         _check("state", self.state, 0, 0x0F)
         for name in HEALTH_COUNTERS:
             _check(name, getattr(self, name), 0, _U32)
+        if self.windows_mismatch is not None:
+            _check("windows_mismatch", self.windows_mismatch, 0, _U32)
 
 
 HEALTH_COUNTERS = (

@@ -31,6 +31,7 @@ from .errors import (
 )
 from .frames import (
     MAX_SERIAL_SAMPLES,
+    OUTPUT_FLAGS_MASK,
     PROTOCOL_MAJOR,
     DeviceInfo,
     Frame,
@@ -72,7 +73,8 @@ _U32 = struct.Struct("<I")
 _INFO = struct.Struct("<BBBBIIII")  # 20 bytes
 _SAMPLES_HDR = struct.Struct("<BBHII")  # 12 bytes
 _OUTPUT = struct.Struct("<IIqffB3x")  # 28 bytes
-_HEALTH = struct.Struct("<B3x7I")  # 32 bytes
+_HEALTH = struct.Struct("<B3x7I")  # 32 bytes (1.0)
+_HEALTH_MISMATCH = struct.Struct("<I")  # since 1.1: appended at offset 32 (36 bytes)
 _REQUEST = struct.Struct("<B3x")  # 4 bytes
 
 #: Smallest valid payload per known type. Longer payloads of fixed-layout types are
@@ -155,6 +157,8 @@ def encode_serial(frame: Frame) -> bytes:
                 frame.duplicates,
                 frame.resets,
             )
+            if frame.windows_mismatch is not None:
+                payload += _HEALTH_MISMATCH.pack(frame.windows_mismatch)
             return _frame(FrameType.HEALTH, payload)
         if type(frame) is Request:
             return _frame(FrameType.REQUEST, _REQUEST.pack(frame.command))
@@ -188,10 +192,13 @@ def parse_payload(ftype: int, buf: bytearray, start: int, length: int) -> Any:
         return DeviceInfo(serial, interval, lsb, fmt, flags, next_index, major, minor)
     if ftype == FrameType.OUTPUT:
         seq, index, accel, sigma, amplitude, flags = _OUTPUT.unpack_from(buf, start)
-        return Output(seq, index, accel, sigma, amplitude, flags & 0x0F)
+        return Output(seq, index, accel, sigma, amplitude, flags & OUTPUT_FLAGS_MASK)
     if ftype == FrameType.HEALTH:
         state, *counters = _HEALTH.unpack_from(buf, start)
-        return Health(state & 0x0F, *counters)
+        mismatch = None  # a 1.0 payload (32 bytes) has no counter
+        if length >= _HEALTH.size + _HEALTH_MISMATCH.size:
+            mismatch = _HEALTH_MISMATCH.unpack_from(buf, start + _HEALTH.size)[0]
+        return Health(state & 0x0F, *counters, mismatch)
     if ftype == FrameType.REQUEST:
         return Request(_REQUEST.unpack_from(buf, start)[0])
     return UnknownFrame(ftype, bytes(buf[start : start + length]))

@@ -202,7 +202,7 @@ def decode_output(frame: bytes) -> dict:
         "acceleration_nms2": accel,
         "sigma": sigma,
         "amplitude": amp,
-        "flags": flags & 0x0F,  # bits 4-7 reserved, ignored on reception (§1)
+        "flags": flags & 0x1F,  # bit 4 MODEL_MISMATCH (1.1); bits 5-7 reserved (§1)
     }
 
 
@@ -218,13 +218,19 @@ HEALTH_COUNTERS = (
 
 
 def decode_health(frame: bytes) -> dict:
-    """§3.3 Health (0x04). State is bits 0-3 of byte 0; 3 reserved bytes; 7 × uint32."""
+    """§3.3 Health (0x04). State is bits 0-3 of byte 0; 3 reserved bytes; 7 × uint32; since
+    1.1 a uint32 windows_mismatch at offset 32 when L ≥ 36 (None for a 1.0 payload)."""
     frame_type, payload = decode_frame(frame)
     if frame_type != TYPE_HEALTH:
         raise SpecFrameError("not a Health frame")
     state = payload[0] & 0x0F
     counters = struct.unpack_from("<7I", payload, 4)
-    return {"state": state, **dict(zip(HEALTH_COUNTERS, counters, strict=True))}
+    mismatch = struct.unpack_from("<I", payload, 32)[0] if len(payload) >= 36 else None
+    return {
+        "state": state,
+        **dict(zip(HEALTH_COUNTERS, counters, strict=True)),
+        "windows_mismatch": mismatch,
+    }
 
 
 def decode_samples(frame: bytes) -> dict:

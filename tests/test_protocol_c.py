@@ -7,9 +7,10 @@ import subprocess
 import pytest
 
 from firmware_protocol import C_HEADER_PATH
-from firmware_protocol.vectors import load_vectors
+from firmware_protocol.vectors import load_previous_vectors, load_vectors
 
 VECTORS = load_vectors()
+PREVIOUS = load_previous_vectors()  # protocol 1.0: the C reference of 1.1 still reads them
 C_DIR = C_HEADER_PATH.parent
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 
@@ -53,7 +54,8 @@ def output_line(f):
 def health_line(f):
     keys = ("state", "frames_ok", "crc_failures", "resyncs", "gaps", "samples_lost",
             "duplicates", "resets")  # fmt: skip
-    return " ".join(str(f[k]) for k in keys)
+    mismatch = f.get("windows_mismatch")  # absent in 1.0 vectors; None: not carried
+    return " ".join(str(f[k]) for k in keys) + f" {'-' if mismatch is None else mismatch}"
 
 
 def test_c_crcs(c_driver):
@@ -63,9 +65,9 @@ def test_c_crcs(c_driver):
     assert c_driver(lines) == expect
 
 
-def serial_cases():
+def serial_cases(vectors=VECTORS):
     """(command line, expected output) for every serial vector."""
-    for v in VECTORS["serial"]:
+    for v in vectors["serial"]:
         f = v["fields"]
         if v["kind"] == "device_info":
             yield v["name"], f"s_info {info_args(f)}", v["hex"]
@@ -82,8 +84,8 @@ def serial_cases():
             yield v["name"], f"s_request {v['hex']}", str(f["command"])
 
 
-def can_cases():
-    for v in VECTORS["can"]:
+def can_cases(vectors=VECTORS):
+    for v in vectors["can"]:
         f, data = v["fields"], [fr["data"] for fr in v["frames"]]
         decoded = v["decoded"]
         if v["kind"] == "samples":
@@ -113,6 +115,14 @@ def test_c_reproduces_every_vector(c_driver, cases):
     mismatches = [(n, g, e) for n, g, e in zip(names, got, expect, strict=True) if g != e]
     assert not mismatches
     assert len(names) >= 12
+
+
+@pytest.mark.parametrize("cases", [serial_cases, can_cases], ids=["serial", "can"])
+def test_c_reproduces_every_previous_minor_vector(c_driver, cases):
+    """The 1.0 vectors, encoded and decoded by the 1.1 header (no counter: "-")."""
+    names, lines, expect = zip(*cases(PREVIOUS), strict=True)
+    got = c_driver(list(lines))
+    assert [(n, g) for n, g, e in zip(names, got, expect, strict=True) if g != e] == []
 
 
 def test_c_rejects_corrupted_output(c_driver):

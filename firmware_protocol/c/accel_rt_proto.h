@@ -1,5 +1,5 @@
 /*
- * accel_rt_proto.h - accel-rt wire protocol 1.0, C99 reference (header-only, no malloc).
+ * accel_rt_proto.h - accel-rt wire protocol 1.1, C99 reference (header-only, no malloc).
  *
  * The sensor side: encode device-info and sample frames for the serial link and for
  * CAN / CAN FD, decode the host's output, health and request frames, and the three CRCs.
@@ -17,7 +17,7 @@
 #include <string.h>
 
 #define ART_PROTOCOL_MAJOR 1u
-#define ART_PROTOCOL_MINOR 0u
+#define ART_PROTOCOL_MINOR 1u /* 1.1: ART_OUT_MODEL_MISMATCH, Health windows_mismatch */
 
 /* ---- serial framing ------------------------------------------------------------- */
 #define ART_SYNC0 0xA5u
@@ -39,7 +39,8 @@ enum art_frame_type {
 
 #define ART_DEVICE_INFO_LEN 20u
 #define ART_OUTPUT_LEN 28u
-#define ART_HEALTH_LEN 32u
+#define ART_HEALTH_LEN 32u          /* minimum (1.0 layout) */
+#define ART_HEALTH_MISMATCH_LEN 36u /* since 1.1: uint32 windows_mismatch at offset 32 */
 #define ART_REQUEST_LEN 4u
 
 /* sample status bits (per frame; start a new frame when the status changes) */
@@ -55,6 +56,10 @@ enum art_frame_type {
 #define ART_OUT_TRACKING 0x02u
 #define ART_OUT_GAP_DEGRADED 0x04u
 #define ART_OUT_FAULT 0x08u
+/* since 1.1: the window's chi-square is beyond the configured tail probability: the model
+ * (noise R, basis) does not explain the data and sigma is not trustworthy */
+#define ART_OUT_MODEL_MISMATCH 0x10u
+#define ART_OUT_FLAGS_MASK 0x1Fu /* bits 5-7 reserved */
 
 #define ART_SAMPLE_FORMAT_I32 1u
 #define ART_DEFAULT_ANGLE_LSB_FRAD 1000000u /* 1 nrad per count */
@@ -73,8 +78,12 @@ enum art_can_offset {
     ART_CAN_INFO_SCALE = 0x07,
     ART_CAN_HEALTH_LINK = 0x08,
     ART_CAN_HEALTH_SAMPLES = 0x09,
-    ART_CAN_REQUEST = 0x0A
+    ART_CAN_REQUEST = 0x0A,
+    ART_CAN_HEALTH_MODEL = 0x0B /* since 1.1: optional Health part, see ModelPart */
 };
+/* ART_HealthSamples byte 1 bit 4 (signal ModelPart, bit 12): ART_HealthModel with the same
+ * counter completes this Health. ART_OutputQuality byte 1 bit 4 (bit 12): ModelMismatch. */
+#define ART_CAN_MODEL_PART 0x10u
 #define ART_CAN_FD_SAMPLES 14u
 
 /* ---- results -------------------------------------------------------------------------- */
@@ -113,6 +122,8 @@ typedef struct {
 typedef struct {
     uint8_t state;
     uint32_t frames_ok, crc_failures, resyncs, gaps, samples_lost, duplicates, resets;
+    uint8_t has_windows_mismatch; /* 0: a 1.0 frame (no counter), windows_mismatch = 0 */
+    uint32_t windows_mismatch;    /* since 1.1: estimates sent with MODEL_MISMATCH */
 } art_health_t;
 
 /* ---- little-endian helpers -------------------------------------------------------- */
@@ -292,7 +303,7 @@ static inline int art_serial_decode_output(const uint8_t *frame, size_t len, art
     o->acceleration_nms2 = art_i64(art_get_u64(p + 8));
     o->sigma = art_get_f32(p + 16);
     o->amplitude = art_get_f32(p + 20);
-    o->flags = p[24] & 0x0Fu;
+    o->flags = p[24] & ART_OUT_FLAGS_MASK;
     return ART_OK;
 }
 
@@ -308,6 +319,9 @@ static inline int art_serial_decode_health(const uint8_t *frame, size_t len, art
     h->samples_lost = art_get_u32(p + 20);
     h->duplicates = art_get_u32(p + 24);
     h->resets = art_get_u32(p + 28);
+    /* 1.1 appends the counter; a 1.0 (32-byte) payload has none */
+    h->has_windows_mismatch = art_get_u16(frame + 4) >= ART_HEALTH_MISMATCH_LEN;
+    h->windows_mismatch = h->has_windows_mismatch ? art_get_u32(p + 32) : 0u;
     return ART_OK;
 }
 
@@ -392,7 +406,7 @@ static inline int art_can_decode_output(const uint8_t accel[8], const uint8_t qu
     uint64_t raw = art_get_u64(accel) >> 16; /* bits 16..63: int48 */
     if (raw & (1ull << 47)) raw |= 0xFFFF000000000000ull;
     o->acceleration_nms2 = art_i64(raw);
-    o->flags = accel[1] >> 4;
+    o->flags = (uint8_t)(accel[1] >> 4 | (quality[1] & ART_CAN_MODEL_PART)); /* bit 4 */
     o->sigma = art_get_f32(quality + 2);
     o->sequence = art_get_u16(quality + 6);
     o->amplitude = art_get_f32(swing + 2);
@@ -400,6 +414,13 @@ static inline int art_can_decode_output(const uint8_t accel[8], const uint8_t qu
     return ART_OK;
 }
 
+/* Whether a Health has a third part, ART_HealthModel (since 1.1). */
+static inline int art_can_health_has_model(const uint8_t samples[8]) {
+    return (samples[1] & ART_CAN_MODEL_PART) != 0;
+}
+
+/* Health from its two mandatory parts, ART_HealthLink + ART_HealthSamples (the 1.0 call:
+ * an announced ART_HealthModel is not read here; has_windows_mismatch = 0). */
 static inline int art_can_decode_health(const uint8_t link[8], const uint8_t samples[8],
                                         art_health_t *h) {
     if (art_can_check(ART_CAN_HEALTH_LINK, link, 8) ||
@@ -414,6 +435,23 @@ static inline int art_can_decode_health(const uint8_t link[8], const uint8_t sam
     h->samples_lost = art_get_u16(samples + 4);
     h->duplicates = samples[6];
     h->resets = samples[7];
+    h->has_windows_mismatch = 0;
+    h->windows_mismatch = 0;
+    return ART_OK;
+}
+
+/* Health with its optional part: model = ART_HealthModel's payload, needed only when
+ * ART_HealthSamples announces it (may be NULL otherwise; ART_E_SHORT if announced and NULL).
+ * The parts may have arrived in any order; they must carry the same counter. */
+static inline int art_can_decode_health_model(const uint8_t link[8], const uint8_t samples[8],
+                                              const uint8_t *model, art_health_t *h) {
+    int r = art_can_decode_health(link, samples, h);
+    if (r != ART_OK || !art_can_health_has_model(samples)) return r;
+    if (!model) return ART_E_SHORT;
+    if (art_can_check(ART_CAN_HEALTH_MODEL, model, 8)) return ART_E_CRC;
+    if ((model[1] & 0x0Fu) != (link[1] & 0x0Fu)) return ART_E_COUNTER;
+    h->has_windows_mismatch = 1;
+    h->windows_mismatch = art_get_u32(model + 2);
     return ART_OK;
 }
 

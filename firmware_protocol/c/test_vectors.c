@@ -10,7 +10,8 @@
  *   c_samples_fd COUNTER INDEX STATUS N A...     -> payload hex ("ERR 0" if N = 0)
  *   c_info COUNTER MAJ MIN FMT FLAGS SERIAL DT LSB NEXT -> 3 payloads hex (or ERR code)
  *   s_output HEX | c_output HEX HEX HEX          -> SEQ INDEX ACCEL SIGMA_BITS AMPL_BITS FLAGS
- *   s_health HEX | c_health HEX HEX              -> STATE and 7 counters
+ *   s_health HEX | c_health HEX HEX [HEX]        -> STATE, 7 counters, windows_mismatch
+ *                                                  ("-" when the frame has none)
  *   s_request HEX | c_request HEX                -> COMMAND
  * Decode failures print "ERR code". Build: cc -std=c99 -Wall -Wextra -pedantic -O2
  */
@@ -62,9 +63,11 @@ static void print_health(int r, const art_health_t *h) {
         printf("ERR %d\n", r);
         return;
     }
-    printf("%u %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32
-           "\n", (unsigned)h->state, h->frames_ok, h->crc_failures, h->resyncs, h->gaps,
+    printf("%u %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32,
+           (unsigned)h->state, h->frames_ok, h->crc_failures, h->resyncs, h->gaps,
            h->samples_lost, h->duplicates, h->resets);
+    if (h->has_windows_mismatch) printf(" %" PRIu32 "\n", h->windows_mismatch);
+    else printf(" -\n");
 }
 static void read_info(art_device_info_t *info) {
     info->protocol_major = (uint8_t)num();
@@ -152,7 +155,10 @@ int main(void) {
         } else if (!strcmp(cmd, "c_health")) {
             art_health_t h;
             for (int k = 0; k < 2; k++) unhex(next_tok(), parts[k], 8);
-            print_health(art_can_decode_health(parts[0], parts[1], &h), &h);
+            const char *model = next_tok(); /* the optional ART_HealthModel part */
+            if (model) unhex(model, parts[2], 8);
+            print_health(art_can_decode_health_model(parts[0], parts[1], model ? parts[2] : NULL,
+                                                     &h), &h);
         } else if (!strcmp(cmd, "s_request") || !strcmp(cmd, "c_request")) {
             uint8_t command = 0;
             size_t n = unhex(next_tok(), frame, sizeof frame);
