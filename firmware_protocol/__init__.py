@@ -22,7 +22,9 @@ CAN / CAN FD
     ``CanEncoder(layout, fd).encode(frame)`` (keeps the E2E counters);
     ``CanFrame(arbitration_id, data, is_fd, is_extended_id)``, ``to_can_message``,
     ``from_can_message``; ``CanDecoder(layout, policy).feed(message) -> list``.
-    ``CAN_MESSAGES`` is the message/signal table; ``build_dbc(layout)`` renders the DBC.
+    ``CAN_MESSAGES`` is the message/signal table (each enum/flag signal with its
+    ``choices``); ``build_database(layout)`` makes it a cantools Database and
+    ``build_dbc(layout)`` its DBC text (with VAL_ tables).
 
 Errors
     ``ErrorPolicy.IGNORE | COUNT (default) | RAISE``; ``DecodeError(reason, nbytes,
@@ -39,6 +41,11 @@ Counters
 CRCs
     ``crc16_ccitt_false``, ``crc32c``, ``crc8_autosar`` (crcmod C extension), with
     ``CRC_CHECK_VALUES`` and ``crc_extension_in_use()``.
+
+Versions
+    ``PROTOCOL_MAJOR.PROTOCOL_MINOR`` = 1.1: the Output flag ``MODEL_MISMATCH`` and
+    ``Health.windows_mismatch`` (None for a 1.0 frame); ``vectors_1.0.json`` keeps the
+    1.0 golden vectors (``vectors.load_previous_vectors()``).
 
 Example::
 
@@ -73,7 +80,7 @@ from .crc import (
     crc32c,
     crc_extension_in_use,
 )
-from .dbc import DBC_PATH, build_dbc
+from .dbc import DBC_PATH, build_database, build_dbc
 from .errors import (
     CanDecoderStats,
     CounterError,
@@ -96,6 +103,7 @@ from .frames import (
     DEFAULT_ANGLE_LSB_FRAD,
     DEFAULT_SAMPLE_INTERVAL_NS,
     MAX_SERIAL_SAMPLES,
+    OUTPUT_FLAGS_MASK,
     PROTOCOL_MAJOR,
     PROTOCOL_MINOR,
     DeviceInfo,
@@ -133,15 +141,15 @@ __all__ = [
     # frames
     "DeviceInfo", "SampleBlock", "Output", "Health", "Request", "UnknownFrame", "Frame",
     "FrameType", "SampleFormat", "SampleStatus", "InfoFlags", "OutputFlags", "HealthState",
-    "RequestCommand", "PROTOCOL_MAJOR", "PROTOCOL_MINOR", "DEFAULT_ANGLE_LSB_FRAD",
-    "DEFAULT_SAMPLE_INTERVAL_NS", "MAX_SERIAL_SAMPLES", "CAN_FD_SAMPLES",
+    "RequestCommand", "OUTPUT_FLAGS_MASK", "PROTOCOL_MAJOR", "PROTOCOL_MINOR",
+    "DEFAULT_ANGLE_LSB_FRAD", "DEFAULT_SAMPLE_INTERVAL_NS", "MAX_SERIAL_SAMPLES", "CAN_FD_SAMPLES",
     # serial
     "encode_serial", "SerialDecoder", "SerialReader", "SYNC", "HEADER_LEN",
     "MAX_PAYLOAD_LEN", "MAX_FRAME_LEN",
     # CAN
     "CanLayout", "DEFAULT_LAYOUT", "DEFAULT_BASE_ID", "CanFrame", "CanEncoder", "CanDecoder",
     "encode_can", "to_can_message", "from_can_message", "e2e_crc", "CAN_MESSAGES",
-    "CanMessageSpec", "CanSignal", "build_dbc", "DBC_PATH",
+    "CanMessageSpec", "CanSignal", "build_dbc", "build_database", "DBC_PATH",
     # errors and counters
     "ErrorPolicy", "ErrorReason", "DecodeError", "ProtocolError", "CrcError", "HeaderError",
     "LengthError", "TruncatedError", "UnknownTypeError", "SkippedBytesError", "CounterError",

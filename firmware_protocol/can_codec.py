@@ -42,8 +42,8 @@ from .frames import (
     OutputFlags,
     Request,
     RequestCommand,
-    SampleFormat,
     SampleBlock,
+    SampleFormat,
 )
 
 __all__ = [
@@ -272,6 +272,7 @@ def _complete(key: int, got: dict[int, dict[str, Any]]) -> bool:
             and (not samples["ModelPart"] or HEALTH_MODEL.offset in got)
         )
     return len(got) == len(_GROUPS[key])
+
 
 _F32 = struct.Struct("<f")
 _U32 = struct.Struct("<I")

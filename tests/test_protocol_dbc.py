@@ -38,7 +38,8 @@ def expected_signals(frame, index=0):
                                 "WarmingUp": frame.flags & 1, "Tracking": frame.flags >> 1 & 1,
                                 "GapDegraded": frame.flags >> 2 & 1, "Fault": frame.flags >> 3 & 1},
             "ART_OutputQuality": {"Sigma": f32(frame.sigma),
-                                  "OutputSequence": frame.sequence & 0xFFFF},
+                                  "OutputSequence": frame.sequence & 0xFFFF,
+                                  "ModelMismatch": frame.flags >> 4 & 1},
             "ART_OutputSwing": {"Amplitude": f32(frame.amplitude),
                                 "SampleIndex": frame.sample_index & 0xFFFF},
         }  # fmt: skip
@@ -54,15 +55,19 @@ def expected_signals(frame, index=0):
             "ART_InfoScale": {"AngleLsb": frame.angle_lsb_frad * 1e-15},
         }  # fmt: skip
     if isinstance(frame, Health):
-        return {
+        model = frame.windows_mismatch is not None
+        out = {
             "ART_HealthLink": {"State": frame.state, "FramesOk": frame.frames_ok & 0xFFFF,
                                "CrcFailures": frame.crc_failures & 0xFFFF,
                                "Resyncs": frame.resyncs & 0xFFFF},
             "ART_HealthSamples": {"Gaps": frame.gaps & 0xFFFF,
                                   "SamplesLost": frame.samples_lost & 0xFFFF,
                                   "Duplicates": frame.duplicates & 0xFF,
-                                  "Resets": frame.resets & 0xFF},
+                                  "Resets": frame.resets & 0xFF, "ModelPart": int(model)},
         }  # fmt: skip
+        if model:  # since 1.1: the announced third part
+            out["ART_HealthModel"] = {"WindowsMismatch": frame.windows_mismatch}
+        return out
     if isinstance(frame, Request):
         return {"ART_Request": {"Command": frame.command}}
     raise TypeError(frame)
@@ -83,11 +88,12 @@ def random_frames(rng):
     for _ in range(40):
         yield Output(rng.getrandbits(32), rng.getrandbits(32),
                      rng.randrange(-(2**47), 2**47), rng.uniform(0, 1), rng.uniform(0, 3),
-                     rng.getrandbits(4))  # fmt: skip
+                     rng.getrandbits(5))  # fmt: skip
         yield DeviceInfo(rng.getrandbits(32), rng.randrange(1, 2**32), rng.randrange(1, 2**32),
                          rng.getrandbits(4), rng.getrandbits(2), rng.getrandbits(32),
                          rng.getrandbits(8), rng.getrandbits(8))  # fmt: skip
-        yield Health(rng.getrandbits(4), *(rng.getrandbits(32) for _ in range(7)))
+        yield Health(rng.getrandbits(4), *(rng.getrandbits(32) for _ in range(7)),
+                     rng.choice([None, rng.getrandbits(32)]))  # fmt: skip
         yield Request(rng.getrandbits(8))
 
 
@@ -117,16 +123,18 @@ def test_extended_layout_dbc():
 
 def test_our_encoder_then_cantools_decode_every_signal():
     rng = random.Random(1)
-    checked = 0
+    checked = expected_messages = 0
     for frame in random_frames(rng):
         expected = expected_signals(frame)
+        expected_messages += len(expected)
         for can_frame in encode_can(frame, rng.getrandbits(4)):
             msg = DB.get_message_by_frame_id(can_frame.arbitration_id)
             decoded = msg.decode(can_frame.data, decode_choices=False)
             assert_signals(decoded, expected[msg.name], msg.name)
             assert decoded["E2E_CRC"] == can_frame.data[0]
             checked += 1
-    assert checked == 40 * (3 + 3 + 2 + 1)
+    assert checked == expected_messages
+    assert 40 * (3 + 3 + 2 + 1) < checked <= 40 * (3 + 3 + 3 + 1)  # some Health with 0x0B
 
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
@@ -201,7 +209,8 @@ def can_view(frame):
     if isinstance(frame, Health):
         return Health(frame.state, *(getattr(frame, f) & 0xFFFF for f in
                       ("frames_ok", "crc_failures", "resyncs", "gaps", "samples_lost")),
-                      frame.duplicates & 0xFF, frame.resets & 0xFF)  # fmt: skip
+                      frame.duplicates & 0xFF, frame.resets & 0xFF,
+                      frame.windows_mismatch)  # fmt: skip
     return frame
 
 
