@@ -54,9 +54,12 @@ def random_frame(rng: random.Random, index: int = 0) -> Frame:
         return SampleBlock(index & 0xFFFF_FFFF, angles, rng.getrandbits(3), time_us)
     if kind < 0.87:
         return Output(rng.getrandbits(32), rng.getrandbits(32), rng.randrange(-(2**63), 2**63),
-                      _f32(rng.random()), _f32(rng.random()), rng.getrandbits(4))  # fmt: skip
+                      _f32(rng.random()), _f32(rng.random()), rng.getrandbits(5))  # fmt: skip
     if kind < 0.94:
-        return Health(rng.getrandbits(4), *(rng.getrandbits(32) for _ in range(7)))
+        counters = [rng.getrandbits(32) for _ in range(8)]
+        if counters[7] & 1:  # half the Health frames in the 1.0 layout (no counter)
+            counters[7] = None
+        return Health(rng.getrandbits(4), *counters)
     return DeviceInfo(rng.getrandbits(32), rng.randrange(1, 2**32), rng.randrange(1, 2**32),
                       1, rng.getrandbits(2), rng.getrandbits(32))  # fmt: skip
 
