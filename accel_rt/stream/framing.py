@@ -115,9 +115,10 @@ class OutputFraming:
         beyond int64) go through ``frame_fields`` one by one."""
         n = len(r)
         mm = estimate_mismatch(r)
-        row = (r.missing > 0) + 2 * r.fault
+        # the table row as uint8 bits (bool views: no int64 temporaries)
+        row = (r.missing > 0).view(np.uint8) | (np.asarray(r.fault, bool).view(np.uint8) << 1)
         if mm is not None:
-            row = row + 4 * mm
+            row |= mm.view(np.uint8) << 2
         fl = _FLAGS[row]
         clamped = 0
         big = float(np.max(np.abs(r.acceleration))) * 1e9 if n else 0.0
