@@ -150,3 +150,23 @@ def test_c_encoders_reject_what_can_cannot_carry(c_driver):
     assert not got[1].startswith("ERR")
     assert got[2] == "ERR 0"
     assert bytes.fromhex(got[3])[4] == 14
+
+
+def test_c_health_model_part_rules(c_driver):
+    """SPEC §4 (1.1): with ModelPart set, the three-part call needs ART_HealthModel (none:
+    ART_E_SHORT; another counter: ART_E_COUNTER; a flipped bit: ART_E_CRC); the two-part
+    call of 1.0 (art_can_decode_health) reads the same Health without the counter."""
+    from firmware_protocol import Health, encode_can
+
+    link, samples, model = (f.data.hex() for f in encode_can(Health(2, 1, 2, 3, 4, 5, 6, 7, 42), 5))
+    other = encode_can(Health(2, 1, 2, 3, 4, 5, 6, 7, 42), 6)[2].data.hex()
+    bad = bytearray.fromhex(model)
+    bad[3] ^= 0x01
+    got = c_driver([
+        f"c_health {link} {samples} {model}",
+        f"c_health {link} {samples}",
+        f"c_health {link} {samples} {other}",
+        f"c_health {link} {samples} {bad.hex()}",
+        f"c_health2 {link} {samples}",
+    ])  # fmt: skip
+    assert got == ["2 1 2 3 4 5 6 7 42", "ERR -1", "ERR -7", "ERR -5", "2 1 2 3 4 5 6 7 -"]

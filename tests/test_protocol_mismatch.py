@@ -558,3 +558,29 @@ def test_health_frame_carries_the_pipeline_counter():
 
 def test_vectors_file_is_current():
     assert load_vectors() == build_vectors()
+
+
+def test_health_frame_is_pipeline_health_plus_the_counter():
+    """``health_frame`` gives what ``Pipeline.health`` gives today (gaps, losses,
+    duplicates, resets after a stream with all of them), plus the counter: the coordinator
+    can make ``Pipeline.health`` return it without changing any 1.0 field."""
+    from accel_rt.estimation import WhiteNoise, WindowEstimator
+    from accel_rt.stream import Pipeline
+    from accel_rt.stream.framing import health_frame
+    from firmware_protocol import InfoFlags, SampleBlock
+
+    est = WindowEstimator(2 * np.pi * 5, 1e-3, 120, noise=WhiteNoise(1e-6))
+    p = Pipeline(est, clock=lambda: 0.0)
+    info = DeviceInfo(7, sample_interval_ns=1_000_000, flags=InfoFlags.BOOT)
+    x = np.rint(0.03 * np.sin(np.arange(600) * 2 * np.pi * 5e-3) * 1e9).astype(int)
+    items = [info] + [SampleBlock(i, tuple(map(int, x[i : i + 10]))) for i in range(0, 300, 10)]
+    items += [SampleBlock(250, tuple(map(int, x[250:260])))]  # duplicate
+    items += [SampleBlock(i, tuple(map(int, x[i : i + 10]))) for i in range(330, 600, 10)]  # gap
+    items += [info]  # BOOT again: a reset
+    p.feed(items)
+    link = {"frames_ok": 70, "crc_failures": 1, "resyncs": 2}
+    want = p.health(link)
+    got = health_frame(p.state, link, p.tracker, p.stats)
+    assert (want.gaps, want.samples_lost, want.duplicates, want.resets) == (1, 30, 1, 1)
+    assert dataclasses.replace(got, windows_mismatch=want.windows_mismatch) == want
+    assert got.windows_mismatch == getattr(p.stats, "windows_mismatch", 0)

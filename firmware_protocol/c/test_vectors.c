@@ -12,6 +12,7 @@
  *   s_output HEX | c_output HEX HEX HEX          -> SEQ INDEX ACCEL SIGMA_BITS AMPL_BITS FLAGS
  *   s_health HEX | c_health HEX HEX [HEX]        -> STATE, 7 counters, windows_mismatch
  *                                                  ("-" when the frame has none)
+ *   c_health2 HEX HEX                            -> the same by the two-part (1.0) call
  *   s_request HEX | c_request HEX                -> COMMAND
  * Decode failures print "ERR code". Build: cc -std=c99 -Wall -Wextra -pedantic -O2
  */
@@ -159,6 +160,10 @@ int main(void) {
             if (model) unhex(model, parts[2], 8);
             print_health(art_can_decode_health_model(parts[0], parts[1], model ? parts[2] : NULL,
                                                      &h), &h);
+        } else if (!strcmp(cmd, "c_health2")) {
+            art_health_t h;
+            for (int k = 0; k < 2; k++) unhex(next_tok(), parts[k], 8);
+            print_health(art_can_decode_health(parts[0], parts[1], &h), &h);
         } else if (!strcmp(cmd, "s_request") || !strcmp(cmd, "c_request")) {
             uint8_t command = 0;
             size_t n = unhex(next_tok(), frame, sizeof frame);
