@@ -7,9 +7,10 @@ import subprocess
 import pytest
 
 from firmware_protocol import C_HEADER_PATH
-from firmware_protocol.vectors import load_vectors
+from firmware_protocol.vectors import load_previous_vectors, load_vectors
 
 VECTORS = load_vectors()
+PREVIOUS = load_previous_vectors()  # protocol 1.0: the C reference of 1.1 still reads them
 C_DIR = C_HEADER_PATH.parent
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 
@@ -53,7 +54,8 @@ def output_line(f):
 def health_line(f):
     keys = ("state", "frames_ok", "crc_failures", "resyncs", "gaps", "samples_lost",
             "duplicates", "resets")  # fmt: skip
-    return " ".join(str(f[k]) for k in keys)
+    mismatch = f.get("windows_mismatch")  # absent in 1.0 vectors; None: not carried
+    return " ".join(str(f[k]) for k in keys) + f" {'-' if mismatch is None else mismatch}"
 
 
 def test_c_crcs(c_driver):
@@ -63,9 +65,9 @@ def test_c_crcs(c_driver):
     assert c_driver(lines) == expect
 
 
-def serial_cases():
+def serial_cases(vectors=VECTORS):
     """(command line, expected output) for every serial vector."""
-    for v in VECTORS["serial"]:
+    for v in vectors["serial"]:
         f = v["fields"]
         if v["kind"] == "device_info":
             yield v["name"], f"s_info {info_args(f)}", v["hex"]
@@ -82,8 +84,8 @@ def serial_cases():
             yield v["name"], f"s_request {v['hex']}", str(f["command"])
 
 
-def can_cases():
-    for v in VECTORS["can"]:
+def can_cases(vectors=VECTORS):
+    for v in vectors["can"]:
         f, data = v["fields"], [fr["data"] for fr in v["frames"]]
         decoded = v["decoded"]
         if v["kind"] == "samples":
@@ -115,6 +117,14 @@ def test_c_reproduces_every_vector(c_driver, cases):
     assert len(names) >= 12
 
 
+@pytest.mark.parametrize("cases", [serial_cases, can_cases], ids=["serial", "can"])
+def test_c_reproduces_every_previous_minor_vector(c_driver, cases):
+    """The 1.0 vectors, encoded and decoded by the 1.1 header (no counter: "-")."""
+    names, lines, expect = zip(*cases(PREVIOUS), strict=True)
+    got = c_driver(list(lines))
+    assert [(n, g) for n, g, e in zip(names, got, expect, strict=True) if g != e] == []
+
+
 def test_c_rejects_corrupted_output(c_driver):
     v = next(v for v in VECTORS["serial"] if v["kind"] == "output")
     raw = bytearray.fromhex(v["hex"])
@@ -140,3 +150,23 @@ def test_c_encoders_reject_what_can_cannot_carry(c_driver):
     assert not got[1].startswith("ERR")
     assert got[2] == "ERR 0"
     assert bytes.fromhex(got[3])[4] == 14
+
+
+def test_c_health_model_part_rules(c_driver):
+    """SPEC §4 (1.1): with ModelPart set, the three-part call needs ART_HealthModel (none:
+    ART_E_SHORT; another counter: ART_E_COUNTER; a flipped bit: ART_E_CRC); the two-part
+    call of 1.0 (art_can_decode_health) reads the same Health without the counter."""
+    from firmware_protocol import Health, encode_can
+
+    link, samples, model = (f.data.hex() for f in encode_can(Health(2, 1, 2, 3, 4, 5, 6, 7, 42), 5))
+    other = encode_can(Health(2, 1, 2, 3, 4, 5, 6, 7, 42), 6)[2].data.hex()
+    bad = bytearray.fromhex(model)
+    bad[3] ^= 0x01
+    got = c_driver([
+        f"c_health {link} {samples} {model}",
+        f"c_health {link} {samples}",
+        f"c_health {link} {samples} {other}",
+        f"c_health {link} {samples} {bad.hex()}",
+        f"c_health2 {link} {samples}",
+    ])  # fmt: skip
+    assert got == ["2 1 2 3 4 5 6 7 42", "ERR -1", "ERR -7", "ERR -5", "2 1 2 3 4 5 6 7 -"]
