@@ -486,6 +486,7 @@ def batch():
     fields["index"] = np.arange(1000, 1000 + n, dtype=np.int64)
     fields["sigma_acceleration"] = np.full(n, 7.3e-6)
     fields["missing"] = rng.integers(0, 2, n) * rng.integers(0, 5, n)
+    fields["mismatch"] = np.zeros(n, dtype=bool)  # the batch "without the verdict"
     fields["fault"] = rng.random(n) < 0.2
     fields["acceleration"][5] = np.nan  # clamped with FAULT, through the slow path
     return Estimates(**fields), rng.random(n) < 0.3

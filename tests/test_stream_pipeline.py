@@ -6,7 +6,8 @@ import pytest
 
 from accel_rt import sim
 from accel_rt.estimation import AR1Noise, WhiteNoise, WindowEstimator
-from accel_rt.stream import Pipeline, Samples
+from accel_rt.stream import Pipeline as _Pipeline
+from accel_rt.stream import Samples
 from firmware_protocol import (
     DecodeError,
     DeviceInfo,
@@ -18,6 +19,13 @@ from firmware_protocol import (
     SampleBlock,
     SampleStatus,
 )
+
+
+def Pipeline(*args, clock=lambda: 0.0, **kw):  # noqa: N802 - stands in for the class
+    """A pipeline on a fixed clock unless a test gives one: its state is not a matter of how
+    long a feed took (NO_DATA after 100 ms of wall time, reached on a loaded machine)."""
+    return _Pipeline(*args, clock=clock, **kw)
+
 
 OMEGA = 2 * np.pi * 5.0
 K = 120

@@ -238,6 +238,11 @@ def score(truth: TruthData, host: HostRecord, scenario, window: int) -> dict:
         kicked |= (t_start <= e["t"]) & (t_end >= e["t"])
     report["kicked"] = _stats(err[tracking & kicked & ~straddle])
     straddle_or_kick = straddle | kicked
+    # a ramp's inside: the level moves within the window (the basis holds it constant)
+    ramped = np.zeros(slots.size, dtype=bool)
+    for r0, r1, _ in scenario.profile.ramps:
+        ramped |= (t_start < r1) & (t_end > r0)
+    report["consistency"] = _consistency(flags, tracking, kicked, straddle, ramped)
     phases = []
     for ph in scenario.scoring_phases():
         inside = (t_start >= ph.start) & (t_end < ph.end) & ~straddle_or_kick
@@ -272,6 +277,27 @@ def score(truth: TruthData, host: HostRecord, scenario, window: int) -> dict:
     report["decoder"] = {k: v for k, v in host.decoder.items() if v}
     report["faults"] = account_faults(truth, host, scenario, slots=slots, times=t_out)
     return report
+
+
+def _consistency(flags, tracking, kicked, straddle, ramped) -> dict:
+    """MODEL_MISMATCH against the truth: the windows holding a kick or a step (or a ramp
+    corner) should be flagged (detection), the others not (false alarms); windows inside
+    a ramp are counted apart (a slow ramp may be explained by the model within σ)."""
+    flagged = tracking & ((flags & int(OutputFlags.MODEL_MISMATCH)) != 0)
+    out = {}
+    for name, sel in (
+        ("kick", tracking & kicked),
+        ("step", tracking & straddle & ~kicked),
+        ("ramp", tracking & ramped & ~straddle & ~kicked),
+    ):
+        n = int(np.sum(sel))
+        d = int(np.sum(flagged & sel))
+        out[name] = {"windows": n, "flagged": d, "rate": d / n if n else None}
+    quiet = tracking & ~(kicked | straddle | ramped)
+    n = int(np.sum(quiet))
+    fa = int(np.sum(flagged & quiet))
+    out["clean"] = {"windows": n, "flagged": fa, "rate": fa / n if n else None}
+    return out
 
 
 def account_faults(truth: TruthData, host: HostRecord, scenario, *, slots=None, times=None) -> dict:
@@ -463,6 +489,20 @@ def format_report(r: dict, unit: str = "m/s²") -> str:
         f"(gap {f['gap_degraded']}, fault {f['fault']}), warming up {f['warming_up']}, "
         f"transition windows {r['transition_outputs']}"
     )
+    c = r.get("consistency")
+    if c:
+        parts = [
+            f"{k} {v['flagged']}/{v['windows']} ({100 * v['rate']:.1f} %)"
+            for k, v in c.items()
+            if k != "clean" and v["windows"]
+        ]
+        cl = c["clean"]
+        fa = f"{100 * cl['rate']:.3f} %" if cl["windows"] else "—"
+        lines.append(
+            "  model mismatch (χ²) flagged: "
+            + (", ".join(parts) + "; " if parts else "")
+            + f"false alarms {cl['flagged']}/{cl['windows']} clean windows ({fa})"
+        )
     if "latency" in r and r["latency"].get("n"):
         L = r["latency"]
         lines.append(

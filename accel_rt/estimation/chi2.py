@@ -138,3 +138,87 @@ class Chi2Form:
         yy = float(y @ y)
         yMy = self.c * (yy + 2.0 * cross) + float(ht @ self.beta @ ht)
         return (yy - self.sd2 * yMy) / self.s2
+
+
+#: Window phases per amplitude level sampled for the swing residual map (enough to
+#: resolve its dependence on where in the period the window starts).
+_SWING_PHASES = 48
+
+
+class SwingResidual:
+    """λ(u): the χ² that a noiseless exact swing of eq. (1) leaves in the linear fit, and
+    the threshold of a window's χ² that follows from it.
+
+    The basis is linear in the swing; the pendulum is not (its frequency falls with the
+    amplitude as ω(1 − A²/16), and sin θ adds a third harmonic). The residual of an exact
+    swing s is deterministic, so with noise n the window's χ² = (s + n)ᵀP(s + n) follows
+    the noncentral χ²(K − p, λ), λ = sᵀPs — at 2° and K = 2000, λ ≈ 90·(K − p): every
+    window would be a "mismatch" against the central law. λ depends only on the swing's
+    state, i.e. on (α̂_C, α̂_S); it is fitted once, on exact swings (the refined
+    compensation's own, else integrated here), as an even polynomial in u = α̂/scale,
+
+        λ(u) ≈ Σ c_ab·u_C^a·u_S^b,   a + b even, 2 ≤ a + b ≤ 2·order
+
+    and ``limit(c, s)`` is the χ²(K − p, λ̂ + margin) quantile at ``mismatch_p`` (a table
+    over λ, interpolated), ``margin`` the fit's worst misfit, so that the false-alarm rate
+    holds at any amplitude (detection loses power as λ grows: the cross term 2sᵀPn
+    widens the law, var = 2(K − p) + 4λ). Elementwise numpy: a window's decision is the
+    same in any batch.
+    """
+
+    def __init__(self, est, swings: np.ndarray, scale: float) -> None:
+        from numpy.lib.stride_tricks import sliding_window_view
+        from scipy.stats import chi2, ncx2
+
+        K = est.window
+        shifts = swings.shape[1] - K + 1
+        step = max(1, shifts // _SWING_PHASES)
+        W = sliding_window_view(swings, K, axis=1)[:, ::step].reshape(-1, K)
+        Z = W @ est._D_full.T
+        resid = W - Z @ est._H.T
+        form = est.chi2_form
+        lam = np.array([form.window(r) for r in resid])
+        self.scale = float(scale)
+        u, v = Z[:, 1] / scale, Z[:, 2] / scale
+        self.dof = dof = est.dof
+        self.p = p = est.mismatch_p
+        noise = np.sqrt(2.0 * dof + 4.0 * lam)  # the law's std at each λ
+        for order in (3, 4, 5):
+            terms = [(a, d - a) for d in range(2, 2 * order + 1, 2) for a in range(d + 1)]
+            F = np.stack([u**a * v**b for a, b in terms])
+            # weighted: the misfit matters against the law's spread at that λ
+            coef, *_ = np.linalg.lstsq((F / noise).T, lam / noise, rcond=None)
+            fit = self._eval(coef, terms, u, v)
+            err = float(np.max(np.abs(fit - lam) / noise))
+            if err <= 0.05:
+                break
+        self.terms, self.coef = terms, coef
+        #: worst misfit of λ̂ over the training swings, in units of the law's std there
+        self.fit_error = err
+        self.lambda_max = float(lam.max())
+        # the threshold over λ: the central quantile at 0, noncentral beyond
+        grid = np.concatenate(([0.0], np.geomspace(1e-3, max(10.0, 4.0 * self.lambda_max), 256)))
+        T = ncx2.isf(p, dof, grid[1:])
+        self._grid = grid
+        self._T = np.concatenate(([chi2.isf(p, dof)], T))
+        self.central = float(self._T[0])
+
+    @staticmethod
+    def _eval(coef, terms, u, v):
+        acc = np.zeros_like(u)
+        for c, (a, b) in zip(coef, terms, strict=True):
+            acc = acc + c * (u**a * v**b)
+        return acc
+
+    def expected(self, c, s) -> np.ndarray:
+        """λ̂ at the linear-fit states (α̂_C, α̂_S), ≥ 0 (arrays)."""
+        u = np.asarray(c, dtype=float) / self.scale
+        v = np.asarray(s, dtype=float) / self.scale
+        return np.maximum(self._eval(self.coef, self.terms, u, v), 0.0)
+
+    def limit(self, c, s) -> np.ndarray:
+        """The χ² threshold of windows with states (α̂_C, α̂_S): the noncentral quantile at
+        λ̂ plus the fit's margin (≥ the central one; np.interp, elementwise)."""
+        lam = self.expected(c, s)
+        lam = lam + self.fit_error * np.sqrt(2.0 * self.dof + 4.0 * lam)
+        return np.interp(lam, self._grid, self._T)

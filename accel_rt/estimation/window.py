@@ -228,6 +228,8 @@ class WindowEstimator:
         self.inflate_sigma = bool(inflate_sigma)
         self.mismatch_threshold = mismatch_threshold(self.dof, self.mismatch_p)
         self._chi2_form = None
+        self._swing_residual = None
+        self._max_amplitude = float(max_amplitude)
         self._cov = cov_full[:3, :3].copy()
         if not np.all(np.diag(self._cov) > 0):
             raise ValueError(f"noise = {noise!r}: the estimate covariance is not positive")
@@ -299,6 +301,30 @@ class WindowEstimator:
         """χ² by sliding sums in the one evaluator (white, AR(1), white + AR(1) noise);
         False for general noise (a measured autocovariance: O(K²) a window, dense)."""
         return bool(self.plan.sliding) and self.chi2_form.kind != "general"
+
+    @property
+    def swing_residual(self):
+        """The χ² an exact nonlinear swing leaves in the linear fit, λ(α̂_C, α̂_S), and the
+        thresholds it implies (``chi2.SwingResidual``; built on first use from the refined
+        compensation's training swings, else from swings integrated here)."""
+        if self._swing_residual is None:
+            from .chi2 import SwingResidual
+            from .compensation import _pendulum_swings
+
+            swings = getattr(self._compensate, "training_swings", None)
+            if swings is None:
+                period = int(np.ceil(2 * np.pi / ((self.omega + self.delta_omega) * self.delta0)))
+                t = np.arange(self.window + max(period, 64)) * self.delta0
+                amps = self._max_amplitude * 1.1 * np.arange(1, 11) / 10
+                swings = _pendulum_swings(amps, self.omega + self.delta_omega, self.xi, t)
+            self._swing_residual = SwingResidual(self, swings, self._max_amplitude)
+        return self._swing_residual
+
+    def mismatch_limits(self, alpha_c, alpha_s) -> np.ndarray:
+        """The χ² threshold of each window (arrays of its linear-fit states): the
+        noncentral χ²(K − p, λ) quantile at ``mismatch_p``, λ the χ² the exact nonlinear
+        swing of that state leaves in the fit (``swing_residual``)."""
+        return self.swing_residual.limit(alpha_c, alpha_s)
 
     def mismatch_threshold_for(self, dof: int) -> float:
         """The χ²(dof) threshold at ``mismatch_p`` (a masked window: K − p − missing),
@@ -479,7 +505,10 @@ class WindowEstimator:
             sigma_alpha_h=self.sigma_alpha_h,
             sigma_acceleration=abs(self.k_alpha) * self.sigma_alpha_h,
             chi2=chi2,
-            mismatch=chi2 > self.mismatch_threshold,
+            mismatch=bool(
+                chi2 > self.mismatch_threshold
+                and chi2 > self.mismatch_limits(np.array([c]), np.array([s]))[0]
+            ),
         )
 
     def process(self, x, chi2: bool | None = None) -> WindowEstimate:
@@ -539,7 +568,10 @@ class WindowEstimator:
             self._fill(r, z, lo, hi)
         if c2 is None:
             return r
-        mismatch = c2 > self.mismatch_threshold
+        mismatch = c2 > self.mismatch_threshold  # the central bound first: most windows
+        if mismatch.any():
+            k = np.flatnonzero(mismatch)
+            mismatch[k] = c2[k] > self.mismatch_limits(r.alpha_c[k], r.alpha_s[k])
         if self.inflate_sigma and mismatch.any():
             sa = np.broadcast_to(r.sigma_alpha_h, c2.shape).copy()
             sc = np.broadcast_to(r.sigma_acceleration, c2.shape).copy()

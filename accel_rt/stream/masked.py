@@ -201,9 +201,7 @@ class MaskedSolver:
             out[j] = q
         return out
 
-    def estimate_many(
-        self, X: np.ndarray, missing: list, delta: bool = False, chi2: bool = False
-    ):
+    def estimate_many(self, X: np.ndarray, missing: list, delta: bool = False, chi2: bool = False):
         """Masked estimates of the windows X (n, K), each with its own missing positions.
 
         Window by window, with products of fixed shapes, so that a window's floats do not

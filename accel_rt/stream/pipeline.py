@@ -47,7 +47,7 @@ from firmware_protocol import (
 )
 
 from ..estimation import WindowEstimator
-from .framing import OutputFraming
+from .framing import OutputFraming, health_frame
 from .metering import RateMeter
 from .restarts import RestartReason
 from .sliding import Estimates, SlidingEstimator
@@ -612,24 +612,9 @@ class Pipeline:
         return flags
 
     def health(self, link: dict | None = None) -> Health:
-        """A Health frame: link counters (decoder) and sample counters (pipeline)."""
-        link = link or {}
-        t = self.tracker
-        st = self.stats
-
-        def u32(v):
-            return int(v) & _U32
-
-        return Health(
-            int(self.state),
-            frames_ok=u32(link.get("frames_ok", 0)),
-            crc_failures=u32(link.get("crc_failures", 0)),
-            resyncs=u32(link.get("resyncs", 0)),
-            gaps=u32(t.gaps),
-            samples_lost=u32(t.samples_lost),
-            duplicates=u32(st.duplicates + st.out_of_order),
-            resets=u32(st.resets),
-        )
+        """A Health frame: link counters (decoder), sample counters and the windows flagged
+        MODEL_MISMATCH (pipeline): ``framing.health_frame``."""
+        return health_frame(self.state, link, self.tracker, self.stats)
 
 
 def hop_and_max_gap(cfg, hop: int | None = None, max_gap: int | None = None) -> tuple[int, int]:

@@ -183,6 +183,10 @@ class SlidingEstimator:
         """Build the masked-GLS solver and its R⁻¹ now (≈0.15 s at K = 2000) rather than
         on the first gap, where it would stall the live output path."""
         _ = self.masked_solver.rinv
+        if self.chi2:
+            # and the χ² bound of large swings (≈0.3 s at K = 2000), needed at the first
+            # window beyond the central bound
+            _ = self.est.swing_residual
 
     @property
     def filled(self) -> int:
@@ -231,7 +235,10 @@ class SlidingEstimator:
             h, c, s = rows[0], rows[1], rows[2]
             self._rows1[:, 0] = rows
             q = float(self.est.chi2_states(self._rows1, out=self._chi2_1)[0])
-            bad = q > self._threshold
+            # beyond the central bound, the swing's own λ decides (rare: arrays of one)
+            bad = q > self._threshold and bool(
+                q > self.est.mismatch_limits(np.array((c,)), np.array((s,)))[0]
+            )
         else:
             h, c, s = self.evaluator.one(j)
             q, bad = math.nan, False
@@ -242,9 +249,7 @@ class SlidingEstimator:
             self.mismatched += 1
             if self.inflate_sigma:
                 sig = sig * math.sqrt(q / self._dof)
-        vals = np.array(
-            (h, c, s, r.amplitude, r.delta_alpha_h, r.alpha_0h, r.acceleration, sig, q)
-        )
+        vals = np.array((h, c, s, r.amplitude, r.delta_alpha_h, r.alpha_0h, r.acceleration, sig, q))
         return Estimates(
             np.array((index,), dtype=np.int64),
             vals[0:1],
@@ -347,7 +352,13 @@ class SlidingEstimator:
             limit = np.full(n, self._threshold)
             for k in deg:  # a masked window: K − p − missing degrees of freedom
                 limit[k] = self.est.mismatch_threshold_for(self._dof - int(missing[k]))
-            mismatch = chi2 > limit
+            mismatch = chi2 > limit  # the central bound first: most windows pass here
+            if mismatch.any():
+                # the exact swing's own λ (``WindowEstimator.mismatch_limits``); a masked
+                # window takes the full window's shift of the bound (its λ is no larger)
+                k = np.flatnonzero(mismatch)
+                shift = self.est.mismatch_limits(z[1, k], z[2, k]) - self._threshold
+                mismatch[k] = chi2[k] > limit[k] + shift
             m = int(np.count_nonzero(mismatch))
             if m and self.inflate_sigma:
                 dof = self._dof - missing[mismatch]
