@@ -26,6 +26,7 @@ from firmware_protocol import HealthState
 
 from .. import __version__
 from ..config import check_memory, from_dict, load_config
+from ..dashboard import add_dashboard_argument, parse_address
 from ..drivers import CanSource, LinkError, SerialSource
 from ..drivers.slcan import open_can_bus
 from ..emulator import Emulator, SerialPty, SlcanPty, Truth, load_scenario
@@ -60,6 +61,7 @@ def add_arguments(d):
     d.add_argument("--fast", action="store_true", help="as fast as the pty accepts")
     d.add_argument("--seed", type=int, default=1)
     add_memory_budget_argument(d)
+    add_dashboard_argument(d, "the demo")
 
 
 def _scenario(args):
@@ -122,6 +124,8 @@ def check_options(args) -> None:
     check_number("--g", args.g, lo=-1000, hi=1000, unit="g")
     check_number("--seed", args.seed, lo=0, hi=2**63 - 1)
     check_number("--memory-budget", args.memory_budget, lo=0, lo_open=True, hi=1e7, unit="MB")
+    if args.dashboard:
+        parse_address(args.dashboard)
 
 
 def run(args) -> int:
@@ -135,6 +139,18 @@ def run(args) -> int:
         raise ValueError(
             f"--duration {args.duration} s is shorter than 1.5 windows "
             f"({1.5 * K * delta0:g} s): nothing to score; use a longer duration"
+        )
+    dash = None
+    if args.dashboard:  # before the emulator: a port in use is refused at once
+        from ..dashboard import start_dashboard
+
+        dash = start_dashboard(
+            args.dashboard,
+            delta0=delta0,
+            window=K,
+            meta={"title": f"accel-rt {__version__} demo", "source": "emulated instrument"},
+            say=lambda m: print(m, flush=True),
+            prog="accel-rt demo",
         )
     tr = SerialPty() if args.transport == "serial-pty" else SlcanPty()
     kind = "serial" if args.transport == "serial-pty" else "slcan"
@@ -186,7 +202,7 @@ def run(args) -> int:
     rt = Runtime(
         source,
         pipeline,
-        [sink],
+        [sink] if dash is None else [sink, dash],
         health_period=1.0,
         max_lag=2.0,
         log=lambda m: print(f"  host: {m}", flush=True),
@@ -223,9 +239,13 @@ def run(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
         tr.close()
+        if dash is not None:
+            dash.close()  # the runtime closed it already, unless it never ran
     rep = score(truth.data(), sink.record(summary, source.index_bits), sc, K)
     print(format_report(rep))
     if "r" in pacing:
         print(f"  device: {pacing['r'].summary()}")
     print(f"  every injected fault accounted for: {'yes' if faults_accounted(rep) else 'NO'}")
+    if dash is not None:
+        print(f"  {dash.summary_line()}")
     return 0

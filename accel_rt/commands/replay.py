@@ -33,6 +33,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..dashboard import add_dashboard_argument, parse_address
 from ..replay import (
     ReplayOptions,
     expand_inputs,
@@ -103,6 +104,7 @@ def add_arguments(p):
     pub = p.add_argument_group("publish the Output frames on a CAN bus (python-can)")
     pub.add_argument("--publish", action="store_true", help="send them on the bus -i/-c")
     pub.add_argument("--realtime", action="store_true", help="at the recorded pace")
+    add_dashboard_argument(pub, "the replay, at the recorded pace (with --realtime)")
     can.cli.add_bus_arguments(p, group_title="CAN bus for --publish")
 
 
@@ -315,10 +317,16 @@ def run(args) -> int:
         if os.path.lexists(p):
             input_file(p, "recording (a capture or a CAN log)")
     many = len(paths) > 1
-    if args.realtime and not args.publish:
-        raise ValueError("--realtime paces --publish; give --publish too")
+    if args.realtime and not (args.publish or args.dashboard):
+        raise ValueError("--realtime paces --publish or --dashboard; give one of them too")
+    if args.dashboard and not args.realtime:
+        raise ValueError("--dashboard shows the replay at its recorded pace; give --realtime too")
     if args.publish and many:
         raise ValueError("--publish replays one file at a time")
+    if args.dashboard:
+        if many:
+            raise ValueError("--dashboard replays one file at a time")
+        parse_address(args.dashboard)
     if args.plot:
         try:
             import matplotlib  # noqa: F401
@@ -367,6 +375,27 @@ def run(args) -> int:
             **dbc_limit(args),
         )
     writer = _Writer(args, _plan_outputs(args, paths))
+    dash = None
+    if args.dashboard:  # listening before the replay: a port in use is refused at once
+        from ..dashboard import start_dashboard
+
+        cfg = load_config(args.config)
+        dash = start_dashboard(
+            args.dashboard,
+            delta0=cfg.instrument.delta0,
+            window=cfg.estimator.window,
+            meta={"title": "accel-rt replay", "source": f"replay of {paths[0]}"},
+            say=lambda m: print(m, file=sys.stderr, flush=True),
+            prog="accel-rt replay",
+        )
+    try:
+        return _replay(args, paths, opt, writer, progress, dash)
+    finally:
+        if dash is not None:
+            dash.close()
+
+
+def _replay(args, paths, opt, writer, progress, dash) -> int:
     results = replay_files(
         paths,
         opt,
@@ -386,6 +415,37 @@ def run(args) -> int:
             status = max(status, 4)
         if args.publish:
             writer(res)
+        if dash is not None:
+            _show(dash, res, args)
+        elif args.publish:
             sent = _publish(res, args)
             print(f"  published {sent} CAN messages", file=sys.stderr)
     return status
+
+
+def _show(dash, res, args) -> None:
+    """The replay on the dashboard at the recorded pace; with --publish, the bus paced
+    alongside (its own thread)."""
+    import threading
+
+    from ..dashboard.replay import play
+
+    sent: dict = {}
+    th = None
+    if args.publish:
+
+        def send():
+            try:
+                sent["n"] = _publish(res, args)
+            except ValueError as exc:  # said after the dashboard's replay, as without it
+                sent["error"] = exc
+
+        th = threading.Thread(target=send, name="publish", daemon=True)
+        th.start()
+    shown = play(dash, res.columns, res.summary)
+    if th is not None:
+        th.join()
+        if "error" in sent:
+            raise sent["error"]
+        print(f"  published {sent.get('n', 0)} CAN messages", file=sys.stderr)
+    print(f"  shown {shown} estimates; {dash.summary_line()}", file=sys.stderr)

@@ -37,6 +37,7 @@ from firmware_protocol import CanEncoder
 
 # the estimator's machinery (scipy: seconds) is imported by run(), not here: ``accel-rt
 # run --help`` needs only argparse and python-can's bus options
+from ..dashboard import add_dashboard_argument, parse_address
 from ._common import (
     add_estimator_arguments,
     bus_config,
@@ -95,6 +96,7 @@ def add_arguments(p):
         default=None,
         help="live status line (default: on a TTY)",
     )
+    add_dashboard_argument(out)
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument(
         "--health-period",
@@ -194,6 +196,8 @@ def check_options(args) -> None:
     )
     if args.dbc:
         dbc_file(args.dbc)
+    if args.dashboard:
+        parse_address(args.dashboard)
 
 
 def run(args) -> int:
@@ -260,7 +264,19 @@ def run(args) -> int:
         source.close()
         raise
     sinks, extra = [], []
+    dash = None
     try:
+        if args.dashboard:
+            from ..dashboard import start_dashboard
+
+            dash = start_dashboard(
+                args.dashboard,
+                delta0=pipeline.delta0,
+                window=est.window,
+                meta={"title": "accel-rt run", "source": source.describe},
+                say=lambda m: print(m, file=sys.stderr, flush=True),
+                prog="accel-rt run",
+            )
         for spec in args.publish:
             sinks.append(_publisher(spec, args, source, bus_cfg, layout, fd, extra))
         if args.csv:
@@ -271,6 +287,8 @@ def run(args) -> int:
         if args.status is False:
             status.enabled = False
         sinks.append(status)
+        if dash is not None:
+            sinks.append(dash)  # the last sink: the publishers go first
         capture = None
         if args.capture:
             capture = open_capture(
@@ -282,6 +300,8 @@ def run(args) -> int:
     except BaseException:
         for s in sinks:
             s.close()
+        if dash is not None:
+            dash.close()
         for w in extra:
             w.close()
         source.close()
@@ -342,6 +362,8 @@ def run(args) -> int:
         for w in extra:
             w.close()
     _print_summary(summary)
+    if dash is not None:
+        print(f"accel-rt run: {dash.summary_line()}", file=sys.stderr, flush=True)
     _quick_exit()
     if summary_f is not None:
         try:
