@@ -273,7 +273,10 @@ def test_api_latest_serves_what_the_sink_queued(served):
     assert said == [f"accel-rt: dashboard on {base} (read-only)"]  # loopback: no warning
     est, t = _batch(time.time(), 30, a0=9.80123)
     sink.publish([], est, t)
-    sink.health(None, {"state": "DEGRADED", "gaps": 7, "crc_failures": 2, "samples_lost": 9})
+    # counters as the runtime may give them: numpy integers too
+    sink.health(
+        None, {"state": "DEGRADED", "gaps": np.int64(7), "crc_failures": 2, "samples_lost": 9}
+    )
     body = _wait_latest(base, lambda b: b["latest"] is not None and b["state"] == "DEGRADED")
     assert body["state"] == "DEGRADED"
     assert body["latest"]["acceleration"] == pytest.approx(float(est.acceleration[-1]))

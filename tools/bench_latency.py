@@ -1,7 +1,7 @@
 """Latency of `accel-rt run`: sample frame written by the device → output frame readable.
 
     python tools/bench_latency.py [--seconds 30] [--transport serial slcan slcan-stock]
-                                  [--window 2000] [--bus-only]
+                                  [--window 2000] [--bus-only] [--dashboard [--pairs N]]
 
 The device side runs in this process: the emulator's physics (accel_rt.emulator.Physics,
 default scenario: 1 g, 2° swing, white + AR(1) noise) quantized to counts, one sample per
@@ -21,6 +21,11 @@ refined compensation, hop 1), on
 * slcan-pr2028 (not in the default list): the stock bus with the read of python-can's main
   after PR #2028 (``read(in_waiting or 1)``, the first line out; the next python-can
   release's, which the version check would switch ``-i slcan`` to).
+
+With ``--dashboard`` (serial only) the host runs with and without ``--dashboard
+127.0.0.1:PORT`` in the same run (``--pairs N`` alternations), and with it a headless
+Chromium (Debian's chromium + chromedriver, through selenium) has the page open and
+drawing for the whole measured interval: the browser-connected row against the plain one.
 
 The floor is a bare echo process on the same topology (read(in_waiting or 1) from A,
 write to B, or back to A), measured in the same run with the same frames. CPU share: the
@@ -274,6 +279,39 @@ def latencies(dev, reader, lo_key_index, wrap):
     return np.asarray(lat)
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _browser(url):
+    """A headless Chromium showing ``url`` (the system's chromium and chromedriver)."""
+    import shutil
+
+    from selenium import webdriver
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = shutil.which("chromium") or "/usr/bin/chromium"
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
+        opts.add_argument(a)
+    opts.add_argument("--window-size=1280,1400")
+    drv = webdriver.Chrome(
+        options=opts,
+        service=webdriver.ChromeService(
+            executable_path=shutil.which("chromedriver") or "/usr/bin/chromedriver"
+        ),
+    )
+    drv.get(url)
+    return drv
+
+
+#: the host's last stderr line about the dashboard's queue (updates queued, dropped)
+DASHBOARD_LINE: dict = {}
+
+
 def measure(transport, mode, cfg_path, x, seconds, warm):
     host = {"slcan-stock": STOCK_SLCAN, "slcan-pr2028": PR2028_SLCAN}.get(transport, RUN)
     transport = "slcan" if transport.startswith("slcan") else transport
@@ -301,6 +339,9 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
             str(cfg_path),
             "--no-status",
         ]
+        if mode == "dashboard":
+            port = _free_port()
+            cmd += ["--dashboard", f"127.0.0.1:{port}"]
     else:
         cmd = [
             sys.executable,
@@ -338,6 +379,7 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         stderr=subprocess.PIPE,
         text=True,
     )
+    drv = None
     try:
         # wait for the far side to have the port open
         end = time.monotonic() + 60
@@ -347,6 +389,8 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
             rr = req_reader or reader
             while rr.requests == 0 and time.monotonic() < end:
                 time.sleep(0.01)
+        if mode == "dashboard":  # the page open and subscribed before the first sample
+            drv = _browser(f"http://127.0.0.1:{port}/")
         os.write(a_m, info)
         time.sleep(0.05)
         dev = Device(a_m, frames, 1e-3, keys)
@@ -368,14 +412,21 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         # CPU per sample written: the host's cost even where it fell behind (a starved host
         # gets less CPU than its share; this figure is then the one to compare)
         per_sample = (cpu1 - cpu0) / written if written else float("nan")
+        if drv is not None:  # the page drew what it was sent (or the row says it did not)
+            DASHBOARD_LINE["page"] = drv.find_element("id", "acceleration").text
         return lat, cpu, late, per_sample
     finally:
+        if drv is not None:
+            drv.quit()
         reader.stop.set()
         if req_reader:
             req_reader.stop.set()
         proc.terminate()
         try:
-            proc.communicate(timeout=10)
+            _, err = proc.communicate(timeout=10)
+            for line in (err or "").splitlines():
+                if "dashboard http" in line:
+                    DASHBOARD_LINE["line"] = line
         except subprocess.TimeoutExpired:
             proc.kill()
         for fd in (a_m, a_s, b_m, b_s):
@@ -478,7 +529,15 @@ def main():
         default=["serial", "slcan", "slcan-stock"],
         choices=["serial", "slcan", "slcan-stock", "slcan-pr2028"],
     )
+    ap.add_argument(
+        "--dashboard",
+        action="store_true",
+        help="serial: the host also with --dashboard and a headless Chromium on the page",
+    )
+    ap.add_argument("--pairs", type=int, default=1, help="with --dashboard: alternations")
     a = ap.parse_args()
+    if a.dashboard:
+        a.transport = ["serial"]
     if a.bus_only or any(t.startswith("slcan") for t in a.transport):
         print(
             f"slcan bus I/O in-process (load {os.getloadavg()[0]:.2f}): a burst of sample "
@@ -517,9 +576,15 @@ def main():
                 if tr.startswith("slcan-") and "slcan" in a.transport
                 else ("echo", "host")
             )
+            if a.dashboard:
+                modes = ("echo",) + ("host", "dashboard") * max(1, a.pairs)
             for mode in modes:
                 lat, cpu, late, per = measure(tr, mode, cfg_path, x, a.seconds, warm)
-                name = "bare echo (floor)" if mode == "echo" else "accel-rt run"
+                name = {
+                    "echo": "bare echo (floor)",
+                    "host": "accel-rt run",
+                    "dashboard": "accel-rt run --dashboard, Chromium on the page",
+                }[mode]
                 load = f"{os.getloadavg()[0]:.1f}"
                 if lat.size == 0:
                     print(
@@ -532,6 +597,11 @@ def main():
                     f"{per * 1e6:.0f} | {np.percentile(late, 99) * 1e3:.3f} | {load} |",
                     flush=True,
                 )
+        if DASHBOARD_LINE:
+            print(
+                f"\nthe page showed {DASHBOARD_LINE.get('page')!r}; the host's "
+                f"{DASHBOARD_LINE.get('line', 'dashboard line: none').strip()}"
+            )
 
 
 if __name__ == "__main__":

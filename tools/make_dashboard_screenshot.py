@@ -86,8 +86,10 @@ def main() -> int:
                     break
                 time.sleep(0.5)
             time.sleep(max(0.0, a.at - 3.0))  # the first estimate comes ~3 s into the run
-            h = drv.execute_script("return document.body.scrollHeight")
-            drv.set_window_size(1280, int(h) + 40)
+            # the whole page: the window's inner height is its outer one less the frame
+            h = drv.execute_script("return document.documentElement.scrollHeight")
+            frame = drv.execute_script("return window.outerHeight - window.innerHeight")
+            drv.set_window_size(1280, int(h) + int(frame) + 20)
             time.sleep(0.5)
             Path(a.out).parent.mkdir(parents=True, exist_ok=True)
             drv.save_screenshot(a.out)

@@ -20,6 +20,7 @@ import asyncio
 import contextlib
 import errno
 import json
+import math
 import threading
 import time
 from pathlib import Path
@@ -33,6 +34,21 @@ __all__ = ["DashboardServer", "STATIC"]
 
 STATIC = Path(__file__).resolve().parent / "static"
 _CLIENT_MESSAGES = 64  # per client: ~13 s of updates
+_END = '{"type": "end"}'
+
+
+def _plain(v):
+    """JSON for what ``json`` does not know: numpy scalars (counters), anything else as
+    its text."""
+    item = getattr(v, "item", None)
+    if item is not None:
+        v = item()
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+    return str(v)
+
+
+def _dumps(msg: dict) -> str:
+    return json.dumps(msg, default=_plain)
 
 
 class _Client:
@@ -129,7 +145,7 @@ class DashboardServer:
                 web.static("/static", STATIC),
             ]
         )
-        runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=2.0)
         await runner.setup()
         site = web.TCPSite(runner, self.host, self.port)
         try:
@@ -148,7 +164,9 @@ class DashboardServer:
             pump.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await pump
-            self._send_all(json.dumps({"type": "end"}))
+            with contextlib.suppress(Exception):
+                self._update()  # the last items (the final health tick) reach the page
+            self._send_all(_END)
             await asyncio.sleep(0.05)  # the handlers send "end" and close
             await runner.cleanup()
 
@@ -168,19 +186,25 @@ class DashboardServer:
     # -- the pump: queue → state → messages ---------------------------------------------
     async def _pump(self) -> None:
         next_allan = time.monotonic() + min(1.0, self.allan_period)
+        failed = False
         while True:
             await asyncio.sleep(self.period)
-            self._update()
-            if time.monotonic() >= next_allan:
-                next_allan = time.monotonic() + self.allan_period
-                self._allan = self.state.allan()
-                if self._allan is not None:
-                    self._send_all(json.dumps({"type": "allan", **self._allan}))
+            try:
+                self._update()
+                if time.monotonic() >= next_allan:
+                    next_allan = time.monotonic() + self.allan_period
+                    self._allan = self.state.allan()
+                    if self._allan is not None:
+                        self._send_all(_dumps({"type": "allan", **self._allan}))
+            except Exception as exc:  # noqa: BLE001 - the page must not stop the run
+                if not failed:  # said once; the pump goes on with the next items
+                    failed = True
+                    print(f"accel-rt: dashboard: {type(exc).__name__}: {exc}", flush=True)
 
     def _update(self) -> None:
         pts = self.state.ingest(self.queue.drain())
         msg = {"type": "update", "points": pts, **self._now()}
-        self._send_all(json.dumps(msg))
+        self._send_all(_dumps(msg))
 
     def _now(self) -> dict:
         st = self.state
@@ -209,7 +233,7 @@ class DashboardServer:
             "allan": self._allan,
             **self._now(),
         }
-        return json.dumps(msg)
+        return _dumps(msg)
 
     async def _messages(self, client: _Client):
         """A client's messages: its snapshot, then what the pump hands it (a snapshot
@@ -223,7 +247,7 @@ class DashboardServer:
                 yield self._snapshot()
             text = await client.q.get()
             yield text
-            if text == '{"type": "end"}':
+            if text == _END:
                 return
 
     # -- routes --------------------------------------------------------------------------
@@ -232,7 +256,7 @@ class DashboardServer:
 
     async def _latest(self, request) -> web.Response:
         body = {"state": self.state.health["state"], "meta": self.meta, **self._now()}
-        return web.json_response(body)
+        return web.json_response(body, dumps=_dumps)
 
     async def _ws(self, request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=20.0)

@@ -100,41 +100,48 @@ class LiveState:
     # -- input ---------------------------------------------------------------------------
     def ingest(self, items) -> dict:
         """Take queued items; return the new complete points ``{"t", "a", "s", "amp",
-        "flag"}`` (lists, possibly empty)."""
-        new = []
+        "flag"}`` (lists, possibly empty). The batches of one drain are joined first and
+        handled as one block (at hop 1 a drain holds hundreds of one-estimate batches)."""
+        ests = []
         for kind, t, payload in items:
             if kind == "est":
-                new.append(self._estimates(t, payload))
+                if len(payload.index):
+                    ests.append((t, payload))
             elif kind == "health":
                 self._health(t, payload)
-        pts = [p for p in new if p is not None]
-        if not pts:
+        if not ests:
             return self._points(_EMPTY, _EMPTY, _EMPTY, _EMPTY, np.empty(0, np.int8))
-        cols = [np.concatenate([p[k] for p in pts]) for k in range(5)]
+        cols = self._estimates(ests)
+        if cols is None:
+            return self._points(_EMPTY, _EMPTY, _EMPTY, _EMPTY, np.empty(0, np.int8))
         self._append(*cols)
         return self._points(*cols)
 
-    def _estimates(self, t_host, est):
-        n = len(est.index)
-        if not n:
-            return None
-        t = np.broadcast_to(np.asarray(t_host, float), (n,))
-        a = np.asarray(est.acceleration, float)
-        s = np.asarray(est.sigma_acceleration, float)
-        amp = np.degrees(np.asarray(est.amplitude, float))
-        flag = np.where(np.asarray(est.fault, bool), 2, np.where(np.asarray(est.missing) > 0, 1, 0))
-        flag = flag.astype(np.int8)
-        self.estimates += n
+    def _estimates(self, ests):
+        def cat(name, dtype=float):
+            return np.concatenate([np.asarray(getattr(e, name), dtype) for _, e in ests])
+
+        t = np.concatenate(
+            [np.broadcast_to(np.asarray(tt, float), (len(e.index),)) for tt, e in ests]
+        )
+        idx = cat("index", np.int64)
+        a = cat("acceleration")
+        s = cat("sigma_acceleration")
+        amp = np.degrees(cat("amplitude"))
+        missing = cat("missing", np.int64)
+        fault = cat("fault", bool)
+        flag = np.where(fault, 2, np.where(missing > 0, 1, 0)).astype(np.int8)
+        self.estimates += idx.size
         self.latest = {
             "t": _finite(float(t[-1])),
-            "sample_index": int(est.index[-1]),
+            "sample_index": int(idx[-1]),
             "acceleration": _finite(float(a[-1])),
             "sigma": _finite(float(s[-1])),
             "amplitude_deg": _finite(float(amp[-1])),
-            "missing": int(est.missing[-1]),
-            "fault": bool(est.fault[-1]),
+            "missing": int(missing[-1]),
+            "fault": bool(fault[-1]),
         }
-        self._allan_append(np.asarray(est.index, np.int64), a)
+        self._allan_append(idx, a)
         self._spans(t, flag)
         return self._decimate(t, a, s, amp, flag)
 
