@@ -437,6 +437,40 @@ def test_replay_play_publishes_everything_never_ahead_of_the_recorded_pace():
     assert health[-1][1]["gaps"] == 1 and health[-1][1]["resets"] == 0
 
 
+def test_replay_realtime_dashboard_serves_the_recording_at_its_pace(tmp_path):
+    from accel_rt.cli import main
+    from accel_rt.replay import synth
+
+    cfg = tmp_path / "cfg.toml"
+    cfg.write_text("[estimator]\nwindow = 200\n")
+    counts, dt = synth.angles(2500, seed=9)
+    synth.write_serial_capture(tmp_path / "a.artcap", synth.frames(counts, dt, 10))
+    port = _free_port()
+    rc: list = []
+    argv = ["replay", str(tmp_path / "a.artcap"), "--config", str(cfg), "--hop", "20"]
+    th = threading.Thread(
+        target=lambda: rc.append(main([*argv, "--realtime", "--dashboard", f"127.0.0.1:{port}"]))
+    )
+    t0 = time.monotonic()
+    th.start()
+    seen = []
+    while th.is_alive():
+        try:
+            seen.append(json.loads(_get(f"http://127.0.0.1:{port}/api/latest")[2]))
+        except OSError:
+            pass  # not listening yet, or already closed
+        time.sleep(0.1)
+    th.join()
+    assert rc == [0]
+    shown = [b["estimates"] for b in seen]
+    want = (2500 - 200) // 20 + 1
+    assert max(shown) == want  # every estimate reached the page
+    assert any(0 < n < want for n in shown)  # and not all at once: at the recorded pace
+    assert time.monotonic() - t0 >= 2500 * dt - 0.2
+    assert seen[-1]["state"] == "TRACKING"
+    assert main([*argv, "--dashboard", "0"]) == 2  # --dashboard needs --realtime
+
+
 # -- a real browser against accel-rt demo --dashboard -----------------------------------------
 
 _SCENARIO = """

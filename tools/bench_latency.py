@@ -22,10 +22,11 @@ refined compensation, hop 1), on
   after PR #2028 (``read(in_waiting or 1)``, the first line out; the next python-can
   release's, which the version check would switch ``-i slcan`` to).
 
-With ``--dashboard`` (serial only) the host runs with and without ``--dashboard
-127.0.0.1:PORT`` in the same run (``--pairs N`` alternations), and with it a headless
-Chromium (Debian's chromium + chromedriver, through selenium) has the page open and
-drawing for the whole measured interval: the browser-connected row against the plain one.
+With ``--dashboard`` (serial only) the host runs without and with ``--dashboard
+127.0.0.1:PORT`` in the same run (``--pairs N`` alternations): once with a script
+subscribed to ``/api/stream`` (the dashboard thread's own cost, no browser on the
+machine), once with a headless Chromium (Debian's chromium + chromedriver, through
+selenium) showing the page for the whole measured interval (the browser's CPU too).
 
 The floor is a bare echo process on the same topology (read(in_waiting or 1) from A,
 write to B, or back to A), measured in the same run with the same frames. CPU share: the
@@ -153,6 +154,28 @@ def cpu_seconds(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         parts = f.read().rsplit(")", 1)[1].split()
     return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def tree_cpu_seconds(root: int) -> float:
+    """CPU seconds of ``root`` and every process below it (a browser's processes)."""
+    kids: dict = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            kids.setdefault(ppid, []).append(int(d))
+    total, todo = 0.0, [root]
+    while todo:
+        pid = todo.pop()
+        try:
+            total += cpu_seconds(pid)
+        except (OSError, ValueError, IndexError):
+            pass
+        todo += kids.get(pid, [])
+    return total
 
 
 def rss_kib(pid: int) -> int:
@@ -308,6 +331,26 @@ def _browser(url):
     return drv
 
 
+class _SseReader:
+    """A script subscribed to /api/stream (counts the messages): the dashboard's own cost
+    in the host, without a browser's CPU on the machine."""
+
+    def __init__(self, url):
+        import urllib.request
+
+        self.messages = 0
+        self.stop = threading.Event()
+        self._r = urllib.request.urlopen(url, timeout=30)
+        threading.Thread(target=self._loop, daemon=True).start()
+
+    def _loop(self):
+        while not self.stop.is_set():
+            line = self._r.readline()
+            if not line:
+                return
+            self.messages += line.startswith(b"data: ")
+
+
 #: the host's last stderr line about the dashboard's queue (updates queued, dropped)
 DASHBOARD_LINE: dict = {}
 
@@ -339,7 +382,7 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
             str(cfg_path),
             "--no-status",
         ]
-        if mode == "dashboard":
+        if mode in ("dashboard", "dashboard-sse"):
             port = _free_port()
             cmd += ["--dashboard", f"127.0.0.1:{port}"]
     else:
@@ -379,7 +422,7 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         stderr=subprocess.PIPE,
         text=True,
     )
-    drv = None
+    drv = sse = None
     try:
         # wait for the far side to have the port open
         end = time.monotonic() + 60
@@ -391,6 +434,7 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
                 time.sleep(0.01)
         if mode == "dashboard":  # the page open and subscribed before the first sample
             drv = _browser(f"http://127.0.0.1:{port}/")
+        sse = _SseReader(f"http://127.0.0.1:{port}/api/stream") if mode == "dashboard-sse" else None
         os.write(a_m, info)
         time.sleep(0.05)
         dev = Device(a_m, frames, 1e-3, keys)
@@ -399,10 +443,15 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         th.start()
         time.sleep(warm)
         cpu0, w0 = cpu_seconds(proc.pid), time.monotonic()
+        if drv is not None:
+            b0 = tree_cpu_seconds(drv.service.process.pid)
         n0, s0 = len(reader.got), len(dev.late)
         dev.done.wait(seconds + warm + 30)
         time.sleep(0.2)
         cpu1, w1 = cpu_seconds(proc.pid), time.monotonic()
+        if drv is not None:
+            share = (tree_cpu_seconds(drv.service.process.pid) - b0) / (w1 - w0)
+            DASHBOARD_LINE.setdefault("browser", []).append(share)
         written = len(dev.late) - s0
         got = reader.got[n0:]
         reader.got = got
@@ -418,6 +467,9 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
     finally:
         if drv is not None:
             drv.quit()
+        if sse is not None:
+            sse.stop.set()
+            DASHBOARD_LINE["sse"] = sse.messages
         reader.stop.set()
         if req_reader:
             req_reader.stop.set()
@@ -509,6 +561,44 @@ def bus_costs(n=20000, m=2000):
     return rows
 
 
+def dashboard_costs(seconds: float = 300.0, drain: int = 200):
+    """The dashboard thread's work in this process, at the bench's rate (1 kHz, hop 1: one
+    estimate per published batch): CPU per drain of ``drain`` batches (0.2 s of them:
+    decimation, spans, the update's JSON) over ``seconds`` s of estimates, and per Allan
+    deviation of the full buffer (every 3 s). Markdown rows."""
+    import json
+
+    from accel_rt.dashboard.state import LiveState
+    from accel_rt.stream.sliding import Estimates
+
+    z = np.zeros(1)
+    st = LiveState(delta0=1e-3, window=2000)
+    t0 = time.time()
+    per, n_drain = 0.0, int(seconds * 1000 / drain)
+    for d in range(n_drain):
+        items = []
+        for k in range(drain):
+            i = d * drain + k
+            e = Estimates(
+                np.array([i]), z, z, z, z + 0.03, z, z, z + 9.80665, z + 1e-6,
+                np.zeros(1, np.int64), np.zeros(1, bool),
+            )  # fmt: skip
+            items.append(("est", t0 + i * 1e-3, e))
+        c0 = time.process_time()
+        json.dumps(st.ingest(items))
+        per += time.process_time() - c0
+    c0 = time.process_time()
+    al = st.allan()
+    c_allan = time.process_time() - c0
+    return [
+        f"| drain of {drain} one-estimate batches (0.2 s at 1 kHz) | {per / n_drain * 1e3:.2f} | "
+        f"{per / n_drain / 0.2:.1%} |",
+        f"| Allan deviation of {st.allan_points} estimates "
+        f"({'independent' if al and al['independent'] else 'overlapping'}) | "
+        f"{c_allan * 1e3:.1f} | {c_allan / 3.0:.1%} |",
+    ]
+
+
 def fmt(lat):
     ms = lat * 1e3
     return f"{np.percentile(ms, 50):.3f} | {np.percentile(ms, 99):.3f} | {ms.max():.3f}"
@@ -538,6 +628,13 @@ def main():
     a = ap.parse_args()
     if a.dashboard:
         a.transport = ["serial"]
+        print(
+            f"dashboard thread in-process (load {os.getloadavg()[0]:.2f}): CPU per step, "
+            "and as a share of one core at its period\n"
+        )
+        print("| step | CPU ms | share of a core |")
+        print("| --- | ---: | ---: |")
+        print("\n".join(dashboard_costs()) + "\n", flush=True)
     if a.bus_only or any(t.startswith("slcan") for t in a.transport):
         print(
             f"slcan bus I/O in-process (load {os.getloadavg()[0]:.2f}): a burst of sample "
@@ -577,13 +674,14 @@ def main():
                 else ("echo", "host")
             )
             if a.dashboard:
-                modes = ("echo",) + ("host", "dashboard") * max(1, a.pairs)
+                modes = ("echo",) + ("host", "dashboard-sse", "dashboard") * max(1, a.pairs)
             for mode in modes:
                 lat, cpu, late, per = measure(tr, mode, cfg_path, x, a.seconds, warm)
                 name = {
                     "echo": "bare echo (floor)",
                     "host": "accel-rt run",
                     "dashboard": "accel-rt run --dashboard, Chromium on the page",
+                    "dashboard-sse": "accel-rt run --dashboard, a script on /api/stream",
                 }[mode]
                 load = f"{os.getloadavg()[0]:.1f}"
                 if lat.size == 0:
@@ -600,7 +698,11 @@ def main():
         if DASHBOARD_LINE:
             print(
                 f"\nthe page showed {DASHBOARD_LINE.get('page')!r}; the host's "
-                f"{DASHBOARD_LINE.get('line', 'dashboard line: none').strip()}"
+                f"{DASHBOARD_LINE.get('line', 'dashboard line: none').strip()}; the "
+                f"/api/stream script received {DASHBOARD_LINE.get('sse', 0)} messages; "
+                "Chromium's CPU (all its processes) while measured: "
+                + ", ".join(f"{c:.1%}" for c in DASHBOARD_LINE.get("browser", []))
+                + " of one core"
             )
 
 

@@ -230,10 +230,8 @@
     };
   }
 
-  function frame() {
-    if (dirty) redraw();
-    requestAnimationFrame(frame);
-  }
+  // redraw at most every 200 ms, and only after new data: no animation-frame loop (a
+  // browser on the instrument's own machine shares its CPU with the run)
+  setInterval(() => { if (dirty) redraw(); }, 200);
   connect();
-  requestAnimationFrame(frame);
 })();
