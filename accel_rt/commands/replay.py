@@ -400,7 +400,8 @@ def _replay(args, paths, opt, writer, progress, dash) -> int:
         paths,
         opt,
         jobs=max(1, args.jobs),
-        writer=None if args.publish else writer,
+        # the columns come back whole (to pace them) only when written here
+        writer=None if (args.publish or dash is not None) else writer,
         progress=progress,
     )
     status = 0
@@ -413,7 +414,7 @@ def _replay(args, paths, opt, writer, progress, dash) -> int:
         for defect in res.summary.get("defects", ()):
             print(f"accel-rt replay: {defect}", file=sys.stderr)
             status = max(status, 4)
-        if args.publish:
+        if args.publish or dash is not None:
             writer(res)
         if dash is not None:
             _show(dash, res, args)
