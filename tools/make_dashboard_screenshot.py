@@ -1,12 +1,13 @@
 """A screenshot of the live dashboard: docs/img/dashboard.png.
 
-    python tools/make_dashboard_screenshot.py [--out docs/img/dashboard.png] [--at 24]
+    python tools/make_dashboard_screenshot.py [--out docs/img/dashboard.png] [--at 18]
+                                              [--span 30]
 
 Runs ``accel-rt demo --dashboard 127.0.0.1:PORT`` (its default faults: bit flips, a
 duplicated frame, garbage; a step and a kick) as a subprocess, opens the page in a headless
 Chromium (Debian's ``chromium`` and ``chromium-driver``, through selenium), waits ``--at``
-seconds of the run, so the plots have a step, flagged spans and an Allan curve, and saves
-the page. Prints the path and what the page showed.
+seconds of the run (before the demo's step at half time: the ±σ band stays readable),
+with flagged spans and an Allan curve, and saves the page. Prints the path and what the page showed.
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ def chromium(width: int = 1280, height: int = 1500):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "dashboard.png"))
-    ap.add_argument("--at", type=float, default=24.0, help="seconds of the run to wait for")
+    ap.add_argument("--at", type=float, default=18.0, help="seconds of the run to wait for")
+    ap.add_argument("--span", default="30", help="the page's time span, s (30 60 120 300)")
     ap.add_argument("--duration", type=float, default=40.0, help="the demo's duration")
     a = ap.parse_args()
     port = free_port()
@@ -85,6 +87,11 @@ def main() -> int:
                 if drv.find_element("id", "acceleration").text not in ("", "—"):
                     break
                 time.sleep(0.5)
+            drv.execute_script(  # the span selector: a short run fills a shorter span
+                "const s = document.getElementById('span'); s.value = arguments[0]; "
+                "s.dispatchEvent(new Event('change'));",
+                a.span,
+            )
             time.sleep(max(0.0, a.at - 3.0))  # the first estimate comes ~3 s into the run
             # the whole page: the window's inner height is its outer one less the frame
             h = drv.execute_script("return document.documentElement.scrollHeight")
