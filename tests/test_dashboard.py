@@ -567,7 +567,8 @@ def test_chromium_shows_the_live_demo(tmp_path):
             states.append(text("state"))
             time.sleep(0.2)
         assert "DEGRADED" in states, sorted(set(states))
-        assert states.index("TRACKING") < states.index("DEGRADED")  # the fault, not warm-up
+        assert "TRACKING" in states[: states.index("DEGRADED")], states  # the fault's, not a
+        # start-up state: the scenario has no other fault
         assert int(text("gaps")) >= 1
         severe = [e for e in drv.get_log("browser") if e["level"] == "SEVERE"]
         assert severe == [], severe
