@@ -93,7 +93,20 @@ def add_arguments(p):
         help="acceleration ± σ, amplitude, flagged spans, Allan deviation (matplotlib)",
     )
     out.add_argument("--summary-json", metavar="F", help="the summary as JSON")
+    out.add_argument(
+        "--fleet",
+        metavar="DIR",
+        help="fleet outputs in DIR: the estimates as a Parquet dataset partitioned by "
+        "sensor and recording, fleet_summary.csv/.json (one row per recording)",
+    )
     out.add_argument("--jobs", type=int, default=2, help="parallel workers (2)")
+    out.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="replay on a Dask cluster: a scheduler's tcp://HOST:PORT, or local[:N] "
+        "(N worker processes here); one task per recording, the same output bytes "
+        "(pip install 'accel-rt[cluster]'; see docs/FLEET.md)",
+    )
     out.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
@@ -242,9 +255,10 @@ def _check_can_log(t: Path) -> None:
 class _Writer:
     """Writes one result's outputs (runs in the worker process) to the planned paths."""
 
-    def __init__(self, args, plan: dict) -> None:
+    def __init__(self, args, plan: dict, fleet=None) -> None:
         self.config = args.config
         self.plan = plan
+        self.fleet = fleet  # accel_rt.replay.fleet.FleetOutputs (--fleet): returns a row
 
     def __call__(self, res):
         from ..config import load_config
@@ -267,7 +281,24 @@ class _Writer:
         t = targets.get("summary_json")
         if t:
             write_summary(res.summary, t)
-        return None
+        return self.fleet(res) if self.fleet is not None else None
+
+    def absolute(self) -> _Writer:
+        """This writer with absolute paths (a cluster's workers have other working
+        directories): the plan's keys (inputs) and targets, the configuration."""
+        w = _Writer.__new__(_Writer)
+        w.config = _abs(self.config)
+        w.plan = {_abs(k): {a: _abs(t) for a, t in v.items()} for k, v in self.plan.items()}
+        w.fleet = self.fleet
+        if self.fleet is not None:
+            w.fleet = type(self.fleet)(
+                _abs(self.fleet.root), {_abs(k): n for k, n in self.fleet.names.items()}
+            )
+        return w
+
+
+def _abs(p):
+    return None if p is None else os.path.abspath(p)
 
 
 def _publish(res, args) -> int:
@@ -305,6 +336,19 @@ def _publish(res, args) -> int:
     return sent
 
 
+def _failed_status(err, nothing: bool) -> int:
+    """1 nothing usable, 2 a bad input; 70 a task the cluster could not complete (its
+    worker died more often than the scheduler allows, or a bug): not the input's fault."""
+    if nothing:
+        return 1
+    if type(err) is not str:
+        from ..replay.fleet import TaskFailed
+
+        if isinstance(err, TaskFailed):
+            return 70
+    return 2
+
+
 def run(args) -> int:
     check_estimator_options(args)
     check_number("--jobs", args.jobs, lo=1, hi=256)
@@ -319,6 +363,26 @@ def run(args) -> int:
         raise ValueError("--realtime paces --publish; give --publish too")
     if args.publish and many:
         raise ValueError("--publish replays one file at a time")
+    cluster = None
+    if args.cluster:
+        from ..replay.fleet import cluster_spec, require_distributed
+
+        if args.publish:
+            raise ValueError("--publish replays here, not on a cluster: drop --cluster")
+        cluster = cluster_spec(args.cluster)
+        require_distributed()
+    if args.fleet:
+        from ..replay.report import have_pyarrow
+
+        if not have_pyarrow():
+            raise ValueError(
+                "--fleet writes Parquet and needs pyarrow, which is not installed: "
+                "pip install 'accel-rt[parquet]'"
+            )
+        fleet_dir = Path(args.fleet)
+        if fleet_dir.exists() and not fleet_dir.is_dir():
+            raise ValueError(f"--fleet {args.fleet}: is a file; give a directory")
+        _writable_dir("--fleet", args.fleet, _existing_parent(fleet_dir))
     if args.plot:
         try:
             import matplotlib  # noqa: F401
@@ -366,26 +430,61 @@ def run(args) -> int:
             args.dbc_unit,
             **dbc_limit(args),
         )
-    writer = _Writer(args, _plan_outputs(args, paths))
-    results = replay_files(
-        paths,
-        opt,
-        jobs=max(1, args.jobs),
-        writer=None if args.publish else writer,
-        progress=progress,
-    )
+    fleet = None
+    if args.fleet:
+        from ..replay.fleet import FleetOutputs
+
+        fleet = FleetOutputs(args.fleet, dict(zip(map(str, paths), _relpaths(paths), strict=True)))
+    writer = _Writer(args, _plan_outputs(args, paths), fleet)
+    if fleet is not None:
+        fleet_dir.mkdir(parents=True, exist_ok=True)
+        fleet.clear()
+    if cluster is not None:
+        from dataclasses import replace
+
+        from ..replay.fleet import open_cluster, replay_on_cluster
+
+        with open_cluster(cluster, log=lambda m: print(m, file=sys.stderr)) as client:
+            results = replay_on_cluster(
+                [_abs(p) for p in paths],
+                replace(opt, config=_abs(opt.config), dbc=_abs(opt.dbc), progress=False),
+                client,
+                writer=writer.absolute(),
+                progress=progress,
+            )
+    else:
+        results = replay_files(
+            paths,
+            opt,
+            jobs=max(1, args.jobs),
+            writer=None if args.publish else writer,
+            progress=progress,
+        )
     status = 0
-    for _path, res, err, nothing in results:
+    rows = []
+    for name, (_path, res, err, nothing) in zip(_relpaths(paths), results, strict=True):
         if res is None:
             print(f"accel-rt replay: {err}", file=sys.stderr)
-            status = max(status, 1 if nothing else 2)
+            status = max(status, _failed_status(err, nothing))
+            if fleet is not None:
+                from ..replay.fleet import failed_row
+
+                rows.append(failed_row(name, err, nothing))
             continue
+        if fleet is not None and not args.publish:
+            rows.append(err)
         print(format_summary(res.summary), file=sys.stderr)
         for defect in res.summary.get("defects", ()):
             print(f"accel-rt replay: {defect}", file=sys.stderr)
             status = max(status, 4)
         if args.publish:
-            writer(res)
+            row = writer(res)
+            if fleet is not None:
+                rows.append(row)
             sent = _publish(res, args)
             print(f"  published {sent} CAN messages", file=sys.stderr)
+    if fleet is not None:
+        from ..replay.fleet import write_fleet_summary
+
+        write_fleet_summary(rows, fleet_dir)
     return status
