@@ -19,9 +19,16 @@ takes ``{name}`` (the file name) or ``{relpath}`` (that relative path). Every ou
 checked before any replay starts: two outputs on one path, an output on an input, a
 missing or unwritable directory, ``--can-log *.db`` are refused with one sentence.
 
+``--cluster ADDRESS`` replays on a Dask cluster (``tcp://HOST:PORT`` of a running
+scheduler, or ``local[:N]``: N worker processes here), one task per recording, the same
+output bytes (``accel_rt.replay.fleet``, docs/FLEET.md); ``--fleet DIR`` writes the
+estimates as a Parquet dataset partitioned by sensor and recording and a fleet summary
+(CSV and JSON, one row per recording), with or without ``--cluster``.
+
 Exit status (the largest over the files): 0 every file replayed; 1 a file had nothing
-usable; 2 bad input or arguments (refused); 4 replayed, but an input was truncated or
-damaged (what was readable was used; one line per defect on stderr).
+usable; 2 bad input or arguments (refused; an unreachable scheduler); 4 replayed, but an
+input was truncated or damaged (what was readable was used; one line per defect on
+stderr); 70 a recording the cluster could not replay (its workers died, or a bug).
 """
 
 from __future__ import annotations

@@ -1,0 +1,132 @@
+"""Fleet replay throughput: the same recordings on a Dask LocalCluster of 1 and of 2 worker
+processes, in one run (and the plain single-process replay for reference).
+
+    python tools/bench_fleet.py [--recordings 8] [--samples 200000] [--format blf]
+                                [--dir /tmp/accel-rt-bench-fleet] [--workers 1,2]
+
+Generates (once, cached in --dir) one recording of --samples samples of the emulator's
+physics (default instrument: 1 kHz; ``blf``: one sample per classic-CAN message, as a
+sensor on CAN records; ``artcap``: a serial capture, 256 samples per frame) and copies it
+under --recordings names. Each configuration replays all of them with the fleet outputs
+(``FleetOutputs``: the Parquet part + the summary row, written by the workers) and prints
+wall time, recordings/s and samples/s; the cluster's start and the workers' first import
+of the compiled kernels (a warm-up task per worker) are timed apart, not in the figure.
+The machine's load average is printed before and after: this machine is shared, and
+only figures of one run compare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from accel_rt.replay import ReplayOptions, replay_files, synth  # noqa: E402
+from accel_rt.replay.fleet import (  # noqa: E402
+    FleetOutputs,
+    blas_threads,
+    cluster_spec,
+    open_cluster,
+    replay_on_cluster,
+    replay_task,
+)
+
+
+def generate(d: Path, n: int, fmt: str, copies: int) -> list[Path]:
+    d.mkdir(parents=True, exist_ok=True)
+    first = d / f"rec_{n}_00.{fmt}"
+    if not first.exists():
+        t = time.perf_counter()
+        counts, dt = synth.angles(n, seed=7)
+        if fmt == "artcap":
+            synth.write_serial_capture(first, synth.frames(counts, dt, 256))
+        else:
+            synth.write_can_capture(first, synth.frames(counts, dt, 1, mask=0xFFFF))
+        print(f"wrote {first} in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    paths = [first]
+    for k in range(1, copies):
+        p = d / f"rec_{n}_{k:02d}.{fmt}"
+        if not p.exists():
+            shutil.copyfile(first, p)
+        paths.append(p)
+    return paths
+
+
+def _warm(path: str, blas) -> None:
+    """A worker's first replay: numba's cached kernels loaded, the estimator built (as
+    every task builds it: with the client's BLAS threads, else its rounding differs)."""
+    replay_task(path, ReplayOptions(), None, None, blas)
+
+
+def _load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--recordings", type=int, default=8)
+    ap.add_argument("--samples", type=int, default=200_000)
+    ap.add_argument("--format", default="blf", choices=("blf", "artcap", "asc"))
+    ap.add_argument("--dir", default="/tmp/accel-rt-bench-fleet")
+    ap.add_argument("--workers", default="1,2")
+    args = ap.parse_args()
+    d = Path(args.dir)
+    paths = [str(p) for p in generate(d, args.samples, args.format, args.recordings)]
+    small = str(generate(d / "warm", 3000, args.format, 1)[0])
+    total = args.samples * len(paths)
+    print(f"{len(paths)} recordings × {args.samples} samples ({args.format}); {_load()}")
+    out = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
+    opt = ReplayOptions()
+    names = {p: Path(p).name for p in paths}
+
+    _warm(small, None)
+    t = time.perf_counter()
+    res = replay_files(paths, opt, jobs=1, writer=FleetOutputs(out / "plain", names))
+    plain = time.perf_counter() - t
+    assert all(r is not None for _, r, *_ in res)
+    print(
+        f"plain, one process : {plain:6.2f} s  {len(paths) / plain:6.2f} recordings/s  "
+        f"{total / plain / 1e6:6.3f} M samples/s"
+    )
+    base = None
+    for n in map(int, args.workers.split(",")):
+        t0 = time.perf_counter()
+        with open_cluster(cluster_spec(f"local:{n}")) as client:
+            up = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            client.gather(
+                [
+                    client.submit(_warm, small, blas_threads(), pure=False, workers=[w])
+                    for w in client.scheduler_info()["workers"]
+                ]
+            )
+            warm = time.perf_counter() - t1
+            t = time.perf_counter()
+            res = replay_on_cluster(
+                paths, opt, client, writer=FleetOutputs(out / f"w{n}", names), progress=False
+            )
+            wall = time.perf_counter() - t
+            assert all(r is not None for _, r, *_ in res), res
+            base = base or wall
+            print(
+                f"cluster, {n} worker{'s' if n > 1 else ' '}: {wall:6.2f} s  "
+                f"{len(paths) / wall:6.2f} recordings/s  {total / wall / 1e6:6.3f} M samples/s"
+                f"  ×{base / wall:.2f} vs 1 worker   (start {up:.1f} s, warm-up {warm:.1f} s)"
+            )
+        # the datasets of every configuration hold the same bytes
+        for name in names.values():
+            part = f"estimates/sensor=1/recording={name}/part-0.parquet"
+            a, b = (out / "plain" / part).read_bytes(), (out / f"w{n}" / part).read_bytes()
+            assert a == b, name
+    print(f"outputs identical in every configuration; {_load()}")
+    shutil.rmtree(out, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
