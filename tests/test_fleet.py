@@ -160,6 +160,8 @@ def recordings(tmp_path_factory):
                     can.Message(timestamp=k * 0.01, arbitration_id=0x64, data=bytes(4))
                 )
     (rec / "junk.artcap").write_bytes(b"no capture at all")
+    (d / "long").mkdir()  # long enough, read by read, to be killed mid-job
+    synth.write_serial_capture(d / "long" / "l.artcap", _units(20000, 5))
     return d
 
 
@@ -239,14 +241,15 @@ def test_local_cluster_writes_the_plain_replays_bytes(recordings, plain, tmp_pat
 
 
 def test_scheduler_and_worker_pair_writes_the_plain_replays_bytes(
-    recordings, plain, pair, tmp_path, monkeypatch
+    recordings, plain, pair, tmp_path, monkeypatch, capsys
 ):
     pair.client().close()  # both workers up
     monkeypatch.chdir(recordings)  # relative paths: the workers run in another directory
     out = tmp_path / "out"
     argv = [a.replace(str(recordings) + "/", "") for a in _argv(recordings, out)]
-    status = main([*argv, "--cluster", pair.address])
+    status = main([*argv, "--cluster", pair.address, "--progress"])
     _same_as_plain(plain, out, status)
+    assert "fleet replay" in capsys.readouterr().err  # the bar over the recordings
 
 
 def test_fleet_outputs(plain):
@@ -315,12 +318,12 @@ def _executing(dask_worker):
 
 
 def test_a_worker_killed_mid_job_is_retried_and_the_result_is_complete(recordings, pair, tmp_path):
-    """Two recordings replayed read by read (``exact``: seconds each); the worker
-    process executing one of them is SIGKILLed; the scheduler re-runs the task on
-    another worker and every output is the plain replay's."""
+    """Two recordings replayed read by read (``exact``: about 2 s of CPU for the long
+    one); the worker process executing one of them is SIGKILLed; the scheduler re-runs
+    the task on another worker and every output is the plain replay's."""
     client = pair.client()
     try:
-        paths = [str(recordings / "recs" / n) for n in ("a.artcap", "c.artcap")]
+        paths = [str(recordings / "long" / "l.artcap"), str(recordings / "recs" / "a.artcap")]
         opt = ReplayOptions(config=str(recordings / "cfg.toml"), exact=True)
         names = {p: Path(p).name for p in paths}
         outputs = FleetOutputs(tmp_path / "fleet", names)

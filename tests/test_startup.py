@@ -21,7 +21,18 @@ import pytest
 import accel_rt.jit as jit
 from accel_rt.cli import build_parser, discover_commands, main
 
-HEAVY = ("numpy", "scipy", "numba", "can", "serial", "cantools", "pyarrow", "matplotlib")
+HEAVY = (
+    "numpy",
+    "scipy",
+    "numba",
+    "can",
+    "serial",
+    "cantools",
+    "pyarrow",
+    "matplotlib",
+    "distributed",  # replay --cluster only
+    "dask",
+)
 
 
 def _modules_after(code: str) -> set[str]:

@@ -1,25 +1,28 @@
 """Fleet replay throughput: the same recordings on a Dask LocalCluster of 1 and of 2 worker
 processes, in one run (and the plain single-process replay for reference).
 
-    python tools/bench_fleet.py [--recordings 8] [--samples 200000] [--format blf]
-                                [--dir /tmp/accel-rt-bench-fleet] [--workers 1,2]
+    python tools/bench_fleet.py [--recordings 8] [--samples 50000] [--format blf]
+                                [--dir /tmp/accel-rt-bench-fleet] [--rounds 3]
 
 Generates (once, cached in --dir) one recording of --samples samples of the emulator's
 physics (default instrument: 1 kHz; ``blf``: one sample per classic-CAN message, as a
 sensor on CAN records; ``artcap``: a serial capture, 256 samples per frame) and copies it
 under --recordings names. Each configuration replays all of them with the fleet outputs
 (``FleetOutputs``: the Parquet part + the summary row, written by the workers) and prints
-wall time, recordings/s and samples/s; the cluster's start and the workers' first import
-of the compiled kernels (a warm-up task per worker) are timed apart, not in the figure.
-The machine's load average is printed before and after: this machine is shared, and
-only figures of one run compare.
+wall time, recordings/s and samples/s; the clusters' start and the workers' first import
+of the compiled kernels (a warm-up task per worker) are timed apart, not in the figures.
+Both clusters stay open and their rounds alternate (--rounds), the median ratio of the
+rounds is the figure: this machine is shared and its load drifts within minutes (the load
+average is printed before and after).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -68,13 +71,21 @@ def _load() -> str:
     return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
+def _run(client, paths, opt, out: Path, names) -> float:
+    t = time.perf_counter()
+    res = replay_on_cluster(paths, opt, client, writer=FleetOutputs(out, names), progress=False)
+    wall = time.perf_counter() - t
+    assert all(r is not None for _, r, *_ in res), res
+    return wall
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--recordings", type=int, default=8)
-    ap.add_argument("--samples", type=int, default=200_000)
+    ap.add_argument("--samples", type=int, default=50_000)
     ap.add_argument("--format", default="blf", choices=("blf", "artcap", "asc"))
     ap.add_argument("--dir", default="/tmp/accel-rt-bench-fleet")
-    ap.add_argument("--workers", default="1,2")
+    ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     d = Path(args.dir)
     paths = [str(p) for p in generate(d, args.samples, args.format, args.recordings)]
@@ -94,32 +105,38 @@ def main() -> None:
         f"plain, one process : {plain:6.2f} s  {len(paths) / plain:6.2f} recordings/s  "
         f"{total / plain / 1e6:6.3f} M samples/s"
     )
-    base = None
-    for n in map(int, args.workers.split(",")):
-        t0 = time.perf_counter()
-        with open_cluster(cluster_spec(f"local:{n}")) as client:
+    with contextlib.ExitStack() as stack:
+        clients = {}
+        for n in (1, 2):  # both clusters open; their rounds alternate (the load drifts)
+            t0 = time.perf_counter()
+            c = clients[n] = stack.enter_context(open_cluster(cluster_spec(f"local:{n}")))
             up = time.perf_counter() - t0
             t1 = time.perf_counter()
-            client.gather(
+            c.gather(
                 [
-                    client.submit(_warm, small, blas_threads(), pure=False, workers=[w])
-                    for w in client.scheduler_info()["workers"]
+                    c.submit(_warm, small, blas_threads(), pure=False, workers=[w])
+                    for w in c.scheduler_info()["workers"]
                 ]
             )
-            warm = time.perf_counter() - t1
-            t = time.perf_counter()
-            res = replay_on_cluster(
-                paths, opt, client, writer=FleetOutputs(out / f"w{n}", names), progress=False
-            )
-            wall = time.perf_counter() - t
-            assert all(r is not None for _, r, *_ in res), res
-            base = base or wall
             print(
-                f"cluster, {n} worker{'s' if n > 1 else ' '}: {wall:6.2f} s  "
-                f"{len(paths) / wall:6.2f} recordings/s  {total / wall / 1e6:6.3f} M samples/s"
-                f"  ×{base / wall:.2f} vs 1 worker   (start {up:.1f} s, warm-up {warm:.1f} s)"
+                f"cluster of {n}: started in {up:.1f} s, workers warmed up in "
+                f"{time.perf_counter() - t1:.1f} s"
             )
-        # the datasets of every configuration hold the same bytes
+        ratios = []
+        for r in range(args.rounds):
+            walls = {n: _run(clients[n], paths, opt, out / f"w{n}", names) for n in (1, 2)}
+            ratios.append(walls[1] / walls[2])
+            print(
+                f"round {r + 1}: "
+                + "   ".join(
+                    f"{n} worker{'s' if n > 1 else ' '} {w:6.2f} s "
+                    f"({len(paths) / w:5.2f} recordings/s, {total / w / 1e6:6.3f} M samples/s)"
+                    for n, w in walls.items()
+                )
+                + f"   ×{ratios[-1]:.2f}"
+            )
+    print(f"2 workers vs 1: ×{statistics.median(ratios):.2f} (median of {len(ratios)} rounds)")
+    for n in (1, 2):  # the datasets of every configuration hold the same bytes
         for name in names.values():
             part = f"estimates/sensor=1/recording={name}/part-0.parquet"
             a, b = (out / "plain" / part).read_bytes(), (out / f"w{n}" / part).read_bytes()
