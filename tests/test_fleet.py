@@ -404,3 +404,38 @@ def test_the_command_line_imports_distributed_only_for_cluster():
         "assert 'distributed' not in sys.modules and 'dask' not in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, env=os.environ)
+
+
+class _FakeClient:
+    """``Client.run`` answering for two workers (no cluster needed)."""
+
+    def __init__(self, answers):
+        self.answers = answers
+
+    def run(self, fn, on_error="raise"):
+        return self.answers
+
+
+def test_workers_of_other_versions_are_refused_and_another_blas_is_a_note():
+    from accel_rt.replay import fleet
+
+    here = fleet.worker_versions()
+    notes = []
+    fleet._check_workers(
+        _FakeClient({"tcp://a:1": here, "tcp://b:1": {**here, "blas": "openblas x Haswell"}}),
+        "tcp://s:1",
+        notes.append,
+    )
+    assert len(notes) == 1 and "tcp://b:1" in notes[0] and "Haswell" in notes[0]
+    with pytest.raises(ValueError, match=r"worker tcp://b:1 runs numpy 1\.0 \(here "):
+        fleet._check_workers(
+            _FakeClient({"tcp://a:1": here, "tcp://b:1": {**here, "numpy": "1.0"}}),
+            "tcp://s:1",
+            None,
+        )
+    with pytest.raises(ValueError, match="cannot run accel-rt .*No module named 'accel_rt'"):
+        fleet._check_workers(
+            _FakeClient({"tcp://b:1": ModuleNotFoundError("No module named 'accel_rt'")}),
+            "tcp://s:1",
+            None,
+        )
