@@ -142,3 +142,32 @@ def test_r_wrong_by_20_percent_shows(name):
         assert c.mean() / est.dof == pytest.approx(expect, abs=0.03)
         flagged = (c > est.mismatch_threshold).mean()
         assert flagged >= 0.5 if f < 1 else flagged == 0.0
+
+
+@pytest.mark.parametrize("model", sorted(MODELS))
+def test_sliding_precision_floor_is_predicted_and_warned(model):
+    """Q1 − Q2 cancels the swing's energy: the sliding χ² (process) departs from the
+    direct residual (estimate) by about 1e-18·(C + K)·A²/σ² — predicted within 3×, and
+    warned about at build when above a tenth of χ²'s spread √(2/dof)."""
+    import warnings
+
+    from accel_rt.estimation.chi2 import sliding_relative_error
+    from accel_rt.estimation.diagnostics import AccuracyWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _estimator(model, WhiteNoise(1e-6)).chi2_relative_error < 1e-3
+    sig = 1e-8
+    with pytest.warns(AccuracyWarning, match="sliding sums"):
+        est = _estimator(model, WhiteNoise(sig))
+    rng = np.random.default_rng(5)
+    n = 40 * K
+    x = 0.01 + math.radians(2) * np.sin(OMEGA * np.arange(n) * DELTA0 + 0.3)
+    x += sig * rng.standard_normal(n)
+    js = np.arange(0, n - K + 1, K)
+    direct = np.array([est.estimate(x[j : j + K]).chi2 for j in js])
+    worst = np.max(np.abs(est.process(x).chi2[js] - direct) / direct)
+    predicted = sliding_relative_error(
+        math.radians(2), est.noise, OMEGA * DELTA0, K, est.plan.chunk
+    )
+    assert predicted / 30 < worst < 3 * predicted, (worst, predicted)

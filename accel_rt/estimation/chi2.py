@@ -19,9 +19,14 @@ closed form per window for the structured models (``Chi2Form``):
   causal one-pole Σ_{i<k} r^(k−i)·y_i inside the window and h, t the edge sums
   Σ r^i·y_i, Σ r^(K−1−i)·y_i.
 
-Precision: Q1 and Q2 each carry the swing's energy A²K/(2σ²); χ² ≈ K is their
-difference, so its absolute error is ~1e-16·A²K/σ² times the prefix sums' growth:
-negligible at σ = 1e-6 rad, a swing of 0.02 rad; at σ ≲ 1e-8 rad it reaches percent.
+Precision: Q1 and Q2 each carry the swing's energy A²K/(2S), S the noise spectrum at
+the swing frequency (σ² for white noise); χ² ≈ K is their difference, so the sliding
+sums' rounding (prefix sums over a chunk of C + K samples, the states' ~1e-14 rad) is
+amplified by A²/S. Measured (tools/bench_consistency.py, section 6): the worst relative
+error of χ² is ≈ 1e-18·(C + K)·A²/S — 1e-5 at the default instrument (σ = 1e-6 rad,
+2°), 1e-3 at σ = 1e-7, 20 % at σ = 1e-8 (:func:`sliding_relative_error`;
+``WindowEstimator`` warns when it exceeds a tenth of χ²'s own spread √(2/dof)). The
+direct residual (``WindowEstimator.estimate``) has no such floor.
 
 General noise (a measured autocovariance): no sliding form; ``window`` solves with a
 Cholesky factor of R computed once (O(K²) a window).
@@ -29,13 +34,22 @@ Cholesky factor of R computed once (O(K²) a window).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.linalg as sla
 from scipy.signal import lfilter
 
 from .noise import AR1Noise, NoiseModel, WhiteNoise
 
-__all__ = ["Chi2Form", "mismatch_threshold", "MISMATCH_P"]
+__all__ = [
+    "Chi2Form",
+    "mismatch_threshold",
+    "MISMATCH_P",
+    "noise_spectrum",
+    "sliding_relative_error",
+    "check_sliding_precision",
+]
 
 #: Default tail probability of the χ²(K − p) law beyond which a window is flagged as a
 #: model mismatch: 1e-4, so clean windows raise at most 0.01 % false alarms (10× under
@@ -53,6 +67,62 @@ def mismatch_threshold(dof: int, p: float = MISMATCH_P) -> float:
     from scipy.stats import chi2
 
     return float(chi2.isf(p, dof))
+
+
+def noise_spectrum(noise: NoiseModel, theta: float, lags: int = 1 << 16) -> float:
+    """S(θ) = Σ_k r_|k|·e^(−ikθ) of the noise at θ rad a sample (white σ², AR(1)
+    σ²(1 − ρ²)/|1 − ρe^(−iθ)|², other terms from their first ``lags`` lags)."""
+    total = 0.0
+    for c in noise.components():
+        if isinstance(c, WhiteNoise):
+            total += c.sigma**2
+        elif isinstance(c, AR1Noise):
+            total += c.sigma**2 * (1.0 - c.rho**2) / abs(1.0 - c.rho * np.exp(-1j * theta)) ** 2
+        else:
+            r = c.autocovariance(lags)
+            total += float(r[0] + 2.0 * np.sum(r[1:] * np.cos(theta * np.arange(1, r.size))))
+    return total
+
+
+#: Worst relative error of the sliding χ² per sample of the prefix sums' span and per
+#: unit of A²/S, measured (tools/bench_consistency.py section 6: 0.8e-18 damped, robust,
+#: C = 8192; 0.9e-18 linear, C = 32768; both K = 2000), rounded up.
+SLIDING_ERROR_PER_SAMPLE = 1e-18
+
+
+def sliding_relative_error(
+    amplitude: float, noise: NoiseModel, theta: float, K: int, chunk: int
+) -> float:
+    """Predicted worst relative error of χ² computed by sliding sums (``process``, the
+    streaming evaluator) for a swing of ``amplitude`` rad at θ = ω·δ0 rad a sample, in
+    windows of K samples grouped in chunks of ``chunk`` (``WeightPlan.chunk``): Q1 − Q2
+    cancels the swing's energy, so the sums' rounding grows as (C + K)·A²/S(θ)."""
+    s = noise_spectrum(noise, theta)
+    return SLIDING_ERROR_PER_SAMPLE * (chunk + K) * amplitude**2 / s
+
+
+def check_sliding_precision(relative_error: float, dof: int, amplitude: float) -> bool:
+    """Warn (``AccuracyWarning``) when the sliding χ² may be off by more than a tenth of
+    its own spread √(2/dof): its ``mismatch`` is then unreliable. Returns True when it
+    warned."""
+    limit = 0.1 * math.sqrt(2.0 / dof)
+    if not relative_error > limit:
+        return False
+    import warnings
+
+    from .diagnostics import AccuracyWarning
+
+    warnings.warn(
+        f"χ² by sliding sums (process, streaming) may be off by {relative_error:.1e} "
+        f"(relative) for swings up to max_amplitude = {amplitude:.3g} rad at this noise "
+        f"level, more than {limit:.1e} (a tenth of χ²'s spread): Q1 − Q2 cancels the "
+        "swing's energy A²/S. mismatch flags are unreliable; lower max_amplitude to the "
+        "largest swing expected, shorten the window, or take χ² from estimate() (the "
+        "direct residual)",
+        AccuracyWarning,
+        stacklevel=3,
+    )
+    return True
 
 
 class Chi2Form:

@@ -9,7 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .chi2 import MISMATCH_P, Chi2Form, mismatch_threshold
+from .chi2 import (
+    MISMATCH_P,
+    Chi2Form,
+    check_sliding_precision,
+    mismatch_threshold,
+    sliding_relative_error,
+)
 from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
 from .diagnostics import check_compensation, check_design
@@ -258,6 +264,14 @@ class WindowEstimator:
         #: How the weights are applied to every window (see ``WeightPlan``).
         self.plan = WeightPlan(self._D, self.design, H, noise.edge_roots())
         self._chi2_plan = None
+        #: Predicted worst relative error of the sliding χ² for swings up to
+        #: max_amplitude (0: no sliding sums, χ² densely); warned about when too large.
+        self.chi2_relative_error = 0.0
+        if self.plan.sliding and self.chi2_form.kind != "general":
+            self.chi2_relative_error = sliding_relative_error(
+                max_amplitude, noise, self.omega * self.delta0, self.window, self.plan.chunk
+            )
+            check_sliding_precision(self.chi2_relative_error, self.dof, max_amplitude)
 
     # -- eq. (9), (10) -------------------------------------------------------------------
     @property
