@@ -147,8 +147,9 @@ def test_r_wrong_by_20_percent_shows(name):
 @pytest.mark.parametrize("model", sorted(MODELS))
 def test_sliding_precision_floor_is_predicted_and_warned(model):
     """Q1 − Q2 cancels the swing's energy: the sliding χ² (process) departs from the
-    direct residual (estimate) by about 1e-18·(C + K)·A²/σ² — predicted within 3×, and
-    warned about at build when above a tenth of χ²'s spread √(2/dof)."""
+    direct residual (estimate) by up to ≈ 1e-17·(C + K)·A²/σ² (the prediction, a bound
+    over ~1e4 windows: 40 windows here reach a tenth to a third of it), and the build
+    warns when that exceeds a tenth of χ²'s spread √(2/dof)."""
     import warnings
 
     from accel_rt.estimation.chi2 import sliding_relative_error
@@ -170,4 +171,4 @@ def test_sliding_precision_floor_is_predicted_and_warned(model):
     predicted = sliding_relative_error(
         math.radians(2), est.noise, OMEGA * DELTA0, K, est.plan.chunk
     )
-    assert predicted / 30 < worst < 3 * predicted, (worst, predicted)
+    assert predicted / 100 < worst < predicted, (worst, predicted)

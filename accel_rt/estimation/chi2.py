@@ -22,9 +22,9 @@ closed form per window for the structured models (``Chi2Form``):
 Precision: Q1 and Q2 each carry the swing's energy A²K/(2S), S the noise spectrum at
 the swing frequency (σ² for white noise); χ² ≈ K is their difference, so the sliding
 sums' rounding (prefix sums over a chunk of C + K samples, the states' ~1e-14 rad) is
-amplified by A²/S. Measured (tools/bench_consistency.py, section 6): the worst relative
-error of χ² is ≈ 1e-18·(C + K)·A²/S — 1e-5 at the default instrument (σ = 1e-6 rad,
-2°), 1e-3 at σ = 1e-7, 20 % at σ = 1e-8 (:func:`sliding_relative_error`;
+amplified by A²/S. Measured (tools/bench_consistency.py): the worst relative error of
+χ² is ≲ 1e-17·(C + K)·A²/S — 1e-5 … 6e-5 at the default instrument (σ = 1e-6 rad, 2°),
+1e-3 at σ = 1e-7, 20 % at σ = 1e-8 (:func:`sliding_relative_error`;
 ``WindowEstimator`` warns when it exceeds a tenth of χ²'s own spread √(2/dof)). The
 direct residual (``WindowEstimator.estimate``) has no such floor.
 
@@ -85,9 +85,10 @@ def noise_spectrum(noise: NoiseModel, theta: float, lags: int = 1 << 16) -> floa
 
 
 #: Worst relative error of the sliding χ² per sample of the prefix sums' span and per
-#: unit of A²/S, measured (tools/bench_consistency.py section 6: 0.8e-18 damped, robust,
-#: C = 8192; 0.9e-18 linear, C = 32768; both K = 2000), rounded up.
-SLIDING_ERROR_PER_SAMPLE = 1e-18
+#: unit of A²/S, measured by tools/bench_consistency.py: 0.1–0.4e-17 over 16 windows at
+#: σ = 1e-8 … 1e-5 (section 6), 0.3–0.8e-17 over 8192 windows (section 1), K = 2000,
+#: C = 8192 (damped, robust) and 32768 (linear); rounded up.
+SLIDING_ERROR_PER_SAMPLE = 1e-17
 
 
 def sliding_relative_error(
