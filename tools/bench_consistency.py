@@ -35,12 +35,15 @@ compensation="none"``: p = 3, dof = 1997).
    instrument, the nonlinear damped pendulum integrated by the emulator: flagged share of
    the windows that contain a kick, and χ²/dof and alarms of the windows that do not.
 4. R wrong by 20 % in σ (configured σ = 1.2 σ_true and σ_true/1.2): mean χ²/dof (expect
-   1/1.44 = 0.694 and 1.44) and the share of windows flagged.
+   1/1.44 = 0.694 and 1.44) and the share of windows flagged; for white + AR(1) also
+   5 %, 2 % and 1 % off (how well R must be known for the false-alarm budget).
 5. Cost: ``process(x)`` with χ² against ``process(x, chi2=False)`` (best of interleaved
    repeats in the same run), and for the measured autocovariance ``process(x,
    chi2=True)`` (dense, O(K²) a window) per window.
 6. Precision floor: the relative difference proc−est of the sliding χ² against the
-   direct residual as σ shrinks under a 2° swing (Q1 − Q2 cancels the swing's energy).
+   direct residual as σ shrinks under a 2° swing (Q1 − Q2 cancels the swing's energy),
+   and the bound ``chi2.sliding_relative_error`` predicts (a worst case over ~1e4
+   windows; the build warns when it exceeds a tenth of χ²'s spread).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ import argparse
 import math
 import sys
 import time
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -58,6 +62,8 @@ from scipy.stats import chi2 as chi2_law
 from accel_rt.config import load_config
 from accel_rt.estimation import AR1Noise, AutocovarianceNoise, WhiteNoise
 from accel_rt.estimation.calibration import fit_noise
+from accel_rt.estimation.chi2 import sliding_relative_error
+from accel_rt.estimation.diagnostics import AccuracyWarning
 from accel_rt.estimation.noise import SumNoise
 
 BLOCK = 32  # disjoint windows per independently drawn stream
@@ -259,9 +265,7 @@ def section_steps(cfg, nz, seeds, seed0):
     for iname, kw in instruments(cfg).items():
         for k, (name, noise) in enumerate(nz.items()):
             est = cfg.build_estimator(noise=noise, **kw)
-            if not has_sliding_chi2(est):
-                print(f"{iname:10s} | {name:14s} | (no sliding χ² in process(): skipped)")
-                continue
+            sliding = has_sliding_chi2(est)  # else estimate() window by window
             K = est.window
             rng = np.random.default_rng(seed0 + k)
             sx = sigma_x(noise)
@@ -271,9 +275,11 @@ def section_steps(cfg, nz, seeds, seed0):
             for _ in range(seeds):
                 x = swing(est, n, rng) + draw_noise(noise, n, rng)
                 x[s:] += 10.0 * sx
-                r = est.process(x)
                 j = np.arange(s - K + 1, s)  # the windows holding samples s−1 and s
-                f = r.mismatch[j]
+                if sliding:
+                    f = est.process(x).mismatch[j]
+                else:
+                    f = np.array([est.estimate(x[i : i + K]).mismatch for i in j])
                 flagged += int(f.sum())
                 total += j.size
                 missed += list((s - j[~f]).tolist())  # samples before the step, 1 … K−1
@@ -287,7 +293,7 @@ def section_steps(cfg, nz, seeds, seed0):
                 )
             print(
                 f"{iname:10s} | {name:14s} | {sx:.2e} | {total:7d} | {flagged:7d} | "
-                f"{flagged / total:.4f}  | {pos}",
+                f"{flagged / total:.4f}  | {pos}{'' if sliding else ' (by estimate())'}",
                 flush=True,
             )
 
@@ -363,24 +369,33 @@ def section_kicks(cfg, duration, seed):
 
 # -- 4. R wrong by 20 % ---------------------------------------------------------------------
 def section_wrong(cfg, nz, n_win, seed0):
-    print(f"\n## 4. R wrong by 20 % in σ ({n_win} disjoint windows a case; default instrument)")
+    print(
+        f"\n## 4. R wrong by 20 % (and a few %) in σ ({n_win} disjoint windows a case; "
+        "default instrument)"
+    )
     print("noise          | configured σ   | mean χ²/dof | expected | flagged share")
     for k, name in enumerate(("white", "AR(1) ρ=0.95", "white+AR(1)")):
         true = nz[name]
-        for f, label, expect in ((1.2, "1.2 σ_true", 1 / 1.44), (1 / 1.2, "σ_true / 1.2", 1.44)):
+        factors = [1.2, 1 / 1.2]
+        if name == "white+AR(1)":  # how far off may R be for the 0.1 % budget?
+            factors += [1.05, 1 / 1.05, 1 / 1.02, 1 / 1.01]
+        for f in factors:
+            label = f"{f:.3g} σ_true" if f > 1 else f"σ_true / {1 / f:.3g}"
+            expect = 1.0 / (f * f)
             est = cfg.build_estimator(noise=scaled(true, f))
             rng = np.random.default_rng(seed0 + k)
             K = est.window
-            cs, flags = [], []
-            for _ in range(max(1, n_win // BLOCK)):
+            c, flags = [], []
+            for _ in range(max(1, n_win // BLOCK)):  # estimate(): disjoint windows only
                 x = swing(est, BLOCK * K, rng) + draw_noise(true, BLOCK * K, rng)
-                r = est.process(x)
-                cs.append(r.chi2[::K])
-                flags.append(r.mismatch[::K])
-            c = np.concatenate(cs) / est.dof
+                for j in range(0, BLOCK * K, K):
+                    e = est.estimate(x[j : j + K])
+                    c.append(e.chi2 / est.dof)
+                    flags.append(e.mismatch)
+            c = np.array(c)
             print(
                 f"{name:14s} | {label:14s} | {c.mean():.4f}      | {expect:.4f}   | "
-                f"{np.concatenate(flags).mean():.4f}",
+                f"{np.mean(flags):.2e} ({int(np.sum(flags))} of {c.size})",
                 flush=True,
             )
 
@@ -433,11 +448,19 @@ def section_cost(cfg, nz, n, reps):
 def section_precision(cfg, seed):
     print("\n## 6. Precision of the sliding χ² (process) against the direct residual (estimate),")
     print("##    a 2° swing, white noise σ; K = 2000; worst relative difference over 16 windows")
-    print("instrument | σ (rad)  | A/σ     | worst |proc − est|/est | mean χ²/dof proc | est")
+    print(
+        "instrument | σ (rad)  | A/σ     | worst |proc − est|/est | predicted bound at 2° | "
+        "mean χ²/dof proc | est"
+    )
     for iname, kw in instruments(cfg).items():
         for sig in (1e-5, 1e-6, 1e-7, 3e-8, 1e-8):
             noise = WhiteNoise(sig)
-            est = cfg.build_estimator(noise=noise, **kw)
+            with warnings.catch_warnings():  # the build warns below σ ≈ 2e-7: expected
+                warnings.simplefilter("ignore", AccuracyWarning)
+                est = cfg.build_estimator(noise=noise, **kw)
+            bound = sliding_relative_error(
+                math.radians(2.0), noise, est.omega * est.delta0, est.window, est.plan.chunk
+            )
             K = est.window
             rng = np.random.default_rng(seed)
             n = 16 * K
@@ -453,7 +476,7 @@ def section_precision(cfg, seed):
             p = r.chi2[js]
             print(
                 f"{iname:10s} | {sig:.0e}    | {A / sig:.1e} | "
-                f"{np.max(np.abs(p - e) / e):.2e}             | "
+                f"{np.max(np.abs(p - e) / e):.2e}             | {bound:.1e}               | "
                 f"{p.mean() / est.dof:.4f}           | {e.mean() / est.dof:.4f}",
                 flush=True,
             )
@@ -488,7 +511,7 @@ def main(argv=None) -> int:
     if "3" in a.sections:
         section_kicks(cfg, 120.0 if a.quick else 1200.0, a.seed % 1000 + 3)
     if "4" in a.sections:
-        section_wrong(cfg, nz, 512 if a.quick else 4096, a.seed + 4)
+        section_wrong(cfg, nz, 2048 if a.quick else 20000, a.seed + 4)
     if "5" in a.sections:
         section_cost(cfg, nz, 1 << (20 if a.quick else 22), 3 if a.quick else 5)
     if "6" in a.sections:

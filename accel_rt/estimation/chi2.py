@@ -52,8 +52,11 @@ __all__ = [
 ]
 
 #: Default tail probability of the χ²(K − p) law beyond which a window is flagged as a
-#: model mismatch: 1e-4, so clean windows raise at most 0.01 % false alarms (10× under
-#: the 0.1 % budget of issue 14, leaving room for a noise model a few % off).
+#: model mismatch: 1e-4, so clean windows with the right R raise 0.01 % false alarms,
+#: 10× under the 0.1 % budget of issue 14 — and verified: 6–11 alarms in 1e5 disjoint
+#: windows (10 expected) for white, AR(1) and white + AR(1) noise at K = 2000
+#: (tools/bench_consistency.py). The test is sharp at large K: at K = 2000 an R whose σ
+#: is 1 % too small gives 0.11 % alarms, 2 % too small 0.76 % (docs/ACCURACY.md §5).
 MISMATCH_P = 1e-4
 _ONE = np.ones(1)
 
