@@ -279,9 +279,16 @@ class SwingResidual:
 
     @staticmethod
     def _eval(coef, terms, u, v):
+        """Σ c·u^a·v^b, the powers by repeated products (elementwise: a window's value
+        whatever the batch)."""
+        top = max(max(a, b) for a, b in terms)
+        up, vp = [np.ones_like(u), u], [np.ones_like(v), v]
+        for _ in range(2, top + 1):
+            up.append(up[-1] * u)
+            vp.append(vp[-1] * v)
         acc = np.zeros_like(u)
         for c, (a, b) in zip(coef, terms, strict=True):
-            acc = acc + c * (u**a * v**b)
+            acc += c * (up[a] * vp[b])
         return acc
 
     def expected(self, c, s) -> np.ndarray:
