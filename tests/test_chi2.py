@@ -262,3 +262,41 @@ def test_streaming_flags_a_kick_and_inflates_sigma_on_request():
     expect = plain.sigma_acceleration[m] * np.sqrt(plain.chi2[m] / est.dof)
     assert np.allclose(inflated.sigma_acceleration[m], expect, rtol=1e-15)
     assert np.array_equal(inflated.sigma_acceleration[~m], plain.sigma_acceleration[~m])
+
+
+def test_large_swings_are_not_a_mismatch_but_a_kick_on_them_is():
+    """The linear fit of an exact nonlinear swing leaves a deterministic χ² excess λ (at
+    2.5° and K = 400 without robust columns, λ ≈ 6·dof): the bound is the noncentral
+    χ²(dof, λ̂) quantile, so clean large swings raise no alarm and a kick still does."""
+    from accel_rt import sim
+
+    omega = OMEGA
+    est = WindowEstimator(
+        omega,
+        DELTA0,
+        400,
+        noise=WhiteNoise(1e-6) + AR1Noise(5e-7, 0.95),
+        xi=1e-3,
+        basis="damped",
+        compensation="refined",
+    )
+    sr = est.swing_residual
+    assert sr.fit_error < 0.05  # λ̂'s misfit in units of the law's spread
+    rec = sim.simulate(
+        12000, DELTA0, omega, amplitude=np.deg2rad(2.5), phase=0.3, xi=1e-3,
+        acceleration=9.80665, k_alpha=100.0, sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95,
+        seed=11,
+    )  # fmt: skip
+    p = est.process(rec.angle)
+    lam = sr.expected(p.alpha_c, p.alpha_s)
+    assert np.mean(p.chi2) / est.dof > 3.0  # far beyond the central law's bound
+    # ~30 independent windows: the mean of χ²/dof has a spread of ≈ 0.013
+    assert np.mean((p.chi2 - lam) / est.dof) == pytest.approx(1.0, abs=0.04)
+    assert not p.mismatch.any()
+    # the same swing kicked (Δθ' = ω·0.05°) at sample 2500
+    x = rec.angle.copy()
+    t = (np.arange(x.size) - 2500) * DELTA0
+    x[2500:] += np.deg2rad(0.05) * np.sin(omega * t[2500:])
+    q = est.process(x)
+    hit = (np.arange(q.chi2.size) + 400 > 2510) & (np.arange(q.chi2.size) < 2490)
+    assert q.mismatch[hit].mean() > 0.99
