@@ -459,20 +459,7 @@ class WindowEstimator:
         if (
             type(alpha_h) is float and type(alpha_c) is float and type(alpha_s) is float
         ) or np.ndim(alpha_h) == np.ndim(alpha_c) == np.ndim(alpha_s) == 0:
-            h, c, s = float(alpha_h), float(alpha_c), float(alpha_s)
-            amp, delta, a0, acc = self._finisher.scalar(h, c, s)
-            return WindowEstimate(
-                alpha_h=h,
-                alpha_c=c,
-                alpha_s=s,
-                amplitude=amp,
-                phase=math.atan2(s, c),
-                delta_alpha_h=delta,
-                alpha_0h=a0,
-                acceleration=acc,
-                sigma_alpha_h=self.sigma_alpha_h,
-                sigma_acceleration=abs(self.k_alpha) * self.sigma_alpha_h,
-            )
+            return self._scalar_result(float(alpha_h), float(alpha_c), float(alpha_s))
         shape = np.broadcast(alpha_h, alpha_c, alpha_s).shape
         z = np.empty((3, int(np.prod(shape))))
         for k, v in enumerate((alpha_h, alpha_c, alpha_s)):
@@ -494,6 +481,24 @@ class WindowEstimator:
         self._fill(r, z, 0, z.shape[1])
         return r
 
+    def _scalar_result(self, h, c, s, chi2=None, mismatch=None) -> WindowEstimate:
+        """One window's result from its states in Python floats (``finish``'s float path)."""
+        amp, delta, a0, acc = self._finisher.scalar(h, c, s)
+        return WindowEstimate(
+            alpha_h=h,
+            alpha_c=c,
+            alpha_s=s,
+            amplitude=amp,
+            phase=math.atan2(s, c),
+            delta_alpha_h=delta,
+            alpha_0h=a0,
+            acceleration=acc,
+            sigma_alpha_h=self.sigma_alpha_h,
+            sigma_acceleration=abs(self.k_alpha) * self.sigma_alpha_h,
+            chi2=chi2,
+            mismatch=mismatch,
+        )
+
     def estimate(self, x) -> WindowEstimate:
         """Estimate one window x of exactly K samples (§5 steps 3–5)."""
         x = np.asarray(x, dtype=float)
@@ -506,20 +511,12 @@ class WindowEstimator:
         # χ² directly from the residual of the full fit (no cancellation): O(K·p).
         resid = x - self._HT.T @ (self._D_full @ x)
         chi2 = self.chi2_form.window(resid)
-        amp, delta, a0, acc = self._finisher.scalar(h, c, s)
-        return WindowEstimate(  # finish()'s float path, with the χ²
-            alpha_h=h,
-            alpha_c=c,
-            alpha_s=s,
-            amplitude=amp,
-            phase=math.atan2(s, c),
-            delta_alpha_h=delta,
-            alpha_0h=a0,
-            acceleration=acc,
-            sigma_alpha_h=self.sigma_alpha_h,
-            sigma_acceleration=abs(self.k_alpha) * self.sigma_alpha_h,
-            chi2=chi2,
-            mismatch=bool(
+        return self._scalar_result(
+            h,
+            c,
+            s,
+            chi2,
+            bool(
                 chi2 > self.mismatch_threshold
                 and chi2 > self.mismatch_limits(np.array([c]), np.array([s]))[0]
             ),
