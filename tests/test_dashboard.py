@@ -52,6 +52,8 @@ def _est(index, acceleration, sigma, amplitude, missing, fault) -> Estimates:
         np.asarray(sigma, float),
         np.asarray(missing, np.int64),
         np.asarray(fault, bool),
+        np.full(n, np.nan),
+        np.zeros(n, bool),
     )
 
 
@@ -437,7 +439,7 @@ def test_replay_play_publishes_everything_never_ahead_of_the_recorded_pace():
     assert health[-1][1]["gaps"] == 1 and health[-1][1]["resets"] == 0
 
 
-def test_replay_realtime_dashboard_serves_the_recording_at_its_pace(tmp_path):
+def test_replay_realtime_dashboard_serves_the_recording_at_its_pace(tmp_path, capsys):
     from accel_rt.cli import main
     from accel_rt.replay import synth
 
@@ -464,7 +466,10 @@ def test_replay_realtime_dashboard_serves_the_recording_at_its_pace(tmp_path):
     assert rc == [0]
     shown = [b["estimates"] for b in seen]
     want = (2500 - 200) // 20 + 1
-    assert max(shown) == want  # every estimate reached the page
+    # every estimate reached the page (its own count at the end: a poll every 0.1 s may
+    # miss the last ones before the page closes on a loaded machine)
+    assert f"shown {want} estimates" in capsys.readouterr().err
+    assert 0 < max(shown) <= want
     assert any(0 < n < want for n in shown)  # and not all at once: at the recorded pace
     assert time.monotonic() - t0 >= 2500 * dt - 0.2
     assert seen[-1]["state"] == "TRACKING"

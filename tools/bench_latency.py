@@ -581,7 +581,7 @@ def dashboard_costs(seconds: float = 300.0, drain: int = 200):
             i = d * drain + k
             e = Estimates(
                 np.array([i]), z, z, z, z + 0.03, z, z, z + 9.80665, z + 1e-6,
-                np.zeros(1, np.int64), np.zeros(1, bool),
+                np.zeros(1, np.int64), np.zeros(1, bool), z + 1995.0, np.zeros(1, bool),
             )  # fmt: skip
             items.append(("est", t0 + i * 1e-3, e))
         c0 = time.process_time()
