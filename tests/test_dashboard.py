@@ -468,7 +468,8 @@ def test_replay_realtime_dashboard_serves_the_recording_at_its_pace(tmp_path, ca
     want = (2500 - 200) // 20 + 1
     # every estimate reached the page (its own count at the end: a poll every 0.1 s may
     # miss the last ones before the page closes on a loaded machine)
-    assert f"shown {want} estimates" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"shown {want} estimates" in err and " 0 dropped" in err
     assert 0 < max(shown) <= want
     assert any(0 < n < want for n in shown)  # and not all at once: at the recorded pace
     assert time.monotonic() - t0 >= 2500 * dt - 0.2
