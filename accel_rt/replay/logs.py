@@ -44,7 +44,14 @@ from itertools import islice
 from operator import attrgetter
 from pathlib import Path
 
-__all__ = ["ReplayInputError", "open_log", "iter_log", "LogChunks", "MAX_TIMESTAMP"]
+__all__ = [
+    "ReplayInputError",
+    "open_log",
+    "iter_log",
+    "LogChunks",
+    "MessageColumns",
+    "MAX_TIMESTAMP",
+]
 
 #: Timestamps beyond this (year 2200, Unix seconds) are not a receive time.
 MAX_TIMESTAMP = 7.3e9
@@ -222,10 +229,12 @@ def _sqlite_cut(path: Path) -> str | None:
 # -- the reader ---------------------------------------------------------------------------
 
 
-def _open(path: Path):
+def _open(path: Path, columns: bool = False):
     """(python-can reader, check) where ``check()`` after reading says how the file was
     cut (or None). The reader class is the input registry's for the suffix
-    (``can.io.MESSAGE_READERS``)."""
+    (``can.io.MESSAGE_READERS``); ``columns``: a plain .blf read by python-can's
+    ``BLFReader`` is read by its subclass ``BlfColumnsReader`` (its containers of classic CAN
+    messages as :class:`MessageColumns`, anything else by python-can's own parsing)."""
     from .inputs import input_formats
 
     path = Path(path)
@@ -251,7 +260,10 @@ def _open(path: Path):
             if end < size:  # the last line is incomplete: the reader gets the others
                 reader = reader_cls(_text(_Prefix(path, end)))
                 return reader, lambda: f"an incomplete last line at byte {end} of {size}"
-        reader = reader_cls(str(path))
+        if columns and suffix == ".blf" and reader_cls is _blf_reader():
+            reader = _blf_columns()(str(path))
+        else:
+            reader = reader_cls(str(path))
     except (OSError, EOFError, gzip.BadGzipFile, zlib.error) as exc:
         raise ReplayInputError(f"{path.name}: cannot read ({_reason(exc)})") from None
     except ImportError as exc:
@@ -269,6 +281,207 @@ def _open(path: Path):
     return reader, check
 
 
+# -- .blf in columns ----------------------------------------------------------------------
+
+_BLF_READER = None
+
+
+def _blf_reader():
+    global _BLF_READER
+    if _BLF_READER is None:
+        from can.io.blf import BLFReader
+
+        _BLF_READER = BLFReader
+    return _BLF_READER
+
+
+_EXT_BIT = 0x80000000
+
+
+class MessageColumns:
+    """``n`` classic CAN data messages of a .blf as arrays, the values python-can's
+    ``BLFReader`` gives them (its ``CAN_MESSAGE``/``CAN_MESSAGE2`` parsing, field for
+    field: ``tests/test_replay_blf_columns.py``) without a ``can.Message`` each:
+    ``timestamp`` (float64, s), ``arbitration_id`` (int64), ``is_extended_id``,
+    ``is_remote_frame``, ``is_rx`` (bool), ``dlc`` (int64), ``data_len`` (the length of
+    ``data``: ``min(dlc, 8)``), ``rows`` (n × 8 uint8: the 8 data bytes of each object,
+    meaningful up to ``data_len``), ``channel`` (int64). No error frames, no FD.
+    ``message(k)`` builds message k as python-can would."""
+
+    __slots__ = (
+        "timestamp",
+        "arbitration_id",
+        "is_extended_id",
+        "is_remote_frame",
+        "is_rx",
+        "dlc",
+        "data_len",
+        "rows",
+        "channel",
+    )
+
+    def __len__(self) -> int:
+        return self.timestamp.size
+
+    @classmethod
+    def from_records(cls, rec, start_timestamp: float) -> MessageColumns | None:
+        """Columns of ``rec`` (n × 48 uint8: BLF objects with a version-1 header and a
+        CAN_MSG body), or None when a timestamp cannot be converted exactly as python-can
+        converts it (``float(Decimal(t) * factor)`` equals ``t / 10**k`` in binary floating
+        point, both correctly rounded, while ``t`` < 2**53)."""
+        import numpy as np
+
+        c = cls()
+        raw = rec[:, 24:32].copy().view("<u8").reshape(-1)
+        if raw.size and raw.max() >= (1 << 53):
+            return None
+        tflags = rec[:, 16:20].copy().view("<u4").reshape(-1)
+        # python-can: TIME_TEN_MICS when the header's flags are 1, else nanoseconds
+        div = np.where(tflags == 1, 1e5, 1e9)
+        c.timestamp = raw.astype(np.float64) / div + start_timestamp
+        can_id = rec[:, 36:40].copy().view("<u4").reshape(-1).astype(np.int64)
+        c.arbitration_id = can_id & 0x1FFFFFFF
+        c.is_extended_id = (can_id & _EXT_BIT) != 0
+        mflags = rec[:, 34]
+        c.is_remote_frame = (mflags & 0x80) != 0
+        c.is_rx = (mflags & 0x01) == 0
+        c.dlc = rec[:, 35].astype(np.int64)
+        c.data_len = np.minimum(c.dlc, 8)
+        c.rows = np.ascontiguousarray(rec[:, 40:48])
+        c.channel = rec[:, 32:34].copy().view("<u2").reshape(-1).astype(np.int64) - 1
+        return c
+
+    def take(self, k) -> MessageColumns:
+        """The messages at ``k`` (a slice or an index array) as columns."""
+        c = MessageColumns()
+        for name in self.__slots__:
+            setattr(c, name, getattr(self, name)[k])
+        return c
+
+    def message(self, k: int):
+        """Message ``k`` as the ``can.Message`` python-can's BLFReader yields."""
+        from can import Message
+
+        n = int(self.data_len[k])
+        return Message(
+            timestamp=float(self.timestamp[k]),
+            arbitration_id=int(self.arbitration_id[k]),
+            is_extended_id=bool(self.is_extended_id[k]),
+            is_remote_frame=bool(self.is_remote_frame[k]),
+            is_rx=bool(self.is_rx[k]),
+            dlc=int(self.dlc[k]),
+            data=self.rows[k, :n].tobytes(),
+            channel=int(self.channel[k]),
+        )
+
+    def messages(self) -> list:
+        return [self.message(k) for k in range(len(self))]
+
+
+def _is_blf_can_records(rec) -> bool:
+    """Every row a whole 48-byte BLF object: signature, version-1 header, the object's
+    size 48 and a classic CAN message type (CAN_MESSAGE 1, CAN_MESSAGE2 86)."""
+    if not rec.size:
+        return True
+    words = rec[:, :16].copy().view("<u4")  # LOBJ, size|version, obj_size, type
+    typ = words[:, 3]
+    return bool(
+        (words[:, 0] == 0x4A424F4C).all()  # b"LOBJ"
+        and (rec[:, 6] == 1).all()
+        and (rec[:, 7] == 0).all()
+        and (words[:, 2] == 48).all()
+        and ((typ == 1) | (typ == 86)).all()
+    )
+
+
+def _blf_tail_ok(rest: bytes) -> bool:
+    """python-can's parse of a container stops at ``rest`` (the bytes after its whole
+    48-byte objects) and keeps them for the next container: fewer than 4 bytes, or the
+    start of an object that does not fit (header cut, or its size beyond them)."""
+    if len(rest) < 4:
+        return True
+    if rest[:4] != b"LOBJ":
+        return False
+    return len(rest) < 16 or int.from_bytes(rest[8:12], "little") > len(rest)
+
+
+_BLF_COLUMNS = None
+
+
+def _blf_columns():
+    """:class:`BlfColumnsReader`'s class, defined at first use (python-can is imported
+    only by what reads a log)."""
+    global _BLF_COLUMNS
+    if _BLF_COLUMNS is None:
+        _BLF_COLUMNS = _define_blf_columns()
+    return _BLF_COLUMNS
+
+
+def _define_blf_columns():
+    import numpy as np
+    from can.io import blf
+
+    class BlfColumnsReader(blf.BLFReader):
+        """python-can's ``BLFReader`` (its header parsing, container chain and
+        decompression), yielding a container's messages at a time: a container of
+        classic CAN messages only (the objects python-can's own writer and CANoe write
+        for classic CAN) as one :class:`MessageColumns`, any other as the list of
+        ``can.Message`` that python-can's own ``_parse_container`` gives (where that
+        raises: the messages before it, then the exception)."""
+
+        yields_blocks = True
+
+        def __iter__(self):
+            f = self.file
+            head = blf.OBJ_HEADER_BASE_STRUCT
+            cont = blf.LOG_CONTAINER_STRUCT
+            start = self.start_timestamp
+            while True:
+                data = f.read(head.size)
+                if not data:
+                    break
+                signature, _, _, obj_size, obj_type = head.unpack(data)
+                if signature != b"LOBJ":
+                    raise blf.BLFParseError()
+                obj_data = f.read(obj_size - head.size)
+                f.read(obj_size % 4)
+                if obj_type != blf.LOG_CONTAINER:
+                    continue
+                method, _ = cont.unpack_from(obj_data)
+                payload = obj_data[cont.size :]
+                if method == blf.NO_COMPRESSION:
+                    data = payload
+                elif method == blf.ZLIB_DEFLATE:
+                    data = zlib.decompressobj().decompress(payload)
+                else:
+                    blf.LOG.warning("Unknown compression method (%d)", method)
+                    continue
+                whole = self._tail + data if self._tail else data
+                n = len(whole) // 48
+                rec = np.frombuffer(whole, np.uint8, n * 48).reshape(n, 48)
+                cols = None
+                if _blf_tail_ok(whole[n * 48 :]) and _is_blf_can_records(rec):
+                    cols = MessageColumns.from_records(rec, start)
+                if cols is not None:
+                    self._tail = whole[n * 48 :]
+                    if n:
+                        yield cols
+                    continue
+                # anything else: python-can's own parsing of this container
+                msgs: list = []
+                try:
+                    msgs.extend(self._parse_container(data))
+                except Exception:
+                    if msgs:
+                        yield msgs
+                    raise
+                if msgs:
+                    yield msgs
+            self.stop()
+
+    return BlfColumnsReader
+
+
 def open_log(path):
     """python-can's reader for the file (``can.LogReader``; a text log without its
     incomplete last line), file errors turned into one ReplayInputError sentence."""
@@ -282,9 +495,12 @@ class LogChunks:
     1-based number of the first), ``truncated`` (the sentence, or None), ``defects``
     (the list given, or a new one)."""
 
-    def __init__(self, path, chunk: int = 1024, defects: list | None = None) -> None:
+    def __init__(
+        self, path, chunk: int = 1024, defects: list | None = None, columns: bool = False
+    ) -> None:
         self.path = Path(path)
         self.chunk = chunk
+        self.columns = columns
         self.defects = defects if defects is not None else []
         self.messages = 0
         self.bad_timestamps = 0
@@ -309,8 +525,10 @@ class LogChunks:
         self.defects.append(self.truncated)
 
     def _run(self):
-        reader, check = _open(self.path)
+        reader, check = _open(self.path, self.columns)
         chunk = self.chunk
+        # a .blf in columns yields a container at a time (MessageColumns or a list)
+        blocks = getattr(reader, "yields_blocks", False)
         # The cyclic garbage collector is paused meanwhile: messages are acyclic, and its
         # passes over the chunk held in memory otherwise cost a tenth of the reading time.
         was = gc.isenabled()
@@ -319,9 +537,14 @@ class LogChunks:
             it = iter(reader)
             while True:
                 buf: list = []
+                failed = None
                 try:
-                    buf.extend(islice(it, chunk))  # keeps what was read if it raises
-                    failed = None
+                    if blocks:
+                        buf = next(it)
+                    else:
+                        buf.extend(islice(it, chunk))  # keeps what was read if it raises
+                except StopIteration:
+                    break
                 except Exception as exc:  # noqa: BLE001 - struct.error, BLFParseError, …
                     failed = exc
                 if buf:
@@ -340,7 +563,7 @@ class LogChunks:
                         f"{type(failed).__name__}: {_reason(failed)}"
                     )
                     return
-                if len(buf) < chunk:
+                if not blocks and len(buf) < chunk:
                     break
             reason = check()
             if reason:
@@ -361,7 +584,17 @@ class LogChunks:
                     "after 2200: given the previous message's time)"
                 )
 
-    def _times(self, buf: list) -> None:
+    def _times(self, buf) -> None:
+        if type(buf) is MessageColumns:
+            ts = buf.timestamp
+            lo, hi = ts.min(), ts.max()  # NaN in either: not in range below
+            if lo >= 0.0 and hi <= MAX_TIMESTAMP:
+                self._good = float(ts[-1])
+                return
+            fixed = self._fix(ts.tolist())
+            for k, t in fixed:
+                ts[k] = t
+            return
         ts = list(map(_TS, buf))
         try:
             s = sum(ts)
@@ -370,6 +603,12 @@ class LogChunks:
                 return
         except TypeError:  # None (a cut SQLite file), or not a number at all
             pass
+        for k, t in self._fix(ts):
+            buf[k].timestamp = t
+
+    def _fix(self, ts: list) -> list:
+        """[(k, timestamp given)] for the unusable timestamps of ``ts`` (counted)."""
+        fixed = []
         good = self._good
         for k, t in enumerate(ts):
             if isinstance(t, (int, float)) and 0.0 <= t <= MAX_TIMESTAMP:
@@ -384,14 +623,19 @@ class LogChunks:
                     ),
                     0.0,
                 )
-            buf[k].timestamp = good
+            fixed.append((k, good))
             self.bad_timestamps += 1
             if self.first_bad_timestamp is None:
                 self.first_bad_timestamp = self.messages + k + 1
         self._good = good
+        return fixed
 
 
-def iter_log(path, chunk: int = 1024, defects: list | None = None) -> LogChunks:
+def iter_log(
+    path, chunk: int = 1024, defects: list | None = None, *, columns: bool = False
+) -> LogChunks:
     """Lists of up to ``chunk`` messages; truncation and unusable timestamps are
-    sentences appended to ``defects`` (see the module docstring)."""
-    return LogChunks(path, chunk, defects)
+    sentences appended to ``defects`` (see the module docstring). ``columns``: a .blf
+    gives a container at a time, classic CAN messages as :class:`MessageColumns` (no
+    ``can.Message`` each; the bulk replay), anything else as lists."""
+    return LogChunks(path, chunk, defects, columns)

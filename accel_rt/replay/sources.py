@@ -31,7 +31,7 @@ from ..drivers.capture import piece_number
 from .capture_input import LinkEvent, SerialCaptureInput, SkipRead
 from .decode import crc8_rows, make_block
 from .inputs import CAPTURE, InputBase, identify, input_formats
-from .logs import ReplayInputError, iter_log, open_log  # noqa: F401 - re-exported
+from .logs import MessageColumns, ReplayInputError, iter_log, open_log  # noqa: F401 - re-exported
 
 __all__ = [
     "CAN_SUFFIXES",
@@ -142,11 +142,13 @@ class CanLogInput(_Skips):
         self._last = {SAMPLES.offset: None, SAMPLES_FD.offset: None}
         self._timed: list = []  # (times, first index, counts) of the sample messages
 
-    def _logs(self):
+    def _logs(self, columns: bool = False):
         """Message lists over the pieces of the recording in order, and None where a
         piece is missing (its samples are unknown: the window restarts). The DeviceInfo
         messages a piece starts with, carried over from the previous piece so that it
-        replays alone (timestamps not after the previous piece's last), are dropped."""
+        replays alone (timestamps not after the previous piece's last), are dropped.
+        ``columns``: a .blf's containers of classic messages come as
+        :class:`~accel_rt.replay.logs.MessageColumns` (``iter_log(columns=True)``)."""
         last_t = None
         prev_no = None
         for i, p in enumerate(self.paths):
@@ -155,24 +157,31 @@ class CanLogInput(_Skips):
                 yield None
             prev_no = no
             lead = i > 0 and last_t is not None
-            for buf in iter_log(p, self.chunk, self.defects):
+            for buf in iter_log(p, self.chunk, self.defects, columns=columns):
+                cols = type(buf) is MessageColumns
                 if lead:
-                    k = 0
                     info = self._info_ids
-                    while (
-                        k < len(buf)
-                        and buf[k].arbitration_id in info
-                        and buf[k].timestamp <= last_t
-                    ):
-                        k += 1
+                    if cols:
+                        lead_in = np.isin(buf.arbitration_id, list(info)) & (
+                            buf.timestamp <= last_t
+                        )
+                        k = len(buf) if lead_in.all() else int(np.argmin(lead_in))
+                    else:
+                        k = 0
+                        while (
+                            k < len(buf)
+                            and buf[k].arbitration_id in info
+                            and buf[k].timestamp <= last_t
+                        ):
+                            k += 1
                     if k < len(buf):
                         lead = False
                     if k:
                         self.carried += k
-                        buf = buf[k:]
-                    if not buf:
+                        buf = buf.take(slice(k, None)) if cols else buf[k:]
+                    if not len(buf):
                         continue
-                last_t = buf[-1].timestamp
+                last_t = float(buf.timestamp[-1]) if cols else buf[-1].timestamp
                 yield buf
 
     def chunks(self):
@@ -204,68 +213,99 @@ class CanLogInput(_Skips):
         return out
 
     def batches(self):
-        sid, ext = self.sid, self.ext
-        ids_seen = self.ids_seen
         times: list = []
         items: list = []
         self.stimes = {}
-        for buf in self._logs():
+        for buf in self._logs(columns=True):
             if buf is None:  # a missing piece: the window restarts, as after a reconnect
                 items.append(LinkEvent("restored", "missing piece"))
                 times.append(times[-1] if times else 0.0)
                 continue
             n = len(buf)
             self.messages += n
-            # attribute reads through map/attrgetter and C-level any/all: this loop runs
-            # once per message of the log, next to python-can's own parsing
-            ids = list(map(_AID, buf))
-            datas = list(map(_DATA, buf))
-            odd_any = (
-                any(map(_ERR, buf))
-                or any(map(_RTR, buf))
-                or (not all(map(_EXT, buf)) if ext else any(map(_EXT, buf)))
-            )
-            n_sid = ids.count(sid)
-            if (
-                n_sid == n
-                and not odd_any
-                and len(blob := b"".join(datas)) == 8 * n
-                and min(map(len, datas)) == 8
-            ):
-                # the common case: a chunk of our classic sample messages only
-                ids_seen[sid] += n
-                rows = np.frombuffer(blob, np.uint8).reshape(n, 8)
-                self._samples(SAMPLES.offset, rows, list(map(_TS, buf)), times, items)
+            if type(buf) is MessageColumns:
+                self._columns(buf, times, items)
             else:
-                ida = np.fromiter(ids, np.int64, n)
-                ok = ida == sid
-                ids_seen[sid] += n_sid
-                if n_sid < n:  # the few other ids, one by one
-                    ids_seen.update([ids[i] for i in np.flatnonzero(~ok).tolist()])
-                if odd_any:  # error/remote frames or the other id format: find them
-                    odd = np.fromiter(map(_ERR, buf), bool, n) | np.fromiter(
-                        map(_RTR, buf), bool, n
-                    )
-                    extd = np.fromiter(map(_EXT, buf), bool, n)
-                    odd |= ~extd if ext else extd
-                    ok &= ~odd
-                ok &= np.fromiter(map(len, datas), np.int64, n) == 8
-                bad = np.flatnonzero(~ok).tolist()
-                ts_all = list(map(_TS, buf))
-                a = 0
-                for q in [*bad, n]:
-                    if q > a:  # a segment of our classic sample messages
-                        rows = np.frombuffer(b"".join(datas[a:q]), np.uint8).reshape(q - a, 8)
-                        self._samples(SAMPLES.offset, rows, ts_all[a:q], times, items)
-                    if q < n:
-                        self._slow(buf[q], ids[q], times, items)
-                    a = q + 1
+                self._messages(buf, times, items)
             if len(times) >= 512:  # steps of ~100 k samples for the bulk loops, not per chunk
                 yield np.asarray(times, float), items
                 times, items = [], []
                 self.stimes = {}
         if items:
             yield np.asarray(times, float), items
+
+    def _columns(self, buf: MessageColumns, times, items) -> None:
+        """A .blf container of classic messages, in arrays (as :meth:`_messages` does
+        with message objects; the few that are not our classic samples one by one)."""
+        sid, ext = self.sid, self.ext
+        n = len(buf)
+        ida = buf.arbitration_id
+        ok = ida == sid
+        n_sid = int(np.count_nonzero(ok))
+        self.ids_seen[sid] += n_sid
+        if n_sid < n:
+            self.ids_seen.update(ida[~ok].tolist())
+        ok &= ~buf.is_remote_frame  # no error frames among these objects
+        ok &= buf.is_extended_id if ext else ~buf.is_extended_id
+        ok &= buf.data_len == 8
+        if ok.all():
+            self._samples(SAMPLES.offset, buf.rows, buf.timestamp, times, items)
+            return
+        bad = np.flatnonzero(~ok).tolist()
+        a = 0
+        for q in [*bad, n]:
+            if q > a:  # a segment of our classic sample messages
+                self._samples(SAMPLES.offset, buf.rows[a:q], buf.timestamp[a:q], times, items)
+            if q < n:
+                self._slow(buf.message(q), int(ida[q]), times, items)
+            a = q + 1
+
+    def _messages(self, buf: list, times, items) -> None:
+        sid, ext = self.sid, self.ext
+        ids_seen = self.ids_seen
+        n = len(buf)
+        # attribute reads through map/attrgetter and C-level any/all: this loop runs
+        # once per message of the log, next to python-can's own parsing
+        ids = list(map(_AID, buf))
+        datas = list(map(_DATA, buf))
+        odd_any = (
+            any(map(_ERR, buf))
+            or any(map(_RTR, buf))
+            or (not all(map(_EXT, buf)) if ext else any(map(_EXT, buf)))
+        )
+        n_sid = ids.count(sid)
+        if (
+            n_sid == n
+            and not odd_any
+            and len(blob := b"".join(datas)) == 8 * n
+            and min(map(len, datas)) == 8
+        ):
+            # the common case: a chunk of our classic sample messages only
+            ids_seen[sid] += n
+            rows = np.frombuffer(blob, np.uint8).reshape(n, 8)
+            self._samples(SAMPLES.offset, rows, list(map(_TS, buf)), times, items)
+        else:
+            ida = np.fromiter(ids, np.int64, n)
+            ok = ida == sid
+            ids_seen[sid] += n_sid
+            if n_sid < n:  # the few other ids, one by one
+                ids_seen.update([ids[i] for i in np.flatnonzero(~ok).tolist()])
+            if odd_any:  # error/remote frames or the other id format: find them
+                odd = np.fromiter(map(_ERR, buf), bool, n) | np.fromiter(map(_RTR, buf), bool, n)
+                extd = np.fromiter(map(_EXT, buf), bool, n)
+                odd |= ~extd if ext else extd
+                ok &= ~odd
+            ok &= np.fromiter(map(len, datas), np.int64, n) == 8
+            bad = np.flatnonzero(~ok).tolist()
+            ts_all = list(map(_TS, buf))
+            a = 0
+            for q in [*bad, n]:
+                if q > a:  # a segment of our classic sample messages
+                    rows = np.frombuffer(b"".join(datas[a:q]), np.uint8).reshape(q - a, 8)
+                    self._samples(SAMPLES.offset, rows, ts_all[a:q], times, items)
+                if q < n:
+                    self._slow(buf[q], ids[q], times, items)
+                a = q + 1
 
     def _slow(self, m, aid, times, items) -> None:
         ours = aid in self.ours and bool(m.is_extended_id) == self.ext
