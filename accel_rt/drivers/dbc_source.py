@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 
-import cantools
 import numpy as np
 
 from ..stream import Samples
@@ -57,6 +56,8 @@ class DbcSource(CanSource):
         max_abs_angle: float | None = DEFAULT_MAX_ABS_ANGLE,
         **kwargs,
     ) -> None:
+        import cantools  # here: ~9 MB of RSS that a run without --dbc never needs
+
         try:
             self.db = cantools.database.load_file(dbc_path)
         except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
