@@ -48,7 +48,9 @@ each starts with the latest DeviceInfo messages (their original timestamps), whi
 replay of the whole set recognises and skips.
 
 Both run a writer thread fed by an unbounded queue: the reader only enqueues, so a slow
-disk never delays the pipeline and the estimator falling behind never loses capture. A
+disk never delays the pipeline and the estimator falling behind never loses capture. The
+writer wakes at most every 10 ms and writes what gathered in one call (at 1000 reads/s,
+one write per read cost a tenth of the host's CPU in wake-ups and system calls). A
 failed write (full disk, I/O error, vanished directory) never stops the run: it is said
 at once through ``on_error`` (a callable taking one sentence), counted (``records_lost``,
 ``bytes_lost``, ``write_errors``) and retried with the next batch. ``records`` and
@@ -63,6 +65,7 @@ import queue
 import re
 import struct
 import threading
+import time
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -244,6 +247,10 @@ def _errtext(exc: BaseException) -> str:
     return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
 
 
+#: how long the capture's writer lets reads gather before writing them (s)
+_GATHER_S = 0.01
+
+
 class _Writer:
     """The writer thread and its counters (see the module docstring)."""
 
@@ -275,6 +282,11 @@ class _Writer:
         q = self._q
         while True:
             batch = [q.get()]
+            if batch[0] is not _STOP:
+                # let the reads of the next few ms gather: one write (and one wake-up of
+                # this thread) per ~10 ms rather than per read, 1000 a second at 10 kHz
+                # of 10-sample frames; the queue holds them meanwhile, as before
+                time.sleep(_GATHER_S)
             try:
                 while len(batch) < 4096:
                     batch.append(q.get_nowait())
