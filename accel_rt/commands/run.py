@@ -210,7 +210,7 @@ def run(args) -> int:
     )
     from ..jit import warm_estimator
     from ..stream import hop_and_max_gap, pipeline_for
-    from ..stream.runtime import Runtime
+    from ..stream.runtime import Runtime, live_steps
 
     check_options(args)
     _check_outputs(args)
@@ -255,7 +255,9 @@ def run(args) -> int:
     try:
         est = cfg.build_estimator()
         pipeline = pipeline_for(cfg, est, source, hop, max_gap)
-        warm_estimator()  # a cold cache compiles now, not mid-stream
+        step, compiled = live_steps(est, hop)  # numba only where steps need it (~110 MB)
+        if compiled:
+            warm_estimator()  # a cold cache compiles now, not mid-stream
     except BaseException:
         source.close()
         raise
@@ -317,6 +319,7 @@ def run(args) -> int:
         duration=args.duration,
         max_lag=args.max_lag,
         log=log,
+        max_step_samples=step,
     )
     old = {s: signal.signal(s, rt.stop) for s in (signal.SIGINT, signal.SIGTERM)}
     sys.setswitchinterval(0.0001)  # the reader thread gets the GIL back quickly

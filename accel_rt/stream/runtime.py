@@ -36,7 +36,31 @@ from firmware_protocol import HealthState, SampleBlock
 from ..drivers.capture import FLUSH, LINK_LOST, LINK_RESTORED, SKIPPED
 from .pipeline import Pipeline, Samples
 
-__all__ = ["Runtime"]
+__all__ = ["Runtime", "MAX_STEP_SAMPLES", "live_steps"]
+
+#: samples per live estimation step, about (``Runtime(max_step_samples=…)``)
+MAX_STEP_SAMPLES = 32768
+
+
+def live_steps(est, hop: int) -> tuple[int, bool]:
+    """``(max_step_samples, compiled)`` for ``accel-rt run``: whether its estimation
+    steps need the compiled (numba) loops, loaded and warmed at start, and the steps'
+    size. General noise (direct sums, compiled only), and sliding plans where a step of
+    ``MAX_STEP_SAMPLES`` completes ``COMPILED_MIN`` windows or more (hop 1 … 8): the
+    compiled loops, full steps (bursts at millions of samples/s). Otherwise (hop ≥ 9: a
+    10 kHz run at hop 10) steps of ``COMPILED_MIN // 2`` samples, below the compiled
+    loops' threshold in samples and windows even with a read added: numba and its LLVM
+    (~110 MB of RSS) are never loaded; the numpy path takes such steps at a hundred
+    times 10 kHz. A read larger than the rest of the step (a burst's 64 KiB) can still
+    make one step compiled: the loops then load at that first use, from numba's cache."""
+    from ..estimation.evaluate import COMPILED_MIN, backend
+
+    plan = getattr(est, "plan", None)
+    if plan is None or not getattr(plan, "sliding", True):
+        return MAX_STEP_SAMPLES, True
+    if backend(-(-MAX_STEP_SAMPLES // max(1, int(hop)))) == "compiled":
+        return MAX_STEP_SAMPLES, True
+    return COMPILED_MIN // 2, False
 
 
 def _size(item) -> int:
@@ -92,7 +116,7 @@ class Runtime:
         backoff: tuple[float, float] = (0.05, 2.0),
         log=None,
         open_timeout: float | None = None,
-        max_step_samples: int = 32768,
+        max_step_samples: int = MAX_STEP_SAMPLES,
         stop_budget: float = 0.15,
         stall_after: float = 3.0,
         stall_repeat: float = 30.0,
@@ -439,7 +463,8 @@ class Runtime:
         n0, t0 = st.samples_in, time.perf_counter()
         est = self.pipeline.feed_many(feed, ends)
         n, dt = st.samples_in - n0, time.perf_counter() - t0
-        if n >= 4096 and dt > 0:  # steps big enough to time: the estimator's rate
+        # steps big enough to time (hop ≥ 9 runs take steps of 2048: live_steps)
+        if n >= min(4096, self.max_step_samples // 2) and dt > 0:  # the estimator's rate
             r = n / dt
             # the best rate seen: the first steps include one-time costs (compiling, cold
             # caches), and an underestimate would skip input the estimator could have
