@@ -185,15 +185,9 @@ def test_cut_file_same_messages_and_sentence(tmp_path):
 def _replay_both(path, monkeypatch, **kw):
     opt = ReplayOptions(**kw)
     fast = replay_file(path, opt)
-    orig = replay_sources.iter_log
-
-    def messages_only(*a, **k):
-        k["columns"] = False
-        return orig(*a, **k)
-
-    monkeypatch.setattr(replay_sources, "iter_log", messages_only)
+    monkeypatch.setattr(replay_sources.CanLogInput, "columns", False)
     slow = replay_file(path, opt)
-    monkeypatch.setattr(replay_sources, "iter_log", orig)
+    monkeypatch.undo()
     return fast, slow
 
 

@@ -2,6 +2,7 @@
 
     python tools/bench_replay.py [--samples 1000000] [--dir /tmp/accel-rt-bench]
                                  [--per-frame 256] [--formats artcap,blf,asc] [--repeat 3]
+                                 [--messages]
 
 Generates (once, cached in --dir) a capture of N samples of the emulator's physics (the
 default instrument: 1 kHz, 5 Hz swing, white + AR(1) noise) framed by the protocol: a raw
@@ -9,13 +10,18 @@ serial capture (.artcap, --per-frame samples per frame, one record per frame, wr
 the runtime's SerialCapture) and classic-CAN logs (.blf, .asc: one sample per message, the
 default instrument's CAN framing, written by python-can's writers through CanCapture).
 Then, per file, the best of --repeat runs of: bare ``can.LogReader`` iteration (CAN logs)
-and ``replay_file`` (read + decode + pipeline + summary, default bulk path). A first line
-gives the machine's speed in this run (the estimator's ``process`` over 1 M samples).
+and ``replay_file`` (read + decode + pipeline + summary, default bulk path; a .blf's
+classic containers as arrays, ``--messages``: also through python-can's message
+objects). A first line gives the load and the machine's speed in this run (the
+estimator's ``process`` over 1 M samples); the last, the load at the end and the two
+figures against their goals (issue 15).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import platform
 import sys
 import time
 from pathlib import Path
@@ -69,6 +75,18 @@ def bare(p: Path) -> tuple[float, int]:
     return time.perf_counter() - t, n
 
 
+def replay_messages(p: Path, opt):
+    """The replay through python-can's message objects (``CanLogInput.columns`` off):
+    the .blf path before its containers were read as arrays."""
+    from accel_rt.replay.sources import CanLogInput
+
+    CanLogInput.columns = False
+    try:
+        return replay_file(p, opt)
+    finally:
+        CanLogInput.columns = True
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--samples", type=int, default=1_000_000)
@@ -76,7 +94,14 @@ def main(argv=None) -> int:
     ap.add_argument("--per-frame", type=int, default=256)
     ap.add_argument("--formats", default="artcap,blf,asc")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument(
+        "--messages",
+        action="store_true",
+        help="also time a .blf's replay through python-can's message objects (the "
+        "path before MessageColumns)",
+    )
     a = ap.parse_args(argv)
+    load0 = os.getloadavg()
     files = generate(Path(a.dir), a.samples, a.per_frame, a.formats.split(","))
     # the machine's speed in this run (a shared VM varies by up to 2× from hour to hour):
     # the default estimator's own vectorized process() over 1 M samples, best of 3
@@ -87,6 +112,8 @@ def main(argv=None) -> int:
     x = np.random.default_rng(0).normal(size=1_000_000) * 1e-6
     ref = min(_timed(est.process, x) for _ in range(3))
     print(
+        f"python {platform.python_version()}, {os.cpu_count()} cores, load average "
+        f"{load0[0]:.2f} at the start\n"
         f"machine reference: WindowEstimator.process over 1 M samples {ref:.3f} s "
         f"(0.13-0.15 s when this machine runs at its usual speed)"
     )
@@ -97,12 +124,14 @@ def main(argv=None) -> int:
     )
     # a bar over the runs on a TTY only (stderr; tqdm's disable=None): logs stay clean
     bar = tqdm(total=len(files) * a.repeat, unit=" run", leave=False, disable=None)
+    goals = []
     for fmt, p in files.items():
         bar.set_description_str(p.name)
         mb = p.stat().st_size / 1e6
         tb = tr = float("inf")
         nb = 0
         res = None
+        tm = float("inf")
         for _ in range(a.repeat):
             if fmt != "artcap":
                 t, nb = bare(p)
@@ -110,6 +139,10 @@ def main(argv=None) -> int:
             t = time.perf_counter()
             res = replay_file(p, ReplayOptions())
             tr = min(tr, time.perf_counter() - t)
+            if a.messages and fmt == "blf":
+                t = time.perf_counter()
+                replay_messages(p, ReplayOptions())
+                tm = min(tm, time.perf_counter() - t)
             bar.update()
         ns = res.summary["pipeline"]["samples_in"]
         if fmt == "artcap":
@@ -123,7 +156,19 @@ def main(argv=None) -> int:
             f"{ratio:>6} {ns / tr / 1e6:12.2f} {len(res):10d}",
             file=sys.stdout,
         )
+        if tm < float("inf"):
+            bar.write(
+                f"{'  (message objects)':<28} {'':6} {'':>16} {ns / tm / 1e3:>11.0f} k/s "
+                f"{tb / tm:>6.0%} {ns / tm / 1e6:12.2f}",
+                file=sys.stdout,
+            )
+        if fmt == "blf":
+            goals.append(f".blf replay / bare LogReader {tb / tr:.0%} (goal ≥ 90 %)")
+        elif fmt == "artcap":
+            goals.append(f".artcap {ns / tr / 1e6:.2f} M samples/s (goal ≥ 10)")
     bar.close()
+    load1 = os.getloadavg()
+    print(f"load average {load1[0]:.2f} at the end; " + "; ".join(goals))
     return 0
 
 

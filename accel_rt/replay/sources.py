@@ -121,6 +121,10 @@ class CanLogInput(_Skips):
 
     kind = "can"
     index_bits = 16
+    #: the bulk replay reads a .blf's classic containers as arrays (MessageColumns);
+    #: False: python-can's message objects (the same replay, slower: tools/bench_replay.py
+    #: times both)
+    columns = True
 
     def __init__(
         self, path: Path, layout: CanLayout, chunk: int = 1024, *, pieces=None, notes=()
@@ -216,7 +220,7 @@ class CanLogInput(_Skips):
         times: list = []
         items: list = []
         self.stimes = {}
-        for buf in self._logs(columns=True):
+        for buf in self._logs(columns=self.columns):
             if buf is None:  # a missing piece: the window restarts, as after a reconnect
                 items.append(LinkEvent("restored", "missing piece"))
                 times.append(times[-1] if times else 0.0)
