@@ -50,6 +50,23 @@ def proc_stat(pid):
     return cpu, rss
 
 
+def thread_cpu(pid) -> dict:
+    """CPU seconds (user + system) of each of the process's threads (/proc/PID/task/TID/
+    stat): "main" (the pipeline, sinks, status), the others by thread id — Python 3.11
+    does not name OS threads; the runtime starts the capture writer, then the reader."""
+    out: dict = {}
+    tck = os.sysconf("SC_CLK_TCK")
+    for tid in sorted(os.listdir(f"/proc/{pid}/task"), key=int):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                parts = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = "main" if int(tid) == pid else f"tid {tid}"
+        out[name] = (int(parts[11]) + int(parts[12])) / tck
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=5.0)
@@ -57,7 +74,15 @@ def main():
     ap.add_argument("--scenario", default=str(ROOT / "tools/scenarios/rate_10khz.toml"))
     ap.add_argument("--capture-max-bytes", type=int, default=8 << 20)
     ap.add_argument("--json", metavar="F", help="also write the figures as JSON")
+    ap.add_argument(
+        "--host-root",
+        metavar="DIR",
+        default=str(ROOT),
+        help="run the host from another checkout (its PYTHONPATH and cwd): before/after "
+        "comparisons in the same hour, e.g. two soaks side by side",
+    )
     a = ap.parse_args()
+    load_start = os.getloadavg()[0]
     sc = load_scenario(a.scenario)
     duration = a.minutes * 60.0
     sc = replace(sc, duration=duration)
@@ -93,7 +118,8 @@ def main():
         ]
         host = subprocess.Popen(
             cmd,
-            cwd=ROOT,
+            cwd=a.host_root,
+            env=dict(os.environ, PYTHONPATH=a.host_root),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -104,12 +130,17 @@ def main():
         th = threading.Thread(target=lambda: rep_box.setdefault("rep", em.run(stop)), daemon=True)
         th.start()
         samples = []
+        threads_at_1min = threads_end = None
         t0 = time.monotonic()
         while th.is_alive():
             th.join(5.0)
             if host.poll() is not None:
                 break
             samples.append((time.monotonic() - t0, *proc_stat(host.pid)))
+            if samples[-1][0] >= 60.0 and threads_at_1min is None:
+                threads_at_1min = (samples[-1][0], thread_cpu(host.pid))
+        if host.poll() is None:
+            threads_end = (time.monotonic() - t0, thread_cpu(host.pid))
         time.sleep(1.0)
         host.send_signal(signal.SIGTERM)
         out, err = host.communicate(timeout=60)
@@ -140,6 +171,7 @@ def main():
         "python": platform.python_version(),
         "cores": os.cpu_count(),
         "load_avg": os.getloadavg()[0],
+        "load_avg_start": load_start,
         "minutes": a.minutes,
         "rate_hz": 1 / cfg.instrument.delta0,
         "window": cfg.estimator.window,
@@ -169,10 +201,23 @@ def main():
         "cpu_share": cpu_share,
         "host_rc": host.returncode,
     }
+    # where the CPU goes: each thread's share of one core over the same span as the
+    # total (from the first minute's end; the whole run when it is shorter)
+    if threads_end is not None:
+        t_a, th_a = threads_at_1min if i1 and threads_at_1min else (0.0, {})
+        span = threads_end[0] - t_a
+        res["thread_cpu_share"] = {
+            k: (v - th_a.get(k, 0.0)) / span
+            for k, v in sorted(threads_end[1].items(), key=lambda kv: -kv[1])
+            if span > 0 and v - th_a.get(k, 0.0) > 0.005 * span
+        }
     lost = (res["emulator_samples_sent"] or 0) - (res["host_samples_in"] or 0)
     res["samples_lost_host"] = lost
+    res["host_root"] = a.host_root
     print(
-        f"python {res['python']}, {res['cores']} cores, load {res['load_avg']:.2f}; "
+        f"host code: {a.host_root}; "
+        f"python {res['python']}, {res['cores']} cores, load {load_start:.2f} → "
+        f"{res['load_avg']:.2f}; "
         f"{res['rate_hz']:.0f} Hz, 10 samples/frame, K = {res['window']}, hop {a.hop}, "
         f"{a.minutes:g} min\n"
     )
@@ -190,6 +235,10 @@ def main():
         ("RSS at 1 min → end (KiB)", f"{res['rss_start_kib']} → {res['rss_end_kib']}"),
         ("RSS growth (KiB)", growth_kib),
         ("host CPU share (one core)", f"{cpu_share:.1%}"),
+        (
+            "… by thread",
+            ", ".join(f"{k} {v:.1%}" for k, v in res.get("thread_cpu_share", {}).items()),
+        ),
         (
             "host achieved input rate (Hz)",
             f"{res['host_rate_hz']:.1f}" if res["host_rate_hz"] is not None else "—",
