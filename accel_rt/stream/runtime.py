@@ -49,10 +49,11 @@ def live_steps(est, hop: int) -> tuple[int, bool]:
     ``MAX_STEP_SAMPLES`` completes ``COMPILED_MIN`` windows or more (hop 1 … 8): the
     compiled loops, full steps (bursts at millions of samples/s). Otherwise (hop ≥ 9: a
     10 kHz run at hop 10) steps of ``COMPILED_MIN // 2`` samples, below the compiled
-    loops' threshold in samples and windows even with a read added: numba and its LLVM
-    (~110 MB of RSS) are never loaded; the numpy path takes such steps at a hundred
-    times 10 kHz. A read larger than the rest of the step (a burst's 64 KiB) can still
-    make one step compiled: the loops then load at that first use, from numba's cache."""
+    loops' threshold in samples and windows even with a read added (a large read is cut
+    into steps of that size too): numba and its LLVM (~110 MB of RSS) are never loaded;
+    the numpy path takes such steps at a hundred times 10 kHz (a frame holds at most 256
+    samples; should a step still reach them, the loops load at that first use, from
+    numba's cache)."""
     from ..estimation.evaluate import COMPILED_MIN, backend
 
     plan = getattr(est, "plan", None)
@@ -362,9 +363,29 @@ class Runtime:
                             n_feed += _samples(items)
                     else:
                         items = src.decode(payload)
-                        feed.append((t, items))
-                        walls.append(item[3] if len(item) > 3 else t)
-                        n_feed += _samples(items)
+                        wall = item[3] if len(item) > 3 else t
+                        k = _samples(items)
+                        if k > cap and len(items) > 1 and not final:
+                            # a large read (a backlog drained at once): in steps of about
+                            # cap samples too, so a step keeps the size live_steps chose
+                            part, m = [], 0
+                            for it in items:
+                                part.append(it)
+                                m += _samples((it,))
+                                if m >= cap:
+                                    feed.append((t, part))
+                                    walls.append(wall)
+                                    self._feed(feed, walls)
+                                    feed, walls, n_feed, part, m = [], [], 0, [], 0
+                            if part:
+                                feed.append((t, part))
+                                walls.append(wall)
+                                n_feed += m
+                            n0 = n_feed - k  # the read's samples, counted below
+                        else:
+                            feed.append((t, items))
+                            walls.append(wall)
+                            n_feed += k
                     self._units += len(payload)
                     self._unit_samples += n_feed - n0
                     if n_feed >= cap and not final:
