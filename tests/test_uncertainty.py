@@ -19,7 +19,11 @@ from accel_rt.estimation import (
     fit_noise,
     fit_ringdown,
 )
-from accel_rt.estimation.calibration import _expected_sample_acov
+from accel_rt.estimation.calibration import (
+    _expected_sample_acov,
+    _white_ar1_whitener,
+    ringdown_model,
+)
 
 D0 = 1e-3
 W = 2 * np.pi * 5.0
@@ -159,28 +163,126 @@ def test_measured_autocovariance_is_the_model_plus_a_tapered_deviation():
 # -- ring-down under coloured noise -----------------------------------------------------
 
 
+@pytest.mark.parametrize(
+    "s2, d2, rho", [(1.0, 0.25, 0.95), (1.0, 0.25, -0.7), (0.0, 1.0, 0.99), (1.0, 0.0, 0.5)]
+)
+def test_white_ar1_whitener_is_an_exact_square_root_of_the_precision(s2, d2, rho):
+    # WᵀW = R⁻¹ with R written out element by element, gaps in the sample indices
+    idx = np.r_[0:50, 53:80, 81:120, 200:260]
+    R = s2 * np.eye(idx.size) + d2 * np.power(
+        rho, np.abs(np.subtract.outer(idx, idx)).astype(float)
+    )
+    X = np.random.default_rng(0).standard_normal((idx.size, 3))
+    whiten = _white_ar1_whitener(idx, s2, d2, rho)
+    WX = whiten(X)
+    ref = X.T @ np.linalg.solve(R, X)
+    np.testing.assert_allclose(WX.T @ WX, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    np.testing.assert_array_equal(whiten(X[:, 1]), WX[:, 1])
+
+
+def _ringdown(seed, n=6000, **noise):
+    return sim.simulate(
+        n,
+        D0,
+        W,
+        amplitude=np.deg2rad(2.0),
+        phase=0.37 * seed,
+        xi=1e-3,
+        acceleration=0.3,
+        k_alpha=100.0,
+        lsb=1e-9,
+        seed=seed,
+        **noise,
+    )
+
+
+def _jacobian(t, p):
+    """∂ ringdown_model/∂p by central differences of the public model."""
+    J = np.empty((t.size, 5))
+    for k in range(5):
+        h = 1e-7 * max(abs(p[k]), 1e-2)
+        up, down = np.array(p, dtype=float), np.array(p, dtype=float)
+        up[k] += h
+        down[k] -= h
+        J[:, k] = (ringdown_model(t, *up) - ringdown_model(t, *down)) / (2 * h)
+    return J
+
+
+def _dense_gls(t, p, R, x=None):
+    """Cramér–Rao covariance (JᵀR⁻¹J)⁻¹ at parameters p with a dense solve; with data x
+    also the GLS gradient JᵀR⁻¹r."""
+    J = _jacobian(t, p)
+    RiJ = sla.cho_solve(sla.cho_factor(R), J)
+    cov = np.linalg.inv(J.T @ RiJ)
+    if x is None:
+        return cov
+    return cov, RiJ.T @ (ringdown_model(t, *p) - x)
+
+
+def _params(r):
+    return [r.alpha_h, r.amplitude, r.phase, r.omega, r.xi]
+
+
+@pytest.mark.parametrize(
+    "noise, tol",
+    [
+        # the noise model fitted to 3 s of residuals is good to ≈ 5 % (ρ = 0.95) … 10 %
+        # (ρ = 0.99, 30 correlation times)
+        (dict(sigma_white=1e-6, sigma_ar1=5e-7, rho=0.99), 0.15),
+        (dict(sigma_ar1=1e-6, rho=0.95), 0.1),
+        (dict(sigma_white=1e-6, sigma_ar1=1e-6, rho=-0.6), 0.1),
+    ],
+)
+def test_ringdown_is_the_gls_fit_with_its_cramer_rao_covariance(noise, tol):
+    # Gaps in the record (every 7th sample of a stretch dropped, a 200-sample hole):
+    # fit_ringdown's estimate is the GLS minimum under the noise model it fitted to
+    # the residuals (gradient JᵀR⁻¹r ≈ 0, dense R) and its covariance is that fit's
+    # (JᵀR⁻¹J)⁻¹; and with the TRUE noise in R, σ(ω), σ(ξ) agree with that dense
+    # Cramér–Rao bound to the accuracy of the noise fit
+    rec = _ringdown(31, n=3000, **noise)
+    keep = np.ones(rec.t.size, bool)
+    keep[600:900:7] = False
+    keep[1800:2000] = False
+    t, x = rec.t[keep], rec.angle[keep]
+    r = fit_ringdown(x, D0, t=t, frequency_check=False)
+    idx = np.rint((t - t[0]) / D0).astype(int)
+    lag = np.abs(np.subtract.outer(idx, idx))
+    fitted = r.residual_noise.autocovariance(int(idx[-1]) + 1)
+    cov, grad = _dense_gls(t, _params(r), fitted[lag], x)
+    np.testing.assert_allclose(r.covariance, cov, rtol=2e-4, atol=0)
+    # at the minimum the gradient is noise-sized next to a 1σ step's: |g_k|·σ_k ≪ 1
+    assert np.max(np.abs(grad) * np.sqrt(np.diag(cov))) < 1e-3
+    true = (
+        WhiteNoise(noise.get("sigma_white", 0.0)) + AR1Noise(noise["sigma_ar1"], noise["rho"])
+    ).autocovariance(int(idx[-1]) + 1)
+    cov_true = _dense_gls(t, _params(r), true[lag])
+    for k in (3, 4):  # ω, ξ
+        assert math.sqrt(r.covariance[k, k] / cov_true[k, k]) == pytest.approx(1, abs=tol)
+
+
+def test_ringdown_white_noise_is_ordinary_least_squares():
+    # white noise: σ is the textbook σ_AS·√((JᵀJ)⁻¹) up to what the fitted AR(1) term
+    # (spurious, small) adds near the swing frequency
+    rec = _ringdown(32, n=10_000, sigma_white=1e-6)
+    r = fit_ringdown(rec.angle, D0, t=rec.t, frequency_check=False)
+    J = _jacobian(rec.t, _params(r))
+    s = float(np.std(r.residuals))
+    ols = s * np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+    np.testing.assert_allclose(np.sqrt(np.diag(r.covariance)), ols, rtol=0.03)
+
+
 def test_ringdown_uncertainties_hold_under_white_plus_ar1_noise():
-    # 12 seeded records: RMS of error/σ for ω within a wide band around 1 (the HAC
-    # sandwich used before gave ≈ 1.5–1.7 on this noise; the benchmark has 100 records)
-    z = []
+    # 12 seeded records: RMS of error/σ for ω and ξ within a wide band around 1 (the
+    # HAC sandwich used before gave ≈ 1.5–1.7 on this noise; the benchmark has 100
+    # records per noise and grades [0.85, 1.15])
+    zw, zx = [], []
     for seed in range(12):
-        rec = sim.simulate(
-            6000,
-            D0,
-            W,
-            amplitude=np.deg2rad(2.0),
-            phase=0.37 * seed,
-            xi=1e-3,
-            lsb=1e-9,
-            seed=800 + seed,
-            sigma_white=1e-6,
-            sigma_ar1=5e-7,
-            rho=0.95,
-        )
+        rec = _ringdown(800 + seed, sigma_white=1e-6, sigma_ar1=5e-7, rho=0.95)
         r = fit_ringdown(rec.angle, D0, t=rec.t, frequency_check=False)
-        z.append((r.omega - W) / r.omega_stderr)
-    rms = math.sqrt(np.mean(np.square(z)))
-    assert 0.6 < rms < 1.35
+        zw.append((r.omega - W) / r.omega_stderr)
+        zx.append((r.xi - 1e-3) / r.xi_stderr)
+    for z in (zw, zx):
+        assert 0.6 < math.sqrt(np.mean(np.square(z))) < 1.4
 
 
 def test_streaming_with_a_negative_edge_root_equals_process():

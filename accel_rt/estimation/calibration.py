@@ -7,8 +7,10 @@ Pure math, no I/O (the command ``accel-rt calibrate`` reads the files). Three fi
   log-decrement), then ``scipy.optimize.least_squares`` on :func:`ringdown_model`, an
   accurate closed form of the nonlinear damped pendulum, eq. (1). Fitted: α_H, the
   initial amplitude and phase, ω (small-swing frequency) and ξ, each with a standard
-  uncertainty from the Jacobian (a sandwich with the white + AR(1) noise model fitted to
-  the residuals, so coloured sensor noise is accounted for) and the residual RMS. The amplitude
+  uncertainty, and the residual RMS. Coloured sensor noise is accounted for by
+  generalised least squares: a white + AR(1) model fitted to the least-squares residuals
+  gives R, the fit is repeated whitened by R (exactly, O(n), gaps included) and the
+  covariance is that fit's Cramér–Rao bound (J_wᵀJ_w)⁻¹. The amplitude
   dependence of the frequency is checked separately: local sine fits over sub-windows of
   the decay give (A_j, ω_j), and a weighted fit of ω_j = Ω·(1 − c·A_j²) gives c, to compare
   with METHOD.md's 1/16 (:class:`FrequencyCheck`).
@@ -326,7 +328,12 @@ class RingdownResult:
     the robust start (``omega``, ``xi``, ``amplitude`` from the FFT peak, the analytic
     signal's phase and the log-decrement of its envelope). ``frequency_check`` is a
     :class:`FrequencyCheck` or None (too few periods); ``nfev``, ``message`` come from the
-    optimiser. ``t`` and ``residuals`` are kept for plots.
+    optimiser. ``t`` and ``residuals`` (model − data) are kept for plots.
+    ``residual_noise`` is the noise model R fitted to the least-squares residuals (white,
+    AR(1) or both, as :func:`fit_noise` with ``terms="auto"`` finds) with which the final
+    fit is generalised least squares and ``covariance`` its (JᵀR⁻¹J)⁻¹; None for a record
+    too short for a noise fit (< 2000 samples in gap-free runs of ≥ 256), whose
+    uncertainties are a Bartlett HAC sandwich of the least-squares fit.
     """
 
     PARAMETERS = ("alpha_h", "amplitude", "phase", "omega", "xi")
@@ -352,6 +359,7 @@ class RingdownResult:
     message: str
     t: np.ndarray = field(repr=False)
     residuals: np.ndarray = field(repr=False)
+    residual_noise: NoiseModel | None = None
 
     @property
     def frequency_hz(self) -> float:
@@ -485,21 +493,77 @@ def _hac_covariance(J, r):
 
 
 def _residual_noise(r, idx):
-    """Autocovariance (lags 0 … span−1) of the white + AR(1) model fitted (Whittle) to
-    residuals ``r`` at integer sample indices ``idx``; None when they are too short."""
+    """(σ_AS², σ_d², ρ) of the noise model fitted to residuals ``r`` at integer sample
+    indices ``idx``; None when they are too short for a noise fit.
+
+    :func:`fit_noise` with ``terms="auto"``: a term the residuals do not need is left out
+    (a free AR(1) term fitted to white residuals would bend the spectrum near the swing
+    frequency by a few % at random, and σ with it); where it refuses (the two terms
+    inseparable, or a line left in the residuals), white + AR(1) fitted as it comes."""
     segs = [s for s in _segments(r.size, idx) if s.stop - s.start >= _MIN_SEGMENT]
     if sum(s.stop - s.start for s in segs) < _MIN_NOISE_SAMPLES:
         return None
+    try:
+        fit = fit_noise(r, 1.0, index=idx, max_lag=1, allan=False)
+        return fit.sigma_white**2, fit.sigma_ar1**2, fit.rho
+    except ValueError:
+        pass
     pieces = [r[s] - np.mean(r[s]) for s in segs]
     w, per, Is = _periodograms(pieces, taper=False)
     level = np.concatenate(
         [ndimage.median_filter(i, size=min(101, i.size), mode="mirror") for i in Is]
     ) / math.log(2.0)
     theta = _whittle_fit(w, per, level, "white+ar1")[0]
-    s2, d2, rho = math.exp(theta[0]), math.exp(theta[1]), math.tanh(theta[2])
-    acov = d2 * rho ** np.arange(int(idx[-1] - idx[0]) + 1, dtype=float)
+    return math.exp(theta[0]), math.exp(theta[1]), math.tanh(theta[2])
+
+
+def _white_ar1_acov(s2, d2, rho, lags):
+    """Autocovariance r_0 … r_{lags−1} of σ_AS²·I + σ_d²·ρ^|i−j|."""
+    acov = d2 * rho ** np.arange(lags, dtype=float)
     acov[0] += s2
     return acov
+
+
+def _white_ar1_whitener(idx, s2, d2, rho):
+    """W with WᵀW = R⁻¹ exactly, R = σ_AS²·I + σ_d²·ρ^|i−j| at sample indices ``idx``
+    (gaps allowed): returns X ↦ W·X for X of shape (n,) or (n, p).
+
+    The AR(1) difference A (row k: u_k − ρ^Δk·u_(k−1), Δk the index step; row 0: u_0)
+    turns the AR(1) part into independent innovations, A·R_d·Aᵀ = diag(σ_d², σ_d²(1 −
+    ρ^(2Δk))), so T = A·R·Aᵀ = σ_AS²·A·Aᵀ + that diagonal is tridiagonal; with T = L·Lᵀ
+    (banded Cholesky) W = L⁻¹·A: two O(n) banded operations, no dense R (this is the
+    innovations form of the Kalman filter of the state-space model, written as matrices).
+    """
+    steps = np.diff(np.asarray(idx, dtype=np.int64)).astype(float)
+    a = rho**steps  # ρ^Δk: the AR(1) correlation across each step (gaps included)
+    n = steps.size + 1
+    diag = np.empty(n)
+    diag[0] = s2 + d2
+    diag[1:] = s2 * (1.0 + a * a) + d2 * (1.0 - a * a)
+    band = np.zeros((2, n))  # lower form for cholesky_banded: diagonal, sub-diagonal
+    band[0] = diag
+    band[1, :-1] = -s2 * a
+    chol = sla.cholesky_banded(band, lower=True, check_finite=False)
+
+    def whiten(X):
+        X = np.asarray(X, dtype=float)
+        AX = X.copy()
+        AX[1:] -= a.reshape((-1,) + (1,) * (X.ndim - 1)) * X[:-1]
+        return sla.solve_banded((1, 0), chol, AX, check_finite=False)
+
+    return whiten
+
+
+def _central_jacobian(t, p):
+    """∂ model/∂p at p by central differences (relative steps 1e-6; truncation ≈ 1e-12)."""
+    J = np.empty((t.size, p.size))
+    for k in range(p.size):
+        h = 1e-6 * max(abs(p[k]), 1e-3)
+        up, down = p.copy(), p.copy()
+        up[k] += h
+        down[k] -= h
+        J[:, k] = (_model_fast(t, up) - _model_fast(t, down)) / (2.0 * h)
+    return J
 
 
 def _model_sandwich(J, idx, acov):
@@ -619,6 +683,14 @@ def _frequency_check(t, x, sol, sub_windows, idx=None, acov=None):
     )
 
 
+def _canonical(p):
+    """Parameters with A ≥ 0 and θ0 in (−π, π] (the model depends on |A| only)."""
+    p = np.array(p, dtype=float)
+    p[1] = abs(p[1])
+    p[2] = float(np.angle(np.exp(1j * p[2])))
+    return p
+
+
 def fit_ringdown(
     angle,
     delta0: float | None = None,
@@ -674,11 +746,8 @@ def fit_ringdown(
         sol = sopt.least_squares(
             resid, p0, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-14, gtol=1e-14, max_nfev=2000
         )
-    p = sol.x.copy()
-    if p[1] < 0:  # A·sin θ = (−A)·sin(θ + π)
-        p[1], p[2] = -p[1], p[2] + np.pi
-    p[2] = float(np.angle(np.exp(1j * p[2])))
-    r = sol.fun
+    p = _canonical(sol.x)
+    r = _model_fast(t, p) - x
     rms = float(np.sqrt(np.mean(r * r)))
     if not np.isfinite(rms) or rms > 0.2 * abs(p[1]) or not (0 < p[3] < np.pi / d0):
         raise ValueError(
@@ -690,16 +759,47 @@ def fit_ringdown(
             f"the fitted amplitude {p[1]:.3g} rad is beyond the ring-down "
             f"model's range (< {MAX_AMPLITUDE} rad)"
         )
-    J = sol.jac
-    # Uncertainties: a sandwich with the white + AR(1) noise model fitted to the residuals
-    # (a Bartlett HAC estimate with a data-driven bandwidth reads the lag-1 correlation,
-    # which white + AR(1) noise keeps small, and so misses the long AR(1) memory: it
-    # under-reported σ_ω by ≈ 1.5× at ρ = 0.95). Too short for a noise fit: the HAC.
+    # Uncertainties (and the final estimate): generalised least squares with the white +
+    # AR(1) noise model fitted to these residuals. Whitened by W (WᵀW = R⁻¹), the fit is
+    # the maximum-likelihood one under that R and (J_wᵀJ_w)⁻¹ is its Cramér–Rao bound, so
+    # σ holds whatever the colour of the noise the model can describe. (A Bartlett HAC
+    # sandwich of the least-squares fit reads the lag-1 correlation, which white + AR(1)
+    # noise keeps small, and missed the long AR(1) memory: σ_ω ≈ 1.5× too small at
+    # ρ = 0.95.) Too short for a noise fit: least squares with the HAC sandwich.
     idx = np.rint((t - t[0]) / d0).astype(np.int64)
     if progress:
         progress("ring-down: noise model of the residuals")
-    acov = _residual_noise(r, idx) if np.all(np.diff(idx) > 0) else None
-    cov = _hac_covariance(J, r) if acov is None else _model_sandwich(J, idx, acov)
+    noise = _residual_noise(r, idx) if np.all(np.diff(idx) > 0) else None
+    acov = residual_noise = None
+    if noise is None:
+        cov = _hac_covariance(sol.jac, r)
+    else:
+        s2, d2, rho = noise
+        acov = _white_ar1_acov(s2, d2, rho, int(idx[-1]) + 1)
+        terms = [WhiteNoise(math.sqrt(s2))] if s2 > 0 else []
+        terms += [AR1Noise(math.sqrt(d2), rho)] if d2 > 0 else []
+        residual_noise = terms[0] if len(terms) == 1 else terms[0] + terms[1]
+        whiten = _white_ar1_whitener(idx, s2, d2, rho)
+        if progress:
+            progress("ring-down: generalised least squares with that noise model")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            gls = sopt.least_squares(
+                lambda q: whiten(_model_fast(t, q) - x),
+                p,
+                method="lm",
+                x_scale="jac",
+                xtol=1e-12,
+                ftol=1e-14,
+                gtol=1e-14,
+                max_nfev=2000,
+            )
+        p = _canonical(gls.x)
+        r = _model_fast(t, p) - x
+        rms = float(np.sqrt(np.mean(r * r)))
+        Jw = whiten(_central_jacobian(t, p))
+        cov = np.linalg.inv(Jw.T @ Jw)
+        cov = 0.5 * (cov + cov.T)
     err = np.sqrt(np.maximum(np.diag(cov), 0.0))
     check = None
     if frequency_check:
@@ -728,6 +828,7 @@ def fit_ringdown(
         message=str(sol.message),
         t=t,
         residuals=r,
+        residual_noise=residual_noise,
     )
 
 
