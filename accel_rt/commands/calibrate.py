@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError, from_dict, load_config
-from ..estimation import fit_noise, fit_ringdown
+from ..estimation import AR1Noise, fit_noise, fit_ringdown
 from ._common import check_number, input_file
 
 NAME = "calibrate"
@@ -347,6 +347,7 @@ def _ringdown_summary(r):
         f"α_H = {_fmt(r.alpha_h, r.alpha_h_stderr)} rad, amplitude {r.amplitude:.4g} → "
         f"{r.final_amplitude:.4g} rad over {r.duration:.4g} s",
         f"residual RMS {r.residual_rms:.3g} rad ({r.n_samples} samples)",
+        _residual_noise_line(r.residual_noise),
     ]
     c = r.frequency_check
     if c is None:
@@ -359,6 +360,19 @@ def _ringdown_summary(r):
             f"{c.deviation_sigma:+.1f} σ)"
         )
     return out
+
+
+def _residual_noise_line(noise):
+    """How the ring-down uncertainties were obtained: the GLS noise model, or the HAC."""
+    if noise is None:
+        return "uncertainties: least squares, HAC sandwich (too short for a noise fit)"
+    parts = []
+    for c in noise.components():
+        if isinstance(c, AR1Noise):
+            parts.append(f"AR(1) σ_d = {c.sigma:.3g} rad, ρ = {c.rho:.4g}")
+        else:
+            parts.append(f"white σ_AS = {c.sigma:.3g} rad")
+    return f"uncertainties: generalised least squares with the residuals' {' + '.join(parts)}"
 
 
 def _noise_summary(r):
