@@ -267,7 +267,9 @@ def ringdown_rows(records, only_cases=None):
     print(
         f"{records} records per noise, 10 s at δ0 = 1 ms, 5 Hz, 2°, ξ = 1e-3, 1e-9 rad LSB; "
         "RMS over the records of (fitted − true)/σ (1 when σ is honest; with "
-        f"{records} records its sampling sd is ≈ {1 / math.sqrt(2 * records):.2f}). "
+        f"{records} records its sampling sd is ≈ {1 / math.sqrt(2 * records):.2f}, so an "
+        f"honest σ still falls outside [0.85, 1.15] in ≈ "
+        f"{math.erfc(0.15 * math.sqrt(records)):.0%} of the figures). "
         "Graded: both in [0.85, 1.15].\n"
     )
     print("| noise | RMS Δω/σ_ω | | RMS Δξ/σ_ξ | | mean σ_ω/ω | mean σ_ξ/ξ | RMS Δα_H/σ | fit s |")
