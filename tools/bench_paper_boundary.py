@@ -28,7 +28,7 @@ import numpy as np
 
 from accel_rt.config import DEFAULT
 from accel_rt.estimation import WindowEstimator
-from accel_rt.estimation.compensation import _pendulum_swings, paper_compensation
+from accel_rt.estimation.compensation import paper_compensation, pendulum_swings
 
 DELTA0 = 1e-3
 AMPLITUDE = np.deg2rad(2.0)
@@ -55,7 +55,7 @@ def worst_biases(f, K, xi, basis, robust):
     )
     period = int(np.ceil(2 * np.pi / (omega * DELTA0)))
     t = np.arange(K + period) * DELTA0
-    swing = _pendulum_swings([AMPLITUDE], omega, xi, t)[0]
+    swing = pendulum_swings([AMPLITUDE], omega, xi, t)[0]
     r = est.process(swing)
     pick = np.linspace(0, period, 12, endpoint=False).astype(int)
     h, c, s = r.alpha_h[pick], r.alpha_c[pick], r.alpha_s[pick]

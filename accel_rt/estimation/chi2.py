@@ -248,8 +248,8 @@ class SwingResidual:
         shifts = swings.shape[1] - K + 1
         step = max(1, shifts // _SWING_PHASES)
         W = sliding_window_view(swings, K, axis=1)[:, ::step].reshape(-1, K)
-        Z = W @ est._D_full.T
-        resid = W - Z @ est._H.T
+        Z = W @ est.full_weights.T
+        resid = W - Z @ est.design.matrix().T
         form = est.chi2_form
         lam = np.array([form.window(r) for r in resid])
         self.scale = float(scale)

@@ -30,7 +30,13 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.integrate import solve_ivp
 
-__all__ = ["OddPolynomial", "paper_compensation", "RefinedCompensation", "MaskedCompensation"]
+__all__ = [
+    "OddPolynomial",
+    "paper_compensation",
+    "pendulum_swings",
+    "RefinedCompensation",
+    "MaskedCompensation",
+]
 
 
 class OddPolynomial:
@@ -133,7 +139,7 @@ def paper_compensation(d_h, t, omega, xi, delta_omega, include_xi=True) -> OddPo
     return OddPolynomial(f, g)
 
 
-def _pendulum_swings(amplitudes, omega, xi, t):
+def pendulum_swings(amplitudes, omega, xi, t):
     """Exact swings of eq. (1) released from rest at each amplitude: array (L, len(t))."""
     amplitudes = np.asarray(amplitudes, dtype=float)
     n = amplitudes.size
@@ -166,7 +172,7 @@ class RefinedCompensation(OddPolynomial):
         t = np.arange(K + shifts) * delta0
         # Amplitude levels spread to 10 % past the stated range, so the fit interpolates.
         amps = max_amplitude * 1.1 * np.arange(1, levels + 1) / levels
-        swings = _pendulum_swings(amps, omega_true, xi, t)
+        swings = pendulum_swings(amps, omega_true, xi, t)
         #: the exact training swings of eq. (1), (levels, K + shifts): kept (≈ 10·(K + 200)
         #: floats) so that MaskedCompensation reuses them instead of integrating again
         self.training_swings = swings

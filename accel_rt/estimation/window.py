@@ -317,20 +317,25 @@ class WindowEstimator:
         return bool(self.plan.sliding) and self.chi2_form.kind != "general"
 
     @property
+    def full_weights(self) -> np.ndarray:
+        """D (p, K) of the full fit, all p columns of H (``weights`` is its first 3 rows)."""
+        return self._D_full
+
+    @property
     def swing_residual(self):
         """The χ² an exact nonlinear swing leaves in the linear fit, λ(α̂_C, α̂_S), and the
         thresholds it implies (``chi2.SwingResidual``; built on first use from the refined
         compensation's training swings, else from swings integrated here)."""
         if self._swing_residual is None:
             from .chi2 import SwingResidual
-            from .compensation import _pendulum_swings
+            from .compensation import pendulum_swings
 
             swings = getattr(self._compensate, "training_swings", None)
             if swings is None:
                 period = int(np.ceil(2 * np.pi / ((self.omega + self.delta_omega) * self.delta0)))
                 t = np.arange(self.window + max(period, 64)) * self.delta0
                 amps = self._max_amplitude * 1.1 * np.arange(1, 11) / 10
-                swings = _pendulum_swings(amps, self.omega + self.delta_omega, self.xi, t)
+                swings = pendulum_swings(amps, self.omega + self.delta_omega, self.xi, t)
             self._swing_residual = SwingResidual(self, swings, self._max_amplitude)
         return self._swing_residual
 

@@ -418,6 +418,7 @@ FLEET_COLUMNS = (
     "acceleration_std",
     "sigma_median",
     "amplitude_median",
+    "mismatch_rate",
     "adev_tau0_s",
     *(f"adev_{m}tau0" for m in ADEV_FACTORS),
     "defects",
@@ -463,9 +464,9 @@ def fleet_row(res, recording: str) -> dict:
         error="",
     )
     row.update(_adev_columns(res, s.get("window")))
-    mism = _mismatches(s)
-    if mism is not None:  # once the replay summary counts χ² model mismatches
-        row["mismatch_rate"] = mism / s["estimates"] if s["estimates"] else _nan()
+    # the fraction of estimates flagged MODEL_MISMATCH (χ² beyond the model's law)
+    mism = f.get("mismatch", 0)
+    row["mismatch_rate"] = mism / s["estimates"] if s.get("estimates") else _nan()
     return row
 
 
@@ -478,14 +479,6 @@ def failed_row(recording: str, error: str, nothing: bool) -> dict:
         error=str(error),
     )
     return row
-
-
-def _mismatches(summary: dict):
-    flags = summary.get("flags", {})
-    for v in (flags.get("mismatch"), summary.get("mismatches")):
-        if isinstance(v, int):
-            return v
-    return None
 
 
 def sensor_of(res) -> int | None:
@@ -569,15 +562,13 @@ def _cell(v) -> str:
 
 def write_fleet_summary(rows: list, directory) -> tuple[Path, Path]:
     """``fleet_summary.csv`` and ``fleet_summary.json`` in ``directory``: one row per
-    recording (FLEET_COLUMNS, plus ``mismatch_rate`` when any row has it), floats as
+    recording (FLEET_COLUMNS), floats as
     their shortest round-trip text, a missing value empty (CSV) or null (JSON)."""
     import csv
     import io
     import json
 
     cols = list(FLEET_COLUMNS)
-    if any("mismatch_rate" in r for r in rows):
-        cols.insert(cols.index("adev_tau0_s"), "mismatch_rate")
     d = Path(directory)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
