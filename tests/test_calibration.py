@@ -66,7 +66,9 @@ def test_model_matches_dop853_integration_of_eq1_with_damping():
     assert r.residual_rms < 1e-9
     assert abs(r.omega / (2 * np.pi * 5) - 1) < 1e-10
     assert abs(r.xi / 1e-2 - 1) < 1e-7
-    assert abs(r.alpha_h - 0.003) < 1e-11
+    # the GLS fit weights the 1e-10 rad integration error as the correlated noise it looks
+    # like (its fitted AR(1) ρ ≈ 0.96): α_H within its own σ (≈ 4e-11), 1e-11 unweighted
+    assert abs(r.alpha_h - 0.003) < 5e-11 and abs(r.alpha_h - 0.003) < 2 * r.alpha_h_stderr
 
 
 # -- ring-down recovery ----------------------------------------------------------------
