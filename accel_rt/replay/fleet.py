@@ -577,12 +577,7 @@ def write_fleet_summary(rows: list, directory) -> tuple[Path, Path]:
         w.writerow([_cell(r.get(k)) for k in cols])
     csv_path, json_path = d / "fleet_summary.csv", d / "fleet_summary.json"
 
-    def clean(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, np.integer | np.floating):
-            return v.item()
-        return v
+    from .report import json_plain as clean
 
     try:
         csv_path.write_text(buf.getvalue(), encoding="utf-8")

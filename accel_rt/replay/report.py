@@ -158,19 +158,22 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
-def write_summary(s: dict, path) -> None:
-    def clean(v):
-        if isinstance(v, dict):
-            return {str(k): clean(x) for k, x in v.items()}
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, np.integer | np.floating):
-            return v.item()
-        return v
+def json_plain(v):
+    """A summary value as JSON takes it: dicts with str keys, numpy scalars as Python
+    ones, a non-finite float as None (null)."""
+    if isinstance(v, dict):
+        return {str(k): json_plain(x) for k, x in v.items()}
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, np.integer | np.floating):
+        return json_plain(v.item())
+    return v
 
+
+def write_summary(s: dict, path) -> None:
     try:
         with open(path, "w", encoding="utf-8") as f:
-            json.dump(clean(s), f, indent=1)
+            json.dump(json_plain(s), f, indent=1)
     except OSError as exc:
         raise ValueError(f"cannot write {path}: {exc.strerror}") from None
 
