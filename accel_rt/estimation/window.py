@@ -235,6 +235,7 @@ class WindowEstimator:
         self.mismatch_threshold = mismatch_threshold(self.dof, self.mismatch_p)
         self._chi2_form = None
         self._swing_residual = None
+        self._thresholds: dict[int, float] = {}  # χ²(dof) quantiles of masked windows
         self._max_amplitude = float(max_amplitude)
         self._cov = cov_full[:3, :3].copy()
         if not np.all(np.diag(self._cov) > 0):
@@ -350,10 +351,9 @@ class WindowEstimator:
         cached."""
         if dof == self.dof:
             return self.mismatch_threshold
-        cache = self.__dict__.setdefault("_thresholds", {})
-        t = cache.get(dof)
+        t = self._thresholds.get(dof)
         if t is None:
-            t = cache[dof] = mismatch_threshold(dof, self.mismatch_p)
+            t = self._thresholds[dof] = mismatch_threshold(dof, self.mismatch_p)
         return t
 
     @property
