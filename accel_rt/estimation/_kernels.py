@@ -27,6 +27,8 @@ __all__ = [
     "finish",
     "direct",
     "chi2_rows",
+    "quad_extend",
+    "quad_project",
     "warm",
 ]
 
@@ -90,7 +92,7 @@ def _prefix(y, f, P, zr, zi):
 
 @njit(**_opts)
 def project_strided(
-    l0, l1, hop, K, P, real, flat, base, line_offset, TA, TB, xs, taps, tap_w, x0, level, out
+    l0, l1, hop, K, P, real, base, line_offset, wa, wb, zbr, zbi, xs, taps, tap_w, x0, level, out
 ):
     """``Evaluator._project``: out (rows, n) for windows l0 … l1 (step hop) of the chunk;
     xs the chunk's samples from l0 (for the taps). The general case (hop > 1); ``project``
@@ -119,11 +121,13 @@ def project_strided(
                 ui = ui - lo * di[q]
             if real[k]:
                 for r in range(rows):
-                    out[r, w] += ur * TA[k, r, l]
+                    out[r, w] += ur * wa[k, r]
             else:
+                er = ur * zbr[k, l] - ui * zbi[k, l]
+                ei = ur * zbi[k, l] + ui * zbr[k, l]
                 for r in range(rows):
-                    out[r, w] += ur * TA[k, r, l]
-                    out[r, w] += ui * TB[k, r, l]
+                    out[r, w] += ei * wa[k, r]
+                    out[r, w] += er * wb[k, r]
         for k in range(n_taps):
             y = xs[w * hop + taps[k]] - x0
             for r in range(rows):
@@ -133,11 +137,14 @@ def project_strided(
 
 
 @njit(**_opts)
-def project(l0, n, K, P, real, flat, base, line_offset, TA, TB, xs, taps, tap_w, x0, level, out):
+def project(
+    l0, n, K, P, real, base, line_offset, wa, wb, zbr, zbi, xs, taps, tap_w, x0, level, out
+):
     """``project_strided`` for hop 1 (windows l0 … l0+n−1 of the chunk): in blocks of
     windows, one term at a time over unit-stride, C-contiguous arrays, so that each step
-    is a loop the compiler vectorizes. Same operations, same order, per window (a term
-    whose fold table is flat — const, line — reads its one value once: the same value)."""
+    is a loop the compiler vectorizes. Same operations, same order, per window; the rows
+    read only constants and the block's E (no per-row tables: the cost of a row is two
+    multiply-adds a window)."""
     rows = out.shape[0]
     nt = P.shape[0]
     n_taps = taps.size
@@ -147,6 +154,8 @@ def project(l0, n, K, P, real, flat, base, line_offset, TA, TB, xs, taps, tap_w,
     di = np.empty((nt, NBK))
     ur = np.empty(NBK)
     ui = np.empty(NBK)
+    er = np.empty(NBK)
+    ei = np.empty(NBK)
     for b0 in range(0, n, NBK):
         m = min(NBK, n - b0)
         lb = l0 + b0
@@ -171,17 +180,21 @@ def project(l0, n, K, P, real, flat, base, line_offset, TA, TB, xs, taps, tap_w,
             else:
                 u_r = dr[k]
                 u_i = di[k]
-            for r in range(rows):
-                if flat[k]:
-                    c = TA[k, r, 0]
+            if real[k]:
+                for r in range(rows):
+                    c = wa[k, r]
                     for w in range(m):
                         ob[r, w] += u_r[w] * c
-                else:
+            else:
+                for w in range(m):
+                    er[w] = u_r[w] * zbr[k, lb + w] - u_i[w] * zbi[k, lb + w]
+                    ei[w] = u_r[w] * zbi[k, lb + w] + u_i[w] * zbr[k, lb + w]
+                for r in range(rows):
+                    ca = wa[k, r]
+                    cb = wb[k, r]
                     for w in range(m):
-                        ob[r, w] += u_r[w] * TA[k, r, lb + w]
-                if not real[k]:
-                    for w in range(m):
-                        ob[r, w] += u_i[w] * TB[k, r, lb + w]
+                        ob[r, w] += ei[w] * ca
+                        ob[r, w] += er[w] * cb
         for k in range(n_taps):
             t = taps[k]
             for r in range(rows):
@@ -295,32 +308,43 @@ def edge_blocks(x, xs0, m0, B, L, r, fwd, bwd, Q, G, HB, RB, Hb, Tb, NB, qc, g):
 
 @njit(**_opts)
 def edge_terms(j0, j1, hop, K, B, L, NB, HB, RB, Q, G, Hb, Tb, tA, tB, tG, tC, tD, wh, wt, out):
-    """``Evaluator._edge_terms`` for one root: out (rows, n) += the edge transients."""
+    """``Evaluator._edge_terms`` for one root: out (rows, n) += the edge transients —
+    head and tail of a block of windows first, then each row over the block (unit
+    stride; the same operations per element)."""
     o1 = j0 % B
     b1 = j0 // B
     nb = (b1 + 1) % NB
     pj = j0 % L
     pe = (j0 + K - 1) % L
     n = out.shape[1]
-    for w in range(n):
-        head = HB[pj] + tA[o1] * Hb[nb]
-        head = head + tB[o1] * Q[pe]
-        tail = tG[o1] * G[pe]
-        tail = tail + tC[o1] * Tb[nb]
-        tail = tail + tD[o1] * RB[pj]
-        for r in range(out.shape[0]):
-            out[r, w] += wh[r] * head
-            out[r, w] += wt[r] * tail
-        o1 += hop
-        while o1 >= B:
-            o1 -= B
-            nb = nb + 1 if nb < NB - 1 else 0
-        pj += hop
-        if pj >= L:
-            pj -= L
-        pe += hop
-        if pe >= L:
-            pe -= L
+    rows = out.shape[0]
+    NBK = 512
+    hd = np.empty(NBK)
+    tl = np.empty(NBK)
+    for b0 in range(0, n, NBK):
+        m = min(NBK, n - b0)
+        for w in range(m):
+            head = HB[pj] + tA[o1] * Hb[nb]
+            hd[w] = head + tB[o1] * Q[pe]
+            tail = tG[o1] * G[pe]
+            tail = tail + tC[o1] * Tb[nb]
+            tl[w] = tail + tD[o1] * RB[pj]
+            o1 += hop
+            while o1 >= B:
+                o1 -= B
+                nb = nb + 1 if nb < NB - 1 else 0
+            pj += hop
+            if pj >= L:
+                pj -= L
+            pe += hop
+            if pe >= L:
+                pe -= L
+        for r in range(rows):
+            ch = wh[r]
+            ct = wt[r]
+            for w in range(m):
+                out[r, b0 + w] += ch * hd[w]
+                out[r, b0 + w] += ct * tl[w]
 
 
 @njit(**_opts)
@@ -379,6 +403,87 @@ def finish(z, order, fcoef, gcoef, kind, k_alpha, amplitude, delta, alpha_0h, ac
 
 
 @njit(**_opts)
+def quad_extend(xs, x0, f, kind, rho, r, S, F, ylast, glast):
+    """``Evaluator._quad_extend`` in one pass (kind 0 white, 1 AR(1), 2 white + AR(1)):
+    the cumsum's sequential adds (a prefix's floats whatever the cut) and lfilter's
+    one-pole step G_q = 1.0·y_q + z, z = r·G_(q−1) (z = 0.0 at the restart); returns
+    the carries (last y, last G)."""
+    n = xs.shape[0]
+    s0 = S[0, f]
+    s1 = S[1, f]
+    prev = ylast
+    g = glast
+    for q in range(n):
+        m = f + q
+        y = xs[q] - x0
+        if kind == 1:
+            e = y - rho * prev
+            if m == 0:
+                e = 0.0
+            v = e * e
+        else:
+            v = y * y
+        s0 = (s0 + v) if m else v
+        S[0, m + 1] = s0
+        if kind == 2:
+            z = r * g if m else 0.0
+            F[m] = z
+            v1 = y * z
+            s1 = (s1 + v1) if m else v1
+            S[1, m + 1] = s1
+            g = 1.0 * y + z
+        prev = y
+    return prev, g
+
+
+@njit(**_opts)
+def quad_project(S, F, xs, x0, l0, K, kind, out):
+    """``Evaluator._quad_project`` for hop 1: the χ² rows of windows l0 … of the chunk
+    (xs its samples from l0, read for AR(1))."""
+    n = out.shape[1]
+    for w in range(n):
+        out[0, w] = x0
+    if kind == 1:
+        for w in range(n):
+            out[1, w] = S[0, l0 + w + K] - S[0, l0 + w + 1]
+        for w in range(n):
+            y = xs[w] - x0
+            out[2, w] = y * y
+    else:
+        for w in range(n):
+            out[1, w] = S[0, l0 + w + K] - S[0, l0 + w]
+    if kind == 2:
+        for w in range(n):
+            out[2, w] = S[1, l0 + w + K] - S[1, l0 + w]
+        for w in range(n):
+            out[3, w] = F[l0 + w]
+
+
+@njit(**_opts)
+def _q2_five(rows, lin, B, b0, m, q2):
+    """chi2_rows' Q2 for p = 5 (the default instrument: level, sinusoid pair, robust
+    pair), unrolled: the general loop's operations in its order (a, b ascending,
+    each sum from its first product), all in registers."""
+    b00, b01, b02, b03, b04 = B[0, 0], B[0, 1], B[0, 2], B[0, 3], B[0, 4]
+    b10, b11, b12, b13, b14 = B[1, 0], B[1, 1], B[1, 2], B[1, 3], B[1, 4]
+    b20, b21, b22, b23, b24 = B[2, 0], B[2, 1], B[2, 2], B[2, 3], B[2, 4]
+    b30, b31, b32, b33, b34 = B[3, 0], B[3, 1], B[3, 2], B[3, 3], B[3, 4]
+    b40, b41, b42, b43, b44 = B[4, 0], B[4, 1], B[4, 2], B[4, 3], B[4, 4]
+    for w in range(m):
+        z0 = rows[0, b0 + w] - rows[lin, b0 + w]
+        z1 = rows[1, b0 + w]
+        z2 = rows[2, b0 + w]
+        z3 = rows[3, b0 + w]
+        z4 = rows[4, b0 + w]
+        s0 = (((b00 * z0 + b01 * z1) + b02 * z2) + b03 * z3) + b04 * z4
+        s1 = (((b10 * z0 + b11 * z1) + b12 * z2) + b13 * z3) + b14 * z4
+        s2 = (((b20 * z0 + b21 * z1) + b22 * z2) + b23 * z3) + b24 * z4
+        s3 = (((b30 * z0 + b31 * z1) + b32 * z2) + b33 * z3) + b34 * z4
+        s4 = (((b40 * z0 + b41 * z1) + b42 * z2) + b43 * z3) + b44 * z4
+        q2[w] = (((z0 * s0 + z1 * s1) + z2 * s2) + z3 * s3) + z4 * s4
+
+
+@njit(**_opts)
 def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, beta, out):
     """``WindowEstimator.chi2_states``: per window, ẑ_y = rows[:p] less the level x0
     (rows[lin]) in the constant column; Q2 = Σ_a zy_a·(Σ_b B[a, b]·zy_b) (a, b
@@ -406,6 +511,9 @@ def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, b
                     z0 * ((b00 * z0 + b01 * z1) + b02 * z2)
                     + z1 * ((b10 * z0 + b11 * z1) + b12 * z2)
                 ) + z2 * ((b20 * z0 + b21 * z1) + b22 * z2)
+            m_general = 0
+        elif p == 5:
+            _q2_five(rows, lin, B, b0, m, q2)
             m_general = 0
         else:
             m_general = m
@@ -460,16 +568,17 @@ def warm() -> None:
     ramp = np.arange(C + K, dtype=float)
     extend_chunk(x[: C + K - 1], 0.5, 0, P, source, real, zr, zi, ramp)
     line_offset = np.arange(C, dtype=float)
-    TA = np.ones((nt, rows, C))
-    TB = np.ones((nt, rows, C))
+    wa = np.ones((nt, rows))
+    wb = np.ones((nt, rows))
+    zb = np.ones((nt, C))
     taps = np.array([0], dtype=np.int64)
     tap_w = np.ones((rows, 1))
     level = np.ones(rows)
     wide = np.empty((rows, 2 * C))
     for out in (np.empty((rows, 2)), wide[:, :2]):  # C and A layouts
-        project(0, 2, K, P, real, real, base, line_offset, TA, TB, x, taps, tap_w, 0.5, level, out)
+        project(0, 2, K, P, real, base, line_offset, wa, wb, zb, zb, x, taps, tap_w, 0.5, level, out)
         project_strided(
-            0, 2, 2, K, P, real, real, base, line_offset, TA, TB, x, taps, tap_w, 0.5, level, out
+            0, 2, 2, K, P, real, base, line_offset, wa, wb, zb, zb, x, taps, tap_w, 0.5, level, out
         )
         direct(x, np.ones((rows, K)), 1, out)
         B, L = 2, 16
@@ -480,6 +589,11 @@ def warm() -> None:
         edge_blocks(x[:8], 0, 0, B, L, 0.5, fwd, fwd, *arrs, Hb, Tb, NB, 0.0, 0.0)
         tab = np.ones(B)
         edge_terms(0, 1, 1, K, B, L, NB, *arrs, Hb, Tb, tab, tab, tab, tab, tab, level, level, out)
+    S, F = np.zeros((2, C + K + 1)), np.zeros(C + K)
+    for kind in (0, 1, 2):
+        quad_extend(x[:4], 0.5, 0, kind, 0.5, 0.5, S, F, 0.0, 0.0)
+        for out in (np.empty((4, 2)), np.empty((8, 2 * C))[4:, :2]):
+            quad_project(S, F, x[:4], 0.5, 0, K, kind, out)
     for kind in (0, 1, 2):  # χ² rows: sliced (A) and contiguous (C) blocks
         for rr in (np.ones((8, 2 * C))[:, :2], np.ones((8, 2))):
             chi2_rows(

@@ -30,7 +30,9 @@ of a chunk (local index; j = cC + l) and each output row r:
    extended sample by sample: ``cumsum`` is sequential, so extending a prefix gives the
    floats of computing it in one go);
    if the term has a base q: ``u = d − line_offset[l]·d_q`` (parts apart), else u = d;
-   ``acc += u.re·TA_k[r, l]``, then for a complex term ``acc += u.im·TB_k[r, l]``;
+   a real term: ``acc += u.re·wa_k[r]``; a complex term: with (cr, ci) = z_k^(1−l)
+   (``zbr``, ``zbi``), ``er = u.re·cr − u.im·ci``, ``ei = u.re·ci + u.im·cr``, then
+   ``acc += ei·wa_k[r]``, ``acc += er·wb_k[r]``;
 3. for each tap t: ``acc += tap_w[r, t]·(x[j+t] − x0)``;
 4. ``acc += x0·level[r]``;
 5. for each edge root (white + AR(1)), with head, tail as below:
@@ -41,7 +43,8 @@ Extra linear rows (the rest of the full fit, the edge sums for the χ²: see
 rows, so the first rows' floats do not change.
 
 χ² sums (``Evaluator(plan, store, quad=Chi2Form)``), after the linear rows of each chunk
-segment, in numpy on every backend (cumsum and lfilter extend a prefix bit for bit): on
+segment (numpy, or the compiled ``quad_extend``/``quad_project``: cumsum's sequential
+adds and lfilter's one-pole step, so a prefix extends bit for bit): on
 y = x − x0 of the chunk, S0[m+1] = S0[m] + v_m with v = y² (white, white + AR(1)) or
 (y_q − ρ·y_(q−1))², q ≥ 1, v_0 = 0 (AR(1)); for white + AR(1) G_q = y_q + r·G_(q−1),
 F_q = r·G_(q−1) (F_0 = 0) and S1 of y·F. Rows after the linear ones: x0, then
@@ -105,6 +108,7 @@ _PARALLEL_MIN = 1 << 16
 _POOL_WORKERS = min(2, os.cpu_count() or 1)
 _POOL = None
 _ONE = np.ones(1)
+_QUAD_KIND = {"white": 0, "ar1": 1, "white_ar1": 2}
 _KERNELS = None
 
 
@@ -211,22 +215,24 @@ class Evaluator:
         self.taps = plan.taps.tolist()
         self._cs = self._new_chunk()  # the chunk being filled
         self._spare = None  # a second one for a parallel worker (bulk only)
-        # the terms' tables stacked for the compiled path (real terms: zi, TB zero)
+        # the terms' tables stacked for the compiled path (real terms: zi, wb, zb zero)
         n = C + K
         self._k_source = np.asarray([t.source for t in terms], dtype=np.int64)
         self._k_real = np.asarray([t.real for t in terms], dtype=np.bool_)
         self._k_base = np.asarray([t.base for t in terms], dtype=np.int64)
-        # real terms whose fold table is one value per row (const, line): read it once
-        self._k_flat = np.asarray(
-            [t.real and bool(np.all(t.TA == t.TA[:, :1])) for t in terms], dtype=np.bool_
+        self._k_wa = np.ascontiguousarray(np.stack([t.wa for t in terms]))
+        self._k_wb = np.ascontiguousarray(
+            np.stack([np.zeros_like(t.wa) if t.real else t.wb for t in terms])
         )
         self._k_zr = np.ascontiguousarray(np.stack([t.zr for t in terms]))
         self._k_zi = np.ascontiguousarray(
             np.stack([np.zeros(n) if t.real else t.zi for t in terms])
         )
-        self._k_TA = np.ascontiguousarray(np.stack([t.TA for t in terms]))
-        self._k_TB = np.ascontiguousarray(
-            np.stack([np.zeros_like(t.TA) if t.real else t.TB for t in terms])
+        self._k_zbr = np.ascontiguousarray(
+            np.stack([np.zeros(C) if t.real else t.zbr for t in terms])
+        )
+        self._k_zbi = np.ascontiguousarray(
+            np.stack([np.zeros(C) if t.real else t.zbi for t in terms])
         )
         self._k_tap_w = np.ascontiguousarray(plan.tap_w)
         self._k_dummy = np.zeros(1)
@@ -410,9 +416,14 @@ class Evaluator:
                 dr = dr - lo * br
                 if di is not None:
                     di = di - lo * bi
-            out += dr * t.TA[:, sl]
-            if di is not None:
-                out += di * t.TB[:, sl]
+            if di is None:
+                out += dr * t.wa[:, None]
+            else:
+                zbr, zbi = t.zbr[sl], t.zbi[sl]
+                er = dr * zbr - di * zbi
+                ei = dr * zbi + di * zbr
+                out += ei * t.wa[:, None]
+                out += er * t.wb[:, None]
         if self.taps:
             s = cs.c * self.C
             xs = self.store.span(s + l0, s + l1 + K)
@@ -443,11 +454,12 @@ class Evaluator:
         args = (
             cs.P,
             self._k_real,
-            self._k_flat,
             self._k_base,
             self.plan.line_offset,
-            self._k_TA,
-            self._k_TB,
+            self._k_wa,
+            self._k_wb,
+            self._k_zbr,
+            self._k_zbi,
             xs,
             self.plan.taps,
             self._k_tap_w,
@@ -520,12 +532,16 @@ class Evaluator:
                 self._extend_chunk(cs, upto)
                 self._project(cs, j - s, hi - s, hop, lin)
             if self.quad is not None:
-                self._quad_extend(cs, upto)
-                self._quad_project(cs, j - s, hi - s, hop, out[self._lin :, pos : pos + m])
+                qout = out[self._lin :, pos : pos + m]
+                if compiled:
+                    self._quad_compiled(cs, s, upto, j - s, hi - s, hop, qout)
+                else:
+                    self._quad_extend(cs, upto)
+                    self._quad_project(cs, j - s, hi - s, hop, qout)
             pos += m
             j = hi + hop
 
-    # -- χ² sums (numpy on every backend: cumsum and lfilter extend bit for bit) -----------
+    # -- χ² sums (numpy; ``_quad_compiled`` the same floats in one compiled pass) ---------
     def _quad_extend(self, cs: _Chunk, upto: int) -> None:
         """The chunk's χ² prefix sums up to (local) position upto: S[0] of y² (white,
         white + AR(1)) or of (y_q − ρ·y_(q−1))² (AR(1), q ≥ 1), and for white + AR(1)
@@ -563,6 +579,34 @@ class Evaluator:
             cs.glast = float(G[-1])
         cs.ylast = float(y[-1])
         cs.qfill = upto
+
+    def _quad_compiled(
+        self, cs: _Chunk, s: int, upto: int, l0: int, l1: int, hop: int, out
+    ) -> None:
+        """``_quad_extend`` and ``_quad_project`` in the compiled loops (the same floats)."""
+        f = cs.qfill
+        q = self.quad
+        kind = _QUAD_KIND[q.kind]
+        if upto > f:
+            kn = kernels()
+            cs.ylast, cs.glast = kn.quad_extend(
+                self.store.span(s + f, s + upto),
+                cs.x0,
+                f,
+                kind,
+                float(getattr(q, "rho", 0.0)),
+                float(getattr(q, "r", 0.0)),
+                cs.S,
+                cs.F,
+                cs.ylast,
+                cs.glast,
+            )
+            cs.qfill = upto
+        if hop != 1:
+            self._quad_project(cs, l0, l1, hop, out)
+            return
+        xs = self.store.span(s + l0, s + l1 + 1) if kind == 1 else self._k_dummy
+        kernels().quad_project(cs.S, cs.F, xs, cs.x0, l0, self.K, kind, out)
 
     def _quad_project(self, cs: _Chunk, l0: int, l1: int, hop: int, out: np.ndarray) -> None:
         """The χ² rows of windows l0 … l1 of the chunk (see ``Chi2Form.ROWS``)."""
@@ -724,14 +768,16 @@ class _Scalars:
         self.ev = ev
         self.n_rows = R = plan.rows
         # any number of rows (``project_rows``: the χ² plan's full fit and edge sums)
-        # per term the tables by window position (C, R): row l is one window's weights
+        # per term: (source, real, base, wa, wb, zbr, zbi) — coefficients as lists
         self.rterms = [
             (
                 t.source,
                 t.real,
                 t.base,
-                np.ascontiguousarray(t.TA.T),
-                None if t.real else np.ascontiguousarray(t.TB.T),
+                t.wa.tolist(),
+                None if t.real else t.wb.tolist(),
+                None if t.real else t.zbr.tolist(),
+                None if t.real else t.zbi.tolist(),
             )
             for t in plan.terms
         ]
@@ -745,8 +791,8 @@ class _Scalars:
             self.rho = float(getattr(q, "rho", 0.0))
             self.qr = float(getattr(q, "r", 0.0))
         # below: the tables of ``extend_one`` and, unrolled, of ``project_one`` (3 rows)
-        # per term: (source, real, base, zr, zi, TA rows, TB rows) as lists (indexing a
-        # list is ~20× a numpy item() call)
+        # per term: (source, real, base, zr, zi, wa0, wa1, wa2, wb0, wb1, wb2, zbr, zbi)
+        # as lists and floats (indexing a list is ~20× a numpy item() call)
         self.terms = [
             (
                 t.source,
@@ -754,8 +800,10 @@ class _Scalars:
                 t.base,
                 t.zr.tolist(),
                 None if t.real else t.zi.tolist(),
-                *t.TA.tolist(),
-                *([None] * 3 if t.real else t.TB.tolist()),
+                *t.wa[:3].tolist(),
+                *([None] * 3 if t.real else t.wb[:3].tolist()),
+                None if t.real else t.zbr.tolist(),
+                None if t.real else t.zbi.tolist(),
             )
             for t in plan.terms
         ]
@@ -793,16 +841,18 @@ class _Scalars:
         a0 = a1 = a2 = 0.0
         diffs = []
         lo = self.line_offset[l]
-        for k, (_, real, base, _, _, TA0, TA1, TA2, TB0, TB1, TB2) in enumerate(self.terms):
+        for k, (_, real, base, _, _, wa0, wa1, wa2, wb0, wb1, wb2, zbr, zbi) in enumerate(
+            self.terms
+        ):
             a, b = P.item(k, lk), P.item(k, l)
             dr = a.real - b.real
             if real:
                 diffs.append((dr, None))
                 if base >= 0:
                     dr = dr - lo * diffs[base][0]
-                a0 += dr * TA0[l]
-                a1 += dr * TA1[l]
-                a2 += dr * TA2[l]
+                a0 += dr * wa0
+                a1 += dr * wa1
+                a2 += dr * wa2
             else:
                 di = a.imag - b.imag
                 diffs.append((dr, di))
@@ -810,12 +860,15 @@ class _Scalars:
                     br, bi = diffs[base]
                     dr = dr - lo * br
                     di = di - lo * bi
-                a0 += dr * TA0[l]
-                a0 += di * TB0[l]
-                a1 += dr * TA1[l]
-                a1 += di * TB1[l]
-                a2 += dr * TA2[l]
-                a2 += di * TB2[l]
+                cr, ci = zbr[l], zbi[l]
+                er = dr * cr - di * ci
+                ei = dr * ci + di * cr
+                a0 += ei * wa0
+                a0 += er * wb0
+                a1 += ei * wa1
+                a1 += er * wb1
+                a2 += ei * wa2
+                a2 += er * wb2
         x0 = cs.x0
         if self.taps:
             s = cs.c * ev.C
@@ -861,14 +914,14 @@ class _Scalars:
         acc = self.zero_rows
         diffs = []
         lo = ev.plan.line_offset.item(l)
-        for k, (_, real, base, TAT, TBT) in enumerate(self.rterms):
+        for k, (_, real, base, wa, wb, zbr, zbi) in enumerate(self.rterms):
             a, b = P.item(k, lk), P.item(k, l)
             dr = a.real - b.real
             if real:
                 diffs.append((dr, None))
                 if base >= 0:
                     dr = dr - lo * diffs[base][0]
-                acc = [v + dr * w for v, w in zip(acc, TAT[l].tolist(), strict=True)]
+                acc = [v + dr * w for v, w in zip(acc, wa, strict=True)]
             else:
                 di = a.imag - b.imag
                 diffs.append((dr, di))
@@ -876,10 +929,10 @@ class _Scalars:
                     br, bi = diffs[base]
                     dr = dr - lo * br
                     di = di - lo * bi
-                acc = [
-                    (v + dr * wa) + di * wb
-                    for v, wa, wb in zip(acc, TAT[l].tolist(), TBT[l].tolist(), strict=True)
-                ]
+                cr, ci = zbr[l], zbi[l]
+                er = dr * cr - di * ci
+                ei = dr * ci + di * cr
+                acc = [(v + ei * ca) + er * cb for v, ca, cb in zip(acc, wa, wb, strict=True)]
         x0 = cs.x0
         if self.tap_rows:
             s = cs.c * ev.C

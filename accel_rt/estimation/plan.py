@@ -14,8 +14,9 @@ The column families become *terms* here, in :func:`_terms` — the one place tha
 the families: every term is a prefix sum P_k[m] = Σ_{q<m} s_k[q]·y_q·z_k^q of the
 chunk's samples (y = x − x0, s_k = 1 or the ramp m, z_k^m a real or complex table) whose
 window difference (less ``line_offset`` × the difference of a *base* term, for the
-families that are a ramp times another one) is folded into the output rows by two
-tables TA, TB (rows × C) — see :mod:`~accel_rt.estimation.evaluate` for the order of
+families that are a ramp times another one) is folded into the output rows by one
+coefficient per row (real terms) or by a back-rotation z^(1−l) of the difference and two
+coefficients per row (sinusoid terms) — see :mod:`~accel_rt.estimation.evaluate` for the order of
 operations. A new column family is a new entry there; the evaluator's backends are
 generic over terms.
 """
@@ -42,18 +43,22 @@ class Term:
     """One prefix-sum term of the plan.
 
     ``name`` (for messages), ``source`` an index into :data:`SOURCES`, ``zr``/``zi`` the
-    table z^m (m < C + K; ``zi`` None for a real term), ``TA``/``TB`` (rows, C) the fold
-    tables (window l of a chunk adds Re(ΔP)·TA[:, l] + Im(ΔP)·TB[:, l]; TB None for a real
-    term), ``base`` the index of an earlier term whose difference, times
-    ``line_offset[l]``, is subtracted first (−1: none).
+    table z^m (m < C + K; ``zi`` None for a real term), ``base`` the index of an earlier
+    term whose difference, times ``line_offset[l]``, is subtracted first (−1: none).
+    Folding into the rows: a real term adds u·wa[r]; a complex term first turns its
+    difference u into E = u·z^(1−l) (``zbr``/``zbi``: the back-rotation z^(1−l), l < C,
+    one table per term, not per row) and adds Im(E)·wa[r] + Re(E)·wb[r], so that the
+    per-row work is two products with constants whatever the number of rows.
     """
 
     name: str
     source: int
     zr: np.ndarray
     zi: np.ndarray | None
-    TA: np.ndarray
-    TB: np.ndarray | None
+    wa: np.ndarray
+    wb: np.ndarray | None
+    zbr: np.ndarray | None = None
+    zbi: np.ndarray | None = None
     base: int = -1
 
     @property
@@ -236,55 +241,48 @@ def _terms(plan: WeightPlan) -> tuple[Term, ...]:
     * texp (robust): Σ_i y_(j+i−1)·(i − c0)/K·z^i = z^(1−j)/K·(Σ m·y_m z^m −
       (j − 1 + c0)·Σ y_m z^m), based on the exp term of the same exponent.
     """
-    C, K, coef = plan.chunk, plan.K, plan.coef
+    K, coef = plan.K, plan.coef
+    C = plan.chunk
     ones = np.ones(C + K)
     terms: list[Term] = []
     index = {}
+
+    def column(i, scale=1.0):
+        return np.ascontiguousarray(coef[:, i] * scale)
+
     for f in plan.families:
         if f.kind == "const":
-            TA = np.ascontiguousarray(np.repeat(coef[:, f.columns[0] : f.columns[0] + 1], C, 1))
             index[("const",)] = len(terms)
-            terms.append(Term("const", 0, ones, None, TA, None))
+            terms.append(Term("const", 0, ones, None, column(f.columns[0]), None))
     for f in plan.families:
         if f.kind == "line":
-            c = coef[:, f.columns[0] : f.columns[0] + 1] * plan.delta0
             terms.append(
                 Term(
                     "line",
                     1,
                     ones,
                     None,
-                    np.ascontiguousarray(np.repeat(c, C, 1)),
+                    column(f.columns[0], plan.delta0),
                     None,
                     base=index[("const",)],
                 )
             )
         elif f.kind == "exp":
             zpow, zback = plan.tables[f.columns]
-            TA, TB = _fold(coef, f.columns, zback, 1.0)
             index[("exp", f.lam)] = len(terms)
-            terms.append(
-                Term(
-                    f"exp{f.columns}",
-                    0,
-                    np.ascontiguousarray(zpow.real),
-                    np.ascontiguousarray(zpow.imag),
-                    TA,
-                    TB,
-                )
-            )
+            terms.append(_complex_term(f"exp{f.columns}", 0, zpow, zback, coef, f.columns, 1.0))
     for f in plan.families:
         if f.kind == "texp":
             zpow, zback = plan.tables[f.columns]
-            TA, TB = _fold(coef, f.columns, zback, 1.0 / K)
             terms.append(
-                Term(
+                _complex_term(
                     f"texp{f.columns}",
                     1,
-                    np.ascontiguousarray(zpow.real),
-                    np.ascontiguousarray(zpow.imag),
-                    TA,
-                    TB,
+                    zpow,
+                    zback,
+                    coef,
+                    f.columns,
+                    1.0 / K,
                     base=index[("exp", f.lam)],
                 )
             )
@@ -294,10 +292,17 @@ def _terms(plan: WeightPlan) -> tuple[Term, ...]:
     return tuple(terms)
 
 
-def _fold(coef, columns, zback, scale):
-    """(TA, TB) (rows, C): a·(zi, zr)·scale + b·(zr, −zi)·scale for the family's columns
-    (a: the Im column's coefficients, b: the Re column's)."""
-    a = coef[:, columns[0] : columns[0] + 1]
-    b = coef[:, columns[1] : columns[1] + 1]
-    zr, zi = zback.real[None, :] * scale, zback.imag[None, :] * scale
-    return np.ascontiguousarray(a * zi + b * zr), np.ascontiguousarray(a * zr - b * zi)
+def _complex_term(name, source, zpow, zback, coef, columns, scale, base=-1):
+    """A sinusoid family's term: wa the Im column's coefficients a, wb the Re column's b
+    (times ``scale``), and the back-rotation z^(1−l) as two real tables."""
+    return Term(
+        name,
+        source,
+        np.ascontiguousarray(zpow.real),
+        np.ascontiguousarray(zpow.imag),
+        np.ascontiguousarray(coef[:, columns[0]] * scale),
+        np.ascontiguousarray(coef[:, columns[1]] * scale),
+        np.ascontiguousarray(zback.real),
+        np.ascontiguousarray(zback.imag),
+        base=base,
+    )
