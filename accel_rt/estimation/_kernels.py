@@ -576,7 +576,9 @@ def warm() -> None:
     level = np.ones(rows)
     wide = np.empty((rows, 2 * C))
     for out in (np.empty((rows, 2)), wide[:, :2]):  # C and A layouts
-        project(0, 2, K, P, real, base, line_offset, wa, wb, zb, zb, x, taps, tap_w, 0.5, level, out)
+        project(
+            0, 2, K, P, real, base, line_offset, wa, wb, zb, zb, x, taps, tap_w, 0.5, level, out
+        )
         project_strided(
             0, 2, 2, K, P, real, base, line_offset, wa, wb, zb, zb, x, taps, tap_w, 0.5, level, out
         )
