@@ -300,3 +300,9 @@ def test_large_swings_are_not_a_mismatch_but_a_kick_on_them_is():
     q = est.process(x)
     hit = (np.arange(q.chi2.size) + 400 > 2510) & (np.arange(q.chi2.size) < 2490)
     assert q.mismatch[hit].mean() > 0.99
+    # one window at a time (the live path's Python floats) gives the batch's thresholds
+    k = np.arange(0, q.chi2.size, 97)
+    batch = est.mismatch_limits(q.alpha_c[k], q.alpha_s[k])
+    pairs = zip(q.alpha_c[k].tolist(), q.alpha_s[k].tolist(), strict=True)
+    one = [est.mismatch_limit_one(c, s) for c, s in pairs]
+    assert np.array_equal(batch, one)

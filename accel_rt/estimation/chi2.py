@@ -267,6 +267,8 @@ class SwingResidual:
             if err <= 0.05:
                 break
         self.terms, self.coef = terms, coef
+        self._coef_list = coef.tolist()
+        self._top = max(max(a, b) for a, b in terms)
         #: worst misfit of λ̂ over the training swings, in units of the law's std there
         self.fit_error = err
         self.lambda_max = float(lam.max())
@@ -303,3 +305,24 @@ class SwingResidual:
         lam = self.expected(c, s)
         lam = lam + self.fit_error * np.sqrt(2.0 * self.dof + 4.0 * lam)
         return np.interp(lam, self._grid, self._T)
+
+    def limit_one(self, c: float, s: float) -> float:
+        """``limit`` of one window in Python floats — the same operations in the same
+        order (so the same float as in a batch), at a few µs instead of ~300 (a stream
+        whose every window is above the central bound, e.g. a wrong R, stays cheap)."""
+        u = float(c) / self.scale
+        v = float(s) / self.scale
+        up, vp = self._powers(u), self._powers(v)
+        acc = 0.0
+        for k, (a, b) in zip(self._coef_list, self.terms, strict=True):
+            acc += k * (up[a] * vp[b])
+        lam = max(acc, 0.0)
+        lam = lam + self.fit_error * math.sqrt(2.0 * self.dof + 4.0 * lam)
+        return float(np.interp(lam, self._grid, self._T))
+
+    def _powers(self, u: float) -> list:
+        top = self._top
+        out = [1.0, u]
+        for _ in range(2, top + 1):
+            out.append(out[-1] * u)
+        return out

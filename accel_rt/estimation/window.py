@@ -272,6 +272,7 @@ class WindowEstimator:
         #: How the weights are applied to every window (see ``WeightPlan``).
         self.plan = WeightPlan(self._D, self.design, H, noise.edge_roots())
         self._chi2_plan = None
+        self._chi2_params = None  # chi2_states' kernel arguments, built on first use
         #: Predicted worst relative error of the sliding χ² for swings up to
         #: max_amplitude (0: no sliding sums, χ² densely); warned about when too large.
         self.chi2_relative_error = 0.0
@@ -346,6 +347,10 @@ class WindowEstimator:
         swing of that state leaves in the fit (``swing_residual``)."""
         return self.swing_residual.limit(alpha_c, alpha_s)
 
+    def mismatch_limit_one(self, alpha_c: float, alpha_s: float) -> float:
+        """``mismatch_limits`` of one window, in Python floats (the same float)."""
+        return self.swing_residual.limit_one(alpha_c, alpha_s)
+
     def mismatch_threshold_for(self, dof: int) -> float:
         """The χ²(dof) threshold at ``mismatch_p`` (a masked window: K − p − missing),
         cached."""
@@ -377,24 +382,26 @@ class WindowEstimator:
         """χ² of every window from the rows of an evaluator over ``chi2_plan`` with
         ``quad=chi2_form`` (elementwise: the floats of a window whatever the batch):
         Q1 = yᵀR⁻¹y from the χ² sums less ẑ_yᵀBẑ_y (ẑ_y the full fit of y = x − x0)."""
-        plan, form = self.chi2_plan, self.chi2_form
         out = np.empty(rows.shape[1]) if out is None else out
-        kind = {"white": 0, "ar1": 1, "white_ar1": 2}[form.kind]
-        g = lambda name: float(getattr(form, name, 0.0))  # noqa: E731
-        params = (
-            self._D_full.shape[0],
-            plan.rows,
-            plan.n_edge,
-            self._B_full,
-            kind,
-            1.0 / form.s2 if form.s2 > 0 else 0.0,
-            g("rho"),
-            g("scale"),
-            g("c"),
-            g("sd2"),
-            g("edge_sum"),
-            getattr(form, "beta", _NO_BETA),
-        )
+        params = self._chi2_params
+        if params is None:
+            plan, form = self.chi2_plan, self.chi2_form
+            kind = {"white": 0, "ar1": 1, "white_ar1": 2}[form.kind]
+            g = lambda name: float(getattr(form, name, 0.0))  # noqa: E731
+            params = self._chi2_params = (
+                self._D_full.shape[0],
+                plan.rows,
+                plan.n_edge,
+                self._B_full,
+                kind,
+                1.0 / form.s2 if form.s2 > 0 else 0.0,
+                g("rho"),
+                g("scale"),
+                g("c"),
+                g("sd2"),
+                g("edge_sum"),
+                getattr(form, "beta", _NO_BETA),
+            )
         chi2_finish(rows, params, out)
         return out
 

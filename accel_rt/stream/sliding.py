@@ -236,9 +236,7 @@ class SlidingEstimator:
             self._rows1[:, 0] = rows
             q = float(self.est.chi2_states(self._rows1, out=self._chi2_1)[0])
             # beyond the central bound, the swing's own λ decides (rare: arrays of one)
-            bad = q > self._threshold and bool(
-                q > self.est.mismatch_limits(np.array((c,)), np.array((s,)))[0]
-            )
+            bad = q > self._threshold and bool(q > self.est.mismatch_limit_one(c, s))
         else:
             h, c, s = self.evaluator.one(j)
             q, bad = math.nan, False
