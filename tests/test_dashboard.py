@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 G = 9.80665
 
 
-def _est(index, acceleration, sigma, amplitude, missing, fault) -> Estimates:
+def _est(index, acceleration, sigma, amplitude, missing, fault, mismatch=None) -> Estimates:
     n = len(index)
     z = np.zeros(n)
     return Estimates(
@@ -53,21 +53,31 @@ def _est(index, acceleration, sigma, amplitude, missing, fault) -> Estimates:
         np.asarray(missing, np.int64),
         np.asarray(fault, bool),
         np.full(n, np.nan),
-        np.zeros(n, bool),
+        np.zeros(n, bool) if mismatch is None else np.asarray(mismatch, bool),
     )
 
 
-def _batch(t0: float, n: int, dt: float = 0.01, a0: float = G, missing=None, fault=None):
+def _batch(
+    t0: float,
+    n: int,
+    dt: float = 0.01,
+    a0: float = G,
+    missing=None,
+    fault=None,
+    mismatch=None,
+    first: int = 1999,
+):
     """A batch of ``Estimates`` (the runtime's own type) and its per-estimate receive
     times."""
     k = np.arange(n)
     est = _est(
-        1999 + 10 * k,
+        first + 10 * k,
         a0 + 1e-6 * k,
         np.full(n, 3e-6),
         np.full(n, math.radians(2.0)),
         np.zeros(n, np.int64) if missing is None else missing,
         np.zeros(n, bool) if fault is None else fault,
+        mismatch,
     )
     return est, t0 + dt * k
 
@@ -178,6 +188,34 @@ def test_a_span_running_across_batches_is_one_span_and_faults_are_their_own():
         [float(t2[8]), float(t2[9]), "fault"],
     ]
     assert st.spans_total == 2
+
+
+def test_mismatch_windows_are_flagged_per_point_and_a_span_of_their_own():
+    st = LiveState(delta0=1e-3, window=2000, bin_s=0.05)
+    mm = np.zeros(100, bool)
+    mm[40:75] = True  # χ²-flagged windows (a kick), overlapping a degraded run
+    missing = np.zeros(100, np.int64)
+    missing[60:70] = 1
+    est, t = _batch(1000.0, 100, missing=missing, mismatch=mm)
+    pts = st.ingest([("est", t[:50], _slice(est, 0, 50))])
+    pts2 = st.ingest([("est", t[50:], _slice(est, 50, 100))])
+    # an independent count: a bin is mismatch when any of its estimates is
+    bins = np.floor(t / 0.05).astype(int)
+    want = [int(mm[bins == b].any()) for b in sorted(set(bins.tolist()))[:-1]]
+    assert pts["mismatch"] + pts2["mismatch"] == want
+    assert st.mismatched == 35 and st.latest["mismatch"] is False
+    spans = sorted(st.spans, key=lambda s: s[0])
+    assert spans == [
+        [float(t[40]), float(t[74]), "mismatch"],  # one span across the two batches
+        [float(t[60]), float(t[69]), "degraded"],
+    ]
+    # the wire's packing carries the flag; an estimator without the χ² test flags nothing
+    from accel_rt.dashboard.wire import MISMATCH, decode, encode_block, pack
+
+    cols = decode(encode_block(pack([(t, est)]), 1, 1, 0))[1]
+    assert np.array_equal((cols["flags"] & MISMATCH) != 0, mm)
+    est.mismatch = None
+    assert not (pack([(t, est)])["flags"] & MISMATCH).any()
 
 
 def test_health_counters_are_read_with_defaults_and_mismatch_shows_when_present():
@@ -380,6 +418,199 @@ def test_demo_refuses_a_port_in_use_with_exit_2_and_no_traceback():
     ]
 
 
+# -- the dashboard's own process -------------------------------------------------------------
+
+_PARENT = """
+import sys, time
+import numba  # as `accel-rt run` has it loaded (and the estimator) when the dashboard starts
+from accel_rt.dashboard import start_dashboard
+sink = start_dashboard("127.0.0.1:0", delta0=1e-3, window=2000, say=lambda m: None)
+print(sink.process.pid, flush=True)
+time.sleep(600)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_the_dashboard_process_dies_with_the_run_and_never_loads_numba():
+    import signal
+
+    parent = subprocess.Popen(
+        [sys.executable, "-c", _PARENT], stdout=subprocess.PIPE, text=True, env=_env()
+    )
+    try:
+        child = int(parent.stdout.readline())
+        assert _alive(child)
+        with open(f"/proc/{child}/maps") as f:
+            maps = f.read()
+        with open(f"/proc/{parent.pid}/maps") as f:
+            assert "numba" in f.read()  # the check below can see a loaded numba
+        assert "numba" not in maps and "llvmlite" not in maps
+        assert "aiohttp" in maps  # its C extensions: the server is there
+        parent.send_signal(signal.SIGKILL)  # no atexit, no close(): only the OS knows
+        parent.wait(10)
+        end = time.monotonic() + 5.0
+        while _alive(child) and time.monotonic() < end:
+            time.sleep(0.05)
+        assert not _alive(child), "the dashboard's process outlived the killed run"
+    finally:
+        parent.kill()
+        parent.wait(10)
+
+
+def test_dropped_oldest_is_counted_exactly_through_the_dashboard_process():
+    # a queue of 16 batches drained every 0.5 s: 3000 batches published in a burst mostly
+    # drop; every batch either reaches the dashboard's process or is counted dropped
+    sink = start_dashboard(
+        "127.0.0.1:0", delta0=1e-3, window=2000, say=lambda m: None, queue_items=16,
+        feed_period=0.5,
+    )  # fmt: skip
+    try:
+        n_batches, per = 3000, 3
+        now = time.time()
+        for k in range(n_batches):
+            est, t = _batch(now + 0.03 * k, per, first=30 * k)
+            sink.publish([], est, t)
+        sink.health(None, {"state": "TRACKING"})
+        total = n_batches + 1
+        body = _wait_latest(
+            sink.server_url,
+            lambda b: (
+                b["dashboard"]["queued"] == total
+                and b["dashboard"]["received"] + b["dashboard"]["dropped"] == total
+                and b["estimates"] == per * (b["dashboard"]["received"] - 1)
+            ),
+        )
+        d = body["dashboard"]
+        assert d["queued"] == total == sink.queue.put_count
+        assert d["dropped"] == sink.queue.dropped > 0
+        assert d["received"] + d["dropped"] == total
+        assert body["estimates"] == per * (d["received"] - 1)  # the health report is 1
+        assert body["latest"]["sample_index"] == 30 * (n_batches - 1) + 10 * (per - 1)
+        assert body["state"] == "TRACKING"
+    finally:
+        sink.close()
+    assert f"{sink.queue.dropped} dropped" in sink.summary_line()
+
+
+def test_a_killed_dashboard_is_one_sentence_counted_and_publishing_goes_on():
+    import signal
+
+    said: list = []
+    sink = start_dashboard(
+        "127.0.0.1:0", delta0=1e-3, window=2000, say=said.append, feed_period=0.05
+    )
+    try:
+        said.clear()
+        os.kill(sink.process.pid, signal.SIGKILL)
+        est, t = _batch(time.time(), 5)
+        end = time.monotonic() + 10
+        while not said and time.monotonic() < end:
+            sink.publish([], est, t)  # never raises, never waits
+            sink.health(None, {"state": "TRACKING"})
+            time.sleep(0.01)
+        assert said == [
+            "accel-rt: the dashboard failed: its process was killed by SIGKILL; the run goes "
+            f"on without it (the page at {sink.server_url} stopped updating)"
+        ]
+        assert sink.errors == 1 and sink.failed is not None
+        for _ in range(100):
+            sink.publish([], est, t)
+        assert len(sink.queue) == 0  # nothing queued for a page that is gone
+    finally:
+        t0 = time.monotonic()
+        sink.close()
+        assert time.monotonic() - t0 < 3.0
+    assert len(said) == 1
+    assert "the dashboard failed: its process was killed by SIGKILL" in sink.summary_line()
+
+
+def test_demo_streams_the_mismatch_windows_of_its_kick():
+    """``accel-rt demo`` (its scenario kicks the swing at 3 s; its step at 4.5 s fails the
+    χ² test too): the stream carries per-point mismatch flags and ``mismatch`` spans whose
+    estimate count, made in the dashboard's process from the per-estimate flags, equals the
+    pipeline's own ``windows_mismatch`` counter (sent by the run's process)."""
+    port = _free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "accel_rt", "demo", "--duration", "8",
+         "--dashboard", f"127.0.0.1:{port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(),
+    )  # fmt: skip
+    try:
+        first = proc.stdout.readline()
+        assert "dashboard on" in first, first
+        msgs = []
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/stream", timeout=120) as r:
+            while True:
+                line = r.readline()
+                if not line:
+                    break
+                if line.startswith(b"data: "):
+                    msgs.append(json.loads(line[6:]))
+                    if msgs[-1]["type"] == "end":
+                        break
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    ups = [m for m in msgs if m["type"] in ("snapshot", "update")]
+    last = ups[-1]
+    flagged = sum(sum(m["points"]["mismatch"]) for m in ups)
+    points = sum(len(m["points"]["t"]) for m in ups)
+    assert 0 < flagged < points
+    kinds = [s[2] for s in last["spans"]]
+    assert "mismatch" in kinds
+    first_mm = next(s for s in last["spans"] if s[2] == "mismatch")
+    # the kick's windows: all that hold it, K = 2000 samples at 1 kHz → about 2 s
+    assert 1.5 < first_mm[1] - first_mm[0] < 2.2, first_mm
+    assert last["mismatched"] == last["health"]["counters"]["mismatch"] > 0
+    assert last["dashboard"]["received"] == last["dashboard"]["queued"]
+
+
+def test_run_goes_on_when_the_dashboard_process_dies():
+    import signal
+
+    port = _free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "accel_rt", "demo", "--duration", "5",
+         "--dashboard", f"127.0.0.1:{port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(),
+    )  # fmt: skip
+    try:
+        first = proc.stdout.readline()
+        assert "dashboard on" in first, first
+        body = _wait_latest(f"http://127.0.0.1:{port}/", lambda b: b["estimates"] > 0, 120)
+        assert body["estimates"] > 0
+        os.kill(_children(proc.pid)[0], signal.SIGKILL)
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    assert "Traceback" not in out
+    fail = [ln for ln in out.splitlines() if "the dashboard failed" in ln]
+    assert len(fail) == 2, out  # said at once, and in the summary's dashboard line
+    assert "its process was killed by SIGKILL; the run goes on without it" in fail[0]
+    assert "every injected fault accounted for: yes" in out
+
+
+def _children(pid: int) -> list[int]:
+    """``pid``'s child processes that are the dashboard's."""
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        kids = [int(x) for x in f.read().split()]
+    out = []
+    for k in kids:
+        with open(f"/proc/{k}/cmdline", "rb") as f:
+            if b"accel_rt.dashboard.child" in f.read():
+                out.append(k)
+    return out
+
+
 def test_help_of_the_commands_does_not_import_aiohttp():
     code = (
         "import contextlib, io, sys\n"
@@ -484,18 +715,23 @@ _SCENARIO = """
 name = "dashboard-test"
 seed = 4
 
+[swing]
+kicks = [[13.0, 1.5]]  # MODEL_MISMATCH windows 13–15 s (the state stays TRACKING)
+
 [faults.drop_frame]
 at = [9.0, 9.5, 10.0, 10.5, 11.0, 11.5, 12.0]
 """
 
-# pixels of the acceleration series' stroke (#1f5fbf) on the plot's canvas
-_SERIES_PIXELS = """
+# pixels of a colour on the acceleration plot's canvas: the series' stroke (#1f5fbf), the
+# mismatch spans' top band (rgba(128,48,192,0.85))
+_PIXELS = """
+const [r, g, b, alpha] = arguments;
 const c = document.querySelector('#plot-acceleration canvas');
 const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
 let n = 0;
 for (let i = 0; i < d.length; i += 4) {
-  if (Math.abs(d[i] - 31) < 12 && Math.abs(d[i+1] - 95) < 12 && Math.abs(d[i+2] - 191) < 12
-      && d[i+3] > 200) n++;
+  if (Math.abs(d[i] - r) < 12 && Math.abs(d[i+1] - g) < 12 && Math.abs(d[i+2] - b) < 12
+      && d[i+3] > alpha) n++;
 }
 return n;
 """
@@ -566,7 +802,7 @@ def test_chromium_shows_the_live_demo(tmp_path):
             value, sigma = a.replace("m/s²", "").split("±")
             assert abs(float(value) - G) < 1e-3 and 0 < float(sigma) < 1e-3, a
         assert float(drv.find_element("id", "sigma").text.split()[0]) > 0
-        assert drv.execute_script(_SERIES_PIXELS) > 50, "the acceleration plot is not drawn"
+        assert drv.execute_script(_PIXELS, 31, 95, 191, 200) > 50, "the plot is not drawn"
         # the dropped frames (9–12 s of device time): the state shows DEGRADED
         end = time.monotonic() + 40
         while "DEGRADED" not in states and time.monotonic() < end and proc.poll() is None:
@@ -576,6 +812,16 @@ def test_chromium_shows_the_live_demo(tmp_path):
         assert "TRACKING" in states[: states.index("DEGRADED")], states  # the fault's, not a
         # start-up state: the scenario has no other fault
         assert int(text("gaps")) >= 1
+        severe = [e for e in drv.get_log("browser") if e["level"] == "SEVERE"]
+        assert severe == [], severe
+        # the kick's MODEL_MISMATCH windows are shaded (their band along the plot's top)
+        end = time.monotonic() + 40
+        shaded = 0
+        while shaded <= 50 and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.5)
+            shaded = drv.execute_script(_PIXELS, 128, 48, 192, 150)
+        assert shaded > 50, "no mismatch shading"
+        assert int(text("mismatch")) > 0
         severe = [e for e in drv.get_log("browser") if e["level"] == "SEVERE"]
         assert severe == [], severe
     finally:

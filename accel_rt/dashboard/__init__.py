@@ -1,24 +1,28 @@
 """``--dashboard [HOST:]PORT``: a live web page of a run (docs/DASHBOARD.md).
 
-The runtime's side is ``DashboardSink`` (``accel_rt.dashboard.sink``): ``publish`` puts a
-reference to the batch into a bounded queue that drops its oldest item when full
-(counted), and does nothing else. An aiohttp server on its own thread
-(``accel_rt.dashboard.server``, imported only by ``start_dashboard``: ``accel-rt
---version`` never loads aiohttp) drains the queue, decimates, computes the Allan deviation
-and serves the page, ``/api/latest``, ``/ws`` and ``/api/stream``. It binds 127.0.0.1
-unless a host is given; any other address is said with a warning. Read-only.
+The run's process keeps only ``DashboardSink`` (``accel_rt.dashboard.sink``): ``publish``
+puts a reference to the batch into a bounded queue that drops its oldest item when full
+(counted) and does nothing else; a feeder thread sends the queue's content every 50 ms as
+packed numpy columns (``accel_rt.dashboard.wire``) through a pipe to the dashboard's own
+process (``accel_rt.dashboard.child``, multiprocessing's spawn context: it imports neither
+numba nor the estimator), where the aiohttp server (``accel_rt.dashboard.server``)
+decimates, computes the Allan deviation and serves the page, ``/api/latest``, ``/ws`` and
+``/api/stream`` without the run's GIL. aiohttp is imported only there: ``accel-rt
+--version`` never loads it. It binds 127.0.0.1 unless a host is given; any other address
+is said with a warning. Read-only.
 """
 
 from __future__ import annotations
 
 import ipaddress
 
-from .sink import QUEUE_ITEMS, DashboardSink, DropOldestQueue
+from .sink import FEED_PERIOD, QUEUE_ITEMS, DashboardSink, DropOldestQueue
 
 __all__ = [
     "DEFAULT_HOST",
     "DashboardSink",
     "DropOldestQueue",
+    "FEED_PERIOD",
     "QUEUE_ITEMS",
     "add_dashboard_argument",
     "is_loopback",
@@ -83,29 +87,31 @@ def start_dashboard(
     say=print,
     prog: str = "accel-rt",
     option: str = "--dashboard",
+    queue_items: int = QUEUE_ITEMS,
+    feed_period: float = FEED_PERIOD,
 ) -> DashboardSink:
-    """Listen on ``spec`` (``[HOST:]PORT``) and return the sink to give the runtime (its
-    ``close()`` stops the server). A non-loopback host is said with a warning through
-    ``say``; a port in use (or any bind failure) is a ValueError, one sentence."""
+    """Start the dashboard's process listening on ``spec`` (``[HOST:]PORT``) and return the
+    sink to give the runtime (its ``close()`` ends the process). A non-loopback host is
+    said with a warning through ``say``; a port in use (or any bind failure) is a
+    ValueError, one sentence, before anything else starts."""
+    import importlib.util
+
     host, port = parse_address(spec, option)
-    try:
-        from .server import DashboardServer
-    except ImportError:
-        raise ValueError(
-            f"{option} needs aiohttp, which is not installed: pip install aiohttp"
-        ) from None
-    sink = DashboardSink()
-    server = DashboardServer(
-        sink.queue, host, port, delta0=delta0, window=window, meta=meta, option=option
-    )
-    server.start()
-    sink.server = server
-    sink.server_url = server.url
+    if importlib.util.find_spec("aiohttp") is None:
+        raise ValueError(f"{option} needs aiohttp, which is not installed: pip install aiohttp")
+    from .child import start
+
+    options = {"delta0": delta0, "window": window, "meta": meta, "option": option}
+    proc, conn, bound = start(host, port, options)
+    sink = DashboardSink(DropOldestQueue(queue_items), say=say, prog=prog)
+    h = f"[{host}]" if ":" in host else host
+    sink.server_url = f"http://{h}:{bound}/"
+    sink.attach(proc, conn, feed_period)
     if not is_loopback(host):
         say(
             f"{prog}: warning: the dashboard listens on {host}: any machine that can reach "
             "this one can read it (read-only, no authentication); bind 127.0.0.1 "
             "(the default) to keep it local"
         )
-    say(f"{prog}: dashboard on {server.url} (read-only)")
+    say(f"{prog}: dashboard on {sink.server_url} (read-only)")
     return sink

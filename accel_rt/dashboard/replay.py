@@ -19,6 +19,7 @@ from firmware_protocol import OutputFlags
 __all__ = ["play", "replay_counters"]
 
 _FAULT = int(OutputFlags.FAULT)
+_MISMATCH = int(OutputFlags.MODEL_MISMATCH)
 
 
 class _Batch:
@@ -30,7 +31,9 @@ class _Batch:
         self.sigma_acceleration = np.asarray(cols["sigma_acceleration"][lo:hi])
         self.amplitude = np.asarray(cols["amplitude"][lo:hi])
         self.missing = np.asarray(cols["missing"][lo:hi])
-        self.fault = (np.asarray(cols["flags"][lo:hi]).astype(np.int64) & _FAULT) != 0
+        flags = np.asarray(cols["flags"][lo:hi]).astype(np.int64)
+        self.fault = (flags & _FAULT) != 0
+        self.mismatch = (flags & _MISMATCH) != 0
 
     def __len__(self) -> int:
         return int(self.index.size)

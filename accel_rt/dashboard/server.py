@@ -1,4 +1,4 @@
-"""The dashboard's web server: aiohttp on its own thread, with its own event loop.
+"""The dashboard's web server: aiohttp on its own thread, in the dashboard's own process.
 
 Routes (all GET: the dashboard is read-only, there is no control endpoint):
 
@@ -8,10 +8,11 @@ Routes (all GET: the dashboard is read-only, there is no control endpoint):
   ``snapshot`` (every kept point), then an ``update`` every ``period`` s (the new points,
   the latest estimate, health, flagged spans) and an ``allan`` every ``allan_period`` s.
 
-Every ``period`` s the server thread drains the sink's queue into ``LiveState`` (the
-decimation), encodes each message once and hands it to every client's own bounded queue;
-a client too slow for its queue is sent a fresh snapshot instead of the updates it missed.
-The message formats are in docs/DASHBOARD.md.
+Every ``period`` s the server thread drains the inbox (what the run's process sent,
+``accel_rt.dashboard.child``) into ``LiveState`` (the decimation), encodes each message
+once and hands it to every client's own bounded queue; a client too slow for its queue is
+sent a fresh snapshot instead of the updates it missed. The message formats are in
+docs/DASHBOARD.md.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from pathlib import Path
 
 from aiohttp import WSMsgType, web
 
-from .sink import DropOldestQueue
 from .state import LiveState
 
 __all__ = ["DashboardServer", "STATIC"]
@@ -66,14 +66,15 @@ class _Client:
 
 
 class DashboardServer:
-    """Serve ``queue`` (a ``DropOldestQueue`` fed by ``DashboardSink``) on ``host:port``;
+    """Serve ``inbox`` (``drain()``: the items received so far; ``queued``, ``dropped``,
+    ``received``: the run's queue counts, ``accel_rt.dashboard.child.Inbox``) on ``host:port``;
     ``meta``: what the page says of the run (``title``, ``source``, …); ``delta0``,
     ``window``: the Allan deviation's τ and decimation. ``start()`` returns once it
     listens (``port``: the one bound, for port 0) or raises ValueError, one sentence."""
 
     def __init__(
         self,
-        queue: DropOldestQueue,
+        inbox,
         host: str,
         port: int,
         *,
@@ -84,7 +85,7 @@ class DashboardServer:
         allan_period: float = 3.0,
         option: str = "--dashboard",
     ) -> None:
-        self.queue = queue
+        self.inbox = inbox
         self.host, self.port = host, int(port)
         self.meta = dict(meta or {})
         self.period, self.allan_period = float(period), float(allan_period)
@@ -202,7 +203,7 @@ class DashboardServer:
                     print(f"accel-rt: dashboard: {type(exc).__name__}: {exc}", flush=True)
 
     def _update(self) -> None:
-        pts = self.state.ingest(self.queue.drain())
+        pts = self.state.ingest(self.inbox.drain())
         msg = {"type": "update", "points": pts, **self._now()}
         self._send_all(_dumps(msg))
 
@@ -214,9 +215,11 @@ class DashboardServer:
             "spans": st.spans[-50:],
             "spans_total": st.spans_total,
             "estimates": st.estimates,
+            "mismatched": st.mismatched,
             "dashboard": {
-                "queued": self.queue.put_count,
-                "dropped": self.queue.dropped,
+                "queued": self.inbox.queued,
+                "dropped": self.inbox.dropped,
+                "received": self.inbox.received,
                 "clients": len(self._clients),
             },
         }

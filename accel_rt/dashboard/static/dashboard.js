@@ -5,7 +5,12 @@
 (function () {
   const HISTORY_S = 300;
   const $ = (id) => document.getElementById(id);
-  const pts = { t: [], a: [], s: [], amp: [], flag: [] };
+  const pts = { t: [], a: [], s: [], amp: [], flag: [], mismatch: [] };
+  const SHADE = {
+    degraded: "rgba(255,165,0,0.25)",
+    fault: "rgba(220,0,0,0.22)",
+    mismatch: "rgba(128,48,192,0.14)",
+  };
   let spans = [];
   let span = Number($("span").value);
   let ref = null; // the acceleration plotted as its deviation from ref (m/s²)
@@ -37,8 +42,17 @@
       const p0 = u.valToPos(Math.max(t0, x0), "x", true);
       let p1 = u.valToPos(Math.min(t1, x1), "x", true);
       if (p1 - p0 < 2) p1 = p0 + 2; // a one-estimate span stays visible
-      ctx.fillStyle = kind === "fault" ? "rgba(220,0,0,0.22)" : "rgba(255,165,0,0.25)";
-      ctx.fillRect(p0, b.top, p1 - p0, b.height);
+      if (kind === "mismatch") {
+        // the χ² test's MODEL_MISMATCH windows: a band along the top (they may overlap a
+        // degraded or fault span, which keeps its full-height shade)
+        ctx.fillStyle = SHADE.mismatch;
+        ctx.fillRect(p0, b.top, p1 - p0, b.height);
+        ctx.fillStyle = "rgba(128,48,192,0.85)";
+        ctx.fillRect(p0, b.top, p1 - p0, Math.max(3, b.height * 0.03));
+      } else {
+        ctx.fillStyle = SHADE[kind] || SHADE.degraded;
+        ctx.fillRect(p0, b.top, p1 - p0, b.height);
+      }
     }
     ctx.restore();
   }
@@ -131,7 +145,7 @@
 
   // -- messages -------------------------------------------------------------------------
   function addPoints(p) {
-    for (const k of Object.keys(pts)) pts[k].push(...p[k]);
+    for (const k of Object.keys(pts)) pts[k].push(...(p[k] || p.t.map(() => 0)));
     const n = pts.t.length;
     if (n && pts.t[n - 1] - pts.t[0] > HISTORY_S * 1.1) {
       let i = 0;
