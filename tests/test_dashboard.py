@@ -355,7 +355,9 @@ def test_websocket_streams_a_snapshot_then_updates(served):
             sink.health(None, {"state": "TRACKING"})
             for _ in range(50):
                 m = json.loads((await ws.receive(timeout=10)).data)
-                if m["type"] == "update" and m["latest"]["acceleration"] < 9.75:
+                # (an update may come before the first batch reached the dashboard's
+                # process: latest still null)
+                if m["type"] == "update" and (m["latest"] or {}).get("acceleration", 10) < 9.75:
                     return first, m
         return first, None
 

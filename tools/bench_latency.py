@@ -23,10 +23,15 @@ refined compensation, hop 1), on
   release's, which the version check would switch ``-i slcan`` to).
 
 With ``--dashboard`` (serial only) the host runs without and with ``--dashboard
-127.0.0.1:PORT`` in the same run (``--pairs N`` alternations): once with a script
-subscribed to ``/api/stream`` (the dashboard thread's own cost, no browser on the
+127.0.0.1:PORT`` in the same run, interleaved (``--pairs N`` alternations): once with a
+script subscribed to ``/api/stream`` (the dashboard's own cost, no browser on the
 machine), once with a headless Chromium (Debian's chromium + chromedriver, through
-selenium) showing the page for the whole measured interval (the browser's CPU too).
+selenium) showing the page for the whole measured interval (the browser's CPU too). First
+the dashboard's work measured in this process (``dashboard_costs``: what stays in the
+run's process — publish and the feeder — and what the dashboard's own process does); last
+a comparison of p50 and p99 per path against the run without the dashboard. The
+dashboard's process (a child of the host) is not in the host CPU column: its share is
+said below the table.
 
 The floor is a bare echo process on the same topology (read(in_waiting or 1) from A,
 write to B, or back to A), measured in the same run with the same frames. CPU share: the
@@ -443,12 +448,16 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         th.start()
         time.sleep(warm)
         cpu0, w0 = cpu_seconds(proc.pid), time.monotonic()
+        dash0 = tree_cpu_seconds(proc.pid) - cpu0 if mode.startswith("dashboard") else None
         if drv is not None:
             b0 = tree_cpu_seconds(drv.service.process.pid)
         n0, s0 = len(reader.got), len(dev.late)
         dev.done.wait(seconds + warm + 30)
         time.sleep(0.2)
         cpu1, w1 = cpu_seconds(proc.pid), time.monotonic()
+        if dash0 is not None:  # the dashboard's process: the host's child
+            dash1 = tree_cpu_seconds(proc.pid) - cpu1
+            DASHBOARD_LINE.setdefault("child", []).append((dash1 - dash0) / (w1 - w0))
         if drv is not None:
             share = (tree_cpu_seconds(drv.service.process.pid) - b0) / (w1 - w0)
             DASHBOARD_LINE.setdefault("browser", []).append(share)
@@ -561,42 +570,119 @@ def bus_costs(n=20000, m=2000):
     return rows
 
 
-def dashboard_costs(seconds: float = 300.0, drain: int = 200):
-    """The dashboard thread's work in this process, at the bench's rate (1 kHz, hop 1: one
-    estimate per published batch): CPU per drain of ``drain`` batches (0.2 s of them:
-    decimation, spans, the update's JSON) over ``seconds`` s of estimates, and per Allan
-    deviation of the full buffer (every 3 s). Markdown rows."""
+def dashboard_costs(seconds: float = 300.0, drain: int = 200, feed: int = 50):
+    """The dashboard's work at the bench's rate (1 kHz, hop 1: one estimate per published
+    batch), in this process. The run's side: CPU per ``DashboardSink.publish`` (a reference
+    into the drop-oldest queue) and per feeder drain of ``feed`` batches (50 ms of them:
+    packed into numpy columns and sent through a real pipe, ``accel_rt.dashboard.wire``) —
+    the only dashboard work left in the run's process, holding its GIL. The dashboard
+    process's side: CPU per drain of ``drain`` batches (0.2 s of them: decimation, spans,
+    the update's JSON) over ``seconds`` s of estimates, and per Allan deviation of the full
+    buffer (every 3 s). Markdown rows."""
     import json
+    import socket
+    from multiprocessing.connection import Connection
 
+    from accel_rt.dashboard import DashboardSink, DropOldestQueue
     from accel_rt.dashboard.state import LiveState
+    from accel_rt.dashboard.wire import decode, encode_block, pack
     from accel_rt.stream.sliding import Estimates
 
     z = np.zeros(1)
-    st = LiveState(delta0=1e-3, window=2000)
+
+    def one(i):
+        return Estimates(
+            np.array([i]), z, z, z, z + 0.03, z, z, z + 9.80665, z + 1e-6,
+            np.zeros(1, np.int64), np.zeros(1, bool), z + 1995.0, np.zeros(1, bool),
+        )  # fmt: skip
+
     t0 = time.time()
+    # the run's side: publish, then the feeder's drain → pack → send (a reader on the
+    # pipe's other end, as the dashboard's process)
+    sink = DashboardSink(DropOldestQueue())
+    batches = [one(i) for i in range(feed)]
+    times = [np.array([t0 + i * 1e-3]) for i in range(feed)]
+    a, b = socket.socketpair()
+    ca, cb = Connection(a.detach()), Connection(b.detach())
+    got = []
+    rd = threading.Thread(target=lambda: [got.append(cb.recv_bytes()) for _ in range(400)])
+    rd.start()
+    pub = feedcpu = 0.0
+    worst = 0.0
+    for _ in range(400):
+        c0 = time.process_time()
+        for e, tt in zip(batches, times, strict=True):
+            sink.publish((), e, tt)
+        c1 = time.process_time()
+        w0 = time.perf_counter()
+        items = sink.queue.drain()
+        ca.send_bytes(encode_block(pack([(it[1], it[2]) for it in items]), len(items), 0, 0))
+        w1 = time.perf_counter()
+        c2 = time.process_time()
+        pub += c1 - c0
+        feedcpu += c2 - c1
+        worst = max(worst, w1 - w0)
+    rd.join()
+    ca.close()
+    cb.close()
+    assert len(got) == 400 and decode(got[-1])[1]["t"].size == feed
+    n_pub = 400 * feed
+    # the dashboard process's side, on the blocks it receives
+    st = LiveState(delta0=1e-3, window=2000)
     per, n_drain = 0.0, int(seconds * 1000 / drain)
     for d in range(n_drain):
-        items = []
-        for k in range(drain):
-            i = d * drain + k
-            e = Estimates(
-                np.array([i]), z, z, z, z + 0.03, z, z, z + 9.80665, z + 1e-6,
-                np.zeros(1, np.int64), np.zeros(1, bool), z + 1995.0, np.zeros(1, bool),
-            )  # fmt: skip
-            items.append(("est", t0 + i * 1e-3, e))
+        ests = [(t0 + (d * drain + k) * 1e-3, one(d * drain + k)) for k in range(drain)]
+        msgs = [
+            decode(encode_block(pack(ests[j : j + feed]), feed, 0, 0))
+            for j in range(0, drain, feed)
+        ]  # what the feeder sent in those 0.2 s
         c0 = time.process_time()
-        json.dumps(st.ingest(items))
+        json.dumps(st.ingest(msgs))
         per += time.process_time() - c0
     c0 = time.process_time()
     al = st.allan()
     c_allan = time.process_time() - c0
     return [
-        f"| drain of {drain} one-estimate batches (0.2 s at 1 kHz) | {per / n_drain * 1e3:.2f} | "
-        f"{per / n_drain / 0.2:.1%} |",
-        f"| Allan deviation of {st.allan_points} estimates "
+        f"| run's process | `publish` (a reference into the queue), per batch | "
+        f"{pub / n_pub * 1e6:.2f} µs | {pub / n_pub * 1000:.2%} |",
+        f"| run's process | feeder: drain + pack + send of {feed} batches (50 ms at 1 kHz) | "
+        f"{feedcpu / 400 * 1e6:.0f} µs (longest {worst * 1e6:.0f} µs wall) | "
+        f"{feedcpu / 400 / 0.05:.2%} |",
+        f"| dashboard's process | drain of {drain} one-estimate batches (0.2 s at 1 kHz) | "
+        f"{per / n_drain * 1e3:.2f} ms | {per / n_drain / 0.2:.1%} |",
+        f"| dashboard's process | Allan deviation of {st.allan_points} estimates "
         f"({'independent' if al and al['independent'] else 'overlapping'}) | "
-        f"{c_allan * 1e3:.1f} | {c_allan / 3.0:.1%} |",
+        f"{c_allan * 1e3:.1f} ms | {c_allan / 3.0:.1%} |",
     ]
+
+
+def comparison(rows) -> list[str]:
+    """p50 and p99 per path over the alternations, and each dashboard path's mean against
+    the run without it (the alternations are interleaved: the machine's drift is shared)."""
+    by: dict = {}
+    for name, lat in rows:
+        by.setdefault(name, []).append((np.percentile(lat, 50) * 1e3, np.percentile(lat, 99) * 1e3))
+    base = by.get("accel-rt run")
+    out = [
+        "| path | cases | p50 ms (each) | p99 ms (each) | mean p50 vs alone | mean p99 vs alone |",
+        "| --- | ---: | --- | --- | ---: | ---: |",
+    ]
+    for name, v in by.items():
+        if name.startswith("bare"):
+            continue
+        p50 = [x[0] for x in v]
+        p99 = [x[1] for x in v]
+        rel = ["—", "—"]
+        if base and name != "accel-rt run":
+            rel = [
+                f"{np.mean(p50) / np.mean([x[0] for x in base]) - 1:+.0%}",
+                f"{np.mean(p99) / np.mean([x[1] for x in base]) - 1:+.0%}",
+            ]
+        out.append(
+            f"| {name} | {len(v)} | {', '.join(f'{x:.3f}' for x in p50)} | "
+            f"{', '.join(f'{x:.3f}' for x in p99)} | {rel[0]} | {rel[1]} |"
+        )
+    return out
 
 
 def fmt(lat):
@@ -622,18 +708,19 @@ def main():
     ap.add_argument(
         "--dashboard",
         action="store_true",
-        help="serial: the host also with --dashboard and a headless Chromium on the page",
+        help="serial: the host also with --dashboard (a script on /api/stream; a headless "
+        "Chromium on the page), interleaved with the host alone",
     )
     ap.add_argument("--pairs", type=int, default=1, help="with --dashboard: alternations")
     a = ap.parse_args()
     if a.dashboard:
         a.transport = ["serial"]
         print(
-            f"dashboard thread in-process (load {os.getloadavg()[0]:.2f}): CPU per step, "
-            "and as a share of one core at its period\n"
+            f"dashboard work measured in this process (load {os.getloadavg()[0]:.2f}): CPU "
+            "per step, and as a share of one core at its rate\n"
         )
-        print("| step | CPU ms | share of a core |")
-        print("| --- | ---: | ---: |")
+        print("| where | step | CPU | share of a core |")
+        print("| --- | --- | ---: | ---: |")
         print("\n".join(dashboard_costs()) + "\n", flush=True)
     if a.bus_only or any(t.startswith("slcan") for t in a.transport):
         print(
@@ -666,6 +753,13 @@ def main():
             "host CPU µs/sample | device lateness p99 ms | load |"
         )
         print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+        name_of = {
+            "echo": "bare echo (floor)",
+            "host": "accel-rt run",
+            "dashboard": "accel-rt run --dashboard, Chromium on the page",
+            "dashboard-sse": "accel-rt run --dashboard, a script on /api/stream",
+        }
+        compared: list = []
         for tr in a.transport:
             # slcan and slcan-stock share one floor (the same echo): measured once
             modes = (
@@ -677,12 +771,9 @@ def main():
                 modes = ("echo",) + ("host", "dashboard-sse", "dashboard") * max(1, a.pairs)
             for mode in modes:
                 lat, cpu, late, per = measure(tr, mode, cfg_path, x, a.seconds, warm)
-                name = {
-                    "echo": "bare echo (floor)",
-                    "host": "accel-rt run",
-                    "dashboard": "accel-rt run --dashboard, Chromium on the page",
-                    "dashboard-sse": "accel-rt run --dashboard, a script on /api/stream",
-                }[mode]
+                if a.dashboard and mode != "echo" and lat.size:
+                    compared.append((name_of[mode], lat))
+                name = name_of[mode]
                 load = f"{os.getloadavg()[0]:.1f}"
                 if lat.size == 0:
                     print(
@@ -700,10 +791,14 @@ def main():
                 f"\nthe page showed {DASHBOARD_LINE.get('page')!r}; the host's "
                 f"{DASHBOARD_LINE.get('line', 'dashboard line: none').strip()}; the "
                 f"/api/stream script received {DASHBOARD_LINE.get('sse', 0)} messages; "
-                "Chromium's CPU (all its processes) while measured: "
+                "the dashboard's process used "
+                + ", ".join(f"{c:.1%}" for c in DASHBOARD_LINE.get("child", []))
+                + " of one core (not in the host CPU column); Chromium (all its processes) "
                 + ", ".join(f"{c:.1%}" for c in DASHBOARD_LINE.get("browser", []))
-                + " of one core"
+                + f"; load at the end {os.getloadavg()[0]:.2f}"
             )
+        if compared:
+            print("\n" + "\n".join(comparison(compared)))
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+from operator import attrgetter
 
 import numpy as np
 
@@ -60,9 +61,15 @@ QUIT = b"Q"
 _HEADER = struct.Struct("<4q")
 
 
-def _times(ests) -> np.ndarray:
-    """Each estimate's receive time: the runtime gives one per estimate, a test may give
-    one per batch."""
+def _times(ests, n: int) -> np.ndarray:
+    """Each estimate's receive time: the runtime gives one per estimate (one concatenate),
+    a test may give one per batch."""
+    try:
+        t = np.concatenate([tt for tt, _ in ests])
+        if t.size == n:
+            return t.astype(float, copy=False)
+    except ValueError:  # a scalar time per batch
+        pass
     out = []
     for tt, e in ests:
         a = np.asarray(tt, dtype=float)
@@ -70,26 +77,31 @@ def _times(ests) -> np.ndarray:
     return np.concatenate(out)
 
 
+def _column(es, name: str, dtype) -> np.ndarray:
+    return np.concatenate(list(map(attrgetter(name), es))).astype(dtype, copy=False)
+
+
 def pack(ests) -> dict:
     """``[(t_host, estimates), ...]`` → the block's columns (a dict of arrays, ``COLUMNS``'
     names). ``estimates`` has the names of ``accel_rt.stream.sliding.Estimates``; its
     ``mismatch`` may be None or absent (an estimator without the χ² test: not flagged)."""
     es = [e for _, e in ests]
+    index = _column(es, "index", np.int64)
     cols = {
-        "t": _times(ests),
-        "index": np.concatenate([e.index for e in es]).astype(np.int64, copy=False),
-        "acceleration": np.concatenate([e.acceleration for e in es]).astype(float, copy=False),
-        "sigma": np.concatenate([e.sigma_acceleration for e in es]).astype(float, copy=False),
-        "amplitude": np.concatenate([e.amplitude for e in es]).astype(float, copy=False),
-        "missing": np.concatenate([e.missing for e in es]).astype(np.int64, copy=False),
+        "t": _times(ests, index.size),
+        "index": index,
+        "acceleration": _column(es, "acceleration", float),
+        "sigma": _column(es, "sigma_acceleration", float),
+        "amplitude": _column(es, "amplitude", float),
+        "missing": _column(es, "missing", np.int64),
     }
-    flags = np.concatenate([e.fault for e in es]).astype(np.uint8)
+    flags = _column(es, "fault", np.uint8)
     mm = [getattr(e, "mismatch", None) for e in es]
     if any(m is not None for m in mm):
         m = np.concatenate(
             [np.zeros(len(e), bool) if x is None else x for e, x in zip(es, mm, strict=True)]
         )
-        flags |= m.astype(np.uint8) << 1
+        flags = flags | (m.astype(np.uint8) << 1)
     cols["flags"] = flags
     return cols
 
