@@ -360,7 +360,7 @@ class _SseReader:
 DASHBOARD_LINE: dict = {}
 
 
-def measure(transport, mode, cfg_path, x, seconds, warm):
+def measure(transport, mode, cfg_path, x, seconds, warm, before=None):
     host = {"slcan-stock": STOCK_SLCAN, "slcan-pr2028": PR2028_SLCAN}.get(transport, RUN)
     transport = "slcan" if transport.startswith("slcan") else transport
     a_m, a_s, a_name = raw_pty()
@@ -387,7 +387,7 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
             str(cfg_path),
             "--no-status",
         ]
-        if mode in ("dashboard", "dashboard-sse"):
+        if mode.startswith("dashboard"):
             port = _free_port()
             cmd += ["--dashboard", f"127.0.0.1:{port}"]
     else:
@@ -421,7 +421,8 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         req_reader = Reader(a_m, serial_keys(SerialDecoder(), "none"))
     proc = subprocess.Popen(
         cmd,
-        cwd=ROOT,
+        cwd=before if mode == "dashboard-sse-before" else ROOT,
+        env=(dict(os.environ, PYTHONPATH=str(before)) if mode == "dashboard-sse-before" else None),
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -439,7 +440,11 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
                 time.sleep(0.01)
         if mode == "dashboard":  # the page open and subscribed before the first sample
             drv = _browser(f"http://127.0.0.1:{port}/")
-        sse = _SseReader(f"http://127.0.0.1:{port}/api/stream") if mode == "dashboard-sse" else None
+        sse = (
+            _SseReader(f"http://127.0.0.1:{port}/api/stream")
+            if mode.startswith("dashboard-sse")
+            else None
+        )
         os.write(a_m, info)
         time.sleep(0.05)
         dev = Device(a_m, frames, 1e-3, keys)
@@ -448,7 +453,9 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         th.start()
         time.sleep(warm)
         cpu0, w0 = cpu_seconds(proc.pid), time.monotonic()
-        dash0 = tree_cpu_seconds(proc.pid) - cpu0 if mode.startswith("dashboard") else None
+        dash0 = (
+            tree_cpu_seconds(proc.pid) - cpu0 if mode in ("dashboard", "dashboard-sse") else None
+        )
         if drv is not None:
             b0 = tree_cpu_seconds(drv.service.process.pid)
         n0, s0 = len(reader.got), len(dev.late)
@@ -486,7 +493,7 @@ def measure(transport, mode, cfg_path, x, seconds, warm):
         try:
             _, err = proc.communicate(timeout=10)
             for line in (err or "").splitlines():
-                if "dashboard http" in line:
+                if "dashboard http" in line and mode != "dashboard-sse-before":
                     DASHBOARD_LINE["line"] = line
         except subprocess.TimeoutExpired:
             proc.kill()
@@ -657,14 +664,16 @@ def dashboard_costs(seconds: float = 300.0, drain: int = 200, feed: int = 50):
 
 
 def comparison(rows) -> list[str]:
-    """p50 and p99 per path over the alternations, and each dashboard path's mean against
-    the run without it (the alternations are interleaved: the machine's drift is shared)."""
+    """p50 and p99 per path over the alternations, and each dashboard path's median against
+    the run without it (the alternations are interleaved: the machine's drift is shared;
+    the median, as one burst of load on a shared machine can make one case's p99)."""
     by: dict = {}
     for name, lat in rows:
         by.setdefault(name, []).append((np.percentile(lat, 50) * 1e3, np.percentile(lat, 99) * 1e3))
     base = by.get("accel-rt run")
     out = [
-        "| path | cases | p50 ms (each) | p99 ms (each) | mean p50 vs alone | mean p99 vs alone |",
+        "| path | cases | p50 ms (each) | p99 ms (each) | median p50 vs alone | "
+        "median p99 vs alone |",
         "| --- | ---: | --- | --- | ---: | ---: |",
     ]
     for name, v in by.items():
@@ -675,8 +684,8 @@ def comparison(rows) -> list[str]:
         rel = ["—", "—"]
         if base and name != "accel-rt run":
             rel = [
-                f"{np.mean(p50) / np.mean([x[0] for x in base]) - 1:+.0%}",
-                f"{np.mean(p99) / np.mean([x[1] for x in base]) - 1:+.0%}",
+                f"{np.median(p50) / np.median([x[0] for x in base]) - 1:+.0%}",
+                f"{np.median(p99) / np.median([x[1] for x in base]) - 1:+.0%}",
             ]
         out.append(
             f"| {name} | {len(v)} | {', '.join(f'{x:.3f}' for x in p50)} | "
@@ -712,6 +721,12 @@ def main():
         "Chromium on the page), interleaved with the host alone",
     )
     ap.add_argument("--pairs", type=int, default=1, help="with --dashboard: alternations")
+    ap.add_argument(
+        "--before",
+        metavar="DIR",
+        help="with --dashboard: also the script case with the accel_rt of DIR (a checkout "
+        "of an earlier commit: git archive COMMIT | tar -x -C DIR), in each alternation",
+    )
     a = ap.parse_args()
     if a.dashboard:
         a.transport = ["serial"]
@@ -758,6 +773,7 @@ def main():
             "host": "accel-rt run",
             "dashboard": "accel-rt run --dashboard, Chromium on the page",
             "dashboard-sse": "accel-rt run --dashboard, a script on /api/stream",
+            "dashboard-sse-before": "the same, the code of --before (a dashboard thread)",
         }
         compared: list = []
         for tr in a.transport:
@@ -768,9 +784,14 @@ def main():
                 else ("echo", "host")
             )
             if a.dashboard:
-                modes = ("echo",) + ("host", "dashboard-sse", "dashboard") * max(1, a.pairs)
+                per_pair = ("host", "dashboard-sse", "dashboard")
+                if a.before:
+                    per_pair += ("dashboard-sse-before",)
+                modes = ("echo",) + per_pair * max(1, a.pairs)
             for mode in modes:
-                lat, cpu, late, per = measure(tr, mode, cfg_path, x, a.seconds, warm)
+                lat, cpu, late, per = measure(
+                    tr, mode, cfg_path, x, a.seconds, warm, before=a.before
+                )
                 if a.dashboard and mode != "echo" and lat.size:
                     compared.append((name_of[mode], lat))
                 name = name_of[mode]
