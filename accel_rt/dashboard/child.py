@@ -114,6 +114,8 @@ def start(host: str, port: int, options: dict, timeout: float = 60.0):
     import sys
     from multiprocessing.connection import Connection
 
+    from .wire import json_plain
+
     option = options.get("option", "--dashboard")
     ours, theirs = socket.socketpair()  # both ends non-inheritable: no other child holds one
     try:
@@ -136,7 +138,8 @@ def start(host: str, port: int, options: dict, timeout: float = 60.0):
         return ValueError(sentence)
 
     try:
-        conn.send_bytes(json.dumps({"host": host, "port": port, **options}).encode())
+        opts = {"host": host, "port": port, **options}
+        conn.send_bytes(json.dumps(opts, default=json_plain).encode())
         if not conn.poll(timeout):
             raise fail(f"{option}: the dashboard's process did not start in {timeout:g} s")
         kind, value = json.loads(conn.recv_bytes())

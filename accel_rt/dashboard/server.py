@@ -21,7 +21,6 @@ import asyncio
 import contextlib
 import errno
 import json
-import math
 import threading
 import time
 from pathlib import Path
@@ -29,6 +28,7 @@ from pathlib import Path
 from aiohttp import WSMsgType, web
 
 from .state import LiveState
+from .wire import json_plain
 
 __all__ = ["DashboardServer", "STATIC"]
 
@@ -37,18 +37,8 @@ _CLIENT_MESSAGES = 64  # per client: ~13 s of updates
 _END = '{"type": "end"}'
 
 
-def _plain(v):
-    """JSON for what ``json`` does not know: numpy scalars (counters), anything else as
-    its text."""
-    item = getattr(v, "item", None)
-    if item is not None:
-        v = item()
-        return None if isinstance(v, float) and not math.isfinite(v) else v
-    return str(v)
-
-
 def _dumps(msg: dict) -> str:
-    return json.dumps(msg, default=_plain)
+    return json.dumps(msg, default=json_plain)
 
 
 class _Client:

@@ -36,6 +36,7 @@ __all__ = [
     "decode",
     "encode_block",
     "encode_health",
+    "json_plain",
     "QUIT",
     "pack",
 ]
@@ -113,7 +114,9 @@ def encode_block(cols: dict, batches: int, queued: int, dropped: int) -> bytes:
     return b"".join(parts)
 
 
-def _plain(v):
+def json_plain(v):
+    """JSON for what ``json`` does not know: numpy scalars (as their value; not finite:
+    null), anything else as its text."""
     item = getattr(v, "item", None)
     if item is not None:  # numpy scalars (the runtime's counters may be)
         v = item()
@@ -124,7 +127,7 @@ def _plain(v):
 def encode_health(t: float, info: dict, queued: int, dropped: int) -> bytes:
     sub = {k: info[k] for k in HEALTH_KEYS if k in info}
     msg = {"t": t, "info": sub, "queued": queued, "dropped": dropped}
-    return b"H" + json.dumps(msg, default=_plain).encode()
+    return b"H" + json.dumps(msg, default=json_plain).encode()
 
 
 def decode(data: bytes):
