@@ -454,7 +454,7 @@ def test_the_dashboard_process_dies_with_the_run_and_never_loads_numba():
         with open(f"/proc/{parent.pid}/maps") as f:
             assert "numba" in f.read()  # the check below can see a loaded numba
         assert "numba" not in maps and "llvmlite" not in maps
-        assert "aiohttp" in maps  # its C extensions: the server is there
+        assert "numpy" in maps  # C extensions the child does import are seen
         parent.send_signal(signal.SIGKILL)  # no atexit, no close(): only the OS knows
         parent.wait(10)
         end = time.monotonic() + 5.0
