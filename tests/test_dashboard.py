@@ -533,9 +533,9 @@ def test_a_killed_dashboard_is_one_sentence_counted_and_publishing_goes_on():
     assert "the dashboard failed: its process was killed by SIGKILL" in sink.summary_line()
 
 
-def test_demo_streams_the_mismatch_windows_of_its_kick():
-    """``accel-rt demo`` (its scenario kicks the swing at 3 s; its step at 4.5 s fails the
-    χ² test too): the stream carries per-point mismatch flags and ``mismatch`` spans whose
+def test_demo_streams_the_mismatch_windows_of_its_step_and_kick():
+    """``accel-rt demo --duration 8`` (its acceleration step at half time, 4 s, and its kick
+    at 92 %, 7.4 s, fail the χ² test): the stream carries per-point mismatch flags and ``mismatch`` spans whose
     estimate count, made in the dashboard's process from the per-estimate flags, equals the
     pipeline's own ``windows_mismatch`` counter (sent by the run's process)."""
     port = _free_port()
@@ -569,7 +569,7 @@ def test_demo_streams_the_mismatch_windows_of_its_kick():
     kinds = [s[2] for s in last["spans"]]
     assert "mismatch" in kinds
     first_mm = next(s for s in last["spans"] if s[2] == "mismatch")
-    # the kick's windows: all that hold it, K = 2000 samples at 1 kHz → about 2 s
+    # the step's windows: all that hold it, K = 2000 samples at 1 kHz → about 2 s
     assert 1.5 < first_mm[1] - first_mm[0] < 2.2, first_mm
     assert last["mismatched"] == last["health"]["counters"]["mismatch"] > 0
     assert last["dashboard"]["received"] == last["dashboard"]["queued"]

@@ -3,11 +3,12 @@
     python tools/make_dashboard_screenshot.py [--out docs/img/dashboard.png] [--at 18]
                                               [--span 30]
 
-Runs ``accel-rt demo --dashboard 127.0.0.1:PORT`` (its default faults: bit flips, a
-duplicated frame, garbage; a step and a kick) as a subprocess, opens the page in a headless
-Chromium (Debian's ``chromium`` and ``chromium-driver``, through selenium), waits ``--at``
-seconds of the run (before the demo's step at half time: the ±σ band stays readable),
-with flagged spans and an Allan curve, and saves the page. Prints the path and what the page showed.
+Runs ``accel-rt demo --scenario tools/scenarios/dashboard.toml --dashboard
+127.0.0.1:PORT`` (the demo's line faults: bit flips, a duplicated frame, garbage; a
+0.001° kick at 9 s, flagged MODEL_MISMATCH; no step, so the ±σ band stays readable) as a
+subprocess, opens the page in a headless Chromium (Debian's ``chromium`` and
+``chromium-driver``, through selenium), waits ``--at`` seconds of the run, with flagged
+spans and an Allan curve, and saves the page. Prints the path and what the page showed.
 """
 
 from __future__ import annotations
@@ -53,6 +54,11 @@ def main() -> int:
     ap.add_argument("--at", type=float, default=18.0, help="seconds of the run to wait for")
     ap.add_argument("--span", default="30", help="the page's time span, s (30 60 120 300)")
     ap.add_argument("--duration", type=float, default=40.0, help="the demo's duration")
+    ap.add_argument(
+        "--scenario",
+        default=str(ROOT / "tools" / "scenarios" / "dashboard.toml"),
+        help="the demo's scenario (default: the demo's line faults and a small kick at 9 s)",
+    )
     a = ap.parse_args()
     port = free_port()
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -64,6 +70,8 @@ def main() -> int:
             "demo",
             "--duration",
             str(a.duration),
+            "--scenario",
+            a.scenario,
             "--dashboard",
             f"127.0.0.1:{port}",
         ],
