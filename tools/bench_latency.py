@@ -663,6 +663,103 @@ def dashboard_costs(seconds: float = 300.0, drain: int = 200, feed: int = 50):
     ]
 
 
+def gil_contention(seconds: float = 60.0, segment: float = 2.0) -> list[str]:
+    """The dashboard's work beside a 1 kHz loop in one process, on a thread (as before commit
+    7b489f4) and in its own process (now), against the loop alone: what the GIL costs the
+    run, apart from the machine's load (the three are interleaved in ``segment`` s
+    slices, so the load's bursts fall on all of them alike). The loop: at each 1 ms
+    deadline, a small numpy step (an estimation step's stand-in) and one published
+    one-estimate batch; its lateness = step end − deadline. The thread does what the
+    dashboard's process does (every 0.2 s: the drain packed, ``LiveState``, the update's
+    JSON; every 3 s the Allan deviation); the process is ``start_dashboard``'s, fed by its
+    own feeder. ``sys.setswitchinterval(1e-4)`` as ``accel-rt run`` sets it. Markdown
+    rows."""
+    import json
+
+    from accel_rt.dashboard import DashboardSink, DropOldestQueue, start_dashboard
+    from accel_rt.dashboard.state import LiveState
+    from accel_rt.dashboard.wire import pack
+    from accel_rt.stream.sliding import Estimates
+
+    z = np.zeros(1)
+
+    def one(i):
+        return Estimates(
+            np.array([i]), z, z, z, z + 0.03, z, z, z + 9.80665, z + 1e-6,
+            np.zeros(1, np.int64), np.zeros(1, bool), z + 1995.0, np.zeros(1, bool),
+        )  # fmt: skip
+
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)
+    # the thread (before): the same work as the dashboard's process, on a thread here
+    th_sink = DashboardSink(DropOldestQueue())
+    stop = threading.Event()
+    paused = threading.Event()
+
+    def dashboard_thread():
+        st = LiveState(delta0=1e-3, window=2000)
+        next_allan = time.monotonic() + 3.0
+        while not stop.wait(0.2):
+            items = th_sink.queue.drain()
+            if paused.is_set() or not items:
+                continue
+            ests = [(it[1], it[2]) for it in items if it[0] == "est"]
+            json.dumps(st.ingest([("block", pack(ests))]) if ests else {})
+            if time.monotonic() >= next_allan:
+                next_allan = time.monotonic() + 3.0
+                st.allan()
+
+    worker = threading.Thread(target=dashboard_thread, daemon=True)
+    worker.start()
+    proc_sink = start_dashboard(
+        "127.0.0.1:0", delta0=1e-3, window=2000, say=lambda m: None
+    )  # the process (now)
+    lat: dict = {"alone": [], "thread": [], "process": []}
+    x = np.random.default_rng(1).standard_normal(2000)
+    i = 0
+    try:
+        t_end = time.monotonic() + seconds
+        k = 0
+        while time.monotonic() < t_end:
+            mode = ("alone", "thread", "process")[k % 3]
+            k += 1
+            sink = {"alone": None, "thread": th_sink, "process": proc_sink}[mode]
+            paused.clear() if mode == "thread" else paused.set()
+            seg_end = time.monotonic() + segment
+            deadline = time.monotonic() + 0.001
+            out = lat[mode]
+            while deadline < seg_end:
+                while True:
+                    d = deadline - time.monotonic()
+                    if d <= 0:
+                        break
+                    time.sleep(d if d < 0.002 else d - 0.001)
+                float(np.dot(x, x))  # the step's stand-in: a little numpy and Python
+                e = one(i)
+                if sink is not None:
+                    sink.publish((), e, np.array([time.time()]))
+                out.append(time.monotonic() - deadline)
+                i += 1
+                deadline += 0.001
+    finally:
+        stop.set()
+        worker.join(2.0)
+        proc_sink.close()
+        sys.setswitchinterval(old_switch)
+    rows = []
+    for mode, label in (
+        ("alone", "the loop alone"),
+        ("thread", "with the dashboard's work on a thread (before)"),
+        ("process", "with the dashboard in its own process (now)"),
+    ):
+        ms = np.asarray(lat[mode]) * 1e3
+        rows.append(
+            f"| {label} | {ms.size} | {np.percentile(ms, 50):.3f} | "
+            f"{np.percentile(ms, 99):.3f} | {np.percentile(ms, 99.9):.3f} | {ms.max():.3f} |"
+        )
+    return rows
+
+
 def comparison(rows) -> list[str]:
     """p50 and p99 per path over the alternations, and each dashboard path's median against
     the run without it (the alternations are interleaved: the machine's drift is shared;
@@ -722,12 +819,28 @@ def main():
     )
     ap.add_argument("--pairs", type=int, default=1, help="with --dashboard: alternations")
     ap.add_argument(
+        "--gil",
+        action="store_true",
+        help="only the dashboard's GIL cost beside a 1 kHz loop in this process: thread "
+        "vs process vs alone, interleaved (60 s)",
+    )
+    ap.add_argument(
         "--before",
         metavar="DIR",
         help="with --dashboard: also the script case with the accel_rt of DIR (a checkout "
         "of an earlier commit: git archive COMMIT | tar -x -C DIR), in each alternation",
     )
     a = ap.parse_args()
+    if a.gil:
+        print(
+            f"the dashboard beside a 1 kHz loop in one process (load {os.getloadavg()[0]:.2f}"
+            "; 2 s slices interleaved): lateness of the loop's step, ms\n"
+        )
+        print("| case | steps | p50 | p99 | p99.9 | max |")
+        print("| --- | ---: | ---: | ---: | ---: | ---: |")
+        print("\n".join(gil_contention()))
+        print(f"\nload at the end {os.getloadavg()[0]:.2f}")
+        return
     if a.dashboard:
         a.transport = ["serial"]
         print(
