@@ -1,7 +1,8 @@
 """Latency of `accel-rt run`: sample frame written by the device → output frame readable.
 
     python tools/bench_latency.py [--seconds 30] [--transport serial slcan slcan-stock]
-                                  [--window 2000] [--bus-only] [--dashboard [--pairs N]]
+                                  [--window 2000] [--bus-only]
+                                  [--dashboard [--pairs N] [--before DIR]] [--gil]
 
 The device side runs in this process: the emulator's physics (accel_rt.emulator.Physics,
 default scenario: 1 g, 2° swing, white + AR(1) noise) quantized to counts, one sample per
@@ -32,6 +33,10 @@ run's process — publish and the feeder — and what the dashboard's own proces
 a comparison of p50 and p99 per path against the run without the dashboard. The
 dashboard's process (a child of the host) is not in the host CPU column: its share is
 said below the table.
+
+``--gil`` (alone, in this process, 60 s): a 1 kHz loop alone, with the dashboard's work on
+a thread beside it, and with the real dashboard process and its feeder, interleaved in 2 s
+slices — what the GIL costs the run, apart from the machine's load.
 
 The floor is a bare echo process on the same topology (read(in_waiting or 1) from A,
 write to B, or back to A), measured in the same run with the same frames. CPU share: the
