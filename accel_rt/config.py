@@ -43,11 +43,14 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
+from functools import cached_property
 from pathlib import Path
 
 from firmware_protocol import CanLayout
+from firmware_protocol.can_codec import OFFSET_SPAN
 
 from .estimation import (
     COMPENSATIONS,
@@ -58,6 +61,7 @@ from .estimation import (
     WindowEstimator,
 )
 from .estimation.design import BASES
+from .estimation.vector import GeometryError, VectorCombiner, check_geometry
 from .files import InputFileError, check_input_file
 
 __all__ = [
@@ -66,6 +70,9 @@ __all__ = [
     "Noise",
     "Estimator",
     "Protocol",
+    "Vector",
+    "SensorTable",
+    "SensorConfig",
     "Config",
     "DEFAULT",
     "load_config",
@@ -133,12 +140,80 @@ class Protocol:
 
 
 @dataclass(frozen=True)
+class Vector:
+    """The acceleration vector of the [[sensor]] set (accel_rt/estimation/vector.py)."""
+
+    enabled: bool = False
+    #: the parity test's false-alarm probability per epoch (χ² tail, N − 3 dof)
+    parity_p: float = 1e-4
+
+
+#: the sections a [[sensor]] table may override, key by key
+SENSOR_SECTIONS = ("instrument", "noise", "estimator")
+#: a [[sensor]] table's own keys, beside its SENSOR_SECTIONS sub-tables
+SENSOR_KEYS = ("name", "sensor", "can_base_id", "axis")
+#: serial sensor ids 0 … 254 (the frames' uint8; 255 is left to the protocol)
+MAX_SENSOR_ID = 254
+#: a sensor's name: a letter, then up to 31 letters, digits, '_' or '-' (it is used as
+#: is in file names and CSV fields)
+SENSOR_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,31}")
+
+
+@dataclass(frozen=True)
+class SensorTable:
+    """One ``[[sensor]]`` table as written: its own keys and its overrides of the
+    top-level sections (``((section, ((key, value), …)), …)``, values checked); every key it
+    does not set is the top-level one (resolved by :attr:`Config.sensors`). ``can_base_id``
+    None: the default block ``protocol.can_base_id + 0x10·sensor``."""
+
+    name: str
+    sensor: int
+    can_base_id: int | None = None
+    axis: tuple[float, float, float] | None = None
+    overrides: tuple[tuple[str, tuple[tuple[str, object], ...]], ...] = ()
+
+
+@dataclass(frozen=True)
 class Config:
     instrument: Instrument = field(default_factory=Instrument)
     noise: Noise = field(default_factory=Noise)
     estimator: Estimator = field(default_factory=Estimator)
     protocol: Protocol = field(default_factory=Protocol)
     source: str = "<built-in defaults>"
+    vector: Vector = field(default_factory=Vector)
+    #: the [[sensor]] tables as written (empty: one sensor, or plug and play)
+    sensor_tables: tuple[SensorTable, ...] = ()
+
+    @cached_property
+    def sensors(self) -> tuple[SensorConfig, ...]:
+        """One resolved :class:`SensorConfig` per ``[[sensor]]`` table, in file order: the
+        top-level values with the table's overrides, key by key. Empty without tables
+        (then the runtime adopts each sensor that announces itself:
+        :meth:`for_discovered_sensor`)."""
+        return tuple(
+            _resolve_sensor(self, t, _sensor_label(i, t.name))
+            for i, t in enumerate(self.sensor_tables)
+        )
+
+    def for_discovered_sensor(self, sensor: int, can_base_id: int | None = None) -> SensorConfig:
+        """The configuration of a sensor not in any [[sensor]] table that announced itself
+        (DeviceInfo) with serial sensor id ``sensor`` (or on CAN at ``can_base_id``): the
+        top-level values, named ``s<sensor>`` (``s0``, ``s1``, …), no axis; its CAN block
+        by default ``protocol.can_base_id + 0x10·sensor``. ConfigError for an id outside
+        0 … 254 or a block outside the id space."""
+        label = f"discovered sensor {sensor!r}"
+        if isinstance(sensor, bool) or not isinstance(sensor, int):
+            raise ConfigError(f"{label}: a sensor id must be an integer")
+        if not 0 <= sensor <= MAX_SENSOR_ID:
+            raise ConfigError(f"{label}: a sensor id must lie in [0, {MAX_SENSOR_ID}]")
+        return _resolve_sensor(self, SensorTable(f"s{sensor}", sensor, can_base_id), label)
+
+    def vector_combiner(self) -> VectorCombiner | None:
+        """The :class:`VectorCombiner` of the sensors' axes (in :attr:`sensors` order) at
+        ``vector.parity_p``; None when ``vector.enabled`` is false."""
+        if not self.vector.enabled:
+            return None
+        return VectorCombiner([s.axis for s in self.sensors], self.vector.parity_p)
 
     def build_estimator(self, **overrides) -> WindowEstimator:
         """The WindowEstimator these settings describe (keyword overrides win); a
@@ -175,7 +250,37 @@ class Config:
                     continue
                 out.append(f"{k} = {_toml_value(v, k)}")
             out.append("")
+        if self.vector != Vector():
+            out.append("[vector]")
+            out += [f"{k} = {_toml_value(v, k)}" for k, v in asdict(self.vector).items()]
+            out.append("")
+        for t in self.sensor_tables:
+            out += ["[[sensor]]", f'name = "{t.name}"', f"sensor = {t.sensor}"]
+            if t.can_base_id is not None:
+                out.append(f"can_base_id = {_toml_value(t.can_base_id, 'can_base_id')}")
+            if t.axis is not None:
+                out.append(f"axis = {_toml_value(t.axis, 'axis')}")
+            for section, items in t.overrides:
+                out += ["", f"[sensor.{section}]"]
+                out += [f"{k} = {_toml_value(v, k)}" for k, v in items]
+            out.append("")
         return "\n".join(out)
+
+
+@dataclass(frozen=True)
+class SensorConfig(Config):
+    """One sensor's full configuration (a :class:`Config`: what the single-sensor runtime
+    takes, ``protocol.can_base_id`` its CAN block) and its identity in the instrument."""
+
+    name: str = "s0"
+    #: the serial sensor id (frames' ``sensor`` field)
+    sensor: int = 0
+    #: the unit input axis in the instrument frame (normalised), None if not given
+    axis: tuple[float, float, float] | None = None
+
+    @property
+    def can_base_id(self) -> int:
+        return self.protocol.can_base_id
 
 
 def _toml_value(v, key):
@@ -192,7 +297,13 @@ def _toml_value(v, key):
 
 DEFAULT = Config()
 
-_SECTIONS = {"instrument": Instrument, "noise": Noise, "estimator": Estimator, "protocol": Protocol}
+_SECTIONS = {
+    "instrument": Instrument,
+    "noise": Noise,
+    "estimator": Estimator,
+    "protocol": Protocol,
+    "vector": Vector,
+}
 
 
 #: a TOML configuration or scenario larger than this is refused unread (not a config?)
@@ -230,7 +341,7 @@ def _short(v) -> str:
 
 
 def _coerce(section, key, value, default):
-    name = f"{section}.{key}"
+    name = f"{section}.{key}" if section else key  # no section: a [[sensor]] table's own key
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise ConfigError(f"{name} = {_short(value)}: must be true or false")
@@ -263,6 +374,14 @@ def _coerce(section, key, value, default):
             raise ConfigError(f"{name} = {_short(value)}: must be a string")
         return value
     raise AssertionError(name)  # pragma: no cover
+
+
+_CAN_BLOCK_REASON = "must leave room for 16 ids below the top of the 11-bit (or 29-bit) id space"
+
+
+def _can_block_fits(base_id: int, extended: bool) -> bool:
+    """Whether a sensor's 16 CAN ids (base + 0x00 … 0x0F) fit the id space."""
+    return 0 <= base_id < (1 << (29 if extended else 11)) - OFFSET_SPAN
 
 
 #: The longest swing period (samples) the refined compensation's bias map follows.
@@ -387,10 +506,16 @@ def _validate(cfg: Config) -> Config:
             "a tail probability must lie in (0, 0.5), e.g. 1e-4",
         ),
         (
-            0 <= p.can_base_id < (1 << (29 if p.can_extended_id else 11)) - 0x10,
+            _can_block_fits(p.can_base_id, p.can_extended_id),
             "protocol.can_base_id",
             p.can_base_id,
-            "must leave room for 16 ids below the top of the 11-bit (or 29-bit) id space",
+            _CAN_BLOCK_REASON,
+        ),
+        (
+            0.0 < cfg.vector.parity_p < 0.5,
+            "vector.parity_p",
+            cfg.vector.parity_p,
+            "a tail probability must lie in (0, 0.5), e.g. 1e-4",
         ),
     ]
     for ok, key, value, reason in checks:
@@ -487,30 +612,208 @@ def _size(n: float) -> str:
     return f"{n / 1e3:.0f} kB"
 
 
-def from_dict(data: dict, source: str = "<dict>", base: Config = DEFAULT) -> Config:
-    """Overlay a parsed TOML document on ``base``; unknown keys are errors (typos)."""
-    sections = {}
-    for section, value in data.items():
-        if section not in _SECTIONS:
+def _section_updates(section: str, value, current, source: str) -> dict:
+    """The checked values of one section's table (``current`` gives the keys and types);
+    unknown keys are errors (typos)."""
+    if not isinstance(value, dict):
+        raise ConfigError(f"{section} = {_short(value)}: must be a table ([{section}])")
+    known = {f.name: getattr(current, f.name) for f in fields(current)}
+    updates = {}
+    for key, v in value.items():
+        if section == "instrument" and key == "omega":
+            updates["frequency_hz"] = _coerce(section, key, v, 0.0) / (2 * math.pi)
+            continue
+        if key not in known:
             raise ConfigError(
-                f"{section}: unknown section in {source} (known: {', '.join(_SECTIONS)})"
+                f"{section}.{key}: unknown key in {source} (known: {', '.join(known)})"
             )
-        if not isinstance(value, dict):
-            raise ConfigError(f"{section} = {value!r}: must be a table ([{section}])")
+        updates[key] = _coerce(section, key, v, known[key])
+    return updates
+
+
+def from_dict(data: dict, source: str = "<dict>", base: Config = DEFAULT) -> Config:
+    """Overlay a parsed TOML document on ``base``; unknown keys are errors (typos). A
+    ``sensor`` array of tables replaces ``base``'s; without one, ``base``'s tables are kept
+    and inherit the new top-level values (a command-line override reaches every sensor
+    that does not set that key itself)."""
+    sections = {}
+    tables = base.sensor_tables
+    for section, value in data.items():
+        if section == "sensor":
+            tables = _sensor_tables(value, source)
+            continue
+        if section not in _SECTIONS:
+            known = ", ".join([*_SECTIONS, "sensor"])
+            raise ConfigError(f"{section}: unknown section in {source} (known: {known})")
         current = getattr(base, section)
-        known = {f.name: getattr(current, f.name) for f in fields(current)}
-        updates = {}
-        for key, v in value.items():
-            if section == "instrument" and key == "omega":
-                updates["frequency_hz"] = _coerce(section, key, v, 0.0) / (2 * math.pi)
-                continue
-            if key not in known:
-                raise ConfigError(
-                    f"{section}.{key}: unknown key in {source} (known: {', '.join(known)})"
-                )
-            updates[key] = _coerce(section, key, v, known[key])
-        sections[section] = replace(current, **updates)
-    return _validate(replace(base, source=source, **sections))
+        sections[section] = replace(current, **_section_updates(section, value, current, source))
+    cfg = _validate(replace(base, source=source, sensor_tables=tables, **sections))
+    _validate_sensors(cfg)
+    return cfg
+
+
+def _sensor_label(index: int, name: str) -> str:
+    return f"sensor[{index}] {name!r}"
+
+
+def _sensor_tables(value, source: str) -> tuple[SensorTable, ...]:
+    """The [[sensor]] tables of a document, each checked on its own (names and serial ids
+    unique; the resolved values and the set are checked by :func:`_validate_sensors`)."""
+    if isinstance(value, dict):
+        raise ConfigError(
+            "sensor: a single [sensor] table; write [[sensor]] (an array of tables, one per sensor)"
+        )
+    if not isinstance(value, list) or not all(isinstance(t, dict) for t in value):
+        raise ConfigError(
+            f"sensor = {_short(value)}: must be an array of tables ([[sensor]]), one per sensor"
+        )
+    if len(value) > MAX_SENSOR_ID + 1:
+        raise ConfigError(f"sensor: {len(value)} tables, at most {MAX_SENSOR_ID + 1} sensors")
+    out: list[SensorTable] = []
+    names: dict[str, int] = {}
+    ids: dict[int, int] = {}
+    for index, t in enumerate(value):
+        name = t.get("name")
+        if name is None:
+            raise ConfigError(
+                f"sensor[{index}]: name is missing (every [[sensor]] needs a unique name, "
+                'e.g. name = "x")'
+            )
+        if not isinstance(name, str) or not SENSOR_NAME.fullmatch(name):
+            raise ConfigError(
+                f"sensor[{index}]: name = {_short(name)}: must be a letter, then up to 31 "
+                "letters, digits, '_' or '-' (it names the sensor's files and CSV rows)"
+            )
+        label = _sensor_label(index, name)
+        if name in names:
+            raise ConfigError(
+                f"{label}: name = {name!r}: already the name of sensor[{names[name]}]; "
+                "names must be unique"
+            )
+        names[name] = index
+        try:
+            table = _sensor_table(t, index, name, source)
+        except ConfigError as exc:
+            raise ConfigError(f"{label}: {exc}") from None
+        if table.sensor in ids:
+            raise ConfigError(
+                f"{label}: sensor = {table.sensor}: already the sensor id of "
+                f"{_sensor_label(ids[table.sensor], out[ids[table.sensor]].name)} (by default "
+                "a table's index); serial sensor ids must be unique"
+            )
+        ids[table.sensor] = index
+        out.append(table)
+    return tuple(out)
+
+
+def _sensor_table(t: dict, index: int, name: str, source: str) -> SensorTable:
+    for key in t:
+        if key not in SENSOR_KEYS and key not in SENSOR_SECTIONS:
+            hint = (
+                " — the bus settings are the top-level [protocol]; a sensor's CAN block is "
+                "its can_base_id"
+                if key == "protocol"
+                else ""
+            )
+            known = ", ".join([*SENSOR_KEYS, *SENSOR_SECTIONS])
+            raise ConfigError(f"{key}: unknown key in {source} (known: {known}){hint}")
+    sensor = _coerce("", "sensor", t.get("sensor", index), 0)
+    if not 0 <= sensor <= MAX_SENSOR_ID:
+        raise ConfigError(f"sensor = {sensor}: a serial sensor id must lie in [0, {MAX_SENSOR_ID}]")
+    can_base_id = t.get("can_base_id")
+    if can_base_id is not None:
+        can_base_id = _coerce("", "can_base_id", can_base_id, 0)
+    axis = t.get("axis")
+    if axis is not None:
+        axis = _unit_axis(axis)
+    overrides = []
+    for section in SENSOR_SECTIONS:
+        if section in t:
+            current = _SECTIONS[section]()  # the keys and types; values come from the top
+            updates = _section_updates(section, t[section], current, source)
+            if updates:
+                overrides.append((section, tuple(updates.items())))
+    return SensorTable(name, sensor, can_base_id, axis, tuple(overrides))
+
+
+def _unit_axis(value) -> tuple[float, float, float]:
+    """``axis = [x, y, z]`` normalised; ConfigError for anything else."""
+    v = _coerce("", "axis", value, ())
+    if len(v) != 3:
+        raise ConfigError(
+            f"axis = {_short(value)}: must be 3 numbers [x, y, z] (the input axis in the "
+            "instrument frame)"
+        )
+    norm = math.hypot(*v)
+    if not math.isfinite(norm):  # components near the float maximum
+        big = max(abs(x) for x in v)
+        v = tuple(x / big for x in v)
+        norm = math.hypot(*v)
+    if norm == 0:
+        raise ConfigError(f"axis = {_short(value)}: a zero-length axis has no direction")
+    return tuple(x / norm for x in v)
+
+
+def _resolve_sensor(cfg: Config, t: SensorTable, label: str) -> SensorConfig:
+    """The top-level values of ``cfg`` with the table's overrides, checked like a top-level
+    configuration (errors prefixed with the sensor's label)."""
+    sections = {sec: replace(getattr(cfg, sec), **dict(items)) for sec, items in t.overrides}
+    p = cfg.protocol
+    base = t.can_base_id if t.can_base_id is not None else p.can_base_id + OFFSET_SPAN * t.sensor
+    if not _can_block_fits(base, p.can_extended_id):
+        given = (
+            f"can_base_id = 0x{base:X}"
+            if t.can_base_id is not None
+            else f"can_base_id (by default protocol.can_base_id + 0x10·sensor = 0x{base:X})"
+        )
+        fix = "" if t.can_base_id is not None else "; give can_base_id"
+        raise ConfigError(f"{label}: {given}: {_CAN_BLOCK_REASON}{fix}")
+    out = SensorConfig(
+        instrument=sections.get("instrument", cfg.instrument),
+        noise=sections.get("noise", cfg.noise),
+        estimator=sections.get("estimator", cfg.estimator),
+        protocol=replace(p, can_base_id=base),
+        source=cfg.source,
+        name=t.name,
+        sensor=t.sensor,
+        axis=t.axis,
+    )
+    try:
+        return _validate(out)
+    except ConfigError as exc:
+        raise ConfigError(f"{label}: {exc}") from None
+
+
+def _validate_sensors(cfg: Config) -> None:
+    """Every sensor resolved and checked; their CAN blocks apart; the vector observable."""
+    sensors = cfg.sensors  # resolves (and checks) each
+    by_base = sorted(range(len(sensors)), key=lambda k: sensors[k].can_base_id)
+    for lo, hi in zip(by_base, by_base[1:], strict=False):
+        a, b = sensors[lo], sensors[hi]
+        if b.can_base_id - a.can_base_id < OFFSET_SPAN:
+            raise ConfigError(
+                f"{_sensor_label(hi, b.name)}: can_base_id = 0x{b.can_base_id:X} overlaps "
+                f"{_sensor_label(lo, a.name)} (0x{a.can_base_id:X}): each sensor takes 16 ids "
+                "(base + 0x00 … 0x0F), so base ids must differ by at least 0x10"
+            )
+    if not cfg.vector.enabled:
+        return
+    if len(sensors) < 3:
+        raise ConfigError(
+            f"vector.enabled = true: the vector needs at least 3 [[sensor]] tables with an "
+            f"axis = [x, y, z] each (found {len(sensors)})"
+        )
+    for k, s in enumerate(sensors):
+        if s.axis is None:
+            raise ConfigError(
+                f"vector.enabled = true: {_sensor_label(k, s.name)} has no axis = [x, y, z] "
+                "(its input axis in the instrument frame)"
+            )
+    try:
+        check_geometry([s.axis for s in sensors])
+    except GeometryError as exc:
+        names = ", ".join(repr(s.name) for s in sensors)
+        raise ConfigError(f"vector.enabled = true: sensors {names}: {exc}") from None
 
 
 def load_config(path: str | Path | None) -> Config:

@@ -1,10 +1,13 @@
 """Instrument configuration: TOML round trip, defaults, and errors that name key and reason."""
 
 import math
+import tomllib
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from accel_rt.config import DEFAULT, ConfigError, from_dict, load_config
+from accel_rt.config import DEFAULT, ConfigError, SensorConfig, from_dict, load_config
 
 
 def test_defaults_build_the_estimator_they_describe():
@@ -80,3 +83,221 @@ def test_mismatch_keys_reach_the_estimator():
     est = cfg.build_estimator()
     assert est.mismatch_p == 1e-3 and est.inflate_sigma is True
     assert est.mismatch_threshold == pytest.approx(chi2.isf(1e-3, est.dof), rel=1e-12)
+
+
+# --- [[sensor]] tables and [vector] (issue 16) -------------------------------------------
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "docs" / "examples"
+
+TRIAD = """
+[instrument]
+frequency_hz = 5.0
+xi = 1e-3
+[estimator]
+window = 1500
+[protocol]
+can_base_id = 0x200
+[[sensor]]
+name = "x"
+axis = [2, 0, 0]
+[sensor.instrument]
+frequency_hz = 5.1
+[[sensor]]
+name = "y"
+sensor = 7
+axis = [0, 1, 0]
+noise = {sigma_white = 3e-6}
+[[sensor]]
+name = "z"
+can_base_id = 0x300
+axis = [0, 0, 1]
+[sensor.instrument]
+omega = 30.0
+[sensor.estimator]
+window = 800
+nuisance_hz = [50.0]
+"""
+
+
+def test_sensor_tables_inherit_the_top_level_key_by_key():
+    cfg = from_dict(tomllib.loads(TRIAD), "triad.toml")
+    x, y, z = cfg.sensors
+    assert all(isinstance(s, SensorConfig) for s in cfg.sensors)
+    assert [s.name for s in cfg.sensors] == ["x", "y", "z"]
+    # the serial id defaults to the table's index; the CAN block to base + 0x10·id
+    assert [s.sensor for s in cfg.sensors] == [0, 7, 2]
+    assert [s.can_base_id for s in cfg.sensors] == [0x200, 0x270, 0x300]
+    assert x.axis == (1.0, 0.0, 0.0)  # normalised
+    assert x.instrument.frequency_hz == 5.1 and x.instrument.xi == 1e-3  # one key overridden
+    assert x.noise == cfg.noise and x.estimator == cfg.estimator
+    assert y.noise.sigma_white == 3e-6 and y.noise.sigma_ar1 == cfg.noise.sigma_ar1
+    assert y.instrument == cfg.instrument
+    assert z.instrument.omega == pytest.approx(30.0)
+    assert z.estimator.window == 800 and z.estimator.nuisance_hz == (50.0,)
+    assert z.estimator.basis == cfg.estimator.basis
+    assert z.build_estimator(compensation="none").window == 800  # a full Config
+    assert cfg.vector.enabled is False and cfg.vector_combiner() is None
+
+
+def test_an_override_of_the_top_level_reaches_the_sensors_that_do_not_set_the_key():
+    cfg = from_dict(tomllib.loads(TRIAD), "triad.toml")
+    over = from_dict({"estimator": {"window": 600}, "protocol": {"can_base_id": 0x100}}, "cli", cfg)
+    assert [s.estimator.window for s in over.sensors] == [600, 600, 800]
+    assert [s.can_base_id for s in over.sensors] == [0x100, 0x170, 0x300]
+
+
+def test_sensor_tables_round_trip_through_to_toml(tmp_path):
+    cfg = from_dict(tomllib.loads(TRIAD + "[vector]\nenabled = true\nparity_p = 1e-3\n"), "t")
+    p = tmp_path / "again.toml"
+    p.write_text(cfg.to_toml())
+    again = load_config(p)
+    assert again.sensor_tables == cfg.sensor_tables and again.vector == cfg.vector
+    for a, b in zip(again.sensors, cfg.sensors, strict=True):
+        assert (a.instrument, a.noise, a.estimator, a.protocol) == (
+            b.instrument,
+            b.noise,
+            b.estimator,
+            b.protocol,
+        )
+        assert (a.name, a.sensor, a.axis) == (b.name, b.sensor, b.axis)
+    assert "[vector]" not in DEFAULT.to_toml() and "[[sensor]]" not in DEFAULT.to_toml()
+
+
+def test_without_sensor_tables_each_discovered_sensor_takes_the_top_level_values():
+    cfg = from_dict({"instrument": {"frequency_hz": 4.0}, "protocol": {"can_base_id": 0x400}})
+    assert cfg.sensors == ()
+    s3 = cfg.for_discovered_sensor(3)
+    assert (s3.name, s3.sensor, s3.axis, s3.can_base_id) == ("s3", 3, None, 0x430)
+    assert s3.instrument == cfg.instrument and s3.estimator == cfg.estimator
+    assert cfg.for_discovered_sensor(0, can_base_id=0x500).can_base_id == 0x500
+    with pytest.raises(ConfigError, match=r"discovered sensor 255: a sensor id must lie in"):
+        cfg.for_discovered_sensor(255)
+    with pytest.raises(ConfigError, match=r"discovered sensor 200: can_base_id \(by default"):
+        cfg.for_discovered_sensor(200)  # 0x400 + 0xC80 is beyond the 11-bit ids
+
+
+def _sensors(*tables, **top):
+    return {**top, "sensor": [dict(t) for t in tables]}
+
+
+X, Y, Z = (
+    {"name": n, "axis": a} for n, a in (("x", [1, 0, 0]), ("y", [0, 1, 0]), ("z", [0, 0, 1]))
+)
+
+
+@pytest.mark.parametrize(
+    "doc,message",
+    [
+        (_sensors({"axis": [1, 0, 0]}), "sensor[0]: name is missing"),
+        (_sensors({"name": "a b"}), "sensor[0]: name = 'a b': must be a letter, then"),
+        (_sensors({"name": "3x"}), "sensor[0]: name = '3x': must be a letter"),
+        (_sensors(X, {"name": "x"}), "sensor[1] 'x': name = 'x': already the name of sensor[0]"),
+        (
+            _sensors(X, {"name": "y", "sensor": 0}),
+            "sensor[1] 'y': sensor = 0: already the sensor id of sensor[0] 'x'",
+        ),
+        (
+            _sensors({"name": "a", "sensor": 255}),
+            "sensor[0] 'a': sensor = 255: a serial sensor id must lie in [0, 254]",
+        ),
+        (_sensors({"name": "a", "sensor": "1"}), "sensor[0] 'a': sensor = '1': must be an integer"),
+        (
+            _sensors({"name": "a", "sensor": 200}),
+            "sensor[0] 'a': can_base_id (by default protocol.can_base_id + 0x10·sensor = "
+            "0xD80): must leave room",
+        ),
+        (
+            _sensors({"name": "a", "can_base_id": 0x7F8}),
+            "sensor[0] 'a': can_base_id = 0x7F8: must leave room for 16 ids",
+        ),
+        (
+            _sensors(X, {"name": "y", "can_base_id": 0x108}),
+            "sensor[1] 'y': can_base_id = 0x108 overlaps sensor[0] 'x' (0x100)",
+        ),
+        (
+            _sensors({"name": "a", "axis": [0, 0, 0]}),
+            "sensor[0] 'a': axis = [0, 0, 0]: a zero-length axis has no direction",
+        ),
+        (
+            _sensors({"name": "a", "axis": [1, 0]}),
+            "sensor[0] 'a': axis = [1, 0]: must be 3 numbers [x, y, z]",
+        ),
+        (
+            _sensors({"name": "a", "axis": [1, float("nan"), 0]}),
+            "sensor[0] 'a': axis contains nan: every value must be a finite number",
+        ),
+        (
+            _sensors({"name": "a", "axis": [1, "0", 0]}),
+            "sensor[0] 'a': axis = [1, '0', 0]: must be a list of numbers",
+        ),
+        (
+            _sensors({"name": "a", "sensr": 1}),
+            "sensor[0] 'a': sensr: unknown key in <dict> (known: name, sensor",
+        ),
+        (
+            _sensors({"name": "a", "protocol": {"can_fd": True}}),
+            "the bus settings are the top-level [protocol]",
+        ),
+        (
+            _sensors({"name": "a", "instrument": {"xi": 1.5}}),
+            "sensor[0] 'a': instrument.xi = 1.5: damping must satisfy",
+        ),
+        (
+            _sensors({"name": "a", "instrument": {"frequency_hz": 600.0}}),
+            "sensor[0] 'a': instrument.frequency_hz = 600.0: ω·δ0 = 3.77 ≥ π",
+        ),
+        (
+            _sensors({"name": "a", "estimator": {"windw": 9}}),
+            "sensor[0] 'a': estimator.windw: unknown key",
+        ),
+        (_sensors({"name": "a", "noise": 3}), "sensor[0] 'a': noise = 3: must be a table"),
+        ({"sensor": {"name": "a"}}, "sensor: a single [sensor] table; write [[sensor]]"),
+        ({"sensor": 3}, "sensor = 3: must be an array of tables ([[sensor]])"),
+        (
+            {"vector": {"enabled": True}},
+            "vector.enabled = true: the vector needs at least 3 [[sensor]] tables",
+        ),
+        (
+            _sensors(X, Y, {"name": "z"}, vector={"enabled": True}),
+            "vector.enabled = true: sensor[2] 'z' has no axis",
+        ),
+        (
+            _sensors(X, Y, {"name": "xy", "axis": [1, 1, 0]}, vector={"enabled": True}),
+            "vector.enabled = true: sensors 'x', 'y', 'xy': the 3 input axes are coplanar "
+            "(condition number",
+        ),
+        (_sensors(X, Y, Z, vector={"parity_p": 0.0}), "vector.parity_p = 0.0: a tail probability"),
+        (_sensors(X, Y, Z, vector={"enable": True}), "vector.enable: unknown key"),
+    ],
+)
+def test_bad_sensor_tables_name_the_sensor_the_key_the_value_and_the_reason(doc, message):
+    with pytest.raises(ConfigError) as exc:
+        from_dict(doc)
+    assert message in str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+def test_a_top_level_value_a_sensor_inherits_is_checked_for_that_sensor():
+    """δ0 at the top, a high frequency in one sensor: that sensor is refused in words."""
+    doc = _sensors({"name": "a", "instrument": {"frequency_hz": 40.0}}, instrument={"delta0": 0.02})
+    with pytest.raises(ConfigError, match=r"sensor\[0\] 'a': instrument.frequency_hz = 40.0"):
+        from_dict(doc)
+
+
+def test_the_vector_combiner_takes_the_sensor_axes_in_file_order():
+    cfg = from_dict(_sensors(Z, X, Y, {"name": "d", "axis": [1, 1, 1]}, vector={"enabled": True}))
+    c = cfg.vector_combiner()
+    assert c.n_sensors == 4 and c.parity_p == 1e-4
+    np.testing.assert_allclose(c.axes[0], [0, 0, 1])
+    np.testing.assert_allclose(c.axes[3], np.ones(3) / math.sqrt(3))
+
+
+def test_the_example_instrument_configurations_load():
+    triad = load_config(EXAMPLES / "triad.toml")
+    assert [s.name for s in triad.sensors] == ["x", "y", "z"]
+    assert [s.can_base_id for s in triad.sensors] == [0x100, 0x110, 0x140]
+    assert triad.vector_combiner().n_sensors == 3
+    four = load_config(EXAMPLES / "redundant4.toml")
+    assert len(four.sensors) == 4 and four.sensors[3].noise.sigma_white == 2e-6
+    c = four.vector_combiner()
+    assert c.parity.shape == (1, 4)

@@ -25,9 +25,13 @@ DODECAHEDRON = np.array(
 ) / math.sqrt(1 + _G * _G)
 
 
-def cone(n, half_angle_deg=math.degrees(math.acos(1 / math.sqrt(3)))):
-    """n axes evenly around a cone (54.7°: an orthogonal triad's half angle)."""
-    t = math.radians(half_angle_deg)
+#: an orthogonal triad's half angle about its diagonal (54.7°)
+TRIAD_HALF_ANGLE = math.acos(1 / math.sqrt(3))
+
+
+def cone(n, half_angle=TRIAD_HALF_ANGLE):
+    """n axes evenly around a cone of the half angle (rad)."""
+    t = half_angle
     ph = 2 * np.pi * np.arange(n) / n
     return np.c_[np.sin(t) * np.cos(ph), np.sin(t) * np.sin(ph), np.full(n, np.cos(t))]
 

@@ -186,9 +186,7 @@ class VectorCombiner:
     normalised once; the per-subset geometry (which sensors are present) is cached.
     """
 
-    def __init__(
-        self, axes, parity_p: float = 1e-4, max_condition: float = MAX_CONDITION
-    ) -> None:
+    def __init__(self, axes, parity_p: float = 1e-4, max_condition: float = MAX_CONDITION) -> None:
         from scipy.stats import chi2  # scipy only when a vector is combined
 
         if not 0.0 < parity_p < 0.5:
