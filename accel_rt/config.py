@@ -61,6 +61,7 @@ from .estimation import (
     WindowEstimator,
 )
 from .estimation.design import BASES
+from .estimation.vector import MAX_SENSORS as MAX_VECTOR_SENSORS
 from .estimation.vector import GeometryError, VectorCombiner, check_geometry
 from .files import InputFileError, check_input_file
 
@@ -802,6 +803,11 @@ def _validate_sensors(cfg: Config) -> None:
         raise ConfigError(
             f"vector.enabled = true: the vector needs at least 3 [[sensor]] tables with an "
             f"axis = [x, y, z] each (found {len(sensors)})"
+        )
+    if len(sensors) > MAX_VECTOR_SENSORS:
+        raise ConfigError(
+            f"vector.enabled = true: {len(sensors)} sensors, the vector takes at most "
+            f"{MAX_VECTOR_SENSORS}"
         )
     for k, s in enumerate(sensors):
         if s.axis is None:

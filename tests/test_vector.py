@@ -2,12 +2,14 @@
 independent references: a dense GLS by np.linalg.lstsq, a Monte Carlo of the estimator,
 the noncentral χ² of the detection test, brute-force leave-one-out fits."""
 
+import doctest
 import math
 
 import numpy as np
 import pytest
 from scipy.stats import chi2, ncx2
 
+from accel_rt.estimation import vector
 from accel_rt.estimation.vector import (
     GeometryError,
     VectorCombiner,
@@ -60,7 +62,7 @@ def test_vector_and_covariance_equal_a_dense_gls(n):
     r = combine(H, accel, sigma)
     for t in range(T):
         x, cov, q = dense_gls(H, accel[t], sigma[t])
-        np.testing.assert_allclose(r.vector[t], x, rtol=0, atol=1e-9 * np.abs(x).max())
+        np.testing.assert_allclose(r.vector[t], x, rtol=0, atol=1e-10 * np.abs(x).max())
         np.testing.assert_allclose(r.covariance[t], cov, rtol=1e-9, atol=1e-9 * np.abs(cov).max())
         if n > 3:
             assert r.chi2[t] == pytest.approx(q, rel=1e-6)
@@ -269,3 +271,35 @@ def test_one_epoch_gives_unbatched_fields_and_bad_shapes_are_refused():
         c(np.ones((3, 4)), np.ones((3, 4)))
     with pytest.raises(ValueError, match="parity_p = 0.7"):
         VectorCombiner(cone(5), parity_p=0.7)
+
+
+def test_exclusion_takes_the_vector_from_the_sensors_but_the_isolated_one():
+    rng = np.random.default_rng(41)
+    H = DODECAHEDRON
+    T = 500
+    sigma = np.full((T, 6), 1e-4)
+    truth = np.array([0.3, -0.2, 9.81])
+    accel = truth @ H.T + rng.normal(size=(T, 6)) * sigma
+    accel[:, 5] += 3e-3  # 30σ
+    r = combine(H, accel, sigma)
+    x = combine(H, accel, sigma, exclude_isolated=True)
+    assert (r.isolated == 5).all()
+    np.testing.assert_array_equal(x.chi2, r.chi2)
+    assert not x.used[:, 5].any() and x.used[:, :5].all()
+    for t in range(0, T, 50):
+        ref, cov, _ = dense_gls(H[:5], accel[t, :5], sigma[t, :5])
+        np.testing.assert_allclose(x.vector[t], ref, atol=1e-12)
+        np.testing.assert_allclose(x.covariance[t], cov, rtol=1e-9, atol=1e-12 * cov.max())
+    # the biased sensor pulls the full fit off by ~15σ of the vector; excluded, it is gone
+    err = np.abs(x.vector - truth) / np.sqrt(np.diagonal(x.covariance, axis1=1, axis2=2))
+    assert err.max() < 5
+
+
+def test_the_docstring_examples_run():
+    finder = doctest.DocTestFinder()
+    tests = [t for t in finder.find(vector, extraglobs={"np": np}) if t.examples]
+    assert tests
+    runner = doctest.DocTestRunner(optionflags=doctest.NORMALIZE_WHITESPACE)
+    for t in tests:
+        runner.run(t)
+    assert runner.summarize(verbose=False).failed == 0

@@ -48,12 +48,13 @@ shared vibration, a frame misalignment) is not in this covariance.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 __all__ = [
     "MAX_CONDITION",
+    "MAX_SENSORS",
     "GeometryError",
     "VectorResult",
     "VectorCombiner",
@@ -66,6 +67,8 @@ __all__ = [
 #: the largest condition number cond(H) = s_max/s_min of the axes accepted: beyond it the
 #: vector's component along the weakest direction is noise amplified ≥ 1e6 times
 MAX_CONDITION = 1e6
+#: the most sensors a combiner takes (a subset of sensors present is one int64 bit mask)
+MAX_SENSORS = 62
 #: two parity columns with |cos| above this are parallel (their faults indistinguishable)
 _PARALLEL_COS = 1.0 - 1e-9
 #: a parity column of squared length below this (relative to 1) is zero: no redundancy
@@ -180,10 +183,31 @@ class VectorResult:
 class VectorCombiner:
     """The vector estimator of a fixed sensor geometry (see the module docstring).
 
-    ``VectorCombiner(axes, parity_p)(accel, sigma, valid=None)`` → :class:`VectorResult`;
-    ``accel`` and ``sigma`` of shape (T, N) (or (N,) for one epoch: the result's leading
-    axis is then dropped), m/s². The axes are checked (:func:`check_geometry`) and
-    normalised once; the per-subset geometry (which sensors are present) is cached.
+    ``VectorCombiner(axes, parity_p)(accel, sigma, valid=None, exclude_isolated=False)``
+    → :class:`VectorResult`; ``accel`` and ``sigma`` of shape (T, N) (or (N,) for one
+    epoch: the result's leading axis is then dropped), m/s². The axes are checked
+    (:func:`check_geometry`) and normalised once; the per-subset geometry (which sensors
+    are present) is cached. ``exclude_isolated``: at epochs where a sensor is isolated,
+    ``vector``, ``covariance`` and ``used`` come from the others (fault exclusion); the
+    test's fields (``chi2`` … ``statistic``) stay those of all sensors present.
+
+    Examples
+    --------
+    A triad and two skew sensors; the x sensor reads 0.05 m/s² high:
+
+    >>> c = VectorCombiner([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [-1, 1, 1]])
+    >>> accel = c.axes @ np.array([0.0, 0.0, 9.81]) + [0.05, 0, 0, 0, 0]
+    >>> r = c(accel, np.full(5, 1e-3))
+    >>> int(r.dof), bool(r.fault), int(r.isolated), r.vector.round(4).tolist()
+    (2, True, 0, [0.03, 0.0, 9.81])
+    >>> c(accel, np.full(5, 1e-3), exclude_isolated=True).vector.round(4).tolist()
+    [0.0, 0.0, 9.81]
+
+    Here y and z are not isolable (the three others are coplanar: a bias on y looks like
+    one on z):
+
+    >>> isolability(c.axes).tolist()
+    [True, False, False, True, True]
     """
 
     def __init__(self, axes, parity_p: float = 1e-4, max_condition: float = MAX_CONDITION) -> None:
@@ -193,6 +217,8 @@ class VectorCombiner:
             raise ValueError(f"parity_p = {parity_p!r}: a tail probability must lie in (0, 0.5)")
         self.axes = check_geometry(axes, max_condition)
         self.n_sensors = self.axes.shape[0]
+        if self.n_sensors > MAX_SENSORS:
+            raise GeometryError(f"{self.n_sensors} axes: at most {MAX_SENSORS} sensors")
         self.parity_p = float(parity_p)
         self.max_condition = float(max_condition)
         self.parity = parity_matrix(self.axes)
@@ -201,9 +227,13 @@ class VectorCombiner:
             [math.nan] + [float(chi2.isf(parity_p, k)) for k in range(1, self.n_sensors - 2)]
         )
         self._bits = 1 << np.arange(self.n_sensors, dtype=np.int64)
-        self._subsets: dict[int, tuple[bool, np.ndarray]] = {}
-        full = (1 << self.n_sensors) - 1
-        self._subsets[full] = (True, _isolable(self.axes, np.ones(self.n_sensors, bool)))
+        #: h_i·h_iᵀ flattened (N × 9): HᵀWH = w @ _hh, h_iᵀ·C·h_i = C.flat @ _hh.T
+        self._hh = (self.axes[:, :, None] * self.axes[:, None, :]).reshape(self.n_sensors, 9)
+        self._full_isolable = _isolable(self.axes, np.ones(self.n_sensors, bool))
+        self._full_isolable.flags.writeable = False
+        self._subsets: dict[int, tuple[bool, np.ndarray]] = {
+            (1 << self.n_sensors) - 1: (True, self._full_isolable)
+        }
 
     def _subset(self, code: int) -> tuple[bool, np.ndarray]:
         """(observable, isolable per sensor) of the subset of sensors ``code`` (bit i:
@@ -218,7 +248,7 @@ class VectorCombiner:
             got = self._subsets[code] = (observable, iso)
         return got
 
-    def __call__(self, accel, sigma, valid=None) -> VectorResult:
+    def __call__(self, accel, sigma, valid=None, exclude_isolated: bool = False) -> VectorResult:
         a = np.asarray(accel, dtype=float)
         s = np.asarray(sigma, dtype=float)
         single = a.ndim == 1
@@ -229,7 +259,7 @@ class VectorCombiner:
                 f"accel {np.shape(accel)} and sigma {np.shape(sigma)}: need the same shape "
                 f"(T, {N}) or ({N},), one column per sensor"
             )
-        used = np.isfinite(a) & np.isfinite(s) & (s > 0)
+        used = np.isfinite(a) & (s > 0) & (s < math.inf)  # a NaN σ compares False
         if valid is not None:
             v = np.atleast_2d(np.asarray(valid, dtype=bool))
             if v.shape != a.shape:
@@ -237,44 +267,50 @@ class VectorCombiner:
             used &= v
         T = a.shape[0]
         H = self.axes
-        # per-subset geometry: observable, isolable (a handful of subsets per block)
-        codes = used.astype(np.int64) @ self._bits
-        uniq, inv = np.unique(codes, return_inverse=True)
-        obs_u = np.empty(uniq.size, bool)
-        iso_u = np.empty((uniq.size, N), bool)
-        for k, c in enumerate(uniq.tolist()):
-            obs_u[k], iso_u[k] = self._subset(c)
-        observable = obs_u[inv]
-        isolable = iso_u[inv]
-        use = used & observable[:, None]
-        w = np.where(use, 1.0 / np.where(use, s, 1.0) ** 2, 0.0)
-        aw = np.where(use, a, 0.0) * w
-        info = np.einsum("tn,ni,nj->tij", w, H, H)  # HᵀWH per epoch
-        info[~observable] = np.eye(3)  # keep the inverse finite; the epoch is NaN'd below
+        full = used.all(axis=1)
+        if full.all():  # the usual block: every sensor present, the geometry checked at init
+            observable = np.ones(T, bool)
+            isolable = np.broadcast_to(self._full_isolable, (T, N))
+            use = used
+        else:  # per subset of sensors present: observable, isolable (a handful per block)
+            uniq, inv = np.unique(used @ self._bits, return_inverse=True)
+            obs_u = np.empty(uniq.size, bool)
+            iso_u = np.empty((uniq.size, N), bool)
+            for k, c in enumerate(uniq.tolist()):
+                obs_u[k], iso_u[k] = self._subset(c)
+            observable, isolable = obs_u[inv], iso_u[inv]
+            use = used & observable[:, None]
+        sw = np.where(use, s, math.inf)
+        w = 1.0 / (sw * sw)  # W = 1/σ², 0 for a sensor left out
+        az = np.where(use, a, 0.0)
+        info = (w @ self._hh).reshape(T, 3, 3)  # HᵀWH = Σ w_i·h_i·h_iᵀ
+        if not observable.all():
+            info[~observable] = np.eye(3)  # keep the inverse finite; NaN'd below
+        # LU (LAPACK) per epoch: an adjugate was 7× faster but 1000× less accurate (1e-8
+        # relative at cond(H) = 24 with σ spread 100×: µGal at 10 m/s²)
         cov = np.linalg.inv(info)
-        vec = np.einsum("tij,tj->ti", cov, aw @ H)
-        # whitened residuals and leverages of the sensors used
-        resid = np.where(use, a - vec @ H.T, 0.0)
-        e2 = resid * resid * w
-        lev = np.einsum("ni,tij,nj->tn", H, cov, H) * w
+        vec = np.matmul(cov, ((az * w) @ H)[:, :, None])[:, :, 0]
+        # whitened residuals e_i² = (a_i − h_iᵀâ)²·w_i and leverages h_ii = w_i·h_iᵀ·cov·h_i
+        r = az - vec @ H.T
+        e2 = r * r * w
+        one_minus = 1.0 - (cov.reshape(T, 9) @ self._hh.T) * w
+        dof = use.sum(axis=1) - 3
+        dof[~observable] = 0
         chi2 = e2.sum(axis=1)
-        dof = np.where(observable, use.sum(axis=1) - 3, 0)
+        chi2[dof <= 0] = math.nan
         threshold = self.thresholds[dof]
-        chi2 = np.where(dof > 0, chi2, np.nan)
         fault = chi2 > threshold  # NaN compares False
-        one_minus = 1.0 - lev
         # t_i² = e_i²/(1 − h_ii); 0 for a sensor with no redundancy (h_ii = 1, e_i = 0)
         stat = np.zeros_like(e2)
         np.divide(e2, one_minus, out=stat, where=use & (one_minus > _NO_REDUNDANCY))
-        stat[~use] = np.nan
-        best = np.argmax(np.where(use, stat, -1.0), axis=1)
-        ok = fault & isolable[np.arange(T), best]
-        isolated = np.where(ok, best, -1)
-        vec[~observable] = np.nan
-        cov[~observable] = np.nan
-        full = used.all(axis=1)
+        best = np.argmax(stat, axis=1)  # ≥ 0 where used, 0 where not
+        isolated = np.where(fault & isolable[np.arange(T), best], best, -1)
+        stat[~use] = math.nan
+        if not observable.all():
+            vec[~observable] = math.nan
+            cov[~observable] = math.nan
         parity = a @ self.parity.T
-        parity[~full] = np.nan
+        parity[~full] = math.nan
         result = VectorResult(
             vector=vec,
             covariance=cov,
@@ -288,11 +324,16 @@ class VectorCombiner:
             used=use,
             observable=observable,
         )
+        if exclude_isolated and (isolated >= 0).any():
+            rest = self(a, s, use & (np.arange(N) != isolated[:, None]))
+            result = replace(result, vector=rest.vector, covariance=rest.covariance, used=rest.used)
         if single:
             result = VectorResult(*(getattr(result, f)[0] for f in result.__dataclass_fields__))
         return result
 
 
-def combine(axes, accel, sigma, valid=None, parity_p: float = 1e-4) -> VectorResult:
-    """One-shot :class:`VectorCombiner` ``(axes, parity_p)(accel, sigma, valid)``."""
-    return VectorCombiner(axes, parity_p)(accel, sigma, valid)
+def combine(
+    axes, accel, sigma, valid=None, parity_p: float = 1e-4, exclude_isolated: bool = False
+) -> VectorResult:
+    """One-shot :class:`VectorCombiner` ``(axes, parity_p)(accel, sigma, valid, …)``."""
+    return VectorCombiner(axes, parity_p)(accel, sigma, valid, exclude_isolated)
