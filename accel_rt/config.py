@@ -35,8 +35,25 @@ instrument) applies. A file only needs the keys it changes::
     can_extended_id = false
     can_fd = false
 
+    [vector]                  # the acceleration vector of the [[sensor]] set
+    enabled = false
+    parity_p = 1e-4           # false-alarm probability per epoch of the parity test
+
+    [[sensor]]                # one table per sensor of a multi-sensor instrument
+    name = "x"                # required, unique; [A-Za-z][A-Za-z0-9_-]{0,31}
+    sensor = 0                # serial sensor id 0 … 254 (default: the table's index)
+    can_base_id = 0x100       # default protocol.can_base_id + 0x10·sensor; blocks apart
+    axis = [1, 0, 0]          # input axis in the instrument frame (normalised)
+    [sensor.instrument]       # (and [sensor.noise], [sensor.estimator]): overrides of
+    frequency_hz = 5.02       # the top-level keys, key by key; the rest is inherited
+
+Without ``[[sensor]]`` tables :attr:`Config.sensors` is empty and each sensor that
+announces itself takes :meth:`Config.for_discovered_sensor` (the top-level values, named
+``s<id>``). docs/SENSORS.md has the multi-sensor keys and the vector.
+
 Validation errors name the key, the value and the reason, e.g.
-``estimator.window = 3: need at least 4 samples to identify 3 unknowns``.
+``estimator.window = 3: need at least 4 samples to identify 3 unknowns``, and the sensor
+of a [[sensor]] table: ``sensor[1] 'y': instrument.xi = 1.5: damping must satisfy 0 ≤ ξ < 1``.
 """
 
 from __future__ import annotations
