@@ -608,17 +608,26 @@ def estimator_memory_bytes(cfg: Config) -> float:
 
 
 def check_memory(cfg: Config, budget_mb: float | None = None) -> None:
-    """ConfigError when the estimator would need more than the memory budget."""
+    """ConfigError when the estimator would need more than the memory budget; with
+    [[sensor]] tables, when the sensors' estimators together would (the error names the
+    sensor that needs most)."""
     budget = memory_budget_mb() if budget_mb is None else budget_mb
-    need = estimator_memory_bytes(cfg)
+    parts = cfg.sensors or (cfg,)
+    each = [estimator_memory_bytes(c) for c in parts]
+    need = sum(each)
     if need <= budget * 1e6:
         return
-    e = cfg.estimator
+    k = max(range(len(each)), key=each.__getitem__)
+    e = parts[k].estimator
     culprit = "estimator.hop" if e.hop > 2 * e.window and e.hop > 4096 else "estimator.window"
     value = e.hop if culprit == "estimator.hop" else e.window
+    who, whose = "", "estimator's"
+    if cfg.sensors:
+        who = f"{_sensor_label(k, parts[k].name)}: "
+        whose = f"{len(parts)} sensors' estimators'"
     raise ConfigError(
-        f"{culprit} = {value} would need about {_size(need)} for the "
-        f"estimator's weights and buffers (budget {budget:g} MB): lower "
+        f"{who}{culprit} = {value} would need about {_size(need)} for the "
+        f"{whose} weights and buffers (budget {budget:g} MB): lower "
         f"{culprit} or raise --memory-budget"
     )
 
@@ -668,6 +677,11 @@ def from_dict(data: dict, source: str = "<dict>", base: Config = DEFAULT) -> Con
     cfg = _validate(replace(base, source=source, sensor_tables=tables, **sections))
     _validate_sensors(cfg)
     return cfg
+
+
+def _hex(v: int) -> str:
+    """A CAN id as users write it (0x7F8), shortened when absurdly long."""
+    return _short(f"{'-' if v < 0 else ''}0x{abs(v):X}").strip("'")
 
 
 def _sensor_label(index: int, name: str) -> str:
@@ -780,9 +794,9 @@ def _resolve_sensor(cfg: Config, t: SensorTable, label: str) -> SensorConfig:
     base = t.can_base_id if t.can_base_id is not None else p.can_base_id + OFFSET_SPAN * t.sensor
     if not _can_block_fits(base, p.can_extended_id):
         given = (
-            f"can_base_id = 0x{base:X}"
+            f"can_base_id = {_hex(base)}"
             if t.can_base_id is not None
-            else f"can_base_id (by default protocol.can_base_id + 0x10·sensor = 0x{base:X})"
+            else f"can_base_id (by default protocol.can_base_id + 0x10·sensor = {_hex(base)})"
         )
         fix = "" if t.can_base_id is not None else "; give can_base_id"
         raise ConfigError(f"{label}: {given}: {_CAN_BLOCK_REASON}{fix}")
@@ -810,8 +824,8 @@ def _validate_sensors(cfg: Config) -> None:
         a, b = sensors[lo], sensors[hi]
         if b.can_base_id - a.can_base_id < OFFSET_SPAN:
             raise ConfigError(
-                f"{_sensor_label(hi, b.name)}: can_base_id = 0x{b.can_base_id:X} overlaps "
-                f"{_sensor_label(lo, a.name)} (0x{a.can_base_id:X}): each sensor takes 16 ids "
+                f"{_sensor_label(hi, b.name)}: can_base_id = {_hex(b.can_base_id)} overlaps "
+                f"{_sensor_label(lo, a.name)} ({_hex(a.can_base_id)}): each sensor takes 16 ids "
                 "(base + 0x00 … 0x0F), so base ids must differ by at least 0x10"
             )
     if not cfg.vector.enabled:

@@ -301,3 +301,33 @@ def test_the_example_instrument_configurations_load():
     assert len(four.sensors) == 4 and four.sensors[3].noise.sigma_white == 2e-6
     c = four.vector_combiner()
     assert c.parity.shape == (1, 4)
+
+
+def test_the_memory_budget_holds_for_the_sensors_together():
+    from accel_rt.config import check_memory, estimator_memory_bytes
+
+    cfg = from_dict(_sensors({"name": "a"}, {"name": "b", "estimator": {"window": 20000}}))
+    each = [estimator_memory_bytes(s) for s in cfg.sensors]
+    check_memory(cfg, budget_mb=sum(each) / 1e6 * 1.01)
+    with pytest.raises(ConfigError) as exc:
+        check_memory(cfg, budget_mb=sum(each) / 1e6 * 0.99)  # each alone would fit
+    assert str(exc.value).startswith(
+        "sensor[1] 'b': estimator.window = 20000 would need about"
+    ) and "for the 2 sensors' estimators' weights" in str(exc.value)
+    check_memory(cfg.sensors[1], budget_mb=each[1] / 1e6 * 1.01)  # one sensor: its own
+
+
+def test_a_sensor_config_written_out_is_the_single_sensor_config_of_that_sensor(tmp_path):
+    """What a single-sensor run of one sensor's samples takes: its resolved values."""
+    z = from_dict(tomllib.loads(TRIAD), "triad.toml").sensors[2]
+    p = tmp_path / "z.toml"
+    p.write_text(z.to_toml())
+    alone = load_config(p)
+    assert type(alone) is not SensorConfig and alone.sensors == ()
+    assert (alone.instrument, alone.noise, alone.estimator, alone.protocol) == (
+        z.instrument,
+        z.noise,
+        z.estimator,
+        z.protocol,
+    )
+    assert alone.protocol.can_layout() == z.protocol.can_layout()
