@@ -38,6 +38,7 @@ instrument) applies. A file only needs the keys it changes::
     [vector]                  # the acceleration vector of the [[sensor]] set
     enabled = false
     parity_p = 1e-4           # false-alarm probability per epoch of the parity test
+    can_base_id = 0x1F0       # the Vector frame's CAN block (apart from every sensor's)
 
     [[sensor]]                # one table per sensor of a multi-sensor instrument
     name = "x"                # required, unique; [A-Za-z][A-Za-z0-9_-]{0,31}
@@ -78,7 +79,6 @@ from .estimation import (
     WindowEstimator,
 )
 from .estimation.design import BASES
-from .estimation.vector import MAX_SENSORS as MAX_VECTOR_SENSORS
 from .estimation.vector import GeometryError, VectorCombiner, check_geometry
 from .files import InputFileError, check_input_file
 
@@ -164,6 +164,13 @@ class Vector:
     enabled: bool = False
     #: the parity test's false-alarm probability per epoch (χ² tail, N − 3 dof)
     parity_p: float = 1e-4
+    #: the Vector frame's own CAN block (SPEC §4.3: default 0x1F0, after 15 sensor blocks)
+    can_base_id: int = 0x1F0
+
+
+#: the Vector frame names its sensors in a 16-bit mask by serial sensor id (SPEC §3.3):
+#: a vector's sensors have ids 0 … 15
+VECTOR_MAX_SENSOR_ID = 15
 
 
 #: the sections a [[sensor]] table may override, key by key
@@ -530,6 +537,12 @@ def _validate(cfg: Config) -> Config:
             _CAN_BLOCK_REASON,
         ),
         (
+            _can_block_fits(cfg.vector.can_base_id, p.can_extended_id),
+            "vector.can_base_id",
+            cfg.vector.can_base_id,
+            _CAN_BLOCK_REASON,
+        ),
+        (
             0.0 < cfg.vector.parity_p < 0.5,
             "vector.parity_p",
             cfg.vector.parity_p,
@@ -830,15 +843,23 @@ def _validate_sensors(cfg: Config) -> None:
             )
     if not cfg.vector.enabled:
         return
+    vb = cfg.vector.can_base_id
+    for k, s in enumerate(sensors):
+        if abs(s.can_base_id - vb) < OFFSET_SPAN:
+            raise ConfigError(
+                f"vector.can_base_id = {_hex(vb)} overlaps {_sensor_label(k, s.name)} "
+                f"({_hex(s.can_base_id)}): the Vector block takes 16 ids too, so base ids "
+                "must differ by at least 0x10"
+            )
+        if s.sensor > VECTOR_MAX_SENSOR_ID:
+            raise ConfigError(
+                f"vector.enabled = true: {_sensor_label(k, s.name)} has sensor = {s.sensor}: "
+                f"the Vector frame names its sensors 0 … {VECTOR_MAX_SENSOR_ID} (a 16-bit mask)"
+            )
     if len(sensors) < 3:
         raise ConfigError(
             f"vector.enabled = true: the vector needs at least 3 [[sensor]] tables with an "
             f"axis = [x, y, z] each (found {len(sensors)})"
-        )
-    if len(sensors) > MAX_VECTOR_SENSORS:
-        raise ConfigError(
-            f"vector.enabled = true: {len(sensors)} sensors, the vector takes at most "
-            f"{MAX_VECTOR_SENSORS}"
         )
     for k, s in enumerate(sensors):
         if s.axis is None:

@@ -147,7 +147,9 @@ def test_an_override_of_the_top_level_reaches_the_sensors_that_do_not_set_the_ke
 
 
 def test_sensor_tables_round_trip_through_to_toml(tmp_path):
-    cfg = from_dict(tomllib.loads(TRIAD + "[vector]\nenabled = true\nparity_p = 1e-3\n"), "t")
+    vector = "[vector]\nenabled = true\nparity_p = 1e-3\ncan_base_id = 0x500\n"
+    cfg = from_dict(tomllib.loads(TRIAD + vector), "t")
+    assert cfg.vector.can_base_id == 0x500
     p = tmp_path / "again.toml"
     p.write_text(cfg.to_toml())
     again = load_config(p)
@@ -268,6 +270,16 @@ X, Y, Z = (
         ),
         (_sensors(X, Y, Z, vector={"parity_p": 0.0}), "vector.parity_p = 0.0: a tail probability"),
         (_sensors(X, Y, Z, vector={"enable": True}), "vector.enable: unknown key"),
+        (
+            _sensors(X, Y, {**Z, "sensor": 15}, vector={"enabled": True}),
+            "vector.can_base_id = 0x1F0 overlaps sensor[2] 'z' (0x1F0): the Vector block",
+        ),
+        (
+            _sensors(X, Y, {**Z, "sensor": 16}, vector={"enabled": True, "can_base_id": 0x400}),
+            "vector.enabled = true: sensor[2] 'z' has sensor = 16: the Vector frame names its "
+            "sensors 0 … 15",
+        ),
+        (_sensors(X, vector={"can_base_id": 0x7F9}), "vector.can_base_id = 2041: must leave room"),
     ],
 )
 def test_bad_sensor_tables_name_the_sensor_the_key_the_value_and_the_reason(doc, message):
