@@ -101,6 +101,7 @@ def test_parity_matrix_and_chi2_are_the_normalized_parity():
     for t in range(50):
         p = V @ accel[t]
         np.testing.assert_allclose(r.parity[t], p, rtol=1e-12, atol=1e-12)
+        assert r.parity_norm[t] == pytest.approx(np.linalg.norm(p), rel=1e-9)
         q = p @ np.linalg.solve(V @ np.diag(sigma[t] ** 2) @ V.T, p)
         assert r.chi2[t] == pytest.approx(q, rel=1e-9)
 
@@ -195,6 +196,8 @@ def test_a_missing_sensor_is_left_out_of_its_epoch():
         assert r.dof[t] == keep.sum() - 3 and (r.used[t] == keep).all()
         assert r.chi2[t] == pytest.approx(q, rel=1e-9)
         assert np.isnan(r.parity[t]).all() == (not keep.all())
+        p = parity_matrix(H[keep]) @ accel[t, keep]  # the subset's own parity vector
+        assert r.parity_norm[t] == pytest.approx(np.linalg.norm(p), rel=1e-9)
 
 
 def test_fewer_than_three_or_coplanar_sensors_give_a_flagged_nan_epoch():
@@ -212,6 +215,9 @@ def test_fewer_than_three_or_coplanar_sensors_give_a_flagged_nan_epoch():
     assert (r.dof[:2] == 0).all() and not r.fault[:2].any() and (r.isolated[:2] == -1).all()
     assert not r.used[:2].any()
     assert np.isfinite(r.vector[2]).all() and r.dof[2] == 1
+    assert np.isnan(r.parity_norm[:2]).all() and r.parity_norm[2] > 0
+    three = combine(np.eye(3), rng.normal(size=(4, 3)), np.ones((4, 3)))
+    np.testing.assert_allclose(three.parity_norm, 0.0, atol=1e-15)  # no redundancy
 
 
 @pytest.mark.parametrize(

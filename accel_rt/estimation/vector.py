@@ -157,6 +157,8 @@ class VectorResult:
     covariance (T, 3, 3): (HᵀWH)⁻¹ over the sensors used;
     parity (T, N−3): p = V·a with V = ``VectorCombiner.parity`` (NaN at epochs with a
     sensor missing);
+    parity_norm (T,): |p| of the sensors used (m/s², the norm of their unweighted
+    least-squares residual, any subset; 0 with 3 used, NaN where not ``observable``);
     chi2 (T,): the normalized parity Σ(a_i − h_iᵀâ)²/σ_i² of the sensors used (NaN with
     dof 0); dof (T,): sensors used − 3 (0 where fewer than 4);
     threshold (T,): χ²(dof) quantile of tail ``parity_p`` (NaN with dof 0);
@@ -170,6 +172,7 @@ class VectorResult:
     vector: np.ndarray
     covariance: np.ndarray
     parity: np.ndarray
+    parity_norm: np.ndarray
     chi2: np.ndarray
     dof: np.ndarray
     threshold: np.ndarray
@@ -231,21 +234,29 @@ class VectorCombiner:
         self._hh = (self.axes[:, :, None] * self.axes[:, None, :]).reshape(self.n_sensors, 9)
         self._full_isolable = _isolable(self.axes, np.ones(self.n_sensors, bool))
         self._full_isolable.flags.writeable = False
-        self._subsets: dict[int, tuple[bool, np.ndarray]] = {
-            (1 << self.n_sensors) - 1: (True, self._full_isolable)
+        #: the residual projector I − H(HᵀH)⁻¹Hᵀ = VᵀV: |V·a| = |a @ _full_projector|
+        self._full_projector = self.parity.T @ self.parity
+        self._subsets: dict[int, tuple[bool, np.ndarray, np.ndarray]] = {
+            (1 << self.n_sensors) - 1: (True, self._full_isolable, self._full_projector)
         }
 
-    def _subset(self, code: int) -> tuple[bool, np.ndarray]:
-        """(observable, isolable per sensor) of the subset of sensors ``code`` (bit i:
-        sensor i present)."""
+    def _subset(self, code: int) -> tuple[bool, np.ndarray, np.ndarray]:
+        """(observable, isolable per sensor, residual projector N×N) of the subset of
+        sensors ``code`` (bit i: sensor i present; absent rows and columns of the projector
+        zero)."""
         got = self._subsets.get(code)
         if got is None:
-            present = (code >> np.arange(self.n_sensors)) & 1 == 1
+            N = self.n_sensors
+            present = (code >> np.arange(N)) & 1 == 1
             h = self.axes[present]
             s = np.linalg.svd(h, compute_uv=False) if h.shape[0] >= 3 else np.zeros(3)
             observable = bool(s.size == 3 and s[2] > 0 and s[0] / s[2] <= self.max_condition)
-            iso = _isolable(self.axes, present) if observable else np.zeros(self.n_sensors, bool)
-            got = self._subsets[code] = (observable, iso)
+            iso = _isolable(self.axes, present) if observable else np.zeros(N, bool)
+            proj = np.zeros((N, N))
+            if observable:
+                idx = np.flatnonzero(present)
+                proj[np.ix_(idx, idx)] = np.eye(idx.size) - h @ np.linalg.solve(h.T @ h, h.T)
+            got = self._subsets[code] = (observable, iso, proj)
         return got
 
     def __call__(self, accel, sigma, valid=None, exclude_isolated: bool = False) -> VectorResult:
@@ -272,14 +283,17 @@ class VectorCombiner:
             observable = np.ones(T, bool)
             isolable = np.broadcast_to(self._full_isolable, (T, N))
             use = used
+            project = self._full_projector
         else:  # per subset of sensors present: observable, isolable (a handful per block)
             uniq, inv = np.unique(used @ self._bits, return_inverse=True)
             obs_u = np.empty(uniq.size, bool)
             iso_u = np.empty((uniq.size, N), bool)
+            proj_u = np.empty((uniq.size, N, N))
             for k, c in enumerate(uniq.tolist()):
-                obs_u[k], iso_u[k] = self._subset(c)
+                obs_u[k], iso_u[k], proj_u[k] = self._subset(c)
             observable, isolable = obs_u[inv], iso_u[inv]
             use = used & observable[:, None]
+            project = proj_u[inv]
         sw = np.where(use, s, math.inf)
         w = 1.0 / (sw * sw)  # W = 1/σ², 0 for a sensor left out
         az = np.where(use, a, 0.0)
@@ -306,15 +320,23 @@ class VectorCombiner:
         best = np.argmax(stat, axis=1)  # ≥ 0 where used, 0 where not
         isolated = np.where(fault & isolable[np.arange(T), best], best, -1)
         stat[~use] = math.nan
+        # |p| of the sensors used: the norm of their unweighted least-squares residual
+        if project.ndim == 2:
+            ols = az @ project
+        else:
+            ols = np.matmul(az[:, None, :], project)[:, 0, :]
+        parity_norm = np.sqrt(np.einsum("tn,tn->t", ols, ols))
         if not observable.all():
             vec[~observable] = math.nan
             cov[~observable] = math.nan
+            parity_norm[~observable] = math.nan
         parity = a @ self.parity.T
         parity[~full] = math.nan
         result = VectorResult(
             vector=vec,
             covariance=cov,
             parity=parity,
+            parity_norm=parity_norm,
             chi2=chi2,
             dof=dof,
             threshold=threshold,
