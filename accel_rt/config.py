@@ -194,6 +194,7 @@ class SensorTable:
     name: str
     sensor: int
     can_base_id: int | None = None
+    #: as written (the resolved :attr:`SensorConfig.axis` is normalised)
     axis: tuple[float, float, float] | None = None
     overrides: tuple[tuple[str, tuple[tuple[str, object], ...]], ...] = ()
 
@@ -558,7 +559,12 @@ def _validate(cfg: Config) -> Config:
             f"instrument.frequency_hz = {i.frequency_hz!r}: ω·δ0 = {w:.3g} ≥ π, the swing is "
             "above the Nyquist frequency of the sampling"
         )
-    period = 2 * math.pi / (i.omega * i.delta0)
+    if w == 0:  # a subnormal frequency_hz: ω·δ0 underflows (found by the sensor fuzzer)
+        raise ConfigError(
+            f"instrument.frequency_hz = {i.frequency_hz!r}: ω·δ0 underflows to 0, no swing "
+            "the sampling can resolve"
+        )
+    period = 2 * math.pi / w
     if e.compensation == "refined" and period > MAX_REFINED_PERIOD:
         # its bias map follows the estimator over one full swing period, sample by sample
         raise ConfigError(
@@ -770,7 +776,8 @@ def _sensor_table(t: dict, index: int, name: str, source: str) -> SensorTable:
         can_base_id = _coerce("", "can_base_id", can_base_id, 0)
     axis = t.get("axis")
     if axis is not None:
-        axis = _unit_axis(axis)
+        _unit_axis(axis)  # checked here; kept as written (normalising twice is not exact)
+        axis = _coerce("", "axis", axis, ())
     overrides = []
     for section in SENSOR_SECTIONS:
         if section in t:
@@ -782,8 +789,9 @@ def _sensor_table(t: dict, index: int, name: str, source: str) -> SensorTable:
 
 
 def _unit_axis(value) -> tuple[float, float, float]:
-    """``axis = [x, y, z]`` normalised; ConfigError for anything else."""
-    v = _coerce("", "axis", value, ())
+    """``axis = [x, y, z]`` (a list or tuple of numbers) normalised; ConfigError for
+    anything else."""
+    v = _coerce("", "axis", list(value) if isinstance(value, tuple) else value, ())
     if len(v) != 3:
         raise ConfigError(
             f"axis = {_short(value)}: must be 3 numbers [x, y, z] (the input axis in the "
@@ -821,7 +829,7 @@ def _resolve_sensor(cfg: Config, t: SensorTable, label: str) -> SensorConfig:
         source=cfg.source,
         name=t.name,
         sensor=t.sensor,
-        axis=t.axis,
+        axis=None if t.axis is None else _unit_axis(t.axis),
     )
     try:
         return _validate(out)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from accel_rt.config import DEFAULT, ConfigError, SensorConfig, from_dict, load_config
 
@@ -48,6 +50,7 @@ def test_toml_round_trip(tmp_path):
         ({"estimator": {"mismatch_p": 0.0}}, "estimator.mismatch_p = 0.0: a tail probability"),
         ({"estimator": {"mismatch_p": 0.7}}, "estimator.mismatch_p = 0.7: a tail probability"),
         ({"estimator": {"inflate_sigma": 1}}, "estimator.inflate_sigma = 1"),
+        ({"instrument": {"frequency_hz": 5e-324}}, "frequency_hz = 5e-324: ω·δ0 underflows"),
     ],
 )
 def test_bad_values_name_the_key_the_value_and_the_reason(doc, message):
@@ -343,3 +346,79 @@ def test_a_sensor_config_written_out_is_the_single_sensor_config_of_that_sensor(
         z.protocol,
     )
     assert alone.protocol.can_layout() == z.protocol.can_layout()
+
+
+_ANY = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-(2**70), max_value=2**70),
+    st.sampled_from([0, 1, 3, 15, 16, 254, 255, 0x100, 0x7F0, 0x7F1, 2000]),
+    st.booleans(),
+    st.sampled_from(["x", "y", "a b", "", "s0", "é", "x" * 40, "damped"]),
+    st.lists(st.one_of(st.floats(), st.integers(-5, 5), st.booleans()), max_size=4),
+    st.dictionaries(st.sampled_from(["xi", "window", "sigma_white", "nope"]), st.floats()),
+)
+_SMALL = st.one_of(st.floats(-2, 2), st.integers(-2, 2))
+
+
+def _mostly(valid):
+    """``valid``, or anything in the examples drawn with junk (one draw per example)."""
+    return st.shared(st.booleans(), key="junk").flatmap(lambda junk: _ANY if junk else valid)
+
+
+#: a [[sensor]] table: mostly plausible values, sometimes anything
+_TABLE = st.fixed_dictionaries(
+    {"name": _mostly(st.sampled_from(["x", "y", "z", "w", "s0", "s1", "s2", "s3", "s4", "q"]))},
+    optional={
+        "sensor": _mostly(st.integers(0, 20)),
+        "can_base_id": _mostly(st.sampled_from([0x100, 0x108, 0x140, 0x200, 0x1F0, 0x7F0])),
+        "axis": _mostly(st.lists(_SMALL, min_size=3, max_size=3)),
+        "instrument": _mostly(
+            st.dictionaries(
+                st.sampled_from(["xi", "frequency_hz", "omega", "device_serial"]),
+                st.one_of(st.floats(0, 60), st.integers(0, 100)),
+                max_size=2,
+            )
+        ),
+        "noise": st.dictionaries(
+            st.sampled_from(["sigma_white", "sigma_ar1", "autocovariance"]),
+            st.one_of(st.floats(0, 1e-5), st.lists(st.floats(0, 1e-12), max_size=3)),
+            max_size=2,
+        ),
+        "estimator": st.dictionaries(
+            st.sampled_from(["window", "hop", "basis"]),
+            st.one_of(st.integers(1, 80), st.sampled_from(["damped", "linear", "x"])),
+            max_size=2,
+        ),
+    },
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    tables=st.lists(_TABLE, max_size=5),
+    vector=st.fixed_dictionaries(
+        {},
+        optional={
+            "enabled": _mostly(st.booleans()),
+            "parity_p": _mostly(st.floats(0, 0.6)),
+            "can_base_id": _mostly(st.sampled_from([0x1F0, 0x400])),
+        },
+    ),
+)
+def test_fuzz_sensor_tables_give_a_config_or_one_sentence(tables, vector):
+    doc = {"sensor": tables, "vector": vector, "estimator": {"window": 64}}
+    try:
+        cfg = from_dict(doc, "fuzz")
+    except ConfigError as exc:
+        msg = str(exc)
+        assert msg and "\n" not in msg and len(msg) < 400, msg
+        return
+    sensors = cfg.sensors
+    assert len({s.name for s in sensors}) == len({s.sensor for s in sensors}) == len(sensors)
+    bases = sorted(s.can_base_id for s in sensors)
+    assert all(b - a >= 0x10 for a, b in zip(bases, bases[1:], strict=False))
+    assert all(s.axis is None or math.isclose(math.hypot(*s.axis), 1.0) for s in sensors)
+    again = from_dict(tomllib.loads(cfg.to_toml()), "fuzz")
+    assert again.sensor_tables == cfg.sensor_tables and again.vector == cfg.vector
+    if cfg.vector.enabled:
+        assert cfg.vector_combiner().n_sensors == len(sensors)
