@@ -32,14 +32,16 @@ sensor. A sensor is *not* isolable when its parity column is parallel to another
 on either moves p the same way: ties, whatever σ) or zero (no redundancy for it: its fault
 is invisible). With N = 4 the parity space is one-dimensional, every column is parallel to
 every other, and a fault is detected but never isolated — the classic count: 4 single-axis
-sensors detect one failure of a 3-vector, 5 isolate it (every leave-one-out triad of 4
-fits exactly). ``isolated`` is then −1; :func:`isolability` says so per geometry.
+sensors detect one failure of a 3-vector, 5 in general position isolate it (every
+leave-one-out triad of 4 fits exactly). ``isolated`` is then −1; :func:`isolability`
+says so per geometry.
 
 A sensor missing at an epoch (its acceleration or σ NaN, or ``valid`` False) is left out
 of that epoch: the vector, its covariance and χ² (dof = present − 3) come from the rest;
 with fewer than 3 present, or the present axes ill-conditioned (coplanar), the epoch's
 vector is NaN and ``observable`` False. The parity vector p = V·a uses the full set's V,
-so it is NaN at epochs with a sensor missing (χ², ``fault`` and ``isolated`` are not).
+so it is NaN at epochs with a sensor missing (χ², ``fault`` and ``isolated`` are not;
+``parity_norm``, |p| of the sensors present, is given at every observable epoch).
 
 The errors are assumed independent between sensors; a common disturbance seen by all (a
 shared vibration, a frame misalignment) is not in this covariance.
