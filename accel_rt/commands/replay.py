@@ -116,6 +116,15 @@ def add_arguments(p):
         "(pip install 'accel-rt[cluster]'; see docs/FLEET.md)",
     )
     out.add_argument(
+        "--split",
+        default="auto",
+        metavar="auto|off|N",
+        help="cut a long serial capture in time, its pieces replayed in parallel and "
+        "stitched (the same bytes): auto when there are more workers (--cluster, "
+        "--jobs) than recordings and the capture holds at least 8 MB of records; N "
+        "pieces for every capture; off (see docs/FLEET.md)",
+    )
+    out.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -361,6 +370,9 @@ def _failed_status(err, nothing: bool) -> int:
 def run(args) -> int:
     check_estimator_options(args)
     check_number("--jobs", args.jobs, lo=1, hi=256)
+    from ..replay.split import parse_split
+
+    args.split = parse_split(args.split)
     if args.dbc:
         dbc_file(args.dbc)
     paths = expand_inputs(args.inputs)
@@ -491,7 +503,21 @@ def _replay(args, paths, opt, writer, progress, dash, cluster, fleet, fleet_dir)
                 client,
                 writer=writer.absolute(),
                 progress=progress,
+                split="off" if here else args.split,
+                log=lambda m: print(m, file=sys.stderr),
             )
+    elif args.split != "off" and not here and not opt.exact:
+        from ..replay.split import replay_files_split
+
+        results = replay_files_split(
+            paths,
+            opt,
+            jobs=max(1, args.jobs),
+            split=args.split,
+            writer=writer,
+            progress=progress,
+            log=lambda m: print(m, file=sys.stderr),
+        )
     else:
         results = replay_files(
             paths,

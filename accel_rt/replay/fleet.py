@@ -8,8 +8,8 @@
                                    sensor and recording, and one summary row per recording
     fleet_row(res, recording)      that row (frames, samples, gaps, …, Allan deviation)
     write_fleet_summary(rows, d)   fleet_summary.csv and fleet_summary.json
-    replay_split(path, opt, client, pieces=N)   one long recording cut at restarts of
-                                   the window, the pieces replayed in parallel, stitched
+    cluster_runner(client)         the runner of ``accel_rt.replay.split.replay_split``:
+                                   one long capture cut in time, its pieces as tasks
 
 A recording (a rotated set counts as one, :func:`accel_rt.replay.expand_inputs`) is one
 task; the worker opens it itself (``replay_file`` → ``open_replay_input``), so inputs,
@@ -43,6 +43,9 @@ __all__ = [
     "cluster_spec",
     "open_cluster",
     "replay_task",
+    "piece_task",
+    "cluster_runner",
+    "worker_count",
     "replay_on_cluster",
     "TaskFailed",
     "FleetOutputs",
@@ -265,14 +268,9 @@ class TaskFailed(str):
     retries): not a verdict on the input."""
 
 
-def replay_task(
-    path: str, opt: ReplayOptions, writer=None, memory_budget=None, blas: int | None = None
-):
-    """One recording on a worker: ``(path, result, writer's return or error, nothing)``
-    as :func:`accel_rt.replay.replay_files` gives it. The outputs are written here; the
-    result sent back keeps the summary only (columns and frames dropped) when a writer
-    wrote them. ``memory_budget`` (MB) is the client's ``--memory-budget``, ``blas`` its
-    BLAS thread count (:func:`blas_threads`)."""
+@contextlib.contextmanager
+def _task_env(memory_budget, blas):
+    """A task's environment: the client's ``--memory-budget`` (MB) and BLAS threads."""
     saved = os.environ.get(_MEMORY_ENV)
     if memory_budget is not None:
         os.environ[_MEMORY_ENV] = str(memory_budget)
@@ -283,23 +281,79 @@ def replay_task(
         limits = threadpool_limits(blas, user_api="blas")
     try:
         with limits:
-            try:
-                res = replay_file(path, opt)
-                # an output that cannot be written is this recording's sentence: the
-                # other recordings go on
-                extra = writer(res) if writer is not None else None
-            except (ValueError, OSError) as exc:  # ReplayInputError, NothingUsable, config
-                return path, None, str(exc), isinstance(exc, NothingUsable)
+            yield
     finally:
         if memory_budget is not None:
             if saved is None:
                 os.environ.pop(_MEMORY_ENV, None)
             else:
                 os.environ[_MEMORY_ENV] = saved
+
+
+def replay_task(
+    path: str, opt: ReplayOptions, writer=None, memory_budget=None, blas: int | None = None
+):
+    """One recording on a worker: ``(path, result, writer's return or error, nothing)``
+    as :func:`accel_rt.replay.replay_files` gives it. The outputs are written here; the
+    result sent back keeps the summary only (columns and frames dropped) when a writer
+    wrote them. ``memory_budget`` (MB) is the client's ``--memory-budget``, ``blas`` its
+    BLAS thread count (:func:`blas_threads`)."""
+    with _task_env(memory_budget, blas):
+        try:
+            res = replay_file(path, opt)
+            # an output that cannot be written is this recording's sentence: the
+            # other recordings go on
+            extra = writer(res) if writer is not None else None
+        except (ValueError, OSError) as exc:  # ReplayInputError, NothingUsable, config
+            return path, None, str(exc), isinstance(exc, NothingUsable)
     if writer is not None:
         res.columns = {}
         res.outputs = []
     return path, res, extra, False
+
+
+def piece_task(spec, opt: ReplayOptions, memory_budget=None, blas: int | None = None) -> dict:
+    """One piece of a capture cut in time (``accel_rt.replay.split.replay_piece``) on a
+    worker, with the client's memory budget and BLAS threads."""
+    from .split import replay_piece
+
+    with _task_env(memory_budget, blas):
+        return replay_piece(spec, opt)
+
+
+def cluster_runner(client, retries: int = RETRIES):
+    """``accel_rt.replay.split.replay_split``'s ``run`` on a Dask cluster: one task per
+    piece, the results in order (a worker that dies: the scheduler re-runs its piece)."""
+    budget = os.environ.get(_MEMORY_ENV)
+    blas = blas_threads()
+
+    def run(specs, opt):
+        futs = [
+            client.submit(
+                piece_task,
+                s,
+                opt,
+                budget,
+                blas,
+                key=f"accel-rt-piece-{s.number}-{os.urandom(4).hex()}",
+                retries=retries,
+                pure=False,
+            )
+            for s in specs
+        ]
+        try:
+            return client.gather(futs)
+        finally:
+            for f in futs:
+                f.release()
+
+    return run
+
+
+def worker_count(client) -> int:
+    """Threads over the cluster's workers (one task each at a time)."""
+    info = client.scheduler_info().get("workers", {})
+    return sum(int(w.get("nthreads", 1)) for w in info.values()) or len(info)
 
 
 def _size(path: str) -> int:
@@ -317,21 +371,41 @@ def replay_on_cluster(
     writer=None,
     progress: bool | None = None,
     retries: int = RETRIES,
+    split="auto",
+    log=None,
 ) -> list:
     """Replay each recording as one task on ``client``'s cluster; the list
     :func:`accel_rt.replay.replay_files` returns, in the order given. Paths must be
     absolute (or valid in every worker's working directory). Larger recordings are
     scheduled first (the fleet ends sooner). A task the cluster loses gives a
     :class:`TaskFailed` error for that recording; the others complete. ``progress``: a
-    bar over the recordings (None: on a TTY)."""
+    bar over the recordings (None: on a TTY). ``split`` (``accel_rt.replay.split.
+    parse_split``): ``auto`` cuts a long capture in pieces replayed in parallel when the
+    cluster has more workers than recordings, N cuts every capture in N, ``off`` never
+    (docs/FLEET.md "One long recording")."""
     from distributed import as_completed
+
+    from .split import may_split, replay_split_result, split_pieces
 
     opt = opt or ReplayOptions()
     paths = [str(p) for p in paths]
     budget = os.environ.get(_MEMORY_ENV)
     blas = blas_threads()
     futures = {}
+    out: list = [None] * len(paths)
+    pieces, min_bytes = split_pieces(split, worker_count(client), len(paths))
+    if pieces >= 2:
+        run = cluster_runner(client, retries)
+        for i, p in enumerate(paths):
+            if not may_split(p):
+                continue
+            try:
+                out[i] = replay_split_result(p, opt, run, pieces, min_bytes, writer, log)
+            except Exception as exc:  # noqa: BLE001 - a piece the cluster lost
+                out[i] = (p, None, _task_failed(p, exc), False)
     for i, p in enumerate(paths):
+        if out[i] is not None:
+            continue
         fut = client.submit(
             replay_task,
             p,
@@ -345,8 +419,7 @@ def replay_on_cluster(
             priority=_size(p),  # the largest first: the last task to start is short
         )
         futures[fut] = i
-    out: list = [None] * len(paths)
-    bar = _bar(len(paths), progress)
+    bar = _bar(len(futures), progress)
     samples = 0
     try:
         for fut in as_completed(list(futures)):
@@ -354,15 +427,7 @@ def replay_on_cluster(
             try:
                 out[i] = fut.result()
             except Exception as exc:  # noqa: BLE001 - KilledWorker, a bug: that recording
-                out[i] = (
-                    paths[i],
-                    None,
-                    TaskFailed(
-                        f"{Path(paths[i]).name}: the cluster could not replay it "
-                        f"({type(exc).__name__}: {_short(exc)})"
-                    ),
-                    False,
-                )
+                out[i] = (paths[i], None, _task_failed(paths[i], exc), False)
             if bar is not None:
                 res = out[i][1]
                 if res is not None:
@@ -375,6 +440,13 @@ def replay_on_cluster(
         for fut in futures:
             fut.release()
     return out
+
+
+def _task_failed(path: str, exc: BaseException) -> TaskFailed:
+    return TaskFailed(
+        f"{Path(path).name}: the cluster could not replay it "
+        f"({type(exc).__name__}: {_short(exc)})"
+    )
 
 
 def _bar(total: int, show: bool | None):

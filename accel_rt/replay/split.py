@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 import mmap
-import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -59,6 +58,12 @@ __all__ = [
     "replay_piece",
     "replay_split",
     "SPLIT_MIN_BYTES",
+    "parse_split",
+    "split_pieces",
+    "replay_files_split",
+    "replay_split_result",
+    "run_local",
+    "pool_runner",
 ]
 
 #: ``--split auto`` cuts a capture of at least this many record bytes (~2 M samples)
@@ -719,5 +724,80 @@ def pool_runner(executor):
     return run
 
 
-def _env_pieces() -> int:
-    return os.cpu_count() or 1
+# -- when to cut -------------------------------------------------------------------------
+
+
+def parse_split(text) -> int | str:
+    """``--split``: ``auto`` (cut long captures when there are more workers than
+    recordings), ``off`` (never), or N ≥ 2 pieces for every capture that can be cut."""
+    t = str(text).strip().lower()
+    if t in ("auto", "off"):
+        return t
+    try:
+        n = int(t)
+    except ValueError:
+        n = -1
+    if n == 1 or n == 0:
+        return "off"
+    if not 2 <= n <= 4096:
+        raise ValueError(f"--split {text}: give auto, off or a number of pieces 2 … 4096")
+    return n
+
+
+def split_pieces(split, workers: int, recordings: int) -> tuple[int, int]:
+    """(pieces per capture, least record bytes to cut one) for ``split`` with
+    ``workers`` workers and ``recordings`` recordings; pieces < 2: no cutting."""
+    if split == "off" or split is None:
+        return 0, 0
+    if split == "auto":
+        if workers <= recordings:
+            return 0, 0
+        return max(1, workers // max(1, recordings)), SPLIT_MIN_BYTES
+    return int(split), 0
+
+
+def may_split(path) -> bool:
+    """Cheap: a serial capture by its name (the planner decides the rest)."""
+    return str(path).lower().endswith(".artcap")
+
+
+def replay_split_result(path: str, opt, run, pieces: int, min_bytes: int, writer=None, log=None):
+    """``replay_files``' tuple for one capture replayed cut (None when it is not cut):
+    the outputs written here by ``writer`` from the stitched result."""
+    try:
+        res, info = replay_split(path, opt, run, pieces, min_bytes=min_bytes, log=log)
+        if res is None:
+            return None
+        extra = writer(res) if writer is not None else None
+    except (ValueError, OSError) as exc:
+        return str(path), None, str(exc), isinstance(exc, _e.NothingUsable)
+    if writer is not None:
+        res.columns = {}
+        res.outputs = []
+    res.split = info
+    return str(path), res, extra, False
+
+
+def replay_files_split(paths, opt, *, jobs: int, split, writer=None, progress=None, log=None):
+    """``replay_files`` with the long captures cut (``split``: ``parse_split``'s) over a
+    local process pool of ``jobs`` workers; the other recordings as ``replay_files``
+    replays them."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    paths = [str(p) for p in paths]
+    pieces, min_bytes = split_pieces(split, jobs, len(paths))
+    out: list = [None] * len(paths)
+    if pieces >= 2 and jobs >= 2:
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            run = pool_runner(ex)
+            for i, p in enumerate(paths):
+                if may_split(p):
+                    out[i] = replay_split_result(p, opt, run, pieces, min_bytes, writer, log)
+    rest = [i for i, r in enumerate(out) if r is None]
+    if rest:
+        done = _e.replay_files(
+            [paths[i] for i in rest], opt, jobs=jobs, writer=writer, progress=progress
+        )
+        for i, r in zip(rest, done, strict=True):
+            out[i] = r
+    return out
