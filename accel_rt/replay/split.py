@@ -167,6 +167,13 @@ def _first_info(data, pc, n: int):
     return None
 
 
+def _back(K: int, hop: int) -> int:
+    """Warm-up before the aligned position beyond the window: the duplicate window (the
+    live ring's capacity, ``Pipeline.dup_window``) less K, so that the recent gaps a late
+    block is judged against are seen by the piece too."""
+    return max(2 * K, K + 4096, 2 * K + hop) - K
+
+
 def plan_split(path, opt, pieces: int, *, min_bytes: int = 0):
     """``(SplitPlan, "")`` cutting the capture ``path`` into at most ``pieces`` pieces,
     or ``(None, why)``: not a single serial capture (python-can logs are read from their
@@ -199,6 +206,7 @@ def plan_split(path, opt, pieces: int, *, min_bytes: int = 0):
     est = _e._estimator(cfg)
     K = est.window
     L = alignment(est, hop)
+    back = _back(K, hop)
     with open(path, "rb") as f:
         data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
     try:
@@ -234,7 +242,7 @@ def plan_split(path, opt, pieces: int, *, min_bytes: int = 0):
                 continue
             A = max(L, int(round(p / L)) * L)
             own = rec_at(A + K + 1, last_own + 1, n) + 1
-            first = max(0, rec_at(A, 0, own) - _WARM_RECORDS)
+            first = max(0, rec_at(A - back, 0, own) - _WARM_RECORDS)
             if own >= n - 1 or own <= last_own + 1 or first <= 0:
                 continue
             cuts.append((first, own))
@@ -299,6 +307,50 @@ def _spec(path, base, number, first, own, end, seed, L) -> PieceSpec:
         ev,
         ctx,
     )
+
+
+def _replan(plan: SplitPlan, spec: PieceSpec, anchor: int) -> PieceSpec:
+    """``spec`` seeded by ``anchor`` (the first sample index after the latest restart the
+    pieces before it saw), its warm-up moved to the multiple of L before its owned
+    records on that grid — or to before the restart when it is closer than K."""
+    base = plan.base
+    pc = _Piece()
+    pc.scan = _Records(base["offs"], base["lens"])
+    pc.lens = base["lens"]
+    half = 1 << 31
+    with open(plan.path, "rb") as f:
+        data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    try:
+        probe = _Probe(data, pc)
+
+        def after(r: int, target: int) -> bool:
+            v = probe.index(r)
+            if v is None:
+                return False
+            p = (v - anchor) & _U32
+            return target <= p < half
+
+        def rec_at(target: int, lo: int, hi: int) -> int:
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if after(mid, target):
+                    hi = mid
+                else:
+                    lo = mid + 1
+            return lo
+
+        v = probe.index(spec.own)
+        if v is None:
+            return spec
+        p_own = (v - anchor) & _U32
+        A = (p_own - plan.K - 1) // plan.L * plan.L if p_own < half else -1
+        A = max(A, 0) - _back(plan.K, 1)
+        first = max(0, rec_at(max(A, 0), 0, spec.own) - _WARM_RECORDS)
+    finally:
+        data.close()
+    if first >= spec.own:
+        first = max(0, spec.own - _WARM_RECORDS)
+    return _spec(plan.path, base, spec.number, first, spec.own, spec.end, anchor, plan.L)
 
 
 # -- one piece ---------------------------------------------------------------------------
@@ -672,7 +724,9 @@ def replay_split(path, opt, run, pieces: int, *, min_bytes: int = 0, log=None):
     or a plain loop). Returns ``(ReplayResult, info)`` — the stitched result, the same as
     ``replay_file(path, opt)``'s but for ``elapsed_s``/``samples_per_s`` — or ``(None,
     why)`` when the capture is not cut (``plan_split``'s reason): replay it whole.
-    ``info``: {"pieces": n, "reruns": cuts re-run}."""
+    ``info``: {"pieces": n, "planned": n planned, "reseeded": pieces re-run with the
+    restart the pieces before them saw, "merged": cuts that did not hold (re-run as one
+    piece with the piece before)}."""
     opt = opt or _e.ReplayOptions()
     t0 = time.perf_counter()
     plan, why = plan_split(path, opt, pieces, min_bytes=min_bytes)
@@ -681,6 +735,21 @@ def replay_split(path, opt, run, pieces: int, *, min_bytes: int = 0, log=None):
     specs = list(plan.specs)
     parts = list(run(specs, opt))
     reruns = 0
+    # a restart the guess did not know of: the pieces after it seeded by the first sample
+    # after the latest restart the pieces before them saw, re-run together
+    anchor = parts[0]["anchors"][-1] if parts[0]["anchors"] else plan.guess
+    again = []
+    for i in range(1, len(parts)):
+        # (a piece that joins the one before may still be wrong with it: same guess)
+        if specs[i].seed != anchor:
+            specs[i] = _replan(plan, specs[i], anchor)
+            again.append(i)
+        if parts[i]["anchors"]:
+            anchor = parts[i]["anchors"][-1]
+    if again:
+        for i, r in zip(again, run([specs[i] for i in again], opt), strict=True):
+            parts[i] = r
+        reruns += len(again)
     i = 1
     while i < len(parts):
         if _joins(parts[i - 1], parts[i]):
@@ -699,15 +768,20 @@ def replay_split(path, opt, run, pieces: int, *, min_bytes: int = 0, log=None):
         )
         specs[i - 1 : i + 1] = [merged]
         parts[i - 1 : i + 1] = list(run([merged], opt))
-        reruns += 1
         i = max(1, i - 1)
+    merged_cuts = len(plan.specs) - len(specs)
     elapsed = time.perf_counter() - t0
     res = stitch(plan, parts, opt, elapsed)
     if res is None:
         return None, "nothing usable"
-    if log is not None and reruns:
-        log(f"note: {Path(path).name}: {reruns} cut(s) re-run as one piece")
-    return res, {"pieces": len(specs), "reruns": reruns, "planned": len(plan.specs)}
+    if log is not None and merged_cuts:
+        log(f"note: {Path(path).name}: {merged_cuts} cut(s) did not hold; re-run as one piece")
+    return res, {
+        "pieces": len(specs),
+        "planned": len(plan.specs),
+        "reseeded": reruns,
+        "merged": merged_cuts,
+    }
 
 
 def run_local(specs, opt):
