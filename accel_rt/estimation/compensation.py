@@ -105,6 +105,12 @@ class OddPolynomial:
         return out
 
 
+def fixed_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b (a: (..., n, k), b: (k, m)) summed over k in einsum's own loops, one fixed
+    order on one thread: the floats do not depend on the BLAS library's thread count."""
+    return np.einsum("...ik,kj->...ij", a, b, optimize=False)
+
+
 def paper_compensation(d_h, t, omega, xi, delta_omega, include_xi=True) -> OddPolynomial:
     """Eq. (17): h_i = (A³/192) sin 3θ_i − (A³/16) ω t_i cos θ_i − A ξ ω t_i sin θ_i
     + A Δω t_i cos θ_i, θ_i = ω t_i + φ̂; Δα_H = Σ d_H,i h_i, Â, φ̂ from the linear fit.
@@ -178,7 +184,10 @@ class RefinedCompensation(OddPolynomial):
         self.training_swings = swings
         self.scale = float(max_amplitude)
         windows = sliding_window_view(swings, K, axis=1)  # (L, shifts+1, K)
-        z = windows @ weights.T  # (L, shifts+1, 3): true α_H = 0, so α̂_H is the bias
+        # (L, shifts+1, 3): true α_H = 0, so α̂_H is the bias; summed in einsum's fixed
+        # order, not BLAS's (whose blocking follows its thread count: the map's last bits
+        # would depend on OPENBLAS_NUM_THREADS)
+        z = fixed_matmul(windows, weights.T)
         bias = z[..., 0].ravel()
         scale = float(max_amplitude)
         u = z[..., 1].ravel() / scale
@@ -257,7 +266,8 @@ class MaskedCompensation:
             rows = np.arange(a, b)
             return windows[rows // windows.shape[1], rows % windows.shape[1]]  # (b−a, K)
 
-        Z = np.concatenate([flat(a, b) @ D.T for a, b in pieces])  # (n, p) full-window states
+        # (n, p) full-window states; products in a fixed order (``fixed_matmul``)
+        Z = np.concatenate([fixed_matmul(flat(a, b), D.T) for a, b in pieces])
         cache = {}
 
         def residual_precision(a, b):
@@ -265,7 +275,7 @@ class MaskedCompensation:
             if (a, b) in cache:
                 return cache[a, b]
             S = flat(a, b)
-            Ps = solve(np.ascontiguousarray(S.T)).T - Z[a:b] @ RiH.T
+            Ps = solve(np.ascontiguousarray(S.T)).T - fixed_matmul(Z[a:b], RiH.T)
             if len(pieces) == 1:
                 cache[a, b] = Ps
             return Ps
@@ -277,7 +287,7 @@ class MaskedCompensation:
             # k ≤ 30 terms, K right-hand sides: the pseudo-inverse of the small design once
             # (LAPACK's lstsq would work on the whole (n, K) right-hand side)
             pinv = np.linalg.pinv(basis.T)  # (k, n)
-            coef = sum(pinv[:, a:b] @ residual_precision(a, b) for a, b in pieces)  # (k, K)
+            coef = sum(fixed_matmul(pinv[:, a:b], residual_precision(a, b)) for a, b in pieces)
             peak = misfit = 0.0
             for a, b in pieces:
                 Ps = residual_precision(a, b)
