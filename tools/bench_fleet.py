@@ -3,6 +3,7 @@ processes, in one run (and the plain single-process replay for reference).
 
     python tools/bench_fleet.py [--recordings 8] [--samples 50000] [--format blf]
                                 [--dir /tmp/accel-rt-bench-fleet] [--rounds 3]
+                                [--long 2100000] [--skip-many]
 
 Generates (once, cached in --dir) one recording of --samples samples of the emulator's
 physics (default instrument: 1 kHz; ``blf``: one sample per classic-CAN message, as a
@@ -14,6 +15,12 @@ of the compiled kernels (a warm-up task per worker) are timed apart, not in the 
 Both clusters stay open and their rounds alternate (--rounds), the median ratio of the
 rounds is the figure: this machine is shared and its load drifts within minutes (the load
 average is printed before and after).
+
+``--long N`` (0: skip) then replays ONE serial capture of N samples (256 per frame) whole
+on the 1-worker cluster and cut in two (``--split 2``, ``accel_rt.replay.split``) on the
+2-worker one, rounds alternating likewise; the default N = 2 100 000 is just over two
+multiples of L = lcm(C, ⌊K/2⌋, hop) = 1 024 000 samples of the default instrument (the
+cuts' grid), so the two pieces are of about equal length.
 """
 
 from __future__ import annotations
@@ -86,17 +93,45 @@ def main() -> None:
     ap.add_argument("--format", default="blf", choices=("blf", "artcap", "asc"))
     ap.add_argument("--dir", default="/tmp/accel-rt-bench-fleet")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--long", type=int, default=2_100_000, help="samples of the long capture")
+    ap.add_argument("--skip-many", action="store_true", help="only the long capture")
     args = ap.parse_args()
     d = Path(args.dir)
+    out = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
+    try:
+        with contextlib.ExitStack() as stack:
+            clients = {}
+            small = str(generate(d / "warm", 3000, "artcap", 1)[0])
+            _warm(small, None)
+            for n in (1, 2):  # both clusters open; their rounds alternate (the load drifts)
+                t0 = time.perf_counter()
+                c = clients[n] = stack.enter_context(open_cluster(cluster_spec(f"local:{n}")))
+                up = time.perf_counter() - t0
+                t1 = time.perf_counter()
+                c.gather(
+                    [
+                        c.submit(_warm, small, blas_threads(), pure=False, workers=[w])
+                        for w in c.scheduler_info()["workers"]
+                    ]
+                )
+                print(
+                    f"cluster of {n}: started in {up:.1f} s, workers warmed up in "
+                    f"{time.perf_counter() - t1:.1f} s"
+                )
+            if not args.skip_many:
+                _many(args, d, out, clients)
+            if args.long:
+                _long(args, d, out, clients)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def _many(args, d: Path, out: Path, clients) -> None:
     paths = [str(p) for p in generate(d, args.samples, args.format, args.recordings)]
-    small = str(generate(d / "warm", 3000, args.format, 1)[0])
     total = args.samples * len(paths)
     print(f"{len(paths)} recordings × {args.samples} samples ({args.format}); {_load()}")
-    out = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
     opt = ReplayOptions()
     names = {p: Path(p).name for p in paths}
-
-    _warm(small, None)
     t = time.perf_counter()
     res = replay_files(paths, opt, jobs=1, writer=FleetOutputs(out / "plain", names))
     plain = time.perf_counter() - t
@@ -105,36 +140,19 @@ def main() -> None:
         f"plain, one process : {plain:6.2f} s  {len(paths) / plain:6.2f} recordings/s  "
         f"{total / plain / 1e6:6.3f} M samples/s"
     )
-    with contextlib.ExitStack() as stack:
-        clients = {}
-        for n in (1, 2):  # both clusters open; their rounds alternate (the load drifts)
-            t0 = time.perf_counter()
-            c = clients[n] = stack.enter_context(open_cluster(cluster_spec(f"local:{n}")))
-            up = time.perf_counter() - t0
-            t1 = time.perf_counter()
-            c.gather(
-                [
-                    c.submit(_warm, small, blas_threads(), pure=False, workers=[w])
-                    for w in c.scheduler_info()["workers"]
-                ]
+    ratios = []
+    for r in range(args.rounds):
+        walls = {n: _run(clients[n], paths, opt, out / f"w{n}", names) for n in (1, 2)}
+        ratios.append(walls[1] / walls[2])
+        print(
+            f"round {r + 1}: "
+            + "   ".join(
+                f"{n} worker{'s' if n > 1 else ' '} {w:6.2f} s "
+                f"({len(paths) / w:5.2f} recordings/s, {total / w / 1e6:6.3f} M samples/s)"
+                for n, w in walls.items()
             )
-            print(
-                f"cluster of {n}: started in {up:.1f} s, workers warmed up in "
-                f"{time.perf_counter() - t1:.1f} s"
-            )
-        ratios = []
-        for r in range(args.rounds):
-            walls = {n: _run(clients[n], paths, opt, out / f"w{n}", names) for n in (1, 2)}
-            ratios.append(walls[1] / walls[2])
-            print(
-                f"round {r + 1}: "
-                + "   ".join(
-                    f"{n} worker{'s' if n > 1 else ' '} {w:6.2f} s "
-                    f"({len(paths) / w:5.2f} recordings/s, {total / w / 1e6:6.3f} M samples/s)"
-                    for n, w in walls.items()
-                )
-                + f"   ×{ratios[-1]:.2f}"
-            )
+            + f"   ×{ratios[-1]:.2f}"
+        )
     print(f"2 workers vs 1: ×{statistics.median(ratios):.2f} (median of {len(ratios)} rounds)")
     for n in (1, 2):  # the datasets of every configuration hold the same bytes
         for name in names.values():
@@ -142,7 +160,46 @@ def main() -> None:
             a, b = (out / "plain" / part).read_bytes(), (out / f"w{n}" / part).read_bytes()
             assert a == b, name
     print(f"outputs identical in every configuration; {_load()}")
-    shutil.rmtree(out, ignore_errors=True)
+
+
+def _long(args, d: Path, out: Path, clients) -> None:
+    p = d / f"long_{args.long}.artcap"
+    if not p.exists():
+        t = time.perf_counter()
+        counts, dt = synth.angles(args.long, seed=9)
+        synth.write_serial_capture(p, synth.frames(counts, dt, 256))
+        print(f"wrote {p} in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    path = str(p)
+    names = {path: p.name}
+    opt = ReplayOptions()
+    print(f"one capture of {args.long} samples ({p.stat().st_size / 1e6:.1f} MB); {_load()}")
+    t = time.perf_counter()
+    replay_files([path], opt, jobs=1, writer=FleetOutputs(out / "lplain", names))
+    plain = time.perf_counter() - t
+    print(f"plain, one process : {plain:6.2f} s  {args.long / plain / 1e6:6.3f} M samples/s")
+    ratios = []
+    for r in range(args.rounds):
+        walls, info = {}, {}
+        for n, split in ((1, "off"), (2, 2)):
+            t = time.perf_counter()
+            res = replay_on_cluster(
+                [path], opt, clients[n], writer=FleetOutputs(out / f"l{n}", names),
+                progress=False, split=split,
+            )
+            walls[n] = time.perf_counter() - t
+            assert res[0][1] is not None, res
+            info[n] = getattr(res[0][1], "split", None)
+        ratios.append(walls[1] / walls[2])
+        print(
+            f"round {r + 1}: 1 worker, whole {walls[1]:6.2f} s   2 workers, cut "
+            f"{info[2]} {walls[2]:6.2f} s   ×{ratios[-1]:.2f}"
+        )
+    print(f"cut in two on 2 workers vs whole on 1: ×{statistics.median(ratios):.2f} "
+          f"(median of {len(ratios)} rounds)")
+    part = f"estimates/sensor=1/recording={p.name}/part-0.parquet"
+    for n in (1, 2):
+        assert (out / "lplain" / part).read_bytes() == (out / f"l{n}" / part).read_bytes()
+    print(f"outputs identical (whole and cut); {_load()}")
 
 
 if __name__ == "__main__":

@@ -565,7 +565,7 @@ def replay_piece(spec: PieceSpec, opt) -> dict:
     """Replay one piece: its owned estimates (the columns, the states), Output frames
     (``keep_outputs``), receive times, counters at its two ends and the pipeline's
     state at them (``sig``), the restarts it saw (``anchors``)."""
-    opt = opt or _e.ReplayOptions()
+    opt = replace(opt or _e.ReplayOptions(), progress=False)  # pieces: no bars of their own
     cfg = load_config(opt.config)
     inp = _RangeInput(spec)
     clock = _e._Clock()
