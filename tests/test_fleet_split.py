@@ -20,8 +20,7 @@ import pytest
 
 from accel_rt.cli import main
 from accel_rt.config import load_config
-from accel_rt.replay import ReplayOptions, replay_file, synth
-from accel_rt.replay import engine
+from accel_rt.replay import ReplayOptions, engine, replay_file, synth
 from accel_rt.replay.split import (
     _joins,
     alignment,
@@ -55,10 +54,7 @@ def _write(path: Path, drop=(), invalid=(), n=N, seed=11) -> Path:
         fr = [
             f
             for f in fr
-            if not (
-                type(f) is SampleBlock
-                and any(lo <= f.first_index < hi for lo, hi in drop)
-            )
+            if not (type(f) is SampleBlock and any(lo <= f.first_index < hi for lo, hi in drop))
         ]
         if fr:
             keep.append((t, fr))
@@ -161,8 +157,9 @@ def test_off_grid_piece_is_close_but_not_exact(d):
     opt = _opt(d)
     plain = replay_file(p, opt)
     plan, _ = plan_split(p, opt, 4)
-    parts = [replay_piece(s if s.seed is None else replace(s, seed=s.seed - 5), opt)
-             for s in plan.specs]
+    parts = [
+        replay_piece(s if s.seed is None else replace(s, seed=s.seed - 5), opt) for s in plan.specs
+    ]
     a = np.concatenate([r["columns"]["acceleration"] for r in parts])
     b = plain.columns["acceleration"]
     assert a.shape == b.shape

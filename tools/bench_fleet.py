@@ -183,8 +183,12 @@ def _long(args, d: Path, out: Path, clients) -> None:
         for n, split in ((1, "off"), (2, 2)):
             t = time.perf_counter()
             res = replay_on_cluster(
-                [path], opt, clients[n], writer=FleetOutputs(out / f"l{n}", names),
-                progress=False, split=split,
+                [path],
+                opt,
+                clients[n],
+                writer=FleetOutputs(out / f"l{n}", names),
+                progress=False,
+                split=split,
             )
             walls[n] = time.perf_counter() - t
             assert res[0][1] is not None, res
@@ -194,8 +198,10 @@ def _long(args, d: Path, out: Path, clients) -> None:
             f"round {r + 1}: 1 worker, whole {walls[1]:6.2f} s   2 workers, cut "
             f"{info[2]} {walls[2]:6.2f} s   ×{ratios[-1]:.2f}"
         )
-    print(f"cut in two on 2 workers vs whole on 1: ×{statistics.median(ratios):.2f} "
-          f"(median of {len(ratios)} rounds)")
+    print(
+        f"cut in two on 2 workers vs whole on 1: ×{statistics.median(ratios):.2f} "
+        f"(median of {len(ratios)} rounds)"
+    )
     part = f"estimates/sensor=1/recording={p.name}/part-0.parquet"
     for n in (1, 2):
         assert (out / "lplain" / part).read_bytes() == (out / f"l{n}" / part).read_bytes()

@@ -23,7 +23,10 @@ missing or unwritable directory, ``--can-log *.db`` are refused with one sentenc
 scheduler, or ``local[:N]``: N worker processes here), one task per recording, the same
 output bytes (``accel_rt.replay.fleet``, docs/FLEET.md); ``--fleet DIR`` writes the
 estimates as a Parquet dataset partitioned by sensor and recording and a fleet summary
-(CSV and JSON, one row per recording), with or without ``--cluster``.
+(CSV and JSON, one row per recording), with or without ``--cluster``. ``--split``
+cuts a long serial capture in time when there are more workers than recordings (or into
+N pieces): the pieces replayed in parallel, stitched into the same bytes
+(``accel_rt.replay.split``).
 
 Exit status (the largest over the files): 0 every file replayed; 1 a file had nothing
 usable; 2 bad input or arguments (refused; an unreachable scheduler); 4 replayed, but an

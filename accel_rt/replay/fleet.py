@@ -397,7 +397,7 @@ def replay_on_cluster(
     if pieces >= 2:
         run = cluster_runner(client, retries)
         for i, p in enumerate(paths):
-            if not may_split(p):
+            if not may_split(p, min_bytes):
                 continue
             try:
                 out[i] = replay_split_result(p, opt, run, pieces, min_bytes, writer, log)
@@ -444,8 +444,7 @@ def replay_on_cluster(
 
 def _task_failed(path: str, exc: BaseException) -> TaskFailed:
     return TaskFailed(
-        f"{Path(path).name}: the cluster could not replay it "
-        f"({type(exc).__name__}: {_short(exc)})"
+        f"{Path(path).name}: the cluster could not replay it ({type(exc).__name__}: {_short(exc)})"
     )
 
 

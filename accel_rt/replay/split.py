@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import mmap
+import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -47,7 +48,7 @@ from ..config import load_config
 from ..stream import hop_and_max_gap
 from ..stream.sliding import Estimates, SlidingEstimator
 from . import engine as _e
-from .capture_input import LinkEvent, SerialCaptureInput, _Piece
+from .capture_input import SerialCaptureInput, _Piece
 from .decode import SerialBulkDecoder
 
 __all__ = [
@@ -147,7 +148,7 @@ class _Probe:
         out = None
         hi = r
         while out is None and hi < self.n:
-            lo, hi = hi, min(self.n, hi + _PROBE)
+            hi = min(self.n, hi + _PROBE)
             stream, ends = self.pc.scan.data_stream(self.data, r, hi)
             for _rec, it in SerialBulkDecoder().decode(stream, ends):
                 if type(it) is SampleBlock:
@@ -264,8 +265,16 @@ def plan_split(path, opt, pieces: int, *, min_bytes: int = 0):
     )
     bounds = [(0, 0)] + cuts
     specs = [
-        _spec(str(path), base, i, first, own, bounds[i + 1][1] if i + 1 < len(bounds) else n,
-              None if i == 0 else i0, L)
+        _spec(
+            str(path),
+            base,
+            i,
+            first,
+            own,
+            bounds[i + 1][1] if i + 1 < len(bounds) else n,
+            None if i == 0 else i0,
+            L,
+        )
         for i, (first, own) in enumerate(bounds)
     ]
     plan = SplitPlan(
@@ -830,14 +839,39 @@ def split_pieces(split, workers: int, recordings: int) -> tuple[int, int]:
     return int(split), 0
 
 
-def may_split(path) -> bool:
-    """Cheap: a serial capture by its name (the planner decides the rest)."""
-    return str(path).lower().endswith(".artcap")
+def may_split(path, min_bytes: int = 0) -> bool:
+    """Cheap: a serial capture by its name, of at least ``min_bytes`` (the planner
+    decides the rest)."""
+    if not str(path).lower().endswith(".artcap"):
+        return False
+    try:
+        return os.path.getsize(path) >= min_bytes
+    except OSError:
+        return False
+
+
+class _LazyPool:
+    """``run`` on a process pool started at its first use (most replays cut nothing)."""
+
+    def __init__(self, jobs: int) -> None:
+        self.jobs, self.ex = jobs, None
+
+    def __call__(self, specs, opt):
+        if self.ex is None:
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.ex = ProcessPoolExecutor(max_workers=self.jobs)
+        return pool_runner(self.ex)(specs, opt)
+
+    def close(self) -> None:
+        if self.ex is not None:
+            self.ex.shutdown()
 
 
 def replay_split_result(path: str, opt, run, pieces: int, min_bytes: int, writer=None, log=None):
     """``replay_files``' tuple for one capture replayed cut (None when it is not cut):
-    the outputs written here by ``writer`` from the stitched result."""
+    the outputs written here by ``writer`` from the stitched result, whose ``split``
+    attribute is ``replay_split``'s info."""
     try:
         res, info = replay_split(path, opt, run, pieces, min_bytes=min_bytes, log=log)
         if res is None:
@@ -856,17 +890,17 @@ def replay_files_split(paths, opt, *, jobs: int, split, writer=None, progress=No
     """``replay_files`` with the long captures cut (``split``: ``parse_split``'s) over a
     local process pool of ``jobs`` workers; the other recordings as ``replay_files``
     replays them."""
-    from concurrent.futures import ProcessPoolExecutor
-
     paths = [str(p) for p in paths]
     pieces, min_bytes = split_pieces(split, jobs, len(paths))
     out: list = [None] * len(paths)
     if pieces >= 2 and jobs >= 2:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            run = pool_runner(ex)
+        run = _LazyPool(jobs)
+        try:
             for i, p in enumerate(paths):
-                if may_split(p):
+                if may_split(p, min_bytes):
                     out[i] = replay_split_result(p, opt, run, pieces, min_bytes, writer, log)
+        finally:
+            run.close()
     rest = [i for i, r in enumerate(out) if r is None]
     if rest:
         done = _e.replay_files(
