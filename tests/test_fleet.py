@@ -357,6 +357,54 @@ def test_a_worker_killed_mid_job_is_retried_and_the_result_is_complete(recording
         client.close()
 
 
+def test_one_long_capture_cut_on_the_pair_with_a_worker_killed(pair, tmp_path):
+    """One serial capture cut in 4 pieces (docs/FLEET.md "One long recording") on the
+    ``dask scheduler`` + ``dask worker`` pair; a worker process is SIGKILLed while it
+    replays a piece: the scheduler re-runs that piece, and the stitched result is the plain
+    replay's bit for bit (columns, Output frames, summary but its wall clock)."""
+    from accel_rt.replay.fleet import cluster_runner
+    from accel_rt.replay.split import replay_split
+
+    (tmp_path / "cfg.toml").write_text("[estimator]\nwindow = 256\nmax_gap = 20\n")
+    counts, dt = synth.angles(120_000, seed=4)
+    cap = tmp_path / "long.artcap"
+    synth.write_serial_capture(cap, synth.frames(counts, dt, 10), split=33)
+    opt = ReplayOptions(config=str(tmp_path / "cfg.toml"), keep_outputs=True)
+    client = pair.client()
+    try:
+        box = {}
+        job = threading.Thread(
+            target=lambda: box.update(r=replay_split(str(cap), opt, cluster_runner(client), 4))
+        )
+        job.start()
+        killed = None
+        deadline = time.monotonic() + 60
+        while killed is None and job.is_alive() and time.monotonic() < deadline:
+            for addr, (pid, n) in client.run(_executing).items():
+                if n:
+                    os.kill(pid, signal.SIGKILL)
+                    killed = addr
+                    break
+            time.sleep(0.02)
+        job.join(180)
+        res, info = box["r"]
+        assert res is not None, info
+        assert info["pieces"] >= 3 and info["merged"] == 0, info
+        ref = replay_file(cap, opt)
+        for k in ref.columns:
+            assert np.array_equal(
+                np.asarray(ref.columns[k]), np.asarray(res.columns[k]), equal_nan=True
+            ), k
+        assert res.outputs == ref.outputs
+        a = {k: v for k, v in ref.summary.items() if k not in CLOCK}
+        b = {k: v for k, v in res.summary.items() if k not in CLOCK}
+        assert json.dumps(a) == json.dumps(b)
+        if killed is not None:  # (a piece may finish between two polls)
+            assert killed not in client.scheduler_info()["workers"]
+    finally:
+        client.close()
+
+
 def _nan_equal(a: dict, b: dict) -> bool:
     return a.keys() == b.keys() and all(
         a[k] == b[k] or (isinstance(a[k], float) and np.isnan(a[k]) and np.isnan(b[k])) for k in a
