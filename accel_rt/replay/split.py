@@ -235,19 +235,19 @@ def plan_split(path, opt, pieces: int, *, min_bytes: int = 0):
 
         cum = np.cumsum(lens)
         cuts = []  # (first, own)
-        last_own = 0
+        last_own = last_A = 0
         for k in range(1, pieces):
             t = int(np.searchsorted(cum, total * k / pieces))
             p = pos(min(t, n - 1))
             if p is None:
                 continue
-            A = max(L, int(round(p / L)) * L)
+            A = max(L, int(round(p / L)) * L, last_A + L)  # one cut per multiple of L
             own = rec_at(A + K + 1, last_own + 1, n) + 1
             first = max(0, rec_at(A - back, 0, own) - _WARM_RECORDS)
             if own >= n - 1 or own <= last_own + 1 or first <= 0:
                 continue
             cuts.append((first, own))
-            last_own = own
+            last_own, last_A = own, A
     finally:
         data.close()
     if not cuts:
