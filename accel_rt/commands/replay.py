@@ -23,7 +23,10 @@ missing or unwritable directory, ``--can-log *.db`` are refused with one sentenc
 scheduler, or ``local[:N]``: N worker processes here), one task per recording, the same
 output bytes (``accel_rt.replay.fleet``, docs/FLEET.md); ``--fleet DIR`` writes the
 estimates as a Parquet dataset partitioned by sensor and recording and a fleet summary
-(CSV and JSON, one row per recording), with or without ``--cluster``.
+(CSV and JSON, one row per recording), with or without ``--cluster``. ``--split``
+cuts a long serial capture in time when there are more workers than recordings (or into
+N pieces): the pieces replayed in parallel, stitched into the same bytes
+(``accel_rt.replay.split``).
 
 Exit status (the largest over the files): 0 every file replayed; 1 a file had nothing
 usable; 2 bad input or arguments (refused; an unreachable scheduler); 4 replayed, but an
@@ -114,6 +117,15 @@ def add_arguments(p):
         help="replay on a Dask cluster: a scheduler's tcp://HOST:PORT, or local[:N] "
         "(N worker processes here); one task per recording, the same output bytes "
         "(pip install 'accel-rt[cluster]'; see docs/FLEET.md)",
+    )
+    out.add_argument(
+        "--split",
+        default="auto",
+        metavar="auto|off|N",
+        help="cut a long serial capture in time, its pieces replayed in parallel and "
+        "stitched (the same bytes): auto when there are more workers (--cluster, "
+        "--jobs) than recordings and the capture holds at least 8 MB of records; N "
+        "pieces for every capture; off (see docs/FLEET.md)",
     )
     out.add_argument(
         "--progress",
@@ -361,6 +373,9 @@ def _failed_status(err, nothing: bool) -> int:
 def run(args) -> int:
     check_estimator_options(args)
     check_number("--jobs", args.jobs, lo=1, hi=256)
+    from ..replay.split import parse_split
+
+    args.split = parse_split(args.split)
     if args.dbc:
         dbc_file(args.dbc)
     paths = expand_inputs(args.inputs)
@@ -491,7 +506,21 @@ def _replay(args, paths, opt, writer, progress, dash, cluster, fleet, fleet_dir)
                 client,
                 writer=writer.absolute(),
                 progress=progress,
+                split="off" if here else args.split,
+                log=lambda m: print(m, file=sys.stderr),
             )
+    elif args.split != "off" and not here and not opt.exact:
+        from ..replay.split import replay_files_split
+
+        results = replay_files_split(
+            paths,
+            opt,
+            jobs=max(1, args.jobs),
+            split=args.split,
+            writer=writer,
+            progress=progress,
+            log=lambda m: print(m, file=sys.stderr),
+        )
     else:
         results = replay_files(
             paths,
