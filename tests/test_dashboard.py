@@ -535,9 +535,10 @@ def test_a_killed_dashboard_is_one_sentence_counted_and_publishing_goes_on():
 
 def test_demo_streams_the_mismatch_windows_of_its_step_and_kick():
     """``accel-rt demo --duration 8`` (its acceleration step at half time, 4 s, and its kick
-    at 92 %, 7.4 s, fail the χ² test): the stream carries per-point mismatch flags and ``mismatch`` spans whose
-    estimate count, made in the dashboard's process from the per-estimate flags, equals the
-    pipeline's own ``windows_mismatch`` counter (sent by the run's process)."""
+    at 92 %, 7.4 s, fail the χ² test): the stream carries per-point mismatch flags and
+    ``mismatch`` spans whose estimate count, made in the dashboard's process from the
+    per-estimate flags, equals the pipeline's own ``windows_mismatch`` counter (sent by
+    the run's process)."""
     port = _free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "accel_rt", "demo", "--duration", "8",

@@ -87,10 +87,10 @@ def _same(a, b) -> None:
 
 def test_alignment_is_the_evaluator_grid(d):
     cfg = load_config(str(d / "cfg.toml"))
-    est = engine._estimator(cfg)
+    est = engine.replay_estimator(cfg)
     assert alignment(est, 1) == L  # C = 8192, B = 128
     assert alignment(est, 3) == 3 * L
-    dflt = engine._estimator(load_config(None))  # K = 2000: B = 1000
+    dflt = engine.replay_estimator(load_config(None))  # K = 2000: B = 1000
     assert alignment(dflt, 1) == 1_024_000
 
 

@@ -106,9 +106,9 @@ def main(argv=None) -> int:
     # the machine's speed in this run (a shared VM varies by up to 2× from hour to hour):
     # the default estimator's own vectorized process() over 1 M samples, best of 3
     from accel_rt.config import load_config
-    from accel_rt.replay.engine import _estimator
+    from accel_rt.replay.engine import replay_estimator
 
-    est = _estimator(load_config(None))
+    est = replay_estimator(load_config(None))
     x = np.random.default_rng(0).normal(size=1_000_000) * 1e-6
     ref = min(_timed(est.process, x) for _ in range(3))
     print(

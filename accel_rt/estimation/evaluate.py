@@ -256,6 +256,17 @@ class Evaluator:
             self._cs.qfill = 0
         self._e_fill = 0
 
+    def start_at(self, m: int) -> None:
+        """Begin the edge filters at sample m, a multiple of the block length B, instead
+        of 0, for an evaluator whose windows all start at or after m (a split replay's
+        piece, which never reads the samples before m): a block's sums start from zero,
+        so its windows get the floats of an evaluator that saw every sample. Chunks need
+        nothing: each starts from its own first sample."""
+        m = int(m)
+        if self.sliding and self._edges and m % self.B:
+            raise ValueError(f"start_at({m}): not a multiple of the edge block length {self.B}")
+        self._e_fill = m
+
     # -- edges ---------------------------------------------------------------------------
     def _advance_edges(self, n: int) -> None:
         """Feed samples _e_fill … n−1 to the block filters."""

@@ -30,7 +30,7 @@ from .decode import SerialBulkDecoder
 from .inputs import InputBase
 from .logs import ReplayInputError
 
-__all__ = ["SerialCaptureInput", "LinkEvent", "SkipRead", "SEGMENT_BYTES"]
+__all__ = ["SerialCaptureInput", "CapturePiece", "LinkEvent", "SkipRead", "SEGMENT_BYTES"]
 
 #: Serial captures are decoded in pieces of about this many bytes (~2 M samples: bounds
 #: the memory a long capture takes).
@@ -61,7 +61,10 @@ class SkipRead:
         self.items = items
 
 
-class _Piece:
+class CapturePiece:
+    """One file's (or one rotated piece's) records in a capture: times, lengths, seqs,
+    the events among them and where its data lies (``SerialCaptureInput.pieces``)."""
+
     __slots__ = (
         "path",
         "scan",
@@ -91,18 +94,26 @@ class SerialCaptureInput(InputBase):
         self.bytes = 0
         self.link_events = 0
         self.records_skipped = 0  # reads the live run did not estimate
-        self._pieces: list[_Piece] | None = None
+        self._pieces: list[CapturePiece] | None = None
         self._context = None  # (time, DeviceInfo) when the recording starts mid-way
 
     progress_unit = "B"
 
     def progress(self) -> tuple[int, int]:
         """(record bytes read so far, their total from the index)."""
-        total = sum(int(sum(pc.lens)) for pc in self._index() if pc is not None)
+        total = sum(int(sum(pc.lens)) for pc in self.pieces() if pc is not None)
         return self.bytes, total
 
     # -- the index ---------------------------------------------------------------------
-    def _index(self) -> list[_Piece]:
+    @property
+    def context(self):
+        """(time, DeviceInfo) when the recording starts mid-way (read from its CONTEXT
+        record), else None; known once ``pieces()`` has run."""
+        return self._context
+
+    def pieces(self) -> list[CapturePiece]:
+        """The capture's record index, one :class:`CapturePiece` per file (None for a file
+        with nothing usable), scanned once."""
         if self._pieces is not None:
             return self._pieces
         pieces = []
@@ -138,7 +149,7 @@ class SerialCaptureInput(InputBase):
                 self.skipped["bad_timestamp"] += s.bad_timestamps
             if s.unknown:
                 self.skipped["unknown_record"] += s.unknown
-            pc = _Piece()
+            pc = CapturePiece()
             pc.path = p
             pc.scan = s
             pc.times = np.asarray(s.times, float)
@@ -195,7 +206,7 @@ class SerialCaptureInput(InputBase):
         self._pieces = pieces
         return pieces
 
-    def _ops(self, pc: _Piece):
+    def _ops(self, pc: CapturePiece):
         """The piece in order: ("event", t, LinkEvent) before record k, ("records", a, b,
         skipped) runs of records, ("flush", t) after a record."""
         n = len(pc.lens)
@@ -232,7 +243,7 @@ class SerialCaptureInput(InputBase):
     def _walk(self):
         """(piece, its bytes) in order; a missing or unreadable piece as (None, t)."""
         last_t = 0.0
-        for pc in self._index():
+        for pc in self.pieces():
             if pc is None:
                 yield None, last_t
                 continue
@@ -250,7 +261,7 @@ class SerialCaptureInput(InputBase):
     def flushes_recorded(self) -> bool:
         """True when the capture records the live run's silence flushes (version 3):
         replay then flushes exactly there, not where the recorded times suggest."""
-        return any(pc is not None and pc.seqs and pc.seqs[0] is not None for pc in self._index())
+        return any(pc is not None and pc.seqs and pc.seqs[0] is not None for pc in self.pieces())
 
     @property
     def missing_pieces(self) -> bool:
@@ -262,7 +273,7 @@ class SerialCaptureInput(InputBase):
         ("skip", t, bytes) for one the live run did not estimate), ("lost", t, text) /
         ("restored", t, None) per link event, ("flush", t, None) per silence flush, and
         ("context", t, DeviceInfo) first when the recording starts mid-way."""
-        self._index()
+        self.pieces()
         self.records = 0
         if self._context is not None:
             yield "context", self._context[0], self._context[1]
@@ -289,7 +300,7 @@ class SerialCaptureInput(InputBase):
         """Bulk-decoded items per stretch between events; each event is a batch of its own
         ([t], [LinkEvent]); after a reconnect the decoder is reset, as live. Reads the
         live run skipped come as [SkipRead] per read."""
-        self._index()
+        self.pieces()
         self.records = 0
         if self._context is not None:
             yield np.array([self._context[0]]), [self._context[1]]
@@ -321,7 +332,7 @@ class SerialCaptureInput(InputBase):
         if tail:
             yield np.full(len(tail), t_end), tail
 
-    def _segment(self, data, pc: _Piece, a: int, b: int, skipped: bool):
+    def _segment(self, data, pc: CapturePiece, a: int, b: int, skipped: bool):
         stream, rec_end = pc.scan.data_stream(data, a, b)
         self.bytes += len(stream)
         tagged = self.bulk.decode(stream, rec_end)

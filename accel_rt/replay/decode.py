@@ -89,6 +89,12 @@ class SerialBulkDecoder:
         self.slow_records = 0
         self._synced = False
 
+    @property
+    def synced(self) -> bool:
+        """The last bytes were a clean sample frame parsed here (the live decoder is told
+        it is aligned before it takes over): part of the state a cut carries."""
+        return self._synced
+
     def stats(self) -> dict:
         a, b = self.fast, self.dec.stats
         return {k: getattr(a, k) + getattr(b, k) for k in a.as_dict()}

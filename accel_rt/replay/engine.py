@@ -58,6 +58,15 @@ __all__ = [
     "replay_files",
     "COLUMNS",
     "expand_inputs",
+    # the steps of one replay, public for the split replay (``accel_rt.replay.split``)
+    "open_input",
+    "replay_estimator",
+    "replay_pipeline",
+    "ReplayClock",
+    "Timing",
+    "run_fast",
+    "columns_of",
+    "summary_of",
 ]
 
 _GOOD = 1  # SampleStatus.VALID alone
@@ -152,7 +161,7 @@ class _Adapter(SourceBase):
         return self.inp.decoder_stats()
 
 
-def _open_input(path: Path, opt: ReplayOptions, cfg) -> ReplayInput:
+def open_input(path: Path, opt: ReplayOptions, cfg) -> ReplayInput:
     dbc = None
     if opt.dbc:
         dbc = DbcSignal(
@@ -166,9 +175,9 @@ def _open_input(path: Path, opt: ReplayOptions, cfg) -> ReplayInput:
     return open_replay_input(path, cfg.protocol.can_layout(), dbc)
 
 
-def _pipeline(cfg, opt: ReplayOptions, inp, clock):
+def replay_pipeline(cfg, opt: ReplayOptions, inp, clock):
     hop, max_gap = hop_and_max_gap(cfg, opt.hop, opt.max_gap)
-    est = _estimator(cfg)
+    est = replay_estimator(cfg)
     # exactly as accel_rt.commands.run builds it; the fast replay's ring is larger (the
     # same estimates), so that a merged run is one or two steps of the bulk loops
     capacity = None if opt.exact else est.window + _FAST_RING
@@ -176,13 +185,13 @@ def _pipeline(cfg, opt: ReplayOptions, inp, clock):
 
 
 @functools.lru_cache(maxsize=4)
-def _estimator(cfg):
+def replay_estimator(cfg):
     """``cfg.build_estimator()``, built once per configuration and process (the refined
     compensation's fit at construction costs ~0.1 s; replaying many files reuses it)."""
     return cfg.build_estimator()
 
 
-class _Clock:
+class ReplayClock:
     def __init__(self) -> None:
         self.now = 0.0
 
@@ -217,11 +226,11 @@ def replay_file(path, opt: ReplayOptions | None = None) -> ReplayResult:
     opt = opt or ReplayOptions()
     path = Path(path)
     cfg = load_config(opt.config)
-    inp = _open_input(path, opt, cfg)
-    clock = _Clock()
-    pipe, hop = _pipeline(cfg, opt, inp, clock)
+    inp = open_input(path, opt, cfg)
+    clock = ReplayClock()
+    pipe, hop = replay_pipeline(cfg, opt, inp, clock)
     t0 = time.perf_counter()
-    timing = _Timing(inp.index_bits)
+    timing = Timing(inp.index_bits)
     # The cyclic garbage collector is paused meanwhile: the items are acyclic, and its
     # passes over the thousands held in memory cost ~10 % of a bulk replay.
     was = gc.isenabled()
@@ -230,12 +239,12 @@ def replay_file(path, opt: ReplayOptions | None = None) -> ReplayResult:
         if opt.exact:
             cols, outputs = _run_exact(inp, pipe, clock, opt, timing)
         else:
-            cols, outputs = _run_fast(inp, pipe, clock, opt, timing)
+            cols, outputs = run_fast(inp, pipe, clock, opt, timing)
     finally:
         if was:
             gc.enable()
     elapsed = time.perf_counter() - t0
-    summary = _summary(path, inp, pipe, cols, timing, elapsed, hop, opt)
+    summary = summary_of(path, inp, pipe, cols, timing, elapsed, hop, opt)
     if pipe.stats.samples_in == 0:
         said = "".join(f"; {d}" for d in inp.defects)
         raise NothingUsable(_nothing_message(path, inp, cfg) + said)
@@ -298,7 +307,7 @@ def _nothing_message(path: Path, inp, cfg) -> str:
 # -- exact: the live loop ---------------------------------------------------------------
 
 
-def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
+def _run_exact(inp, pipe: Pipeline, clock: ReplayClock, opt: ReplayOptions, timing):
     dec = inp.live_decoder()  # a byte stream's live decoder, or None: messages
     if dec is not None:
         decode = lambda chunk: list(dec.feed(chunk))  # noqa: E731
@@ -337,13 +346,13 @@ def _run_exact(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
     if dec is not None:
         pipe.feed(list(dec.flush()), clock.now)
     _timing_from_pipeline(timing, pipe)
-    return _columns(sink.parts), sink.outputs
+    return columns_of(sink.parts), sink.outputs
 
 
 # -- fast: bulk decode, merged runs ------------------------------------------------------
 
 
-def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
+def run_fast(inp, pipe: Pipeline, clock: ReplayClock, opt: ReplayOptions, timing):
     parts: list = []
     outputs: list = []
     mask = (1 << inp.index_bits) - 1
@@ -482,7 +491,7 @@ def _run_fast(inp, pipe: Pipeline, clock: _Clock, opt: ReplayOptions, timing):
             last_t = t
             k += 1
     _timing_from_pipeline(timing, pipe)
-    return _columns(parts), outputs
+    return columns_of(parts), outputs
 
 
 def _transparent(item, info, nxt: int) -> bool:
@@ -513,7 +522,7 @@ def _emit(pipe: Pipeline, r: Estimates, t_est, keep: bool, outputs: list):
     return r, flags, np.asarray(t_est, float)
 
 
-def _columns(parts) -> dict:
+def columns_of(parts) -> dict:
     if parts:
         est = Estimates.concat([p[0] for p in parts])
         flags = np.concatenate([p[1] for p in parts])
@@ -547,6 +556,11 @@ class _Columns(dict):
         super().__init__(columns)
         self._states = states
 
+    @property
+    def states(self):
+        """(alpha_s, alpha_c) of every estimate, the phase's inputs (None: none kept)."""
+        return self._states
+
     def __missing__(self, key):
         if key == "phase" and self._states is not None:
             s, c = self._states
@@ -578,7 +592,7 @@ class _Columns(dict):
 # -- timing: receive-time jitter and gaps ------------------------------------------------
 
 
-class _Timing:
+class Timing:
     """Receive times against sample indices: jitter of (Δt − Δindex·δ0) between
     consecutive frames, and silences (Δt > 1.5 × the median frame interval)."""
 
@@ -641,16 +655,16 @@ class _Timing:
         return out
 
 
-def _timing_from_pipeline(timing: _Timing, pipe: Pipeline) -> None:
+def _timing_from_pipeline(timing: Timing, pipe: Pipeline) -> None:
     timing.delta0 = pipe.delta0
 
 
-def _summary(
+def summary_of(
     path: Path,
     inp,
     pipe: Pipeline,
     cols: dict,
-    timing: _Timing,
+    timing: Timing,
     elapsed: float,
     hop: int,
     opt: ReplayOptions,

@@ -48,7 +48,7 @@ from ..config import load_config
 from ..stream import hop_and_max_gap
 from ..stream.sliding import Estimates, SlidingEstimator
 from . import engine as _e
-from .capture_input import SerialCaptureInput, _Piece
+from .capture_input import CapturePiece, SerialCaptureInput
 from .decode import SerialBulkDecoder
 
 __all__ = [
@@ -188,7 +188,7 @@ def plan_split(path, opt, pieces: int, *, min_bytes: int = 0):
     if opt.exact:
         return None, "--exact replays read by read through the live loop"
     cfg = load_config(opt.config)
-    inp = _e._open_input(path, opt, cfg)
+    inp = _e.open_input(path, opt, cfg)
     if not isinstance(inp, SerialCaptureInput):
         return None, (
             f"a {inp.kind} log is read from its start (python-can's readers cannot "
@@ -196,7 +196,7 @@ def plan_split(path, opt, pieces: int, *, min_bytes: int = 0):
         )
     if len(inp.paths) > 1:
         return None, "a rotated set is replayed as one task"
-    pcs = inp._index()
+    pcs = inp.pieces()
     pc = pcs[0]
     n = len(pc.lens)
     lens = np.asarray(pc.lens, np.int64)
@@ -204,7 +204,7 @@ def plan_split(path, opt, pieces: int, *, min_bytes: int = 0):
     if total < min_bytes or n < 8 * pieces:
         return None, "too short to cut"
     hop, _ = hop_and_max_gap(cfg, opt.hop, opt.max_gap)
-    est = _e._estimator(cfg)
+    est = _e.replay_estimator(cfg)
     K = est.window
     L = alignment(est, hop)
     back = _back(K, hop)
@@ -259,7 +259,7 @@ def plan_split(path, opt, pieces: int, *, min_bytes: int = 0):
         skip=np.asarray(pc.skip, bool),
         flush=np.asarray(pc.flush, bool),
         events=list(pc.events),
-        context0=inp._context,
+        context0=inp.context,
         info=info,
         n=n,
     )
@@ -323,7 +323,7 @@ def _replan(plan: SplitPlan, spec: PieceSpec, anchor: int) -> PieceSpec:
     pieces before it saw), its warm-up moved to the multiple of L before its owned
     records on that grid — or to before the restart when it is closer than K."""
     base = plan.base
-    pc = _Piece()
+    pc = CapturePiece()
     pc.scan = _Records(base["offs"], base["lens"])
     pc.lens = base["lens"]
     half = 1 << 31
@@ -390,7 +390,7 @@ class _RangeInput(SerialCaptureInput):
     def __init__(self, spec: PieceSpec) -> None:
         super().__init__(Path(spec.path))
         self.spec = spec
-        pc = _Piece()
+        pc = CapturePiece()
         pc.path = Path(spec.path)
         pc.scan = _Records(spec.offs, spec.lens)
         pc.times = spec.times
@@ -476,7 +476,7 @@ class _PlacedSliding(SlidingEstimator):
                 P = (index - self.seed) & _U32
                 O = -(-P // self.L) * self.L
                 self.ring.count = P
-                self.evaluator._e_fill = O
+                self.evaluator.start_at(O)
                 self.origin = O
                 return
         if self.fresh:
@@ -504,36 +504,9 @@ class _PlacedSliding(SlidingEstimator):
 
 
 def _signature(pipe, inp) -> tuple:
-    """What the pipeline carries across a cut that decides what comes after it (not the
-    latest block's length: a bulk replay's merged runs set it, and only the live loop's
-    silence timeout reads it)."""
-    tr = pipe.tracker
-    nxt = tr.next_index
-    mask = pipe._mask
-    info = pipe.info
-    gaps = ()
-    if nxt is not None:
-        gaps = tuple(
-            (lo & mask, hi & mask)
-            for lo, hi in pipe._recent_gaps
-            if 0 <= nxt - hi <= pipe.dup_window
-        )
-    return (
-        None if nxt is None else nxt & mask,
-        pipe._run,
-        None
-        if info is None
-        else (info.device_serial, info.sample_interval_ns, info.angle_lsb_frad),
-        pipe.fault,
-        pipe._mismatch,
-        pipe.sliding.ring.count,
-        pipe.linked,
-        pipe.last_data,
-        len(pipe._pending),
-        inp.bulk.dec.buffered,
-        inp.bulk._synced,
-        gaps,
-    )
+    """What crosses a cut and decides what comes after it: the pipeline's carried state
+    and the bulk decoder's (a partial frame, whether it was in sync)."""
+    return (*pipe.carried_state(), inp.bulk.dec.buffered, inp.bulk.synced)
 
 
 def _snapshot(pipe, inp, timing, spec) -> dict:
@@ -577,10 +550,10 @@ def replay_piece(spec: PieceSpec, opt) -> dict:
     opt = replace(opt or _e.ReplayOptions(), progress=False)  # pieces: no bars of their own
     cfg = load_config(opt.config)
     inp = _RangeInput(spec)
-    clock = _e._Clock()
-    pipe, hop = _e._pipeline(cfg, opt, inp, clock)
+    clock = _e.ReplayClock()
+    pipe, hop = _e.replay_pipeline(cfg, opt, inp, clock)
     pipe.sliding = _PlacedSliding(pipe.est, hop, pipe.sliding.ring.capacity, spec.seed, spec.L)
-    timing = _e._Timing(inp.index_bits)
+    timing = _e.Timing(inp.index_bits)
     snaps = {}
 
     def own():
@@ -588,14 +561,14 @@ def replay_piece(spec: PieceSpec, opt) -> dict:
         snaps["a"] = _snapshot(pipe, inp, timing, spec)
 
     inp.on_own = own
-    cols, outputs = _e._run_fast(inp, pipe, clock, opt, timing)
+    cols, outputs = _e.run_fast(inp, pipe, clock, opt, timing)
     if "a" not in snaps:  # no operation at or after its first owned record
         own()
     b = snaps["b"] = _snapshot(pipe, inp, timing, spec)
     wa, wb = snaps["a"]["windows"], b["windows"]
     ta, tb = snaps["a"]["timing"], b["timing"]
     out = {k: np.asarray(cols[k])[wa:wb] for k in _FIELDS}
-    s, c = cols._states
+    s, c = cols.states
     out["alpha_s"], out["alpha_c"] = s[wa:wb], c[wa:wb]
     return dict(
         number=spec.number,
@@ -686,7 +659,7 @@ def stitch(plan: SplitPlan, parts: list, opt, elapsed: float):
     """The pieces' owned estimates, frames and counters as the one ReplayResult of the
     sequential replay."""
     cfg = load_config(opt.config)
-    est = _e._estimator(cfg)
+    est = _e.replay_estimator(cfg)
     hop, _ = hop_and_max_gap(cfg, opt.hop, opt.max_gap)
     cat = {k: np.concatenate([r["columns"][k] for r in parts]) for k in parts[0]["columns"]}
     estimates = Estimates(
@@ -704,8 +677,8 @@ def stitch(plan: SplitPlan, parts: list, opt, elapsed: float):
         cat["chi2"],
         cat["mismatch"],
     )
-    cols = _e._columns([(estimates, cat["flags"], cat["time"])])
-    timing = _e._Timing(32)
+    cols = _e.columns_of([(estimates, cat["flags"], cat["time"])])
+    timing = _e.Timing(32)
     for r in parts:
         t, first, n = r["timing"]
         timing.t += t
@@ -714,7 +687,7 @@ def stitch(plan: SplitPlan, parts: list, opt, elapsed: float):
     pipe = _Pipe(parts, est)
     inp = _Inp(plan, parts)
     path = Path(plan.path)
-    summary = _e._summary(path, inp, pipe, cols, timing, elapsed, hop, opt)
+    summary = _e.summary_of(path, inp, pipe, cols, timing, elapsed, hop, opt)
     if pipe.stats.samples_in == 0 or (pipe.require_info and pipe.info is None):
         return None  # nothing usable: the plain replay says why
     outputs = []

@@ -570,6 +570,38 @@ class Pipeline:
         self._run = 0
         self.meter.forget_previous()
 
+    def carried_state(self) -> tuple:
+        """What the pipeline carries from one stretch of samples into the next and that
+        decides what comes after (a split replay checks it on both sides of every cut):
+        the next index, the trailing missing run, the DeviceInfo's identity, the fault
+        and interval-mismatch states, the window position, link and data state, pending
+        blocks, and the gaps still inside the duplicate window. Not the latest block's
+        length (a bulk replay's merged runs set it; only the live silence timeout reads it)."""
+        nxt = self.tracker.next_index
+        mask = self._mask
+        info = self.info
+        gaps = ()
+        if nxt is not None:
+            gaps = tuple(
+                (lo & mask, hi & mask)
+                for lo, hi in self._recent_gaps
+                if 0 <= nxt - hi <= self.dup_window
+            )
+        return (
+            None if nxt is None else nxt & mask,
+            self._run,
+            None
+            if info is None
+            else (info.device_serial, info.sample_interval_ns, info.angle_lsb_frad),
+            self.fault,
+            self._mismatch,
+            self.sliding.ring.count,
+            self.linked,
+            self.last_data,
+            len(self._pending),
+            gaps,
+        )
+
     # -- rate and jitter ---------------------------------------------------------------
     @property
     def rate_hz(self) -> float:
