@@ -26,6 +26,20 @@ CAN / CAN FD
     ``choices``); ``build_database(layout)`` makes it a cantools Database and
     ``build_dbc(layout)`` its DBC text (with VAL_ tables).
 
+Several sensors (since 1.2)
+    Every DeviceInfo, SampleBlock, Output, Health and Request has ``sensor`` (0-255, default
+    0: every 1.0/1.1 frame decodes so, and a sensor-0 frame encodes to the 1.1 bytes). Serial:
+    a frame of sensor k != 0 has type 0x40 | type and k in header byte 3. CAN: one id block
+    (base id) per sensor, ``CanDecoder(layout, sensor=k)`` stamps k on what it decodes;
+    ``sensor_base_id(k)`` (0x100 + 0x10 k), ``can_id_blocks_overlap(blocks)``,
+    ``check_can_id_blocks(blocks, names)``.
+
+Vector (since 1.2)
+    ``VectorFrame`` (``VectorFrame.from_estimate(seq, index, accel, cov, ...)``, ``.covariance``,
+    ``VectorFlags``): serial type 0x06 through ``encode_serial``/``SerialDecoder``; CAN: 8
+    classic messages on the Vector block (``encode_can(v, counter, DEFAULT_VECTOR_LAYOUT)``,
+    ``CanVectorDecoder(layout)``; ``VECTOR_MESSAGES``; default vector base id 0x1F0).
+
 Errors
     ``ErrorPolicy.IGNORE | COUNT (default) | RAISE``; ``DecodeError(reason, nbytes,
     detail)`` events; ``ProtocolError`` and its subclasses ``CrcError``, ``HeaderError``,
@@ -43,9 +57,10 @@ CRCs
     ``CRC_CHECK_VALUES`` and ``crc_extension_in_use()``.
 
 Versions
-    ``PROTOCOL_MAJOR.PROTOCOL_MINOR`` = 1.1: the Output flag ``MODEL_MISMATCH`` and
-    ``Health.windows_mismatch`` (None for a 1.0 frame); ``vectors_1.0.json`` keeps the
-    1.0 golden vectors (``vectors.load_previous_vectors()``).
+    ``PROTOCOL_MAJOR.PROTOCOL_MINOR`` = 1.2: sensor ids and the Vector frame (1.1: the
+    Output flag ``MODEL_MISMATCH`` and ``Health.windows_mismatch``, None for a 1.0 frame);
+    ``vectors_1.0.json`` and ``vectors_1.1.json`` keep the golden vectors of those versions
+    (``vectors.load_previous_vectors()``, ``vectors.load_vectors_of("1.1")``).
 
 Example::
 
@@ -61,15 +76,22 @@ from .can_codec import (
     CAN_MESSAGES,
     DEFAULT_BASE_ID,
     DEFAULT_LAYOUT,
+    DEFAULT_VECTOR_BASE_ID,
+    DEFAULT_VECTOR_LAYOUT,
+    VECTOR_MESSAGES,
     CanDecoder,
     CanEncoder,
     CanFrame,
     CanLayout,
     CanMessageSpec,
     CanSignal,
+    CanVectorDecoder,
+    can_id_blocks_overlap,
+    check_can_id_blocks,
     e2e_crc,
     encode_can,
     from_can_message,
+    sensor_base_id,
     to_can_message,
 )
 from .crc import (
@@ -100,12 +122,17 @@ from .errors import (
 )
 from .frames import (
     CAN_FD_SAMPLES,
+    CORRELATION_SCALE,
     DEFAULT_ANGLE_LSB_FRAD,
     DEFAULT_SAMPLE_INTERVAL_NS,
+    MAX_SENSOR,
     MAX_SERIAL_SAMPLES,
     OUTPUT_FLAGS_MASK,
     PROTOCOL_MAJOR,
     PROTOCOL_MINOR,
+    SENSOR_TYPE_BIT,
+    VECTOR_FLAGS_MASK,
+    VECTOR_MAX_SENSORS,
     DeviceInfo,
     Frame,
     FrameType,
@@ -120,16 +147,20 @@ from .frames import (
     SampleFormat,
     SampleStatus,
     UnknownFrame,
+    VectorFlags,
+    VectorFrame,
 )
 from .sequence import IndexUpdate, SampleIndexTracker
 from .serial_codec import (
     HEADER_LEN,
     MAX_FRAME_LEN,
     MAX_PAYLOAD_LEN,
+    SENSOR_FRAME_TYPES,
     SYNC,
     SerialDecoder,
     SerialReader,
     encode_serial,
+    frame_sensor,
 )
 
 PACKAGE_DIR = Path(__file__).parent
@@ -143,13 +174,17 @@ __all__ = [
     "FrameType", "SampleFormat", "SampleStatus", "InfoFlags", "OutputFlags", "HealthState",
     "RequestCommand", "OUTPUT_FLAGS_MASK", "PROTOCOL_MAJOR", "PROTOCOL_MINOR",
     "DEFAULT_ANGLE_LSB_FRAD", "DEFAULT_SAMPLE_INTERVAL_NS", "MAX_SERIAL_SAMPLES", "CAN_FD_SAMPLES",
+    "VectorFrame", "VectorFlags", "VECTOR_FLAGS_MASK", "VECTOR_MAX_SENSORS", "CORRELATION_SCALE",
+    "MAX_SENSOR", "SENSOR_TYPE_BIT",
     # serial
     "encode_serial", "SerialDecoder", "SerialReader", "SYNC", "HEADER_LEN",
-    "MAX_PAYLOAD_LEN", "MAX_FRAME_LEN",
+    "MAX_PAYLOAD_LEN", "MAX_FRAME_LEN", "SENSOR_FRAME_TYPES", "frame_sensor",
     # CAN
     "CanLayout", "DEFAULT_LAYOUT", "DEFAULT_BASE_ID", "CanFrame", "CanEncoder", "CanDecoder",
     "encode_can", "to_can_message", "from_can_message", "e2e_crc", "CAN_MESSAGES",
     "CanMessageSpec", "CanSignal", "build_dbc", "build_database", "DBC_PATH",
+    "DEFAULT_VECTOR_BASE_ID", "DEFAULT_VECTOR_LAYOUT", "VECTOR_MESSAGES", "CanVectorDecoder",
+    "can_id_blocks_overlap", "check_can_id_blocks", "sensor_base_id",
     # errors and counters
     "ErrorPolicy", "ErrorReason", "DecodeError", "ProtocolError", "CrcError", "HeaderError",
     "LengthError", "TruncatedError", "UnknownTypeError", "SkippedBytesError", "CounterError",

@@ -19,7 +19,9 @@ source of the layouts: the codec, the DBC file and SPEC.md's tables come from it
 
 from __future__ import annotations
 
+import dataclasses
 import struct
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -44,6 +46,10 @@ from .frames import (
     RequestCommand,
     SampleBlock,
     SampleFormat,
+    CORRELATION_SCALE,
+    VECTOR_MAX_SENSORS,
+    VectorFlags,
+    VectorFrame,
 )
 
 __all__ = [
@@ -62,6 +68,15 @@ __all__ = [
     "to_can_message",
     "from_can_message",
     "e2e_crc",
+    "DEFAULT_VECTOR_BASE_ID",
+    "DEFAULT_VECTOR_LAYOUT",
+    "VECTOR_MESSAGES",
+    "VECTOR_DATA_ID_BASE",
+    "OFFSET_SPAN",
+    "CanVectorDecoder",
+    "can_id_blocks_overlap",
+    "check_can_id_blocks",
+    "sensor_base_id",
 ]
 
 DEFAULT_BASE_ID = 0x100
@@ -81,6 +96,8 @@ class CanSignal:
     unit: str = ""
     comment: str = ""
     choices: tuple[tuple[int, str], ...] = ()
+    #: raw (lo, hi) when narrower than the bit width (the DBC's range); None: the full width
+    raw_range: tuple[int, int] | None = None
 
     @property
     def mask(self) -> int:
@@ -98,9 +115,18 @@ class CanMessageSpec:
     sender: str
     signals: tuple[CanSignal, ...]
     comment: str = ""
+    #: E2E DataID; None: the id offset (every sensor-block message). The Vector block's
+    #: messages (since 1.2) use 0x20 + offset, so a message read under the wrong kind of
+    #: block fails its CRC.
+    data_id: int | None = None
 
     def signal(self, name: str) -> CanSignal:
         return next(s for s in self.signals if s.name == name)
+
+    @property
+    def e2e_id(self) -> int:
+        """The DataID byte the E2E CRC starts with."""
+        return self.offset if self.data_id is None else self.data_id
 
 
 _E2E = (
@@ -195,7 +221,9 @@ INFO_TIMING = CanMessageSpec(
 )  # fmt: skip
 INFO_SCALE = CanMessageSpec(
     "ART_InfoScale", 0x07, 8, False, "SENSOR",
-    _E2E + (CanSignal("AngleLsb", 16, 32, scale=1e-15, unit="rad", comment="rad per count"),),
+    _E2E + (CanSignal("AngleLsb", 16, 32, scale=1e-15, unit="rad", comment="rad per count"),
+            CanSignal("Sensor", 48, 8,
+                      comment="the device's sensor id (since 1.2; 0: single sensor)")),
     "Device info, part 3 of 3.",
 )  # fmt: skip
 HEALTH_LINK = CanMessageSpec(
@@ -238,6 +266,82 @@ CAN_MESSAGES: tuple[CanMessageSpec, ...] = (
     INFO_IDENTITY, INFO_TIMING, INFO_SCALE, HEALTH_LINK, HEALTH_SAMPLES, REQUEST,
     HEALTH_MODEL,
 )  # fmt: skip
+
+
+# ---- the Vector block (since 1.2): its own base id, published by the host ---------------
+#: E2E DataIDs of the Vector block: 0x20 + offset (the sensor block uses the bare offset).
+VECTOR_DATA_ID_BASE = 0x20
+#: Correlation signals: int16 counts of 1/32767.
+_CORR_SCALE = 1 / CORRELATION_SCALE
+
+
+def _vector_accel(axis: str, offset: int, flags: tuple[CanSignal, ...], part: int) -> CanMessageSpec:
+    return CanMessageSpec(
+        f"ART_VectorAccel{axis}", offset, 8, False, "HOST",
+        _E2E + flags + (
+            CanSignal(f"Accel{axis}", 16, 48, signed=True, scale=1e-9, unit="m/s^2",
+                      comment=f"{axis} component; saturated, with Fault, if out of range"),
+        ),
+        f"Vector, part {part} of 8.", VECTOR_DATA_ID_BASE + offset,
+    )  # fmt: skip
+
+
+def _vector_sigma(axis: str, corr: str, offset: int, part: int) -> CanMessageSpec:
+    return CanMessageSpec(
+        f"ART_VectorSigma{axis}", offset, 8, False, "HOST",
+        _E2E + (
+            CanSignal(f"Sigma{axis}", 16, 32, is_float=True, unit="m/s^2",
+                      comment=f"1-sigma uncertainty of {axis}"),
+            CanSignal(f"Corr{corr}", 48, 16, signed=True, scale=_CORR_SCALE,
+                      comment=f"correlation rho_{corr.lower()}, counts of 1/32767 (-32768 invalid)",
+                      raw_range=(-CORRELATION_SCALE, CORRELATION_SCALE)),
+        ),
+        f"Vector, part {part} of 8.", VECTOR_DATA_ID_BASE + offset,
+    )  # fmt: skip
+
+
+VECTOR_ACCEL_X = _vector_accel("X", 0x00, (
+    _flag("Degraded", 12, "Full", "Degraded",
+          "a contributing estimate GAP_DEGRADED, or a configured sensor left out"),
+    _flag("Fault", 13, "Ok", "Fault", "do not use the vector"),
+    _flag("ModelMismatch", 14, "Consistent", "ModelMismatch",
+          "a contributing estimate had MODEL_MISMATCH: covariance not trustworthy"),
+    _flag("ParityFault", 15, "Consistent", "ParityFault",
+          "parity residual beyond the configured threshold"),
+), 1)  # fmt: skip
+VECTOR_ACCEL_Y = _vector_accel("Y", 0x01, (), 2)
+VECTOR_ACCEL_Z = _vector_accel("Z", 0x02, (), 3)
+VECTOR_SIGMA_X = _vector_sigma("X", "XY", 0x03, 4)
+VECTOR_SIGMA_Y = _vector_sigma("Y", "YZ", 0x04, 5)
+VECTOR_SIGMA_Z = _vector_sigma("Z", "ZX", 0x05, 6)
+VECTOR_PARITY = CanMessageSpec(
+    "ART_VectorParity", 0x06, 8, False, "HOST",
+    _E2E + (
+        CanSignal("ParityNorm", 16, 32, is_float=True, unit="m/s^2",
+                  comment="norm of the parity residual; 0 with 3 sensors"),
+        CanSignal("VectorSequence", 48, 16, comment="low 16 bits of the vector counter"),
+    ),
+    "Vector, part 7 of 8.", VECTOR_DATA_ID_BASE + 0x06,
+)  # fmt: skip
+VECTOR_STATUS = CanMessageSpec(
+    "ART_VectorStatus", 0x07, 8, False, "HOST",
+    _E2E + (
+        _flag("Isolated", 12, "NoneIsolated", "Isolated", "IsolatedSensor names the inconsistent sensor"),
+        CanSignal("SampleIndex", 16, 16,
+                  comment="low 16 bits of the reference sensor's sample index"),
+        CanSignal("SensorMask", 32, 16, comment="contributing sensors, bit k = sensor k"),
+        CanSignal("IsolatedSensor", 48, 8, comment="0-15, valid with Isolated; else 0"),
+        CanSignal("ReferenceSensor", 56, 8, comment="the sensor whose sample index SampleIndex is"),
+    ),
+    "Vector, part 8 of 8.", VECTOR_DATA_ID_BASE + 0x07,
+)  # fmt: skip
+#: The Vector block's messages, in id order (offsets from the vector base id).
+VECTOR_MESSAGES: tuple[CanMessageSpec, ...] = (
+    VECTOR_ACCEL_X, VECTOR_ACCEL_Y, VECTOR_ACCEL_Z, VECTOR_SIGMA_X, VECTOR_SIGMA_Y,
+    VECTOR_SIGMA_Z, VECTOR_PARITY, VECTOR_STATUS,
+)  # fmt: skip
+_VECTOR_BY_OFFSET = {m.offset: m for m in VECTOR_MESSAGES}
+
 _BY_OFFSET = {m.offset: m for m in CAN_MESSAGES}
 #: Offsets 0x00-0x0F are reserved for this protocol.
 OFFSET_SPAN = 0x10
@@ -307,7 +411,7 @@ def pack_signals(spec: CanMessageSpec, raw: dict[str, int | float], counter: int
         elif not 0 <= value <= sig.mask:
             raise ValueError(f"{spec.name}.{sig.name} = {value} does not fit uint{sig.length}")
         acc |= int(value) << sig.start
-    return _finish(spec.offset, bytearray(acc.to_bytes(spec.length, "little")))
+    return _finish(spec.e2e_id, bytearray(acc.to_bytes(spec.length, "little")))
 
 
 def unpack_signals(spec: CanMessageSpec, data: bytes | bytearray) -> dict[str, int | float]:
@@ -343,9 +447,83 @@ class CanLayout(NamedTuple):
             return None
         return _BY_OFFSET.get(arbitration_id - self.base_id)
 
+    def vector_spec_for(self, arbitration_id: int, is_extended_id: bool | None = None) -> Any:
+        """The Vector-block message spec of an id when this layout is a vector base id."""
+        if is_extended_id is not None and is_extended_id != self.extended_id:
+            return None
+        return _VECTOR_BY_OFFSET.get(arbitration_id - self.base_id)
+
+    @property
+    def id_block(self) -> range:
+        """The 16 identifiers this layout reserves (base_id ... base_id + 15): a sensor's
+        block, or the Vector block; blocks on one bus must not overlap (SPEC.md §4)."""
+        return range(self.base_id, self.base_id + OFFSET_SPAN)
+
+
+def _as_layout(block: CanLayout | int) -> CanLayout:
+    return block if isinstance(block, CanLayout) else CanLayout(int(block))
+
+
+def can_id_blocks_overlap(blocks: Iterable[CanLayout | int]) -> list[tuple[int, int]]:
+    """Pairs (i, j), i < j, of id blocks that share an identifier. ``blocks`` are CanLayouts
+    or plain base ids (11-bit); each reserves base_id ... base_id + 15 (SPEC.md §4: one block
+    per sensor, one for the Vector). Standard and extended ids are different identifiers:
+    an 11-bit and a 29-bit block never overlap.
+
+    >>> can_id_blocks_overlap([0x100, 0x110, 0x118])
+    [(1, 2)]
+    """
+    layouts = [_as_layout(b) for b in blocks]
+    out = []
+    for i, a in enumerate(layouts):
+        for j in range(i + 1, len(layouts)):
+            b = layouts[j]
+            if a.extended_id == b.extended_id and abs(a.base_id - b.base_id) < OFFSET_SPAN:
+                out.append((i, j))
+    return out
+
+
+def check_can_id_blocks(
+    blocks: Iterable[CanLayout | int], names: Iterable[str] | None = None
+) -> None:
+    """Raise ValueError naming the first two blocks that overlap, or a block that does not
+    fit its id space (base_id + 15 beyond 0x7FF, or 0x1FFFFFFF extended). ``names`` label
+    the blocks in the message (default "block 0", "block 1", ...)."""
+    layouts = [_as_layout(b) for b in blocks]
+    labels = list(names) if names is not None else [f"block {k}" for k in range(len(layouts))]
+    if len(labels) != len(layouts):
+        raise ValueError(f"{len(labels)} names for {len(layouts)} CAN id blocks")
+
+    def show(k: int) -> str:
+        lay = layouts[k]
+        kind = "29-bit" if lay.extended_id else "11-bit"
+        return (f"{labels[k]} (base id 0x{lay.base_id:X}: {kind} ids 0x{lay.base_id:X}-"
+                f"0x{lay.base_id + OFFSET_SPAN - 1:X})")  # fmt: skip
+
+    for k, lay in enumerate(layouts):
+        limit = (1 << 29) if lay.extended_id else (1 << 11)
+        if not 0 <= lay.base_id <= limit - OFFSET_SPAN:
+            raise ValueError(f"{show(k)}: does not fit the id space (last id 0x{limit - 1:X})")
+    pairs = can_id_blocks_overlap(layouts)
+    if pairs:
+        i, j = pairs[0]
+        raise ValueError(f"CAN id blocks overlap: {show(j)} shares ids with {show(i)}; "
+                         f"base ids must be at least 0x{OFFSET_SPAN:X} apart")  # fmt: skip
+
+
+def sensor_base_id(sensor: int, first: int = DEFAULT_BASE_ID) -> int:
+    """The recommended base id of sensor ``sensor`` (SPEC.md §4): ``first + 0x10 * sensor``
+    (0x100, 0x110, 0x120 ... with the default ``first``)."""
+    return first + OFFSET_SPAN * sensor
+
 
 #: base id 0x100, standard 11-bit ids.
 DEFAULT_LAYOUT = CanLayout()
+#: The default Vector base id (since 1.2): the last 16-id block below 0x200, after the
+#: recommended sensor blocks 0x100, 0x110 ... 0x1E0, so every sensor's samples win
+#: arbitration over the vector (SPEC.md §4).
+DEFAULT_VECTOR_BASE_ID = 0x1F0
+DEFAULT_VECTOR_LAYOUT = CanLayout(DEFAULT_VECTOR_BASE_ID)
 
 
 class CanFrame(NamedTuple):
@@ -415,7 +593,7 @@ def _frame_parts(frame: Frame) -> list[tuple[CanMessageSpec, dict[str, Any]]]:
                 "SampleFormat": frame.sample_format, "SampleInterval": frame.sample_interval_ns,
                 "NextSampleIndex": frame.next_sample_index & 0xFFFF,
             }),
-            (INFO_SCALE, {"AngleLsb": frame.angle_lsb_frad}),
+            (INFO_SCALE, {"AngleLsb": frame.angle_lsb_frad, "Sensor": frame.sensor}),
         ]  # fmt: skip
     if type(frame) is Health:
         model = frame.windows_mismatch is not None
@@ -435,7 +613,50 @@ def _frame_parts(frame: Frame) -> list[tuple[CanMessageSpec, dict[str, Any]]]:
         return parts
     if type(frame) is Request:
         return [(REQUEST, {"Command": frame.command})]
+    if type(frame) is VectorFrame:
+        f = frame.flags
+        accel = list(frame.acceleration_nms2)
+        for k, a in enumerate(accel):
+            if not ACCEL_MIN <= a <= ACCEL_MAX:  # as Output: saturate and flag, never fail
+                accel[k] = min(max(a, ACCEL_MIN), ACCEL_MAX)
+                f |= VectorFlags.FAULT
+        (sx, sy, sz), (rxy, ryz, rzx) = frame.sigma, frame.correlation
+        return [
+            (VECTOR_ACCEL_X, {"Degraded": f & 1, "Fault": f >> 1 & 1, "ModelMismatch": f >> 2 & 1,
+                              "ParityFault": f >> 3 & 1, "AccelX": accel[0]}),
+            (VECTOR_ACCEL_Y, {"AccelY": accel[1]}),
+            (VECTOR_ACCEL_Z, {"AccelZ": accel[2]}),
+            (VECTOR_SIGMA_X, {"SigmaX": sx, "CorrXY": rxy}),
+            (VECTOR_SIGMA_Y, {"SigmaY": sy, "CorrYZ": ryz}),
+            (VECTOR_SIGMA_Z, {"SigmaZ": sz, "CorrZX": rzx}),
+            (VECTOR_PARITY, {"ParityNorm": frame.parity_norm,
+                             "VectorSequence": frame.sequence & 0xFFFF}),
+            (VECTOR_STATUS, {
+                "Isolated": f >> 4 & 1, "SampleIndex": frame.sample_index & 0xFFFF,
+                "SensorMask": frame.sensor_mask,
+                "IsolatedSensor": 0 if frame.isolated_sensor is None else frame.isolated_sensor,
+                "ReferenceSensor": frame.reference_sensor,
+            }),
+        ]  # fmt: skip
     raise TypeError(f"not a protocol frame: {frame!r}")
+
+
+def _vector_from_parts(raw: dict[int, dict[str, Any]]) -> VectorFrame | tuple:
+    """The VectorFrame of its 8 parts (by offset), or (reason, nbytes, detail)."""
+    ax, ay, az = raw[0x00], raw[0x01], raw[0x02]
+    sx, sy, sz, par, st = raw[0x03], raw[0x04], raw[0x05], raw[0x06], raw[0x07]
+    corr = (sx["CorrXY"], sy["CorrYZ"], sz["CorrZX"])
+    if min(corr) < -CORRELATION_SCALE:
+        return ErrorReason.BAD_LENGTH, 64, "Vector: correlation -32768 (outside [-1, 1])"
+    if st["Isolated"] and st["IsolatedSensor"] >= VECTOR_MAX_SENSORS:
+        return ErrorReason.BAD_LENGTH, 64, f"Vector: isolated sensor {st['IsolatedSensor']} > 15"
+    flags = (ax["Degraded"] | ax["Fault"] << 1 | ax["ModelMismatch"] << 2 | ax["ParityFault"] << 3
+             | st["Isolated"] << 4)  # fmt: skip
+    return VectorFrame(
+        par["VectorSequence"], st["SampleIndex"], (ax["AccelX"], ay["AccelY"], az["AccelZ"]),
+        (sx["SigmaX"], sy["SigmaY"], sz["SigmaZ"]), corr, par["ParityNorm"], st["SensorMask"],
+        st["ReferenceSensor"], st["IsolatedSensor"] if st["Isolated"] else None, flags,
+    )  # fmt: skip
 
 
 def _from_parts(key: int, raw: dict[int, dict[str, Any]]) -> Frame:
@@ -452,7 +673,7 @@ def _from_parts(key: int, raw: dict[int, dict[str, Any]]) -> Frame:
         return DeviceInfo(
             i["DeviceSerial"], t["SampleInterval"], c["AngleLsb"], t["SampleFormat"],
             i["Boot"] | i["Reply"] << 1, t["NextSampleIndex"], i["ProtocolMajor"],
-            i["ProtocolMinor"],
+            i["ProtocolMinor"], c["Sensor"],
         )  # fmt: skip
     if key == HEALTH_LINK.offset:
         h, s = raw[HEALTH_LINK.offset], raw[HEALTH_SAMPLES.offset]
@@ -463,6 +684,11 @@ def _from_parts(key: int, raw: dict[int, dict[str, Any]]) -> Frame:
             None if model is None else model["WindowsMismatch"],
         )  # fmt: skip
     return Request(raw[REQUEST.offset]["Command"])
+
+
+def _with_sensor(frame: Any, sensor: int) -> Any:
+    """``frame`` with its ``sensor`` field set (frames are frozen)."""
+    return dataclasses.replace(frame, sensor=sensor)
 
 
 def _check_parts(key: int, raw: dict[int, dict[str, Any]]) -> tuple | None:
@@ -485,7 +711,10 @@ def encode_can(
     of up to CAN_FD_SAMPLES samples; the counter advances by one per message. Other frames
     become their parts, all carrying ``counter``. Indices are truncated to 16 bits. An
     Output acceleration outside int48 is saturated and the FAULT flag set; a DeviceInfo
-    sample format >= 16 (4 bits on CAN) raises ValueError.
+    sample format >= 16 (4 bits on CAN) raises ValueError. A VectorFrame (since 1.2) becomes
+    its 8 parts on ``layout``'s ids, ``layout`` being the Vector block (e.g.
+    ``CanLayout(DEFAULT_VECTOR_BASE_ID)``). The ``sensor`` of a SampleBlock, Output, Health
+    or Request is not on the wire (the base id is the sensor); DeviceInfo's is (Sensor).
 
     Examples
     --------
@@ -495,6 +724,14 @@ def encode_can(
     ['0x102', '0x103', '0x104']
     """
     ext = layout.extended_id
+    if type(frame) is VectorFrame:
+        vlimit = (1 << 29) if ext else (1 << 11)
+        if not 0 <= layout.base_id <= vlimit - OFFSET_SPAN:
+            raise ValueError(f"vector base_id 0x{layout.base_id:X} leaves no room for 16 ids")
+        return [
+            CanFrame(layout.base_id + spec.offset, pack_signals(spec, values, counter), False, ext)
+            for spec, values in _frame_parts(frame)
+        ]
     if type(frame) is SampleBlock:
         head = frame.status << 4
         index = frame.first_index
@@ -543,8 +780,8 @@ class CanEncoder:
     def encode(self, frame: Frame) -> list[CanFrame]:
         if type(frame) is SampleBlock:
             key = SAMPLES_FD.offset if self.fd else SAMPLES.offset
-        else:
-            key = _frame_parts(frame)[0][0].offset
+        else:  # the DataID: a Vector's (0x20) never shares a counter with the samples' (0)
+            key = _frame_parts(frame)[0][0].e2e_id
         counter = self._counters.get(key, 0)
         frames = encode_can(frame, counter, self.layout, self.fd)
         step = len(frames) if type(frame) is SampleBlock else 1
@@ -566,7 +803,9 @@ class CanDecoder:
     reported after the frame they precede has been delivered. The first message on an id
     is not counter-checked, nor is any sensor message after an ART_InfoIdentity with Boot
     (the device restarted its counters at 0). A DeviceInfo whose protocol major is not
-    PROTOCOL_MAJOR is dropped and reported as UNSUPPORTED_VERSION.
+    PROTOCOL_MAJOR is dropped and reported as UNSUPPORTED_VERSION. ``sensor`` (since 1.2)
+    is the sensor this base id belongs to: SampleBlock, Output, Health and Request frames
+    carry it (DeviceInfo carries the Sensor signal the device sends).
 
     Examples
     --------
@@ -580,10 +819,19 @@ class CanDecoder:
     """
 
     def __init__(
-        self, layout: CanLayout = DEFAULT_LAYOUT, policy: ErrorPolicy = ErrorPolicy.COUNT
+        self,
+        layout: CanLayout = DEFAULT_LAYOUT,
+        policy: ErrorPolicy = ErrorPolicy.COUNT,
+        *,
+        sensor: int = 0,
     ) -> None:
+        if not 0 <= sensor <= 0xFF:
+            raise ValueError(f"sensor = {sensor} out of range [0, 255]")
         self.layout = layout
         self.policy = policy
+        #: stamped on the SampleBlock, Output, Health and Request frames of this base id
+        #: (CAN does not carry it: the base id is the sensor); DeviceInfo has its own.
+        self.sensor = sensor
         self.stats = CanDecoderStats()
         self._last_counter: dict[int, int] = {}
         self._pending: dict[int, tuple[int, dict[int, dict[str, Any]]]] = {}
@@ -696,7 +944,7 @@ class CanDecoder:
                 angles = tuple(slots[:count])
             stats.frames_ok += 1
             stats.samples_ok += len(angles)
-            out.append(SampleBlock(index, angles, (head >> 4) & 0x07))
+            out.append(SampleBlock(index, angles, (head >> 4) & 0x07, None, self.sensor))
         else:
             key = _GROUP_OF[offset]
             parts = _GROUPS[key]
@@ -714,13 +962,91 @@ class CanDecoder:
                 problem = _check_parts(key, pending[1])
                 if problem is None:
                     stats.frames_ok += 1
-                    out.append(_from_parts(key, pending[1]))
+                    frame = _from_parts(key, pending[1])
+                    if self.sensor and type(frame) is not DeviceInfo:
+                        frame = _with_sensor(frame, self.sensor)
+                    out.append(frame)
                 elif problem[0] is ErrorReason.UNSUPPORTED_VERSION:
                     stats.unsupported_version += 1
                     self._event(out, *problem)
                 else:
                     stats.bad_length += 1
                     self._event(out, *problem)
+        if jump:
+            self._event(out, ErrorReason.COUNTER_JUMP, n, f"{spec.name}: {jump} lost")
+        return out
+
+
+class CanVectorDecoder(CanDecoder):
+    """Decoder of the Vector block (since 1.2) on ``layout`` (the vector base id).
+
+    ``feed(message)`` returns VectorFrames (all 8 parts with one counter, in any order) and,
+    under ErrorPolicy.COUNT, DecodeError events, counted as CanDecoder counts them: other
+    ids foreign, a wrong length bad_length, an E2E mismatch bad_crc (DataID 0x20 + offset),
+    a part missing incomplete, a correlation of -32768 or an isolated sensor > 15
+    bad_length, counter jumps per id.
+
+    >>> from firmware_protocol import VectorFrame
+    >>> v = VectorFrame(1, 2, (3, 4, 5), (0.5, 0.25, 0.125), (0, 0, 0), 0.0, 0b111)
+    >>> dec = CanVectorDecoder()
+    >>> [f for m in encode_can(v, 0, DEFAULT_VECTOR_LAYOUT) for f in dec.feed(m)] == [v]
+    True
+    """
+
+    def __init__(
+        self, layout: CanLayout = DEFAULT_VECTOR_LAYOUT, policy: ErrorPolicy = ErrorPolicy.COUNT
+    ) -> None:
+        super().__init__(layout, policy)
+
+    def feed_frame(
+        self, arbitration_id: int, data: bytes | bytearray, is_extended_id: bool | None = None
+    ) -> list[Any]:
+        stats = self.stats
+        stats.messages_in += 1
+        out: list[Any] = []
+        spec = self.layout.vector_spec_for(arbitration_id, is_extended_id)
+        if spec is None:
+            stats.foreign_ids += 1
+            return out
+        n = len(data)
+        if n != spec.length:
+            stats.bad_length += 1
+            self._event(out, ErrorReason.BAD_LENGTH, n, f"{spec.name}: {n} bytes")
+            return out
+        if crc8_autosar(bytes((spec.e2e_id,)) + bytes(data[1:])) != data[0]:
+            stats.bad_crc += 1
+            self._event(out, ErrorReason.BAD_CRC, n, f"{spec.name}: E2E CRC")
+            return out
+        offset = spec.offset
+        counter = data[1] & 0x0F
+        last = self._last_counter.get(offset)
+        self._last_counter[offset] = counter
+        jump = 0
+        if last is not None:
+            jump = (counter - last - 1) & 0x0F
+            if jump == 0x0F:
+                stats.counter_repeats += 1
+                jump = 0
+            elif jump:
+                stats.counter_jumps += 1
+        pending = self._pending.get(0)
+        abandoned = pending is not None and pending[0] != counter
+        if pending is None or abandoned:
+            pending = (counter, {})
+            self._pending[0] = pending
+        pending[1][offset] = unpack_signals(spec, data)
+        if abandoned:
+            stats.incomplete += 1
+            self._event(out, ErrorReason.INCOMPLETE, 0, "ART_VectorAccelX: part missing")
+        if len(pending[1]) == len(VECTOR_MESSAGES):
+            del self._pending[0]
+            frame = _vector_from_parts(pending[1])
+            if type(frame) is VectorFrame:
+                stats.frames_ok += 1
+                out.append(frame)
+            else:
+                stats.bad_length += 1
+                self._event(out, *frame)
         if jump:
             self._event(out, ErrorReason.COUNTER_JUMP, n, f"{spec.name}: {jump} lost")
         return out

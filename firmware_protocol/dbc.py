@@ -16,7 +16,15 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
-from .can_codec import CAN_MESSAGES, DEFAULT_LAYOUT, CanLayout, CanSignal
+from .can_codec import (
+    CAN_MESSAGES,
+    DEFAULT_LAYOUT,
+    DEFAULT_VECTOR_LAYOUT,
+    VECTOR_MESSAGES,
+    CanLayout,
+    CanSignal,
+    check_can_id_blocks,
+)
 from .frames import PROTOCOL_MAJOR, PROTOCOL_MINOR
 
 __all__ = ["DBC_PATH", "build_database", "build_dbc"]
@@ -30,7 +38,9 @@ def _limits(sig: CanSignal) -> tuple[float | None, float | None]:
     """Physical range of a signal (None for floats: unbounded)."""
     if sig.is_float:
         return None, None
-    if sig.signed:
+    if sig.raw_range is not None:
+        lo, hi = sig.raw_range
+    elif sig.signed:
         lo, hi = -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
     else:
         lo, hi = 0, sig.mask
@@ -40,8 +50,12 @@ def _limits(sig: CanSignal) -> tuple[float | None, float | None]:
     return float(f"{lo * sig.scale:.15g}"), float(f"{hi * sig.scale:.15g}")
 
 
-def build_database(layout: CanLayout = DEFAULT_LAYOUT) -> Any:
-    """The protocol as a cantools Database for ``layout`` (base id, standard or extended)."""
+def build_database(
+    layout: CanLayout = DEFAULT_LAYOUT, vector_layout: CanLayout | None = DEFAULT_VECTOR_LAYOUT
+) -> Any:
+    """The protocol as a cantools Database for ``layout`` (base id, standard or extended)
+    and, unless ``vector_layout`` is None, the Vector block on its base id (since 1.2; the
+    two blocks must not overlap: ValueError)."""
     from cantools.database.can import Bus, Database, Message, Node, Signal
     from cantools.database.can.formats.dbc import DbcSpecifics
     from cantools.database.can.formats.dbc.dbc_attribute import DbcAttribute
@@ -50,8 +64,14 @@ def build_database(layout: CanLayout = DEFAULT_LAYOUT) -> Any:
     )
     from cantools.database.conversion import BaseConversion
 
+    blocks = [(spec, layout) for spec in CAN_MESSAGES]
+    if vector_layout is None:
+        check_can_id_blocks([layout], ["sensor block"])
+    else:
+        check_can_id_blocks([layout, vector_layout], ["sensor block", "vector block"])
+        blocks += [(spec, vector_layout) for spec in VECTOR_MESSAGES]
     messages = []
-    for spec in CAN_MESSAGES:
+    for spec, lay in blocks:
         receiver = "HOST" if spec.sender == "SENSOR" else "SENSOR"
         signals = []
         for sig in spec.signals:
@@ -67,9 +87,9 @@ def build_database(layout: CanLayout = DEFAULT_LAYOUT) -> Any:
             )  # fmt: skip
         messages.append(
             Message(
-                layout.arbitration_id(spec), spec.name, spec.length, signals,
+                lay.base_id + spec.offset, spec.name, spec.length, signals,
                 comment=spec.comment or None, senders=[spec.sender],
-                is_extended_frame=layout.extended_id, is_fd=spec.is_fd,
+                is_extended_frame=lay.extended_id, is_fd=spec.is_fd,
             )
         )  # fmt: skip
     bus_type = DbcAttributeDefinition("BusType", default_value="CAN FD", type_name="STRING")
@@ -86,6 +106,9 @@ def build_database(layout: CanLayout = DEFAULT_LAYOUT) -> Any:
     )
 
 
-def build_dbc(layout: CanLayout = DEFAULT_LAYOUT) -> str:
-    """The DBC text for ``layout`` (cantools' writer; ``\\n`` line ends)."""
-    return build_database(layout).as_dbc_string().replace("\r\n", "\n")
+def build_dbc(
+    layout: CanLayout = DEFAULT_LAYOUT, vector_layout: CanLayout | None = DEFAULT_VECTOR_LAYOUT
+) -> str:
+    """The DBC text for ``layout`` and the Vector block (cantools' writer; ``\\n`` line
+    ends)."""
+    return build_database(layout, vector_layout).as_dbc_string().replace("\r\n", "\n")

@@ -8,6 +8,8 @@ nano-units), with float convenience properties, so a round trip is exact.
 from __future__ import annotations
 
 import enum
+import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 __all__ = [
@@ -32,11 +34,19 @@ __all__ = [
     "Request",
     "UnknownFrame",
     "Frame",
+    "MAX_SENSOR",
+    "SENSOR_TYPE_BIT",
+    "VECTOR_MAX_SENSORS",
+    "CORRELATION_SCALE",
+    "VectorFlags",
+    "VECTOR_FLAGS_MASK",
+    "VectorFrame",
 ]
 
 PROTOCOL_MAJOR = 1
-#: 1.1: Output flag MODEL_MISMATCH; Health counter windows_mismatch (SPEC.md §12).
-PROTOCOL_MINOR = 1
+#: 1.1: Output flag MODEL_MISMATCH; Health counter windows_mismatch. 1.2: a sensor id on
+#: every serial data frame (several sensors on one link) and the Vector frame (SPEC.md §12).
+PROTOCOL_MINOR = 2
 #: Angle LSB is carried in femtoradians per count; 1_000_000 frad = 1 nrad (the default).
 DEFAULT_ANGLE_LSB_FRAD = 1_000_000
 #: 10 kHz sampling.
@@ -48,6 +58,15 @@ CAN_FD_SAMPLES = 14
 
 _U16 = 0xFFFF
 _U32 = 0xFFFF_FFFF
+#: Sensor ids are one byte: 0 (the single-sensor default, every 1.0/1.1 frame) to 255.
+MAX_SENSOR = 0xFF
+#: Serial frame type bit that announces the sensor id in header byte 3 (SPEC.md §3.1):
+#: 0x41-0x45 are DeviceInfo ... Request of the sensor named there.
+SENSOR_TYPE_BIT = 0x40
+#: A Vector frame names its sensors in a 16-bit mask: sensors 0-15 only.
+VECTOR_MAX_SENSORS = 16
+#: Correlations are int16 counts of 1/32767 (SPEC.md §3.3 Vector): ±32767 = ±1.
+CORRELATION_SCALE = 32767
 
 
 class FrameType(enum.IntEnum):
@@ -59,6 +78,7 @@ class FrameType(enum.IntEnum):
     OUTPUT = 0x03
     HEALTH = 0x04
     REQUEST = 0x05
+    VECTOR = 0x06  # since 1.2: host -> bus, the least-squares acceleration vector
 
 
 class SampleFormat(enum.IntEnum):
@@ -125,12 +145,28 @@ def _check(name: str, value: int, lo: int, hi: int) -> None:
         raise ValueError(f"{name} = {value} out of range [{lo}, {hi}]")
 
 
+class VectorFlags(enum.IntFlag):
+    """Quality flags of a Vector frame (since 1.2, SPEC.md §3.3 Vector)."""
+
+    DEGRADED = 0x01  # a contributing estimate was GAP_DEGRADED, or a configured sensor is left out
+    FAULT = 0x02  # do not use: < 3 sensors, a singular geometry, or a contributing estimate FAULT
+    MODEL_MISMATCH = 0x04  # a contributing estimate had MODEL_MISMATCH: covariance not trustworthy
+    PARITY_FAULT = 0x08  # parity residual beyond the configured threshold: the sensors disagree
+    ISOLATED = 0x10  # isolated_sensor names the inconsistent sensor (set iff it is not None)
+
+
+#: Every Vector flag bit defined (bits 5-7 are reserved, ignored on reception).
+VECTOR_FLAGS_MASK = 0x1F
+
+
 @dataclass(frozen=True, slots=True)
 class DeviceInfo:
     """Device identity and sampling configuration (sensor -> host).
 
     Sent at start-up (with ``InfoFlags.BOOT``), about once per second, and in reply to a
     ``Request``. ``next_sample_index`` is the index of the next sample to be sent.
+    ``sensor`` (since 1.2) is the sensor of the link this DeviceInfo describes (0: the
+    single-sensor default, what every 1.0/1.1 frame decodes to).
     """
 
     device_serial: int
@@ -141,8 +177,10 @@ class DeviceInfo:
     next_sample_index: int = 0
     protocol_major: int = PROTOCOL_MAJOR
     protocol_minor: int = PROTOCOL_MINOR
+    sensor: int = 0
 
     def __post_init__(self) -> None:
+        _check("sensor", self.sensor, 0, MAX_SENSOR)
         _check("device_serial", self.device_serial, 0, _U32)
         _check("sample_interval_ns", self.sample_interval_ns, 1, _U32)
         _check("angle_lsb_frad", self.angle_lsb_frad, 1, _U32)
@@ -170,13 +208,15 @@ class SampleBlock:
     ``first_index`` is the sample index of ``angles[0]`` (32 bits on serial, the low 16
     bits on CAN); sample ``k`` has index ``first_index + k``. ``angles`` are signed int32
     counts (multiply by DeviceInfo.angle_lsb_rad). ``device_time_us`` is the device clock
-    at the first sample (serial only, modulo 2**32), or None.
+    at the first sample (serial only, modulo 2**32), or None. ``sensor`` (since 1.2): the
+    sensor of the link the samples come from (0 for every 1.0/1.1 frame).
     """
 
     first_index: int
     angles: tuple[int, ...]
     status: int = SampleStatus.VALID
     device_time_us: int | None = None
+    sensor: int = 0
 
     def __post_init__(self) -> None:
         # Only the cheap checks: decoders build these at high rate from validated bytes.
@@ -184,6 +224,8 @@ class SampleBlock:
             raise ValueError("a SampleBlock needs at least one sample")
         _check("first_index", self.first_index, 0, _U32)
         _check("status", self.status, 0, 0x07)
+        if not 0 <= self.sensor <= MAX_SENSOR:
+            raise ValueError(f"sensor = {self.sensor} out of range [0, {MAX_SENSOR}]")
 
     @property
     def count(self) -> int:
@@ -203,7 +245,8 @@ class Output:
     uncertainty, m/s^2) and ``amplitude`` (swing amplitude, rad) are float32 on the wire.
     ``sequence`` counts outputs; ``sample_index`` is the index of the newest sample in the
     estimator window (mod 2**32). On CAN both are carried as their low 16 bits, and an
-    acceleration outside int48 is sent saturated with FAULT set.
+    acceleration outside int48 is sent saturated with FAULT set. ``sensor`` (since 1.2): the
+    sensor the estimate is for (0 for every 1.0/1.1 frame; on CAN the base id says it).
     """
 
     sequence: int
@@ -212,8 +255,10 @@ class Output:
     sigma: float
     amplitude: float
     flags: int = 0
+    sensor: int = 0
 
     def __post_init__(self) -> None:
+        _check("sensor", self.sensor, 0, MAX_SENSOR)
         _check("sequence", self.sequence, 0, _U32)
         _check("sample_index", self.sample_index, 0, _U32)
         _check("acceleration_nms2", self.acceleration_nms2, -(2**63), 2**63 - 1)
@@ -233,6 +278,8 @@ class Health:
     resets: 2**8) on CAN; consumers use modular differences. ``windows_mismatch`` (since
     1.1: estimates sent with MODEL_MISMATCH, mod 2**32 on both transports) is None for a
     frame without it: encoded so, a frame has the 1.0 layout; a 1.0 frame decodes so.
+    ``sensor`` (since 1.2): the sensor whose pipeline this Health reports (0 for every
+    1.0/1.1 frame; on CAN the base id says it).
     """
 
     state: int
@@ -244,8 +291,10 @@ class Health:
     duplicates: int = 0
     resets: int = 0
     windows_mismatch: int | None = None
+    sensor: int = 0
 
     def __post_init__(self) -> None:
+        _check("sensor", self.sensor, 0, MAX_SENSOR)
         _check("state", self.state, 0, 0x0F)
         for name in HEALTH_COUNTERS:
             _check(name, getattr(self, name), 0, _U32)
@@ -266,12 +315,15 @@ HEALTH_COUNTERS = (
 
 @dataclass(frozen=True, slots=True)
 class Request:
-    """Host -> device request (currently only SEND_DEVICE_INFO)."""
+    """Host -> device request (currently only SEND_DEVICE_INFO); ``sensor`` (since 1.2):
+    the sensor of the link it is addressed to (0 for every 1.0/1.1 frame)."""
 
     command: int = RequestCommand.SEND_DEVICE_INFO
+    sensor: int = 0
 
     def __post_init__(self) -> None:
         _check("command", self.command, 0, 0xFF)
+        _check("sensor", self.sensor, 0, MAX_SENSOR)
 
 
 @dataclass(frozen=True, slots=True)
@@ -282,4 +334,121 @@ class UnknownFrame:
     payload: bytes
 
 
-Frame = DeviceInfo | SampleBlock | Output | Health | Request
+@dataclass(frozen=True, slots=True)
+class VectorFrame:
+    """Least-squares acceleration vector of N >= 3 sensors (host -> bus, since 1.2).
+
+    The vector in the instrument frame (x, y, z) in 1e-9 m/s^2 (int64 on serial, int48 on
+    CAN, saturated there with FAULT like Output); its 3x3 covariance as the three 1-sigma
+    uncertainties ``sigma`` (m/s^2, float32) and the three correlations ``correlation``
+    (rho_xy, rho_yz, rho_zx as int16 counts of 1/CORRELATION_SCALE: +-32767 = +-1);
+    ``parity_norm`` the norm of the parity residual (m/s^2, float32; 0 with N = 3: no
+    redundancy); ``sensor_mask`` the contributing sensors (bit k = sensor k, sensors 0-15);
+    ``isolated_sensor`` the sensor the parity test isolates as inconsistent, or None (the
+    ISOLATED flag is set exactly when it is not None). ``sample_index`` is the index of the
+    newest sample of ``reference_sensor``'s estimate the vector combines (mod 2**32; CAN: low
+    16 bits), ``sequence`` counts Vector frames (CAN: low 16 bits). ``from_estimate`` builds
+    one from floats and a covariance matrix; ``covariance`` gives the matrix back.
+    """
+
+    sequence: int
+    sample_index: int
+    acceleration_nms2: tuple[int, int, int]
+    sigma: tuple[float, float, float]
+    correlation: tuple[int, int, int] = (0, 0, 0)
+    parity_norm: float = 0.0
+    sensor_mask: int = 0
+    reference_sensor: int = 0
+    isolated_sensor: int | None = None
+    flags: int = 0
+
+    def __post_init__(self) -> None:
+        _check("sequence", self.sequence, 0, _U32)
+        _check("sample_index", self.sample_index, 0, _U32)
+        for name in ("acceleration_nms2", "sigma", "correlation"):
+            if len(getattr(self, name)) != 3:
+                raise ValueError(f"{name} needs 3 components (x, y, z), not {getattr(self, name)!r}")
+        for a in self.acceleration_nms2:
+            _check("acceleration_nms2", a, -(2**63), 2**63 - 1)
+        for r in self.correlation:
+            _check("correlation", r, -CORRELATION_SCALE, CORRELATION_SCALE)
+        _check("sensor_mask", self.sensor_mask, 0, (1 << VECTOR_MAX_SENSORS) - 1)
+        _check("reference_sensor", self.reference_sensor, 0, MAX_SENSOR)
+        _check("flags", self.flags, 0, VECTOR_FLAGS_MASK)
+        if self.isolated_sensor is not None:
+            _check("isolated_sensor", self.isolated_sensor, 0, VECTOR_MAX_SENSORS - 1)
+        if bool(self.flags & VectorFlags.ISOLATED) != (self.isolated_sensor is not None):
+            raise ValueError(
+                f"flag ISOLATED ({bool(self.flags & VectorFlags.ISOLATED)}) and isolated_sensor"
+                f" ({self.isolated_sensor}) disagree: the flag is set exactly when a sensor is named"
+            )
+
+    @classmethod
+    def from_estimate(
+        cls,
+        sequence: int,
+        sample_index: int,
+        acceleration: Sequence[float],
+        covariance: Sequence[Sequence[float]],
+        *,
+        parity_norm: float = 0.0,
+        sensors: Iterable[int] = (),
+        reference_sensor: int = 0,
+        isolated_sensor: int | None = None,
+        flags: int = 0,
+    ) -> VectorFrame:
+        """The frame of a vector in m/s^2 and its 3x3 covariance in (m/s^2)^2: rounded to
+        the wire's 1e-9 m/s^2, sigma = sqrt(diagonal), correlation = C_ij / (sigma_i sigma_j)
+        rounded to 1/32767 (0 where a sigma is 0). ISOLATED follows ``isolated_sensor``."""
+        c = [[float(covariance[i][j]) for j in range(3)] for i in range(3)]
+        sig = [math.sqrt(c[i][i]) if c[i][i] > 0 else 0.0 for i in range(3)]
+        rho = []
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            den = sig[i] * sig[j]
+            r = c[i][j] / den if den > 0 else 0.0
+            rho.append(int(round(min(1.0, max(-1.0, r)) * CORRELATION_SCALE)))
+        mask = 0
+        for k in sensors:
+            _check("sensor", k, 0, VECTOR_MAX_SENSORS - 1)
+            mask |= 1 << k
+        flags &= ~VectorFlags.ISOLATED
+        if isolated_sensor is not None:
+            flags |= VectorFlags.ISOLATED
+        return cls(
+            sequence, sample_index, tuple(int(round(a * 1e9)) for a in acceleration),
+            tuple(sig), tuple(rho), float(parity_norm), mask, reference_sensor,
+            isolated_sensor, int(flags),
+        )  # fmt: skip
+
+    @property
+    def acceleration(self) -> tuple[float, float, float]:
+        """The vector in m/s^2."""
+        x, y, z = self.acceleration_nms2
+        return x * 1e-9, y * 1e-9, z * 1e-9
+
+    @property
+    def correlations(self) -> tuple[float, float, float]:
+        """rho_xy, rho_yz, rho_zx as floats in [-1, 1]."""
+        return tuple(r / CORRELATION_SCALE for r in self.correlation)  # type: ignore[return-value]
+
+    @property
+    def covariance(self) -> tuple[tuple[float, float, float], ...]:
+        """The 3x3 covariance (m/s^2)^2 the frame carries: C_ii = sigma_i^2,
+        C_ij = rho_ij sigma_i sigma_j."""
+        s = self.sigma
+        rxy, ryz, rzx = self.correlations
+        rho = ((1.0, rxy, rzx), (rxy, 1.0, ryz), (rzx, ryz, 1.0))
+        return tuple(tuple(rho[i][j] * s[i] * s[j] for j in range(3)) for i in range(3))
+
+    @property
+    def sensors(self) -> tuple[int, ...]:
+        """The contributing sensors, ascending."""
+        return tuple(k for k in range(VECTOR_MAX_SENSORS) if self.sensor_mask >> k & 1)
+
+    @property
+    def sensor_count(self) -> int:
+        """N, the number of contributing sensors."""
+        return bin(self.sensor_mask).count("1")
+
+
+Frame = DeviceInfo | SampleBlock | Output | Health | Request | VectorFrame

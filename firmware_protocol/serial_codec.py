@@ -3,8 +3,8 @@
 Frame = header (8) + payload (0..MAX_PAYLOAD_LEN) + CRC-32C (4), all little-endian::
 
     0  2  sync 0xA5 0x5A
-    2  1  frame type (FrameType)
-    3  1  reserved, sent 0, ignored
+    2  1  frame type (FrameType; | SENSOR_TYPE_BIT 0x40: byte 3 is the sensor id, since 1.2)
+    3  1  sensor id when the type has bit 6 set (0x41-0x45), else reserved: sent 0, ignored
     4  2  payload length L
     6  2  CRC-16/CCITT-FALSE over bytes 0..5
     8  L  payload
@@ -13,6 +13,11 @@ Frame = header (8) + payload (0..MAX_PAYLOAD_LEN) + CRC-32C (4), all little-endi
 The header CRC rejects a corrupted length at once, so a bad length never makes the decoder
 wait for bytes that are not coming; the frame CRC covers everything. After any rejection
 the decoder rescans from the next possible sync, so every intact frame is recovered.
+
+Several sensors on one link (since 1.2): a frame of sensor k != 0 has type 0x40 | type and
+k in header byte 3 (both CRCs cover it); sensor 0 keeps the plain types with byte 3 = 0,
+so its frames are byte for byte those of 1.1, and a 1.1 receiver skips the other sensors'
+frames as unknown types instead of mixing them into sensor 0's stream.
 """
 
 from __future__ import annotations
@@ -41,7 +46,13 @@ from .frames import (
     Request,
     SampleBlock,
     SampleFormat,
+    CORRELATION_SCALE,
+    SENSOR_TYPE_BIT,
+    VECTOR_FLAGS_MASK,
+    VECTOR_MAX_SENSORS,
     UnknownFrame,
+    VectorFlags,
+    VectorFrame,
 )
 
 __all__ = [
@@ -54,6 +65,8 @@ __all__ = [
     "SerialDecoder",
     "SerialReader",
     "parse_payload",
+    "SENSOR_FRAME_TYPES",
+    "frame_sensor",
 ]
 
 SYNC = b"\xa5\x5a"
@@ -76,6 +89,17 @@ _OUTPUT = struct.Struct("<IIqffB3x")  # 28 bytes
 _HEALTH = struct.Struct("<B3x7I")  # 32 bytes (1.0)
 _HEALTH_MISMATCH = struct.Struct("<I")  # since 1.1: appended at offset 32 (36 bytes)
 _REQUEST = struct.Struct("<B3x")  # 4 bytes
+# since 1.2: sequence, sample index, a_xyz, sigma_xyz, rho_xy/yz/zx, flags, isolated sensor,
+# parity norm, sensor mask, reference sensor, 1 reserved byte (60 bytes, SPEC.md §3.3)
+_VECTOR = struct.Struct("<II3q3f3hBBfHBx")
+
+#: Frame types that carry a sensor id in header byte 3 (0x41-0x45, since 1.2).
+SENSOR_FRAME_TYPES = frozenset(
+    int(t) | SENSOR_TYPE_BIT
+    for t in (FrameType.DEVICE_INFO, FrameType.SAMPLES, FrameType.OUTPUT, FrameType.HEALTH,
+              FrameType.REQUEST)
+)  # fmt: skip
+_SENSOR_LO, _SENSOR_HI = min(SENSOR_FRAME_TYPES), max(SENSOR_FRAME_TYPES)
 
 #: Smallest valid payload per known type. Longer payloads of fixed-layout types are
 #: accepted and their tail ignored (a later minor version may append fields).
@@ -85,15 +109,22 @@ MIN_PAYLOAD_LEN = {
     FrameType.OUTPUT: _OUTPUT.size,
     FrameType.HEALTH: _HEALTH.size,
     FrameType.REQUEST: _REQUEST.size,
+    FrameType.VECTOR: _VECTOR.size,
 }
+# the sensor variants (0x41-0x45) have the payloads of their plain types
 _MIN_LEN = {int(k): v for k, v in MIN_PAYLOAD_LEN.items()}
+_MIN_LEN.update({t: _MIN_LEN[t ^ SENSOR_TYPE_BIT] for t in SENSOR_FRAME_TYPES})
 
 # One precompiled Struct per sample count: unpacking a block is a single C call.
 _ANGLES = [struct.Struct(f"<{n}i") for n in range(MAX_SERIAL_SAMPLES + 1)]
 
 
-def _frame(frame_type: int, payload: bytes) -> bytes:
-    head = _HEAD6.pack(SYNC, frame_type, 0, len(payload))
+def _frame(frame_type: int, payload: bytes, sensor: int = 0) -> bytes:
+    # sensor 0 keeps the 1.1 bytes; any other sensor takes the type's sensor variant
+    if sensor:
+        head = _HEAD6.pack(SYNC, frame_type | SENSOR_TYPE_BIT, sensor, len(payload))
+    else:
+        head = _HEAD6.pack(SYNC, frame_type, 0, len(payload))
     head += crc16_ccitt_false(head).to_bytes(2, "little")
     body = head + payload
     return body + crc32c(body).to_bytes(4, "little")
@@ -103,7 +134,8 @@ def encode_serial(frame: Frame) -> bytes:
     """Encode one frame as a complete serial frame (sync to CRC).
 
     Raises ValueError when a field does not fit its wire type (e.g. more than
-    MAX_SERIAL_SAMPLES samples, an angle outside int32).
+    MAX_SERIAL_SAMPLES samples, an angle outside int32). A frame of ``sensor`` k != 0 is
+    sent with type 0x40 | type and k in header byte 3; sensor 0 as in 1.1.
 
     Examples
     --------
@@ -123,7 +155,9 @@ def encode_serial(frame: Frame) -> bytes:
                 status |= STATUS_TIME_VALID
                 time_us = frame.device_time_us
             payload = _SAMPLES_HDR.pack(SampleFormat.I32, status, n, frame.first_index, time_us)
-            return _frame(FrameType.SAMPLES, payload + _ANGLES[n].pack(*frame.angles))
+            return _frame(
+                FrameType.SAMPLES, payload + _ANGLES[n].pack(*frame.angles), frame.sensor
+            )
         if type(frame) is DeviceInfo:
             payload = _INFO.pack(
                 frame.protocol_major,
@@ -135,7 +169,7 @@ def encode_serial(frame: Frame) -> bytes:
                 frame.angle_lsb_frad,
                 frame.next_sample_index,
             )
-            return _frame(FrameType.DEVICE_INFO, payload)
+            return _frame(FrameType.DEVICE_INFO, payload, frame.sensor)
         if type(frame) is Output:
             payload = _OUTPUT.pack(
                 frame.sequence,
@@ -145,7 +179,7 @@ def encode_serial(frame: Frame) -> bytes:
                 frame.amplitude,
                 frame.flags,
             )
-            return _frame(FrameType.OUTPUT, payload)
+            return _frame(FrameType.OUTPUT, payload, frame.sensor)
         if type(frame) is Health:
             payload = _HEALTH.pack(
                 frame.state,
@@ -159,9 +193,17 @@ def encode_serial(frame: Frame) -> bytes:
             )
             if frame.windows_mismatch is not None:
                 payload += _HEALTH_MISMATCH.pack(frame.windows_mismatch)
-            return _frame(FrameType.HEALTH, payload)
+            return _frame(FrameType.HEALTH, payload, frame.sensor)
         if type(frame) is Request:
-            return _frame(FrameType.REQUEST, _REQUEST.pack(frame.command))
+            return _frame(FrameType.REQUEST, _REQUEST.pack(frame.command), frame.sensor)
+        if type(frame) is VectorFrame:
+            payload = _VECTOR.pack(
+                frame.sequence, frame.sample_index, *frame.acceleration_nms2, *frame.sigma,
+                *frame.correlation, frame.flags,
+                0 if frame.isolated_sensor is None else frame.isolated_sensor,
+                frame.parity_norm, frame.sensor_mask, frame.reference_sensor,
+            )  # fmt: skip
+            return _frame(FrameType.VECTOR, payload)
     except struct.error as exc:
         raise ValueError(f"{type(frame).__name__}: {exc}") from exc
     raise TypeError(f"not a protocol frame: {frame!r}")
@@ -172,7 +214,13 @@ def parse_payload(ftype: int, buf: bytearray, start: int, length: int) -> Any:
 
     The payload of frame type ``ftype`` is ``buf[start : start + length]`` (the bytes
     after the 8-byte header, before the CRC); public for bulk decoders that find and
-    check frames themselves (``accel_rt.replay.decode``)."""
+    check frames themselves (``accel_rt.replay.decode``). The header must precede the
+    payload in ``buf``: a sensor variant (0x41-0x45) reads its sensor id from header byte 3,
+    ``buf[start - 5]``."""
+    sensor = 0
+    if _SENSOR_LO <= ftype <= _SENSOR_HI:
+        sensor = buf[start - 5]
+        ftype ^= SENSOR_TYPE_BIT
     if ftype == FrameType.SAMPLES:
         fmt, status, count, first, time_us = _SAMPLES_HDR.unpack_from(buf, start)
         if fmt != SampleFormat.I32:
@@ -181,7 +229,7 @@ def parse_payload(ftype: int, buf: bytearray, start: int, length: int) -> Any:
             return ErrorReason.BAD_LENGTH, f"{count} samples in a {length}-byte payload"
         angles = _ANGLES[count].unpack_from(buf, start + SAMPLES_HEADER_LEN)
         return SampleBlock(
-            first, angles, status & 0x07, time_us if status & STATUS_TIME_VALID else None
+            first, angles, status & 0x07, time_us if status & STATUS_TIME_VALID else None, sensor
         )
     if ftype == FrameType.DEVICE_INFO:
         major, minor, fmt, flags, serial, interval, lsb, next_index = _INFO.unpack_from(buf, start)
@@ -189,19 +237,37 @@ def parse_payload(ftype: int, buf: bytearray, start: int, length: int) -> Any:
             return ErrorReason.UNSUPPORTED_VERSION, f"protocol major {major}"
         if interval == 0 or lsb == 0:
             return ErrorReason.BAD_LENGTH, "zero sample interval or angle LSB"
-        return DeviceInfo(serial, interval, lsb, fmt, flags, next_index, major, minor)
+        return DeviceInfo(serial, interval, lsb, fmt, flags, next_index, major, minor, sensor)
     if ftype == FrameType.OUTPUT:
         seq, index, accel, sigma, amplitude, flags = _OUTPUT.unpack_from(buf, start)
-        return Output(seq, index, accel, sigma, amplitude, flags & OUTPUT_FLAGS_MASK)
+        return Output(seq, index, accel, sigma, amplitude, flags & OUTPUT_FLAGS_MASK, sensor)
     if ftype == FrameType.HEALTH:
         state, *counters = _HEALTH.unpack_from(buf, start)
         mismatch = None  # a 1.0 payload (32 bytes) has no counter
         if length >= _HEALTH.size + _HEALTH_MISMATCH.size:
             mismatch = _HEALTH_MISMATCH.unpack_from(buf, start + _HEALTH.size)[0]
-        return Health(state & 0x0F, *counters, mismatch)
+        return Health(state & 0x0F, *counters, mismatch, sensor)
     if ftype == FrameType.REQUEST:
-        return Request(_REQUEST.unpack_from(buf, start)[0])
+        return Request(_REQUEST.unpack_from(buf, start)[0], sensor)
+    if ftype == FrameType.VECTOR:
+        (seq, index, ax, ay, az, sx, sy, sz, rxy, ryz, rzx, flags, isolated, parity, mask,
+         ref) = _VECTOR.unpack_from(buf, start)  # fmt: skip
+        if not all(-CORRELATION_SCALE <= r <= CORRELATION_SCALE for r in (rxy, ryz, rzx)):
+            return ErrorReason.BAD_LENGTH, "Vector correlation -32768 (outside [-1, 1])"
+        flags &= VECTOR_FLAGS_MASK
+        if flags & VectorFlags.ISOLATED and isolated >= VECTOR_MAX_SENSORS:
+            return ErrorReason.BAD_LENGTH, f"Vector isolated sensor {isolated} > 15"
+        return VectorFrame(
+            seq, index, (ax, ay, az), (sx, sy, sz), (rxy, ryz, rzx), parity, mask, ref,
+            isolated if flags & VectorFlags.ISOLATED else None, flags,
+        )  # fmt: skip
     return UnknownFrame(ftype, bytes(buf[start : start + length]))
+
+
+def frame_sensor(frame: bytes | bytearray | memoryview) -> int:
+    """The sensor id of a complete serial frame (header byte 3 of a sensor variant, else 0);
+    no CRC check."""
+    return frame[3] if _SENSOR_LO <= frame[2] <= _SENSOR_HI else 0
 
 
 _NEED_MORE = -2
@@ -224,7 +290,7 @@ class SerialDecoder:
     >>> data = encode_serial(SampleBlock(7, (1, -2, 3), 1))
     >>> dec = SerialDecoder()
     >>> list(dec.feed(data[:5])), list(dec.feed(data[5:]))  # bytes in any pieces
-    ([], [SampleBlock(first_index=7, angles=(1, -2, 3), status=1, device_time_us=None)])
+    ([], [SampleBlock(first_index=7, angles=(1, -2, 3), status=1, device_time_us=None, sensor=0)])
     """
 
     def __init__(self, policy: ErrorPolicy = ErrorPolicy.COUNT) -> None:

@@ -38,6 +38,8 @@ FAULT_KINDS = ("garbage", "bit_flip", "header_flip", "sync_flip", "truncate", "o
 
 
 _F32 = struct.Struct("<f")
+#: A frame type no version defines yet (0x42 was used before 1.2 made it sensor Samples).
+UNKNOWN_TYPE = 0x7E
 
 
 def _f32(x: float) -> float:
@@ -141,12 +143,12 @@ def corrupted_stream(
                 exp["truncated"] += 1
             elif kind == "oversized":  # valid header CRC, length beyond MAX_PAYLOAD_LEN
                 tail = _garbage(rng, rng.randrange(0, 50))
-                junk = _header(rng.choice((1, 2, 3, 0x42)), rng.randrange(1037, 65536)) + tail
+                junk = _header(rng.choice((1, 2, 3, UNKNOWN_TYPE)), rng.randrange(1037, 65536)) + tail
                 exp["bad_length"] += 1
                 exp["bytes_skipped"] += len(tail)
             else:  # unknown_type: well-formed, skipped without losing sync
                 payload = _garbage(rng, rng.randrange(0, 40))
-                head = _header(0x42, len(payload))
+                head = _header(UNKNOWN_TYPE, len(payload))
                 junk = head + payload
                 junk += crc32c(junk).to_bytes(4, "little")
                 exp["unknown_type"] += 1

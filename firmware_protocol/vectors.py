@@ -17,7 +17,14 @@ import struct
 from pathlib import Path
 from typing import Any
 
-from .can_codec import CanDecoder, CanLayout, encode_can
+from .can_codec import (
+    DEFAULT_VECTOR_LAYOUT,
+    CanDecoder,
+    CanLayout,
+    CanVectorDecoder,
+    encode_can,
+    sensor_base_id,
+)
 from .crc import CRC_CHECK_VALUES, crc8_autosar, crc16_ccitt_false, crc32c
 from .frames import (
     CAN_FD_SAMPLES,
@@ -34,6 +41,8 @@ from .frames import (
     Request,
     SampleBlock,
     SampleStatus,
+    VectorFlags,
+    VectorFrame,
 )
 from .serial_codec import encode_serial
 
@@ -45,6 +54,8 @@ __all__ = [
     "frame_from_vector",
     "load_vectors",
     "load_previous_vectors",
+    "load_vectors_of",
+    "PREVIOUS_VERSIONS",
 ]
 
 VECTORS_FILE = Path(__file__).with_name("vectors.json")
@@ -52,12 +63,20 @@ VECTORS_FILE = Path(__file__).with_name("vectors.json")
 #: receiver decodes every one of them (and a 1.1 encoder, given their fields, gives the
 #: same bytes: a Health without ``windows_mismatch`` has the 1.0 layout).
 PREVIOUS_VECTORS_FILE = Path(__file__).with_name("vectors_1.0.json")
+#: The golden vectors of every earlier minor version, frozen as that version generated them
+#: (vectors_1.1.json is the vectors.json of 1.1): a 1.2 receiver decodes each of them to its
+#: fields, and a 1.2 encoder given those fields produces the same bytes (sensor 0).
+PREVIOUS_VERSIONS = {
+    "1.0": PREVIOUS_VECTORS_FILE,
+    "1.1": Path(__file__).with_name("vectors_1.1.json"),
+}
 KINDS: dict[str, type] = {
     "device_info": DeviceInfo,
     "samples": SampleBlock,
     "output": Output,
     "health": Health,
     "request": Request,
+    "vector": VectorFrame,
 }
 _KIND_OF = {cls: kind for kind, cls in KINDS.items()}
 
@@ -79,6 +98,14 @@ CONVENTIONS = [
     "saturated to int48 with FAULT set.",
     "health: windows_mismatch (since 1.1) null means the frame does not carry the counter "
     "(the 1.0 layout: a 32-byte serial payload; on CAN no ART_HealthModel part, ModelPart 0).",
+    "sensor (since 1.2): on serial a frame of sensor k != 0 has frame type 0x40 | type and k in "
+    "header byte 3; sensor 0 keeps the plain type and byte 3 = 0 (the 1.1 bytes). On CAN only "
+    "DeviceInfo carries it (ART_InfoScale.Sensor); for the other kinds can[].sensor is the "
+    "sensor the receiver assigns to the base id (CanDecoder(layout, sensor=...)), not on the wire.",
+    "vector (since 1.2): serial type 0x06; on CAN the 8 messages of the Vector block "
+    "(base_id = the vector base id, E2E DataID 0x20 + offset); acceleration_nms2, sigma and "
+    "correlation are [x, y, z] / [xy, yz, zx] lists, correlation in counts of 1/32767, "
+    "isolated_sensor null when the ISOLATED flag (0x10) is clear.",
 ]
 
 _F32 = struct.Struct("<f")
@@ -91,7 +118,9 @@ def _fields(frame: Frame) -> dict[str, Any]:
     for f in dataclasses.fields(frame):
         value = getattr(frame, f.name)
         out[f.name] = list(value) if isinstance(value, tuple) else value
-        if isinstance(value, int) and not isinstance(value, bool):
+        if isinstance(value, tuple) and value and isinstance(value[0], float):
+            out[f.name] = [_F32.unpack(_F32.pack(x))[0] for x in value]  # float32 on the wire
+        elif isinstance(value, int) and not isinstance(value, bool):
             out[f.name] = int(value)  # IntFlag -> plain int for JSON
         elif isinstance(value, float):
             out[f.name] = _F32.unpack(_F32.pack(value))[0]  # the value the wire carries
@@ -101,8 +130,9 @@ def _fields(frame: Frame) -> dict[str, Any]:
 def frame_from_vector(vector: dict[str, Any]) -> Frame:
     """The frame object a vector describes."""
     fields = dict(vector["fields"])
-    if "angles" in fields:
-        fields["angles"] = tuple(fields["angles"])
+    for name, value in fields.items():
+        if isinstance(value, list):  # angles; a vector's xyz triples
+            fields[name] = tuple(value)
     return KINDS[vector["kind"]](**fields)
 
 
@@ -135,11 +165,39 @@ def _serial_frames() -> list[tuple[str, Frame]]:
         ("health_mismatch_zero", Health(HealthState.WARMING_UP, windows_mismatch=0)),
         ("health_mismatch_max", Health(HealthState.FAULT, *([0xFFFFFFFF] * 8))),
         ("request_info", Request()),
+        # 1.2: several sensors on one link (type 0x40 | type, sensor id in header byte 3)
+        ("info_sensor3_boot", DeviceInfo(0x00C0FFEE, flags=InfoFlags.BOOT, sensor=3)),
+        ("info_sensor255", DeviceInfo(0x12345678, 1_000_000, 2_000_000, 1, InfoFlags.REPLY,
+                                      70_000, sensor=255)),  # fmt: skip
+        ("samples_sensor1", SampleBlock(42, (1000, -1000, 2_000_000_000), V, 0xFFFFFFFF, 1)),
+        ("samples_sensor2_untimed", SampleBlock(7, (I32_MIN, I32_MAX), V | SAT, None, 2)),
+        ("output_sensor2", Output(7, 123_456, 9_806_650_123, 2.5e-8, 0.0125,
+                                  OutputFlags.TRACKING, sensor=2)),
+        ("output_sensor15_mismatch", Output(8, 1, -5, 1e-3, 0.5, OutputFlags.GAP_DEGRADED
+                                            | OutputFlags.MODEL_MISMATCH, sensor=15)),
+        ("health_sensor1", Health(HealthState.TRACKING, 3600, 2, 1, 3, 17, 1, 0, 42, sensor=1)),
+        ("health_sensor4_no_counter", Health(HealthState.DEGRADED, 9, sensor=4)),
+        ("request_sensor5", Request(sensor=5)),
+        # 1.2: the Vector frame (type 0x06)
+        ("vector_four_sensors_isolated", VectorFrame(
+            12, 123_456, (1_234_567, -2_345_678, 9_806_650_123), (2.5e-8, 3.5e-8, 1.25e-8),
+            (5461, -21845, 0), 4.75e-7, 0b1111, 0, 2,
+            VectorFlags.PARITY_FAULT | VectorFlags.ISOLATED)),
+        ("vector_three_sensors", VectorFrame(
+            0, 0, (0, 0, -9_806_650_000), (1e-6, 1e-6, 2e-6), (32767, -32767, 16384), 0.0,
+            0b0000_0111_0000_0000, 8)),
+        ("vector_extremes", VectorFrame(
+            0xFFFFFFFF, 0xFFFFFFFF, (-(2**63), 2**63 - 1, -1), (-0.0, 3.4028234663852886e38, 0.0),
+            (-32767, 32767, -1), 1.0, 0xFFFF, 255, 15,
+            VectorFlags.DEGRADED | VectorFlags.FAULT | VectorFlags.MODEL_MISMATCH
+            | VectorFlags.PARITY_FAULT | VectorFlags.ISOLATED)),
     ]  # fmt: skip
 
 
 def _can_cases() -> list[tuple[str, Frame, int, bool, CanLayout]]:
     std, ext = CanLayout(), CanLayout(0x18FF_0000, extended_id=True)
+    s2, vec = CanLayout(sensor_base_id(2)), DEFAULT_VECTOR_LAYOUT
+    vext = CanLayout(0x18FF_0100, extended_id=True)
     return [
         ("can_sample_classic", SampleBlock(65535, (-123_456_789,), V), 5, False, std),
         ("can_samples_classic_x3", SampleBlock(65534, (1, -1, I32_MAX), V | SAT), 14, False, std),
@@ -174,6 +232,27 @@ def _can_cases() -> list[tuple[str, Frame, int, bool, CanLayout]]:
         ("can_health_mismatch_extended_id", Health(HealthState.DEGRADED, 1, 0, 0, 2, 9, 0, 0,
                                                    70_000), 0, False, ext),
         ("can_request", Request(), 0, False, std),
+        # 1.2: sensor 2 on its own base id 0x120 (the id is the sensor; DeviceInfo says it too)
+        ("can_info_sensor2", DeviceInfo(0x00C0FFEE, flags=InfoFlags.BOOT, sensor=2), 0, False,
+         s2),
+        ("can_samples_fd_sensor2", SampleBlock(500, (1, 2, 3), V, None, 2), 4, True, s2),
+        ("can_output_sensor2", Output(7, 123_456, 9_806_650_123, 2.5e-8, 0.0125,
+                                      OutputFlags.TRACKING, sensor=2), 1, False, s2),
+        ("can_health_sensor2", Health(HealthState.TRACKING, 3600, 2, 1, 3, 17, 1, 0, 42,
+                                      sensor=2), 7, False, s2),
+        # 1.2: the Vector block (8 messages) on the vector base id
+        ("can_vector_four_sensors_isolated", VectorFrame(
+            12, 123_456, (1_234_567, -2_345_678, 9_806_650_123), (2.5e-8, 3.5e-8, 1.25e-8),
+            (5461, -21845, 0), 4.75e-7, 0b1111, 0, 2,
+            VectorFlags.PARITY_FAULT | VectorFlags.ISOLATED), 3, False, vec),
+        ("can_vector_three_sensors", VectorFrame(
+            0, 0, (0, 0, -9_806_650_000), (1e-6, 1e-6, 2e-6), (32767, -32767, 16384), 0.0,
+            0b0000_0111_0000_0000, 8), 0, False, vec),
+        ("can_vector_saturated", VectorFrame(
+            70_000, 0xFFFF, (2**50, -(2**47), 2**47 - 1), (1.0, 2.0, 3.0), (-1, 0, 1), 0.5, 0xFFFF,
+            15, 15, VectorFlags.DEGRADED | VectorFlags.ISOLATED), 15, False, vec),
+        ("can_vector_extended_id", VectorFrame(
+            1, 2, (3, 4, 5), (0.5, 0.25, 0.125), (0, 0, 0), 0.0, 0b111, 0), 9, False, vext),
     ]  # fmt: skip
 
 
@@ -198,16 +277,23 @@ def build_vectors() -> dict[str, Any]:
     can = []
     for name, frame, counter, fd, layout in _can_cases():
         frames = encode_can(frame, counter, layout, fd)
-        decoder = CanDecoder(layout)
+        sensor = getattr(frame, "sensor", 0)
+        if type(frame) is VectorFrame:
+            decoder: CanDecoder = CanVectorDecoder(layout)
+        else:
+            decoder = CanDecoder(layout, sensor=0 if type(frame) is DeviceInfo else sensor)
         decoded = [item for f in frames for item in decoder.feed(f)]
-        can.append({
+        case = {
             "name": name, "kind": _KIND_OF[type(frame)], "fields": _fields(frame),
             "counter": counter, "fd": fd, "base_id": layout.base_id,
             "extended_id": layout.extended_id,
             "frames": [{"id": f.arbitration_id, "data": f.data.hex(), "fd": f.is_fd}
                        for f in frames],
             "decoded": [_fields(item) for item in decoded],
-        })  # fmt: skip
+        }  # fmt: skip
+        if sensor and type(frame) is not DeviceInfo:
+            case["sensor"] = sensor  # the receiver's assignment of the base id (not on the wire)
+        can.append(case)
     return {
         "protocol": f"{PROTOCOL_MAJOR}.{PROTOCOL_MINOR}",
         "note": "generated by tools/gen_protocol_vectors.py from firmware_protocol; do not edit",
@@ -231,3 +317,8 @@ def load_vectors() -> dict[str, Any]:
 def load_previous_vectors() -> dict[str, Any]:
     """The golden vectors of protocol 1.0 (``vectors_1.0.json``, never regenerated)."""
     return json.loads(PREVIOUS_VECTORS_FILE.read_text())
+
+
+def load_vectors_of(version: str) -> dict[str, Any]:
+    """The frozen golden vectors of an earlier minor version ("1.0", "1.1")."""
+    return json.loads(PREVIOUS_VERSIONS[version].read_text())

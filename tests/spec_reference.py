@@ -81,6 +81,9 @@ TYPE_SAMPLES = 0x02
 TYPE_OUTPUT = 0x03
 TYPE_HEALTH = 0x04
 TYPE_REQUEST = 0x05
+TYPE_VECTOR = 0x06  # §3.3 (1.2)
+# §3.1 (1.2): bit 6 of the type byte on 0x01-0x05 announces the sensor id in header byte 3
+SENSOR_BIT = 0x40
 
 # §3.2 minimum payload lengths ("≥ …"; Samples: 12 + 4·1)
 MIN_PAYLOAD = {
@@ -89,7 +92,9 @@ MIN_PAYLOAD = {
     TYPE_OUTPUT: 28,
     TYPE_HEALTH: 32,
     TYPE_REQUEST: 4,
+    TYPE_VECTOR: 60,
 }
+MIN_PAYLOAD.update({t | SENSOR_BIT: n for t, n in list(MIN_PAYLOAD.items()) if t <= 0x05})
 
 # §3.3 Samples status bits
 VALID = 0x01
@@ -108,11 +113,16 @@ class SpecFrameError(ValueError):
     """Frame rejected by one of the §3.1 / §7 checks."""
 
 
-def encode_frame(frame_type: int, payload: bytes) -> bytes:
-    """§3.1: sync, type, reserved 0, uint16 L, CRC-16 (LE) of bytes 0-5, payload, CRC-32C (LE)."""
+def encode_frame(frame_type: int, payload: bytes, sensor: int = 0) -> bytes:
+    """§3.1: sync, type, byte 3, uint16 L, CRC-16 (LE) of bytes 0-5, payload, CRC-32C (LE).
+    Byte 3 is reserved (0) unless the frame is of sensor k != 0: then the type gets bit 6
+    (0x40) and byte 3 is k (§3.1, 1.2)."""
     if not 0 <= len(payload) <= MAX_PAYLOAD:
         raise ValueError("payload length out of range")
-    head = SYNC + struct.pack("<BBH", frame_type, 0, len(payload))
+    if sensor:
+        head = SYNC + struct.pack("<BBH", frame_type | SENSOR_BIT, sensor, len(payload))
+    else:
+        head = SYNC + struct.pack("<BBH", frame_type, 0, len(payload))
     head += struct.pack("<H", crc16(head))
     body = head + payload
     return body + struct.pack("<I", crc32c(body))
@@ -128,6 +138,7 @@ def encode_device_info(
     sample_format: int = 1,
     protocol_major: int = 1,
     protocol_minor: int = 0,
+    sensor: int = 0,
 ) -> bytes:
     """§3.3 DeviceInfo (0x01), 20-byte payload."""
     if sample_interval_ns == 0 or angle_lsb_frad == 0:
@@ -143,7 +154,7 @@ def encode_device_info(
         angle_lsb_frad,
         next_sample_index & U32,
     )
-    return encode_frame(TYPE_DEVICE_INFO, payload)
+    return encode_frame(TYPE_DEVICE_INFO, payload, sensor)
 
 
 def encode_samples(
@@ -152,6 +163,7 @@ def encode_samples(
     status: int,
     device_time_us: int = 0,
     sample_format: int = 1,
+    sensor: int = 0,
 ) -> bytes:
     """§3.3 Samples (0x02). ``status`` is the raw status byte (TIME_VALID included by caller).
 
@@ -170,7 +182,7 @@ def encode_samples(
         device_time_us & U32,
         *angles,
     )
-    return encode_frame(TYPE_SAMPLES, payload)
+    return encode_frame(TYPE_SAMPLES, payload, sensor)
 
 
 def decode_frame(frame: bytes) -> tuple[int, bytes]:
@@ -190,9 +202,18 @@ def decode_frame(frame: bytes) -> tuple[int, bytes]:
     return frame_type, frame[HEADER_LEN : HEADER_LEN + length]
 
 
+def decode_frame_sensor(frame: bytes) -> tuple[int, int, bytes]:
+    """decode_frame, then (plain type, sensor, payload): a type 0x41-0x45 is the plain type
+    of sensor = header byte 3; any other type is sensor 0 (byte 3 reserved, ignored)."""
+    frame_type, payload = decode_frame(frame)
+    if 0x41 <= frame_type <= 0x45:
+        return frame_type & ~SENSOR_BIT, frame[3], payload
+    return frame_type, 0, payload
+
+
 def decode_output(frame: bytes) -> dict:
     """§3.3 Output (0x03). A longer payload is accepted, its tail ignored (§8)."""
-    frame_type, payload = decode_frame(frame)
+    frame_type, sensor, payload = decode_frame_sensor(frame)
     if frame_type != TYPE_OUTPUT:
         raise SpecFrameError("not an Output frame")
     seq, index, accel, sigma, amp, flags = struct.unpack_from("<IIqffB", payload, 0)
@@ -203,6 +224,7 @@ def decode_output(frame: bytes) -> dict:
         "sigma": sigma,
         "amplitude": amp,
         "flags": flags & 0x1F,  # bit 4 MODEL_MISMATCH (1.1); bits 5-7 reserved (§1)
+        "sensor": sensor,
     }
 
 
@@ -220,7 +242,7 @@ HEALTH_COUNTERS = (
 def decode_health(frame: bytes) -> dict:
     """§3.3 Health (0x04). State is bits 0-3 of byte 0; 3 reserved bytes; 7 × uint32; since
     1.1 a uint32 windows_mismatch at offset 32 when L ≥ 36 (None for a 1.0 payload)."""
-    frame_type, payload = decode_frame(frame)
+    frame_type, sensor, payload = decode_frame_sensor(frame)
     if frame_type != TYPE_HEALTH:
         raise SpecFrameError("not a Health frame")
     state = payload[0] & 0x0F
@@ -230,12 +252,13 @@ def decode_health(frame: bytes) -> dict:
         "state": state,
         **dict(zip(HEALTH_COUNTERS, counters, strict=True)),
         "windows_mismatch": mismatch,
+        "sensor": sensor,
     }
 
 
 def decode_samples(frame: bytes) -> dict:
     """§3.3 Samples (0x02); only needed to check the §9 worked example."""
-    frame_type, payload = decode_frame(frame)
+    frame_type, sensor, payload = decode_frame_sensor(frame)
     if frame_type != TYPE_SAMPLES:
         raise SpecFrameError("not a Samples frame")
     fmt, status, n, first, time_us = struct.unpack_from("<BBHII", payload, 0)
@@ -248,7 +271,43 @@ def decode_samples(frame: bytes) -> dict:
         "first_index": first,
         "device_time_us": time_us if status & TIME_VALID else None,
         "angles": angles,
+        "sensor": sensor,
     }
+
+
+VECTOR_FIELDS = "<II3q3f3hBBfHBx"  # §3.3 Vector table, offsets 0-59
+
+
+def decode_vector(frame: bytes) -> dict:
+    """§3.3 Vector (0x06, 60 bytes): the offsets of the SPEC table."""
+    frame_type, payload = decode_frame(frame)
+    if frame_type != TYPE_VECTOR:
+        raise SpecFrameError("not a Vector frame")
+    seq, index = struct.unpack_from("<II", payload, 0)
+    accel = list(struct.unpack_from("<3q", payload, 8))
+    sigma = list(struct.unpack_from("<3f", payload, 32))
+    corr = list(struct.unpack_from("<3h", payload, 44))
+    flags, isolated = payload[50], payload[51]
+    (parity,) = struct.unpack_from("<f", payload, 52)
+    (mask,) = struct.unpack_from("<H", payload, 56)
+    flags &= 0x1F  # bits 5-7 reserved
+    return {
+        "sequence": seq, "sample_index": index, "acceleration_nms2": accel, "sigma": sigma,
+        "correlation": corr, "parity_norm": parity, "sensor_mask": mask,
+        "reference_sensor": payload[58],
+        "isolated_sensor": isolated if flags & 0x10 else None, "flags": flags,
+    }  # fmt: skip
+
+
+def encode_vector(f: dict) -> bytes:
+    """§3.3 Vector from a dict of decode_vector's keys (isolated sensor 0 when none)."""
+    iso = f["isolated_sensor"]
+    payload = struct.pack(
+        VECTOR_FIELDS, f["sequence"], f["sample_index"], *f["acceleration_nms2"], *f["sigma"],
+        *f["correlation"], f["flags"], 0 if iso is None else iso, f["parity_norm"],
+        f["sensor_mask"], f["reference_sensor"],
+    )  # fmt: skip
+    return encode_frame(TYPE_VECTOR, payload)
 
 
 # --------------------------------------------------------------------------------------------
@@ -263,6 +322,38 @@ FD_SLOTS = 14
 def e2e_crc(offset: int, body: bytes) -> int:
     """§4: CRC-8/AUTOSAR over DataID (one byte = id offset) then payload bytes 1 … end."""
     return crc8(bytes([offset & 0xFF]) + body)
+
+
+# §4 (1.2) the Vector block: DataID 0x20 + offset; 8 classic messages, offsets 0x00-0x07
+VECTOR_DATA_ID = 0x20
+
+
+def decode_can_vector(parts: dict[int, bytes]) -> dict:
+    """The Vector of its 8 parts {offset: data}, bit positions from the §4 tables (Intel)."""
+    for off, data in parts.items():
+        if len(data) != 8 or e2e_crc(VECTOR_DATA_ID + off, data[1:]) != data[0]:
+            raise SpecFrameError(f"vector part {off}: E2E CRC")
+    if len({d[1] & 0x0F for d in parts.values()}) != 1 or sorted(parts) != list(range(8)):
+        raise SpecFrameError("parts")
+
+    def bits(off, start, length, signed=False):
+        v = int.from_bytes(parts[off], "little") >> start & ((1 << length) - 1)
+        return v - (1 << length) if signed and v >> (length - 1) else v
+
+    def f32(off, start):
+        return struct.unpack("<f", struct.pack("<I", bits(off, start, 32)))[0]
+
+    flags = (bits(0, 12, 1) | bits(0, 13, 1) << 1 | bits(0, 14, 1) << 2 | bits(0, 15, 1) << 3
+             | bits(7, 12, 1) << 4)  # fmt: skip
+    return {
+        "sequence": bits(6, 48, 16), "sample_index": bits(7, 16, 16),
+        "acceleration_nms2": [bits(k, 16, 48, True) for k in (0, 1, 2)],
+        "sigma": [f32(k, 16) for k in (3, 4, 5)],
+        "correlation": [bits(k, 48, 16, True) for k in (3, 4, 5)],
+        "parity_norm": f32(6, 16), "sensor_mask": bits(7, 32, 16),
+        "reference_sensor": bits(7, 56, 8),
+        "isolated_sensor": bits(7, 48, 8) if flags & 0x10 else None, "flags": flags,
+    }  # fmt: skip
 
 
 def _finish(offset: int, body: bytes) -> bytes:

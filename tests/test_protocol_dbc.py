@@ -9,6 +9,8 @@ import pytest
 from firmware_protocol import (
     CAN_FD_SAMPLES,
     CAN_MESSAGES,
+    DEFAULT_VECTOR_BASE_ID,
+    VECTOR_MESSAGES,
     DBC_PATH,
     CanDecoder,
     CanLayout,
@@ -98,10 +100,11 @@ def random_frames(rng):
 
 
 def test_dbc_describes_every_message_with_the_right_frame_format():
-    assert {m.name for m in DB.messages} == {spec.name for spec in CAN_MESSAGES}
-    for spec in CAN_MESSAGES:
+    assert {m.name for m in DB.messages} == {s.name for s in CAN_MESSAGES + VECTOR_MESSAGES}
+    for spec in CAN_MESSAGES + VECTOR_MESSAGES:
         msg = DB.get_message_by_name(spec.name)
-        assert msg.frame_id == 0x100 + spec.offset
+        base = 0x100 if spec in CAN_MESSAGES else DEFAULT_VECTOR_BASE_ID  # 1.2: 0x1F0
+        assert msg.frame_id == base + spec.offset
         assert msg.length == spec.length and msg.is_fd == spec.is_fd
         assert {s.name for s in msg.signals} == {s.name for s in spec.signals}
         for sig in spec.signals:

@@ -81,15 +81,16 @@ def _decode_can(frames, layout=DEFAULT_LAYOUT):
 # version and constants
 
 
-def test_version_is_1_1_everywhere():
-    assert (PROTOCOL_MAJOR, PROTOCOL_MINOR) == (1, 1)
-    assert VECTORS["protocol"] == "1.1" and PREVIOUS["protocol"] == "1.0"
-    assert DeviceInfo(1).protocol_minor == 1
-    assert 'VERSION "accel-rt protocol 1.1"' in DBC_PATH.read_text()
+def test_version_is_1_2_everywhere():
+    """1.2 (issue 16) came after 1.1: the files name the current minor; 1.0 vectors kept."""
+    assert (PROTOCOL_MAJOR, PROTOCOL_MINOR) == (1, 2)
+    assert VECTORS["protocol"] == "1.2" and PREVIOUS["protocol"] == "1.0"
+    assert DeviceInfo(1).protocol_minor == 2
+    assert 'VERSION "accel-rt protocol 1.2"' in DBC_PATH.read_text()
     from firmware_protocol import C_HEADER_PATH, SPEC_PATH
 
-    assert "#define ART_PROTOCOL_MINOR 1u" in C_HEADER_PATH.read_text()
-    assert SPEC_PATH.read_text().startswith("# accel-rt wire protocol — version 1.1")
+    assert "#define ART_PROTOCOL_MINOR 2u" in C_HEADER_PATH.read_text()
+    assert SPEC_PATH.read_text().startswith("# accel-rt wire protocol — version 1.2")
 
 
 def test_model_mismatch_is_the_first_reserved_bit():
@@ -229,7 +230,7 @@ def test_can_health_without_counter_keeps_the_1_0_bytes():
     old = next(v for v in PREVIOUS["can"] if v["name"] == "can_health")
     new = _vector("can", "can_health")
     assert new["frames"] == old["frames"] and len(new["frames"]) == 2
-    assert new["decoded"] == [{**old["decoded"][0], "windows_mismatch": None}]
+    assert new["decoded"] == [{**old["decoded"][0], "windows_mismatch": None, "sensor": 0}]
 
 
 # ---------------------------------------------------------------------------------------
@@ -267,13 +268,15 @@ def test_previous_minor_can_vectors_both_ways(vector):
 
 
 def test_every_previous_vector_is_still_in_the_new_file():
-    """1.1 changed no 1.0 frame: each 1.0 vector is in vectors.json with the same bytes (the
-    default DeviceInfo announces minor 1 now, so its minor byte and CRCs differ)."""
+    """1.1 and 1.2 changed no 1.0 frame: each 1.0 vector is in vectors.json with the same
+    bytes (the default DeviceInfo announces the current minor, so its minor byte and CRCs
+    differ)."""
     new = {v["name"]: v for v in VECTORS["serial"] + VECTORS["can"]}
     for old in PREVIOUS["serial"] + PREVIOUS["can"]:
         v = new[old["name"]]
         if old["name"] in ("info_default_boot", "can_info_boot", "can_info_reply"):
-            assert v["fields"]["protocol_minor"] == 1 and old["fields"]["protocol_minor"] == 0
+            assert v["fields"]["protocol_minor"] == PROTOCOL_MINOR
+            assert old["fields"]["protocol_minor"] == 0
             continue
         assert v.get("hex") == old.get("hex") and v.get("frames") == old.get("frames")
 

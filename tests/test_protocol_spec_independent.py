@@ -106,7 +106,9 @@ def _serial(kind: str) -> list[dict]:
 def _encode_samples_vector(fields: dict) -> bytes:
     t = fields["device_time_us"]
     status = fields["status"] | (ref.TIME_VALID if t is not None else 0)
-    return ref.encode_samples(fields["first_index"], fields["angles"], status, t or 0)
+    return ref.encode_samples(
+        fields["first_index"], fields["angles"], status, t or 0, sensor=fields.get("sensor", 0)
+    )
 
 
 @pytest.mark.parametrize("case", _serial("device_info"), ids=lambda c: c["name"])
@@ -121,6 +123,7 @@ def test_serial_samples_vectors(case):
     assert back["first_index"] == case["fields"]["first_index"]
     assert back["angles"] == case["fields"]["angles"]
     assert back["device_time_us"] == case["fields"]["device_time_us"]
+    assert back["sensor"] == case["fields"].get("sensor", 0)
 
 
 def _same(a, b) -> bool:
@@ -144,9 +147,24 @@ def test_serial_health_vectors_decode(case):
 
 
 def test_serial_request_vector_framing():
-    (case,) = _serial("request")
-    frame_type, payload = ref.decode_frame(bytes.fromhex(case["hex"]))
-    assert frame_type == ref.TYPE_REQUEST and payload == bytes([case["fields"]["command"], 0, 0, 0])
+    for case in _serial("request"):
+        frame_type, sensor, payload = ref.decode_frame_sensor(bytes.fromhex(case["hex"]))
+        assert frame_type == ref.TYPE_REQUEST
+        assert payload == bytes([case["fields"]["command"], 0, 0, 0])
+        assert sensor == case["fields"]["sensor"]
+
+
+@pytest.mark.parametrize("case", _serial("vector"), ids=lambda c: c["name"])
+def test_serial_vector_frames_both_ways(case):
+    """§3.3 Vector (1.2): decoded at the SPEC's offsets, and re-encoded to the same bytes."""
+    got = ref.decode_vector(bytes.fromhex(case["hex"]))
+    assert got.keys() == case["fields"].keys()
+    for key, want in case["fields"].items():
+        if isinstance(want, list):
+            assert all(_same(a, b) for a, b in zip(got[key], want, strict=True)), key
+        else:
+            assert _same(got[key], want), key
+    assert ref.encode_vector(case["fields"]).hex() == case["hex"]
 
 
 def test_every_serial_vector_has_valid_framing():
@@ -157,9 +175,14 @@ def test_every_serial_vector_has_valid_framing():
         "health": ref.TYPE_HEALTH,
         "request": ref.TYPE_REQUEST,
     }
+    types["vector"] = ref.TYPE_VECTOR
     for case in VECTORS["serial"]:
-        frame_type, _payload = ref.decode_frame(bytes.fromhex(case["hex"]))
+        frame_type, sensor, _payload = ref.decode_frame_sensor(bytes.fromhex(case["hex"]))
         assert frame_type == types[case["kind"]], case["name"]
+        assert sensor == case["fields"].get("sensor", 0), case["name"]
+        raw_type = bytes.fromhex(case["hex"])[2]
+        # sensor 0 keeps the plain type (the 1.1 bytes); the sensor byte only on a variant
+        assert (raw_type & ref.SENSOR_BIT != 0) == (sensor != 0), case["name"]
 
 
 def test_serial_decoder_rejects_single_bit_flips():
@@ -208,6 +231,21 @@ def test_can_samples_vectors(case):
     assert all(fr["fd"] == case["fd"] for fr in case["frames"])
 
 
+@pytest.mark.parametrize("case", _can("vector"), ids=lambda c: c["name"])
+def test_can_vector_block_decodes_at_the_spec_bit_positions(case):
+    """§4 (1.2) the Vector block's 8 messages, read at the SPEC's bit positions with DataID
+    0x20 + offset, give what a receiver reconstructs (saturated, counters at 16 bits)."""
+    parts = {fr["id"] - case["base_id"]: bytes.fromhex(fr["data"]) for fr in case["frames"]}
+    got = ref.decode_can_vector(parts)
+    (want,) = case["decoded"]
+    assert got.keys() == want.keys()
+    for key, value in want.items():
+        if isinstance(value, list):
+            assert all(_same(a, b) for a, b in zip(got[key], value, strict=True)), key
+        else:
+            assert _same(got[key], value), key
+
+
 @pytest.mark.parametrize("case", VECTORS["can"], ids=lambda c: c["name"])
 def test_can_e2e_header_of_every_vector_message(case):
     """§4 E2E header on every message type, incl. 29-bit ids: byte 0 = CRC-8/AUTOSAR of
@@ -219,7 +257,8 @@ def test_can_e2e_header_of_every_vector_message(case):
         offset = fr["id"] - case["base_id"]
         assert 0 <= offset <= 0x0F
         assert fr["id"] < (1 << 29 if case["extended_id"] else 1 << 11)
-        assert ref.e2e_crc(offset, data[1:]) == data[0]
+        data_id = offset + (ref.VECTOR_DATA_ID if case["kind"] == "vector" else 0)
+        assert ref.e2e_crc(data_id, data[1:]) == data[0]
         step = k if case["kind"] == "samples" else 0
         assert data[1] & 0x0F == (case["counter"] + step) % 16
 
@@ -252,6 +291,7 @@ def test_worked_example_serial_samples():
         "first_index": 42,
         "device_time_us": 0xFFFFFFFF,
         "angles": [1000, -1000, 2_000_000_000],
+        "sensor": 0,
     }
     assert ref.encode_samples(42, [1000, -1000, 2_000_000_000], 0x0C, 0xFFFFFFFF) == frame
 
@@ -281,6 +321,7 @@ def test_worked_example_serial_output():
         "sigma": _f32(2.5e-8),
         "amplitude": _f32(0.0125),
         "flags": 0x02,  # TRACKING
+        "sensor": 0,
     }
 
 

@@ -5,6 +5,7 @@ import pytest
 from firmware_protocol import (
     CanDecoder,
     CanLayout,
+    CanVectorDecoder,
     SerialDecoder,
     build_dbc,
     encode_can,
@@ -61,9 +62,18 @@ def test_can_vector_encode(vector):
     ]
 
 
+def can_decoder(vector):
+    """The receiver of a CAN vector: the Vector block's decoder, or a sensor block's with the
+    sensor the host assigns to that base id (1.2; not on the wire)."""
+    layout = CanLayout(vector["base_id"], vector["extended_id"])
+    if vector["kind"] == "vector":
+        return CanVectorDecoder(layout)
+    return CanDecoder(layout, sensor=vector.get("sensor", 0))
+
+
 @pytest.mark.parametrize("vector", VECTORS["can"], ids=lambda v: v["name"])
 def test_can_vector_decode(vector):
-    decoder = CanDecoder(CanLayout(vector["base_id"], vector["extended_id"]))
+    decoder = can_decoder(vector)
     items = [
         item
         for f in vector["frames"]
@@ -77,10 +87,10 @@ def test_can_vector_decode(vector):
 
 
 def test_spec_documents_every_can_signal_and_frame_type():
-    from firmware_protocol import CAN_MESSAGES, SPEC_PATH, FrameType
+    from firmware_protocol import CAN_MESSAGES, SPEC_PATH, VECTOR_MESSAGES, FrameType
 
     spec = SPEC_PATH.read_text()
-    for message in CAN_MESSAGES:
+    for message in CAN_MESSAGES + VECTOR_MESSAGES:
         assert message.name in spec
         for signal in message.signals:
             assert signal.name in spec or signal.name.startswith("Angle"), signal.name

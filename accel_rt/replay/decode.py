@@ -61,14 +61,18 @@ def _scanner():
     return _SCANNER
 
 
-def make_block(first_index: int, angles, status: int, device_time_us=None) -> SampleBlock:
+def make_block(
+    first_index: int, angles, status: int, device_time_us=None, sensor: int = 0
+) -> SampleBlock:
     """A SampleBlock whose ``angles`` is a numpy array (the pipeline takes any sequence;
-    the dataclass's own check ``not angles`` does not accept arrays)."""
+    the dataclass's own check ``not angles`` does not accept arrays). Every slot is set,
+    ``sensor`` (protocol 1.2) included: an unset slot would fail ``==`` and ``.sensor``."""
     b = object.__new__(SampleBlock)
     object.__setattr__(b, "first_index", first_index)
     object.__setattr__(b, "angles", angles)
     object.__setattr__(b, "status", status)
     object.__setattr__(b, "device_time_us", device_time_us)
+    object.__setattr__(b, "sensor", sensor)
     return b
 
 
