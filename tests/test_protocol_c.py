@@ -7,10 +7,10 @@ import subprocess
 import pytest
 
 from firmware_protocol import C_HEADER_PATH
-from firmware_protocol.vectors import load_previous_vectors, load_vectors
+from firmware_protocol.vectors import load_previous_vectors, load_vectors, load_vectors_of
 
 VECTORS = load_vectors()
-PREVIOUS = load_previous_vectors()  # protocol 1.0: the C reference of 1.1 still reads them
+PREVIOUS = load_previous_vectors()  # protocol 1.0: the C reference of 1.2 still reads them
 C_DIR = C_HEADER_PATH.parent
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 
@@ -43,19 +43,33 @@ def c_driver(tmp_path_factory):
 def info_args(f):
     return (f"{f['protocol_major']} {f['protocol_minor']} {f['sample_format']} {f['flags']} "
             f"{f['device_serial']} {f['sample_interval_ns']} {f['angle_lsb_frad']} "
-            f"{f['next_sample_index']}")  # fmt: skip
+            f"{f['next_sample_index']} {f.get('sensor', 0)}")  # fmt: skip
 
 
-def output_line(f):
+def output_line(f, sensor=None):
+    """The C driver's Output line; ``sensor``: what the C decoder reports (CAN: 0, the base
+    id is the sensor), default the vector's own (absent before 1.2: 0)."""
+    sensor = f.get("sensor", 0) if sensor is None else sensor
     return (f"{f['sequence']} {f['sample_index']} {f['acceleration_nms2']} "
-            f"{f32_bits(f['sigma'])} {f32_bits(f['amplitude'])} {f['flags']}")  # fmt: skip
+            f"{f32_bits(f['sigma'])} {f32_bits(f['amplitude'])} {f['flags']} {sensor}")  # fmt: skip
 
 
-def health_line(f):
+def health_line(f, sensor=None):
     keys = ("state", "frames_ok", "crc_failures", "resyncs", "gaps", "samples_lost",
             "duplicates", "resets")  # fmt: skip
     mismatch = f.get("windows_mismatch")  # absent in 1.0 vectors; None: not carried
-    return " ".join(str(f[k]) for k in keys) + f" {'-' if mismatch is None else mismatch}"
+    sensor = f.get("sensor", 0) if sensor is None else sensor
+    return (" ".join(str(f[k]) for k in keys) + f" {'-' if mismatch is None else mismatch}"
+            f" {sensor}")  # fmt: skip
+
+
+def vector_line(f):
+    iso = "-" if f["isolated_sensor"] is None else str(f["isolated_sensor"])
+    return " ".join(
+        [str(f["sequence"]), str(f["sample_index"]), *map(str, f["acceleration_nms2"]),
+         *map(f32_bits, f["sigma"]), *map(str, f["correlation"]), str(f["flags"]), iso,
+         f32_bits(f["parity_norm"]), str(f["sensor_mask"]), str(f["reference_sensor"])]
+    )  # fmt: skip
 
 
 def test_c_crcs(c_driver):
@@ -73,15 +87,19 @@ def serial_cases(vectors=VECTORS):
             yield v["name"], f"s_info {info_args(f)}", v["hex"]
         elif v["kind"] == "samples":
             t = f["device_time_us"]
-            cmd = (f"s_samples {f['first_index']} {f['status']} {int(t is not None)} {t or 0} "
-                   f"{len(f['angles'])} " + " ".join(map(str, f["angles"])))  # fmt: skip
+            cmd = (f"s_samples {f.get('sensor', 0)} {f['first_index']} {f['status']} "
+                   f"{int(t is not None)} {t or 0} {len(f['angles'])} "
+                   + " ".join(map(str, f["angles"])))  # fmt: skip
             yield v["name"], cmd, v["hex"]
         elif v["kind"] == "output":
             yield v["name"], f"s_output {v['hex']}", output_line(f)
         elif v["kind"] == "health":
             yield v["name"], f"s_health {v['hex']}", health_line(f)
         elif v["kind"] == "request":
-            yield v["name"], f"s_request {v['hex']}", str(f["command"])
+            yield v["name"], f"s_request {v['hex']}", f"{f['command']} {f.get('sensor', 0)}"
+        elif v["kind"] == "vector":
+            yield v["name"], f"s_vector {v['hex']}", vector_line(f)
+            yield v["name"] + "[enc]", f"s_vector_enc {vector_line(f)}", v["hex"]
 
 
 def can_cases(vectors=VECTORS):
@@ -101,11 +119,16 @@ def can_cases(vectors=VECTORS):
         elif v["kind"] == "device_info":
             yield v["name"], f"c_info {v['counter']} {info_args(f)}", " ".join(data)
         elif v["kind"] == "output":
-            yield v["name"], "c_output " + " ".join(data), output_line(decoded[0])
+            yield v["name"], "c_output " + " ".join(data), output_line(decoded[0], 0)
         elif v["kind"] == "health":
-            yield v["name"], "c_health " + " ".join(data), health_line(decoded[0])
+            yield v["name"], "c_health " + " ".join(data), health_line(decoded[0], 0)
         elif v["kind"] == "request":
-            yield v["name"], "c_request " + data[0], str(decoded[0]["command"])
+            yield v["name"], "c_request " + data[0], f"{decoded[0]['command']} 0"
+        elif v["kind"] == "vector":
+            yield v["name"], "c_vector " + " ".join(data), vector_line(decoded[0])
+            # the C encoder from the fields (its own saturation) gives the same 8 payloads
+            yield (v["name"] + "[enc]", f"c_vector_enc {v['counter']} {vector_line(f)}",
+                   " ".join(data))  # fmt: skip
 
 
 @pytest.mark.parametrize("cases", [serial_cases, can_cases], ids=["serial", "can"])
@@ -117,10 +140,12 @@ def test_c_reproduces_every_vector(c_driver, cases):
     assert len(names) >= 12
 
 
+@pytest.mark.parametrize("version", ["1.0", "1.1"])
 @pytest.mark.parametrize("cases", [serial_cases, can_cases], ids=["serial", "can"])
-def test_c_reproduces_every_previous_minor_vector(c_driver, cases):
-    """The 1.0 vectors, encoded and decoded by the 1.1 header (no counter: "-")."""
-    names, lines, expect = zip(*cases(PREVIOUS), strict=True)
+def test_c_reproduces_every_previous_minor_vector(c_driver, cases, version):
+    """The 1.0 and 1.1 vectors, encoded and decoded by the 1.2 header (1.0: no counter, "-";
+    every one of them sensor 0)."""
+    names, lines, expect = zip(*cases(load_vectors_of(version)), strict=True)
     got = c_driver(list(lines))
     assert [(n, g) for n, g, e in zip(names, got, expect, strict=True) if g != e] == []
 
@@ -169,4 +194,4 @@ def test_c_health_model_part_rules(c_driver):
         f"c_health {link} {samples} {bad.hex()}",
         f"c_health2 {link} {samples}",
     ])  # fmt: skip
-    assert got == ["2 1 2 3 4 5 6 7 42", "ERR -1", "ERR -7", "ERR -5", "2 1 2 3 4 5 6 7 -"]
+    assert got == ["2 1 2 3 4 5 6 7 42 0", "ERR -1", "ERR -7", "ERR -5", "2 1 2 3 4 5 6 7 - 0"]

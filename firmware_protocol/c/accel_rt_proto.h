@@ -1,8 +1,11 @@
 /*
- * accel_rt_proto.h - accel-rt wire protocol 1.1, C99 reference (header-only, no malloc).
+ * accel_rt_proto.h - accel-rt wire protocol 1.2, C99 reference (header-only, no malloc).
  *
  * The sensor side: encode device-info and sample frames for the serial link and for
  * CAN / CAN FD, decode the host's output, health and request frames, and the three CRCs.
+ * Since 1.2: a sensor id on serial frames (several sensors on one link; the `sensor` member,
+ * 0 = the single-sensor default and the 1.1 bytes), and the host's Vector frame (encode and
+ * decode, serial and the CAN Vector block).
  * Every multi-byte field is little-endian; floats are IEEE-754 binary32.
  * The specification is firmware_protocol/SPEC.md; the golden vectors in
  * firmware_protocol/vectors.json are reproduced byte for byte by test_vectors.c.
@@ -17,7 +20,7 @@
 #include <string.h>
 
 #define ART_PROTOCOL_MAJOR 1u
-#define ART_PROTOCOL_MINOR 1u /* 1.1: ART_OUT_MODEL_MISMATCH, Health windows_mismatch */
+#define ART_PROTOCOL_MINOR 2u /* 1.2: sensor ids, Vector frame; 1.1: MODEL_MISMATCH, ... */
 
 /* ---- serial framing ------------------------------------------------------------- */
 #define ART_SYNC0 0xA5u
@@ -34,14 +37,19 @@ enum art_frame_type {
     ART_FRAME_SAMPLES = 0x02,
     ART_FRAME_OUTPUT = 0x03,
     ART_FRAME_HEALTH = 0x04,
-    ART_FRAME_REQUEST = 0x05
+    ART_FRAME_REQUEST = 0x05,
+    ART_FRAME_VECTOR = 0x06 /* since 1.2, host -> bus */
 };
+/* since 1.2: type | ART_FRAME_SENSOR_BIT (0x41-0x45) = that frame of the sensor whose id is
+ * header byte 3; sensor 0 is sent with the plain type and byte 3 = 0 (the 1.1 bytes). */
+#define ART_FRAME_SENSOR_BIT 0x40u
 
 #define ART_DEVICE_INFO_LEN 20u
 #define ART_OUTPUT_LEN 28u
 #define ART_HEALTH_LEN 32u          /* minimum (1.0 layout) */
 #define ART_HEALTH_MISMATCH_LEN 36u /* since 1.1: uint32 windows_mismatch at offset 32 */
 #define ART_REQUEST_LEN 4u
+#define ART_VECTOR_LEN 60u /* since 1.2 */
 
 /* sample status bits (per frame; start a new frame when the status changes) */
 #define ART_STATUS_VALID 0x01u
@@ -60,6 +68,16 @@ enum art_frame_type {
  * (noise R, basis) does not explain the data and sigma is not trustworthy */
 #define ART_OUT_MODEL_MISMATCH 0x10u
 #define ART_OUT_FLAGS_MASK 0x1Fu /* bits 5-7 reserved */
+
+/* Vector flags (since 1.2) */
+#define ART_VEC_DEGRADED 0x01u       /* a contributing estimate GAP_DEGRADED, or a sensor left out */
+#define ART_VEC_FAULT 0x02u          /* do not use the vector */
+#define ART_VEC_MODEL_MISMATCH 0x04u /* covariance not trustworthy */
+#define ART_VEC_PARITY_FAULT 0x08u   /* parity residual beyond the configured threshold */
+#define ART_VEC_ISOLATED 0x10u       /* isolated_sensor names the inconsistent sensor */
+#define ART_VEC_FLAGS_MASK 0x1Fu
+#define ART_VEC_MAX_SENSORS 16u      /* sensor_mask: bit k = sensor k */
+#define ART_CORRELATION_SCALE 32767  /* correlation counts: +-32767 = +-1; -32768 invalid */
 
 #define ART_SAMPLE_FORMAT_I32 1u
 #define ART_DEFAULT_ANGLE_LSB_FRAD 1000000u /* 1 nrad per count */
@@ -85,6 +103,23 @@ enum art_can_offset {
  * counter completes this Health. ART_OutputQuality byte 1 bit 4 (bit 12): ModelMismatch. */
 #define ART_CAN_MODEL_PART 0x10u
 #define ART_CAN_FD_SAMPLES 14u
+/* since 1.2: ART_InfoScale byte 6 (bits 48-55) = Sensor, the device's sensor id */
+
+/* The Vector block (since 1.2): 8 classic messages at vector_base_id + offset, E2E DataID
+ * = ART_CAN_VECTOR_DATA_ID + offset, all with one counter. */
+#define ART_CAN_DEFAULT_VECTOR_BASE_ID 0x1F0u
+#define ART_CAN_VECTOR_DATA_ID 0x20u
+#define ART_CAN_VECTOR_PARTS 8u
+enum art_can_vector_offset {
+    ART_CAN_VECTOR_ACCEL_X = 0x00, /* flags Degraded..ParityFault (bits 12-15), int48 x */
+    ART_CAN_VECTOR_ACCEL_Y = 0x01,
+    ART_CAN_VECTOR_ACCEL_Z = 0x02,
+    ART_CAN_VECTOR_SIGMA_X = 0x03, /* float32 sigma_x, int16 rho_xy */
+    ART_CAN_VECTOR_SIGMA_Y = 0x04, /* float32 sigma_y, int16 rho_yz */
+    ART_CAN_VECTOR_SIGMA_Z = 0x05, /* float32 sigma_z, int16 rho_zx */
+    ART_CAN_VECTOR_PARITY = 0x06,  /* float32 parity norm, uint16 sequence */
+    ART_CAN_VECTOR_STATUS = 0x07   /* Isolated (bit 12), index16, mask16, isolated, reference */
+};
 
 /* ---- results -------------------------------------------------------------------------- */
 enum art_result {
@@ -108,6 +143,7 @@ typedef struct {
     uint32_t sample_interval_ns;
     uint32_t angle_lsb_frad;
     uint32_t next_sample_index;
+    uint8_t sensor; /* since 1.2: 0 = single sensor (1.1 bytes) */
 } art_device_info_t;
 
 typedef struct {
@@ -117,6 +153,7 @@ typedef struct {
     float sigma;     /* m/s^2 */
     float amplitude; /* rad */
     uint8_t flags;
+    uint8_t sensor; /* since 1.2 (serial); CAN: 0, the base id is the sensor */
 } art_output_t;
 
 typedef struct {
@@ -124,7 +161,22 @@ typedef struct {
     uint32_t frames_ok, crc_failures, resyncs, gaps, samples_lost, duplicates, resets;
     uint8_t has_windows_mismatch; /* 0: a 1.0 frame (no counter), windows_mismatch = 0 */
     uint32_t windows_mismatch;    /* since 1.1: estimates sent with MODEL_MISMATCH */
+    uint8_t sensor;               /* since 1.2 (serial); CAN: 0, the base id is the sensor */
 } art_health_t;
+
+/* since 1.2: the least-squares acceleration vector of N >= 3 sensors (host -> bus) */
+typedef struct {
+    uint32_t sequence;          /* CAN: low 16 bits */
+    uint32_t sample_index;      /* reference sensor's sample index; CAN: low 16 bits */
+    int64_t acceleration_nms2[3]; /* x, y, z in 1e-9 m/s^2 (CAN: int48, saturated + FAULT) */
+    float sigma[3];             /* 1-sigma of x, y, z, m/s^2 */
+    int16_t correlation[3];     /* rho_xy, rho_yz, rho_zx in counts of 1/32767 */
+    uint8_t flags;              /* ART_VEC_* */
+    uint8_t isolated_sensor;    /* valid with ART_VEC_ISOLATED, else 0 */
+    float parity_norm;          /* m/s^2; 0 with 3 sensors */
+    uint16_t sensor_mask;       /* contributing sensors, bit k = sensor k */
+    uint8_t reference_sensor;   /* the sensor whose sample index sample_index is */
+} art_vector_t;
 
 /* ---- little-endian helpers -------------------------------------------------------- */
 static inline void art_put_u16(uint8_t *p, uint16_t v) {
@@ -159,6 +211,14 @@ static inline float art_get_f32(const uint8_t *p) {
     float f;
     memcpy(&f, &u, sizeof f);
     return f;
+}
+static inline void art_put_f32(uint8_t *p, float f) {
+    uint32_t u;
+    memcpy(&u, &f, sizeof u);
+    art_put_u32(p, u);
+}
+static inline int16_t art_i16(uint16_t u) {
+    return (u >> 15) ? (int16_t)(-(int32_t)(uint16_t)~u - 1) : (int16_t)u;
 }
 
 /* ---- CRCs (bitwise: small code, no tables) --------------------------------------- */
@@ -202,17 +262,22 @@ static inline uint8_t art_e2e_crc(uint8_t offset, const uint8_t *data, size_t le
 }
 
 /* ---- serial encode ------------------------------------------------------------------- */
-/* Writes header and trailing CRC around a payload already placed at out + 8. */
-static inline size_t art_serial_finish(uint8_t *out, uint8_t type, uint16_t payload_len) {
+/* Writes header and trailing CRC around a payload already placed at out + 8; sensor != 0
+ * (since 1.2) takes the type's sensor variant (type | 0x40) with the id in header byte 3. */
+static inline size_t art_serial_finish_sensor(uint8_t *out, uint8_t type, uint16_t payload_len,
+                                              uint8_t sensor) {
     out[0] = ART_SYNC0;
     out[1] = ART_SYNC1;
-    out[2] = type;
-    out[3] = 0; /* reserved */
+    out[2] = sensor ? (uint8_t)(type | ART_FRAME_SENSOR_BIT) : type;
+    out[3] = sensor; /* 0: reserved, as in 1.1 */
     art_put_u16(out + 4, payload_len);
     art_put_u16(out + 6, art_crc16_ccitt_false(out, 6));
     size_t body = ART_HEADER_LEN + payload_len;
     art_put_u32(out + body, art_crc32c(out, body));
     return body + ART_CRC_LEN;
+}
+static inline size_t art_serial_finish(uint8_t *out, uint8_t type, uint16_t payload_len) {
+    return art_serial_finish_sensor(out, type, payload_len, 0);
 }
 
 /* Returns the frame length, or 0 if cap is too small. */
@@ -228,14 +293,17 @@ static inline size_t art_serial_encode_device_info(uint8_t *out, size_t cap,
     art_put_u32(p + 8, info->sample_interval_ns);
     art_put_u32(p + 12, info->angle_lsb_frad);
     art_put_u32(p + 16, info->next_sample_index);
-    return art_serial_finish(out, ART_FRAME_DEVICE_INFO, ART_DEVICE_INFO_LEN);
+    return art_serial_finish_sensor(out, ART_FRAME_DEVICE_INFO, ART_DEVICE_INFO_LEN,
+                                    info->sensor);
 }
 
-/* n = 1..ART_MAX_SERIAL_SAMPLES angles; status = ART_STATUS_* bits (TIME_VALID is set
- * from time_valid). Returns the frame length, or 0 if n or cap is out of range. */
-static inline size_t art_serial_encode_samples(uint8_t *out, size_t cap, uint32_t first_index,
-                                               uint8_t status, int time_valid, uint32_t time_us,
-                                               const int32_t *angles, uint16_t n) {
+/* n = 1..ART_MAX_SERIAL_SAMPLES angles of sensor `sensor` (since 1.2; 0 = the 1.1 frame);
+ * status = ART_STATUS_* bits (TIME_VALID is set from time_valid). Returns the frame length,
+ * or 0 if n or cap is out of range. */
+static inline size_t art_serial_encode_samples_sensor(uint8_t *out, size_t cap, uint8_t sensor,
+                                                      uint32_t first_index, uint8_t status,
+                                                      int time_valid, uint32_t time_us,
+                                                      const int32_t *angles, uint16_t n) {
     if (n == 0 || n > ART_MAX_SERIAL_SAMPLES) return 0;
     uint16_t len = (uint16_t)(ART_SAMPLES_HEADER_LEN + 4u * n);
     if (cap < (size_t)ART_HEADER_LEN + len + ART_CRC_LEN) return 0;
@@ -246,7 +314,35 @@ static inline size_t art_serial_encode_samples(uint8_t *out, size_t cap, uint32_
     art_put_u32(p + 4, first_index);
     art_put_u32(p + 8, time_valid ? time_us : 0u);
     for (uint16_t k = 0; k < n; k++) art_put_u32(p + 12 + 4u * k, (uint32_t)angles[k]);
-    return art_serial_finish(out, ART_FRAME_SAMPLES, len);
+    return art_serial_finish_sensor(out, ART_FRAME_SAMPLES, len, sensor);
+}
+/* The 1.1 call: sensor 0. */
+static inline size_t art_serial_encode_samples(uint8_t *out, size_t cap, uint32_t first_index,
+                                               uint8_t status, int time_valid, uint32_t time_us,
+                                               const int32_t *angles, uint16_t n) {
+    return art_serial_encode_samples_sensor(out, cap, 0, first_index, status, time_valid,
+                                            time_us, angles, n);
+}
+
+/* since 1.2: a Vector frame (60-byte payload). Returns the frame length, or 0 if cap is too
+ * small. isolated_sensor is sent as 0 unless ART_VEC_ISOLATED is set. */
+static inline size_t art_serial_encode_vector(uint8_t *out, size_t cap, const art_vector_t *v) {
+    if (cap < ART_HEADER_LEN + ART_VECTOR_LEN + ART_CRC_LEN) return 0;
+    uint8_t *p = out + ART_HEADER_LEN;
+    art_put_u32(p, v->sequence);
+    art_put_u32(p + 4, v->sample_index);
+    for (int k = 0; k < 3; k++) {
+        art_put_u64(p + 8 + 8 * k, (uint64_t)v->acceleration_nms2[k]);
+        art_put_f32(p + 32 + 4 * k, v->sigma[k]);
+        art_put_u16(p + 44 + 2 * k, (uint16_t)v->correlation[k]);
+    }
+    p[50] = v->flags & ART_VEC_FLAGS_MASK;
+    p[51] = (v->flags & ART_VEC_ISOLATED) ? v->isolated_sensor : 0u;
+    art_put_f32(p + 52, v->parity_norm);
+    art_put_u16(p + 56, v->sensor_mask);
+    p[58] = v->reference_sensor;
+    p[59] = 0; /* reserved */
+    return art_serial_finish(out, ART_FRAME_VECTOR, ART_VECTOR_LEN);
 }
 
 /* ---- serial decode -------------------------------------------------------------------- */
@@ -283,13 +379,20 @@ static inline long art_serial_find(const uint8_t *buf, size_t len, size_t *frame
     return -1;
 }
 
+/* since 1.2: the sensor id of a checked frame (header byte 3 of a type 0x41-0x45, else 0) */
+static inline uint8_t art_serial_frame_sensor(const uint8_t *frame) {
+    return (frame[2] >= 0x41u && frame[2] <= 0x45u) ? frame[3] : 0u;
+}
+
+/* A checked frame of type `want` or (want <= 0x05) its sensor variant want | 0x40. */
 static inline int art_serial_payload(const uint8_t *frame, size_t len, uint8_t want,
                                      uint16_t min_len, const uint8_t **p) {
     uint8_t type;
     uint16_t n;
     int r = art_serial_check(frame, len, &type, p, &n);
     if (r != ART_OK) return r;
-    if (type != want) return ART_E_TYPE;
+    if (type != want && !(want <= ART_FRAME_REQUEST && type == (want | ART_FRAME_SENSOR_BIT)))
+        return ART_E_TYPE;
     if (n < min_len) return ART_E_LENGTH; /* longer is fine: newer minor versions append */
     return ART_OK;
 }
@@ -304,6 +407,7 @@ static inline int art_serial_decode_output(const uint8_t *frame, size_t len, art
     o->sigma = art_get_f32(p + 16);
     o->amplitude = art_get_f32(p + 20);
     o->flags = p[24] & ART_OUT_FLAGS_MASK;
+    o->sensor = art_serial_frame_sensor(frame);
     return ART_OK;
 }
 
@@ -322,14 +426,39 @@ static inline int art_serial_decode_health(const uint8_t *frame, size_t len, art
     /* 1.1 appends the counter; a 1.0 (32-byte) payload has none */
     h->has_windows_mismatch = art_get_u16(frame + 4) >= ART_HEALTH_MISMATCH_LEN;
     h->windows_mismatch = h->has_windows_mismatch ? art_get_u32(p + 32) : 0u;
+    h->sensor = art_serial_frame_sensor(frame);
     return ART_OK;
 }
 
+/* A device on a multi-sensor link answers only Requests for its own sensor id (1.2):
+ * compare art_serial_frame_sensor(frame) with it. */
 static inline int art_serial_decode_request(const uint8_t *frame, size_t len, uint8_t *command) {
     const uint8_t *p;
     int r = art_serial_payload(frame, len, ART_FRAME_REQUEST, ART_REQUEST_LEN, &p);
     if (r != ART_OK) return r;
     *command = p[0];
+    return ART_OK;
+}
+
+/* since 1.2: ART_E_LENGTH also for a correlation of -32768 or an isolated sensor > 15 */
+static inline int art_serial_decode_vector(const uint8_t *frame, size_t len, art_vector_t *v) {
+    const uint8_t *p;
+    int r = art_serial_payload(frame, len, ART_FRAME_VECTOR, ART_VECTOR_LEN, &p);
+    if (r != ART_OK) return r;
+    v->sequence = art_get_u32(p);
+    v->sample_index = art_get_u32(p + 4);
+    for (int k = 0; k < 3; k++) {
+        v->acceleration_nms2[k] = art_i64(art_get_u64(p + 8 + 8 * k));
+        v->sigma[k] = art_get_f32(p + 32 + 4 * k);
+        v->correlation[k] = art_i16(art_get_u16(p + 44 + 2 * k));
+        if (v->correlation[k] < -ART_CORRELATION_SCALE) return ART_E_LENGTH;
+    }
+    v->flags = p[50] & ART_VEC_FLAGS_MASK;
+    v->isolated_sensor = (v->flags & ART_VEC_ISOLATED) ? p[51] : 0u;
+    if (v->isolated_sensor >= ART_VEC_MAX_SENSORS) return ART_E_LENGTH;
+    v->parity_norm = art_get_f32(p + 52);
+    v->sensor_mask = art_get_u16(p + 56);
+    v->reference_sensor = p[58];
     return ART_OK;
 }
 
@@ -385,6 +514,7 @@ static inline int art_can_encode_device_info(uint8_t identity[8], uint8_t timing
     memset(scale, 0, 8);
     scale[1] = counter;
     art_put_u32(scale + 2, info->angle_lsb_frad);
+    scale[6] = info->sensor; /* since 1.2: Sensor, bits 48-55 */
     scale[0] = art_e2e_crc(ART_CAN_INFO_SCALE, scale, 8);
     return ART_OK;
 }
@@ -411,6 +541,7 @@ static inline int art_can_decode_output(const uint8_t accel[8], const uint8_t qu
     o->sequence = art_get_u16(quality + 6);
     o->amplitude = art_get_f32(swing + 2);
     o->sample_index = art_get_u16(swing + 6);
+    o->sensor = 0; /* not on the wire: the base id is the sensor */
     return ART_OK;
 }
 
@@ -437,6 +568,7 @@ static inline int art_can_decode_health(const uint8_t link[8], const uint8_t sam
     h->resets = samples[7];
     h->has_windows_mismatch = 0;
     h->windows_mismatch = 0;
+    h->sensor = 0; /* not on the wire: the base id is the sensor */
     return ART_OK;
 }
 
@@ -459,6 +591,72 @@ static inline int art_can_decode_request(const uint8_t data[8], uint8_t *command
     int r = art_can_check(ART_CAN_REQUEST, data, 8);
     if (r != ART_OK) return r;
     *command = data[2];
+    return ART_OK;
+}
+
+/* ---- CAN Vector block (since 1.2) ------------------------------------------------------ */
+#define ART_CAN_ACCEL48_MAX 0x00007FFFFFFFFFFFll
+static inline void art_can_vector_finish(uint8_t data[8], uint8_t offset) {
+    data[0] = art_e2e_crc((uint8_t)(ART_CAN_VECTOR_DATA_ID + offset), data, 8);
+}
+/* Encode the 8 parts (parts[k] goes to vector_base_id + k, sent in order, same counter). An
+ * acceleration outside int48 is saturated and ART_VEC_FAULT set, as for Output. */
+static inline void art_can_encode_vector(uint8_t parts[ART_CAN_VECTOR_PARTS][8], uint8_t counter,
+                                         const art_vector_t *v) {
+    uint8_t flags = v->flags & ART_VEC_FLAGS_MASK;
+    int64_t a[3];
+    for (int k = 0; k < 3; k++) {
+        a[k] = v->acceleration_nms2[k];
+        if (a[k] > ART_CAN_ACCEL48_MAX) a[k] = ART_CAN_ACCEL48_MAX, flags |= ART_VEC_FAULT;
+        if (a[k] < -ART_CAN_ACCEL48_MAX - 1) a[k] = -ART_CAN_ACCEL48_MAX - 1, flags |= ART_VEC_FAULT;
+    }
+    counter &= 0x0Fu;
+    memset(parts, 0, ART_CAN_VECTOR_PARTS * 8);
+    for (int k = 0; k < 3; k++) {
+        uint64_t raw = (uint64_t)a[k] & 0x0000FFFFFFFFFFFFull;
+        for (int b = 0; b < 6; b++) parts[k][2 + b] = (uint8_t)(raw >> (8 * b));
+        art_put_f32(parts[3 + k] + 2, v->sigma[k]);
+        art_put_u16(parts[3 + k] + 6, (uint16_t)v->correlation[k]);
+        parts[k][1] = parts[3 + k][1] = counter;
+    }
+    parts[0][1] = (uint8_t)(counter | (flags & 0x0Fu) << 4); /* Degraded..ParityFault */
+    art_put_f32(parts[6] + 2, v->parity_norm);
+    art_put_u16(parts[6] + 6, (uint16_t)v->sequence);
+    parts[6][1] = counter;
+    parts[7][1] = (uint8_t)(counter | ((flags & ART_VEC_ISOLATED) ? 0x10u : 0u));
+    art_put_u16(parts[7] + 2, (uint16_t)v->sample_index);
+    art_put_u16(parts[7] + 4, v->sensor_mask);
+    parts[7][6] = (flags & ART_VEC_ISOLATED) ? v->isolated_sensor : 0u;
+    parts[7][7] = v->reference_sensor;
+    for (uint8_t k = 0; k < ART_CAN_VECTOR_PARTS; k++) art_can_vector_finish(parts[k], k);
+}
+
+/* Decode the 8 parts (parts[k] = payload received at vector_base_id + k, any arrival order).
+ * ART_E_CRC, ART_E_COUNTER (parts of different counters), ART_E_LENGTH (correlation -32768
+ * or isolated sensor > 15). */
+static inline int art_can_decode_vector(const uint8_t parts[ART_CAN_VECTOR_PARTS][8],
+                                        art_vector_t *v) {
+    for (uint8_t k = 0; k < ART_CAN_VECTOR_PARTS; k++) {
+        if (art_e2e_crc((uint8_t)(ART_CAN_VECTOR_DATA_ID + k), parts[k], 8) != parts[k][0])
+            return ART_E_CRC;
+        if ((parts[k][1] & 0x0Fu) != (parts[0][1] & 0x0Fu)) return ART_E_COUNTER;
+    }
+    for (int k = 0; k < 3; k++) {
+        uint64_t raw = art_get_u64(parts[k]) >> 16; /* bits 16..63: int48 */
+        if (raw & (1ull << 47)) raw |= 0xFFFF000000000000ull;
+        v->acceleration_nms2[k] = art_i64(raw);
+        v->sigma[k] = art_get_f32(parts[3 + k] + 2);
+        v->correlation[k] = art_i16(art_get_u16(parts[3 + k] + 6));
+        if (v->correlation[k] < -ART_CORRELATION_SCALE) return ART_E_LENGTH;
+    }
+    v->flags = (uint8_t)(parts[0][1] >> 4 | (parts[7][1] & 0x10u));
+    v->parity_norm = art_get_f32(parts[6] + 2);
+    v->sequence = art_get_u16(parts[6] + 6);
+    v->sample_index = art_get_u16(parts[7] + 2);
+    v->sensor_mask = art_get_u16(parts[7] + 4);
+    v->isolated_sensor = (v->flags & ART_VEC_ISOLATED) ? parts[7][6] : 0u;
+    if (v->isolated_sensor >= ART_VEC_MAX_SENSORS) return ART_E_LENGTH;
+    v->reference_sensor = parts[7][7];
     return ART_OK;
 }
 

@@ -4,16 +4,21 @@
  * vectors.json and compares every output with the golden bytes and fields.
  *
  *   crc HEX                                      -> crc16 crc32c crc8 (hex)
- *   s_info MAJ MIN FMT FLAGS SERIAL DT LSB NEXT  -> frame hex
- *   s_samples FIRST STATUS TVALID TIME N A...     -> frame hex
+ *   s_info MAJ MIN FMT FLAGS SERIAL DT LSB NEXT SENSOR  -> frame hex
+ *   s_samples SENSOR FIRST STATUS TVALID TIME N A...     -> frame hex
  *   c_sample COUNTER INDEX STATUS ANGLE          -> payload hex
  *   c_samples_fd COUNTER INDEX STATUS N A...     -> payload hex ("ERR 0" if N = 0)
- *   c_info COUNTER MAJ MIN FMT FLAGS SERIAL DT LSB NEXT -> 3 payloads hex (or ERR code)
- *   s_output HEX | c_output HEX HEX HEX          -> SEQ INDEX ACCEL SIGMA_BITS AMPL_BITS FLAGS
+ *   c_info COUNTER MAJ MIN FMT FLAGS SERIAL DT LSB NEXT SENSOR -> 3 payloads hex (or ERR)
+ *   s_output HEX | c_output HEX HEX HEX  -> SEQ INDEX ACCEL SIGMA_BITS AMPL_BITS FLAGS SENSOR
  *   s_health HEX | c_health HEX HEX [HEX]        -> STATE, 7 counters, windows_mismatch
- *                                                  ("-" when the frame has none)
+ *                                                  ("-" when the frame has none), SENSOR
  *   c_health2 HEX HEX                            -> the same by the two-part (1.0) call
- *   s_request HEX | c_request HEX                -> COMMAND
+ *   s_request HEX | c_request HEX                -> COMMAND SENSOR
+ *   s_vector HEX | c_vector HEX x8               -> VECTOR LINE (below) (1.2)
+ *   s_vector_enc VECTOR LINE                     -> frame hex
+ *   c_vector_enc COUNTER VECTOR LINE             -> 8 payloads hex
+ *     VECTOR LINE = SEQ INDEX AX AY AZ SX_BITS SY_BITS SZ_BITS RXY RYZ RZX FLAGS ISO
+ *                   PARITY_BITS MASK REF   (ISO "-" when ART_VEC_ISOLATED is clear)
  * Decode failures print "ERR code". Build: cc -std=c99 -Wall -Wextra -pedantic -O2
  */
 #include <inttypes.h>
@@ -25,6 +30,7 @@
 
 static uint8_t frame[ART_MAX_FRAME_LEN];
 static uint8_t parts[3][64];
+static uint8_t vparts[ART_CAN_VECTOR_PARTS][8];
 static int32_t angles[ART_MAX_SERIAL_SAMPLES];
 
 static char *next_tok(void) { return strtok(NULL, " \t\r\n"); }
@@ -55,9 +61,9 @@ static void print_output(int r, const art_output_t *o) {
         printf("ERR %d\n", r);
         return;
     }
-    printf("%" PRIu32 " %" PRIu32 " %" PRId64 " %08" PRIx32 " %08" PRIx32 " %u\n", o->sequence,
-           o->sample_index, o->acceleration_nms2, f32_bits(o->sigma), f32_bits(o->amplitude),
-           (unsigned)o->flags);
+    printf("%" PRIu32 " %" PRIu32 " %" PRId64 " %08" PRIx32 " %08" PRIx32 " %u %u\n",
+           o->sequence, o->sample_index, o->acceleration_nms2, f32_bits(o->sigma),
+           f32_bits(o->amplitude), (unsigned)o->flags, (unsigned)o->sensor);
 }
 static void print_health(int r, const art_health_t *h) {
     if (r != ART_OK) {
@@ -67,8 +73,46 @@ static void print_health(int r, const art_health_t *h) {
     printf("%u %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32,
            (unsigned)h->state, h->frames_ok, h->crc_failures, h->resyncs, h->gaps,
            h->samples_lost, h->duplicates, h->resets);
-    if (h->has_windows_mismatch) printf(" %" PRIu32 "\n", h->windows_mismatch);
-    else printf(" -\n");
+    if (h->has_windows_mismatch) printf(" %" PRIu32, h->windows_mismatch);
+    else printf(" -");
+    printf(" %u\n", (unsigned)h->sensor);
+}
+static float f32_of(uint32_t u) {
+    float f;
+    memcpy(&f, &u, sizeof f);
+    return f;
+}
+static void print_vector(int r, const art_vector_t *v) {
+    if (r != ART_OK) {
+        printf("ERR %d\n", r);
+        return;
+    }
+    printf("%" PRIu32 " %" PRIu32, v->sequence, v->sample_index);
+    for (int k = 0; k < 3; k++) printf(" %" PRId64, v->acceleration_nms2[k]);
+    for (int k = 0; k < 3; k++) printf(" %08" PRIx32, f32_bits(v->sigma[k]));
+    for (int k = 0; k < 3; k++) printf(" %d", (int)v->correlation[k]);
+    printf(" %u", (unsigned)v->flags);
+    if (v->flags & ART_VEC_ISOLATED) printf(" %u", (unsigned)v->isolated_sensor);
+    else printf(" -");
+    printf(" %08" PRIx32 " %u %u\n", f32_bits(v->parity_norm), (unsigned)v->sensor_mask,
+           (unsigned)v->reference_sensor);
+}
+static uint32_t hexnum(void) { /* float bit patterns are printed as bare hex */
+    char *t = next_tok();
+    return t ? (uint32_t)strtoul(t, NULL, 16) : 0u;
+}
+static void read_vector(art_vector_t *v) {
+    v->sequence = (uint32_t)num();
+    v->sample_index = (uint32_t)num();
+    for (int k = 0; k < 3; k++) v->acceleration_nms2[k] = (int64_t)num();
+    for (int k = 0; k < 3; k++) v->sigma[k] = f32_of(hexnum());
+    for (int k = 0; k < 3; k++) v->correlation[k] = (int16_t)num();
+    v->flags = (uint8_t)num();
+    char *iso = next_tok();
+    v->isolated_sensor = (iso && iso[0] != '-') ? (uint8_t)strtol(iso, NULL, 0) : 0u;
+    v->parity_norm = f32_of(hexnum());
+    v->sensor_mask = (uint16_t)num();
+    v->reference_sensor = (uint8_t)num();
 }
 static void read_info(art_device_info_t *info) {
     info->protocol_major = (uint8_t)num();
@@ -79,6 +123,7 @@ static void read_info(art_device_info_t *info) {
     info->sample_interval_ns = (uint32_t)num();
     info->angle_lsb_frad = (uint32_t)num();
     info->next_sample_index = (uint32_t)num();
+    info->sensor = (uint8_t)num();
 }
 
 int main(void) {
@@ -97,6 +142,7 @@ int main(void) {
             put_hex(frame, n);
             printf("\n");
         } else if (!strcmp(cmd, "s_samples")) {
+            uint8_t sensor = (uint8_t)num();
             uint32_t first = (uint32_t)num();
             uint8_t status = (uint8_t)num();
             int tvalid = (int)num();
@@ -104,8 +150,8 @@ int main(void) {
             uint16_t n = (uint16_t)num();
             for (uint16_t k = 0; k < n && k < ART_MAX_SERIAL_SAMPLES; k++)
                 angles[k] = (int32_t)num();
-            size_t len = art_serial_encode_samples(frame, sizeof frame, first, status, tvalid,
-                                                   time_us, angles, n);
+            size_t len = art_serial_encode_samples_sensor(frame, sizeof frame, sensor, first,
+                                                          status, tvalid, time_us, angles, n);
             put_hex(frame, len);
             printf("\n");
         } else if (!strcmp(cmd, "c_sample")) {
@@ -169,8 +215,31 @@ int main(void) {
             size_t n = unhex(next_tok(), frame, sizeof frame);
             int r = cmd[0] == 's' ? art_serial_decode_request(frame, n, &command)
                                   : art_can_decode_request(frame, &command);
+            unsigned sensor = cmd[0] == 's' ? art_serial_frame_sensor(frame) : 0u;
             if (r != ART_OK) printf("ERR %d\n", r);
-            else printf("%u\n", (unsigned)command);
+            else printf("%u %u\n", (unsigned)command, sensor);
+        } else if (!strcmp(cmd, "s_vector")) {
+            art_vector_t v;
+            size_t n = unhex(next_tok(), frame, sizeof frame);
+            print_vector(art_serial_decode_vector(frame, n, &v), &v);
+        } else if (!strcmp(cmd, "c_vector")) {
+            art_vector_t v;
+            for (unsigned k = 0; k < ART_CAN_VECTOR_PARTS; k++) unhex(next_tok(), vparts[k], 8);
+            print_vector(art_can_decode_vector((const uint8_t(*)[8])vparts, &v), &v);
+        } else if (!strcmp(cmd, "s_vector_enc")) {
+            art_vector_t v;
+            read_vector(&v);
+            put_hex(frame, art_serial_encode_vector(frame, sizeof frame, &v));
+            printf("\n");
+        } else if (!strcmp(cmd, "c_vector_enc")) {
+            art_vector_t v;
+            uint8_t counter = (uint8_t)num();
+            read_vector(&v);
+            art_can_encode_vector(vparts, counter, &v);
+            for (unsigned k = 0; k < ART_CAN_VECTOR_PARTS; k++) {
+                put_hex(vparts[k], 8);
+                printf(k + 1 < ART_CAN_VECTOR_PARTS ? " " : "\n");
+            }
         } else {
             printf("ERR unknown-command %s\n", cmd);
         }
