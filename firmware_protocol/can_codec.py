@@ -35,7 +35,9 @@ from .errors import (
 )
 from .frames import (
     CAN_FD_SAMPLES,
+    CORRELATION_SCALE,
     PROTOCOL_MAJOR,
+    VECTOR_MAX_SENSORS,
     DeviceInfo,
     Frame,
     Health,
@@ -46,8 +48,6 @@ from .frames import (
     RequestCommand,
     SampleBlock,
     SampleFormat,
-    CORRELATION_SCALE,
-    VECTOR_MAX_SENSORS,
     VectorFlags,
     VectorFrame,
 )
@@ -275,7 +275,9 @@ VECTOR_DATA_ID_BASE = 0x20
 _CORR_SCALE = 1 / CORRELATION_SCALE
 
 
-def _vector_accel(axis: str, offset: int, flags: tuple[CanSignal, ...], part: int) -> CanMessageSpec:
+def _vector_accel(
+    axis: str, offset: int, flags: tuple[CanSignal, ...], part: int
+) -> CanMessageSpec:
     return CanMessageSpec(
         f"ART_VectorAccel{axis}", offset, 8, False, "HOST",
         _E2E + flags + (
@@ -326,7 +328,8 @@ VECTOR_PARITY = CanMessageSpec(
 VECTOR_STATUS = CanMessageSpec(
     "ART_VectorStatus", 0x07, 8, False, "HOST",
     _E2E + (
-        _flag("Isolated", 12, "NoneIsolated", "Isolated", "IsolatedSensor names the inconsistent sensor"),
+        _flag("Isolated", 12, "NoneIsolated", "Isolated",
+              "IsolatedSensor names the inconsistent sensor"),
         CanSignal("SampleIndex", 16, 16,
                   comment="low 16 bits of the reference sensor's sample index"),
         CanSignal("SensorMask", 32, 16, comment="contributing sensors, bit k = sensor k"),

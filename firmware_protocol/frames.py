@@ -367,7 +367,9 @@ class VectorFrame:
         _check("sample_index", self.sample_index, 0, _U32)
         for name in ("acceleration_nms2", "sigma", "correlation"):
             if len(getattr(self, name)) != 3:
-                raise ValueError(f"{name} needs 3 components (x, y, z), not {getattr(self, name)!r}")
+                raise ValueError(
+                    f"{name} needs 3 components (x, y, z), not {getattr(self, name)!r}"
+                )
         for a in self.acceleration_nms2:
             _check("acceleration_nms2", a, -(2**63), 2**63 - 1)
         for r in self.correlation:
@@ -380,7 +382,8 @@ class VectorFrame:
         if bool(self.flags & VectorFlags.ISOLATED) != (self.isolated_sensor is not None):
             raise ValueError(
                 f"flag ISOLATED ({bool(self.flags & VectorFlags.ISOLATED)}) and isolated_sensor"
-                f" ({self.isolated_sensor}) disagree: the flag is set exactly when a sensor is named"
+                f" ({self.isolated_sensor}) disagree: the flag is set exactly when a sensor is"
+                " named"
             )
 
     @classmethod

@@ -35,9 +35,13 @@ from .errors import (
     ErrorReason,
 )
 from .frames import (
+    CORRELATION_SCALE,
     MAX_SERIAL_SAMPLES,
     OUTPUT_FLAGS_MASK,
     PROTOCOL_MAJOR,
+    SENSOR_TYPE_BIT,
+    VECTOR_FLAGS_MASK,
+    VECTOR_MAX_SENSORS,
     DeviceInfo,
     Frame,
     FrameType,
@@ -46,10 +50,6 @@ from .frames import (
     Request,
     SampleBlock,
     SampleFormat,
-    CORRELATION_SCALE,
-    SENSOR_TYPE_BIT,
-    VECTOR_FLAGS_MASK,
-    VECTOR_MAX_SENSORS,
     UnknownFrame,
     VectorFlags,
     VectorFrame,
@@ -155,9 +155,7 @@ def encode_serial(frame: Frame) -> bytes:
                 status |= STATUS_TIME_VALID
                 time_us = frame.device_time_us
             payload = _SAMPLES_HDR.pack(SampleFormat.I32, status, n, frame.first_index, time_us)
-            return _frame(
-                FrameType.SAMPLES, payload + _ANGLES[n].pack(*frame.angles), frame.sensor
-            )
+            return _frame(FrameType.SAMPLES, payload + _ANGLES[n].pack(*frame.angles), frame.sensor)
         if type(frame) is DeviceInfo:
             payload = _INFO.pack(
                 frame.protocol_major,

@@ -143,7 +143,9 @@ def corrupted_stream(
                 exp["truncated"] += 1
             elif kind == "oversized":  # valid header CRC, length beyond MAX_PAYLOAD_LEN
                 tail = _garbage(rng, rng.randrange(0, 50))
-                junk = _header(rng.choice((1, 2, 3, UNKNOWN_TYPE)), rng.randrange(1037, 65536)) + tail
+                junk = (
+                    _header(rng.choice((1, 2, 3, UNKNOWN_TYPE)), rng.randrange(1037, 65536)) + tail
+                )
                 exp["bad_length"] += 1
                 exp["bytes_skipped"] += len(tail)
             else:  # unknown_type: well-formed, skipped without losing sync

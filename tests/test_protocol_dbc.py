@@ -9,9 +9,9 @@ import pytest
 from firmware_protocol import (
     CAN_FD_SAMPLES,
     CAN_MESSAGES,
+    DBC_PATH,
     DEFAULT_VECTOR_BASE_ID,
     VECTOR_MESSAGES,
-    DBC_PATH,
     CanDecoder,
     CanLayout,
     DeviceInfo,
