@@ -13,6 +13,8 @@ from firmware_protocol import (
     Request,
     SampleBlock,
     SerialDecoder,
+    VectorFlags,
+    VectorFrame,
     encode_can,
     encode_serial,
 )
@@ -25,6 +27,22 @@ FRAMES = {
     "output": Output(1, 2, -9_806_650_000, 1e-7, 0.01, 2),
     "health": Health(2, 10, 1, 1, 0, 0, 0, 0),
     "request": Request(),
+    # 1.2: the sensor variants (type 0x40 | type, sensor id in header byte 3) and the Vector
+    "samples_sensor3": SampleBlock(9, (-5, 6), 1, 1234, 3),
+    "output_sensor7": Output(1, 2, -9_806_650_000, 1e-7, 0.01, 2, 7),
+    "health_sensor255": Health(2, 10, 1, 1, 0, 0, 0, 0, 5, 255),
+    "vector": VectorFrame(
+        1,
+        2,
+        (3, -4, 9_806_650_000),
+        (1e-7, 2e-7, 3e-7),
+        (100, -200, 300),
+        1e-6,
+        0b1111,
+        0,
+        2,
+        VectorFlags.PARITY_FAULT | VectorFlags.ISOLATED,
+    ),
 }
 TRAILER = SampleBlock(123, (4, 5, 6))
 
@@ -46,7 +64,7 @@ def test_serial_single_bit_flips(name):
 
 def can_cases():
     for name, frame in FRAMES.items():
-        if name == "samples_densest":
+        if name == "samples_densest" or name == "vector":  # the Vector block: test_protocol_sensors
             continue
         yield name, frame, False
         if isinstance(frame, SampleBlock):
