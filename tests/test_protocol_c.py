@@ -195,3 +195,39 @@ def test_c_health_model_part_rules(c_driver):
         f"c_health2 {link} {samples}",
     ])  # fmt: skip
     assert got == ["2 1 2 3 4 5 6 7 42 0", "ERR -1", "ERR -7", "ERR -5", "2 1 2 3 4 5 6 7 - 0"]
+
+
+def test_c_vector_rejects_corruption_and_invalid_values(c_driver):
+    """1.2: a flipped bit fails the CRC (serial CRC-32C, CAN E2E with DataID 0x20 + offset);
+    a correlation of -32768 is ART_E_LENGTH; parts of two counters ART_E_COUNTER; a sensor
+    Request is read with its sensor id."""
+    from firmware_protocol import (
+        DEFAULT_VECTOR_LAYOUT,
+        Request,
+        VectorFlags,
+        VectorFrame,
+        crc32c,
+        encode_can,
+        encode_serial,
+    )
+
+    v = VectorFrame(1, 2, (3, 4, 5), (0.5, 0.25, 0.125), (1, 2, 3), 0.0, 7, 0, 1,
+                    VectorFlags.ISOLATED)  # fmt: skip
+    raw = bytearray(encode_serial(v))
+    flipped = bytearray(raw)
+    flipped[20] ^= 0x04
+    invalid = bytearray(raw)
+    invalid[8 + 44 : 8 + 46] = b"\x00\x80"
+    invalid[-4:] = crc32c(bytes(invalid[:-4])).to_bytes(4, "little")
+    parts = [m.data.hex() for m in encode_can(v, 3, DEFAULT_VECTOR_LAYOUT)]
+    other = [m.data.hex() for m in encode_can(v, 4, DEFAULT_VECTOR_LAYOUT)]
+    bad = bytearray.fromhex(parts[7])
+    bad[7] ^= 0x01
+    got = c_driver([
+        f"s_vector {flipped.hex()}",
+        f"s_vector {invalid.hex()}",
+        "c_vector " + " ".join(parts[:7] + [bad.hex()]),
+        "c_vector " + " ".join(parts[:7] + [other[7]]),
+        f"s_request {encode_serial(Request(1, 9)).hex()}",
+    ])  # fmt: skip
+    assert got == ["ERR -5", "ERR -4", "ERR -5", "ERR -7", "1 9"]
