@@ -32,7 +32,8 @@ Several sensors (since 1.2)
     a frame of sensor k != 0 has type 0x40 | type and k in header byte 3. CAN: one id block
     (base id) per sensor, ``CanDecoder(layout, sensor=k)`` stamps k on what it decodes;
     ``sensor_base_id(k)`` (0x100 + 0x10 k), ``can_id_blocks_overlap(blocks)``,
-    ``check_can_id_blocks(blocks, names)``.
+    ``check_can_id_blocks(blocks, names)``; ``CanDeviceScanner().feed(message)`` finds the
+    base ids of a bus from the DeviceInfo on each block.
 
 Vector (since 1.2)
     ``VectorFrame`` (``VectorFrame.from_estimate(seq, index, accel, cov, ...)``, ``.covariance``,
@@ -80,6 +81,7 @@ from .can_codec import (
     DEFAULT_VECTOR_LAYOUT,
     VECTOR_MESSAGES,
     CanDecoder,
+    CanDeviceScanner,
     CanEncoder,
     CanFrame,
     CanLayout,
@@ -184,6 +186,7 @@ __all__ = [
     "encode_can", "to_can_message", "from_can_message", "e2e_crc", "CAN_MESSAGES",
     "CanMessageSpec", "CanSignal", "build_dbc", "build_database", "DBC_PATH",
     "DEFAULT_VECTOR_BASE_ID", "DEFAULT_VECTOR_LAYOUT", "VECTOR_MESSAGES", "CanVectorDecoder",
+    "CanDeviceScanner",
     "can_id_blocks_overlap", "check_can_id_blocks", "sensor_base_id",
     # errors and counters
     "ErrorPolicy", "ErrorReason", "DecodeError", "ProtocolError", "CrcError", "HeaderError",

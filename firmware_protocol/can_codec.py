@@ -74,6 +74,7 @@ __all__ = [
     "VECTOR_DATA_ID_BASE",
     "OFFSET_SPAN",
     "CanVectorDecoder",
+    "CanDeviceScanner",
     "can_id_blocks_overlap",
     "check_can_id_blocks",
     "sensor_base_id",
@@ -1052,4 +1053,58 @@ class CanVectorDecoder(CanDecoder):
                 self._event(out, *frame)
         if jump:
             self._event(out, ErrorReason.COUNTER_JUMP, n, f"{spec.name}: {jump} lost")
+        return out
+
+
+class CanDeviceScanner:
+    """Finds the sensors of a bus from their DeviceInfo (SPEC.md §4.1, "Discovery"), for a
+    host that does not know the base ids yet (plug and play).
+
+    ``feed(message)`` returns ``[(CanLayout(base, extended), DeviceInfo), ...]`` for every
+    DeviceInfo the message completes: an 8-byte message at id b + 5, b + 6 or b + 7 whose E2E
+    CRC checks with that DataID (0x05, 0x06, 0x07) is taken as a part of a DeviceInfo of the
+    block at base b; three parts with one counter and protocol major 1 announce a sensor
+    there. Anything else is ignored (never an error: the bus carries foreign traffic).
+    Partial candidates are bounded (``max_pending``, the oldest dropped).
+
+    >>> from firmware_protocol import DeviceInfo, encode_can
+    >>> scan = CanDeviceScanner()
+    >>> [(hex(lay.base_id), d.device_serial) for m in encode_can(DeviceInfo(7, sensor=1), 0,
+    ...  CanLayout(0x110)) for lay, d in scan.feed(m)]
+    [('0x110', 7)]
+    """
+
+    _PARTS = (INFO_IDENTITY, INFO_TIMING, INFO_SCALE)
+
+    def __init__(self, max_pending: int = 1024) -> None:
+        self.max_pending = max_pending
+        self._pending: dict[tuple[bool, int], tuple[int, dict[int, dict[str, Any]]]] = {}
+
+    def feed(self, message: Any) -> list[tuple[CanLayout, DeviceInfo]]:
+        if getattr(message, "is_remote_frame", False) or getattr(message, "is_error_frame", False):
+            return []
+        data = bytes(message.data)
+        if len(data) != 8:
+            return []
+        ext = bool(getattr(message, "is_extended_id", False))
+        limit = (1 << 29) if ext else (1 << 11)
+        out = []
+        for spec in self._PARTS:
+            base = message.arbitration_id - spec.offset
+            if not 0 <= base <= limit - OFFSET_SPAN or e2e_crc(spec.offset, data) != data[0]:
+                continue
+            key, counter = (ext, base), data[1] & 0x0F
+            pending = self._pending.get(key)
+            if pending is None or pending[0] != counter:
+                pending = (counter, {})
+                self._pending.pop(key, None)
+                self._pending[key] = pending
+                while len(self._pending) > self.max_pending:
+                    del self._pending[next(iter(self._pending))]  # the oldest candidate
+            pending[1][spec.offset] = unpack_signals(spec, data)
+            if len(pending[1]) == len(self._PARTS):
+                del self._pending[key]
+                if _check_parts(INFO_IDENTITY.offset, pending[1]) is None:
+                    info = _from_parts(INFO_IDENTITY.offset, pending[1])
+                    out.append((CanLayout(base, ext), info))
         return out

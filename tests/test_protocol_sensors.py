@@ -502,3 +502,31 @@ def test_a_sensor_id_changes_only_the_header():
         a, b = encode_serial(f), encode_serial(zero)
         assert a[2] == b[2] | 0x40 and a[3] == f.sensor and a[4:6] == b[4:6]
         assert a[8:-4] == b[8:-4]
+
+
+def test_the_device_scanner_finds_every_sensor_block_and_nothing_else():
+    """SPEC §4.1 discovery: DeviceInfo on each block announces its base id; sample, output,
+    Vector and random traffic announce nothing."""
+    from firmware_protocol import CanDeviceScanner, CanEncoder
+
+    rng = random.Random(12)
+    blocks = {CanLayout(0x100): 0, CanLayout(0x110): 1, CanLayout(0x1A0): 7,
+              CanLayout(0x18FF_0000, True): 3}  # fmt: skip
+    encoders = {lay: CanEncoder(lay, fd=True) for lay in blocks}
+    traffic = []
+    for lay, sensor in blocks.items():
+        enc = encoders[lay]
+        traffic += enc.encode(SampleBlock(0, tuple(range(30)), sensor=sensor))
+        traffic += enc.encode(DeviceInfo(1000 + sensor, sensor=sensor, flags=InfoFlags.BOOT))
+        traffic += enc.encode(Output(1, 2, 3, 0.5, 0.5, 2))
+        traffic += enc.encode(Health(2, windows_mismatch=0))
+    traffic += encode_can(vector(1), 0, DEFAULT_VECTOR_LAYOUT)
+    from firmware_protocol import CanFrame
+
+    traffic += [CanFrame(rng.randrange(0x7F0), rng.randbytes(8)) for _ in range(20_000)]
+    rng.shuffle(traffic)  # parts of one DeviceInfo may arrive in any order
+    scanner = CanDeviceScanner()
+    found = [hit for m in traffic for hit in scanner.feed(m)]
+    assert sorted((lay, info.sensor, info.device_serial) for lay, info in found) == sorted(
+        (lay, s, 1000 + s) for lay, s in blocks.items()
+    )
