@@ -16,11 +16,14 @@ from dataclasses import dataclass, field
 from .crc import crc16_ccitt_false, crc32c
 from .frames import (
     MAX_SERIAL_SAMPLES,
+    VECTOR_MAX_SENSORS,
     DeviceInfo,
     Frame,
     Health,
     Output,
     SampleBlock,
+    VectorFlags,
+    VectorFrame,
 )
 from .serial_codec import HEADER_LEN, SYNC, encode_serial
 
@@ -47,23 +50,36 @@ def _f32(x: float) -> float:
 
 
 def random_frame(rng: random.Random, index: int = 0) -> Frame:
-    """A random frame, mostly sample blocks like a real stream."""
+    """A random frame, mostly sample blocks like a real stream; since 1.2 a third of them of
+    a sensor other than 0 (serial types 0x41-0x45) and a few Vector frames."""
     kind = rng.random()
+    sensor = rng.choice((1, 2, 3, 255)) if rng.random() < 0.3 else 0
     if kind < 0.8:
         n = rng.choice((1, 2, 10, 32, rng.randrange(1, MAX_SERIAL_SAMPLES + 1)))
         angles = tuple(rng.randrange(-(2**31), 2**31) for _ in range(n))
         time_us = rng.getrandbits(32) if rng.random() < 0.5 else None
-        return SampleBlock(index & 0xFFFF_FFFF, angles, rng.getrandbits(3), time_us)
+        return SampleBlock(index & 0xFFFF_FFFF, angles, rng.getrandbits(3), time_us, sensor)
     if kind < 0.87:
         return Output(rng.getrandbits(32), rng.getrandbits(32), rng.randrange(-(2**63), 2**63),
-                      _f32(rng.random()), _f32(rng.random()), rng.getrandbits(5))  # fmt: skip
-    if kind < 0.94:
+                      _f32(rng.random()), _f32(rng.random()), rng.getrandbits(5),
+                      sensor)  # fmt: skip
+    if kind < 0.92:
         counters = [rng.getrandbits(32) for _ in range(8)]
         if counters[7] & 1:  # half the Health frames in the 1.0 layout (no counter)
             counters[7] = None
-        return Health(rng.getrandbits(4), *counters)
+        return Health(rng.getrandbits(4), *counters, sensor)
+    if kind < 0.95:
+        isolated = rng.randrange(VECTOR_MAX_SENSORS) if rng.random() < 0.5 else None
+        flags = rng.getrandbits(4) | (VectorFlags.ISOLATED if isolated is not None else 0)
+        return VectorFrame(
+            rng.getrandbits(32), rng.getrandbits(32),
+            tuple(rng.randrange(-(2**63), 2**63) for _ in range(3)),
+            tuple(_f32(rng.random()) for _ in range(3)),
+            tuple(rng.randrange(-32767, 32768) for _ in range(3)), _f32(rng.random()),
+            rng.getrandbits(16), rng.getrandbits(8), isolated, flags,
+        )  # fmt: skip
     return DeviceInfo(rng.getrandbits(32), rng.randrange(1, 2**32), rng.randrange(1, 2**32),
-                      1, rng.getrandbits(2), rng.getrandbits(32))  # fmt: skip
+                      1, rng.getrandbits(2), rng.getrandbits(32), sensor=sensor)  # fmt: skip
 
 
 def densest_sample_stream(n_frames: int, seed: int = 0) -> tuple[bytes, int]:
