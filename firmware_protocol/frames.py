@@ -224,7 +224,7 @@ class SampleBlock:
             raise ValueError("a SampleBlock needs at least one sample")
         _check("first_index", self.first_index, 0, _U32)
         _check("status", self.status, 0, 0x07)
-        if not 0 <= self.sensor <= MAX_SENSOR:
+        if not 0 <= self.sensor <= 0xFF:  # MAX_SENSOR, as a literal on the hot path
             raise ValueError(f"sensor = {self.sensor} out of range [0, {MAX_SENSOR}]")
 
     @property

@@ -216,9 +216,9 @@ def parse_payload(ftype: int, buf: bytearray, start: int, length: int) -> Any:
     payload in ``buf``: a sensor variant (0x41-0x45) reads its sensor id from header byte 3,
     ``buf[start - 5]``."""
     sensor = 0
-    if _SENSOR_LO <= ftype <= _SENSOR_HI:
+    if ftype & 0x40 and ftype <= 0x45:  # 0x41-0x45 (literals: this is the per-frame hot path)
         sensor = buf[start - 5]
-        ftype ^= SENSOR_TYPE_BIT
+        ftype ^= 0x40
     if ftype == FrameType.SAMPLES:
         fmt, status, count, first, time_us = _SAMPLES_HDR.unpack_from(buf, start)
         if fmt != SampleFormat.I32:

@@ -48,3 +48,19 @@ def test_serial_decode_throughput_target():
         best = max(best, n_samples / (time.perf_counter() - t0))
         assert decoder.stats.samples_ok == n_samples
     assert best >= 2e6, f"{best / 1e6:.2f} M samples/s"
+
+
+def test_version_bench_quick_prints_its_table(capsys):
+    """tools/bench_protocol_versions.py: 1.2 against the 1.1 package from git (skip without
+    the history)."""
+    import subprocess
+
+    import pytest
+
+    try:
+        rc = load_tool("bench_protocol_versions").main(["--quick", "--repeat", "1"])
+    except subprocess.CalledProcessError:
+        pytest.skip("no git history with the 1.1 commit")
+    out = capsys.readouterr().out
+    assert rc == 0 and "(1.1) against this tree (1.2)" in out
+    assert out.count("| parse_payload") == 2 and out.count("| SampleBlock") == 1
