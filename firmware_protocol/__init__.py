@@ -24,7 +24,8 @@ CAN / CAN FD
     ``from_can_message``; ``CanDecoder(layout, policy).feed(message) -> list``.
     ``CAN_MESSAGES`` is the message/signal table (each enum/flag signal with its
     ``choices``); ``build_database(layout)`` makes it a cantools Database and
-    ``build_dbc(layout)`` its DBC text (with VAL_ tables).
+    ``build_dbc(layout)`` its DBC text (with VAL_ tables); ``build_bus_database({name:
+    layout})`` a whole multi-sensor bus (since 1.2).
 
 Several sensors (since 1.2)
     Every DeviceInfo, SampleBlock, Output, Health and Request has ``sensor`` (0-255, default
@@ -104,7 +105,7 @@ from .crc import (
     crc32c,
     crc_extension_in_use,
 )
-from .dbc import DBC_PATH, build_database, build_dbc
+from .dbc import DBC_PATH, build_bus_database, build_database, build_dbc
 from .errors import (
     CanDecoderStats,
     CounterError,
@@ -186,7 +187,7 @@ __all__ = [
     "encode_can", "to_can_message", "from_can_message", "e2e_crc", "CAN_MESSAGES",
     "CanMessageSpec", "CanSignal", "build_dbc", "build_database", "DBC_PATH",
     "DEFAULT_VECTOR_BASE_ID", "DEFAULT_VECTOR_LAYOUT", "VECTOR_MESSAGES", "CanVectorDecoder",
-    "CanDeviceScanner",
+    "CanDeviceScanner", "build_bus_database",
     "can_id_blocks_overlap", "check_can_id_blocks", "sensor_base_id",
     # errors and counters
     "ErrorPolicy", "ErrorReason", "DecodeError", "ProtocolError", "CrcError", "HeaderError",

@@ -13,6 +13,7 @@ format.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -22,12 +23,13 @@ from .can_codec import (
     DEFAULT_VECTOR_LAYOUT,
     VECTOR_MESSAGES,
     CanLayout,
+    CanMessageSpec,
     CanSignal,
     check_can_id_blocks,
 )
 from .frames import PROTOCOL_MAJOR, PROTOCOL_MINOR
 
-__all__ = ["DBC_PATH", "build_database", "build_dbc"]
+__all__ = ["DBC_PATH", "build_database", "build_bus_database", "build_dbc"]
 
 DBC_PATH = Path(__file__).with_name("accel_rt.dbc")
 _NODES = ("SENSOR", "HOST")
@@ -56,6 +58,43 @@ def build_database(
     """The protocol as a cantools Database for ``layout`` (base id, standard or extended)
     and, unless ``vector_layout`` is None, the Vector block on its base id (since 1.2; the
     two blocks must not overlap: ValueError)."""
+    blocks = [(spec.name, spec, layout) for spec in CAN_MESSAGES]
+    if vector_layout is None:
+        check_can_id_blocks([layout], ["sensor block"])
+    else:
+        check_can_id_blocks([layout, vector_layout], ["sensor block", "vector block"])
+        blocks += [(spec.name, spec, vector_layout) for spec in VECTOR_MESSAGES]
+    return _database(blocks)
+
+
+def build_bus_database(
+    sensors: Mapping[str, CanLayout | int],
+    vector_layout: CanLayout | None = DEFAULT_VECTOR_LAYOUT,
+) -> Any:
+    """A cantools Database of a whole multi-sensor bus (since 1.2): every sensor's block,
+    its messages named ``<sensor>_<message>`` (e.g. ``tilt_x_ART_Samples``), and the
+    Vector block unless ``vector_layout`` is None. Overlapping blocks: ValueError naming
+    them (SPEC.md §4.1)."""
+    layouts = {
+        name: lay if isinstance(lay, CanLayout) else CanLayout(int(lay))
+        for name, lay in sensors.items()
+    }
+    for name in layouts:
+        if not name.isidentifier():
+            raise ValueError(f"sensor name {name!r} is not a DBC identifier")
+    names = list(layouts) + (["vector"] if vector_layout is not None else [])
+    all_layouts = list(layouts.values()) + ([vector_layout] if vector_layout is not None else [])
+    check_can_id_blocks(all_layouts, names)
+    blocks = [
+        (f"{name}_{spec.name}", spec, lay) for name, lay in layouts.items() for spec in CAN_MESSAGES
+    ]
+    if vector_layout is not None:
+        blocks += [(spec.name, spec, vector_layout) for spec in VECTOR_MESSAGES]
+    return _database(blocks)
+
+
+def _database(blocks: list[tuple[str, CanMessageSpec, CanLayout]]) -> Any:
+    """cantools objects for (message name, spec, layout) triples."""
     from cantools.database.can import Bus, Database, Message, Node, Signal
     from cantools.database.can.formats.dbc import DbcSpecifics
     from cantools.database.can.formats.dbc.dbc_attribute import DbcAttribute
@@ -64,14 +103,8 @@ def build_database(
     )
     from cantools.database.conversion import BaseConversion
 
-    blocks = [(spec, layout) for spec in CAN_MESSAGES]
-    if vector_layout is None:
-        check_can_id_blocks([layout], ["sensor block"])
-    else:
-        check_can_id_blocks([layout, vector_layout], ["sensor block", "vector block"])
-        blocks += [(spec, vector_layout) for spec in VECTOR_MESSAGES]
     messages = []
-    for spec, lay in blocks:
+    for msg_name, spec, lay in blocks:
         receiver = "HOST" if spec.sender == "SENSOR" else "SENSOR"
         signals = []
         for sig in spec.signals:
@@ -87,7 +120,7 @@ def build_database(
             )  # fmt: skip
         messages.append(
             Message(
-                lay.base_id + spec.offset, spec.name, spec.length, signals,
+                lay.base_id + spec.offset, msg_name, spec.length, signals,
                 comment=spec.comment or None, senders=[spec.sender],
                 is_extended_frame=lay.extended_id, is_fd=spec.is_fd,
             )

@@ -32,6 +32,7 @@ from firmware_protocol import (
     Health,
     InfoFlags,
     Output,
+    OutputFlags,
     Request,
     SampleBlock,
     SerialDecoder,
@@ -530,3 +531,23 @@ def test_the_device_scanner_finds_every_sensor_block_and_nothing_else():
     assert sorted((lay, info.sensor, info.device_serial) for lay, info in found) == sorted(
         (lay, s, 1000 + s) for lay, s in blocks.items()
     )
+
+
+def test_a_bus_dbc_of_three_sensors_and_the_vector_through_cantools():
+    from firmware_protocol import CAN_MESSAGES, build_bus_database
+
+    sensors = {"tilt_x": sensor_base_id(0), "tilt_y": sensor_base_id(1), "tilt_z": 0x180}
+    db = cantools.database.load_string(build_bus_database(sensors).as_dbc_string(), "dbc")
+    assert len(db.messages) == 3 * len(CAN_MESSAGES) + len(VECTOR_MESSAGES)
+    for name, base in sensors.items():
+        out = Output(7, 9, 123_456_789, 1e-6, 0.02, OutputFlags.TRACKING, sensor=1)
+        for m in encode_can(out, 2, CanLayout(base)):
+            msg = db.get_message_by_frame_id(m.arbitration_id)
+            assert msg.name.startswith(f"{name}_ART_Output")
+            got = msg.decode(m.data, decode_choices=False)
+            if msg.name.endswith("Accel"):
+                assert math.isclose(got["Acceleration"], 0.123456789, rel_tol=1e-12)
+    with pytest.raises(ValueError, match="tilt_y.*tilt_x"):
+        build_bus_database({"tilt_x": 0x100, "tilt_y": 0x10F})
+    with pytest.raises(ValueError, match="vector"):
+        build_bus_database({"tilt_x": 0x1F8})
