@@ -13,13 +13,23 @@ format.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from .can_codec import CAN_MESSAGES, DEFAULT_LAYOUT, CanLayout, CanSignal
+from .can_codec import (
+    CAN_MESSAGES,
+    DEFAULT_LAYOUT,
+    DEFAULT_VECTOR_LAYOUT,
+    VECTOR_MESSAGES,
+    CanLayout,
+    CanMessageSpec,
+    CanSignal,
+    check_can_id_blocks,
+)
 from .frames import PROTOCOL_MAJOR, PROTOCOL_MINOR
 
-__all__ = ["DBC_PATH", "build_database", "build_dbc"]
+__all__ = ["DBC_PATH", "build_database", "build_bus_database", "build_dbc"]
 
 DBC_PATH = Path(__file__).with_name("accel_rt.dbc")
 _NODES = ("SENSOR", "HOST")
@@ -30,7 +40,9 @@ def _limits(sig: CanSignal) -> tuple[float | None, float | None]:
     """Physical range of a signal (None for floats: unbounded)."""
     if sig.is_float:
         return None, None
-    if sig.signed:
+    if sig.raw_range is not None:
+        lo, hi = sig.raw_range
+    elif sig.signed:
         lo, hi = -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
     else:
         lo, hi = 0, sig.mask
@@ -40,8 +52,49 @@ def _limits(sig: CanSignal) -> tuple[float | None, float | None]:
     return float(f"{lo * sig.scale:.15g}"), float(f"{hi * sig.scale:.15g}")
 
 
-def build_database(layout: CanLayout = DEFAULT_LAYOUT) -> Any:
-    """The protocol as a cantools Database for ``layout`` (base id, standard or extended)."""
+def build_database(
+    layout: CanLayout = DEFAULT_LAYOUT, vector_layout: CanLayout | None = DEFAULT_VECTOR_LAYOUT
+) -> Any:
+    """The protocol as a cantools Database for ``layout`` (base id, standard or extended)
+    and, unless ``vector_layout`` is None, the Vector block on its base id (since 1.2; the
+    two blocks must not overlap: ValueError)."""
+    blocks = [(spec.name, spec, layout) for spec in CAN_MESSAGES]
+    if vector_layout is None:
+        check_can_id_blocks([layout], ["sensor block"])
+    else:
+        check_can_id_blocks([layout, vector_layout], ["sensor block", "vector block"])
+        blocks += [(spec.name, spec, vector_layout) for spec in VECTOR_MESSAGES]
+    return _database(blocks)
+
+
+def build_bus_database(
+    sensors: Mapping[str, CanLayout | int],
+    vector_layout: CanLayout | None = DEFAULT_VECTOR_LAYOUT,
+) -> Any:
+    """A cantools Database of a whole multi-sensor bus (since 1.2): every sensor's block,
+    its messages named ``<sensor>_<message>`` (e.g. ``tilt_x_ART_Samples``), and the
+    Vector block unless ``vector_layout`` is None. Overlapping blocks: ValueError naming
+    them (SPEC.md §4.1)."""
+    layouts = {
+        name: lay if isinstance(lay, CanLayout) else CanLayout(int(lay))
+        for name, lay in sensors.items()
+    }
+    for name in layouts:
+        if not name.isidentifier():
+            raise ValueError(f"sensor name {name!r} is not a DBC identifier")
+    names = list(layouts) + (["vector"] if vector_layout is not None else [])
+    all_layouts = list(layouts.values()) + ([vector_layout] if vector_layout is not None else [])
+    check_can_id_blocks(all_layouts, names)
+    blocks = [
+        (f"{name}_{spec.name}", spec, lay) for name, lay in layouts.items() for spec in CAN_MESSAGES
+    ]
+    if vector_layout is not None:
+        blocks += [(spec.name, spec, vector_layout) for spec in VECTOR_MESSAGES]
+    return _database(blocks)
+
+
+def _database(blocks: list[tuple[str, CanMessageSpec, CanLayout]]) -> Any:
+    """cantools objects for (message name, spec, layout) triples."""
     from cantools.database.can import Bus, Database, Message, Node, Signal
     from cantools.database.can.formats.dbc import DbcSpecifics
     from cantools.database.can.formats.dbc.dbc_attribute import DbcAttribute
@@ -51,7 +104,7 @@ def build_database(layout: CanLayout = DEFAULT_LAYOUT) -> Any:
     from cantools.database.conversion import BaseConversion
 
     messages = []
-    for spec in CAN_MESSAGES:
+    for msg_name, spec, lay in blocks:
         receiver = "HOST" if spec.sender == "SENSOR" else "SENSOR"
         signals = []
         for sig in spec.signals:
@@ -67,9 +120,9 @@ def build_database(layout: CanLayout = DEFAULT_LAYOUT) -> Any:
             )  # fmt: skip
         messages.append(
             Message(
-                layout.arbitration_id(spec), spec.name, spec.length, signals,
+                lay.base_id + spec.offset, msg_name, spec.length, signals,
                 comment=spec.comment or None, senders=[spec.sender],
-                is_extended_frame=layout.extended_id, is_fd=spec.is_fd,
+                is_extended_frame=lay.extended_id, is_fd=spec.is_fd,
             )
         )  # fmt: skip
     bus_type = DbcAttributeDefinition("BusType", default_value="CAN FD", type_name="STRING")
@@ -86,6 +139,9 @@ def build_database(layout: CanLayout = DEFAULT_LAYOUT) -> Any:
     )
 
 
-def build_dbc(layout: CanLayout = DEFAULT_LAYOUT) -> str:
-    """The DBC text for ``layout`` (cantools' writer; ``\\n`` line ends)."""
-    return build_database(layout).as_dbc_string().replace("\r\n", "\n")
+def build_dbc(
+    layout: CanLayout = DEFAULT_LAYOUT, vector_layout: CanLayout | None = DEFAULT_VECTOR_LAYOUT
+) -> str:
+    """The DBC text for ``layout`` and the Vector block (cantools' writer; ``\\n`` line
+    ends)."""
+    return build_database(layout, vector_layout).as_dbc_string().replace("\r\n", "\n")
