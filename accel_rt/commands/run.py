@@ -498,6 +498,13 @@ def _print_summary(d: dict) -> None:
             v = d[k]
             parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
     print("accel-rt run summary: " + " ".join(parts), file=sys.stderr, flush=True)
+    if d.get("other_sensor_frames"):
+        print(
+            f"accel-rt run: {d['other_sensor_frames']} frames of other sensors on this link "
+            "were counted but not estimated: this run serves sensor 0 only",
+            file=sys.stderr,
+            flush=True,
+        )
     if d.get("samples_skipped_at_stop"):
         print(
             f"accel-rt run: at the stop, {d['samples_skipped_at_stop']} samples still "

@@ -131,6 +131,11 @@ def format_summary(s: dict) -> str:
         f"duplicates {s['duplicates']}, invalid samples {p['samples_invalid']}, "
         f"before DeviceInfo {p['samples_before_info']}"
     )
+    if p.get("other_sensor_frames"):
+        lines.append(
+            f"  {p['other_sensor_frames']} frames of other sensors (protocol 1.2) counted, "
+            "not estimated: sensor 0 only"
+        )
     if "acceleration" in s:
         a, f = s["acceleration"], s["flags"]
         lines.append(

@@ -107,6 +107,7 @@ class PipelineStats:
     info_frames: int = 0
     info_mismatch: int = 0  # DeviceInfo δ0 differing from the configured estimator
     other_frames: int = 0  # well-formed frames that are not for us (e.g. Output echoes)
+    other_sensor_frames: int = 0  # frames of another sensor on a shared link (protocol 1.2)
     decode_errors: int = 0  # DecodeError events seen
     unsupported_version: int = 0  # frames of a protocol version we do not speak (→ INIT)
     outputs_clamped: int = 0  # non-finite or out-of-range estimates sent clamped with FAULT
@@ -134,7 +135,8 @@ class Pipeline:
     and still be a duplicate rather than a counter reset (default: the default ring's
     capacity, whatever ``capacity`` is, so a larger ring judges as the live one does).
     ``angle_lsb``/``delta0`` are used until a DeviceInfo supplies them
-    (``require_info=False`` only).
+    (``require_info=False`` only). ``sensor``: the sensor id served on a link that
+    carries several (protocol 1.2); the others' frames are counted, not estimated.
 
     Examples
     --------
@@ -169,8 +171,12 @@ class Pipeline:
         no_data_timeout: float | None = None,
         clock=time.monotonic,
         capacity: int | None = None,
+        sensor: int = 0,
     ) -> None:
         self.est = est
+        #: the sensor id served (protocol 1.2: a link may carry several); frames of the
+        #: others are counted (``other_sensor_frames``), not estimated
+        self.sensor = int(sensor)
         self.sliding = SlidingEstimator(est, hop=hop)
         live_capacity = self.sliding.ring.capacity
         if capacity is not None:
@@ -263,12 +269,19 @@ class Pipeline:
         return r
 
     def _feed(self, items, t_host, out) -> None:
+        sensor = self.sensor
         for item in items:
             if type(item) is SampleBlock:
+                if item.sensor != sensor:
+                    self.stats.other_sensor_frames += 1
+                    continue
                 self._block(item.first_index, item.angles, item.status, t_host, out)
             elif type(item) is Samples:
                 self._samples(item, t_host, out)
             elif type(item) is DeviceInfo:
+                if item.sensor != sensor:
+                    self.stats.other_sensor_frames += 1
+                    continue
                 self._info(item, t_host, out)
             elif type(item) is DecodeError:
                 self.stats.decode_errors += 1
@@ -284,6 +297,9 @@ class Pipeline:
         its place in the stream, whatever the index tracker holds now (the bulk replay
         feeds the run of samples around it as one step)."""
         if type(item) is DeviceInfo:
+            if item.sensor != self.sensor:
+                self.stats.other_sensor_frames += 1
+                return
             self.stats.info_frames += 1
             self.info = item
             self.last_data = t_host
@@ -296,12 +312,18 @@ class Pipeline:
         n = 0
         for item in items:
             if type(item) is SampleBlock:
+                if item.sensor != self.sensor:
+                    self.stats.other_sensor_frames += 1
+                    continue
                 if self.require_info and self.info is None:
                     continue
                 upd = self.tracker.update(item.first_index & self._mask, len(item.angles))
                 if not upd.duplicate:
                     n += upd.new_samples
             elif type(item) is DeviceInfo:
+                if item.sensor != self.sensor:
+                    self.stats.other_sensor_frames += 1
+                    continue
                 self._info(item, t_host or self.clock(), [])
         if n:
             self.stats.samples_behind += n
