@@ -460,21 +460,38 @@ def quad_project(S, F, xs, x0, l0, K, kind, out):
 
 
 @njit(**_opts)
-def _q2_five(rows, lin, B, b0, m, q2):
+def _q2_three(rows, lin, B, q2):
+    """chi2_rows' Q2 for p = 3, unrolled (the general order: a, b ascending)."""
+    b00, b01, b02 = B[0, 0], B[0, 1], B[0, 2]
+    b10, b11, b12 = B[1, 0], B[1, 1], B[1, 2]
+    b20, b21, b22 = B[2, 0], B[2, 1], B[2, 2]
+    r0, r1, r2, rl = rows[0], rows[1], rows[2], rows[lin]
+    for w in range(q2.shape[0]):
+        z0 = r0[w] - rl[w]
+        z1 = r1[w]
+        z2 = r2[w]
+        q2[w] = (
+            z0 * ((b00 * z0 + b01 * z1) + b02 * z2) + z1 * ((b10 * z0 + b11 * z1) + b12 * z2)
+        ) + z2 * ((b20 * z0 + b21 * z1) + b22 * z2)
+
+
+@njit(**_opts)
+def _q2_five(rows, lin, B, q2):
     """chi2_rows' Q2 for p = 5 (the default instrument: level, sinusoid pair, robust
-    pair), unrolled: the general loop's operations in its order (a, b ascending,
-    each sum from its first product), all in registers."""
+    pair), unrolled: the general order (a, b ascending, each sum from its first
+    product), all in registers."""
     b00, b01, b02, b03, b04 = B[0, 0], B[0, 1], B[0, 2], B[0, 3], B[0, 4]
     b10, b11, b12, b13, b14 = B[1, 0], B[1, 1], B[1, 2], B[1, 3], B[1, 4]
     b20, b21, b22, b23, b24 = B[2, 0], B[2, 1], B[2, 2], B[2, 3], B[2, 4]
     b30, b31, b32, b33, b34 = B[3, 0], B[3, 1], B[3, 2], B[3, 3], B[3, 4]
     b40, b41, b42, b43, b44 = B[4, 0], B[4, 1], B[4, 2], B[4, 3], B[4, 4]
-    for w in range(m):
-        z0 = rows[0, b0 + w] - rows[lin, b0 + w]
-        z1 = rows[1, b0 + w]
-        z2 = rows[2, b0 + w]
-        z3 = rows[3, b0 + w]
-        z4 = rows[4, b0 + w]
+    r0, r1, r2, r3, r4, rl = rows[0], rows[1], rows[2], rows[3], rows[4], rows[lin]
+    for w in range(q2.shape[0]):
+        z0 = r0[w] - rl[w]
+        z1 = r1[w]
+        z2 = r2[w]
+        z3 = r3[w]
+        z4 = r4[w]
         s0 = (((b00 * z0 + b01 * z1) + b02 * z2) + b03 * z3) + b04 * z4
         s1 = (((b10 * z0 + b11 * z1) + b12 * z2) + b13 * z3) + b14 * z4
         s2 = (((b20 * z0 + b21 * z1) + b22 * z2) + b23 * z3) + b24 * z4
@@ -484,46 +501,22 @@ def _q2_five(rows, lin, B, b0, m, q2):
 
 
 @njit(**_opts)
-def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, beta, out):
-    """``WindowEstimator.chi2_states``: per window, ẑ_y = rows[:p] less the level x0
-    (rows[lin]) in the constant column; Q2 = Σ_a zy_a·(Σ_b B[a, b]·zy_b) (a, b
-    ascending); Q1 from the χ² rows (``Chi2Form.n_rows``: kind 0 white, 1 AR(1),
-    2 white + AR(1) with the edge rows lin − 2, lin − 1); out = Q1 − Q2. Elementwise:
-    the floats of a window whatever the batch (always this kernel)."""
-    n = out.shape[0]
-    NBK = 256  # blocks of windows: each step below is a loop over windows (vectorized)
+def _q2_general(rows, p, lin, B, q2):
+    """chi2_rows' Q2 for any p: Σ_a zy_a·(Σ_b B[a, b]·zy_b) from 0.0, a, b ascending (in
+    blocks of windows, each step a loop over windows)."""
+    n = q2.shape[0]
+    NBK = 256
     zy = np.empty((p, NBK))
     bz = np.empty(NBK)
-    q2 = np.empty(NBK)
     for b0 in range(0, n, NBK):
         m = min(NBK, n - b0)
-        if p == 3:
-            # the same operations in the same order, unrolled (no temporaries: the
-            # compiler vectorizes this loop, not the general one)
-            b00, b01, b02 = B[0, 0], B[0, 1], B[0, 2]
-            b10, b11, b12 = B[1, 0], B[1, 1], B[1, 2]
-            b20, b21, b22 = B[2, 0], B[2, 1], B[2, 2]
-            for w in range(m):
-                z0 = rows[0, b0 + w] - rows[lin, b0 + w]
-                z1 = rows[1, b0 + w]
-                z2 = rows[2, b0 + w]
-                q2[w] = (
-                    z0 * ((b00 * z0 + b01 * z1) + b02 * z2)
-                    + z1 * ((b10 * z0 + b11 * z1) + b12 * z2)
-                ) + z2 * ((b20 * z0 + b21 * z1) + b22 * z2)
-            m_general = 0
-        elif p == 5:
-            _q2_five(rows, lin, B, b0, m, q2)
-            m_general = 0
-        else:
-            m_general = m
-        for a in range(p if m_general else 0):
+        for a in range(p):
             for w in range(m):
                 zy[a, w] = rows[a, b0 + w]
-        for w in range(m_general):
+        for w in range(m):
             zy[0, w] = zy[0, w] - rows[lin, b0 + w]
-            q2[w] = 0.0
-        for a in range(p if m_general else 0):
+            q2[b0 + w] = 0.0
+        for a in range(p):
             for w in range(m):
                 bz[w] = 0.0
             for b in range(p):
@@ -531,26 +524,48 @@ def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, b
                 for w in range(m):
                     bz[w] += c_ab * zy[b, w]
             for w in range(m):
-                q2[w] += zy[a, w] * bz[w]
-        if kind == 0:
-            for w in range(m):
-                out[b0 + w] = rows[lin + 1, b0 + w] * inv_s2 - q2[w]
-        elif kind == 1:
-            e0 = 1.0 - rho * rho
-            for w in range(m):
-                q1 = (rows[lin + 1, b0 + w] + e0 * rows[lin + 2, b0 + w]) * scale
-                out[b0 + w] = q1 - q2[w]
-        else:
-            b00, b01, b11 = beta[0, 0], beta[0, 1], beta[1, 1]
-            for w in range(m):
-                s1 = rows[lin + 1, b0 + w]
-                level = rows[lin, b0 + w] * esum
-                h = rows[lin - 2, b0 + w] - level
-                t = rows[lin - 1, b0 + w] - level
-                inner = rows[lin + 2, b0 + w] - rows[lin + 3, b0 + w] * h
-                quad = b00 * h * h + 2.0 * b01 * h * t + b11 * t * t
-                ymy = c * (s1 + 2.0 * inner) + quad
-                out[b0 + w] = (s1 - sd2 * ymy) * inv_s2 - q2[w]
+                q2[b0 + w] += zy[a, w] * bz[w]
+
+
+@njit(**_opts)
+def chi2_rows(rows, p, lin, n_edge, B, kind, inv_s2, rho, scale, c, sd2, esum, beta, out):
+    """``WindowEstimator.chi2_states``: per window, ẑ_y = rows[:p] less the level x0
+    (rows[lin]) in the constant column; Q2 = Σ_a zy_a·(Σ_b B[a, b]·zy_b) (a, b
+    ascending); Q1 from the χ² rows (``Chi2Form.n_rows``: kind 0 white, 1 AR(1),
+    2 white + AR(1) with the edge rows lin − 2, lin − 1); out = Q1 − Q2. Elementwise:
+    the floats of a window whatever the batch (always this kernel). Each step one flat
+    loop over the windows through 1-D row views (the compiler vectorizes those)."""
+    n = out.shape[0]
+    q2 = np.empty(n)
+    if p == 3:
+        _q2_three(rows, lin, B, q2)
+    elif p == 5:
+        _q2_five(rows, lin, B, q2)
+    else:
+        _q2_general(rows, p, lin, B, q2)
+    s1r = rows[lin + 1]
+    if kind == 0:
+        for w in range(n):
+            out[w] = s1r[w] * inv_s2 - q2[w]
+    elif kind == 1:
+        e0 = 1.0 - rho * rho
+        r2 = rows[lin + 2]
+        for w in range(n):
+            q1 = (s1r[w] + e0 * r2[w]) * scale
+            out[w] = q1 - q2[w]
+    else:
+        b00, b01, b11 = beta[0, 0], beta[0, 1], beta[1, 1]
+        lv, hr, tr = rows[lin], rows[lin - 2], rows[lin - 1]
+        ir, fr = rows[lin + 2], rows[lin + 3]
+        for w in range(n):
+            s1 = s1r[w]
+            level = lv[w] * esum
+            h = hr[w] - level
+            t = tr[w] - level
+            inner = ir[w] - fr[w] * h
+            quad = b00 * h * h + 2.0 * b01 * h * t + b11 * t * t
+            ymy = c * (s1 + 2.0 * inner) + quad
+            out[w] = (s1 - sd2 * ymy) * inv_s2 - q2[w]
 
 
 def warm() -> None:
