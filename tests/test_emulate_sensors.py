@@ -172,9 +172,7 @@ def test_each_sensor_measures_the_vector_projected_on_its_axis():
         # A(t) = a(t)·z + V(t), written out independently of the emulator
         a = 9.8 + 0.01 * (t >= 0.5)
         ramp = np.clip((t - 1.2) / 0.4, 0.0, 1.0)
-        vec = np.stack(
-            [0.3 + 0.02 * ramp, -0.2 + 0.05 * (t >= 1.0), a - 0.01 * ramp], axis=1
-        )
+        vec = np.stack([0.3 + 0.02 * ramp, -0.2 + 0.05 * (t >= 1.0), a - 0.01 * ramp], axis=1)
         assert np.allclose(truth.of_sensor(k).acceleration, vec @ np.array(axis), atol=1e-12)
 
 

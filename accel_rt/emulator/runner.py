@@ -87,9 +87,7 @@ class SerialLink:
 class CanLink:
     """Frames → CAN messages (E2E counters kept across the run), with faults applied."""
 
-    def __init__(
-        self, scenario: Scenario, fd: bool, layout: CanLayout, link_blocks=None
-    ) -> None:
+    def __init__(self, scenario: Scenario, fd: bool, layout: CanLayout, link_blocks=None) -> None:
         self.scenario = scenario
         self.fd = fd
         self.layout = layout
@@ -256,9 +254,7 @@ class Emulator:
         self.wait_for_host = wait_for_host
         self.give_up = give_up
         n = scenario.sensors.count
-        self.scenarios = (
-            [scenario] if n == 1 else [sensor_scenario(scenario, k) for k in range(n)]
-        )
+        self.scenarios = [scenario] if n == 1 else [sensor_scenario(scenario, k) for k in range(n)]
         self.truths = [self.truth] + [
             Truth(sc, record=self.truth.record) for sc in self.scenarios[1:]
         ]

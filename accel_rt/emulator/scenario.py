@@ -597,9 +597,7 @@ def _check_sensors(sens: Sensors, faults, key: str) -> None:
     seen = set()
     for f in faults:
         if f.sensor is not None and f.sensor >= n:
-            raise _err(
-                f"faults.{f.kind}.sensor", f.sensor, f"there are {n} sensors (0 … {n - 1})"
-            )
+            raise _err(f"faults.{f.kind}.sensor", f.sensor, f"there are {n} sensors (0 … {n - 1})")
         for k in range(n) if f.sensor is None else (f.sensor,):
             if (f.kind, k) in seen:
                 raise ConfigError(
@@ -723,9 +721,7 @@ def _projected_profile(p: Profile, axis, direction) -> Profile:
     has_vector = any(p.vector) or p.vector_steps or p.vector_ramps
     if c == 1.0 and not has_vector:
         return p
-    steps = [(t, c * da) for t, da in p.steps] + [
-        (r[0], _dot(axis, r[1:])) for r in p.vector_steps
-    ]
+    steps = [(t, c * da) for t, da in p.steps] + [(r[0], _dot(axis, r[1:])) for r in p.vector_steps]
     ramps = [(a, b, c * da) for a, b, da in p.ramps] + [
         (r[0], r[1], _dot(axis, r[2:])) for r in p.vector_ramps
     ]

@@ -328,9 +328,10 @@ class _CanRequests:
 
     def _requests(self, frame: CanFrame) -> list:
         for lay, dec in zip(self.layouts, self._decoders, strict=True):
-            if lay.extended_id == frame.is_extended_id and 0 <= (
-                frame.arbitration_id - lay.base_id
-            ) < 16:
+            if (
+                lay.extended_id == frame.is_extended_id
+                and 0 <= (frame.arbitration_id - lay.base_id) < 16
+            ):
                 return [
                     f
                     for f in dec.feed_frame(frame.arbitration_id, frame.data, frame.is_extended_id)

@@ -63,8 +63,7 @@ class Truth:
     def __init__(self, scenario=None, record: bool = True) -> None:
         self.record = record  # False: events only (an unbounded run keeps no per-slot rows)
         self.cols = {
-            c: _Grow(_DTYPES.get(c, np.float64), -1 if c == "index" else 0)
-            for c in _SLOT_COLUMNS
+            c: _Grow(_DTYPES.get(c, np.float64), -1 if c == "index" else 0) for c in _SLOT_COLUMNS
         }
         self.events: list[dict] = []
         self.meta: dict = {}
@@ -268,9 +267,7 @@ def _num(v: str):
 def combine_truths(parts: list[TruthData], sensors: list[dict] | None = None) -> TruthData:
     """Sensor k's truth ``parts[k]`` stacked into one table: a ``sensor`` column, events
     with ``sensor`` (in time order), ``meta["sensors"]`` = ``sensors`` (one dict each)."""
-    arrays = {
-        c: np.concatenate([p.arrays[c] for p in parts]) for c in _SLOT_COLUMNS
-    }
+    arrays = {c: np.concatenate([p.arrays[c] for p in parts]) for c in _SLOT_COLUMNS}
     arrays["sensor"] = np.concatenate(
         [np.full(p.arrays["t"].size, k, np.uint8) for k, p in enumerate(parts)]
     )
