@@ -535,3 +535,43 @@ def test_the_truth_of_one_sensor_reads_as_before(tmp_path):
         back = load_truth(em.truth.data().save(tmp_path / name))
         assert back.sensors == [0] and np.array_equal(back.counts, em.truth.data().counts)
     assert collections.Counter(e["kind"] for e in back.events) == collections.Counter()
+
+
+def _pipeline_of(sc, items):
+    """The runtime's pipeline on one sensor's decoded items; a HostRecord of it."""
+    from accel_rt.emulator import HostRecord
+    from accel_rt.stream import Pipeline
+
+    cfg = sc.config
+    pipe = Pipeline(
+        cfg.build_estimator(),
+        hop=10,
+        max_gap=cfg.estimator.max_gap,
+        index_bits=32,
+        angle_lsb=cfg.instrument.angle_lsb,
+    )
+    frames = pipe.outputs(pipe.feed(items, 0.0))
+    c = pipe.stats.as_dict()
+    c.update(gaps=pipe.tracker.gaps, samples_lost=pipe.tracker.samples_lost, outputs=len(frames))
+    wire = b"".join(encode_serial(f) for f in frames)
+    return HostRecord(wire, np.zeros(len(frames)), [], c, {"bytes_discarded": 0}, 32)
+
+
+def test_a_silenced_sensor_is_a_gap_for_its_pipeline_only():
+    from accel_rt.emulator import account_faults
+
+    sc = _scenario(2.5, faults={"silence": {"at": [1.2], "duration": 0.3, "sensor": 1}})
+    tr = MemorySerial()
+    em = Emulator(sc, tr, pacing="fast", wait_for_host=0)
+    em.run()
+    items = list(SerialDecoder().feed(bytes(tr.data)))
+    truth = em.truth_data()
+    for k in range(3):
+        mine = [i for i in items if getattr(i, "sensor", 0) == k]
+        rec = _pipeline_of(em.scenarios[k], mine)
+        acc = account_faults(truth.of_sensor(k), rec, em.scenarios[k])
+        assert acc["lost_samples"]["ok"], (k, acc["lost_samples"])
+        lost = rec.counters["samples_lost"]
+        assert lost == (int(np.sum(truth.of_sensor(1).status == 9)) if k == 1 else 0)
+        if k == 1:
+            assert acc["silence"]["ok"] and 300 <= lost <= 310
