@@ -28,6 +28,7 @@ from accel_rt.emulator import (
     SerialPty,
     SlcanPty,
     Truth,
+    acceleration_vector,
     default_axes,
     load_truth,
     scenario_from_dict,
@@ -162,7 +163,7 @@ def test_each_sensor_measures_the_vector_projected_on_its_axis():
             "vector_steps": [[1.0, 0.0, 0.05, 0.0]],
             "vector_ramps": [[1.2, 1.6, 0.02, 0.0, -0.01]],
         },
-        sensors={"axes": axes},
+        sensors={"axes": axes, "direction": [0.0, 0.0, 1.0]},
     )  # 4 sensors: one per axis
     em = Emulator(sc, MemorySerial(), pacing="fast", wait_for_host=0)
     em.run()
@@ -174,6 +175,7 @@ def test_each_sensor_measures_the_vector_projected_on_its_axis():
         ramp = np.clip((t - 1.2) / 0.4, 0.0, 1.0)
         vec = np.stack([0.3 + 0.02 * ramp, -0.2 + 0.05 * (t >= 1.0), a - 0.01 * ramp], axis=1)
         assert np.allclose(truth.of_sensor(k).acceleration, vec @ np.array(axis), atol=1e-12)
+        assert np.allclose(acceleration_vector(sc, t), vec, atol=1e-12)
 
 
 def test_the_default_axes_are_a_triad_and_an_isotropic_cone():
@@ -181,7 +183,13 @@ def test_the_default_axes_are_a_triad_and_an_isotropic_cone():
         h = np.array(default_axes(n))
         assert np.allclose(h.T @ h, n / 3 * np.eye(3), atol=1e-12)
         assert np.allclose(np.linalg.norm(h, axis=1), 1.0)
-    assert default_axes(1) == ((0.0, 0.0, 1.0),) and default_axes(2) == ((0.0, 0.0, 1.0),) * 2
+    z = (0.0, 0.0, 1.0)
+    assert default_axes(1, z) == (z,) and default_axes(2, z) == (z, z)
+    # the default instrument stands 2° off level: the triad's sensors read different g parts
+    em = Emulator(_scenario(0.2), MemorySerial(), pacing="fast", wait_for_host=0)
+    a0 = [row["acceleration0"] for row in em.sensor_info()]
+    assert len({round(a, 3) for a in a0}) == 3
+    assert np.linalg.norm(np.array(a0)) == pytest.approx(9.80665, rel=1e-12)  # orthonormal
 
 
 def _serial_frames(data: bytes, sensor: int) -> list[bytes]:

@@ -18,9 +18,10 @@ API
 
 Several sensors on one link (``[sensors]`` in the scenario, ``emulate --sensors N``)
     ``sensor_scenario(scenario, k)`` (sensor k's physics, seed, serial, faults),
-    ``sensor_axes``, ``default_axes(n)``, ``can_layouts(scenario, first)`` (sensor k's CAN
-    block); the Emulator runs them all: ``em.devices``, ``em.truths``, ``em.sensor_info()``,
-    ``em.truth_data()`` (``combine_truths``: a ``sensor`` column; ``.of_sensor(k)``).
+    ``sensor_axes``, ``default_axes(n)``, ``acceleration_vector(scenario, t)`` (the true
+    A(t)), ``can_layouts(scenario, first)`` (sensor k's CAN block); the Emulator runs them
+    all: ``em.devices``, ``em.truths``, ``em.sensor_info()``, ``em.truth_data()``
+    (``combine_truths``: a ``sensor`` column; ``.of_sensor(k)``).
 
 Scoring (the host is the streaming runtime, ``accel_rt.stream``)
     ``HostRecord`` (the runtime's published frames, their times, its summary);
@@ -37,7 +38,7 @@ Example::
 """
 
 from .device import LOST, Device, Unit
-from .physics import Physics, PhysicsBlock
+from .physics import Physics, PhysicsBlock, acceleration_vector
 from .runner import CanLink, Emulator, PacingReport, SerialLink, can_layouts
 from .scenario import (
     FAULT_KINDS,
@@ -75,5 +76,5 @@ __all__ = [
     "account_faults", "decode_outputs", "format_report", "score", "CanBusTransport",
     "MemoryCan", "MemorySerial", "SerialPty", "SlcanPty", "Truth", "TruthData", "load_truth",
     "raw_pty", "can_layouts", "LINK_FAULTS", "VALUE_FAULTS", "Sensors", "default_axes",
-    "sensor_axes", "sensor_scenario", "combine_truths",
+    "sensor_axes", "sensor_scenario", "combine_truths", "acceleration_vector",
 ]  # fmt: skip

@@ -322,7 +322,19 @@ class Emulator:
 
     def truth_data(self) -> TruthData:
         """Every sensor's truth in one table (a ``sensor`` column; events with ``sensor``)."""
-        return combine_truths([t.data() for t in self.truths], self.sensor_info())
+        data = combine_truths([t.data() for t in self.truths], self.sensor_info())
+        p = self.scenario.profile
+        data.meta["acceleration_vector"] = dict(  # A(t): physics.acceleration_vector
+            direction=list(self.scenario.sensors.direction),
+            value=p.value,
+            steps=[list(x) for x in p.steps],
+            ramps=[list(x) for x in p.ramps],
+            csv=p.csv,
+            vector=list(p.vector),
+            vector_steps=[list(x) for x in p.vector_steps],
+            vector_ramps=[list(x) for x in p.vector_ramps],
+        )
+        return data
 
     def _units(self):
         """Every sensor's units in deadline order; the link's control units once."""

@@ -54,7 +54,8 @@ A scenario is a TOML file; every table and key is optional (defaults in brackets
     count = 3                  #   count) [1]; sensor k's parameters derive from the scenario
     axes = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]   # unit input axes in the instrument frame
                                #   [1: direction; 2: direction twice; >= 3: the cone, below]
-    direction = [0, 0, 1]      # the direction of [profile]'s scalar a(t) [0, 0, 1]
+    direction = [0, 0, 1]      # the direction of [profile]'s scalar a(t) in the instrument
+                               #   frame [DEFAULT_DIRECTION: z tilted 2° towards azimuth 30°]
     frequency_spread = 0.03    # sensor k's f = f·(1 + spread·c_k), c_0 = 0, |c_k| <= 1 [0.03]
     damping_spread = 0.2       # ξ likewise [0.2]
     noise_spread = 0.25        # the [noise] sigmas likewise [0.25]
@@ -68,10 +69,12 @@ A scenario is a TOML file; every table and key is optional (defaults in brackets
 The instrument-frame acceleration is A(t) = a(t)·direction + V(t), with a(t) from
 ``[profile]`` (value, steps, ramps, csv) and V(t) from ``[profile]`` ``vector = [x, y, z]``,
 ``vector_steps = [[t, dx, dy, dz]]``, ``vector_ramps = [[t0, t1, dx, dy, dz]]`` (default 0);
-sensor k measures its axis · A(t) (:func:`sensor_scenario`). The default axes of N >= 3
-sensors lie on the cone of half-angle arccos(1/√3) about ``direction``, equally spaced in
-azimuth: an orthonormal (skewed) triad for 3, and for any N an isotropic information
-matrix HᵀH = (N/3)·I.
+sensor k measures its axis · A(t) (:func:`sensor_scenario`; A itself:
+:func:`accel_rt.emulator.physics.acceleration_vector`). The default axes of N >= 3 sensors
+lie on the cone of half-angle arccos(1/√3) about the instrument's z axis, equally spaced
+in azimuth from x: an orthonormal (skewed) triad for 3, and for any N an isotropic
+information matrix HᵀH = (N/3)·I. The default ``direction`` stands 2° off z (an instrument
+not quite level), so the sensors of the cone read different components of g.
 
 Validation errors name the key, the value and the reason, like the instrument config.
 """
@@ -93,6 +96,7 @@ __all__ = [
     "FRAME_FAULTS",
     "LINK_FAULTS",
     "VALUE_FAULTS",
+    "DEFAULT_DIRECTION",
     "Sensors",
     "default_axes",
     "sensor_axes",
@@ -200,13 +204,22 @@ class FaultSpec:
         return self.sensor is None or self.sensor == sensor
 
 
+#: The default direction of ``[profile]``'s a(t) in the instrument frame: z, tilted 2°
+#: towards azimuth 30° (so a cone's sensors read different parts of it).
+DEFAULT_DIRECTION = (
+    math.sin(math.radians(2.0)) * math.cos(math.radians(30.0)),
+    math.sin(math.radians(2.0)) * math.sin(math.radians(30.0)),
+    math.cos(math.radians(2.0)),
+)
+
+
 @dataclass(frozen=True)
 class Sensors:
     """``[sensors]``: how many sensors share the link, and how they differ."""
 
     count: int = 1
     axes: tuple[tuple[float, float, float], ...] = ()  # (): the default for the count
-    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    direction: tuple[float, float, float] = DEFAULT_DIRECTION
     frequency_spread: float = 0.03
     damping_spread: float = 0.2
     noise_spread: float = 0.25
@@ -576,7 +589,7 @@ def _sensors(d) -> Sensors:
     return Sensors(
         count,
         axes,
-        _unit("sensors.direction", d.get("direction", [0.0, 0.0, 1.0])),
+        _unit("sensors.direction", d["direction"]) if "direction" in d else DEFAULT_DIRECTION,
         _num("sensors.frequency_spread", d.get("frequency_spread", 0.03), lo=0, hi=0.5),
         _num("sensors.damping_spread", d.get("damping_spread", 0.2), lo=0, hi=0.9),
         _num("sensors.noise_spread", d.get("noise_spread", 0.25), lo=0, hi=0.9),
@@ -628,32 +641,25 @@ def spread_coefficient(k: int) -> float:
     return v if k % 2 else -v
 
 
-def default_axes(count: int, direction=(0.0, 0.0, 1.0)) -> tuple[tuple[float, float, float], ...]:
+def default_axes(count: int, direction=DEFAULT_DIRECTION) -> tuple[tuple[float, ...], ...]:
     """1 sensor: ``direction``; 2: a redundant pair on it; N >= 3: the cone of half-angle
-    arccos(1/√3) about ``direction``, azimuths 2πk/N (HᵀH = (N/3)·I)."""
+    arccos(1/√3) about the instrument's z axis, azimuths 2πk/N from x (HᵀH = (N/3)·I)."""
     d = tuple(float(x) for x in direction)
     if count <= 2:
         return (d,) * count
-    # an orthonormal frame (e1, e2, d)
-    helper = (1.0, 0.0, 0.0) if abs(d[0]) < 0.9 else (0.0, 1.0, 0.0)
-    e1 = _normalized(tuple(h - _dot(helper, d) * x for h, x in zip(helper, d, strict=True)))
-    e2 = _cross(d, e1)  # sensor 0 towards e1 (x for the default direction z)
     s = math.sqrt(1.0 - _CONE_COS**2)
-    out = []
-    for k in range(count):
-        phi = 2.0 * math.pi * k / count
-        c, sn = s * math.cos(phi), s * math.sin(phi)
-        out.append(tuple(c * e1[i] + sn * e2[i] + _CONE_COS * d[i] for i in range(3)))
-    return tuple(out)
+    return tuple(
+        (
+            s * math.cos(2.0 * math.pi * k / count),
+            s * math.sin(2.0 * math.pi * k / count),
+            _CONE_COS,
+        )
+        for k in range(count)
+    )
 
 
 def _cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _normalized(a):
-    n = math.sqrt(sum(x * x for x in a))
-    return tuple(x / n for x in a)
 
 
 def _dot(a, b) -> float:
@@ -719,7 +725,7 @@ def _projected_profile(p: Profile, axis, direction) -> Profile:
     """axis · (a(t)·direction + V(t)) as a scalar Profile (exactly ``p`` along direction)."""
     c = _dot(axis, direction)
     has_vector = any(p.vector) or p.vector_steps or p.vector_ramps
-    if c == 1.0 and not has_vector:
+    if abs(c - 1.0) < 1e-15 and not has_vector:  # along the direction: a(t) itself
         return p
     steps = [(t, c * da) for t, da in p.steps] + [(r[0], _dot(axis, r[1:])) for r in p.vector_steps]
     ramps = [(a, b, c * da) for a, b, da in p.ramps] + [
