@@ -545,8 +545,8 @@ def test_the_truth_of_one_sensor_reads_as_before(tmp_path):
     assert collections.Counter(e["kind"] for e in back.events) == collections.Counter()
 
 
-def _pipeline_of(sc, items):
-    """The runtime's pipeline on one sensor's decoded items; a HostRecord of it."""
+def _pipeline_of(sc, items, sensor):
+    """The runtime's pipeline serving ``sensor`` on its decoded items; a HostRecord of it."""
     from accel_rt.emulator import HostRecord
     from accel_rt.stream import Pipeline
 
@@ -557,6 +557,7 @@ def _pipeline_of(sc, items):
         max_gap=cfg.estimator.max_gap,
         index_bits=32,
         angle_lsb=cfg.instrument.angle_lsb,
+        sensor=sensor,
     )
     frames = pipe.outputs(pipe.feed(items, 0.0))
     c = pipe.stats.as_dict()
@@ -576,7 +577,7 @@ def test_a_silenced_sensor_is_a_gap_for_its_pipeline_only():
     truth = em.truth_data()
     for k in range(3):
         mine = [i for i in items if getattr(i, "sensor", 0) == k]
-        rec = _pipeline_of(em.scenarios[k], mine)
+        rec = _pipeline_of(em.scenarios[k], mine, k)
         acc = account_faults(truth.of_sensor(k), rec, em.scenarios[k])
         assert acc["lost_samples"]["ok"], (k, acc["lost_samples"])
         lost = rec.counters["samples_lost"]
