@@ -137,7 +137,7 @@ def test_process_chi2_pieces_backends_and_threads_do_not_change_a_bit(name, monk
     n = 20000
     x = 0.01 + 0.02 * np.sin(OMEGA * DELTA0 * np.arange(n)) + 1e-6 * rng.standard_normal(n)
     ref = est.process(x).chi2
-    monkeypatch.setattr(window, "_PROCESS_PIECE", 777)
+    monkeypatch.setattr(window, "_PROCESS_STEP", 777)
     assert np.array_equal(est.process(x).chi2, ref)
     monkeypatch.setattr(evaluate, "COMPILED_MIN", 1 << 40)  # numpy for the linear rows
     assert np.array_equal(est.process(x).chi2, ref)

@@ -121,7 +121,7 @@ def test_process_pieces_and_backends_do_not_change_a_bit(noise, monkeypatch):
         (1 << 60, 333, 100, 2),
     ):
         monkeypatch.setattr(evaluate, "COMPILED_MIN", cmin)
-        monkeypatch.setattr(window, "_PROCESS_PIECE", piece)
+        monkeypatch.setattr(window, "_PROCESS_STEP", piece)
         monkeypatch.setattr(evaluate, "_PARALLEL_MIN", pmin)
         monkeypatch.setattr(evaluate, "_POOL_WORKERS", workers)
         assert _differ(ref, est.process(x)) == [], (cmin, piece, pmin, workers)

@@ -98,6 +98,8 @@ __all__ = [
     "kernels",
     "COMPILED_MIN",
     "chi2_finish",
+    "two_threads",
+    "submit",
 ]
 
 #: Batches of at least this many windows (or samples) take the compiled loops (set it
@@ -131,6 +133,18 @@ def backend(n: int) -> str:
 def _split(n: int) -> bool:
     """Whether a batch of n is worth two threads."""
     return n >= _PARALLEL_MIN and _POOL_WORKERS > 1
+
+
+def two_threads(n: int) -> bool:
+    """Whether a batch of n windows is worth splitting over two threads (the evaluator's
+    own rule, for callers that split a larger job: ``WindowEstimator.process``)."""
+    return _split(n)
+
+
+def submit(fn, *args):
+    """Run fn(*args) on the evaluator's thread pool (a Future): for a caller's half of a
+    split job; its inner batches must be below the split size (no nested waits)."""
+    return _pool().submit(fn, *args)
 
 
 def _pool() -> ThreadPoolExecutor:

@@ -19,7 +19,7 @@ from .chi2 import (
 from .compensation import RefinedCompensation, paper_compensation
 from .design import BASES, Design
 from .diagnostics import check_compensation, check_design
-from .evaluate import ArrayStore, Evaluator, Finisher, chi2_finish
+from .evaluate import ArrayStore, Evaluator, Finisher, chi2_finish, submit, two_threads
 from .noise import NoiseModel, WhiteNoise
 from .plan import WeightPlan
 
@@ -30,7 +30,10 @@ COMPENSATIONS = ("none", "paper", "refined")
 # Windows evaluated per piece in process(): bounds the evaluator's per-sample state
 # (its edge filters keep 8 floats a sample of capacity) and keeps each piece's states
 # in cache until they are finished; large enough for the two-thread split.
-_PROCESS_PIECE = 1 << 17
+# process(): windows per step of a sliding plan (each half's rows, χ² and finishing stay
+# in cache), and per piece of direct sums (split over two cores by the evaluator)
+_PROCESS_STEP = 1 << 14
+_DIRECT_PIECE = 1 << 17
 _NO_BETA = np.zeros((2, 2))
 
 
@@ -405,6 +408,29 @@ class WindowEstimator:
         chi2_finish(rows, params, out)
         return out
 
+    def _process_range(self, x, r, z, c2, plan, quad, dense, j0: int, j1: int, step: int):
+        """``process`` for windows j0 … j1−1 in steps of ``step`` windows, one evaluator
+        (its own, so that two ranges run on two threads)."""
+        K = self.window
+        store = ArrayStore(x, capacity=step + 2 * K)
+        ev = Evaluator(plan, store, quad=quad)
+        if j0 and plan.sliding:
+            ev.start_at((j0 // plan.B) * plan.B)
+        buf = np.empty((ev.rows, min(step, j1 - j0))) if quad is not None else None
+        for lo in range(j0, j1, step):
+            hi = min(lo + step, j1)
+            store.count = hi + K - 1
+            if quad is not None:
+                b = buf[:, : hi - lo]
+                ev.windows(lo, hi - 1, 1, out=b)
+                z[:, lo:hi] = b[:3]
+                self.chi2_states(b, out=c2[lo:hi])
+            else:
+                ev.windows(lo, hi - 1, 1, out=z[:, lo:hi])
+                if dense:
+                    self._chi2_dense(x, lo, hi, c2[lo:hi])
+            self._fill(r, z, lo, hi)
+
     def _chi2_dense(self, x: np.ndarray, lo: int, hi: int, out: np.ndarray) -> None:
         """General noise: χ² of windows lo … hi−1 by the residual and a dense R⁻¹ —
         O(K² + K·p) a window (no sliding form)."""
@@ -542,7 +568,8 @@ class WindowEstimator:
         shift-invariant columns, or direct sums for general noise), then ``finish_states``:
         bit for bit what a streaming estimator fed x in any batching gives (hop 1), and
         equal to ``estimate`` window by window to rounding. Memory beyond the output:
-        O(piece), not O(N).
+        O(step), not O(N). Bulk runs go in two halves on two threads, each in steps that
+        stay in cache (weights, χ², finishing of one step before the next).
 
         ``chi2``: each window's χ² and ``mismatch`` (None: for white, AR(1) and white +
         AR(1) noise, by sliding sums in the same evaluator, NaN and False for general
@@ -561,34 +588,30 @@ class WindowEstimator:
         n_out = x.size - self.window + 1
         z = np.empty((3, n_out))
         r = self._result(z, phase=True)
-        piece = _PROCESS_PIECE
-        store = ArrayStore(x, capacity=piece + self.window)
         general = self.plan.sliding is False or self.chi2_form.kind == "general"
         sliding_chi2 = chi2 is not False and not general
         dense_chi2 = bool(chi2) and general
-        if sliding_chi2:
-            ev = Evaluator(self.chi2_plan, store, quad=self.chi2_form)
-            buf = np.empty((ev.rows, min(piece, n_out)))
-        else:
-            ev = Evaluator(self.plan, store)
         c2 = np.empty(n_out) if sliding_chi2 or dense_chi2 else None
         if c2 is None and chi2 is None:
             c2 = np.full(n_out, np.nan)  # general noise: not computed (as streaming gives)
-        # Weights and finishing piece by piece, so that each piece's states are still in
-        # cache when they are finished.
-        for lo in range(0, n_out, piece):
-            hi = min(lo + piece, n_out)
-            store.count = hi + self.window - 1
-            if sliding_chi2:
-                b = buf[:, : hi - lo]
-                ev.windows(lo, hi - 1, 1, out=b)
-                z[:, lo:hi] = b[:3]
-                self.chi2_states(b, out=c2[lo:hi])
+        quad = self.chi2_form if sliding_chi2 else None
+        plan = self.chi2_plan if sliding_chi2 else self.plan
+        work = (x, r, z, c2 if (sliding_chi2 or dense_chi2) else None, plan, quad, dense_chi2)
+        if dense_chi2:
+            self._dense_precision()  # built once, before any thread needs it
+        if plan.sliding:
+            # Two halves on two cores, each with its own evaluator (the second one's edge
+            # blocks begin at a block boundary: the same floats), each in cache-sized
+            # steps: weights, χ², finishing of a step while its rows are in cache.
+            mid = (n_out // 2 // plan.chunk) * plan.chunk
+            if two_threads(n_out) and mid > 0:
+                fut = submit(self._process_range, *work, mid, n_out, _PROCESS_STEP)
+                self._process_range(*work, 0, mid, _PROCESS_STEP)
+                fut.result()
             else:
-                ev.windows(lo, hi - 1, 1, out=z[:, lo:hi])
-                if dense_chi2:
-                    self._chi2_dense(x, lo, hi, c2[lo:hi])
-            self._fill(r, z, lo, hi)
+                self._process_range(*work, 0, n_out, _PROCESS_STEP)
+        else:  # direct sums: the evaluator splits each bulk piece over two cores itself
+            self._process_range(*work, 0, n_out, _DIRECT_PIECE)
         if c2 is None:
             return r
         mismatch = c2 > self.mismatch_threshold  # the central bound first: most windows
