@@ -131,16 +131,47 @@
     }
   }
 
+  // At most about two points per pixel column are drawn: a bucket of estimates gives its
+  // lowest and highest deviation (in time order, so spikes stay visible), the band its
+  // widest extent, the amplitude its last value. At 1 kHz a minute holds 60 000 estimates;
+  // drawing them all five times a second costs the browser more CPU than the whole run.
+  function decimated(i) {
+    const n = pts.t.length - i;
+    const buckets = Math.max(1, Math.floor(width() / 2));
+    const per = Math.max(1, Math.ceil(n / buckets));
+    const t = [], dev = [], lo = [], hi = [], amp = [];
+    for (let b = i; b < pts.t.length; b += per) {
+      const e = Math.min(b + per, pts.t.length);
+      let kmin = -1, kmax = -1, vmin = Infinity, vmax = -Infinity, bl = Infinity, bh = -Infinity;
+      for (let k = b; k < e; k++) {
+        const v = pts.a[k];
+        if (v === null || ref === null) continue;
+        const d = (v - ref) * 1e6;
+        if (d < vmin) { vmin = d; kmin = k; }
+        if (d > vmax) { vmax = d; kmax = k; }
+        const sg = pts.s[k];
+        if (sg !== null) { bl = Math.min(bl, d - sg * 1e6); bh = Math.max(bh, d + sg * 1e6); }
+      }
+      const ks = kmin < 0 ? [e - 1] : kmin === kmax ? [kmin] : [Math.min(kmin, kmax), Math.max(kmin, kmax)];
+      for (const k of ks) {
+        const v = pts.a[k];
+        t.push(pts.t[k]);
+        dev.push(v === null || ref === null ? null : (v - ref) * 1e6);
+        lo.push(bl === Infinity ? null : bl);
+        hi.push(bh === -Infinity ? null : bh);
+        amp.push(pts.amp[k]);
+      }
+    }
+    return [t, dev, lo, hi, amp];
+  }
+
   function redraw() {
     dirty = false;
     const i = visibleFrom();
-    const t = pts.t.slice(i), a = pts.a.slice(i), s = pts.s.slice(i);
-    chooseRef(a);
-    const dev = a.map((v) => (v === null || ref === null ? null : (v - ref) * 1e6));
-    const lo = dev.map((v, k) => (v === null || s[k] === null ? null : v - s[k] * 1e6));
-    const hi = dev.map((v, k) => (v === null || s[k] === null ? null : v + s[k] * 1e6));
+    chooseRef(pts.a.slice(i));
+    const [t, dev, lo, hi, amp] = decimated(i);
     accPlot.setData([t, dev, lo, hi]);
-    ampPlot.setData([t, pts.amp.slice(i)]);
+    ampPlot.setData([t, amp]);
   }
 
   // -- messages -------------------------------------------------------------------------
