@@ -875,6 +875,22 @@ class CanDecoder:
         stats.counter_jumps += counter_jumps
         stats.counter_repeats += counter_repeats
 
+    def _counter_jump(self, offset: int, counter: int) -> int:
+        """Messages missed before this one of ``offset`` by its 4-bit E2E counter (0 for
+        the first one seen, and for a repeat, which is counted as such; a jump is
+        counted too)."""
+        last = self._last_counter.get(offset)
+        self._last_counter[offset] = counter
+        if last is None:
+            return 0
+        jump = (counter - last - 1) & 0x0F
+        if jump == 0x0F:
+            self.stats.counter_repeats += 1
+            return 0
+        if jump:
+            self.stats.counter_jumps += 1
+        return jump
+
     def _event(self, out: list[Any], reason: ErrorReason, nbytes: int, detail: str) -> None:
         if self.policy is ErrorPolicy.IGNORE:
             return
@@ -925,16 +941,7 @@ class CanDecoder:
             # the sensor rebooted: its counters restarted at 0, nothing to compare with
             for sensor_offset in _SENSOR_OFFSETS:
                 self._last_counter.pop(sensor_offset, None)
-        last = self._last_counter.get(offset)
-        self._last_counter[offset] = counter
-        jump = 0
-        if last is not None:
-            jump = (counter - last - 1) & 0x0F
-            if jump == 0x0F:
-                stats.counter_repeats += 1
-                jump = 0
-            elif jump:
-                stats.counter_jumps += 1
+        jump = self._counter_jump(offset, counter)
         if offset == SAMPLES.offset or offset == SAMPLES_FD.offset:
             if offset == SAMPLES.offset:
                 _, head, index, angle = _CLASSIC.unpack(data)
@@ -1023,16 +1030,7 @@ class CanVectorDecoder(CanDecoder):
             return out
         offset = spec.offset
         counter = data[1] & 0x0F
-        last = self._last_counter.get(offset)
-        self._last_counter[offset] = counter
-        jump = 0
-        if last is not None:
-            jump = (counter - last - 1) & 0x0F
-            if jump == 0x0F:
-                stats.counter_repeats += 1
-                jump = 0
-            elif jump:
-                stats.counter_jumps += 1
+        jump = self._counter_jump(offset, counter)
         pending = self._pending.get(0)
         abandoned = pending is not None and pending[0] != counter
         if pending is None or abandoned:

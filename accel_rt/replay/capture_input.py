@@ -312,25 +312,32 @@ class SerialCaptureInput(InputBase):
                 self.bulk.reset()  # as after a reconnect: what is missing is unknown
                 yield np.array([pc.times[0]]), [LinkEvent("restored", "missing piece")]
             self.records += len(pc.lens)
-            for op in self._ops(pc):
-                if op[0] == "event":
-                    _, t_ev, event = op
-                    if event.kind == "restored":
-                        self.bulk.reset()
-                    yield np.array([t_ev]), [event]
-                elif op[0] == "flush":
-                    tail = self.bulk.flush()
-                    if tail:
-                        yield np.full(len(tail), op[1]), tail
-                else:
-                    _, a, b, skipped = op
-                    if b > a:
-                        yield from self._segment(data, pc, a, b, skipped)
+            yield from self._piece_batches(pc, data)
             if len(pc.times):
                 t_end = float(pc.times[-1])
         tail = self.bulk.flush()
         if tail:
             yield np.full(len(tail), t_end), tail
+
+    def _piece_batches(self, pc: CapturePiece, data):
+        """One piece's batches: its events (a reconnect resets the decoder), flushes and
+        stretches of records, in order (``_event_batch`` says what an event yields)."""
+        for op in self._ops(pc):
+            if op[0] == "event":
+                yield from self._event_batch(op[1], op[2])
+            elif op[0] == "flush":
+                tail = self.bulk.flush()
+                if tail:
+                    yield np.full(len(tail), op[1]), tail
+            else:
+                _, a, b, skipped = op
+                if b > a:
+                    yield from self._segment(data, pc, a, b, skipped)
+
+    def _event_batch(self, t_ev: float, event):
+        if event.kind == "restored":
+            self.bulk.reset()
+        yield np.array([t_ev]), [event]
 
     def _segment(self, data, pc: CapturePiece, a: int, b: int, skipped: bool):
         stream, rec_end = pc.scan.data_stream(data, a, b)

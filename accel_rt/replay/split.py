@@ -406,6 +406,14 @@ class _RangeInput(SerialCaptureInput):
         self._pieces = [pc]
         self._context = spec.context
         self.on_own = None
+        self._own_at_start = False
+
+    def _event_batch(self, t_ev: float, event):
+        if event is _Own:  # the first record the piece owns: nothing to yield
+            if not self._own_at_start and self.on_own is not None:
+                self.on_own()
+            return
+        yield from super()._event_batch(t_ev, event)
 
     def _walk(self):
         pc = self._pieces[0]
@@ -423,25 +431,9 @@ class _RangeInput(SerialCaptureInput):
             self.on_own()
         if self._context is not None:
             yield np.array([self._context[0]]), [self._context[1]]
+        self._own_at_start = own_at_start
         for pc, data in self._walk():
-            for op in self._ops(pc):
-                if op[0] == "event":
-                    _, t_ev, event = op
-                    if event is _Own:
-                        if not own_at_start and self.on_own is not None:
-                            self.on_own()
-                        continue
-                    if event.kind == "restored":
-                        self.bulk.reset()
-                    yield np.array([t_ev]), [event]
-                elif op[0] == "flush":
-                    tail = self.bulk.flush()
-                    if tail:
-                        yield np.full(len(tail), op[1]), tail
-                else:
-                    _, a, b, skipped = op
-                    if b > a:
-                        yield from self._segment(data, pc, a, b, skipped)
+            yield from self._piece_batches(pc, data)
         if self.spec.last:
             tail = self.bulk.flush()
             if tail:
