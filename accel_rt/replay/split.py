@@ -519,20 +519,8 @@ def _snapshot(pipe, inp, timing, spec) -> dict:
     )
 
 
-_FIELDS = (
-    "sample_index",
-    "time",
-    "alpha_h",
-    "alpha_0h",
-    "acceleration",
-    "sigma_acceleration",
-    "amplitude",
-    "flags",
-    "missing",
-    "delta_alpha_h",
-    "chi2",
-    "mismatch",
-)
+# the output columns a piece returns (the phase is computed from the states on first use)
+_FIELDS = tuple(c for c in _e.COLUMNS if c != "phase")
 
 
 def replay_piece(spec: PieceSpec, opt) -> dict:
