@@ -824,6 +824,10 @@ def test_chromium_shows_the_live_demo(tmp_path):
             time.sleep(0.5)
             shaded = drv.execute_script(_PIXELS, 128, 48, 192, 150)
         assert shaded > 50, "no mismatch shading"
+        # the counter comes with the next health report (1 Hz), the shading with the points
+        end = time.monotonic() + 10
+        while int(text("mismatch")) == 0 and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.2)
         assert int(text("mismatch")) > 0
         severe = [e for e in drv.get_log("browser") if e["level"] == "SEVERE"]
         assert severe == [], severe
