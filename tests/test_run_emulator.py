@@ -9,7 +9,7 @@ import pytest
 
 from accel_rt.drivers import SerialPublisher, SerialSource
 from accel_rt.emulator import Emulator, SerialPty, Truth
-from accel_rt.emulator.scenario import FAULT_KINDS, VALUE_FAULTS, scenario_from_dict
+from accel_rt.emulator.scenario import FAULT_KINDS, scenario_from_dict
 from accel_rt.interfaces import SinkBase
 from accel_rt.stream import Pipeline
 from accel_rt.stream.runtime import Runtime
@@ -24,7 +24,6 @@ FAULTS = {
     "reboot": {"at": [2.8]},
     "stall": {"at": [3.6], "duration": 0.4},
     "disconnect": {"at": [4.4], "duration": 0.4},
-    "silence": {"at": [5.0], "duration": 0.2},
 }
 
 
@@ -83,8 +82,7 @@ def run_live(sc, transport, make_source, publisher, index_bits=32):
 
 
 def test_every_emulator_fault_is_survived_counted_and_reported(tmp_path):
-    # every fault of the link; value faults (bias, stuck, noise) leave the frames intact
-    assert set(FAULTS) == set(FAULT_KINDS) - set(VALUE_FAULTS)
+    assert set(FAULTS) == set(FAULT_KINDS)
     sc = scenario_from_dict(
         {
             "scenario": {"duration": 6.0, "seed": 5},

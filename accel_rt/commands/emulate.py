@@ -12,14 +12,6 @@ it after a scenario's disconnect fault. ``--truth FILE`` (.npz or .csv) records 
 sample really was and every injected fault. Ends after ``--duration`` s (default: the
 scenario's), or on Ctrl-C / SIGTERM (within 1 s, waiting or running).
 
-``--sensors N`` puts N emulated sensors on the one link (default: the scenario's
-``[sensors] count``, 1): serial frames of sensor k carry sensor id k; on CAN sensor k has
-its own id block, base ``protocol.can_base_id + 0x10·k`` unless ``--can-base-ids`` (or the
-scenario's ``[sensors] can_base_ids``) says otherwise. Each sensor has its own frequency,
-damping, noise, input axis, seed, serial and faults (``accel_rt.emulator.scenario``);
-the emulator prints one line per sensor before it starts and one summary per sensor at
-the end. ``--sensors 1`` is the single-sensor device, byte for byte.
-
 Waiting for the host counts against the duration: a host that has not opened the port
 within ``--host-timeout`` s (default: the duration; unbounded with ``--duration 0``)
 ends the emulator with "emulate: no host opened PTY within N s" and exit status 1. Once the
@@ -116,18 +108,6 @@ def add_arguments(p):
         help="keep the port open S seconds after the last frame (prints 'end' "
         "first), so a host can drain it before the pty closes",
     )
-    p.add_argument(
-        "--sensors",
-        type=int,
-        metavar="N",
-        help="N sensors on the one link (default: the scenario's [sensors] count, 1)",
-    )
-    p.add_argument(
-        "--can-base-ids",
-        metavar="IDS",
-        help="CAN base id of each sensor, comma-separated (e.g. 0x100,0x120,0x140; "
-        "default: protocol.can_base_id + 0x10·k)",
-    )
     p.add_argument("--quiet", action="store_true", help="print only the path line")
 
 
@@ -168,7 +148,6 @@ def _can_bus(args, fd: bool):
 def run(args) -> int:
     config = load_config(args.config)
     scenario = load_scenario(args.scenario, config)
-    scenario = _with_sensor_options(scenario, args)
     if args.fd:
         config = replace(config, protocol=replace(config.protocol, can_fd=True))
         scenario = replace(scenario, config=config)
@@ -208,55 +187,6 @@ def run(args) -> int:
         _about_to_exit()
 
 
-def _with_sensor_options(scenario, args):
-    """``--sensors`` and ``--can-base-ids`` applied to the scenario (errors name them)."""
-    count = scenario.sensors.count
-    if getattr(args, "sensors", None) is not None:
-        if not 1 <= args.sensors <= 256:
-            raise ValueError(f"--sensors {args.sensors}: must be 1 … 256 (sensor ids 0 … 255)")
-        count = args.sensors
-    ids = getattr(args, "can_base_ids", None)
-    if ids:
-        try:
-            bases = tuple(int(x.strip(), 0) for x in ids.split(",") if x.strip())
-        except ValueError:
-            raise ValueError(
-                f"--can-base-ids {ids}: give integers, comma-separated (e.g. 0x100,0x120)"
-            ) from None
-        if getattr(args, "sensors", None) is None and len(bases) != count:
-            count = len(bases)  # the ids say how many sensors
-        if len(bases) != count:
-            raise ValueError(f"--can-base-ids {ids}: {len(bases)} ids for {count} sensors")
-        if any(not 0 <= b <= (1 << 29) - 0x10 for b in bases):
-            raise ValueError(f"--can-base-ids {ids}: base ids must be 0 … 0x1FFFFFF0")
-        sens = replace(scenario.sensors, can_base_ids=bases)
-        scenario = replace(scenario, sensors=sens)
-    if count != scenario.sensors.count or ids:
-        if scenario.sensors.axes and len(scenario.sensors.axes) != count:
-            raise ValueError(
-                f"--sensors {count}: the scenario's [sensors] axes give "
-                f"{len(scenario.sensors.axes)} axes"
-            )
-        if scenario.sensors.can_base_ids and len(scenario.sensors.can_base_ids) != count:
-            raise ValueError(
-                f"--sensors {count}: the scenario's [sensors] can_base_ids give "
-                f"{len(scenario.sensors.can_base_ids)} base ids (or use --can-base-ids)"
-            )
-        scenario = scenario.with_sensors(count)
-    return scenario
-
-
-def _sensor_line(row: dict) -> str:
-    s = (
-        f"emulate: sensor {row['sensor']}: serial {row['serial']}, f {row['frequency_hz']:.5g} Hz, "
-        f"ξ {row['xi']:.4g}, σ_white {row['sigma_white']:.3g} rad, axis "
-        f"({', '.join(f'{x:+.4f}' for x in row['axis'])}), a(0) {row['acceleration0']:.6g} m/s²"
-    )
-    if "can_base_id" in row:
-        s += f", CAN base id 0x{row['can_base_id']:X}"
-    return s
-
-
 def _about_to_exit() -> None:
     """When this command is the process (``accel-rt emulate``), spare the interpreter's
     last collection over numba's and scipy's object graphs at exit (≈ 0.4 s on a loaded
@@ -287,24 +217,14 @@ def _emulate(args, scenario, host_timeout: float, stop: threading.Event, caught:
     for n in notes:
         print(n, file=sys.stderr, flush=True)
     truth = Truth(scenario, record=bool(args.truth))
-    try:
-        em = Emulator(
-            scenario,
-            tr,
-            pacing="fast" if args.fast else "realtime",
-            truth=truth,
-            wait_for_host=0 if args.no_wait else host_timeout,
-            give_up=True,
-        )
-    except BaseException:
-        tr.close()
-        if bus is not None:
-            bus.shutdown()
-        raise
-    multi = len(em.devices) > 1
-    if multi and not args.quiet:
-        for row in em.sensor_info():
-            print(_sensor_line(row), file=sys.stderr, flush=True)
+    em = Emulator(
+        scenario,
+        tr,
+        pacing="fast" if args.fast else "realtime",
+        truth=truth,
+        wait_for_host=0 if args.no_wait else host_timeout,
+        give_up=True,
+    )
     try:
         rep = em.run(stop)
         if rep.started and args.linger > 0 and not rep.stopped:
@@ -329,22 +249,9 @@ def _emulate(args, scenario, host_timeout: float, stop: threading.Event, caught:
         print(f"emulate: no host opened {tr.path} within {host_timeout:g} s", file=sys.stderr)
         return NO_HOST
     if args.truth:
-        path = (em.truth_data() if multi else truth.data()).save(args.truth)
+        path = truth.save(args.truth)
         if not args.quiet:
             print(f"truth: {path}", file=sys.stderr)
     if not args.quiet:
         print(f"emulate: {rep.summary()}", file=sys.stderr)
-        if multi:
-            for k, row in enumerate(rep.sensors):
-                print(
-                    f"emulate: sensor {k}: {row['samples_sent']} samples in "
-                    f"{row['units_sent']} transmissions, {row['requests']} requests answered",
-                    file=sys.stderr,
-                )
-            if rep.requests_ignored:
-                print(
-                    f"emulate: {rep.requests_ignored} requests to a sensor id this link "
-                    "does not have (not answered)",
-                    file=sys.stderr,
-                )
     return 0

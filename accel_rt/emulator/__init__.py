@@ -16,13 +16,6 @@ API
     PacingReport`` (achieved rate, lateness percentiles);
     ``Truth`` / ``load_truth(path) -> TruthData`` (NPZ or CSV).
 
-Several sensors on one link (``[sensors]`` in the scenario, ``emulate --sensors N``)
-    ``sensor_scenario(scenario, k)`` (sensor k's physics, seed, serial, faults),
-    ``sensor_axes``, ``default_axes(n)``, ``acceleration_vector(scenario, t)`` (the true
-    A(t)), ``can_layouts(scenario, first)`` (sensor k's CAN block); the Emulator runs them
-    all: ``em.devices``, ``em.truths``, ``em.sensor_info()``, ``em.truth_data()``
-    (``combine_truths``: a ``sensor`` column; ``.of_sensor(k)``).
-
 Scoring (the host is the streaming runtime, ``accel_rt.stream``)
     ``HostRecord`` (the runtime's published frames, their times, its summary);
     ``score(truth, record, scenario, window)``, ``format_report``, ``faults_accounted``;
@@ -38,22 +31,16 @@ Example::
 """
 
 from .device import LOST, Device, Unit
-from .physics import Physics, PhysicsBlock, acceleration_vector
-from .runner import CanLink, Emulator, PacingReport, SerialLink, can_layouts
+from .physics import Physics, PhysicsBlock
+from .runner import CanLink, Emulator, PacingReport, SerialLink
 from .scenario import (
     FAULT_KINDS,
     FRAME_FAULTS,
-    LINK_FAULTS,
-    VALUE_FAULTS,
     FaultSpec,
     Phase,
     Scenario,
-    Sensors,
-    default_axes,
     load_scenario,
     scenario_from_dict,
-    sensor_axes,
-    sensor_scenario,
 )
 from .scoring import (
     HostRecord,
@@ -66,7 +53,7 @@ from .scoring import (
     score,
 )
 from .transports import CanBusTransport, MemoryCan, MemorySerial, SerialPty, SlcanPty, raw_pty
-from .truth import Truth, TruthData, combine_truths, load_truth
+from .truth import Truth, TruthData, load_truth
 
 __all__ = [
     "LOST", "Device", "Unit", "HostRecord", "RecordingSink", "faults_accounted", "map_slots",
@@ -75,6 +62,5 @@ __all__ = [
     "FRAME_FAULTS", "FaultSpec", "Phase", "Scenario", "load_scenario", "scenario_from_dict",
     "account_faults", "decode_outputs", "format_report", "score", "CanBusTransport",
     "MemoryCan", "MemorySerial", "SerialPty", "SlcanPty", "Truth", "TruthData", "load_truth",
-    "raw_pty", "can_layouts", "LINK_FAULTS", "VALUE_FAULTS", "Sensors", "default_axes",
-    "sensor_axes", "sensor_scenario", "combine_truths", "acceleration_vector",
+    "raw_pty",
 ]  # fmt: skip

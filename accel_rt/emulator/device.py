@@ -21,7 +21,7 @@ import numpy as np
 from firmware_protocol import DeviceInfo, InfoFlags, SampleBlock, SampleStatus
 
 from .physics import Physics
-from .scenario import FRAME_FAULTS, LINK_FAULTS, VALUE_FAULTS, Scenario
+from .scenario import FRAME_FAULTS, Scenario
 from .truth import Truth
 
 __all__ = ["Unit", "Device", "LOST", "INT32_MAX"]
@@ -39,7 +39,6 @@ LOST = {
     "no_host": 6,  # written while no host had the port open (set by the sender)
     "not_sent": 7,  # generated but the run ended first
     "in_flight": 8,  # written, but still in the pty's buffer when a disconnect closed it
-    "silenced": 9,  # silence fault: sampled, never sent
 }
 
 
@@ -55,7 +54,6 @@ class Unit:
     faults: list = field(default_factory=list)  # (kind, seed, event id)
     control: str = ""  # "" | "disconnect" | "reconnect" | "end"
     info: bool = False
-    sensor: int = 0  # the sensor of the link whose frames these are
 
 
 class _Schedule:
@@ -70,60 +68,14 @@ class _Schedule:
 
     def due(self, t: float) -> int:
         """How many firing times are ≤ t (and consumes them)."""
-        return len(self.fire_times(t))
-
-    def fire_times(self, t: float) -> list[float]:
-        """The firing times ≤ t not yet consumed, ascending (and consumes them)."""
-        out = []
+        k = 0
         while self._i < len(self.times) and self.times[self._i] <= t:
-            out.append(self.times[self._i])
             self._i += 1
+            k += 1
         while self._next_random <= t:
-            out.append(self._next_random)
+            k += 1
             self._next_random += self._rng.exponential(1.0 / self.spec.rate)
-        return sorted(out)
-
-
-class _ValueFaults:
-    """The value faults of one sensor (bias_step, stuck, noise_burst), applied to whole
-    physics blocks with numpy: each firing opens an interval [t, t + duration)."""
-
-    def __init__(self, device: Device, specs) -> None:
-        self.device = device
-        self.specs = specs  # (spec, schedule, rng)
-        self.active: list[dict] = []
-        self.last_angle = 0.0  # the measured angle of the previous block's last slot
-
-    def apply(self, pb) -> None:
-        t = pb.t
-        dev = self.device
-        for spec, sch, rng in self.specs:
-            for t0 in sch.fire_times(float(t[-1])):
-                d = spec.option("duration")
-                i0 = int(np.searchsorted(t, t0, side="left"))
-                ev = dev.truth.event(
-                    spec.kind, pb.slot0 + i0, t0, dev.epoch, -1, duration=d, sensor=dev.sensor
-                )
-                held = None
-                if spec.kind == "stuck":
-                    held = float(pb.angle[i0 - 1]) if i0 > 0 else self.last_angle
-                    dev.truth.set_event(ev, angle=held)
-                self.active.append(dict(spec=spec, rng=rng, start=t0, end=t0 + d, held=held))
-        if self.active:
-            for a in self.active:
-                lo = int(np.searchsorted(t, a["start"], side="left"))
-                hi = int(np.searchsorted(t, a["end"], side="left"))
-                if hi <= lo:
-                    continue
-                kind = a["spec"].kind
-                if kind == "bias_step":
-                    pb.angle[lo:hi] += a["spec"].option("bias") / dev.inst.k_alpha
-                elif kind == "stuck":
-                    pb.angle[lo:hi] = a["held"]
-                else:  # noise_burst
-                    pb.angle[lo:hi] += a["spec"].option("sigma") * a["rng"].standard_normal(hi - lo)
-            self.active = [a for a in self.active if a["end"] > t[-1]]
-        self.last_angle = float(pb.angle[-1])
+        return k
 
 
 class Device:
@@ -157,31 +109,11 @@ class Device:
         self.serial = scenario.device_serial
         self.interval_ns = int(round(self.inst.delta0 * 1e9))
         self.lsb_frad = int(round(self.lsb * 1e15))
-        self.sensor = scenario.sensor
-        link_seed = scenario.seed if scenario.link_seed is None else scenario.link_seed
-        # Faults of the shared link: every sensor knows when the link is down (to mark its
-        # samples), seeded by the link so all agree; only sensor 0 puts garbage on it.
-        faults = [f for f in scenario.faults if f.kind != "garbage" or self.sensor == 0]
         self.schedules = {
-            f.kind: _Schedule(
-                f,
-                np.random.default_rng(
-                    [link_seed, 3, f.position if f.position >= 0 else k]
-                    if f.kind in LINK_FAULTS
-                    else [scenario.seed, 3, k]
-                ),
-            )
-            for k, f in enumerate(faults)
+            f.kind: _Schedule(f, np.random.default_rng([scenario.seed, 3, k]))
+            for k, f in enumerate(scenario.faults)
         }
-        self.frame_faults = [f for f in faults if f.kind in FRAME_FAULTS]
-        self.value_faults = _ValueFaults(
-            self,
-            [
-                (f, self.schedules[f.kind], np.random.default_rng([scenario.seed, 4, k]))
-                for k, f in enumerate(faults)
-                if f.kind in VALUE_FAULTS
-            ],
-        )
+        self.frame_faults = [f for f in scenario.faults if f.kind in FRAME_FAULTS]
         self.epoch = 0
         self.index = 0  # wire index of the next sample
 
@@ -194,7 +126,6 @@ class Device:
             1,
             flags,
             (self.index if next_index is None else next_index) & 0xFFFF_FFFF,
-            sensor=self.sensor,
         )
 
     def _counts(self, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -219,7 +150,6 @@ class Device:
         stall_until = -1.0
         stall_lose = False
         down_until = -1.0  # link down (disconnect) until
-        silent_until = -1.0  # silence fault: this sensor sends nothing until
         reboot_after_down = False
         slot = 0
         truth = self.truth
@@ -227,8 +157,6 @@ class Device:
         while slot < end_slot:
             nblk = min(self.block, end_slot - slot)
             pb = self.physics.block(nblk)
-            if self.value_faults.specs:
-                self.value_faults.apply(pb)
             counts, sat = self._counts(pb.angle)
             truth.add_block(pb, counts)
             k = 0
@@ -236,18 +164,13 @@ class Device:
                 s = slot + k
                 t = pb.t[k]
                 # -- time-based faults due by now -----------------------------------
-                for kind in ("reboot", "stall", "disconnect", "garbage", "silence"):
+                for kind in ("reboot", "stall", "disconnect", "garbage"):
                     sch = sched.get(kind)
                     if sch is None or t < dt:
                         continue
                     for _ in range(sch.due(t)):
                         ev = truth.event(kind, s, t, self.epoch, self.index)
-                        if self.sensor:
-                            truth.set_event(ev, sensor=self.sensor)
-                        if kind == "silence":
-                            silent_until = t + sch.spec.option("duration")
-                            truth.set_event(ev, duration=sch.spec.option("duration"))
-                        elif kind == "reboot":
+                        if kind == "reboot":
                             self._reboot(s, t)
                             boot_until = t + sc.device.boot_time
                             pending_boot_info = True
@@ -260,9 +183,7 @@ class Device:
                             down_until = t + d
                             reboot_after_down = sch.spec.option("reboot")
                             truth.set_event(ev, duration=d)
-                            yield Unit(
-                                t, control="disconnect", epoch=self.epoch, sensor=self.sensor
-                            )
+                            yield Unit(t, control="disconnect", epoch=self.epoch)
                         else:
                             lo, hi = sch.spec.option("min_bytes"), sch.spec.option("max_bytes")
                             nbytes = int(self.rng.integers(lo, hi + 1))
@@ -271,12 +192,9 @@ class Device:
                                 max(t, stall_until),
                                 faults=[("garbage", int(self.rng.integers(2**31)), ev, nbytes)],
                                 epoch=self.epoch,
-                                sensor=self.sensor,
                             )
                 if down_until >= 0 and t >= down_until:
-                    yield Unit(
-                        down_until, control="reconnect", epoch=self.epoch, sensor=self.sensor
-                    )
+                    yield Unit(down_until, control="reconnect", epoch=self.epoch)
                     down_until = -1.0
                     if reboot_after_down:
                         self._reboot(s, t)
@@ -288,16 +206,15 @@ class Device:
                     truth.mark(s, 1, "booting")
                     k += 1
                     continue
-                silent = silent_until > t
                 if pending_boot_info:
                     pending_boot_info = False
                     next_info = t + info_period
-                    yield self._info_unit(t, InfoFlags.BOOT, down_until, stall_until, silent)
+                    yield self._info_unit(t, InfoFlags.BOOT, down_until, stall_until)
                 elif t >= next_info:
                     next_info += info_period
                     if next_info <= t:
                         next_info = t + info_period
-                    yield self._info_unit(t, 0, down_until, stall_until, silent)
+                    yield self._info_unit(t, 0, down_until, stall_until)
                 # -- one sample frame: up to `per` samples of equal status ----------
                 n = min(self.per, nblk - k)
                 st = sat[k]
@@ -316,17 +233,13 @@ class Device:
                     tuple(int(c) for c in counts[k : k + n]),
                     int(status),
                     time_us,
-                    sensor=self.sensor,
                 )
                 truth.set_wire(s, n, self.epoch, self.index)
-                unit = Unit(t_last, [block], s, n, self.epoch, sensor=self.sensor)
+                unit = Unit(t_last, [block], s, n, self.epoch)
                 self.index += n
                 k += n
                 if down_until >= 0:  # sampled while the link is down: lost
                     truth.mark(s, n, "disconnected")
-                    continue
-                if silent:
-                    truth.mark(s, n, "silenced")
                     continue
                 if stall_until > t_last:
                     if stall_lose:
@@ -340,20 +253,12 @@ class Device:
                 yield unit
             slot += nblk
         truth.set_kicks(self.physics.kicks)
-        yield Unit(sc.duration, control="end", epoch=self.epoch, sensor=self.sensor)
+        yield Unit(sc.duration, control="end", epoch=self.epoch)
 
-    def _info_unit(
-        self, t: float, flags: int, down_until: float, stall_until: float, silent: bool = False
-    ) -> Unit:
-        u = Unit(
-            max(t, stall_until),
-            [self.device_info(flags)],
-            epoch=self.epoch,
-            info=True,
-            sensor=self.sensor,
-        )
-        if down_until >= 0 or silent:
-            u.frames = []  # link down, or the sensor silent: nobody hears it
+    def _info_unit(self, t: float, flags: int, down_until: float, stall_until: float) -> Unit:
+        u = Unit(max(t, stall_until), [self.device_info(flags)], epoch=self.epoch, info=True)
+        if down_until >= 0:
+            u.frames = []  # link down: nobody hears it
         return u
 
     def _reboot(self, slot: int, t: float) -> None:

@@ -29,7 +29,7 @@ from scipy.signal import lfilter
 from .. import sim
 from .scenario import Scenario
 
-__all__ = ["PhysicsBlock", "Physics", "acceleration_vector"]
+__all__ = ["PhysicsBlock", "Physics"]
 
 
 @dataclass
@@ -245,21 +245,3 @@ class Physics:
         alpha_h = accel / self.k_alpha
         self._slot += n
         return PhysicsBlock(slot0, t, alpha_h, accel, theta - alpha_h, theta + self._noise(t))
-
-
-def acceleration_vector(scenario: Scenario, t) -> np.ndarray:
-    """The true instrument-frame acceleration A(t) = a(t)·direction + V(t), shape (n, 3)
-    (m/s²): what the sensors of ``[sensors]`` measure along their axes (scenario.py)."""
-    t = np.asarray(t, dtype=float)
-    p = scenario.profile
-    a = _Profile(scenario).value_at(t)
-    out = a[:, None] * np.asarray(scenario.sensors.direction)[None, :]
-    for i in range(3):
-        out[:, i] += sim.acceleration_profile(
-            t,
-            "mixed",
-            p.vector[i],
-            tuple((s[0], s[1 + i]) for s in p.vector_steps),
-            tuple((r[0], r[1], r[2 + i]) for r in p.vector_ramps),
-        )
-    return out

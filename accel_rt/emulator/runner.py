@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import heapq
 import math
 import queue
 import random
@@ -31,16 +30,13 @@ from firmware_protocol import (
     CanFrame,
     CanLayout,
     InfoFlags,
-    check_can_id_blocks,
     encode_serial,
-    sensor_base_id,
 )
 
-from ..config import ConfigError
 from .device import LOST, Device, Unit
-from .scenario import Scenario, sensor_axes, sensor_scenario
+from .scenario import Scenario
 from .transports import FD_LENGTHS
-from .truth import Truth, TruthData, combine_truths
+from .truth import Truth
 
 __all__ = ["Emulator", "PacingReport", "SerialLink", "CanLink"]
 
@@ -87,13 +83,11 @@ class SerialLink:
 class CanLink:
     """Frames → CAN messages (E2E counters kept across the run), with faults applied."""
 
-    def __init__(self, scenario: Scenario, fd: bool, layout: CanLayout, link_blocks=None) -> None:
+    def __init__(self, scenario: Scenario, fd: bool, layout: CanLayout) -> None:
         self.scenario = scenario
         self.fd = fd
         self.layout = layout
         self.encoder = CanEncoder(layout, fd)
-        # garbage ids avoid every sensor block of the bus (default: this one)
-        self._own_bases = [b.base_id for b in (link_blocks or [layout])]
 
     def reset(self) -> None:
         """A reboot restarts the E2E counters."""
@@ -137,7 +131,7 @@ class CanLink:
                         [
                             i
                             for i in (rng.randrange(span + 1) for _ in range(8))
-                            if not any(0 <= i - b < 16 for b in self._own_bases)
+                            if not 0 <= i - self.layout.base_id < 16
                         ]
                         or [0]
                     )
@@ -172,9 +166,6 @@ class PacingReport:
     host_wait: float = 0.0  # s spent waiting for the host before power-up
     started: bool = False  # the device powered up (False: stopped or gave up waiting)
     stopped: bool = False  # ended by the stop event before the scenario's end
-    #: per sensor of the link: samples_sent, units_sent, requests (answered)
-    sensors: list = field(default_factory=list)
-    requests_ignored: int = 0  # Requests to a sensor id the link does not have
 
     @property
     def rate_error(self) -> float:
@@ -222,16 +213,6 @@ class Emulator:
     whose host did not come within ``wait_for_host`` s never powers up: ``run`` returns at
     once with ``report.started`` False and ``report.host_attached`` False. The wait
     watches ``stop`` (every 50 ms), so a stop request ends it promptly.
-
-    Several sensors (``scenario.sensors.count`` N > 1, ``accel-rt emulate --sensors N``):
-    one :class:`Device` per sensor on the one transport, each from its own
-    :func:`~accel_rt.emulator.scenario.sensor_scenario` (physics, seed, serial, faults),
-    with its own sample index, DeviceInfo, BOOT and E2E counters; their transmissions are
-    merged in deadline order (ties in bus priority: sensor id on serial, base id on CAN),
-    as a multiplexed link carries them. Serial frames of sensor k carry sensor id k; on
-    CAN sensor k has its own id block (``can_layouts``). A Request of sensor k is answered
-    by sensor k only. ``devices``, ``links``, ``truths`` are per sensor; ``device``,
-    ``link``, ``truth`` are sensor 0's; ``truth_data()`` all sensors' with a sensor column.
     """
 
     def __init__(
@@ -253,109 +234,25 @@ class Emulator:
         self.truth = truth if truth is not None else Truth(scenario)
         self.wait_for_host = wait_for_host
         self.give_up = give_up
-        n = scenario.sensors.count
-        self.scenarios = [scenario] if n == 1 else [sensor_scenario(scenario, k) for k in range(n)]
-        self.truths = [self.truth] + [
-            Truth(sc, record=self.truth.record) for sc in self.scenarios[1:]
-        ]
-        self.devices = [
-            Device(sc, transport.max_per_unit, tr)
-            for sc, tr in zip(self.scenarios, self.truths, strict=True)
-        ]
-        self.device = self.devices[0]
-        self.can_layouts: list[CanLayout] = []
+        self.device = Device(scenario, transport.max_per_unit, self.truth)
         if transport.kind == "serial":
-            self.links = [SerialLink(sc) for sc in self.scenarios]
+            self.link = SerialLink(scenario)
         else:
             p = scenario.config.protocol
             fd = p.can_fd if transport.fd is None else transport.fd
-            self.can_layouts = can_layouts(scenario, transport.layout or p.can_layout())
-            self.links = [
-                CanLink(sc, fd, lay, self.can_layouts)
-                for sc, lay in zip(self.scenarios, self.can_layouts, strict=True)
-            ]
-            if hasattr(transport, "listen"):
-                transport.listen(self.can_layouts)
-        self.link = self.links[0]
-        # ties between sensors' transmissions go in bus priority order
-        self._priority = (
-            sorted(range(n), key=lambda k: (self.can_layouts[k].base_id, k))
-            if self.can_layouts
-            else list(range(n))
-        )
+            self.link = CanLink(scenario, fd, transport.layout or p.can_layout())
         frame_period = self.device.per * self.device.dt
-        self._qsize = max(64, int(n * lookahead / frame_period))
+        self._qsize = max(64, int(lookahead / frame_period))
         self.report = PacingReport(pacing, nominal_rate=1.0 / self.device.dt)
-        self.report.sensors = [dict(samples_sent=0, units_sent=0, requests=0) for _ in range(n)]
         self.started = threading.Event()
-        self._next_index = [0] * n
-        self._epoch = [0] * n
-        self._boot_sent = [-1] * n  # per sensor: epoch whose BOOT DeviceInfo has gone out
-        self._last_slot_sent = [0] * n
-
-    # -- several sensors -----------------------------------------------------------------
-    def sensor_info(self) -> list[dict]:
-        """What each sensor of the link is: id, serial, f, ξ, noise, axis, CAN base id."""
-        axes = sensor_axes(self.scenario)
-        out = []
-        for k, sc in enumerate(self.scenarios):
-            inst = sc.config.instrument
-            row = dict(
-                sensor=k,
-                serial=sc.device_serial,
-                frequency_hz=inst.frequency_hz,
-                xi=inst.xi,
-                sigma_white=sc.noise.sigma_white,
-                sigma_ar1=sc.noise.sigma_ar1,
-                rho=sc.noise.rho,
-                axis=list(axes[k]),
-                seed=sc.seed,
-                acceleration0=float(self.devices[k].physics.profile.value_at(0.0)),
-            )
-            if self.can_layouts:
-                row.update(
-                    can_base_id=self.can_layouts[k].base_id,
-                    can_extended_id=self.can_layouts[k].extended_id,
-                )
-            out.append(row)
-        return out
-
-    def truth_data(self) -> TruthData:
-        """Every sensor's truth in one table (a ``sensor`` column; events with ``sensor``)."""
-        data = combine_truths([t.data() for t in self.truths], self.sensor_info())
-        p = self.scenario.profile
-        data.meta["acceleration_vector"] = dict(  # A(t): physics.acceleration_vector
-            direction=list(self.scenario.sensors.direction),
-            value=p.value,
-            steps=[list(x) for x in p.steps],
-            ramps=[list(x) for x in p.ramps],
-            csv=p.csv,
-            vector=list(p.vector),
-            vector_steps=[list(x) for x in p.vector_steps],
-            vector_ramps=[list(x) for x in p.vector_ramps],
-        )
-        return data
-
-    def _units(self):
-        """Every sensor's units in deadline order; the link's control units once."""
-        if len(self.devices) == 1:
-            yield from self.device.units()
-            return
-        end = 0.0
-        streams = [self.devices[k].units() for k in self._priority]
-        for u in heapq.merge(*streams, key=lambda u: u.deadline):
-            if u.control == "end":
-                end = max(end, u.deadline)
-                continue
-            if u.control and u.sensor != 0:  # each sensor knows the link's state; one acts
-                continue
-            yield u
-        yield Unit(end, control="end")
+        self._next_index = 0
+        self._epoch = 0
+        self._boot_sent = -1  # epoch whose BOOT DeviceInfo has gone out
 
     # -- producer ------------------------------------------------------------------------
     def _produce(self, q: queue.Queue, stop: threading.Event) -> None:
         try:
-            for unit in self._units():
+            for unit in self.device.units():
                 while not stop.is_set():
                     try:
                         q.put(unit, timeout=0.1)
@@ -368,21 +265,14 @@ class Emulator:
             q.put(exc)
 
     # -- sending -------------------------------------------------------------------------
-    def _reply_info(self, request=None) -> None:
-        """Sensor k's DeviceInfo for a Request of sensor k (another id: no sensor answers)."""
-        k = getattr(request, "sensor", 0)
-        if not 0 <= k < len(self.devices):
-            self.report.requests_ignored += 1
-            return
+    def _reply_info(self) -> None:
         flags = InfoFlags.REPLY
-        if self._boot_sent[k] != self._epoch[k]:  # "BOOT: first DeviceInfo since reset"
+        if self._boot_sent != self._epoch:  # "BOOT: first DeviceInfo since reset"
             flags |= InfoFlags.BOOT
-            self._boot_sent[k] = self._epoch[k]
-        info = self.devices[k].device_info(flags, self._next_index[k])
-        wire = self.links[k].encode(Unit(0.0, [info], sensor=k), self.truths[k])
-        self.transport.send(wire, False)
+            self._boot_sent = self._epoch
+        info = self.device.device_info(flags, self._next_index)
+        self.transport.send(self.link.encode(Unit(0.0, [info]), self.truth), False)
         self.report.requests += 1
-        self.report.sensors[k]["requests"] += 1
 
     def _wait_until(self, target: float) -> None:
         # poll() rounds its timeout up to whole milliseconds: poll for the coarse part of
@@ -398,8 +288,8 @@ class Emulator:
                 delay = target - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            for r in reqs:
-                self._reply_info(r)
+            for _ in reqs:
+                self._reply_info()
 
     def _await_host(self, stop: threading.Event, timeout: float) -> bool:
         """Wait up to ``timeout`` s for the host, looking at ``stop`` every 50 ms."""
@@ -438,16 +328,15 @@ class Emulator:
                 time.sleep(0.005)
             units = None
         else:
-            units = self._units()
+            units = self.device.units()
         mono0 = time.monotonic() + 0.001
         rep.mono0 = mono0
         truth.meta["mono0"] = mono0
         truth.meta["delta0_true"] = self.device.dt
         self.started.set()
         late: list[float] = []
-        recent: collections.deque = collections.deque(maxlen=4096 * len(self.devices))
-        self._last_slot_sent = [0] * len(self.devices)
-        per_sensor = rep.sensors
+        recent: collections.deque = collections.deque(maxlen=4096)
+        self._last_slot_sent = 0
         first_send = last_send = None
         first_slot = last_slot = None
         try:
@@ -464,14 +353,14 @@ class Emulator:
                 if unit.control == "end":
                     if realtime:
                         self._wait_until(mono0 + unit.deadline)
-                    self._last_slot_sent = [t.cols["t"].n for t in self.truths]
+                    self._last_slot_sent = truth.cols["t"].n
                     break
                 target = mono0 + unit.deadline
                 if realtime:
                     self._wait_until(target)
                 elif unit.control or (unit.n and not tr.host_attached()):
-                    for r in tr.service(0):
-                        self._reply_info(r)
+                    for _ in tr.service(0):
+                        self._reply_info()
                 if unit.control == "disconnect":
                     self._in_flight(tr.disconnect(), recent)
                     continue
@@ -480,43 +369,39 @@ class Emulator:
                     if not realtime and self.wait_for_host > 0:
                         self._await_host(stop, self.wait_for_host)
                     continue
-                k = unit.sensor
-                if unit.epoch != self._epoch[k]:  # the device rebooted
-                    self._epoch[k] = unit.epoch
-                    self._next_index[k] = 0
+                if unit.epoch != self._epoch:  # the device rebooted
+                    self._epoch = unit.epoch
+                    self._next_index = 0
                     if self.transport.kind == "can":
-                        self.links[k].reset()
+                        self.link.reset()
                 if unit.info and unit.frames and unit.frames[0].flags & InfoFlags.BOOT:
-                    if self._boot_sent[k] == self._epoch[k]:  # a Reply already carried BOOT
+                    if self._boot_sent == self._epoch:  # a Reply already carried BOOT
                         unit.frames = [replace(unit.frames[0], flags=0)]
-                    self._boot_sent[k] = self._epoch[k]
+                    self._boot_sent = self._epoch
                 if not unit.frames and not unit.faults:
                     continue
-                wire = self.links[k].encode(unit, self.truths[k])
+                wire = self.link.encode(unit, truth)
                 delivered = tr.send(wire, not realtime) if wire else True
                 if delivered and wire:
                     recent.append((self._wire_len(wire), unit))
                 now = time.monotonic()
                 if unit.n:
-                    self._last_slot_sent[k] = unit.slot0 + unit.n
-                    self._next_index[k] = unit.frames[0].first_index + unit.n
+                    self._last_slot_sent = unit.slot0 + unit.n
+                    self._next_index = unit.frames[0].first_index + unit.n
                     if delivered:
                         rep.samples_sent += unit.n
                         rep.units_sent += 1
-                        per_sensor[k]["samples_sent"] += unit.n
-                        per_sensor[k]["units_sent"] += 1
                         late.append(now - target)
-                        if k == 0:  # the rate is per sensor: sensor 0's
-                            if first_send is None:
-                                first_send, first_slot = now, unit.slot0 + unit.n
-                            last_send, last_slot = now, unit.slot0 + unit.n
+                        if first_send is None:
+                            first_send, first_slot = now, unit.slot0 + unit.n
+                        last_send, last_slot = now, unit.slot0 + unit.n
                     else:
                         rep.units_undelivered += 1
                         rep.samples_undelivered += unit.n
                         self._mark_undelivered(unit)
                 elif unit.faults and not delivered:
                     for _, _, ev, _ in unit.faults:
-                        self.truths[k].set_event(ev, delivered=False)
+                        truth.set_event(ev, delivered=False)
         finally:
             rep.stopped = stop.is_set()  # asked to stop: end now, no draining
             stop.set()
@@ -533,16 +418,13 @@ class Emulator:
             rep.achieved_rate = (
                 (last_slot - first_slot) / (last_send - first_send)
                 if realtime
-                else per_sensor[0]["samples_sent"] / max(rep.wall_time, 1e-9)
+                else rep.samples_sent / max(rep.wall_time, 1e-9)
             )
-        for t in self.truths:
-            t.meta["mono0"] = mono0
-            t.meta["delta0_true"] = self.devices[0].dt
-            t.meta["pacing"] = {
-                "achieved_rate": rep.achieved_rate,
-                "nominal_rate": rep.nominal_rate,
-                **rep.jitter(),
-            }
+        truth.meta["pacing"] = {
+            "achieved_rate": rep.achieved_rate,
+            "nominal_rate": rep.nominal_rate,
+            **rep.jitter(),
+        }
         self._mark_not_sent()
         return rep
 
@@ -557,48 +439,32 @@ class Emulator:
         while recent and pending > 0:
             nbytes, unit = recent.pop()
             pending -= nbytes
-            truth = self.truths[unit.sensor]
-            if unit.n and truth.record:
-                seg = truth.cols["status"].a[unit.slot0 : unit.slot0 + unit.n]
+            if unit.n and self.truth.record:
+                seg = self.truth.cols["status"].a[unit.slot0 : unit.slot0 + unit.n]
                 seg[seg == LOST["sent"]] = LOST["in_flight"]
             for _, _, ev, _ in unit.faults:
-                truth.set_event(ev, delivered=False)
+                self.truth.set_event(ev, delivered=False)
         recent.clear()
 
     def _mark_undelivered(self, unit: Unit) -> None:
-        truth = self.truths[unit.sensor]
-        st = truth.cols["status"].a if truth.record else None
+        st = self.truth.cols["status"].a if self.truth.record else None
         if st is not None:
             seg = st[unit.slot0 : unit.slot0 + unit.n]
             seg[seg == LOST["sent"]] = LOST["no_host"]
         for _, _, ev, _ in unit.faults:
-            truth.set_event(ev, delivered=False)
+            self.truth.set_event(ev, delivered=False)
 
     def _mark_not_sent(self) -> None:
         """Slots generated but never transmitted (the run was stopped early)."""
-        for k, truth in enumerate(self.truths):
-            if not truth.record:
-                continue
-            last = truth.cols["t"].n
-            st = truth.cols["status"].a
-            # slots past the last one handed to the transport
-            sent_upto = self._last_slot_sent[k]
-            if sent_upto < last:
-                seg = st[sent_upto:last]
-                seg[seg == LOST["sent"]] = LOST["not_sent"]
+        if not self.truth.record:
+            return
+        last = self.truth.cols["t"].n
+        st = self.truth.cols["status"].a
+        # slots past the last one handed to the transport
+        sent_upto = self._sent_upto()
+        if sent_upto < last:
+            seg = st[sent_upto:last]
+            seg[seg == LOST["sent"]] = LOST["not_sent"]
 
-
-def can_layouts(scenario: Scenario, first: CanLayout) -> list[CanLayout]:
-    """Sensor k's CAN id block: ``[sensors] can_base_ids[k]``, or ``first``'s base +
-    0x10·k (SPEC.md §4.1's allocation); checked not to overlap and to fit the id space."""
-    n = scenario.sensors.count
-    bases = scenario.sensors.can_base_ids or tuple(
-        sensor_base_id(k, first.base_id) for k in range(n)
-    )
-    layouts = [CanLayout(b, first.extended_id) for b in bases]
-    if n > 1:
-        try:
-            check_can_id_blocks(layouts, [f"sensor {k}" for k in range(n)])
-        except ValueError as exc:
-            raise ConfigError(f"CAN base ids: {exc}") from None
-    return layouts
+    def _sent_upto(self) -> int:
+        return self._last_slot_sent

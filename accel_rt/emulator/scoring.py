@@ -33,7 +33,6 @@ from firmware_protocol import Output as OutputFrame
 
 from ..interfaces import SinkBase
 from .device import LOST
-from .scenario import VALUE_FAULTS
 from .truth import TruthData
 
 __all__ = [
@@ -48,11 +47,8 @@ __all__ = [
 ]
 
 _DESTROYED = {
-    LOST[k]
-    for k in (
-        "corrupted", "dropped", "disconnected", "stalled", "no_host", "in_flight", "silenced"
-    )
-}  # fmt: skip
+    LOST[k] for k in ("corrupted", "dropped", "disconnected", "stalled", "no_host", "in_flight")
+}
 _LINK_DOWN = {LOST[k] for k in ("disconnected", "in_flight", "no_host")}
 
 
@@ -375,7 +371,7 @@ def account_faults(truth: TruthData, host: HostRecord, scenario, *, slots=None, 
         unobservable = sum(1 for e in evs if e["slot"] >= last_recv.get(e["epoch"], -1))
         if unobservable:
             row["unobservable"] = unobservable
-        if kind in ("bit_flip", "dropped_bytes", "drop_frame", "silence"):
+        if kind in ("bit_flip", "dropped_bytes", "drop_frame"):
             ok = lost_ok and (is_can or kind == "drop_frame" or bytes_ok)
             row["accounted"] = len(evs) if ok else 0
             row["how"] = f"samples lost: host {host_lost} = device {dev_lost}"
@@ -428,13 +424,10 @@ def account_faults(truth: TruthData, host: HostRecord, scenario, *, slots=None, 
             lf, rc = c.get("link_failures", 0), c.get("reconnects", 0)
             row["accounted"] = min(len(evs), lf, rc)
             row["how"] = f"host link failures {lf}, reconnects {rc}"
-        elif kind in VALUE_FAULTS:  # intact frames, wrong values: nothing to count
-            row["accounted"] = 0
-            row["how"] = "a value fault: frames intact, no host counter (scored against the truth)"
         else:
             row["accounted"] = 0
             row["how"] = "no host counter for this kind"
-        row["ok"] = row["accounted"] == row["injected"] or kind in VALUE_FAULTS
+        row["ok"] = row["accounted"] == row["injected"]
         out[kind] = row
     return out
 

@@ -315,32 +315,7 @@ class SerialPty(_OnPty):
         self._decoder = SerialDecoder()
 
 
-class _CanRequests:
-    """Decodes the host's Requests on the CAN blocks of every sensor of the link."""
-
-    layout: CanLayout
-
-    def listen(self, layouts) -> None:
-        """Answer Requests on these blocks: ``layouts[k]`` is sensor k's (Requests decoded
-        on it carry ``sensor = k``)."""
-        self.layouts = list(layouts)
-        self._decoders = [CanDecoder(lay, sensor=k) for k, lay in enumerate(self.layouts)]
-
-    def _requests(self, frame: CanFrame) -> list:
-        for lay, dec in zip(self.layouts, self._decoders, strict=True):
-            if (
-                lay.extended_id == frame.is_extended_id
-                and 0 <= (frame.arbitration_id - lay.base_id) < 16
-            ):
-                return [
-                    f
-                    for f in dec.feed_frame(frame.arbitration_id, frame.data, frame.is_extended_id)
-                    if isinstance(f, Request)
-                ]
-        return []
-
-
-class SlcanPty(_CanRequests, _OnPty):
+class SlcanPty(_OnPty):
     """A Lawicel/slcan USB-CAN adapter on a pty, with the device on its CAN bus.
 
     Answers the command set python-can's ``slcan`` interface sends — ``C`` (close),
@@ -362,7 +337,7 @@ class SlcanPty(_CanRequests, _OnPty):
         self.max_per_unit = CAN_FD_SAMPLES if fd else 1
         self.pty = _Pty(link)
         self.layout = layout or CanLayout()
-        self.listen([self.layout])
+        self._decoder = CanDecoder(self.layout)
         self.is_open = False
         self.listen_only = False
         self.bitrate_code = None
@@ -439,7 +414,13 @@ class SlcanPty(_CanRequests, _OnPty):
                 self._reply(b"Z\r" if c in "TDB" else b"z\r")
                 if frame is not None:
                     self.host_frames.append(frame)
-                    out = self._requests(frame)
+                    out = [
+                        f
+                        for f in self._decoder.feed_frame(
+                            frame.arbitration_id, frame.data, frame.is_extended_id
+                        )
+                        if isinstance(f, Request)
+                    ]
         else:
             self._reply(err)
         return out
@@ -469,7 +450,7 @@ class SlcanPty(_CanRequests, _OnPty):
     def reconnect(self) -> None:
         self.pty.reopen()
         self._line.clear()
-        self.listen(self.layouts)
+        self._decoder = CanDecoder(self.layout)
 
 
 class _InProcessLink(TransportBase):
@@ -487,7 +468,7 @@ class _InProcessLink(TransportBase):
         pass
 
 
-class CanBusTransport(_CanRequests, _InProcessLink):
+class CanBusTransport(_InProcessLink):
     """Any python-can bus object (e.g. ``can.Bus(interface="udp_multicast",
     channel="239.74.163.2")``, which other processes can open, or ``virtual``, which only
     this process can). Messages with the ids the device itself sends are not decoded when
@@ -500,7 +481,7 @@ class CanBusTransport(_CanRequests, _InProcessLink):
         self.fd = fd
         self.max_per_unit = CAN_FD_SAMPLES if fd else 1
         self.layout = layout or CanLayout()
-        self.listen([self.layout])
+        self._decoder = CanDecoder(self.layout)
         self.down = False
         self.path = f"python-can bus {getattr(bus, 'channel_info', bus)!s}"
         self._own_ids: set[tuple[int, bool]] = set()
@@ -529,7 +510,11 @@ class CanBusTransport(_CanRequests, _InProcessLink):
             f = from_can_message(msg)
             if (f.arbitration_id, f.is_extended_id) in self._own_ids:
                 continue  # our own message, looped back by the bus
-            out += self._requests(f)
+            out += [
+                x
+                for x in self._decoder.feed_frame(f.arbitration_id, f.data, f.is_extended_id)
+                if isinstance(x, Request)
+            ]
             if out:
                 return out
 

@@ -8,13 +8,6 @@ Per sample slot: true time ``t`` (s since power-up), ``alpha_h`` (rad), ``accele
 Events: one row per kick and per injected fault, with its slot, time, epoch, wire index,
 size and details.
 
-Several sensors on one link (``[sensors]``, ``emulate --sensors N``): one Truth per sensor
-while running; :func:`combine_truths` stacks them into one table with a ``sensor`` column
-(rows of sensor 0, then 1, …, each in slot order) and ``sensor`` on every event; ``meta``
-gains ``sensors`` (each sensor's serial, frequency, damping, noise, axis, CAN base id).
-A single-sensor truth has the column too (all 0); files without it load as sensor 0.
-``TruthData.of_sensor(k)`` is sensor k's part, with that sensor's slots.
-
 Saved as NPZ (``.npz``: arrays + ``events`` JSON + ``meta`` JSON) or CSV (``.csv`` for the
 samples, ``<stem>.events.csv`` beside it, ``<stem>.meta.json``).
 """
@@ -28,16 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Truth", "TruthData", "load_truth", "combine_truths"]
+__all__ = ["Truth", "TruthData", "load_truth"]
 
-_SLOT_COLUMNS = (
-    "t", "alpha_h", "acceleration", "swing", "angle", "counts", "epoch", "index", "status"
-)  # fmt: skip
-_COLUMNS = _SLOT_COLUMNS + ("sensor",)
-_DTYPES = {
-    "counts": np.int64, "epoch": np.int32, "index": np.int64, "status": np.uint8,
-    "sensor": np.uint8,
-}  # fmt: skip
+_COLUMNS = ("t", "alpha_h", "acceleration", "swing", "angle", "counts", "epoch", "index", "status")
+_DTYPES = {"counts": np.int64, "epoch": np.int32, "index": np.int64, "status": np.uint8}
 
 
 class _Grow:
@@ -63,7 +50,7 @@ class Truth:
     def __init__(self, scenario=None, record: bool = True) -> None:
         self.record = record  # False: events only (an unbounded run keeps no per-slot rows)
         self.cols = {
-            c: _Grow(_DTYPES.get(c, np.float64), -1 if c == "index" else 0) for c in _SLOT_COLUMNS
+            c: _Grow(_DTYPES.get(c, np.float64), -1 if c == "index" else 0) for c in _COLUMNS
         }
         self.events: list[dict] = []
         self.meta: dict = {}
@@ -144,7 +131,6 @@ class Truth:
     def data(self) -> TruthData:
         n = self.cols["t"].n
         arrays = {c: g.view()[:n].copy() for c, g in self.cols.items()}
-        arrays["sensor"] = np.zeros(n, np.uint8)
         return TruthData(arrays, list(self.events), dict(self.meta))
 
     def save(self, path: str | Path) -> Path:
@@ -168,22 +154,6 @@ class TruthData:
     def events_of(self, kind: str) -> list[dict]:
         return [e for e in self.events if e["kind"] == kind]
 
-    @property
-    def sensors(self) -> list[int]:
-        """The sensor ids in this truth, ascending."""
-        return sorted({int(k) for k in np.unique(self.arrays["sensor"])})
-
-    def of_sensor(self, sensor: int) -> TruthData:
-        """Sensor ``sensor``'s rows (its slots from 0) and events, as a single-sensor truth."""
-        sel = self.arrays["sensor"] == sensor
-        arrays = {c: a[sel] for c, a in self.arrays.items()}
-        events = [e for e in self.events if int(e.get("sensor", 0)) == sensor]
-        meta = dict(self.meta)
-        for row in meta.get("sensors", []):
-            if row.get("sensor") == sensor:
-                meta["sensor"] = row
-        return TruthData(arrays, events, meta)
-
     def slot_of(self, epoch: int, index) -> np.ndarray:
         """Slots of wire indices (unwrapped) in an epoch; -1 where unknown."""
         sel = (self.arrays["epoch"] == epoch) & (self.arrays["index"] >= 0)
@@ -201,16 +171,11 @@ class TruthData:
                 w = csv.writer(f)
                 w.writerow(("slot",) + _COLUMNS)
                 cols = [self.arrays[c] for c in _COLUMNS]
-                sensor = self.arrays["sensor"]
-                slot = 0
                 for k in range(cols[0].size):
-                    if k and sensor[k] != sensor[k - 1]:
-                        slot = 0  # each sensor's slots count from 0
                     w.writerow(
-                        [slot]
+                        [k]
                         + [repr(float(c[k])) if c.dtype.kind == "f" else int(c[k]) for c in cols]
                     )
-                    slot += 1
             keys = sorted({k for e in self.events for k in e})
             with path.with_suffix(".events.csv").open("w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=keys)
@@ -234,11 +199,8 @@ def load_truth(path: str | Path) -> TruthData:
             rows = list(csv.DictReader(f))
         arrays = {
             c: np.array([float(r[c]) for r in rows], dtype=_DTYPES.get(c, np.float64))
-            for c in _SLOT_COLUMNS
+            for c in _COLUMNS
         }
-        arrays["sensor"] = np.array(
-            [int(r.get("sensor") or 0) for r in rows], dtype=_DTYPES["sensor"]
-        )
         ev_path = path.with_suffix(".events.csv")
         events = []
         if ev_path.exists():
@@ -249,9 +211,7 @@ def load_truth(path: str | Path) -> TruthData:
         meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         return TruthData(arrays, events, meta)
     with np.load(path) as z:
-        arrays = {c: z[c] for c in _SLOT_COLUMNS}
-        n = arrays["t"].size
-        arrays["sensor"] = z["sensor"] if "sensor" in z.files else np.zeros(n, np.uint8)
+        arrays = {c: z[c] for c in _COLUMNS}
         return TruthData(arrays, json.loads(str(z["events"])), json.loads(str(z["meta"])))
 
 
@@ -262,18 +222,3 @@ def _num(v: str):
         except ValueError:
             pass
     return {"True": True, "False": False}.get(v, v)
-
-
-def combine_truths(parts: list[TruthData], sensors: list[dict] | None = None) -> TruthData:
-    """Sensor k's truth ``parts[k]`` stacked into one table: a ``sensor`` column, events
-    with ``sensor`` (in time order), ``meta["sensors"]`` = ``sensors`` (one dict each)."""
-    arrays = {c: np.concatenate([p.arrays[c] for p in parts]) for c in _SLOT_COLUMNS}
-    arrays["sensor"] = np.concatenate(
-        [np.full(p.arrays["t"].size, k, np.uint8) for k, p in enumerate(parts)]
-    )
-    events = [dict(e, sensor=k) for k, p in enumerate(parts) for e in p.events]
-    events.sort(key=lambda e: (e["t"], e["sensor"]))
-    meta = dict(parts[0].meta)
-    if sensors is not None:
-        meta["sensors"] = sensors
-    return TruthData(arrays, events, meta)
