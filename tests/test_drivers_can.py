@@ -48,6 +48,9 @@ def run_rt(src, sinks=(), capture=None):
     )
     th = threading.Thread(target=rt.run, daemon=True)
     th.start()
+    # run() prepares the masked solver, then opens the source: a virtual bus keeps no
+    # message for a bus not yet open, so the device must not send before that
+    wait(lambda: rt.started is not None or not th.is_alive())
     return rt, th, est
 
 
