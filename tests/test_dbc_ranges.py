@@ -207,7 +207,10 @@ def test_live_on_a_virtual_bus(tmp_path):
     seq.insert(seq.index(500) + 1, 500)  # and the latest one repeated
     dev = can.Bus(interface="virtual", channel=ch)
     try:
-        time.sleep(0.3)  # the runtime opens its bus
+        # the runtime prepares its estimator, then opens its bus: send only after that
+        t_open = time.monotonic() + 20
+        while rt.started is None and th.is_alive() and time.monotonic() < t_open:
+            time.sleep(0.02)
         for m in _messages(msg, True, bad=200.0, counters=seq):
             dev.send(m)
         t_end = time.monotonic() + 20
